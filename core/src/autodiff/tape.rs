@@ -1,0 +1,459 @@
+//! The tape: a list of nodes, each holding its forward value and the op that made it.
+//!
+//! `backward(loss)` walks the nodes from the loss down to the first, once each, in a plain loop:
+//! every node's gradient is complete when it is reached, because all of its consumers were
+//! recorded after it. It consumes the tape, freeing each node's value once it has been used,
+//! so peak memory during backward does not exceed that of the forward pass by much.
+
+use super::grads::Gradients;
+use crate::error::{Error, Result};
+use crate::nn::{ParamId, ParamStore};
+use crate::ops::{self, batchnorm::Stats};
+use crate::rng::Rng;
+use crate::tensor::Tensor;
+use std::prelude::v1::*;
+
+/// A node on the tape (an index; only meaningful for the tape that made it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Var(pub(crate) usize);
+
+/// The closed list of differentiable ops, with whatever each backward needs.
+#[derive(Debug)]
+pub enum Op {
+    /// A leaf: network input or target-free constant; `requires_grad` for gradient checks.
+    Input { requires_grad: bool },
+    /// A parameter leaf from the borrowed `ParamStore`.
+    Param(ParamId),
+    Conv2d { x: Var, w: Var, b: Option<Var>, stride: usize, pad: usize },
+    BatchNorm { x: Var, gamma: Var, beta: Var, stats: Stats, eps: f32, training: bool },
+    Relu { x: Var },
+    MaxPool2 { x: Var, argmax: Vec<u8> },
+    Linear { x: Var, w: Var, b: Option<Var> },
+    Dropout { x: Var, mask: Vec<f32> },
+    Flatten { x: Var },
+    Mse { pred: Var, target: Tensor },
+    SoftmaxCe { logits: Var, labels: Vec<u32>, groups: usize, classes: usize, probs: Tensor },
+}
+
+enum Value {
+    Param(ParamId),
+    Owned(Tensor),
+    Freed,
+}
+
+struct Node {
+    op: Op,
+    value: Value,
+    shape: Vec<usize>,
+    requires_grad: bool,
+}
+
+pub struct Tape<'p> {
+    params: &'p ParamStore,
+    nodes: Vec<Node>,
+    param_vars: Vec<Option<Var>>,
+}
+
+impl<'p> Tape<'p> {
+    pub fn new(params: &'p ParamStore) -> Tape<'p> {
+        Tape {
+            params,
+            nodes: Vec::new(),
+            param_vars: vec![None; params.len()],
+        }
+    }
+
+    /// The forward value of `v`.
+    pub fn value(&self, v: Var) -> Result<&Tensor> {
+        let node = self.nodes.get(v.0).ok_or(Error::UnknownVar {
+            op: "Tape::value",
+            index: v.0,
+        })?;
+        match &node.value {
+            Value::Param(id) => Ok(self.params.get(*id)),
+            Value::Owned(t) => Ok(t),
+            Value::Freed => Err(Error::UnknownVar {
+                op: "Tape::value",
+                index: v.0,
+            }),
+        }
+    }
+
+    /// The scalar value of a loss node.
+    pub fn scalar(&self, v: Var) -> Result<f32> {
+        let t = self.value(v)?;
+        if t.numel() != 1 {
+            return Err(Error::Shape {
+                op: "Tape::scalar",
+                expected: "a scalar".into(),
+                got: format!("{:?}", t.shape()),
+            });
+        }
+        Ok(t.data()[0])
+    }
+
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    fn push(&mut self, op: Op, value: Tensor, inputs: &[Var]) -> Var {
+        let requires_grad = inputs.iter().any(|v| self.nodes[v.0].requires_grad);
+        let shape = value.shape().to_vec();
+        self.nodes.push(Node {
+            op,
+            value: Value::Owned(value),
+            shape,
+            requires_grad,
+        });
+        Var(self.nodes.len() - 1)
+    }
+
+    fn check(&self, op: &'static str, vars: &[Var]) -> Result<()> {
+        for v in vars {
+            if v.0 >= self.nodes.len() {
+                return Err(Error::UnknownVar { op, index: v.0 });
+            }
+        }
+        Ok(())
+    }
+
+    /// A leaf input without gradient (the network's input). Rejects NaN/Inf.
+    pub fn input(&mut self, t: Tensor) -> Result<Var> {
+        t.check_finite("Tape::input", "input")?;
+        let shape = t.shape().to_vec();
+        self.nodes.push(Node {
+            op: Op::Input { requires_grad: false },
+            value: Value::Owned(t),
+            shape,
+            requires_grad: false,
+        });
+        Ok(Var(self.nodes.len() - 1))
+    }
+
+    /// A leaf input whose gradient `backward` returns (for gradient checks).
+    pub fn input_requires_grad(&mut self, t: Tensor) -> Result<Var> {
+        let v = self.input(t)?;
+        self.nodes[v.0].requires_grad = true;
+        self.nodes[v.0].op = Op::Input { requires_grad: true };
+        Ok(v)
+    }
+
+    /// The leaf for parameter `id` (the same `Var` if asked twice). Rejects NaN/Inf values.
+    pub fn param(&mut self, id: ParamId) -> Result<Var> {
+        if id.0 >= self.params.len() {
+            return Err(Error::UnknownVar {
+                op: "Tape::param",
+                index: id.0,
+            });
+        }
+        if let Some(v) = self.param_vars[id.0] {
+            return Ok(v);
+        }
+        let t = self.params.get(id);
+        if let Some(index) = t.data().iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFiniteParam {
+                op: "Tape::param",
+                param: self.params.name(id).to_string(),
+                index,
+                value: t.data()[index],
+            });
+        }
+        self.nodes.push(Node {
+            op: Op::Param(id),
+            value: Value::Param(id),
+            shape: t.shape().to_vec(),
+            requires_grad: true,
+        });
+        let v = Var(self.nodes.len() - 1);
+        self.param_vars[id.0] = Some(v);
+        Ok(v)
+    }
+
+    pub fn conv2d(&mut self, x: Var, w: Var, b: Option<Var>, stride: usize, pad: usize) -> Result<Var> {
+        self.check("conv2d", &[x, w])?;
+        self.check("conv2d", b.as_slice())?;
+        let bt = match b {
+            Some(b) => Some(self.value(b)?),
+            None => None,
+        };
+        let y = ops::conv2d::forward(self.value(x)?, self.value(w)?, bt, stride, pad)?;
+        let mut inputs = vec![x, w];
+        inputs.extend(b);
+        Ok(self.push(Op::Conv2d { x, w, b, stride, pad }, y, &inputs))
+    }
+
+    /// Training-mode batch norm; returns the output and the batch statistics (for the layer's
+    /// running averages).
+    pub fn batchnorm_train(&mut self, x: Var, gamma: Var, beta: Var, eps: f32) -> Result<(Var, Stats)> {
+        self.check("batchnorm2d", &[x, gamma, beta])?;
+        let (y, stats) = ops::batchnorm::forward_train(self.value(x)?, self.value(gamma)?, self.value(beta)?, eps)?;
+        let op = Op::BatchNorm {
+            x,
+            gamma,
+            beta,
+            stats: stats.clone(),
+            eps,
+            training: true,
+        };
+        Ok((self.push(op, y, &[x, gamma, beta]), stats))
+    }
+
+    /// Eval-mode batch norm with fixed statistics.
+    pub fn batchnorm_eval(&mut self, x: Var, gamma: Var, beta: Var, stats: &Stats, eps: f32) -> Result<Var> {
+        self.check("batchnorm2d", &[x, gamma, beta])?;
+        let y = ops::batchnorm::forward_eval(self.value(x)?, self.value(gamma)?, self.value(beta)?, stats, eps)?;
+        let op = Op::BatchNorm {
+            x,
+            gamma,
+            beta,
+            stats: stats.clone(),
+            eps,
+            training: false,
+        };
+        Ok(self.push(op, y, &[x, gamma, beta]))
+    }
+
+    pub fn relu(&mut self, x: Var) -> Result<Var> {
+        self.check("relu", &[x])?;
+        let y = ops::relu::forward(self.value(x)?)?;
+        Ok(self.push(Op::Relu { x }, y, &[x]))
+    }
+
+    pub fn maxpool2(&mut self, x: Var) -> Result<Var> {
+        self.check("maxpool2", &[x])?;
+        let (y, argmax) = ops::maxpool::forward(self.value(x)?)?;
+        Ok(self.push(Op::MaxPool2 { x, argmax }, y, &[x]))
+    }
+
+    pub fn linear(&mut self, x: Var, w: Var, b: Option<Var>) -> Result<Var> {
+        self.check("linear", &[x, w])?;
+        self.check("linear", b.as_slice())?;
+        let bt = match b {
+            Some(b) => Some(self.value(b)?),
+            None => None,
+        };
+        let y = ops::linear::forward(self.value(x)?, self.value(w)?, bt)?;
+        let mut inputs = vec![x, w];
+        inputs.extend(b);
+        Ok(self.push(Op::Linear { x, w, b }, y, &inputs))
+    }
+
+    /// Inverted dropout with drop probability p, mask drawn from `rng` (not advanced: pass a
+    /// split per use).
+    pub fn dropout(&mut self, x: Var, p: f32, rng: &Rng) -> Result<Var> {
+        self.check("dropout", &[x])?;
+        let (y, mask) = ops::dropout::forward(self.value(x)?, p, rng)?;
+        Ok(self.push(Op::Dropout { x, mask }, y, &[x]))
+    }
+
+    /// [N, ...] -> [N, prod(...)].
+    pub fn flatten(&mut self, x: Var) -> Result<Var> {
+        self.check("flatten", &[x])?;
+        let t = self.value(x)?;
+        if t.rank() < 1 {
+            return Err(Error::Shape {
+                op: "flatten",
+                expected: "a tensor with a batch dimension".into(),
+                got: format!("{:?}", t.shape()),
+            });
+        }
+        let n = t.shape()[0];
+        let rest = t.numel().checked_div(n).unwrap_or(0);
+        let y = t.clone().reshape(&[n, rest])?;
+        Ok(self.push(Op::Flatten { x }, y, &[x]))
+    }
+
+    /// Mean squared error against a constant target (see `ops::loss`).
+    pub fn mse(&mut self, pred: Var, target: Tensor) -> Result<Var> {
+        self.check("mse_loss", &[pred])?;
+        let l = ops::loss::mse(self.value(pred)?, &target)?;
+        let y = Tensor::new(&[], vec![l])?;
+        Ok(self.push(Op::Mse { pred, target }, y, &[pred]))
+    }
+
+    /// Softmax cross-entropy over `groups` groups of `classes` logits (see `ops::loss`).
+    pub fn softmax_cross_entropy(&mut self, logits: Var, labels: Vec<u32>, groups: usize, classes: usize) -> Result<Var> {
+        self.check("softmax_cross_entropy", &[logits])?;
+        let (l, probs) = ops::loss::softmax_cross_entropy(self.value(logits)?, &labels, groups, classes)?;
+        let y = Tensor::new(&[], vec![l])?;
+        let op = Op::SoftmaxCe {
+            logits,
+            labels,
+            groups,
+            classes,
+            probs,
+        };
+        Ok(self.push(op, y, &[logits]))
+    }
+
+    /// The reverse sweep from the scalar `loss`. Fails if the loss is not a finite scalar, or
+    /// naming the parameter whose gradient turned non-finite.
+    pub fn backward(mut self, loss: Var) -> Result<Gradients> {
+        let l = self.scalar(loss)?;
+        if !l.is_finite() {
+            return Err(Error::NonFinite {
+                op: "backward",
+                what: "loss",
+                index: 0,
+                value: l,
+            });
+        }
+        let count = loss.0 + 1;
+        let mut grads: Vec<Option<Tensor>> = (0..count).map(|_| None).collect();
+        grads[loss.0] = Some(Tensor::new(&[], vec![1.0])?);
+        let mut out = Gradients {
+            params: (0..self.params.len()).map(|_| None).collect(),
+            inputs: Vec::new(),
+        };
+        for i in (0..count).rev() {
+            let Some(g) = grads[i].take() else { continue };
+            if !self.nodes[i].requires_grad {
+                continue;
+            }
+            self.backward_node(i, &g, &mut grads)?;
+            match self.nodes[i].op {
+                Op::Param(id) => out.params[id.0] = Some(g),
+                Op::Input { requires_grad: true } => out.inputs.push((Var(i), g)),
+                _ => {}
+            }
+            self.nodes[i].value = Value::Freed;
+        }
+        out.check_finite(self.params)?;
+        Ok(out)
+    }
+
+    /// Takes the gradient slot of `v` (zeros of its shape if empty) if it requires a gradient.
+    fn slot(&self, grads: &mut [Option<Tensor>], v: Var) -> Result<Option<Tensor>> {
+        if !self.nodes[v.0].requires_grad {
+            return Ok(None);
+        }
+        match grads[v.0].take() {
+            Some(t) => Ok(Some(t)),
+            None => Ok(Some(Tensor::zeros(&self.nodes[v.0].shape)?)),
+        }
+    }
+
+    fn put(grads: &mut [Option<Tensor>], v: Var, t: Option<Tensor>) {
+        if t.is_some() {
+            grads[v.0] = t;
+        }
+    }
+
+    fn backward_node(&self, i: usize, g: &Tensor, grads: &mut [Option<Tensor>]) -> Result<()> {
+        match &self.nodes[i].op {
+            Op::Input { .. } | Op::Param(_) => {}
+            Op::Conv2d { x, w, b, stride, pad } => {
+                let mut dx = self.slot(grads, *x)?;
+                let mut dw = self.slot(grads, *w)?;
+                let mut db = match b {
+                    Some(b) => self.slot(grads, *b)?,
+                    None => None,
+                };
+                let mut scratch;
+                let dw_ref = match dw.as_mut() {
+                    Some(t) => t,
+                    None => {
+                        scratch = Tensor::zeros(&self.nodes[w.0].shape)?;
+                        &mut scratch
+                    }
+                };
+                ops::conv2d::backward(self.value(*x)?, self.value(*w)?, *stride, *pad, g, dx.as_mut(), dw_ref, db.as_mut())?;
+                Self::put(grads, *x, dx);
+                Self::put(grads, *w, dw);
+                if let Some(b) = b {
+                    Self::put(grads, *b, db);
+                }
+            }
+            Op::BatchNorm {
+                x,
+                gamma,
+                beta,
+                stats,
+                eps,
+                training,
+            } => {
+                let shape_of = |v: &Var| self.nodes[v.0].shape.clone();
+                let mut dx = self.slot(grads, *x)?.map_or_else(|| Tensor::zeros(&shape_of(x)), Ok)?;
+                let mut dg = self.slot(grads, *gamma)?.map_or_else(|| Tensor::zeros(&shape_of(gamma)), Ok)?;
+                let mut dbt = self.slot(grads, *beta)?.map_or_else(|| Tensor::zeros(&shape_of(beta)), Ok)?;
+                ops::batchnorm::backward(self.value(*x)?, self.value(*gamma)?, stats, *eps, *training, g, &mut dx, &mut dg, &mut dbt)?;
+                for (v, t) in [(*x, dx), (*gamma, dg), (*beta, dbt)] {
+                    if self.nodes[v.0].requires_grad {
+                        grads[v.0] = Some(t);
+                    }
+                }
+            }
+            Op::Relu { x } => {
+                if let Some(mut dx) = self.slot(grads, *x)? {
+                    let y = match &self.nodes[i].value {
+                        Value::Owned(t) => t,
+                        _ => return Err(Error::UnknownVar { op: "relu backward", index: i }),
+                    };
+                    ops::relu::backward(y, g, &mut dx)?;
+                    grads[x.0] = Some(dx);
+                }
+            }
+            Op::MaxPool2 { x, argmax } => {
+                if let Some(mut dx) = self.slot(grads, *x)? {
+                    ops::maxpool::backward(&self.nodes[x.0].shape, argmax, g, &mut dx)?;
+                    grads[x.0] = Some(dx);
+                }
+            }
+            Op::Linear { x, w, b } => {
+                let mut dx = self.slot(grads, *x)?;
+                let mut dw = match self.slot(grads, *w)? {
+                    Some(t) => t,
+                    None => Tensor::zeros(&self.nodes[w.0].shape)?,
+                };
+                let mut db = match b {
+                    Some(b) => self.slot(grads, *b)?,
+                    None => None,
+                };
+                ops::linear::backward(self.value(*x)?, self.value(*w)?, g, dx.as_mut(), &mut dw, db.as_mut())?;
+                Self::put(grads, *x, dx);
+                if self.nodes[w.0].requires_grad {
+                    grads[w.0] = Some(dw);
+                }
+                if let Some(b) = b {
+                    Self::put(grads, *b, db);
+                }
+            }
+            Op::Dropout { x, mask } => {
+                if let Some(mut dx) = self.slot(grads, *x)? {
+                    ops::dropout::backward(mask, g, &mut dx)?;
+                    grads[x.0] = Some(dx);
+                }
+            }
+            Op::Flatten { x } => {
+                if let Some(mut dx) = self.slot(grads, *x)? {
+                    let shape = self.nodes[x.0].shape.clone();
+                    dx.add_assign(&g.clone().reshape(&shape)?)?;
+                    grads[x.0] = Some(dx);
+                }
+            }
+            Op::Mse { pred, target } => {
+                if let Some(mut dp) = self.slot(grads, *pred)? {
+                    ops::loss::mse_backward(self.value(*pred)?, target, g.data()[0], &mut dp)?;
+                    grads[pred.0] = Some(dp);
+                }
+            }
+            Op::SoftmaxCe {
+                logits,
+                labels,
+                groups,
+                classes,
+                probs,
+            } => {
+                if let Some(mut dz) = self.slot(grads, *logits)? {
+                    ops::loss::softmax_cross_entropy_backward(probs, labels, *groups, *classes, g.data()[0], &mut dz)?;
+                    grads[logits.0] = Some(dz);
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,115 @@
+//! The one error type of homnet-core. Every public function that can meet bad input returns
+//! `Result<T, Error>`; messages name the operation and the offending shapes or values.
+
+use std::fmt;
+use std::prelude::v1::*;
+
+/// Everything that can go wrong inside the core. Plain enum (no `thiserror`: the crate is no_std).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Error {
+    /// Shapes that do not fit together. `expected`/`got` are human-readable shape descriptions.
+    Shape {
+        op: &'static str,
+        expected: String,
+        got: String,
+    },
+    /// A tensor with no elements where the op needs at least one.
+    Empty { op: &'static str, what: &'static str },
+    /// A NaN or infinite value where only finite values make sense.
+    NonFinite {
+        op: &'static str,
+        what: &'static str,
+        index: usize,
+        value: f32,
+    },
+    /// A parameter outside its valid range (stride 0, dropout p = 1, ...).
+    InvalidArgument { op: &'static str, detail: String },
+    /// A class label outside `0..classes`.
+    Label {
+        op: &'static str,
+        index: usize,
+        label: u32,
+        classes: usize,
+    },
+    /// A `Var` or parameter id that does not belong to this tape / store.
+    UnknownVar { op: &'static str, index: usize },
+    /// A gradient (or parameter) that turned NaN/Inf, named by the parameter.
+    NonFiniteParam {
+        op: &'static str,
+        param: String,
+        index: usize,
+        value: f32,
+    },
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Error::Shape { op, expected, got } => {
+                write!(f, "{op}: shape mismatch: expected {expected}, got {got}")
+            }
+            Error::Empty { op, what } => write!(f, "{op}: {what} is empty"),
+            Error::NonFinite {
+                op,
+                what,
+                index,
+                value,
+            } => write!(f, "{op}: {what} holds the non-finite value {value} at flat index {index}"),
+            Error::InvalidArgument { op, detail } => write!(f, "{op}: invalid argument: {detail}"),
+            Error::Label {
+                op,
+                index,
+                label,
+                classes,
+            } => write!(
+                f,
+                "{op}: label {label} at index {index} is outside 0..{classes}"
+            ),
+            Error::NonFiniteParam {
+                op,
+                param,
+                index,
+                value,
+            } => write!(f, "{op}: parameter '{param}' holds the non-finite value {value} at flat index {index}"),
+            Error::UnknownVar { op, index } => {
+                write!(f, "{op}: variable {index} does not belong to this tape or store")
+            }
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for Error {}
+
+pub type Result<T> = core::result::Result<T, Error>;
+
+/// Formats a shape as `[a, b, c]` for error messages.
+pub fn shape_str(shape: &[usize]) -> String {
+    format!("{shape:?}")
+}
+
+/// Fails with `Error::Shape` unless `got == expected`.
+pub fn expect_shape(op: &'static str, got: &[usize], expected: &[usize]) -> Result<()> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(Error::Shape {
+            op,
+            expected: shape_str(expected),
+            got: shape_str(got),
+        })
+    }
+}
+
+/// Fails with `Error::NonFinite` naming the first NaN/Inf in `data`.
+pub fn check_finite(op: &'static str, what: &'static str, data: &[f32]) -> Result<()> {
+    match data.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(Error::NonFinite {
+            op,
+            what,
+            index,
+            value: data[index],
+        }),
+    }
+}

@@ -1,0 +1,78 @@
+//! Parallel loops over disjoint outputs, with or without rayon.
+//!
+//! The work split is always a function of the problem size alone (fixed chunk lengths), never of
+//! the thread count; rayon only decides which thread runs which chunk. Each output element is
+//! computed by exactly one chunk in a fixed order, so results are the same bits with 1 or N
+//! threads. Without the `rayon` feature the same chunks run in order on the calling thread.
+
+#[cfg(feature = "rayon")]
+use rayon::prelude::*;
+use std::prelude::v1::*;
+
+/// Runs `f(chunk_index, chunk)` over `data.chunks_mut(chunk_len)`.
+pub fn for_each_chunk_mut<T: Send>(data: &mut [T], chunk_len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
+    let chunk_len = chunk_len.max(1);
+    #[cfg(feature = "rayon")]
+    data.par_chunks_mut(chunk_len).enumerate().for_each(|(i, c)| f(i, c));
+    #[cfg(not(feature = "rayon"))]
+    data.chunks_mut(chunk_len).enumerate().for_each(|(i, c)| f(i, c));
+}
+
+/// Like `for_each_chunk_mut`, with a per-worker scratch value made by `init` (reused across the
+/// chunks one worker runs; its contents must not influence results).
+pub fn for_each_chunk_mut_init<T: Send, S>(
+    data: &mut [T],
+    chunk_len: usize,
+    init: impl Fn() -> S + Sync + Send,
+    f: impl Fn(&mut S, usize, &mut [T]) + Sync + Send,
+) {
+    let chunk_len = chunk_len.max(1);
+    #[cfg(feature = "rayon")]
+    data.par_chunks_mut(chunk_len)
+        .enumerate()
+        .for_each_init(init, |s, (i, c)| f(s, i, c));
+    #[cfg(not(feature = "rayon"))]
+    {
+        let mut s = init();
+        data.chunks_mut(chunk_len).enumerate().for_each(|(i, c)| f(&mut s, i, c));
+    }
+}
+
+/// Two slices chunked in lockstep: `f(i, a_chunk, b_chunk)` for chunk lengths `la`, `lb`.
+/// Both must have the same number of chunks.
+pub fn for_each_chunk_pair_mut<A: Send, B: Send>(
+    a: &mut [A],
+    la: usize,
+    b: &mut [B],
+    lb: usize,
+    f: impl Fn(usize, &mut [A], &mut [B]) + Sync + Send,
+) {
+    let (la, lb) = (la.max(1), lb.max(1));
+    assert_eq!(a.len().div_ceil(la), b.len().div_ceil(lb), "chunk counts differ");
+    #[cfg(feature = "rayon")]
+    a.par_chunks_mut(la)
+        .zip(b.par_chunks_mut(lb))
+        .enumerate()
+        .for_each(|(i, (x, y))| f(i, x, y));
+    #[cfg(not(feature = "rayon"))]
+    a.chunks_mut(la)
+        .zip(b.chunks_mut(lb))
+        .enumerate()
+        .for_each(|(i, (x, y))| f(i, x, y));
+}
+
+/// `(0..n).map(f).collect()`, in parallel; element i is always `f(i)`.
+pub fn map_range<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync + Send) -> Vec<T> {
+    #[cfg(feature = "rayon")]
+    return (0..n).into_par_iter().map(f).collect();
+    #[cfg(not(feature = "rayon"))]
+    return (0..n).map(f).collect();
+}
+
+/// Number of threads the parallel loops may use (1 without rayon).
+pub fn threads() -> usize {
+    #[cfg(feature = "rayon")]
+    return rayon::current_num_threads();
+    #[cfg(not(feature = "rayon"))]
+    return 1;
+}

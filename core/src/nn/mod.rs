@@ -1,0 +1,15 @@
+//! Layers with parameters, their initialisation, and the optimiser.
+//!
+//! Parameters of a whole model live in one [`ParamStore`] (named tensors in a fixed order: the
+//! layout the weights file, the trainer and the inference engine share). Layers hold
+//! [`ParamId`]s into it plus their non-trainable state (BatchNorm's running statistics).
+
+pub mod layers;
+pub mod params;
+pub mod schedule;
+pub mod sgd;
+
+pub use layers::{BatchNorm2d, Conv2d, Dropout, Linear};
+pub use params::{ParamId, ParamStore};
+pub use schedule::StepLr;
+pub use sgd::Sgd;

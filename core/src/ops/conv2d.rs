@@ -1,0 +1,68 @@
+//! 2-d convolution. x [N, C, H, W], w [M, C, KH, KW], b [M] -> y [N, M, OH, OW] with
+//! OH = (H + 2 pad - KH) / stride + 1 (floor), zero padding. See `kernels::reference` for the
+//! formula.
+
+use super::expect;
+use crate::error::Result;
+use crate::kernels::{conv, ConvShape};
+use crate::tensor::Tensor;
+use std::prelude::v1::*;
+
+const OP: &str = "conv2d";
+
+/// Validates the shapes and returns the geometry.
+pub fn shape(x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: usize, pad: usize) -> Result<ConvShape> {
+    let (n, c, h, wd) = x.dims4(OP)?;
+    let (m, wc, kh, kw) = w.dims4(OP)?;
+    if wc != c {
+        return Err(crate::Error::Shape {
+            op: OP,
+            expected: format!("weight with {c} input channels (input is {:?})", x.shape()),
+            got: format!("weight {:?}", w.shape()),
+        });
+    }
+    if let Some(b) = b {
+        expect(OP, "bias", b, &[m])?;
+    }
+    ConvShape::new(n, c, h, wd, m, kh, kw, stride, pad)
+}
+
+pub fn forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: usize, pad: usize) -> Result<Tensor> {
+    let s = shape(x, w, b, stride, pad)?;
+    let mut y = Tensor::zeros(&[s.n, s.m, s.oh, s.ow])?;
+    conv::conv2d_forward(&s, x.data(), w.data(), b.map(|b| b.data()), y.data_mut());
+    Ok(y)
+}
+
+/// Accumulates d_x (if given), d_w and d_b (if given) from the output gradient d_y.
+#[allow(clippy::too_many_arguments)]
+pub fn backward(
+    x: &Tensor,
+    w: &Tensor,
+    stride: usize,
+    pad: usize,
+    d_y: &Tensor,
+    d_x: Option<&mut Tensor>,
+    d_w: &mut Tensor,
+    d_b: Option<&mut Tensor>,
+) -> Result<()> {
+    let s = shape(x, w, None, stride, pad)?;
+    expect(OP, "output gradient", d_y, &[s.n, s.m, s.oh, s.ow])?;
+    expect(OP, "weight gradient", d_w, w.shape())?;
+    if let Some(d) = d_x.as_deref() {
+        expect(OP, "input gradient", d, x.shape())?;
+    }
+    if let Some(d) = d_b.as_deref() {
+        expect(OP, "bias gradient", d, &[s.m])?;
+    }
+    conv::conv2d_backward(
+        &s,
+        x.data(),
+        w.data(),
+        d_y.data(),
+        d_x.map(|t| t.data_mut()),
+        d_w.data_mut(),
+        d_b.map(|t| t.data_mut()),
+    );
+    Ok(())
+}

@@ -1,0 +1,34 @@
+//! The training ops at tensor level: shape-checked forward and backward functions over
+//! [`Tensor`](crate::Tensor)s, one file per op. They validate and then call the fast kernels in
+//! [`crate::kernels`]; the tape (`autodiff`) records them. Backward functions *accumulate* into
+//! the gradient tensors they are given (`+=`), and `d_` names a gradient.
+//!
+//! Values are checked for NaN/Inf where they enter a computation (tape inputs, targets and
+//! parameters) and where they leave it (the loss and every parameter gradient): finite inputs can
+//! only turn non-finite inside by overflow, which then surfaces in the loss. The op functions
+//! themselves check shapes and arguments, not values, so the hot path reads each tensor once.
+
+pub mod batchnorm;
+pub mod conv2d;
+pub mod dropout;
+pub mod linear;
+pub mod loss;
+pub mod maxpool;
+pub mod relu;
+
+use crate::error::{shape_str, Error, Result};
+use crate::tensor::Tensor;
+use std::prelude::v1::*;
+
+/// Fails with a shape error unless `t` has exactly `shape`.
+pub(crate) fn expect(op: &'static str, what: &str, t: &Tensor, shape: &[usize]) -> Result<()> {
+    if t.shape() == shape {
+        Ok(())
+    } else {
+        Err(Error::Shape {
+            op,
+            expected: format!("{what} of shape {}", shape_str(shape)),
+            got: shape_str(t.shape()),
+        })
+    }
+}
