@@ -14,7 +14,10 @@ pub enum Error {
         got: String,
     },
     /// A tensor with no elements where the op needs at least one.
-    Empty { op: &'static str, what: &'static str },
+    Empty {
+        op: &'static str,
+        what: &'static str,
+    },
     /// A NaN or infinite value where only finite values make sense.
     NonFinite {
         op: &'static str,

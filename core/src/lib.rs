@@ -34,14 +34,16 @@ extern crate no_std_compat as std;
 pub mod error;
 pub mod kernels;
 pub mod ops;
+pub mod pool;
 pub mod rng;
 pub mod tensor;
 
 #[cfg(feature = "autodiff")]
 pub mod autodiff;
 #[cfg(feature = "autodiff")]
+pub mod model;
+#[cfg(feature = "autodiff")]
 pub mod nn;
-
 
 pub use error::{Error, Result};
 pub use rng::Rng;

@@ -8,10 +8,28 @@ use std::prelude::v1::*;
 /// hostile shape cannot ask for unbounded memory.
 pub const MAX_ELEMENTS: usize = u32::MAX as usize;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, PartialEq)]
 pub struct Tensor {
     shape: Vec<usize>,
     data: Vec<f32>,
+}
+
+impl Clone for Tensor {
+    fn clone(&self) -> Tensor {
+        let mut data = crate::pool::take_scratch(self.data.len());
+        data.copy_from_slice(&self.data);
+        Tensor {
+            shape: self.shape.clone(),
+            data,
+        }
+    }
+}
+
+/// Large buffers go back to the cache in `crate::pool` instead of the allocator.
+impl Drop for Tensor {
+    fn drop(&mut self) {
+        crate::pool::give(core::mem::take(&mut self.data));
+    }
 }
 
 /// Number of elements of `shape`, or an error if it overflows or exceeds `MAX_ELEMENTS`.
@@ -56,7 +74,17 @@ impl Tensor {
         let n = numel_checked("Tensor::zeros", shape)?;
         Ok(Tensor {
             shape: shape.to_vec(),
-            data: vec![0.0; n],
+            data: crate::pool::take_zeroed(n),
+        })
+    }
+
+    /// A tensor of `shape` whose contents are unspecified (finite but arbitrary): for kernels
+    /// that overwrite every element. Reuses cached buffers (see `crate::pool`).
+    pub fn for_overwrite(shape: &[usize]) -> Result<Tensor> {
+        let n = numel_checked("Tensor::for_overwrite", shape)?;
+        Ok(Tensor {
+            shape: shape.to_vec(),
+            data: crate::pool::take_scratch(n),
         })
     }
 
@@ -95,8 +123,8 @@ impl Tensor {
         &mut self.data
     }
 
-    pub fn into_data(self) -> Vec<f32> {
-        self.data
+    pub fn into_data(mut self) -> Vec<f32> {
+        core::mem::take(&mut self.data)
     }
 
     /// The four dimensions of an NCHW tensor, or a shape error naming `op`.
@@ -125,6 +153,7 @@ impl Tensor {
 
     /// The same data under another shape with the same element count.
     pub fn reshape(mut self, shape: &[usize]) -> Result<Tensor> {
+        // (self is consumed; its buffer moves into the result.)
         let n = numel_checked("Tensor::reshape", shape)?;
         if n != self.data.len() {
             return Err(Error::Shape {

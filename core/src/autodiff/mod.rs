@@ -1,4 +1,4 @@
-//! Reverse-mode autodiff by tape. Forward ops record a [`tape::Op`] each (one closed list); 
+//! Reverse-mode autodiff by tape. Forward ops record a [`tape::Op`] each (one closed list);
 //! [`Tape::backward`] sweeps the list in reverse, with no recursion, accumulating gradients,
 //! and returns them as [`Gradients`]. Parameters live outside the tape in a
 //! [`ParamStore`](crate::nn::ParamStore), which the tape borrows for one step.
@@ -7,4 +7,4 @@ pub mod grads;
 pub mod tape;
 
 pub use grads::Gradients;
-pub use tape::{Op, Tape, Var};
+pub use tape::{NodeTime, Op, Tape, Var};

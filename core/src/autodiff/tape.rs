@@ -13,26 +13,99 @@ use crate::rng::Rng;
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
-/// A node on the tape (an index; only meaningful for the tape that made it).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// A node on the tape (an index; only meaningful for the tape that made it). Nodes are numbered
+/// in recording order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub struct Var(pub(crate) usize);
+
+impl Var {
+    /// The node's position in recording order.
+    pub fn index(self) -> usize {
+        self.0
+    }
+}
 
 /// The closed list of differentiable ops, with whatever each backward needs.
 #[derive(Debug)]
 pub enum Op {
     /// A leaf: network input or target-free constant; `requires_grad` for gradient checks.
-    Input { requires_grad: bool },
+    Input {
+        requires_grad: bool,
+    },
     /// A parameter leaf from the borrowed `ParamStore`.
     Param(ParamId),
-    Conv2d { x: Var, w: Var, b: Option<Var>, stride: usize, pad: usize },
-    BatchNorm { x: Var, gamma: Var, beta: Var, stats: Stats, eps: f32, training: bool },
-    Relu { x: Var },
-    MaxPool2 { x: Var, argmax: Vec<u8> },
-    Linear { x: Var, w: Var, b: Option<Var> },
-    Dropout { x: Var, mask: Vec<f32> },
-    Flatten { x: Var },
-    Mse { pred: Var, target: Tensor },
-    SoftmaxCe { logits: Var, labels: Vec<u32>, groups: usize, classes: usize, probs: Tensor },
+    Conv2d {
+        x: Var,
+        w: Var,
+        b: Option<Var>,
+        stride: usize,
+        pad: usize,
+    },
+    BatchNorm {
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        stats: Stats,
+        eps: f32,
+        training: bool,
+    },
+    Relu {
+        x: Var,
+    },
+    MaxPool2 {
+        x: Var,
+        argmax: Vec<u8>,
+    },
+    Linear {
+        x: Var,
+        w: Var,
+        b: Option<Var>,
+    },
+    Dropout {
+        x: Var,
+        mask: Vec<f32>,
+    },
+    Flatten {
+        x: Var,
+    },
+    Mse {
+        pred: Var,
+        target: Tensor,
+    },
+    SoftmaxCe {
+        logits: Var,
+        labels: Vec<u32>,
+        groups: usize,
+        classes: usize,
+        probs: Tensor,
+    },
+}
+
+impl Op {
+    /// A short name for profiles and error messages.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Op::Input { .. } => "input",
+            Op::Param(_) => "param",
+            Op::Conv2d { .. } => "conv2d",
+            Op::BatchNorm { .. } => "batchnorm2d",
+            Op::Relu { .. } => "relu",
+            Op::MaxPool2 { .. } => "maxpool2",
+            Op::Linear { .. } => "linear",
+            Op::Dropout { .. } => "dropout",
+            Op::Flatten { .. } => "flatten",
+            Op::Mse { .. } => "mse_loss",
+            Op::SoftmaxCe { .. } => "softmax_cross_entropy",
+        }
+    }
+}
+
+/// Wall time of one node's backward, from `Tape::backward_profiled`.
+#[derive(Debug, Clone, Copy)]
+pub struct NodeTime {
+    pub var: Var,
+    pub op: &'static str,
+    pub seconds: f64,
 }
 
 enum Value {
@@ -126,7 +199,9 @@ impl<'p> Tape<'p> {
         t.check_finite("Tape::input", "input")?;
         let shape = t.shape().to_vec();
         self.nodes.push(Node {
-            op: Op::Input { requires_grad: false },
+            op: Op::Input {
+                requires_grad: false,
+            },
             value: Value::Owned(t),
             shape,
             requires_grad: false,
@@ -138,7 +213,9 @@ impl<'p> Tape<'p> {
     pub fn input_requires_grad(&mut self, t: Tensor) -> Result<Var> {
         let v = self.input(t)?;
         self.nodes[v.0].requires_grad = true;
-        self.nodes[v.0].op = Op::Input { requires_grad: true };
+        self.nodes[v.0].op = Op::Input {
+            requires_grad: true,
+        };
         Ok(v)
     }
 
@@ -173,7 +250,14 @@ impl<'p> Tape<'p> {
         Ok(v)
     }
 
-    pub fn conv2d(&mut self, x: Var, w: Var, b: Option<Var>, stride: usize, pad: usize) -> Result<Var> {
+    pub fn conv2d(
+        &mut self,
+        x: Var,
+        w: Var,
+        b: Option<Var>,
+        stride: usize,
+        pad: usize,
+    ) -> Result<Var> {
         self.check("conv2d", &[x, w])?;
         self.check("conv2d", b.as_slice())?;
         let bt = match b {
@@ -183,14 +267,35 @@ impl<'p> Tape<'p> {
         let y = ops::conv2d::forward(self.value(x)?, self.value(w)?, bt, stride, pad)?;
         let mut inputs = vec![x, w];
         inputs.extend(b);
-        Ok(self.push(Op::Conv2d { x, w, b, stride, pad }, y, &inputs))
+        Ok(self.push(
+            Op::Conv2d {
+                x,
+                w,
+                b,
+                stride,
+                pad,
+            },
+            y,
+            &inputs,
+        ))
     }
 
     /// Training-mode batch norm; returns the output and the batch statistics (for the layer's
     /// running averages).
-    pub fn batchnorm_train(&mut self, x: Var, gamma: Var, beta: Var, eps: f32) -> Result<(Var, Stats)> {
+    pub fn batchnorm_train(
+        &mut self,
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        eps: f32,
+    ) -> Result<(Var, Stats)> {
         self.check("batchnorm2d", &[x, gamma, beta])?;
-        let (y, stats) = ops::batchnorm::forward_train(self.value(x)?, self.value(gamma)?, self.value(beta)?, eps)?;
+        let (y, stats) = ops::batchnorm::forward_train(
+            self.value(x)?,
+            self.value(gamma)?,
+            self.value(beta)?,
+            eps,
+        )?;
         let op = Op::BatchNorm {
             x,
             gamma,
@@ -203,9 +308,22 @@ impl<'p> Tape<'p> {
     }
 
     /// Eval-mode batch norm with fixed statistics.
-    pub fn batchnorm_eval(&mut self, x: Var, gamma: Var, beta: Var, stats: &Stats, eps: f32) -> Result<Var> {
+    pub fn batchnorm_eval(
+        &mut self,
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        stats: &Stats,
+        eps: f32,
+    ) -> Result<Var> {
         self.check("batchnorm2d", &[x, gamma, beta])?;
-        let y = ops::batchnorm::forward_eval(self.value(x)?, self.value(gamma)?, self.value(beta)?, stats, eps)?;
+        let y = ops::batchnorm::forward_eval(
+            self.value(x)?,
+            self.value(gamma)?,
+            self.value(beta)?,
+            stats,
+            eps,
+        )?;
         let op = Op::BatchNorm {
             x,
             gamma,
@@ -276,9 +394,16 @@ impl<'p> Tape<'p> {
     }
 
     /// Softmax cross-entropy over `groups` groups of `classes` logits (see `ops::loss`).
-    pub fn softmax_cross_entropy(&mut self, logits: Var, labels: Vec<u32>, groups: usize, classes: usize) -> Result<Var> {
+    pub fn softmax_cross_entropy(
+        &mut self,
+        logits: Var,
+        labels: Vec<u32>,
+        groups: usize,
+        classes: usize,
+    ) -> Result<Var> {
         self.check("softmax_cross_entropy", &[logits])?;
-        let (l, probs) = ops::loss::softmax_cross_entropy(self.value(logits)?, &labels, groups, classes)?;
+        let (l, probs) =
+            ops::loss::softmax_cross_entropy(self.value(logits)?, &labels, groups, classes)?;
         let y = Tensor::new(&[], vec![l])?;
         let op = Op::SoftmaxCe {
             logits,
@@ -292,7 +417,29 @@ impl<'p> Tape<'p> {
 
     /// The reverse sweep from the scalar `loss`. Fails if the loss is not a finite scalar, or
     /// naming the parameter whose gradient turned non-finite.
-    pub fn backward(mut self, loss: Var) -> Result<Gradients> {
+    pub fn backward(self, loss: Var) -> Result<Gradients> {
+        self.backward_inner(loss, None)
+    }
+
+    /// `backward`, also returning the wall time of every node's backward step.
+    #[cfg(feature = "std")]
+    pub fn backward_profiled(self, loss: Var) -> Result<(Gradients, Vec<NodeTime>)> {
+        let mut times = Vec::new();
+        let g = self.backward_inner(loss, Some(&mut times))?;
+        Ok((g, times))
+    }
+
+    /// The op of node `v`.
+    pub fn op(&self, v: Var) -> Option<&Op> {
+        self.nodes.get(v.0).map(|n| &n.op)
+    }
+
+    #[allow(unused_variables, unused_mut)]
+    fn backward_inner(
+        mut self,
+        loss: Var,
+        mut times: Option<&mut Vec<NodeTime>>,
+    ) -> Result<Gradients> {
         let l = self.scalar(loss)?;
         if !l.is_finite() {
             return Err(Error::NonFinite {
@@ -314,10 +461,32 @@ impl<'p> Tape<'p> {
             if !self.nodes[i].requires_grad {
                 continue;
             }
-            self.backward_node(i, &g, &mut grads)?;
-            match self.nodes[i].op {
-                Op::Param(id) => out.params[id.0] = Some(g),
-                Op::Input { requires_grad: true } => out.inputs.push((Var(i), g)),
+            #[cfg(feature = "std")]
+            let start = std::time::Instant::now();
+            // Leaves have no inputs: their gradient is the result.
+            let leaf = matches!(self.nodes[i].op, Op::Param(_) | Op::Input { .. });
+            let g = if leaf {
+                Some(g)
+            } else {
+                self.backward_node(i, g, &mut grads)?;
+                None
+            };
+            #[cfg(feature = "std")]
+            if let Some(t) = times.as_deref_mut() {
+                t.push(NodeTime {
+                    var: Var(i),
+                    op: self.nodes[i].op.name(),
+                    seconds: start.elapsed().as_secs_f64(),
+                });
+            }
+            match (&self.nodes[i].op, g) {
+                (Op::Param(id), Some(g)) => out.params[id.0] = Some(g),
+                (
+                    Op::Input {
+                        requires_grad: true,
+                    },
+                    Some(g),
+                ) => out.inputs.push((Var(i), g)),
                 _ => {}
             }
             self.nodes[i].value = Value::Freed;
@@ -343,10 +512,23 @@ impl<'p> Tape<'p> {
         }
     }
 
-    fn backward_node(&self, i: usize, g: &Tensor, grads: &mut [Option<Tensor>]) -> Result<()> {
+    /// True if `v` needs a gradient and none has been started: its consumer may hand over its
+    /// own output gradient's buffer, transformed in place.
+    fn fresh(&self, grads: &[Option<Tensor>], v: Var) -> bool {
+        self.nodes[v.0].requires_grad && grads[v.0].is_none()
+    }
+
+    fn backward_node(&self, i: usize, mut g: Tensor, grads: &mut [Option<Tensor>]) -> Result<()> {
+        let g_ref = &g;
         match &self.nodes[i].op {
             Op::Input { .. } | Op::Param(_) => {}
-            Op::Conv2d { x, w, b, stride, pad } => {
+            Op::Conv2d {
+                x,
+                w,
+                b,
+                stride,
+                pad,
+            } => {
                 let mut dx = self.slot(grads, *x)?;
                 let mut dw = self.slot(grads, *w)?;
                 let mut db = match b {
@@ -361,7 +543,16 @@ impl<'p> Tape<'p> {
                         &mut scratch
                     }
                 };
-                ops::conv2d::backward(self.value(*x)?, self.value(*w)?, *stride, *pad, g, dx.as_mut(), dw_ref, db.as_mut())?;
+                ops::conv2d::backward(
+                    self.value(*x)?,
+                    self.value(*w)?,
+                    *stride,
+                    *pad,
+                    g_ref,
+                    dx.as_mut(),
+                    dw_ref,
+                    db.as_mut(),
+                )?;
                 Self::put(grads, *x, dx);
                 Self::put(grads, *w, dw);
                 if let Some(b) = b {
@@ -377,29 +568,57 @@ impl<'p> Tape<'p> {
                 training,
             } => {
                 let shape_of = |v: &Var| self.nodes[v.0].shape.clone();
-                let mut dx = self.slot(grads, *x)?.map_or_else(|| Tensor::zeros(&shape_of(x)), Ok)?;
-                let mut dg = self.slot(grads, *gamma)?.map_or_else(|| Tensor::zeros(&shape_of(gamma)), Ok)?;
-                let mut dbt = self.slot(grads, *beta)?.map_or_else(|| Tensor::zeros(&shape_of(beta)), Ok)?;
-                ops::batchnorm::backward(self.value(*x)?, self.value(*gamma)?, stats, *eps, *training, g, &mut dx, &mut dg, &mut dbt)?;
-                for (v, t) in [(*x, dx), (*gamma, dg), (*beta, dbt)] {
+                let mut dg = self
+                    .slot(grads, *gamma)?
+                    .map_or_else(|| Tensor::zeros(&shape_of(gamma)), Ok)?;
+                let mut dbt = self
+                    .slot(grads, *beta)?
+                    .map_or_else(|| Tensor::zeros(&shape_of(beta)), Ok)?;
+                let xv = self.value(*x)?;
+                let gm = self.value(*gamma)?;
+                if self.fresh(grads, *x) {
+                    ops::batchnorm::backward_inplace(
+                        xv, gm, stats, *eps, *training, &mut g, &mut dg, &mut dbt,
+                    )?;
+                    grads[x.0] = Some(g);
+                } else {
+                    let mut dx = self
+                        .slot(grads, *x)?
+                        .map_or_else(|| Tensor::zeros(&shape_of(x)), Ok)?;
+                    ops::batchnorm::backward(
+                        xv, gm, stats, *eps, *training, g_ref, &mut dx, &mut dg, &mut dbt,
+                    )?;
+                    if self.nodes[x.0].requires_grad {
+                        grads[x.0] = Some(dx);
+                    }
+                }
+                for (v, t) in [(*gamma, dg), (*beta, dbt)] {
                     if self.nodes[v.0].requires_grad {
                         grads[v.0] = Some(t);
                     }
                 }
             }
             Op::Relu { x } => {
-                if let Some(mut dx) = self.slot(grads, *x)? {
-                    let y = match &self.nodes[i].value {
-                        Value::Owned(t) => t,
-                        _ => return Err(Error::UnknownVar { op: "relu backward", index: i }),
-                    };
-                    ops::relu::backward(y, g, &mut dx)?;
+                let y = match &self.nodes[i].value {
+                    Value::Owned(t) => t,
+                    _ => {
+                        return Err(Error::UnknownVar {
+                            op: "relu backward",
+                            index: i,
+                        })
+                    }
+                };
+                if self.fresh(grads, *x) {
+                    ops::relu::backward_inplace(y, &mut g)?;
+                    grads[x.0] = Some(g);
+                } else if let Some(mut dx) = self.slot(grads, *x)? {
+                    ops::relu::backward(y, g_ref, &mut dx)?;
                     grads[x.0] = Some(dx);
                 }
             }
             Op::MaxPool2 { x, argmax } => {
                 if let Some(mut dx) = self.slot(grads, *x)? {
-                    ops::maxpool::backward(&self.nodes[x.0].shape, argmax, g, &mut dx)?;
+                    ops::maxpool::backward(&self.nodes[x.0].shape, argmax, g_ref, &mut dx)?;
                     grads[x.0] = Some(dx);
                 }
             }
@@ -413,7 +632,14 @@ impl<'p> Tape<'p> {
                     Some(b) => self.slot(grads, *b)?,
                     None => None,
                 };
-                ops::linear::backward(self.value(*x)?, self.value(*w)?, g, dx.as_mut(), &mut dw, db.as_mut())?;
+                ops::linear::backward(
+                    self.value(*x)?,
+                    self.value(*w)?,
+                    g_ref,
+                    dx.as_mut(),
+                    &mut dw,
+                    db.as_mut(),
+                )?;
                 Self::put(grads, *x, dx);
                 if self.nodes[w.0].requires_grad {
                     grads[w.0] = Some(dw);
@@ -423,21 +649,26 @@ impl<'p> Tape<'p> {
                 }
             }
             Op::Dropout { x, mask } => {
-                if let Some(mut dx) = self.slot(grads, *x)? {
-                    ops::dropout::backward(mask, g, &mut dx)?;
+                if self.fresh(grads, *x) {
+                    ops::dropout::backward_inplace(mask, &mut g)?;
+                    grads[x.0] = Some(g);
+                } else if let Some(mut dx) = self.slot(grads, *x)? {
+                    ops::dropout::backward(mask, g_ref, &mut dx)?;
                     grads[x.0] = Some(dx);
                 }
             }
             Op::Flatten { x } => {
-                if let Some(mut dx) = self.slot(grads, *x)? {
-                    let shape = self.nodes[x.0].shape.clone();
-                    dx.add_assign(&g.clone().reshape(&shape)?)?;
+                let shape = self.nodes[x.0].shape.clone();
+                if self.fresh(grads, *x) {
+                    grads[x.0] = Some(g.reshape(&shape)?);
+                } else if let Some(mut dx) = self.slot(grads, *x)? {
+                    dx.add_assign(&g.reshape(&shape)?)?;
                     grads[x.0] = Some(dx);
                 }
             }
             Op::Mse { pred, target } => {
                 if let Some(mut dp) = self.slot(grads, *pred)? {
-                    ops::loss::mse_backward(self.value(*pred)?, target, g.data()[0], &mut dp)?;
+                    ops::loss::mse_backward(self.value(*pred)?, target, g_ref.data()[0], &mut dp)?;
                     grads[pred.0] = Some(dp);
                 }
             }
@@ -449,7 +680,14 @@ impl<'p> Tape<'p> {
                 probs,
             } => {
                 if let Some(mut dz) = self.slot(grads, *logits)? {
-                    ops::loss::softmax_cross_entropy_backward(probs, labels, *groups, *classes, g.data()[0], &mut dz)?;
+                    ops::loss::softmax_cross_entropy_backward(
+                        probs,
+                        labels,
+                        *groups,
+                        *classes,
+                        g_ref.data()[0],
+                        &mut dz,
+                    )?;
                     grads[logits.0] = Some(dz);
                 }
             }

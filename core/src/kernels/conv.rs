@@ -8,6 +8,7 @@
 use super::gemm::{sgemm, sgemm_par_cols};
 use super::im2col::{col2im, im2col};
 use super::{par, ConvShape};
+use crate::pool::Scratch;
 use std::prelude::v1::*;
 
 /// Samples per backward chunk (one weight-gradient partial each).
@@ -26,21 +27,35 @@ pub fn conv2d_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y:
     let scratch_len = if is_pointwise(s) { 0 } else { k * p };
     if s.n == 1 {
         // One sample (inference): parallelise the GEMM over fixed blocks of output pixels.
-        let mut col = vec![0.0f32; scratch_len];
+        let mut col = Scratch::new(scratch_len);
         let colv: &[f32] = if is_pointwise(s) {
             x
         } else {
             im2col(s, x, &mut col);
             &col
         };
-        sgemm_par_cols(s.m, p, k, w, k, 1, colv, p, 1, y, p, false, FWD_COLS_PER_TASK);
+        sgemm_par_cols(
+            s.m,
+            p,
+            k,
+            w,
+            k,
+            1,
+            colv,
+            p,
+            1,
+            y,
+            p,
+            false,
+            FWD_COLS_PER_TASK,
+        );
         add_bias(p, b, y);
         return;
     }
     par::for_each_chunk_mut_init(
         y,
         out_len,
-        || vec![0.0f32; scratch_len],
+        || Scratch::new(scratch_len),
         |col, n, yn| {
             let xn = &x[n * in_len..(n + 1) * in_len];
             let colv: &[f32] = if is_pointwise(s) {
@@ -81,14 +96,19 @@ pub fn conv2d_backward(
     let (k, p) = (s.k(), s.pixels());
     let in_len = s.c * s.h * s.w;
     let out_len = s.m * p;
-    assert!(x.len() == s.n * in_len && w.len() == s.m * k && dy.len() == s.n * out_len && dw.len() == s.m * k);
+    assert!(
+        x.len() == s.n * in_len
+            && w.len() == s.m * k
+            && dy.len() == s.n * out_len
+            && dw.len() == s.m * k
+    );
     let chunks = s.n.div_ceil(BWD_CHUNK);
     // partials[ci] = [dw partial (M*K) | db partial (M)]
     let part_len = s.m * k + s.m;
     let mut partials = vec![0.0f32; chunks * part_len];
     let scratch_len = k * p;
 
-    let work = |col: &mut Vec<f32>, ci: usize, part: &mut [f32], mut dxc: Option<&mut [f32]>| {
+    let work = |col: &mut Scratch, ci: usize, part: &mut [f32], mut dxc: Option<&mut [f32]>| {
         let (dwp, dbp) = part.split_at_mut(s.m * k);
         for (j, n) in (ci * BWD_CHUNK..((ci + 1) * BWD_CHUNK).min(s.n)).enumerate() {
             let xn = &x[n * in_len..(n + 1) * in_len];
@@ -117,18 +137,21 @@ pub fn conv2d_backward(
             }
         }
     };
-    let init = || vec![0.0f32; if is_pointwise(s) { 0 } else { scratch_len }];
+    let init = || Scratch::new(if is_pointwise(s) { 0 } else { scratch_len });
     match dx {
         Some(dx) => {
             assert!(dx.len() == s.n * in_len);
             let dx_chunks: Vec<&mut [f32]> = dx.chunks_mut(BWD_CHUNK * in_len).collect();
-            let mut jobs: Vec<(&mut [f32], &mut [f32])> = partials.chunks_mut(part_len).zip(dx_chunks).collect();
+            let mut jobs: Vec<(&mut [f32], &mut [f32])> =
+                partials.chunks_mut(part_len).zip(dx_chunks).collect();
             par::for_each_chunk_mut_init(&mut jobs, 1, init, |col, ci, job| {
                 let (part, dxc) = &mut job[0];
                 work(col, ci, part, Some(dxc));
             });
         }
-        None => par::for_each_chunk_mut_init(&mut partials, part_len, init, |col, ci, part| work(col, ci, part, None)),
+        None => par::for_each_chunk_mut_init(&mut partials, part_len, init, |col, ci, part| {
+            work(col, ci, part, None)
+        }),
     }
     // Reduce in chunk order (fixed), then accumulate into the caller's buffers.
     let mut total = vec![0.0f32; part_len];

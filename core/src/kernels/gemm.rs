@@ -33,7 +33,19 @@ pub fn backend() -> Backend {
 /// Checks that every index the GEMM will touch lies inside the slices (a failed check is a bug in
 /// the caller, so it panics).
 #[allow(clippy::too_many_arguments)]
-fn check_extents(m: usize, n: usize, k: usize, a: &[f32], rsa: usize, csa: usize, b: &[f32], rsb: usize, csb: usize, c: &[f32], rsc: usize) {
+fn check_extents(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    rsa: usize,
+    csa: usize,
+    b: &[f32],
+    rsb: usize,
+    csb: usize,
+    c: &[f32],
+    rsc: usize,
+) {
     if m == 0 || n == 0 {
         return;
     }
@@ -41,7 +53,10 @@ fn check_extents(m: usize, n: usize, k: usize, a: &[f32], rsa: usize, csa: usize
         assert!((m - 1) * rsa + (k - 1) * csa < a.len(), "gemm: A too short");
         assert!((k - 1) * rsb + (n - 1) * csb < b.len(), "gemm: B too short");
     }
-    assert!(rsc >= n && (m - 1) * rsc + n <= c.len(), "gemm: C too short");
+    assert!(
+        rsc >= n && (m - 1) * rsc + n <= c.len(),
+        "gemm: C too short"
+    );
 }
 
 /// C (+)= A * B with the best available backend. See the module docs for the layout.
@@ -60,7 +75,21 @@ pub fn sgemm(
     rsc: usize,
     accumulate: bool,
 ) {
-    sgemm_with(backend(), m, n, k, a, rsa, csa, b, rsb, csb, c, rsc, accumulate)
+    sgemm_with(
+        backend(),
+        m,
+        n,
+        k,
+        a,
+        rsa,
+        csa,
+        b,
+        rsb,
+        csb,
+        c,
+        rsc,
+        accumulate,
+    )
 }
 
 /// C (+)= A * B with an explicitly chosen backend (`Avx512` falls back to `Portable` on a CPU
@@ -186,7 +215,20 @@ pub fn sgemm_par_rows(
     par::for_each_chunk_mut(&mut c[..m * n], rows_per_task * n, |t, cc| {
         let i0 = t * rows_per_task;
         let rows = cc.len() / n;
-        sgemm(rows, n, k, &a[i0 * rsa..], rsa, csa, b, rsb, csb, cc, n, accumulate);
+        sgemm(
+            rows,
+            n,
+            k,
+            &a[i0 * rsa..],
+            rsa,
+            csa,
+            b,
+            rsb,
+            csb,
+            cc,
+            n,
+            accumulate,
+        );
     });
 }
 

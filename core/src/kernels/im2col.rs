@@ -8,7 +8,11 @@ use super::ConvShape;
 #[inline]
 fn valid_range(out: usize, size: usize, stride: usize, tap: usize, pad: usize) -> (usize, usize) {
     // o*stride + tap >= pad  <=>  o >= ceil((pad - tap) / stride)
-    let lo = if tap >= pad { 0 } else { (pad - tap).div_ceil(stride) };
+    let lo = if tap >= pad {
+        0
+    } else {
+        (pad - tap).div_ceil(stride)
+    };
     // o*stride + tap - pad <= size - 1  <=>  o <= (size - 1 + pad - tap) / stride
     let hi = if size + pad > tap {
         ((size - 1 + pad - tap) / stride + 1).min(out)

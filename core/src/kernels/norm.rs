@@ -87,7 +87,14 @@ pub fn batchnorm_apply(
     });
 }
 
-fn affine(c: usize, mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps: f32) -> (Vec<f32>, Vec<f32>) {
+fn affine(
+    c: usize,
+    mean: &[f32],
+    var: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
     let mut scale = vec![0.0f32; c];
     let mut shift = vec![0.0f32; c];
     for ch in 0..c {
@@ -99,9 +106,9 @@ fn affine(c: usize, mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps:
     (scale, shift)
 }
 
-/// Backward of training-mode batch norm; see `reference::batchnorm_train_backward`.
-/// dx = k1 dy + k2 x + k3 per channel, with k1 = gamma inv, k2 = -k1 inv sdyx / count,
-/// k3 = -k1 sdy / count - k2 mean, where sdyx = sum dy xhat.
+/// Backward of training-mode batch norm (statistics depend on x); see
+/// `reference::batchnorm_train_backward`. dx += k1 dy + k2 x + k3 per channel (see
+/// `backward_coefficients`).
 #[allow(clippy::too_many_arguments)]
 pub fn batchnorm_train_backward(
     n: usize,
@@ -117,38 +124,12 @@ pub fn batchnorm_train_backward(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    let count = (n * hw) as f64;
-    let sums = par::map_range(c, |ch| {
-        let (mut sdy, mut sdydx) = (0.0f64, 0.0f64);
-        for smp in 0..n {
-            let o = (smp * c + ch) * hw;
-            let (a, b) = sum_dot(&dy[o..o + hw], &x[o..o + hw]);
-            sdy += a;
-            sdydx += b;
-        }
-        let inv = 1.0 / libm::sqrt(var[ch] as f64 + eps as f64);
-        let sdyx = inv * (sdydx - mean[ch] as f64 * sdy); // sum dy * xhat
-        (sdy, sdyx, inv)
-    });
-    let mut coef = vec![(0.0f32, 0.0f32, 0.0f32); c];
-    for (ch, &(sdy, sdyx, inv)) in sums.iter().enumerate() {
-        dbeta[ch] += sdy as f32;
-        dgamma[ch] += sdyx as f32;
-        let k1 = gamma[ch] as f64 * inv;
-        let k2 = -k1 * inv * sdyx / count;
-        let k3 = -k1 * sdy / count - k2 * mean[ch] as f64;
-        coef[ch] = (k1 as f32, k2 as f32, k3 as f32);
-    }
-    par::for_each_chunk_mut(dx, hw, |plane, dxp| {
-        let (k1, k2, k3) = coef[plane % c];
-        let o = plane * hw;
-        for ((d, &g), &v) in dxp.iter_mut().zip(&dy[o..o + hw]).zip(&x[o..o + hw]) {
-            *d += k1 * g + k2 * v + k3;
-        }
-    });
+    backward_accumulate(
+        true, n, c, hw, x, mean, var, gamma, eps, dy, dx, dgamma, dbeta,
+    )
 }
 
-/// Backward of eval-mode batch norm (running statistics are constants).
+/// Backward of eval-mode batch norm (running statistics are constants): dx += dy gamma inv.
 #[allow(clippy::too_many_arguments)]
 pub fn batchnorm_eval_backward(
     n: usize,
@@ -164,6 +145,87 @@ pub fn batchnorm_eval_backward(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
+    backward_accumulate(
+        false, n, c, hw, x, mean, var, gamma, eps, dy, dx, dgamma, dbeta,
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn backward_accumulate(
+    training: bool,
+    n: usize,
+    c: usize,
+    hw: usize,
+    x: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    gamma: &[f32],
+    eps: f32,
+    dy: &[f32],
+    dx: &mut [f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
+    let coef = backward_coefficients(
+        training, n, c, hw, x, mean, var, gamma, eps, dy, dgamma, dbeta,
+    );
+    par::for_each_chunk_mut(dx, hw, |plane, dxp| {
+        let (k1, k2, k3) = coef[plane % c];
+        let o = plane * hw;
+        for ((d, &g), &v) in dxp.iter_mut().zip(&dy[o..o + hw]).zip(&x[o..o + hw]) {
+            *d += k1 * g + k2 * v + k3;
+        }
+    });
+}
+
+/// `batchnorm_train_backward` (or the eval variant) writing dx over dy in place, for a fresh
+/// input gradient: the same per-element formula, without the `+=` into zeros.
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm_backward_inplace(
+    training: bool,
+    n: usize,
+    c: usize,
+    hw: usize,
+    x: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    gamma: &[f32],
+    eps: f32,
+    dy_dx: &mut [f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
+    let coef = backward_coefficients(
+        training, n, c, hw, x, mean, var, gamma, eps, dy_dx, dgamma, dbeta,
+    );
+    par::for_each_chunk_mut(dy_dx, hw, |plane, gp| {
+        let (k1, k2, k3) = coef[plane % c];
+        let o = plane * hw;
+        for (g, &v) in gp.iter_mut().zip(&x[o..o + hw]) {
+            *g = k1 * *g + k2 * v + k3;
+        }
+    });
+}
+
+/// Per channel (k1, k2, k3) with dx = k1 dy + k2 x + k3, accumulating dgamma and dbeta.
+/// Training mode: k1 = gamma inv, k2 = -k1 inv sdyx / count, k3 = -k1 sdy / count - k2 mean,
+/// where sdy = sum dy and sdyx = sum dy xhat = inv (sum dy x - mean sdy). Eval mode: k2 = k3 = 0.
+#[allow(clippy::too_many_arguments)]
+fn backward_coefficients(
+    training: bool,
+    n: usize,
+    c: usize,
+    hw: usize,
+    x: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    gamma: &[f32],
+    eps: f32,
+    dy: &[f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) -> Vec<(f32, f32, f32)> {
+    let count = (n * hw) as f64;
     let sums = par::map_range(c, |ch| {
         let (mut sdy, mut sdydx) = (0.0f64, 0.0f64);
         for smp in 0..n {
@@ -175,16 +237,18 @@ pub fn batchnorm_eval_backward(
         let inv = 1.0 / libm::sqrt(var[ch] as f64 + eps as f64);
         (sdy, inv * (sdydx - mean[ch] as f64 * sdy), inv)
     });
-    let mut k = vec![0.0f32; c];
+    let mut coef = vec![(0.0f32, 0.0f32, 0.0f32); c];
     for (ch, &(sdy, sdyx, inv)) in sums.iter().enumerate() {
         dbeta[ch] += sdy as f32;
         dgamma[ch] += sdyx as f32;
-        k[ch] = (gamma[ch] as f64 * inv) as f32;
-    }
-    par::for_each_chunk_mut(dx, hw, |plane, dxp| {
-        let a = k[plane % c];
-        for (d, &g) in dxp.iter_mut().zip(&dy[plane * hw..(plane + 1) * hw]) {
-            *d += a * g;
+        let k1 = gamma[ch] as f64 * inv;
+        if training {
+            let k2 = -k1 * inv * sdyx / count;
+            let k3 = -k1 * sdy / count - k2 * mean[ch] as f64;
+            coef[ch] = (k1 as f32, k2 as f32, k3 as f32);
+        } else {
+            coef[ch] = (k1 as f32, 0.0, 0.0);
         }
-    });
+    }
+    coef
 }

@@ -10,12 +10,20 @@ use rayon::prelude::*;
 use std::prelude::v1::*;
 
 /// Runs `f(chunk_index, chunk)` over `data.chunks_mut(chunk_len)`.
-pub fn for_each_chunk_mut<T: Send>(data: &mut [T], chunk_len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
+pub fn for_each_chunk_mut<T: Send>(
+    data: &mut [T],
+    chunk_len: usize,
+    f: impl Fn(usize, &mut [T]) + Sync + Send,
+) {
     let chunk_len = chunk_len.max(1);
     #[cfg(feature = "rayon")]
-    data.par_chunks_mut(chunk_len).enumerate().for_each(|(i, c)| f(i, c));
+    data.par_chunks_mut(chunk_len)
+        .enumerate()
+        .for_each(|(i, c)| f(i, c));
     #[cfg(not(feature = "rayon"))]
-    data.chunks_mut(chunk_len).enumerate().for_each(|(i, c)| f(i, c));
+    data.chunks_mut(chunk_len)
+        .enumerate()
+        .for_each(|(i, c)| f(i, c));
 }
 
 /// Like `for_each_chunk_mut`, with a per-worker scratch value made by `init` (reused across the
@@ -34,7 +42,9 @@ pub fn for_each_chunk_mut_init<T: Send, S>(
     #[cfg(not(feature = "rayon"))]
     {
         let mut s = init();
-        data.chunks_mut(chunk_len).enumerate().for_each(|(i, c)| f(&mut s, i, c));
+        data.chunks_mut(chunk_len)
+            .enumerate()
+            .for_each(|(i, c)| f(&mut s, i, c));
     }
 }
 
@@ -48,7 +58,11 @@ pub fn for_each_chunk_pair_mut<A: Send, B: Send>(
     f: impl Fn(usize, &mut [A], &mut [B]) + Sync + Send,
 ) {
     let (la, lb) = (la.max(1), lb.max(1));
-    assert_eq!(a.len().div_ceil(la), b.len().div_ceil(lb), "chunk counts differ");
+    assert_eq!(
+        a.len().div_ceil(la),
+        b.len().div_ceil(lb),
+        "chunk counts differ"
+    );
     #[cfg(feature = "rayon")]
     a.par_chunks_mut(la)
         .zip(b.par_chunks_mut(lb))

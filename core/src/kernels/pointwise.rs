@@ -30,6 +30,28 @@ pub fn relu_backward(y: &[f32], dy: &[f32], dx: &mut [f32]) {
     });
 }
 
+/// In place: g = g where y > 0, else 0 (the backward of ReLU into a fresh gradient).
+pub fn relu_backward_inplace(y: &[f32], g: &mut [f32]) {
+    assert_eq!(y.len(), g.len());
+    par::for_each_chunk_mut(g, CHUNK, |i, gc| {
+        for (d, &v) in gc.iter_mut().zip(&y[i * CHUNK..]) {
+            if v <= 0.0 {
+                *d = 0.0;
+            }
+        }
+    });
+}
+
+/// In place: g = g * mask.
+pub fn mul_mask_inplace(mask: &[f32], g: &mut [f32]) {
+    assert_eq!(mask.len(), g.len());
+    par::for_each_chunk_mut(g, CHUNK, |i, gc| {
+        for (d, &m) in gc.iter_mut().zip(&mask[i * CHUNK..]) {
+            *d *= m;
+        }
+    });
+}
+
 /// Fills `mask` for inverted dropout with drop probability `p` (0 <= p < 1): each element is
 /// 0 with probability p, else 1/(1-p). Element i depends only on `rng` and i (chunk streams).
 pub fn dropout_mask(p: f32, rng: &Rng, mask: &mut [f32]) {

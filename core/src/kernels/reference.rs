@@ -5,20 +5,49 @@
 
 use super::ConvShape;
 
+/// The element types the references run on: f32 (to check the fast kernels) and f64 (for finite
+/// differences in the gradient tests). All arithmetic happens in f64 either way.
+pub trait Real: Copy + PartialOrd + Send + Sync + 'static {
+    fn to_f64(self) -> f64;
+    fn from_f64(v: f64) -> Self;
+}
+
+impl Real for f32 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+    #[inline]
+    fn from_f64(v: f64) -> f32 {
+        v as f32
+    }
+}
+
+impl Real for f64 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self
+    }
+    #[inline]
+    fn from_f64(v: f64) -> f64 {
+        v
+    }
+}
+
 /// C[m,n] (+)= A[m,k] * B[k,n] with explicit row and column strides for A and B; C is row-major
 /// with row stride `rsc`. If `accumulate` is false C is overwritten.
 #[allow(clippy::too_many_arguments)]
-pub fn gemm(
+pub fn gemm<T: Real>(
     m: usize,
     n: usize,
     k: usize,
-    a: &[f32],
+    a: &[T],
     rsa: usize,
     csa: usize,
-    b: &[f32],
+    b: &[T],
     rsb: usize,
     csb: usize,
-    c: &mut [f32],
+    c: &mut [T],
     rsc: usize,
     accumulate: bool,
 ) {
@@ -26,13 +55,13 @@ pub fn gemm(
         for j in 0..n {
             let mut acc = 0.0f64;
             for p in 0..k {
-                acc += a[i * rsa + p * csa] as f64 * b[p * rsb + j * csb] as f64;
+                acc += a[i * rsa + p * csa].to_f64() * b[p * rsb + j * csb].to_f64();
             }
             let dst = &mut c[i * rsc + j];
             *dst = if accumulate {
-                (*dst as f64 + acc) as f32
+                T::from_f64(dst.to_f64() + acc)
             } else {
-                acc as f32
+                T::from_f64(acc)
             };
         }
     }
@@ -52,24 +81,24 @@ fn tap(s: &ConvShape, oy: usize, ox: usize, ky: usize, kx: usize) -> Option<(usi
 }
 
 /// y[n,m,oy,ox] = b[m] + sum_{c,ky,kx} w[m,c,ky,kx] * x[n,c,oy*s+ky-p, ox*s+kx-p] (zero outside).
-pub fn conv2d_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
+pub fn conv2d_forward<T: Real>(s: &ConvShape, x: &[T], w: &[T], b: Option<&[T]>, y: &mut [T]) {
     for n in 0..s.n {
         for m in 0..s.m {
             for oy in 0..s.oh {
                 for ox in 0..s.ow {
-                    let mut acc = b.map_or(0.0, |b| b[m] as f64);
+                    let mut acc = b.map_or(0.0, |b| b[m].to_f64());
                     for c in 0..s.c {
                         for ky in 0..s.kh {
                             for kx in 0..s.kw {
                                 if let Some((iy, ix)) = tap(s, oy, ox, ky, kx) {
                                     let xv = x[((n * s.c + c) * s.h + iy) * s.w + ix];
                                     let wv = w[((m * s.c + c) * s.kh + ky) * s.kw + kx];
-                                    acc += xv as f64 * wv as f64;
+                                    acc += xv.to_f64() * wv.to_f64();
                                 }
                             }
                         }
                     }
-                    y[((n * s.m + m) * s.oh + oy) * s.ow + ox] = acc as f32;
+                    y[((n * s.m + m) * s.oh + oy) * s.ow + ox] = T::from_f64(acc);
                 }
             }
         }
@@ -77,24 +106,24 @@ pub fn conv2d_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y:
 }
 
 /// Gradients of `conv2d_forward`: dx += dL/dx, dw += dL/dw, db += dL/db.
-pub fn conv2d_backward(
+pub fn conv2d_backward<T: Real>(
     s: &ConvShape,
-    x: &[f32],
-    w: &[f32],
-    dy: &[f32],
-    mut dx: Option<&mut [f32]>,
-    dw: &mut [f32],
-    db: Option<&mut [f32]>,
+    x: &[T],
+    w: &[T],
+    dy: &[T],
+    mut dx: Option<&mut [T]>,
+    dw: &mut [T],
+    db: Option<&mut [T]>,
 ) {
     if let Some(db) = db {
         for m in 0..s.m {
             let mut acc = 0.0f64;
             for n in 0..s.n {
                 for p in 0..s.pixels() {
-                    acc += dy[(n * s.m + m) * s.pixels() + p] as f64;
+                    acc += dy[(n * s.m + m) * s.pixels() + p].to_f64();
                 }
             }
-            db[m] += acc as f32;
+            db[m] = T::from_f64(db[m].to_f64() + acc);
         }
     }
     for m in 0..s.m {
@@ -108,12 +137,13 @@ pub fn conv2d_backward(
                                 if let Some((iy, ix)) = tap(s, oy, ox, ky, kx) {
                                     let g = dy[((n * s.m + m) * s.oh + oy) * s.ow + ox];
                                     let xv = x[((n * s.c + c) * s.h + iy) * s.w + ix];
-                                    acc += g as f64 * xv as f64;
+                                    acc += g.to_f64() * xv.to_f64();
                                 }
                             }
                         }
                     }
-                    dw[((m * s.c + c) * s.kh + ky) * s.kw + kx] += acc as f32;
+                    dw[((m * s.c + c) * s.kh + ky) * s.kw + kx] =
+                        T::from_f64(dw[((m * s.c + c) * s.kh + ky) * s.kw + kx].to_f64() + acc);
                 }
             }
         }
@@ -143,11 +173,12 @@ pub fn conv2d_backward(
                                     }
                                     let g = dy[((n * s.m + m) * s.oh + oy) * s.ow + ox];
                                     let wv = w[((m * s.c + c) * s.kh + ky) * s.kw + kx];
-                                    acc += g as f64 * wv as f64;
+                                    acc += g.to_f64() * wv.to_f64();
                                 }
                             }
                         }
-                        dx[((n * s.c + c) * s.h + iy) * s.w + ix] += acc as f32;
+                        dx[((n * s.c + c) * s.h + iy) * s.w + ix] =
+                            T::from_f64(dx[((n * s.c + c) * s.h + iy) * s.w + ix].to_f64() + acc);
                     }
                 }
             }
@@ -156,50 +187,52 @@ pub fn conv2d_backward(
 }
 
 /// Batch statistics per channel over (N, H, W): mean and *biased* variance (divide by N*H*W).
-pub fn batch_stats(n: usize, c: usize, hw: usize, x: &[f32], mean: &mut [f32], var: &mut [f32]) {
+pub fn batch_stats<T: Real>(n: usize, c: usize, hw: usize, x: &[T], mean: &mut [T], var: &mut [T]) {
     let count = (n * hw) as f64;
     for ch in 0..c {
         let mut sum = 0.0f64;
         for s in 0..n {
             for p in 0..hw {
-                sum += x[(s * c + ch) * hw + p] as f64;
+                sum += x[(s * c + ch) * hw + p].to_f64();
             }
         }
         let mu = sum / count;
         let mut sq = 0.0f64;
         for s in 0..n {
             for p in 0..hw {
-                let d = x[(s * c + ch) * hw + p] as f64 - mu;
+                let d = x[(s * c + ch) * hw + p].to_f64() - mu;
                 sq += d * d;
             }
         }
-        mean[ch] = mu as f32;
-        var[ch] = (sq / count) as f32;
+        mean[ch] = T::from_f64(mu);
+        var[ch] = T::from_f64(sq / count);
     }
 }
 
 /// y = gamma * (x - mean) / sqrt(var + eps) + beta, per channel, with the given statistics (the
 /// batch's in training mode, the running ones in eval mode).
 #[allow(clippy::too_many_arguments)]
-pub fn batchnorm_apply(
+pub fn batchnorm_apply<T: Real>(
     n: usize,
     c: usize,
     hw: usize,
-    x: &[f32],
-    mean: &[f32],
-    var: &[f32],
-    gamma: &[f32],
-    beta: &[f32],
+    x: &[T],
+    mean: &[T],
+    var: &[T],
+    gamma: &[T],
+    beta: &[T],
     eps: f32,
-    y: &mut [f32],
+    y: &mut [T],
 ) {
     for s in 0..n {
         for ch in 0..c {
-            let inv = 1.0 / libm::sqrt(var[ch] as f64 + eps as f64);
+            let inv = 1.0 / libm::sqrt(var[ch].to_f64() + eps as f64);
             for p in 0..hw {
                 let i = (s * c + ch) * hw + p;
-                y[i] = ((x[i] as f64 - mean[ch] as f64) * inv * gamma[ch] as f64 + beta[ch] as f64)
-                    as f32;
+                y[i] = T::from_f64(
+                    (x[i].to_f64() - mean[ch].to_f64()) * inv * gamma[ch].to_f64()
+                        + beta[ch].to_f64(),
+                );
             }
         }
     }
@@ -209,40 +242,43 @@ pub fn batchnorm_apply(
 /// dbeta = sum dy, dgamma = sum dy * xhat,
 /// dx = gamma * inv_std / count * (count * dy - dbeta - xhat * dgamma).
 #[allow(clippy::too_many_arguments)]
-pub fn batchnorm_train_backward(
+pub fn batchnorm_train_backward<T: Real>(
     n: usize,
     c: usize,
     hw: usize,
-    x: &[f32],
-    mean: &[f32],
-    var: &[f32],
-    gamma: &[f32],
+    x: &[T],
+    mean: &[T],
+    var: &[T],
+    gamma: &[T],
     eps: f32,
-    dy: &[f32],
-    dx: &mut [f32],
-    dgamma: &mut [f32],
-    dbeta: &mut [f32],
+    dy: &[T],
+    dx: &mut [T],
+    dgamma: &mut [T],
+    dbeta: &mut [T],
 ) {
     let count = (n * hw) as f64;
     for ch in 0..c {
-        let inv = 1.0 / libm::sqrt(var[ch] as f64 + eps as f64);
+        let inv = 1.0 / libm::sqrt(var[ch].to_f64() + eps as f64);
         let (mut sdy, mut sdyx) = (0.0f64, 0.0f64);
         for s in 0..n {
             for p in 0..hw {
                 let i = (s * c + ch) * hw + p;
-                let xhat = (x[i] as f64 - mean[ch] as f64) * inv;
-                sdy += dy[i] as f64;
-                sdyx += dy[i] as f64 * xhat;
+                let xhat = (x[i].to_f64() - mean[ch].to_f64()) * inv;
+                sdy += dy[i].to_f64();
+                sdyx += dy[i].to_f64() * xhat;
             }
         }
-        dbeta[ch] += sdy as f32;
-        dgamma[ch] += sdyx as f32;
-        let g = gamma[ch] as f64;
+        dbeta[ch] = T::from_f64(dbeta[ch].to_f64() + sdy);
+        dgamma[ch] = T::from_f64(dgamma[ch].to_f64() + sdyx);
+        let g = gamma[ch].to_f64();
         for s in 0..n {
             for p in 0..hw {
                 let i = (s * c + ch) * hw + p;
-                let xhat = (x[i] as f64 - mean[ch] as f64) * inv;
-                dx[i] += (g * inv / count * (count * dy[i] as f64 - sdy - xhat * sdyx)) as f32;
+                let xhat = (x[i].to_f64() - mean[ch].to_f64()) * inv;
+                dx[i] = T::from_f64(
+                    dx[i].to_f64()
+                        + (g * inv / count * (count * dy[i].to_f64() - sdy - xhat * sdyx)),
+                );
             }
         }
     }
@@ -250,48 +286,52 @@ pub fn batchnorm_train_backward(
 
 /// Backward of eval-mode batch norm (statistics are constants): dx = dy * gamma / sqrt(var+eps).
 #[allow(clippy::too_many_arguments)]
-pub fn batchnorm_eval_backward(
+pub fn batchnorm_eval_backward<T: Real>(
     n: usize,
     c: usize,
     hw: usize,
-    x: &[f32],
-    mean: &[f32],
-    var: &[f32],
-    gamma: &[f32],
+    x: &[T],
+    mean: &[T],
+    var: &[T],
+    gamma: &[T],
     eps: f32,
-    dy: &[f32],
-    dx: &mut [f32],
-    dgamma: &mut [f32],
-    dbeta: &mut [f32],
+    dy: &[T],
+    dx: &mut [T],
+    dgamma: &mut [T],
+    dbeta: &mut [T],
 ) {
     for ch in 0..c {
-        let inv = 1.0 / libm::sqrt(var[ch] as f64 + eps as f64);
+        let inv = 1.0 / libm::sqrt(var[ch].to_f64() + eps as f64);
         let (mut sdy, mut sdyx) = (0.0f64, 0.0f64);
         for s in 0..n {
             for p in 0..hw {
                 let i = (s * c + ch) * hw + p;
-                sdy += dy[i] as f64;
-                sdyx += dy[i] as f64 * (x[i] as f64 - mean[ch] as f64) * inv;
-                dx[i] += (dy[i] as f64 * gamma[ch] as f64 * inv) as f32;
+                sdy += dy[i].to_f64();
+                sdyx += dy[i].to_f64() * (x[i].to_f64() - mean[ch].to_f64()) * inv;
+                dx[i] = T::from_f64(dx[i].to_f64() + (dy[i].to_f64() * gamma[ch].to_f64() * inv));
             }
         }
-        dbeta[ch] += sdy as f32;
-        dgamma[ch] += sdyx as f32;
+        dbeta[ch] = T::from_f64(dbeta[ch].to_f64() + sdy);
+        dgamma[ch] = T::from_f64(dgamma[ch].to_f64() + sdyx);
     }
 }
 
 /// y = max(x, 0).
-pub fn relu_forward(x: &[f32], y: &mut [f32]) {
+pub fn relu_forward<T: Real>(x: &[T], y: &mut [T]) {
     for (o, &v) in y.iter_mut().zip(x) {
-        *o = if v > 0.0 { v } else { 0.0 };
+        *o = if v.to_f64() > 0.0 {
+            v
+        } else {
+            T::from_f64(0.0)
+        };
     }
 }
 
 /// dx += dy where the forward output was positive (the subgradient at 0 is 0).
-pub fn relu_backward(y: &[f32], dy: &[f32], dx: &mut [f32]) {
+pub fn relu_backward<T: Real>(y: &[T], dy: &[T], dx: &mut [T]) {
     for i in 0..y.len() {
-        if y[i] > 0.0 {
-            dx[i] += dy[i];
+        if y[i].to_f64() > 0.0 {
+            dx[i] = T::from_f64(dx[i].to_f64() + dy[i].to_f64());
         }
     }
 }
@@ -299,7 +339,14 @@ pub fn relu_backward(y: &[f32], dy: &[f32], dx: &mut [f32]) {
 /// 2x2 max pool, stride 2, over `planes` (= N*C) planes of h x w; output (h/2) x (w/2) (floor:
 /// a last odd row or column is dropped). `argmax[o]` is the window position 2*dy + dx of the
 /// chosen element; ties go to the first in row-major window order.
-pub fn maxpool2_forward(planes: usize, h: usize, w: usize, x: &[f32], y: &mut [f32], argmax: &mut [u8]) {
+pub fn maxpool2_forward<T: Real>(
+    planes: usize,
+    h: usize,
+    w: usize,
+    x: &[T],
+    y: &mut [T],
+    argmax: &mut [u8],
+) {
     let (oh, ow) = (h / 2, w / 2);
     for pl in 0..planes {
         for oy in 0..oh {
@@ -323,53 +370,69 @@ pub fn maxpool2_forward(planes: usize, h: usize, w: usize, x: &[f32], y: &mut [f
 }
 
 /// dx[chosen input of window o] += dy[o].
-pub fn maxpool2_backward(planes: usize, h: usize, w: usize, argmax: &[u8], dy: &[f32], dx: &mut [f32]) {
+pub fn maxpool2_backward<T: Real>(
+    planes: usize,
+    h: usize,
+    w: usize,
+    argmax: &[u8],
+    dy: &[T],
+    dx: &mut [T],
+) {
     let (oh, ow) = (h / 2, w / 2);
     for pl in 0..planes {
         for oy in 0..oh {
             for ox in 0..ow {
                 let o = (pl * oh + oy) * ow + ox;
                 let (dy_, dx_) = ((argmax[o] / 2) as usize, (argmax[o] % 2) as usize);
-                dx[(pl * h + 2 * oy + dy_) * w + 2 * ox + dx_] += dy[o];
+                let i = (pl * h + 2 * oy + dy_) * w + 2 * ox + dx_;
+                dx[i] = T::from_f64(dx[i].to_f64() + dy[o].to_f64());
             }
         }
     }
 }
 
 /// y[n,o] = b[o] + sum_i x[n,i] * w[o,i]  (w is [out, in], as in PyTorch).
-pub fn linear_forward(n: usize, i_dim: usize, o_dim: usize, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
+pub fn linear_forward<T: Real>(
+    n: usize,
+    i_dim: usize,
+    o_dim: usize,
+    x: &[T],
+    w: &[T],
+    b: Option<&[T]>,
+    y: &mut [T],
+) {
     for s in 0..n {
         for o in 0..o_dim {
-            let mut acc = b.map_or(0.0, |b| b[o] as f64);
+            let mut acc = b.map_or(0.0, |b| b[o].to_f64());
             for i in 0..i_dim {
-                acc += x[s * i_dim + i] as f64 * w[o * i_dim + i] as f64;
+                acc += x[s * i_dim + i].to_f64() * w[o * i_dim + i].to_f64();
             }
-            y[s * o_dim + o] = acc as f32;
+            y[s * o_dim + o] = T::from_f64(acc);
         }
     }
 }
 
 /// dx += dy w, dw += dy^T x, db += sum_n dy.
 #[allow(clippy::too_many_arguments)]
-pub fn linear_backward(
+pub fn linear_backward<T: Real>(
     n: usize,
     i_dim: usize,
     o_dim: usize,
-    x: &[f32],
-    w: &[f32],
-    dy: &[f32],
-    dx: Option<&mut [f32]>,
-    dw: &mut [f32],
-    db: Option<&mut [f32]>,
+    x: &[T],
+    w: &[T],
+    dy: &[T],
+    dx: Option<&mut [T]>,
+    dw: &mut [T],
+    db: Option<&mut [T]>,
 ) {
     if let Some(dx) = dx {
         for s in 0..n {
             for i in 0..i_dim {
                 let mut acc = 0.0f64;
                 for o in 0..o_dim {
-                    acc += dy[s * o_dim + o] as f64 * w[o * i_dim + i] as f64;
+                    acc += dy[s * o_dim + o].to_f64() * w[o * i_dim + i].to_f64();
                 }
-                dx[s * i_dim + i] += acc as f32;
+                dx[s * i_dim + i] = T::from_f64(dx[s * i_dim + i].to_f64() + acc);
             }
         }
     }
@@ -377,72 +440,87 @@ pub fn linear_backward(
         for i in 0..i_dim {
             let mut acc = 0.0f64;
             for s in 0..n {
-                acc += dy[s * o_dim + o] as f64 * x[s * i_dim + i] as f64;
+                acc += dy[s * o_dim + o].to_f64() * x[s * i_dim + i].to_f64();
             }
-            dw[o * i_dim + i] += acc as f32;
+            dw[o * i_dim + i] = T::from_f64(dw[o * i_dim + i].to_f64() + acc);
         }
     }
     if let Some(db) = db {
         for o in 0..o_dim {
             let mut acc = 0.0f64;
             for s in 0..n {
-                acc += dy[s * o_dim + o] as f64;
+                acc += dy[s * o_dim + o].to_f64();
             }
-            db[o] += acc as f32;
+            db[o] = T::from_f64(db[o].to_f64() + acc);
         }
     }
 }
 
 /// Inverted dropout with a precomputed mask: `mask[i]` is 0 (dropped) or 1/(1-p) (kept);
 /// y = x * mask. Backward is dx += dy * mask.
-pub fn dropout_apply(x: &[f32], mask: &[f32], y: &mut [f32]) {
+pub fn dropout_apply<T: Real>(x: &[T], mask: &[T], y: &mut [T]) {
     for i in 0..x.len() {
-        y[i] = x[i] * mask[i];
+        y[i] = T::from_f64(x[i].to_f64() * mask[i].to_f64());
     }
 }
 
 /// Mean squared error over all elements: L = (1/len) * sum (p - t)^2.
-pub fn mse_loss(pred: &[f32], target: &[f32]) -> f64 {
+pub fn mse_loss<T: Real>(pred: &[T], target: &[T]) -> f64 {
     let mut acc = 0.0f64;
     for i in 0..pred.len() {
-        let d = pred[i] as f64 - target[i] as f64;
+        let d = pred[i].to_f64() - target[i].to_f64();
         acc += d * d;
     }
     acc / pred.len() as f64
 }
 
 /// dL/dp of `mse_loss`, scaled by the upstream gradient `g`: dp += g * 2 (p - t) / len.
-pub fn mse_loss_backward(pred: &[f32], target: &[f32], g: f32, dp: &mut [f32]) {
-    let scale = 2.0 * g as f64 / pred.len() as f64;
+pub fn mse_loss_backward<T: Real>(pred: &[T], target: &[T], g: f32, dp: &mut [T]) {
+    let scale = 2.0 * g.to_f64() / pred.len() as f64;
     for i in 0..pred.len() {
-        dp[i] += (scale * (pred[i] as f64 - target[i] as f64)) as f32;
+        dp[i] = T::from_f64(dp[i].to_f64() + (scale * (pred[i].to_f64() - target[i].to_f64())));
     }
 }
 
 /// Softmax cross-entropy over `rows` independent groups of `classes` logits each (a row of the
 /// classification head is one corner coordinate): L = (1/rows) * sum_r -log softmax(z_r)[label_r].
 /// Writes the softmax probabilities to `probs`.
-pub fn softmax_ce(rows: usize, classes: usize, logits: &[f32], labels: &[u32], probs: &mut [f32]) -> f64 {
+pub fn softmax_ce<T: Real>(
+    rows: usize,
+    classes: usize,
+    logits: &[T],
+    labels: &[u32],
+    probs: &mut [T],
+) -> f64 {
     let mut total = 0.0f64;
     for r in 0..rows {
         let z = &logits[r * classes..(r + 1) * classes];
-        let mx = z.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)) as f64;
-        let sum: f64 = z.iter().map(|&v| libm::exp(v as f64 - mx)).sum();
+        let mx = z.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b.to_f64()));
+        let sum: f64 = z.iter().map(|&v| libm::exp(v.to_f64() - mx)).sum();
         for k in 0..classes {
-            probs[r * classes + k] = (libm::exp(z[k] as f64 - mx) / sum) as f32;
+            probs[r * classes + k] = T::from_f64(libm::exp(z[k].to_f64() - mx) / sum);
         }
-        total += -(z[labels[r] as usize] as f64 - mx - libm::log(sum));
+        total += -(z[labels[r] as usize].to_f64() - mx - libm::log(sum));
     }
     total / rows as f64
 }
 
 /// dz += g * (softmax(z) - onehot(label)) / rows.
-pub fn softmax_ce_backward(rows: usize, classes: usize, probs: &[f32], labels: &[u32], g: f32, dz: &mut [f32]) {
-    let scale = g as f64 / rows as f64;
+pub fn softmax_ce_backward<T: Real>(
+    rows: usize,
+    classes: usize,
+    probs: &[T],
+    labels: &[u32],
+    g: f32,
+    dz: &mut [T],
+) {
+    let scale = g.to_f64() / rows as f64;
     for r in 0..rows {
         for k in 0..classes {
             let onehot = if labels[r] as usize == k { 1.0 } else { 0.0 };
-            dz[r * classes + k] += (scale * (probs[r * classes + k] as f64 - onehot)) as f32;
+            dz[r * classes + k] = T::from_f64(
+                dz[r * classes + k].to_f64() + (scale * (probs[r * classes + k].to_f64() - onehot)),
+            );
         }
     }
 }

@@ -29,8 +29,21 @@ pub struct Conv2d {
 impl Conv2d {
     /// A square `k x k` convolution `cin -> cout`, registered as `{name}.weight` / `{name}.bias`.
     #[allow(clippy::too_many_arguments)]
-    pub fn new(store: &mut ParamStore, name: &str, cin: usize, cout: usize, k: usize, stride: usize, pad: usize, bias: bool, rng: &mut Rng) -> Result<Conv2d> {
-        let weight = store.add(&format!("{name}.weight"), he_normal(&[cout, cin, k, k], cin * k * k, rng)?)?;
+    pub fn new(
+        store: &mut ParamStore,
+        name: &str,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        bias: bool,
+        rng: &mut Rng,
+    ) -> Result<Conv2d> {
+        let weight = store.add(
+            &format!("{name}.weight"),
+            he_normal(&[cout, cin, k, k], cin * k * k, rng)?,
+        )?;
         let bias = if bias {
             Some(store.add(&format!("{name}.bias"), Tensor::zeros(&[cout])?)?)
         } else {
@@ -87,7 +100,12 @@ impl BatchNorm2d {
         let b = tape.param(self.beta)?;
         if training {
             let shape = tape.value(x)?.shape().to_vec();
-            let count = shape.iter().enumerate().filter(|(i, _)| *i != 1).map(|(_, d)| *d).product();
+            let count = shape
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| *i != 1)
+                .map(|(_, d)| *d)
+                .product();
             let (y, stats) = tape.batchnorm_train(x, g, b, self.eps)?;
             update_running(&mut self.running, &stats, self.momentum, count)?;
             Ok(y)
@@ -105,8 +123,18 @@ pub struct Linear {
 
 impl Linear {
     /// `fin -> fout`, weight [fout, fin], registered as `{name}.weight` / `{name}.bias`.
-    pub fn new(store: &mut ParamStore, name: &str, fin: usize, fout: usize, bias: bool, rng: &mut Rng) -> Result<Linear> {
-        let weight = store.add(&format!("{name}.weight"), he_normal(&[fout, fin], fin, rng)?)?;
+    pub fn new(
+        store: &mut ParamStore,
+        name: &str,
+        fin: usize,
+        fout: usize,
+        bias: bool,
+        rng: &mut Rng,
+    ) -> Result<Linear> {
+        let weight = store.add(
+            &format!("{name}.weight"),
+            he_normal(&[fout, fin], fin, rng)?,
+        )?;
         let bias = if bias {
             Some(store.add(&format!("{name}.bias"), Tensor::zeros(&[fout])?)?)
         } else {

@@ -29,7 +29,10 @@ impl Sgd {
                 detail: format!("momentum must be in [0, 1) and weight decay >= 0, got {momentum} and {weight_decay}"),
             });
         }
-        let velocity = store.iter().map(|(_, _, t)| Tensor::zeros(t.shape())).collect::<Result<_>>()?;
+        let velocity = store
+            .iter()
+            .map(|(_, _, t)| Tensor::zeros(t.shape()))
+            .collect::<Result<_>>()?;
         Ok(Sgd {
             momentum,
             weight_decay,
@@ -49,7 +52,11 @@ impl Sgd {
         if self.velocity.len() != store.len() {
             return Err(Error::InvalidArgument {
                 op: "Sgd::step",
-                detail: format!("optimiser has {} velocities for {} parameters", self.velocity.len(), store.len()),
+                detail: format!(
+                    "optimiser has {} velocities for {} parameters",
+                    self.velocity.len(),
+                    store.len()
+                ),
             });
         }
         grads.check_finite(store)?;
@@ -60,7 +67,9 @@ impl Sgd {
         }
         let (mom, wd) = (self.momentum, self.weight_decay);
         for i in 0..store.len() {
-            let Some(g) = grads.param(ParamId(i)) else { continue };
+            let Some(g) = grads.param(ParamId(i)) else {
+                continue;
+            };
             let p = store.get_mut(ParamId(i)).data_mut();
             let v = self.velocity[i].data_mut();
             for ((pj, vj), &gj) in p.iter_mut().zip(v.iter_mut()).zip(g.data()) {

@@ -41,7 +41,12 @@ fn check_eps(eps: f32) -> Result<()> {
 }
 
 /// Training-mode forward: returns y and the batch statistics.
-pub fn forward_train(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<(Tensor, Stats)> {
+pub fn forward_train(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    eps: f32,
+) -> Result<(Tensor, Stats)> {
     let (n, c, hw) = dims(x, gamma, beta)?;
     check_eps(eps)?;
     let mut stats = Stats {
@@ -49,24 +54,56 @@ pub fn forward_train(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Res
         var: vec![0.0; c],
     };
     norm::batch_stats(n, c, hw, x.data(), &mut stats.mean, &mut stats.var);
-    let mut y = Tensor::zeros(x.shape())?;
-    norm::batchnorm_apply(n, c, hw, x.data(), &stats.mean, &stats.var, gamma.data(), beta.data(), eps, y.data_mut());
+    let mut y = Tensor::for_overwrite(x.shape())?;
+    norm::batchnorm_apply(
+        n,
+        c,
+        hw,
+        x.data(),
+        &stats.mean,
+        &stats.var,
+        gamma.data(),
+        beta.data(),
+        eps,
+        y.data_mut(),
+    );
     Ok((y, stats))
 }
 
 /// Eval-mode forward with the given (running) statistics.
-pub fn forward_eval(x: &Tensor, gamma: &Tensor, beta: &Tensor, stats: &Stats, eps: f32) -> Result<Tensor> {
+pub fn forward_eval(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    stats: &Stats,
+    eps: f32,
+) -> Result<Tensor> {
     let (n, c, hw) = dims(x, gamma, beta)?;
     check_eps(eps)?;
     if stats.mean.len() != c || stats.var.len() != c {
         return Err(Error::Shape {
             op: OP,
             expected: format!("running statistics for {c} channels"),
-            got: format!("{} means and {} variances", stats.mean.len(), stats.var.len()),
+            got: format!(
+                "{} means and {} variances",
+                stats.mean.len(),
+                stats.var.len()
+            ),
         });
     }
-    let mut y = Tensor::zeros(x.shape())?;
-    norm::batchnorm_apply(n, c, hw, x.data(), &stats.mean, &stats.var, gamma.data(), beta.data(), eps, y.data_mut());
+    let mut y = Tensor::for_overwrite(x.shape())?;
+    norm::batchnorm_apply(
+        n,
+        c,
+        hw,
+        x.data(),
+        &stats.mean,
+        &stats.var,
+        gamma.data(),
+        beta.data(),
+        eps,
+        y.data_mut(),
+    );
     Ok(y)
 }
 
@@ -112,9 +149,49 @@ pub fn backward(
     Ok(())
 }
 
+/// Backward into a fresh input gradient: d_y is overwritten with d_x in place (the same values
+/// `backward` would add to zeros). Accumulates d_gamma and d_beta.
+#[allow(clippy::too_many_arguments)]
+pub fn backward_inplace(
+    x: &Tensor,
+    gamma: &Tensor,
+    stats: &Stats,
+    eps: f32,
+    training: bool,
+    d_y_to_d_x: &mut Tensor,
+    d_gamma: &mut Tensor,
+    d_beta: &mut Tensor,
+) -> Result<()> {
+    let (n, c, h, w) = x.dims4(OP)?;
+    expect(OP, "gamma", gamma, &[c])?;
+    expect(OP, "output gradient", d_y_to_d_x, x.shape())?;
+    expect(OP, "gamma gradient", d_gamma, &[c])?;
+    expect(OP, "beta gradient", d_beta, &[c])?;
+    norm::batchnorm_backward_inplace(
+        training,
+        n,
+        c,
+        h * w,
+        x.data(),
+        &stats.mean,
+        &stats.var,
+        gamma.data(),
+        eps,
+        d_y_to_d_x.data_mut(),
+        d_gamma.data_mut(),
+        d_beta.data_mut(),
+    );
+    Ok(())
+}
+
 /// running = (1 - momentum) running + momentum batch; the variance enters unbiased
 /// (var * count / (count - 1), count = N*H*W; with count 1 the biased value is used).
-pub fn update_running(running: &mut Stats, batch: &Stats, momentum: f32, count: usize) -> Result<()> {
+pub fn update_running(
+    running: &mut Stats,
+    batch: &Stats,
+    momentum: f32,
+    count: usize,
+) -> Result<()> {
     if running.mean.len() != batch.mean.len() || running.var.len() != batch.var.len() {
         return Err(Error::Shape {
             op: OP,
@@ -130,7 +207,8 @@ pub fn update_running(running: &mut Stats, batch: &Stats, momentum: f32, count: 
     let m = momentum as f64;
     for i in 0..batch.mean.len() {
         running.mean[i] = ((1.0 - m) * running.mean[i] as f64 + m * batch.mean[i] as f64) as f32;
-        running.var[i] = ((1.0 - m) * running.var[i] as f64 + m * batch.var[i] as f64 * unbias) as f32;
+        running.var[i] =
+            ((1.0 - m) * running.var[i] as f64 + m * batch.var[i] as f64 * unbias) as f32;
     }
     Ok(())
 }

@@ -11,7 +11,13 @@ use std::prelude::v1::*;
 const OP: &str = "conv2d";
 
 /// Validates the shapes and returns the geometry.
-pub fn shape(x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: usize, pad: usize) -> Result<ConvShape> {
+pub fn shape(
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    stride: usize,
+    pad: usize,
+) -> Result<ConvShape> {
     let (n, c, h, wd) = x.dims4(OP)?;
     let (m, wc, kh, kw) = w.dims4(OP)?;
     if wc != c {
@@ -27,9 +33,15 @@ pub fn shape(x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: usize, pad: usi
     ConvShape::new(n, c, h, wd, m, kh, kw, stride, pad)
 }
 
-pub fn forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: usize, pad: usize) -> Result<Tensor> {
+pub fn forward(
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    stride: usize,
+    pad: usize,
+) -> Result<Tensor> {
     let s = shape(x, w, b, stride, pad)?;
-    let mut y = Tensor::zeros(&[s.n, s.m, s.oh, s.ow])?;
+    let mut y = Tensor::for_overwrite(&[s.n, s.m, s.oh, s.ow])?;
     conv::conv2d_forward(&s, x.data(), w.data(), b.map(|b| b.data()), y.data_mut());
     Ok(y)
 }

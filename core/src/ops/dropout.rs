@@ -27,7 +27,7 @@ pub fn forward(x: &Tensor, p: f32, rng: &Rng) -> Result<(Tensor, Vec<f32>)> {
     check_p(p)?;
     let mut mask = vec![0.0f32; x.numel()];
     pointwise::dropout_mask(p, rng, &mut mask);
-    let mut y = Tensor::zeros(x.shape())?;
+    let mut y = Tensor::for_overwrite(x.shape())?;
     pointwise::mul_mask(x.data(), &mask, y.data_mut(), false);
     Ok((y, mask))
 }
@@ -43,5 +43,18 @@ pub fn backward(mask: &[f32], d_y: &Tensor, d_x: &mut Tensor) -> Result<()> {
         });
     }
     pointwise::mul_mask(d_y.data(), mask, d_x.data_mut(), true);
+    Ok(())
+}
+
+/// Backward into a fresh input gradient: d_y becomes d_x = d_y * mask in place.
+pub fn backward_inplace(mask: &[f32], d_y_to_d_x: &mut Tensor) -> Result<()> {
+    if mask.len() != d_y_to_d_x.numel() {
+        return Err(Error::Shape {
+            op: OP,
+            expected: format!("a mask of {} elements", d_y_to_d_x.numel()),
+            got: format!("{} elements", mask.len()),
+        });
+    }
+    pointwise::mul_mask_inplace(mask, d_y_to_d_x.data_mut());
     Ok(())
 }

@@ -18,7 +18,7 @@ pub fn forward(x: &Tensor) -> Result<(Tensor, Vec<u8>)> {
             detail: format!("input {:?} is smaller than the 2x2 window", x.shape()),
         });
     }
-    let mut y = Tensor::zeros(&[n, c, h / 2, w / 2])?;
+    let mut y = Tensor::for_overwrite(&[n, c, h / 2, w / 2])?;
     let mut argmax = vec![0u8; y.numel()];
     pool::maxpool2_forward(n * c, h, w, x.data(), y.data_mut(), &mut argmax);
     Ok((y, argmax))

@@ -8,7 +8,7 @@ use crate::tensor::Tensor;
 const OP: &str = "relu";
 
 pub fn forward(x: &Tensor) -> Result<Tensor> {
-    let mut y = Tensor::zeros(x.shape())?;
+    let mut y = Tensor::for_overwrite(x.shape())?;
     pointwise::relu_forward(x.data(), y.data_mut());
     Ok(y)
 }
@@ -18,5 +18,12 @@ pub fn backward(y: &Tensor, d_y: &Tensor, d_x: &mut Tensor) -> Result<()> {
     expect(OP, "output gradient", d_y, y.shape())?;
     expect(OP, "input gradient", d_x, y.shape())?;
     pointwise::relu_backward(y.data(), d_y.data(), d_x.data_mut());
+    Ok(())
+}
+
+/// Backward into a fresh input gradient: d_y becomes d_x in place.
+pub fn backward_inplace(y: &Tensor, d_y_to_d_x: &mut Tensor) -> Result<()> {
+    expect(OP, "output gradient", d_y_to_d_x, y.shape())?;
+    pointwise::relu_backward_inplace(y.data(), d_y_to_d_x.data_mut());
     Ok(())
 }

@@ -21,7 +21,16 @@ const NC: usize = 48 * 40;
 /// Packs A[i0..i0+mc, p0..p0+kc] into MR-row panels: panel q holds, for each k, MR consecutive
 /// rows (zero past m).
 #[allow(clippy::too_many_arguments)]
-unsafe fn pack_a(a: *const f32, rsa: usize, csa: usize, i0: usize, mc: usize, p0: usize, kc: usize, out: &mut [f32]) {
+unsafe fn pack_a(
+    a: *const f32,
+    rsa: usize,
+    csa: usize,
+    i0: usize,
+    mc: usize,
+    p0: usize,
+    kc: usize,
+    out: &mut [f32],
+) {
     let panels = mc.div_ceil(MR);
     for q in 0..panels {
         let dst = &mut out[q * kc * MR..(q + 1) * kc * MR];
@@ -45,7 +54,16 @@ unsafe fn pack_a(a: *const f32, rsa: usize, csa: usize, i0: usize, mc: usize, p0
 /// Packs B[p0..p0+kc, j0..j0+nc] into NR-column panels: panel q holds, for each k, NR
 /// consecutive columns (zero past n).
 #[allow(clippy::too_many_arguments)]
-unsafe fn pack_b(b: *const f32, rsb: usize, csb: usize, p0: usize, kc: usize, j0: usize, nc: usize, out: &mut [f32]) {
+unsafe fn pack_b(
+    b: *const f32,
+    rsb: usize,
+    csb: usize,
+    p0: usize,
+    kc: usize,
+    j0: usize,
+    nc: usize,
+    out: &mut [f32],
+) {
     let panels = nc.div_ceil(NR);
     for q in 0..panels {
         let dst = &mut out[q * kc * NR..(q + 1) * kc * NR];
@@ -101,7 +119,16 @@ fn col_masks(cols: usize) -> [__mmask16; 3] {
 /// AVX-512F present; `ap`/`bp` hold kc*MR / kc*NR floats; C valid for rows x cols at stride rsc.
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn kernel_8x48(kc: usize, ap: *const f32, bp: *const f32, c: *mut f32, rsc: usize, rows: usize, cols: usize, load_c: bool) {
+unsafe fn kernel_8x48(
+    kc: usize,
+    ap: *const f32,
+    bp: *const f32,
+    c: *mut f32,
+    rsc: usize,
+    rows: usize,
+    cols: usize,
+    load_c: bool,
+) {
     let mut acc = [[_mm512_setzero_ps(); 3]; MR];
     let mut a = ap;
     let mut b = bp;

@@ -1,0 +1,175 @@
+//! HomographyNet (DeTone et al. 2016) as a layer table.
+//!
+//! Preset `paper`: input [N, 2, 128, 128]; 8 conv 3x3 (stride 1, pad 1) with 64, 64, 64, 64,
+//! 128, 128, 128, 128 filters, each followed by BatchNorm and ReLU; 2x2 max pool after conv2,
+//! conv4 and conv6; dropout 0.5 after the last conv block and after FC1; FC 32768 -> 1024 ->
+//! head (8 for regression, 8 x 21 for classification). Convs carry no bias (BatchNorm's beta
+//! replaces it).
+//!
+//! Parameter names follow PyTorch's `state_dict` (`conv1.weight`, `bn1.weight`, `bn1.bias`,
+//! `fc1.weight`, ...), in forward order: the one layout the weights file, trainer and inference
+//! engine share.
+
+use crate::autodiff::{Tape, Var};
+use crate::error::{Error, Result};
+use crate::nn::{BatchNorm2d, Conv2d, Dropout, Linear, ParamStore};
+use crate::rng::Rng;
+use std::prelude::v1::*;
+
+/// The architecture's free parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetConfig {
+    /// Input side (square), 128 in the paper.
+    pub input: usize,
+    /// Filters of each conv layer.
+    pub convs: Vec<usize>,
+    /// Conv layers (1-based) followed by a 2x2 max pool.
+    pub pool_after: Vec<usize>,
+    /// Width of the hidden fully connected layer.
+    pub fc: usize,
+    /// Outputs of the head: 8 (regression) or 8 * 21 (classification).
+    pub outputs: usize,
+    pub dropout: f32,
+}
+
+impl NetConfig {
+    /// The paper's network with a regression head.
+    pub fn paper() -> NetConfig {
+        NetConfig {
+            input: 128,
+            convs: vec![64, 64, 64, 64, 128, 128, 128, 128],
+            pool_after: vec![2, 4, 6],
+            fc: 1024,
+            outputs: 8,
+            dropout: 0.5,
+        }
+    }
+
+    /// Spatial side of the last conv block's output.
+    pub fn final_side(&self) -> usize {
+        self.input >> self.pool_after.len()
+    }
+
+    /// Inputs of FC1.
+    pub fn flat_features(&self) -> usize {
+        let side = self.final_side();
+        self.convs.last().copied().unwrap_or(2) * side * side
+    }
+
+    fn validate(&self) -> Result<()> {
+        let bad = |detail: String| {
+            Err(Error::InvalidArgument {
+                op: "NetConfig",
+                detail,
+            })
+        };
+        if self.convs.is_empty() || self.convs.contains(&0) || self.fc == 0 || self.outputs == 0 {
+            return bad("conv widths, fc width and outputs must be non-empty and positive".into());
+        }
+        if self
+            .pool_after
+            .iter()
+            .any(|&p| p == 0 || p > self.convs.len())
+        {
+            return bad(format!(
+                "pool positions {:?} must name conv layers 1..={}",
+                self.pool_after,
+                self.convs.len()
+            ));
+        }
+        if self.input == 0 || self.input % (1 << self.pool_after.len()) != 0 {
+            return bad(format!(
+                "input side {} must be divisible by 2^{}",
+                self.input,
+                self.pool_after.len()
+            ));
+        }
+        crate::ops::dropout::check_p(self.dropout)
+    }
+}
+
+/// One conv block: conv, batch norm, ReLU, optional pool.
+#[derive(Debug, Clone)]
+pub struct ConvBlock {
+    pub conv: Conv2d,
+    pub bn: BatchNorm2d,
+    pub pool: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct HomographyNet {
+    pub config: NetConfig,
+    pub blocks: Vec<ConvBlock>,
+    pub fc1: Linear,
+    pub fc2: Linear,
+    pub dropout: Dropout,
+}
+
+impl HomographyNet {
+    /// Builds the network and registers its parameters in `store` (He initialisation from `rng`).
+    pub fn new(config: NetConfig, store: &mut ParamStore, rng: &mut Rng) -> Result<HomographyNet> {
+        config.validate()?;
+        let mut blocks = Vec::new();
+        let mut cin = 2;
+        for (i, &cout) in config.convs.iter().enumerate() {
+            let conv = Conv2d::new(
+                store,
+                &format!("conv{}", i + 1),
+                cin,
+                cout,
+                3,
+                1,
+                1,
+                false,
+                rng,
+            )?;
+            let bn = BatchNorm2d::new(store, &format!("bn{}", i + 1), cout)?;
+            blocks.push(ConvBlock {
+                conv,
+                bn,
+                pool: config.pool_after.contains(&(i + 1)),
+            });
+            cin = cout;
+        }
+        let fc1 = Linear::new(store, "fc1", config.flat_features(), config.fc, true, rng)?;
+        let fc2 = Linear::new(store, "fc2", config.fc, config.outputs, true, rng)?;
+        let dropout = Dropout::new(config.dropout)?;
+        Ok(HomographyNet {
+            config,
+            blocks,
+            fc1,
+            fc2,
+            dropout,
+        })
+    }
+
+    /// Forward pass on x [N, 2, input, input]; returns the head's outputs [N, outputs]. In
+    /// training mode BatchNorm uses (and updates) batch statistics and dropout draws its masks
+    /// from `rng.split(0)` and `rng.split(1)`.
+    pub fn forward(&mut self, tape: &mut Tape, x: Var, training: bool, rng: &Rng) -> Result<Var> {
+        let side = self.config.input;
+        let shape = tape.value(x)?.shape().to_vec();
+        if shape.len() != 4 || shape[1] != 2 || shape[2] != side || shape[3] != side {
+            return Err(Error::Shape {
+                op: "HomographyNet::forward",
+                expected: format!("[N, 2, {side}, {side}]"),
+                got: format!("{shape:?}"),
+            });
+        }
+        let mut h = x;
+        for block in &mut self.blocks {
+            h = block.conv.forward(tape, h)?;
+            h = block.bn.forward(tape, h, training)?;
+            h = tape.relu(h)?;
+            if block.pool {
+                h = tape.maxpool2(h)?;
+            }
+        }
+        h = self.dropout.forward(tape, h, training, &rng.split(0))?;
+        h = tape.flatten(h)?;
+        h = self.fc1.forward(tape, h)?;
+        h = tape.relu(h)?;
+        h = self.dropout.forward(tape, h, training, &rng.split(1))?;
+        self.fc2.forward(tape, h)
+    }
+}

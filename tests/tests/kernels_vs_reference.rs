@@ -1,0 +1,261 @@
+//! Every fast kernel against its naive reference (kernels::reference) over random shapes,
+//! including odd sizes, strides and paddings. Output buffers start poisoned with NaN where the
+//! kernel overwrites, so an element it forgets to write fails the test.
+
+use homnet_core::kernels::gemm::{sgemm_par_cols, sgemm_par_rows, sgemm_with, Backend};
+use homnet_core::kernels::{conv, im2col, norm, pointwise, pool, reference as r, ConvShape};
+use homnet_core::Rng;
+use homnet_tests::{assert_close, rand_vec};
+use proptest::prelude::*;
+
+fn cfg() -> ProptestConfig {
+    homnet_tests::prop_config(48)
+}
+
+proptest! {
+    #![proptest_config(cfg())]
+
+    #[test]
+    fn gemm_all_backends_and_layouts(m in 1usize..70, n in 1usize..110, k in 1usize..300,
+                                     ta in any::<bool>(), tb in any::<bool>(), acc in any::<bool>(), seed in any::<u64>()) {
+        let mut rng = Rng::new(seed);
+        let a = rand_vec(&mut rng, m * k);
+        let b = rand_vec(&mut rng, k * n);
+        let (rsa, csa) = if ta { (1, m) } else { (k, 1) };
+        let (rsb, csb) = if tb { (1, k) } else { (n, 1) };
+        // C with a padded row stride to catch writes past a row.
+        let rsc = n + 3;
+        let c0: Vec<f32> = if acc { rand_vec(&mut rng, m * rsc) } else { vec![f32::NAN; m * rsc] };
+        let mut want = c0.clone();
+        r::gemm(m, n, k, &a, rsa, csa, &b, rsb, csb, &mut want, rsc, acc);
+        let tol = 1e-5 * (k as f32).sqrt() * 4.0;
+        for backend in [Backend::Portable, Backend::Avx512] {
+            let mut got = c0.clone();
+            sgemm_with(backend, m, n, k, &a, rsa, csa, &b, rsb, csb, &mut got, rsc, acc);
+            for i in 0..m {
+                assert_close(&format!("gemm {backend:?} row {i}"), &got[i * rsc..i * rsc + n], &want[i * rsc..i * rsc + n], tol, tol);
+                // The padding between rows is never touched.
+                for j in n..rsc {
+                    prop_assert_eq!(got[i * rsc + j].to_bits(), c0[i * rsc + j].to_bits());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gemm_parallel_splits_equal_single_call(m in 1usize..40, n in 1usize..300, k in 1usize..200, split in 1usize..64, seed in any::<u64>()) {
+        let mut rng = Rng::new(seed);
+        let a = rand_vec(&mut rng, m * k);
+        let b = rand_vec(&mut rng, k * n);
+        let mut one = vec![f32::NAN; m * n];
+        homnet_core::kernels::gemm::sgemm(m, n, k, &a, k, 1, &b, n, 1, &mut one, n, false);
+        let mut rows = vec![f32::NAN; m * n];
+        sgemm_par_rows(m, n, k, &a, k, 1, &b, n, 1, &mut rows, false, split);
+        let mut cols = vec![f32::NAN; m * n];
+        sgemm_par_cols(m, n, k, &a, k, 1, &b, n, 1, &mut cols, n, false, split);
+        homnet_tests::assert_bits_eq("par rows", &rows, &one);
+        homnet_tests::assert_bits_eq("par cols", &cols, &one);
+    }
+
+    #[test]
+    fn conv_forward_and_backward(n in 1usize..4, c in 1usize..5, h in 1usize..11, w in 1usize..11, m in 1usize..7,
+                                 kh in 1usize..4, kw in 1usize..4, stride in 1usize..3, pad in 0usize..3,
+                                 bias in any::<bool>(), seed in any::<u64>()) {
+        prop_assume!(pad < kh.max(kw) && h + 2 * pad >= kh && w + 2 * pad >= kw);
+        let s = ConvShape::new(n, c, h, w, m, kh, kw, stride, pad).unwrap();
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, n * c * h * w);
+        let wt = rand_vec(&mut rng, m * s.k());
+        let b = rand_vec(&mut rng, m);
+        let bo = if bias { Some(&b[..]) } else { None };
+        let ylen = n * m * s.pixels();
+        let mut want = vec![0.0; ylen];
+        r::conv2d_forward(&s, &x, &wt, bo, &mut want);
+        let mut got = vec![f32::NAN; ylen];
+        conv::conv2d_forward(&s, &x, &wt, bo, &mut got);
+        let tol = 2e-5 * (s.k() as f32).sqrt();
+        assert_close("conv forward", &got, &want, tol, tol);
+
+        let dy = rand_vec(&mut rng, ylen);
+        // Gradients accumulate: start from non-zero buffers.
+        let dx0 = rand_vec(&mut rng, x.len());
+        let dw0 = rand_vec(&mut rng, wt.len());
+        let db0 = rand_vec(&mut rng, m);
+        let (mut dx_r, mut dw_r, mut db_r) = (dx0.clone(), dw0.clone(), db0.clone());
+        r::conv2d_backward(&s, &x, &wt, &dy, Some(&mut dx_r), &mut dw_r, Some(&mut db_r));
+        let (mut dx_f, mut dw_f, mut db_f) = (dx0.clone(), dw0.clone(), db0.clone());
+        conv::conv2d_backward(&s, &x, &wt, &dy, Some(&mut dx_f), &mut dw_f, Some(&mut db_f));
+        let tol = 2e-5 * ((n * s.pixels()) as f32).sqrt().max(4.0);
+        assert_close("conv dx", &dx_f, &dx_r, tol, tol);
+        assert_close("conv dw", &dw_f, &dw_r, tol, tol);
+        assert_close("conv db", &db_f, &db_r, tol, tol);
+        // Without dx / db the weight gradient is the same.
+        let mut dw_only = dw0.clone();
+        conv::conv2d_backward(&s, &x, &wt, &dy, None, &mut dw_only, None);
+        homnet_tests::assert_bits_eq("conv dw without dx", &dw_only, &dw_f);
+    }
+
+    #[test]
+    fn im2col_and_col2im_are_adjoint(c in 1usize..4, h in 1usize..9, w in 1usize..9, k in 1usize..4, stride in 1usize..3, pad in 0usize..3, seed in any::<u64>()) {
+        prop_assume!(pad < k && h + 2 * pad >= k && w + 2 * pad >= k);
+        let s = ConvShape::new(1, c, h, w, 1, k, k, stride, pad).unwrap();
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, c * h * w);
+        let y = rand_vec(&mut rng, s.k() * s.pixels());
+        let mut col = vec![f32::NAN; y.len()];
+        im2col::im2col(&s, &x, &mut col);
+        let mut back = vec![0.0; x.len()];
+        im2col::col2im(&s, &y, &mut back);
+        let lhs: f64 = col.iter().zip(&y).map(|(a, b)| *a as f64 * *b as f64).sum();
+        let rhs: f64 = x.iter().zip(&back).map(|(a, b)| *a as f64 * *b as f64).sum();
+        prop_assert!((lhs - rhs).abs() < 1e-4 * (1.0 + lhs.abs()), "{} vs {}", lhs, rhs);
+    }
+
+    #[test]
+    fn batchnorm_train_and_eval(n in 1usize..5, c in 1usize..6, hw in 1usize..40, seed in any::<u64>()) {
+        let mut rng = Rng::new(seed);
+        let x: Vec<f32> = rand_vec(&mut rng, n * c * hw).iter().map(|v| 3.0 * v + 0.5).collect();
+        let gamma = rand_vec(&mut rng, c);
+        let beta = rand_vec(&mut rng, c);
+        let eps = 1e-5;
+        let (mut mr, mut vr) = (vec![0.0; c], vec![0.0; c]);
+        r::batch_stats(n, c, hw, &x, &mut mr, &mut vr);
+        let (mut mf, mut vf) = (vec![f32::NAN; c], vec![f32::NAN; c]);
+        norm::batch_stats(n, c, hw, &x, &mut mf, &mut vf);
+        assert_close("bn mean", &mf, &mr, 1e-6, 1e-5);
+        assert_close("bn var", &vf, &vr, 1e-6, 1e-5);
+        let mut yr = vec![0.0; x.len()];
+        r::batchnorm_apply(n, c, hw, &x, &mr, &vr, &gamma, &beta, eps, &mut yr);
+        let mut yf = vec![f32::NAN; x.len()];
+        norm::batchnorm_apply(n, c, hw, &x, &mf, &vf, &gamma, &beta, eps, &mut yf);
+        assert_close("bn apply", &yf, &yr, 1e-4, 1e-4);
+        let dy = rand_vec(&mut rng, x.len());
+        for training in [true, false] {
+            let dx0 = rand_vec(&mut rng, x.len());
+            let (mut dxr, mut dgr, mut dbr) = (dx0.clone(), vec![0.5; c], vec![-0.5; c]);
+            let (mut dxf, mut dgf, mut dbf) = (dx0.clone(), vec![0.5; c], vec![-0.5; c]);
+            if training {
+                r::batchnorm_train_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxr, &mut dgr, &mut dbr);
+                norm::batchnorm_train_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxf, &mut dgf, &mut dbf);
+            } else {
+                r::batchnorm_eval_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxr, &mut dgr, &mut dbr);
+                norm::batchnorm_eval_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxf, &mut dgf, &mut dbf);
+            }
+            // With a single element per channel the variance is 0 and 1/sqrt(eps) amplifies
+            // rounding; tolerances scale with that gain.
+            let gain = vr.iter().map(|v| 1.0 / (v + eps).sqrt()).fold(1.0f32, f32::max);
+            let tol = 1e-4 * gain;
+            assert_close("bn dx", &dxf, &dxr, tol, 1e-3);
+            assert_close("bn dgamma", &dgf, &dgr, 1e-4 * (n * hw) as f32, 1e-4);
+            assert_close("bn dbeta", &dbf, &dbr, 1e-4 * (n * hw) as f32, 1e-4);
+        }
+    }
+
+    #[test]
+    fn maxpool_forward_backward(planes in 1usize..6, h in 2usize..13, w in 2usize..13, ties in any::<bool>(), seed in any::<u64>()) {
+        let mut rng = Rng::new(seed);
+        // With `ties`, values are drawn from a tiny set so equal maxima are common.
+        let x: Vec<f32> = (0..planes * h * w).map(|_| if ties { rng.below(3) as f32 } else { rng.range(-1.0, 1.0) }).collect();
+        let olen = planes * (h / 2) * (w / 2);
+        let (mut yr, mut ar) = (vec![0.0; olen], vec![0u8; olen]);
+        r::maxpool2_forward(planes, h, w, &x, &mut yr, &mut ar);
+        let (mut yf, mut af) = (vec![f32::NAN; olen], vec![9u8; olen]);
+        pool::maxpool2_forward(planes, h, w, &x, &mut yf, &mut af);
+        homnet_tests::assert_bits_eq("pool y", &yf, &yr);
+        prop_assert_eq!(&af, &ar);
+        let dy = rand_vec(&mut rng, olen);
+        let mut dxr = vec![0.25; x.len()];
+        r::maxpool2_backward(planes, h, w, &ar, &dy, &mut dxr);
+        let mut dxf = vec![0.25; x.len()];
+        pool::maxpool2_backward(planes, h, w, &af, &dy, &mut dxf);
+        homnet_tests::assert_bits_eq("pool dx", &dxf, &dxr);
+    }
+
+    #[test]
+    fn linear_forward_backward(n in 1usize..9, i in 1usize..300, o in 1usize..200, seed in any::<u64>()) {
+        use homnet_core::{ops::linear, Tensor};
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, n * i);
+        let w = rand_vec(&mut rng, o * i);
+        let b = rand_vec(&mut rng, o);
+        let mut yr = vec![0.0; n * o];
+        r::linear_forward(n, i, o, &x, &w, Some(&b), &mut yr);
+        let (xt, wt, bt) = (Tensor::new(&[n, i], x.clone()).unwrap(), Tensor::new(&[o, i], w.clone()).unwrap(), Tensor::new(&[o], b.clone()).unwrap());
+        let yf = linear::forward(&xt, &wt, Some(&bt)).unwrap();
+        let tol = 2e-5 * (i as f32).sqrt();
+        assert_close("linear y", yf.data(), &yr, tol, tol);
+        let dy = rand_vec(&mut rng, n * o);
+        let (mut dxr, mut dwr, mut dbr) = (vec![0.1; n * i], vec![0.2; o * i], vec![0.3; o]);
+        r::linear_backward(n, i, o, &x, &w, &dy, Some(&mut dxr), &mut dwr, Some(&mut dbr));
+        let mut dxf = Tensor::full(&[n, i], 0.1).unwrap();
+        let mut dwf = Tensor::full(&[o, i], 0.2).unwrap();
+        let mut dbf = Tensor::full(&[o], 0.3).unwrap();
+        let dyt = Tensor::new(&[n, o], dy).unwrap();
+        linear::backward(&xt, &wt, &dyt, Some(&mut dxf), &mut dwf, Some(&mut dbf)).unwrap();
+        let tol = 2e-5 * ((i.max(o).max(n)) as f32).sqrt();
+        assert_close("linear dx", dxf.data(), &dxr, tol, tol);
+        assert_close("linear dw", dwf.data(), &dwr, tol, tol);
+        assert_close("linear db", dbf.data(), &dbr, tol, tol);
+    }
+
+    #[test]
+    fn relu_and_dropout(len in 1usize..40000, p in 0.0f32..0.9, seed in any::<u64>()) {
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, len);
+        let (mut yr, mut yf) = (vec![0.0; len], vec![f32::NAN; len]);
+        r::relu_forward(&x, &mut yr);
+        pointwise::relu_forward(&x, &mut yf);
+        homnet_tests::assert_bits_eq("relu y", &yf, &yr);
+        let dy = rand_vec(&mut rng, len);
+        let (mut dr, mut df) = (vec![0.5; len], vec![0.5; len]);
+        r::relu_backward(&yr, &dy, &mut dr);
+        pointwise::relu_backward(&yf, &dy, &mut df);
+        homnet_tests::assert_bits_eq("relu dx", &df, &dr);
+
+        let mut mask = vec![f32::NAN; len];
+        pointwise::dropout_mask(p, &rng, &mut mask);
+        let scale = 1.0 / (1.0 - p);
+        prop_assert!(mask.iter().all(|&m| m == 0.0 || m == scale));
+        let (mut dr_, mut df_) = (vec![0.0; len], vec![f32::NAN; len]);
+        r::dropout_apply(&x, &mask, &mut dr_);
+        pointwise::mul_mask(&x, &mask, &mut df_, false);
+        homnet_tests::assert_bits_eq("dropout y", &df_, &dr_);
+    }
+}
+
+#[test]
+fn dropout_keeps_the_right_fraction() {
+    let rng = Rng::new(3);
+    let mut mask = vec![0.0; 200_000];
+    pointwise::dropout_mask(0.5, &rng, &mut mask);
+    let kept = mask.iter().filter(|&&m| m > 0.0).count() as f64 / mask.len() as f64;
+    assert!((kept - 0.5).abs() < 0.005, "kept {kept}");
+    // The mask is a pure function of the generator.
+    let mut again = vec![0.0; 200_000];
+    pointwise::dropout_mask(0.5, &rng, &mut again);
+    assert_eq!(mask, again);
+}
+
+/// The paper's layer shapes at batch 2, fast vs reference: the real im2col sizes and the
+/// AVX-512 kernel's full tiles and edges.
+#[test]
+fn conv_on_homographynet_shapes() {
+    let mut rng = Rng::new(11);
+    for &(c, m, hw) in &[
+        (2usize, 64usize, 32usize),
+        (64, 64, 16),
+        (64, 128, 8),
+        (128, 128, 8),
+    ] {
+        let s = ConvShape::new(2, c, hw, hw, m, 3, 3, 1, 1).unwrap();
+        let x = rand_vec(&mut rng, 2 * c * hw * hw);
+        let w = rand_vec(&mut rng, m * s.k());
+        let b = rand_vec(&mut rng, m);
+        let mut want = vec![0.0; 2 * m * hw * hw];
+        r::conv2d_forward(&s, &x, &w, Some(&b), &mut want);
+        let mut got = vec![f32::NAN; want.len()];
+        conv::conv2d_forward(&s, &x, &w, Some(&b), &mut got);
+        let tol = 2e-5 * (s.k() as f32).sqrt();
+        assert_close("conv paper shape", &got, &want, tol, tol);
+    }
+}

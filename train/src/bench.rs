@@ -1,0 +1,379 @@
+//! `homnet bench`: the engine's figures as JSON lines, measured the same way every time (median
+//! of repetitions after a warm-up), with the machine's FMA peak measured in the same run.
+//!
+//! - `engine`: the full HomographyNet layer stack: per-layer forward/backward time and
+//!   GFLOP/s (`"bench":"layer"`), the conv split into im2col and the rest (`"bench":"conv_parts"`),
+//!   a whole SGD training step (`"bench":"train_step"`) and batch-1 inference (`"bench":"infer"`).
+//! - `gemm`: GEMM GFLOP/s on the network's im2col shapes, for each backend.
+
+use homnet_core::autodiff::{Tape, Var};
+use homnet_core::kernels::gemm::{self, Backend};
+use homnet_core::kernels::{im2col, par, ConvShape};
+use homnet_core::model::{HomographyNet, NetConfig};
+use homnet_core::nn::{ParamStore, Sgd};
+use homnet_core::{Rng, Tensor};
+use serde_json::json;
+use std::time::Instant;
+
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).expect("finite timings"));
+    let n = v.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn emit(v: serde_json::Value) {
+    println!("{v}");
+}
+
+/// `homnet bench peak`.
+pub fn peak(threads: usize) {
+    emit(
+        json!({"bench": "peak", "isa": crate::peak::Isa::detect().name(), "threads": 1, "gflops": round(crate::peak::fma_peak(1))}),
+    );
+    if threads > 1 {
+        emit(
+            json!({"bench": "peak", "isa": crate::peak::Isa::detect().name(), "threads": threads, "gflops": round(crate::peak::fma_peak(threads))}),
+        );
+    }
+}
+
+fn round(x: f64) -> f64 {
+    (x * 100.0).round() / 100.0
+}
+
+/// The (M, K, N) GEMM shapes of HomographyNet's forward convs at 128x128 input, plus FC1 at
+/// batch 64.
+pub fn paper_gemm_shapes() -> Vec<(&'static str, usize, usize, usize)> {
+    vec![
+        ("conv1", 64, 18, 16384),
+        ("conv2", 64, 576, 16384),
+        ("conv3", 64, 576, 4096),
+        ("conv5", 128, 576, 1024),
+        ("conv6", 128, 1152, 1024),
+        ("conv7", 128, 1152, 256),
+        ("fc1_b64", 64, 32768, 1024),
+    ]
+}
+
+/// `homnet bench gemm`.
+pub fn gemm_bench(reps: usize) {
+    let mut rng = Rng::new(1);
+    let threads = par::threads();
+    for (name, m, k, n) in paper_gemm_shapes() {
+        let a: Vec<f32> = (0..m * k).map(|_| rng.range(-1.0, 1.0)).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.range(-1.0, 1.0)).collect();
+        let mut c = vec![0.0f32; m * n];
+        let flops = 2.0 * (m * n * k) as f64;
+        let mut backends = vec![Backend::Portable];
+        if gemm::backend() != Backend::Portable {
+            backends.push(gemm::backend());
+        }
+        for backend in backends {
+            let time = |f: &mut dyn FnMut()| {
+                f();
+                median(
+                    (0..reps)
+                        .map(|_| {
+                            let t = Instant::now();
+                            f();
+                            t.elapsed().as_secs_f64()
+                        })
+                        .collect(),
+                )
+            };
+            let t1 = time(&mut || {
+                gemm::sgemm_with(backend, m, n, k, &a, k, 1, &b, n, 1, &mut c, n, false)
+            });
+            emit(
+                json!({"bench": "gemm", "shape": name, "m": m, "k": k, "n": n, "backend": format!("{backend:?}"), "threads": 1, "gflops": round(flops / t1 / 1e9)}),
+            );
+            if threads > 1 && backend == gemm::backend() {
+                let cols = n.div_ceil(threads * 4).div_ceil(48) * 48;
+                let tn = time(&mut || {
+                    gemm::sgemm_par_cols(m, n, k, &a, k, 1, &b, n, 1, &mut c, n, false, cols)
+                });
+                emit(
+                    json!({"bench": "gemm", "shape": name, "m": m, "k": k, "n": n, "backend": format!("{backend:?}"), "threads": threads, "split": "n", "gflops": round(flops / tn / 1e9)}),
+                );
+            }
+        }
+    }
+}
+
+/// A record of one layer's forward pass in the profiled run.
+struct LayerRec {
+    name: String,
+    var: Var,
+    fwd: f64,
+    flops: f64,
+}
+
+/// Forward FLOPs of HomographyNet per sample (convs and FCs; multiply-add = 2).
+pub fn forward_flops_per_sample(cfg: &NetConfig) -> f64 {
+    let mut side = cfg.input;
+    let mut cin = 2;
+    let mut total = 0.0;
+    for (i, &c) in cfg.convs.iter().enumerate() {
+        total += 2.0 * (side * side * c * cin * 9) as f64;
+        cin = c;
+        if cfg.pool_after.contains(&(i + 1)) {
+            side /= 2;
+        }
+    }
+    total + 2.0 * (cfg.flat_features() * cfg.fc + cfg.fc * cfg.outputs) as f64
+}
+
+/// Runs the model's forward with a timing per layer (same op sequence as
+/// `HomographyNet::forward`, called layer by layer).
+fn profiled_forward(
+    net: &mut HomographyNet,
+    tape: &mut Tape,
+    x: Var,
+    rng: &Rng,
+    recs: &mut Vec<LayerRec>,
+) -> homnet_core::Result<Var> {
+    let mut h = x;
+    let batch = tape.value(x)?.shape()[0];
+    let mut side = net.config.input;
+    let mut cin = 2;
+    let rec = |recs: &mut Vec<LayerRec>, name: String, var: Var, t: Instant, flops: f64| {
+        recs.push(LayerRec {
+            name,
+            var,
+            fwd: t.elapsed().as_secs_f64(),
+            flops,
+        })
+    };
+    for (i, block) in net.blocks.iter_mut().enumerate() {
+        let cout = net.config.convs[i];
+        let t = Instant::now();
+        h = block.conv.forward(tape, h)?;
+        rec(
+            recs,
+            format!("conv{}", i + 1),
+            h,
+            t,
+            2.0 * (batch * side * side * cout * cin * 9) as f64,
+        );
+        let t = Instant::now();
+        h = block.bn.forward(tape, h, true)?;
+        rec(recs, format!("bn{}", i + 1), h, t, 0.0);
+        let t = Instant::now();
+        h = tape.relu(h)?;
+        rec(recs, format!("relu{}", i + 1), h, t, 0.0);
+        if block.pool {
+            let t = Instant::now();
+            h = tape.maxpool2(h)?;
+            rec(recs, format!("pool{}", i + 1), h, t, 0.0);
+            side /= 2;
+        }
+        cin = cout;
+    }
+    let t = Instant::now();
+    h = net.dropout.forward(tape, h, true, &rng.split(0))?;
+    h = tape.flatten(h)?;
+    rec(recs, "dropout_conv".into(), h, t, 0.0);
+    let t = Instant::now();
+    h = net.fc1.forward(tape, h)?;
+    rec(
+        recs,
+        "fc1".into(),
+        h,
+        t,
+        2.0 * (batch * net.config.flat_features() * net.config.fc) as f64,
+    );
+    let t = Instant::now();
+    h = tape.relu(h)?;
+    h = net.dropout.forward(tape, h, true, &rng.split(1))?;
+    rec(recs, "relu_dropout_fc1".into(), h, t, 0.0);
+    let t = Instant::now();
+    h = net.fc2.forward(tape, h)?;
+    rec(
+        recs,
+        "fc2".into(),
+        h,
+        t,
+        2.0 * (batch * net.config.fc * net.config.outputs) as f64,
+    );
+    Ok(h)
+}
+
+fn random_batch(rng: &mut Rng, batch: usize, side: usize) -> homnet_core::Result<(Tensor, Tensor)> {
+    let x = Tensor::from_fn(&[batch, 2, side, side], |_| rng.uniform())?;
+    let y = Tensor::from_fn(&[batch, 8], |_| rng.range(-1.0, 1.0))?;
+    Ok((x, y))
+}
+
+/// `homnet bench engine`.
+pub fn engine(batch: usize, reps: usize) -> homnet_core::Result<()> {
+    let threads = par::threads();
+    let cfg = NetConfig::paper();
+    let mut store = ParamStore::new();
+    let mut rng = Rng::new(42);
+    let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut rng)?;
+    let peak = crate::peak::fma_peak(threads);
+    emit(
+        json!({"bench": "peak", "isa": crate::peak::Isa::detect().name(), "threads": threads, "gflops": round(peak), "gemm_backend": format!("{:?}", gemm::backend())}),
+    );
+
+    // Per-layer forward and backward, median over `reps` profiled steps.
+    let mut fwd_times: Vec<Vec<f64>> = Vec::new();
+    let mut bwd_times: Vec<Vec<f64>> = Vec::new();
+    let mut names = Vec::new();
+    let mut flops = Vec::new();
+    for rep in 0..reps + 1 {
+        let (x, y) = random_batch(&mut rng, batch, cfg.input)?;
+        let mut tape = Tape::new(&store);
+        let xv = tape.input(x)?;
+        let mut recs = Vec::new();
+        let out = profiled_forward(&mut net, &mut tape, xv, &rng.split(rep as u64), &mut recs)?;
+        let loss = tape.mse(out, y)?;
+        let (_grads, times) = tape.backward_profiled(loss)?;
+        if rep == 0 {
+            names = recs.iter().map(|r| r.name.clone()).collect();
+            flops = recs.iter().map(|r| r.flops).collect();
+            fwd_times = vec![Vec::new(); recs.len()];
+            bwd_times = vec![Vec::new(); recs.len()];
+            continue; // warm-up
+        }
+        // Attribute each backward node to the layer whose forward created it (nodes between
+        // two layer outputs belong to the later one: e.g. a conv's parameter leaves).
+        let mut bwd = vec![0.0; recs.len()];
+        for t in &times {
+            if let Some(li) = recs.iter().position(|r| t.var.index() <= r.var.index()) {
+                bwd[li] += t.seconds;
+            }
+        }
+        for (li, r) in recs.iter().enumerate() {
+            fwd_times[li].push(r.fwd);
+            bwd_times[li].push(bwd[li]);
+        }
+    }
+    let (mut tot_f, mut tot_b) = (0.0, 0.0);
+    for li in 0..names.len() {
+        let (f, b) = (median(fwd_times[li].clone()), median(bwd_times[li].clone()));
+        tot_f += f;
+        tot_b += b;
+        let mut v = json!({"bench": "layer", "layer": names[li], "batch": batch, "threads": threads,
+                           "fwd_ms": round(f * 1e3), "bwd_ms": round(b * 1e3)});
+        if flops[li] > 0.0 {
+            // Backward of a conv/linear is two GEMMs of the forward's size (one for the first
+            // conv, whose input needs no gradient).
+            let bwd_flops = if names[li] == "conv1" {
+                flops[li]
+            } else {
+                2.0 * flops[li]
+            };
+            v["fwd_gflops"] = json!(round(flops[li] / f / 1e9));
+            v["bwd_gflops"] = json!(round(bwd_flops / b / 1e9));
+            v["fwd_pct_peak"] = json!(round(100.0 * flops[li] / f / 1e9 / peak));
+            v["bwd_pct_peak"] = json!(round(100.0 * bwd_flops / b / 1e9 / peak));
+        }
+        emit(v);
+    }
+    emit(
+        json!({"bench": "layers_total", "batch": batch, "threads": threads, "fwd_ms": round(tot_f * 1e3), "bwd_ms": round(tot_b * 1e3)}),
+    );
+
+    conv_parts(&cfg, batch, reps)?;
+
+    // Whole training step: forward, loss, backward, SGD update.
+    let mut sgd = Sgd::new(&store, 0.9, 0.0)?;
+    let mut steps = Vec::new();
+    for rep in 0..reps + 1 {
+        let (x, y) = random_batch(&mut rng, batch, cfg.input)?;
+        let t = Instant::now();
+        let grads = {
+            let mut tape = Tape::new(&store);
+            let xv = tape.input(x)?;
+            let out = net.forward(&mut tape, xv, true, &rng.split(rep as u64))?;
+            let loss = tape.mse(out, y)?;
+            tape.backward(loss)?
+        };
+        sgd.step(&mut store, &grads, 0.005)?;
+        if rep > 0 {
+            steps.push(t.elapsed().as_secs_f64());
+        }
+    }
+    let step = median(steps);
+    let step_flops = 3.0 * forward_flops_per_sample(&cfg) * batch as f64;
+    emit(
+        json!({"bench": "train_step", "batch": batch, "threads": threads, "step_s": round(step * 1e3) / 1e3,
+                "samples_per_s": round(batch as f64 / step), "gflops": round(step_flops / step / 1e9),
+                "pct_peak": round(100.0 * step_flops / step / 1e9 / peak)}),
+    );
+
+    // Batch-1 inference, eval mode.
+    let mut infer = Vec::new();
+    for _ in 0..(2 * reps + 1) {
+        let (x, _) = random_batch(&mut rng, 1, cfg.input)?;
+        let t = Instant::now();
+        let mut tape = Tape::new(&store);
+        let xv = tape.input(x)?;
+        let out = net.forward(&mut tape, xv, false, &rng)?;
+        std::hint::black_box(tape.value(out)?.data()[0]);
+        infer.push(t.elapsed().as_secs_f64());
+    }
+    infer.remove(0);
+    let ms = median(infer) * 1e3;
+    emit(
+        json!({"bench": "infer", "batch": 1, "threads": threads, "ms": round(ms),
+                "gflops": round(forward_flops_per_sample(&cfg) / ms / 1e6)}),
+    );
+    Ok(())
+}
+
+/// Where a conv's forward time goes: im2col alone, over the whole batch with the same parallel
+/// split as the conv, against the whole conv.
+fn conv_parts(cfg: &NetConfig, batch: usize, reps: usize) -> homnet_core::Result<()> {
+    let mut rng = Rng::new(5);
+    let mut side = cfg.input;
+    let mut cin = 2;
+    for (i, &cout) in cfg.convs.iter().enumerate() {
+        let s = ConvShape::new(batch, cin, side, side, cout, 3, 3, 1, 1)?;
+        let x = Tensor::from_fn(&[batch, cin, side, side], |_| rng.uniform())?;
+        let w = Tensor::from_fn(&[cout, cin, 3, 3], |_| rng.range(-0.1, 0.1))?;
+        let mut col = vec![0.0f32; batch * s.k() * s.pixels()];
+        let time = |f: &mut dyn FnMut()| {
+            f();
+            median(
+                (0..reps)
+                    .map(|_| {
+                        let t = Instant::now();
+                        f();
+                        t.elapsed().as_secs_f64()
+                    })
+                    .collect(),
+            )
+        };
+        let in_len = cin * side * side;
+        let t_im2col = time(&mut || {
+            par::for_each_chunk_mut(&mut col, s.k() * s.pixels(), |n, c| {
+                im2col::im2col(&s, &x.data()[n * in_len..(n + 1) * in_len], c)
+            })
+        });
+        drop(col);
+        let t_conv = time(&mut || {
+            std::hint::black_box(
+                homnet_core::ops::conv2d::forward(&x, &w, None, 1, 1).expect("conv"),
+            );
+        });
+        emit(
+            json!({"bench": "conv_parts", "layer": format!("conv{}", i + 1), "batch": batch, "conv_fwd_ms": round(t_conv * 1e3),
+                    "im2col_ms": round(t_im2col * 1e3), "gemm_and_rest_ms": round((t_conv - t_im2col) * 1e3),
+                    "gemm_gflops": round(s.flops() / (t_conv - t_im2col).max(1e-9) / 1e9)}),
+        );
+        cin = cout;
+        if cfg.pool_after.contains(&(i + 1)) {
+            side /= 2;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,121 @@
+//! The machine's measured f32 FMA peak: hand-written loops with 12 independent accumulator
+//! chains (enough to hide FMA latency on current x86 cores), one copy per thread. Figures in
+//! the benchmarks are quoted as a fraction of this, measured in the same run.
+
+use std::time::Instant;
+
+/// Which vector width the peak was measured with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Isa {
+    Avx512,
+    Avx2Fma,
+    Scalar,
+}
+
+impl Isa {
+    pub fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return Isa::Avx2Fma;
+            }
+        }
+        Isa::Scalar
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Avx512 => "avx512",
+            Isa::Avx2Fma => "avx2+fma",
+            Isa::Scalar => "scalar",
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fma_loop_avx2(iters: u64) -> f32 {
+    use std::arch::x86_64::*;
+    let mut acc = [_mm256_set1_ps(0.0); 12];
+    let a = _mm256_set1_ps(0.999_999_9);
+    let b = _mm256_set1_ps(1e-7);
+    for _ in 0..iters {
+        for r in acc.iter_mut() {
+            *r = _mm256_fmadd_ps(*r, a, b);
+        }
+    }
+    let mut s = 0.0;
+    for r in acc {
+        s += _mm256_cvtss_f32(r);
+    }
+    s
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn fma_loop_avx512(iters: u64) -> f32 {
+    use std::arch::x86_64::*;
+    let mut acc = [_mm512_set1_ps(0.0); 16];
+    let a = _mm512_set1_ps(0.999_999_9);
+    let b = _mm512_set1_ps(1e-7);
+    for _ in 0..iters {
+        for r in acc.iter_mut() {
+            *r = _mm512_fmadd_ps(*r, a, b);
+        }
+    }
+    let mut s = 0.0;
+    for r in acc {
+        s += _mm512_reduce_add_ps(r);
+    }
+    s
+}
+
+fn one_thread(isa: Isa, iters: u64) -> (f64, f32) {
+    let t = Instant::now();
+    let (flops, sink) = match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the ISA was detected at run time.
+        Isa::Avx512 => (iters as f64 * 16.0 * 32.0, unsafe {
+            fma_loop_avx512(iters)
+        }),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the ISA was detected at run time.
+        Isa::Avx2Fma => (iters as f64 * 12.0 * 16.0, unsafe { fma_loop_avx2(iters) }),
+        _ => {
+            let mut acc = [0.0f32; 12];
+            for _ in 0..iters {
+                for a in acc.iter_mut() {
+                    *a = a.mul_add(0.999_999_9, 1e-7);
+                }
+            }
+            (iters as f64 * 12.0 * 2.0, acc.iter().sum())
+        }
+    };
+    (flops / t.elapsed().as_secs_f64() / 1e9, sink)
+}
+
+/// GFLOP/s of `threads` threads running the FMA loop at once (sum over threads), best of 3.
+pub fn fma_peak(threads: usize) -> f64 {
+    let isa = Isa::detect();
+    let iters = 50_000_000u64;
+    let mut best = 0.0f64;
+    for _ in 0..3 {
+        let total: f64 = std::thread::scope(|s| {
+            let hs: Vec<_> = (0..threads)
+                .map(|_| s.spawn(|| one_thread(isa, iters)))
+                .collect();
+            hs.into_iter()
+                .map(|h| {
+                    let (g, sink) = h.join().expect("peak thread");
+                    std::hint::black_box(sink);
+                    g
+                })
+                .sum()
+        });
+        best = best.max(total);
+    }
+    best
+}
