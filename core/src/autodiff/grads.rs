@@ -16,6 +16,15 @@ pub struct Gradients {
 }
 
 impl Gradients {
+    /// Gradients for the parameters of a store, indexed by `ParamId` (for gradients computed
+    /// or combined outside a tape).
+    pub fn from_params(params: Vec<Option<Tensor>>) -> Gradients {
+        Gradients {
+            params,
+            inputs: Vec::new(),
+        }
+    }
+
     /// dL/dparam, if the loss depends on the parameter.
     pub fn param(&self, id: ParamId) -> Option<&Tensor> {
         self.params.get(id.0).and_then(|g| g.as_ref())
