@@ -29,7 +29,7 @@ proptest! {
         let mut want = c0.clone();
         r::gemm(m, n, k, &a, rsa, csa, &b, rsb, csb, &mut want, rsc, acc);
         let tol = 1e-5 * (k as f32).sqrt() * 4.0;
-        for backend in [Backend::Portable, Backend::Avx512] {
+        for backend in Backend::ALL.into_iter().filter(|b| b.available()) {
             let mut got = c0.clone();
             sgemm_with(backend, m, n, k, &a, rsa, csa, &b, rsb, csb, &mut got, rsc, acc);
             for i in 0..m {
@@ -234,6 +234,17 @@ fn dropout_keeps_the_right_fraction() {
     let mut again = vec![0.0; 200_000];
     pointwise::dropout_mask(0.5, &rng, &mut again);
     assert_eq!(mask, again);
+}
+
+#[test]
+fn which_backends_ran() {
+    // Printed so a CI log shows which GEMM kernels the tests above really exercised.
+    let ran: Vec<_> = Backend::ALL.into_iter().filter(|b| b.available()).collect();
+    println!(
+        "GEMM backends tested on this CPU: {ran:?} (fastest: {:?})",
+        homnet_core::kernels::gemm::backend()
+    );
+    assert!(ran.contains(&Backend::Portable));
 }
 
 /// The paper's layer shapes at batch 2, fast vs reference: the real im2col sizes and the

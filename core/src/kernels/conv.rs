@@ -1,77 +1,153 @@
-//! Fast 2-d convolution: im2col + GEMM, parallel over samples (forward) and over fixed chunks of
-//! samples (backward). Same contract as `reference::conv2d_forward` / `conv2d_backward`.
+//! Fast 2-d convolution as GEMM, parallel over samples (forward) and over fixed chunks of samples
+//! (backward). Same contract as `reference::conv2d_forward` / `conv2d_backward`.
+//!
+//! - Forward: y_n[M, P] = W[M, K] * im2col(x_n)[K, P]. With a SIMD kernel the im2col operand is
+//!   packed straight from the image (`im2col::Im2colB`); otherwise it is materialised and the
+//!   portable GEMM runs.
+//! - Weight gradient: dW[M, K] += dY_n[M, P] * im2col(x_n)^T[P, K] (`im2col::Im2colTB`).
+//! - Input gradient: for "same" convolutions (stride 1, odd kernel, pad = (k-1)/2) it is itself a
+//!   convolution of dY with the flipped, transposed kernel, run by the forward path; otherwise
+//!   dcol = W^T dY followed by `col2im`.
 //!
 //! Determinism: every output sample is computed by one task from its own inputs; the weight and
 //! bias gradients are summed per chunk of `BWD_CHUNK` samples (a constant) and the chunk partials
-//! are added in chunk order, so the bits do not depend on the thread count.
+//! added in chunk order, so the bits do not depend on the thread count.
 
-use super::gemm::{sgemm, sgemm_par_cols};
-use super::im2col::{col2im, im2col};
+use super::gemm::{sgemm, sgemm_packed};
+use super::im2col::{col2im, im2col, Im2colB, Im2colTB};
 use super::{par, ConvShape};
 use crate::pool::Scratch;
 use std::prelude::v1::*;
 
 /// Samples per backward chunk (one weight-gradient partial each).
 pub const BWD_CHUNK: usize = 4;
+/// Output pixels per task when a single sample's GEMM is split across threads.
+const FWD_COLS_PER_TASK: usize = 48 * 8;
 
 fn is_pointwise(s: &ConvShape) -> bool {
     s.kh == 1 && s.kw == 1 && s.stride == 1 && s.pad == 0
 }
 
-/// y [N, M, OH, OW] = conv(x [N, C, H, W], w [M, C, KH, KW]) + b.
-pub fn conv2d_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
+/// Stride 1, odd square-or-rectangular kernel, pad (k-1)/2 on both axes: output size = input size.
+fn is_same(s: &ConvShape) -> bool {
+    s.stride == 1
+        && s.kh % 2 == 1
+        && s.kw % 2 == 1
+        && s.pad == (s.kh - 1) / 2
+        && s.pad == (s.kw - 1) / 2
+}
+
+/// Makes sure `col` holds at least `len` floats (only the portable fallback needs it).
+fn ensure(col: &mut Scratch, len: usize) {
+    if col.len() < len {
+        *col = Scratch::new(len);
+    }
+}
+
+/// out[M, P] (+)= W[M, K] * im2col(x)[K, P] for one sample.
+fn conv_gemm(
+    s: &ConvShape,
+    x: &[f32],
+    w: &[f32],
+    out: &mut [f32],
+    accumulate: bool,
+    col: &mut Scratch,
+    cols_per_task: usize,
+) {
     let (k, p) = (s.k(), s.pixels());
-    let in_len = s.c * s.h * s.w;
-    let out_len = s.m * p;
-    assert!(x.len() == s.n * in_len && w.len() == s.m * k && y.len() == s.n * out_len);
-    let scratch_len = if is_pointwise(s) { 0 } else { k * p };
-    if s.n == 1 {
-        // One sample (inference): parallelise the GEMM over fixed blocks of output pixels.
-        let mut col = Scratch::new(scratch_len);
-        let colv: &[f32] = if is_pointwise(s) {
-            x
-        } else {
-            im2col(s, x, &mut col);
-            &col
-        };
-        sgemm_par_cols(
+    if is_pointwise(s) {
+        super::gemm::sgemm_par_cols(
             s.m,
             p,
             k,
             w,
             k,
             1,
-            colv,
+            x,
             p,
             1,
-            y,
+            out,
             p,
-            false,
-            FWD_COLS_PER_TASK,
+            accumulate,
+            cols_per_task,
         );
-        add_bias(p, b, y);
+        return;
+    }
+    let src = Im2colB { s, x };
+    if sgemm_packed(s.m, p, k, w, k, 1, &src, out, p, accumulate, cols_per_task) {
+        return;
+    }
+    ensure(col, k * p);
+    im2col(s, x, col);
+    super::gemm::sgemm_par_cols(
+        s.m,
+        p,
+        k,
+        w,
+        k,
+        1,
+        col,
+        p,
+        1,
+        out,
+        p,
+        accumulate,
+        cols_per_task,
+    );
+}
+
+/// dW[M, K] (+)= dY[M, P] * im2col(x)^T[P, K] for one sample.
+fn conv_weight_grad(
+    s: &ConvShape,
+    x: &[f32],
+    dy: &[f32],
+    dw: &mut [f32],
+    accumulate: bool,
+    col: &mut Scratch,
+) {
+    let (k, p) = (s.k(), s.pixels());
+    if is_pointwise(s) {
+        sgemm(s.m, k, p, dy, p, 1, x, 1, p, dw, k, accumulate);
+        return;
+    }
+    let src = Im2colTB { s, x };
+    if sgemm_packed(s.m, k, p, dy, p, 1, &src, dw, k, accumulate, usize::MAX) {
+        return;
+    }
+    ensure(col, k * p);
+    im2col(s, x, col);
+    sgemm(s.m, k, p, dy, p, 1, col, 1, p, dw, k, accumulate);
+}
+
+/// y [N, M, OH, OW] = conv(x [N, C, H, W], w [M, C, KH, KW]) + b.
+pub fn conv2d_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
+    let in_len = s.c * s.h * s.w;
+    let out_len = s.m * s.pixels();
+    assert!(x.len() == s.n * in_len && w.len() == s.m * s.k() && y.len() == s.n * out_len);
+    if s.n == 1 {
+        // One sample (inference): parallelise the GEMM over fixed blocks of output pixels.
+        conv_gemm(s, x, w, y, false, &mut Scratch::new(0), FWD_COLS_PER_TASK);
+        add_bias(s.pixels(), b, y);
         return;
     }
     par::for_each_chunk_mut_init(
         y,
         out_len,
-        || Scratch::new(scratch_len),
+        || Scratch::new(0),
         |col, n, yn| {
-            let xn = &x[n * in_len..(n + 1) * in_len];
-            let colv: &[f32] = if is_pointwise(s) {
-                xn
-            } else {
-                im2col(s, xn, col);
-                col
-            };
-            sgemm(s.m, p, k, w, k, 1, colv, p, 1, yn, p, false);
-            add_bias(p, b, yn);
+            conv_gemm(
+                s,
+                &x[n * in_len..(n + 1) * in_len],
+                w,
+                yn,
+                false,
+                col,
+                usize::MAX,
+            );
+            add_bias(s.pixels(), b, yn);
         },
     );
 }
-
-/// Output pixels per task when a single sample's GEMM is split across threads.
-const FWD_COLS_PER_TASK: usize = 48 * 8;
 
 fn add_bias(p: usize, b: Option<&[f32]>, y: &mut [f32]) {
     if let Some(b) = b {
@@ -79,6 +155,23 @@ fn add_bias(p: usize, b: Option<&[f32]>, y: &mut [f32]) {
             row.iter_mut().for_each(|v| *v += bm);
         }
     }
+}
+
+/// The kernel of the input-gradient convolution of a "same" conv: wt[c, m, ky, kx] =
+/// w[m, c, kh-1-ky, kw-1-kx].
+fn flip_transpose(s: &ConvShape, w: &[f32]) -> Vec<f32> {
+    let mut wt = vec![0.0f32; w.len()];
+    for m in 0..s.m {
+        for c in 0..s.c {
+            for ky in 0..s.kh {
+                for kx in 0..s.kw {
+                    wt[((c * s.m + m) * s.kh + ky) * s.kw + kx] =
+                        w[((m * s.c + c) * s.kh + (s.kh - 1 - ky)) * s.kw + (s.kw - 1 - kx)];
+                }
+            }
+        }
+    }
+    wt
 }
 
 /// Gradients of `conv2d_forward`, accumulated: dx += dL/dx (if asked), dw += dL/dw,
@@ -106,38 +199,48 @@ pub fn conv2d_backward(
     // partials[ci] = [dw partial (M*K) | db partial (M)]
     let part_len = s.m * k + s.m;
     let mut partials = vec![0.0f32; chunks * part_len];
-    let scratch_len = k * p;
+    // The input gradient of a same conv is the conv of dY with this kernel, [C, M, KH, KW].
+    let same = is_same(s);
+    let wt = if same && dx.is_some() {
+        flip_transpose(s, w)
+    } else {
+        Vec::new()
+    };
+    let ts = ConvShape {
+        n: 1,
+        c: s.m,
+        h: s.oh,
+        w: s.ow,
+        m: s.c,
+        ..*s
+    };
 
     let work = |col: &mut Scratch, ci: usize, part: &mut [f32], mut dxc: Option<&mut [f32]>| {
         let (dwp, dbp) = part.split_at_mut(s.m * k);
         for (j, n) in (ci * BWD_CHUNK..((ci + 1) * BWD_CHUNK).min(s.n)).enumerate() {
             let xn = &x[n * in_len..(n + 1) * in_len];
             let dyn_ = &dy[n * out_len..(n + 1) * out_len];
-            let colv: &[f32] = if is_pointwise(s) {
-                xn
-            } else {
-                im2col(s, xn, col);
-                col
-            };
-            // dW[M, K] += dY[M, P] * col^T[P, K]
-            sgemm(s.m, k, p, dyn_, p, 1, colv, 1, p, dwp, k, j > 0);
+            conv_weight_grad(s, xn, dyn_, dwp, j > 0, col);
             for (m, row) in dyn_.chunks_exact(p).enumerate() {
                 dbp[m] += sum_f32(row);
             }
             if let Some(dxc) = dxc.as_deref_mut() {
                 let dxn = &mut dxc[j * in_len..(j + 1) * in_len];
-                if is_pointwise(s) {
+                if same {
+                    conv_gemm(&ts, dyn_, &wt, dxn, true, col, usize::MAX);
+                } else if is_pointwise(s) {
                     // dx[C, P] += W^T[C, M] * dY[M, P]
                     sgemm(k, p, s.m, w, 1, k, dyn_, p, 1, dxn, p, true);
                 } else {
                     // dcol[K, P] = W^T[K, M] * dY[M, P], then scatter back.
+                    ensure(col, k * p);
                     sgemm(k, p, s.m, w, 1, k, dyn_, p, 1, col, p, false);
                     col2im(s, col, dxn);
                 }
             }
         }
     };
-    let init = || Scratch::new(if is_pointwise(s) { 0 } else { scratch_len });
+    let init = || Scratch::new(0);
     match dx {
         Some(dx) => {
             assert!(dx.len() == s.n * in_len);
@@ -170,7 +273,7 @@ pub fn conv2d_backward(
     }
 }
 
-/// Sum with 16 independent f32 lanes combined pairwise in f64: fixed order, vectorisable.
+/// Sum with 16 independent f32 lanes combined in f64: fixed order, vectorisable.
 pub fn sum_f32(v: &[f32]) -> f32 {
     let mut lanes = [0.0f32; 16];
     let mut it = v.chunks_exact(16);

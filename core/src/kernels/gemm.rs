@@ -2,8 +2,9 @@
 //! strides (so transposes are free), C row-major with row stride `rsc`.
 //!
 //! Backends, chosen by [`backend`]:
-//! - `Avx512`: our packed AVX-512 kernel (`simd::avx512`), when the CPU has AVX-512F at run time
-//!   (std builds; `HOMNET_NO_AVX512=1` turns it off) or the target enables it (no_std);
+//! - `Avx512` / `Avx2`: our packed driver (`simd::packed`) with an 8x48 AVX-512F or 6x16
+//!   AVX2+FMA micro-kernel, when the CPU has it at run time (std builds; `HOMNET_NO_SIMD=1`
+//!   turns them off) or the target enables it (no_std);
 //! - `Portable`: `matrixmultiply` (its own runtime-detected kernels on std builds, compile-time
 //!   selection on no_std).
 //!
@@ -13,20 +14,40 @@
 //! tested against `reference::gemm`.
 
 use super::par;
+use super::simd::{self, packed, Isa};
 
 /// Which GEMM implementation runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
     Portable,
+    Avx2,
     Avx512,
+}
+
+impl Backend {
+    /// Every backend, portable first.
+    pub const ALL: [Backend; 3] = [Backend::Portable, Backend::Avx2, Backend::Avx512];
+
+    fn isa(self) -> Option<Isa> {
+        match self {
+            Backend::Portable => None,
+            Backend::Avx2 => Some(Isa::Avx2),
+            Backend::Avx512 => Some(Isa::Avx512),
+        }
+    }
+
+    /// True if this CPU can run the backend.
+    pub fn available(self) -> bool {
+        self.isa().is_none_or(simd::available)
+    }
 }
 
 /// The fastest backend this CPU supports.
 pub fn backend() -> Backend {
-    if super::simd::avx512_available() {
-        Backend::Avx512
-    } else {
-        Backend::Portable
+    match simd::best() {
+        Some(Isa::Avx512) => Backend::Avx512,
+        Some(Isa::Avx2) => Backend::Avx2,
+        None => Backend::Portable,
     }
 }
 
@@ -162,9 +183,21 @@ unsafe fn sgemm_raw(
         }
         return;
     }
-    if backend == Backend::Avx512 && super::simd::avx512_available() {
-        // SAFETY: forwarded; AVX-512F presence checked at run time.
-        unsafe { super::simd::sgemm_avx512(m, n, k, a, rsa, csa, b, rsb, csb, c, rsc, accumulate) };
+    if let Some(isa) = backend.isa().filter(|&i| simd::available(i)) {
+        // SAFETY: the caller guarantees these extents lie inside the buffers.
+        let (a, b) = unsafe {
+            (
+                core::slice::from_raw_parts(a, (m - 1) * rsa + (k - 1) * csa + 1),
+                core::slice::from_raw_parts(b, (k - 1) * rsb + (n - 1) * csb + 1),
+            )
+        };
+        let src = packed::DenseB {
+            data: b,
+            rs: rsb,
+            cs: csb,
+        };
+        // SAFETY: forwarded; the ISA is available.
+        unsafe { packed::gemm(isa, m, n, k, a, rsa, csa, &src, c, rsc, accumulate) };
         return;
     }
     let beta = if accumulate { 1.0 } else { 0.0 };
@@ -262,17 +295,11 @@ pub fn sgemm_par_cols(
     if m == 0 || n == 0 {
         return;
     }
-    let cols_per_task = cols_per_task.max(1);
-    let tasks = n.div_ceil(cols_per_task);
     let (ap, bp) = (a.as_ptr() as usize, b.as_ptr() as usize);
-    let cp = SharedMut(c.as_mut_ptr());
     let backend = backend();
-    par::map_range(tasks, |t| {
-        let cp = cp;
-        let j0 = t * cols_per_task;
-        let nb = (n - j0).min(cols_per_task);
-        // SAFETY: the whole problem's extents were checked; this task's columns j0..j0+nb are a
-        // sub-problem of it, and no other task writes them.
+    for_each_col_block(n, cols_per_task, c, |j0, nb, cp| {
+        // SAFETY: the whole problem's extents were checked; this block's columns j0..j0+nb are a
+        // sub-problem of it, and no other block writes them.
         unsafe {
             sgemm_raw(
                 backend,
@@ -285,10 +312,101 @@ pub fn sgemm_par_cols(
                 (bp as *const f32).add(j0 * csb),
                 rsb,
                 csb,
-                cp.0.add(j0),
+                cp,
                 rsc,
                 accumulate,
             )
         }
     });
+}
+
+/// Runs `f(j0, nb, c_ptr_at_column_j0)` for fixed column blocks of `cols_per_task`, in
+/// parallel. Each call owns the C columns j0..j0+nb (of every row) exclusively.
+fn for_each_col_block(
+    n: usize,
+    cols_per_task: usize,
+    c: &mut [f32],
+    f: impl Fn(usize, usize, *mut f32) + Sync + Send,
+) {
+    let cols_per_task = cols_per_task.max(1);
+    let tasks = n.div_ceil(cols_per_task);
+    let cp = SharedMut(c.as_mut_ptr());
+    par::map_range(tasks, |t| {
+        let cp = cp;
+        let j0 = t * cols_per_task;
+        // SAFETY: j0 < n <= row length, so the offset stays inside C.
+        f(j0, (n - j0).min(cols_per_task), unsafe { cp.0.add(j0) })
+    });
+}
+
+/// C (+)= A * B for a B that packs itself (`simd::packed::PackB`: e.g. im2col fused into
+/// packing), on the best SIMD micro-kernel; columns split over threads in fixed blocks of
+/// `cols_per_task` (use `usize::MAX` for one block). Returns false, doing nothing, if this CPU
+/// has no SIMD kernel: the caller then materialises B and calls `sgemm`.
+///
+/// The source must be able to pack rows 0..k and columns 0..n.
+#[allow(clippy::too_many_arguments)]
+pub fn sgemm_packed(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    rsa: usize,
+    csa: usize,
+    b: &dyn packed::PackB,
+    c: &mut [f32],
+    rsc: usize,
+    accumulate: bool,
+    cols_per_task: usize,
+) -> bool {
+    let Some(isa) = simd::best() else {
+        return false;
+    };
+    if m == 0 || n == 0 {
+        return true;
+    }
+    if k > 0 {
+        assert!((m - 1) * rsa + (k - 1) * csa < a.len(), "gemm: A too short");
+    }
+    assert!(
+        rsc >= n && (m - 1) * rsc + n <= c.len(),
+        "gemm: C too short"
+    );
+    if cols_per_task >= n {
+        // SAFETY: extents checked above; the ISA is available; C is borrowed exclusively.
+        unsafe {
+            packed::gemm(
+                isa,
+                m,
+                n,
+                k,
+                a,
+                rsa,
+                csa,
+                b,
+                c.as_mut_ptr(),
+                rsc,
+                accumulate,
+            )
+        };
+        return true;
+    }
+    for_each_col_block(n, cols_per_task, c, |j0, nb, cp| {
+        let shifted = ShiftedB { inner: b, j0 };
+        // SAFETY: as above; this block's columns are written by this call only.
+        unsafe { packed::gemm(isa, m, nb, k, a, rsa, csa, &shifted, cp, rsc, accumulate) };
+    });
+    true
+}
+
+/// Columns j0.. of another source.
+struct ShiftedB<'a> {
+    inner: &'a dyn packed::PackB,
+    j0: usize,
+}
+
+impl packed::PackB for ShiftedB<'_> {
+    fn pack(&self, p0: usize, kc: usize, j0: usize, cols: usize, nr: usize, dst: &mut [f32]) {
+        self.inner.pack(p0, kc, self.j0 + j0, cols, nr, dst)
+    }
 }

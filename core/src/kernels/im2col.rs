@@ -2,6 +2,7 @@
 //! col [K = C*KH*KW, P = OH*OW] with col[(c, ky, kx), (oy, ox)] = x[c, oy*s+ky-p, ox*s+kx-p]
 //! (0 in the padding), so that y = W[M, K] * col. `col2im` is its adjoint: dx += col^T-scatter.
 
+use super::simd::packed::PackB;
 use super::ConvShape;
 
 /// The range of output coordinates o in 0..out for which o*stride + tap - pad lies in 0..size.
@@ -73,6 +74,137 @@ pub fn col2im(s: &ConvShape, col: &[f32], dx: &mut [f32]) {
                     for ox in x0..x1 {
                         dst[ox * s.stride + kx - s.pad] += src[ox];
                     }
+                }
+            }
+        }
+    }
+}
+
+/// A kernel tap (c, ky, kx): one row of the im2col matrix, stepped without divisions.
+#[derive(Clone, Copy)]
+struct Tap {
+    c: usize,
+    ky: usize,
+    kx: usize,
+}
+
+impl Tap {
+    fn of(s: &ConvShape, kk: usize) -> Tap {
+        let taps = s.kh * s.kw;
+        let r = kk % taps;
+        Tap {
+            c: kk / taps,
+            ky: r / s.kw,
+            kx: r % s.kw,
+        }
+    }
+
+    fn next(&mut self, s: &ConvShape) {
+        self.kx += 1;
+        if self.kx == s.kw {
+            self.kx = 0;
+            self.ky += 1;
+            if self.ky == s.kh {
+                self.ky = 0;
+                self.c += 1;
+            }
+        }
+    }
+}
+
+/// Writes im2col row `tap` for `len` output pixels starting at (oy, ox) (row-major, wrapping to
+/// the next output row) of one sample `x` into `dst[i * stride]`, i in 0..len.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn im2col_run(
+    s: &ConvShape,
+    x: &[f32],
+    tap: Tap,
+    mut oy: usize,
+    mut ox: usize,
+    len: usize,
+    dst: &mut [f32],
+    stride: usize,
+) {
+    let plane = &x[tap.c * s.h * s.w..(tap.c + 1) * s.h * s.w];
+    let (x0, x1) = valid_range(s.ow, s.w, s.stride, tap.kx, s.pad);
+    let mut i = 0;
+    while i < len {
+        let run = (s.ow - ox).min(len - i);
+        let iy = (oy * s.stride + tap.ky) as isize - s.pad as isize;
+        // Valid outputs of this run: o in [max(x0, ox), min(x1, ox + run)).
+        let lo = x0.max(ox).min(ox + run) - ox;
+        let hi = x1.min(ox + run).max(ox + lo) - ox;
+        let (lo, hi) = if iy < 0 || iy >= s.h as isize {
+            (run, run)
+        } else {
+            (lo, hi)
+        };
+        let out = &mut dst[i * stride..];
+        for t in 0..lo {
+            out[t * stride] = 0.0;
+        }
+        if hi > lo {
+            let row = &plane[iy as usize * s.w..(iy as usize + 1) * s.w];
+            let first = (ox + lo) * s.stride + tap.kx - s.pad;
+            if s.stride == 1 && stride == 1 {
+                out[lo..hi].copy_from_slice(&row[first..first + (hi - lo)]);
+            } else {
+                for t in lo..hi {
+                    out[t * stride] = row[first + (t - lo) * s.stride];
+                }
+            }
+        }
+        for t in hi..run {
+            out[t * stride] = 0.0;
+        }
+        i += run;
+        ox += run;
+        if ox == s.ow {
+            ox = 0;
+            oy += 1;
+        }
+    }
+}
+
+/// The im2col matrix of one sample as a GEMM operand B [K, P] that packs itself straight from
+/// the image: im2col fused into packing, nothing materialised.
+pub struct Im2colB<'a> {
+    pub s: &'a ConvShape,
+    pub x: &'a [f32],
+}
+
+impl PackB for Im2colB<'_> {
+    fn pack(&self, p0: usize, kc: usize, j0: usize, cols: usize, nr: usize, dst: &mut [f32]) {
+        let (oy, ox) = (j0 / self.s.ow, j0 % self.s.ow);
+        let mut tap = Tap::of(self.s, p0);
+        for p in 0..kc {
+            let d = &mut dst[p * nr..(p + 1) * nr];
+            im2col_run(self.s, self.x, tap, oy, ox, cols, d, 1);
+            d[cols..].fill(0.0);
+            tap.next(self.s);
+        }
+    }
+}
+
+/// The transposed im2col matrix of one sample, B [P, K] (for the weight gradient dW = dY col^T),
+/// packed straight from the image.
+pub struct Im2colTB<'a> {
+    pub s: &'a ConvShape,
+    pub x: &'a [f32],
+}
+
+impl PackB for Im2colTB<'_> {
+    fn pack(&self, p0: usize, kc: usize, j0: usize, cols: usize, nr: usize, dst: &mut [f32]) {
+        let (oy, ox) = (p0 / self.s.ow, p0 % self.s.ow);
+        let mut tap = Tap::of(self.s, j0);
+        for jj in 0..nr {
+            if jj < cols {
+                im2col_run(self.s, self.x, tap, oy, ox, kc, &mut dst[jj..], nr);
+                tap.next(self.s);
+            } else {
+                for p in 0..kc {
+                    dst[p * nr + jj] = 0.0;
                 }
             }
         }

@@ -1,68 +1,80 @@
-//! Hand-written SIMD kernels, each with a portable path kept as fallback and reference.
+//! Hand-written SIMD GEMM: one packed (Goto/BLIS-style) driver, [`packed`], with a micro-kernel
+//! per instruction set, chosen at run time on std builds:
 //!
-//! - `avx512`: a packed f32 GEMM (8x48 register tile, 24 zmm accumulators) for x86_64 CPUs with
-//!   AVX-512F. On std builds it is chosen at run time (`is_x86_feature_detected!`); on no_std
-//!   builds only if the target was compiled with `avx512f` enabled.
+//! | ISA | micro-tile (rows x cols) | accumulators | file |
+//! |---|---|---|---|
+//! | AVX-512F | 8 x 48 | 24 zmm | `avx512.rs` |
+//! | AVX2 + FMA | 6 x 16 | 12 ymm | `avx2.rs` |
+//!
+//! The portable path (`matrixmultiply`, and `reference::gemm` as the oracle) stays as the
+//! fallback and as the reference the tests compare against. On no_std builds a kernel is used
+//! only if the target was compiled with its features enabled.
+//!
+//! The driver takes B through the [`packed::PackB`] trait, so convolution can pack its operand
+//! straight from the image (im2col fused into packing: no materialised column matrix).
 
+pub mod packed;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 
-/// True if the AVX-512 GEMM can run on this CPU.
-pub fn avx512_available() -> bool {
+/// An instruction set with a micro-kernel here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Isa {
+    Avx2,
+    Avx512,
+}
+
+fn detect(isa: Isa) -> bool {
     #[cfg(all(target_arch = "x86_64", feature = "std"))]
     {
-        use core::sync::atomic::{AtomicU8, Ordering};
-        static STATE: AtomicU8 = AtomicU8::new(0); // 0 unknown, 1 no, 2 yes
-        match STATE.load(Ordering::Relaxed) {
-            1 => false,
-            2 => true,
-            _ => {
-                let yes = std::is_x86_feature_detected!("avx512f");
-                let disabled = std::env::var_os("HOMNET_NO_AVX512").is_some();
-                let ok = yes && !disabled;
-                STATE.store(if ok { 2 } else { 1 }, Ordering::Relaxed);
-                ok
+        match isa {
+            Isa::Avx2 => {
+                std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
             }
+            Isa::Avx512 => std::is_x86_feature_detected!("avx512f"),
         }
     }
     #[cfg(all(target_arch = "x86_64", not(feature = "std")))]
     {
-        cfg!(target_feature = "avx512f")
+        match isa {
+            Isa::Avx2 => cfg!(all(target_feature = "avx2", target_feature = "fma")),
+            Isa::Avx512 => cfg!(target_feature = "avx512f"),
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
+        let _ = isa;
         false
     }
 }
 
-/// C (+)= A * B on the AVX-512 kernel.
-///
-/// # Safety
-/// The caller has checked the extents (every strided index lies inside the buffers) and that
-/// `avx512_available()` is true.
-#[allow(clippy::too_many_arguments)]
-pub unsafe fn sgemm_avx512(
-    m: usize,
-    n: usize,
-    k: usize,
-    a: *const f32,
-    rsa: usize,
-    csa: usize,
-    b: *const f32,
-    rsb: usize,
-    csb: usize,
-    c: *mut f32,
-    rsc: usize,
-    accumulate: bool,
-) {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: forwarded from the caller.
-    unsafe {
-        avx512::sgemm(m, n, k, a, rsa, csa, b, rsb, csb, c, rsc, accumulate)
-    }
-    #[cfg(not(target_arch = "x86_64"))]
+/// True if this CPU can run `isa`'s micro-kernel (and `HOMNET_NO_SIMD` is not set, on std).
+pub fn available(isa: Isa) -> bool {
+    #[cfg(feature = "std")]
     {
-        let _ = (m, n, k, a, rsa, csa, b, rsb, csb, c, rsc, accumulate);
-        unreachable!("avx512 kernel called on a non-x86_64 target")
+        use core::sync::atomic::{AtomicU8, Ordering};
+        static CACHE: [AtomicU8; 2] = [AtomicU8::new(0), AtomicU8::new(0)]; // 0 unknown, 1 no, 2 yes
+        let slot = &CACHE[isa as usize];
+        match slot.load(Ordering::Relaxed) {
+            1 => false,
+            2 => true,
+            _ => {
+                let ok = detect(isa) && std::env::var_os("HOMNET_NO_SIMD").is_none();
+                slot.store(if ok { 2 } else { 1 }, Ordering::Relaxed);
+                ok
+            }
+        }
     }
+    #[cfg(not(feature = "std"))]
+    {
+        detect(isa)
+    }
+}
+
+/// The widest available ISA, if any.
+pub fn best() -> Option<Isa> {
+    [Isa::Avx512, Isa::Avx2].into_iter().find(|&i| available(i))
 }
