@@ -8,41 +8,19 @@ use std::prelude::v1::*;
 #[derive(Debug, Clone, PartialEq)]
 pub enum Error {
     /// Shapes that do not fit together. `expected`/`got` are human-readable shape descriptions.
-    Shape {
-        op: &'static str,
-        expected: String,
-        got: String,
-    },
+    Shape { op: &'static str, expected: String, got: String },
     /// A tensor with no elements where the op needs at least one.
-    Empty {
-        op: &'static str,
-        what: &'static str,
-    },
+    Empty { op: &'static str, what: &'static str },
     /// A NaN or infinite value where only finite values make sense.
-    NonFinite {
-        op: &'static str,
-        what: &'static str,
-        index: usize,
-        value: f32,
-    },
+    NonFinite { op: &'static str, what: &'static str, index: usize, value: f32 },
     /// A parameter outside its valid range (stride 0, dropout p = 1, ...).
     InvalidArgument { op: &'static str, detail: String },
     /// A class label outside `0..classes`.
-    Label {
-        op: &'static str,
-        index: usize,
-        label: u32,
-        classes: usize,
-    },
+    Label { op: &'static str, index: usize, label: u32, classes: usize },
     /// A `Var` or parameter id that does not belong to this tape / store.
     UnknownVar { op: &'static str, index: usize },
     /// A gradient (or parameter) that turned NaN/Inf, named by the parameter.
-    NonFiniteParam {
-        op: &'static str,
-        param: String,
-        index: usize,
-        value: f32,
-    },
+    NonFiniteParam { op: &'static str, param: String, index: usize, value: f32 },
 }
 
 impl fmt::Display for Error {
@@ -52,28 +30,16 @@ impl fmt::Display for Error {
                 write!(f, "{op}: shape mismatch: expected {expected}, got {got}")
             }
             Error::Empty { op, what } => write!(f, "{op}: {what} is empty"),
-            Error::NonFinite {
-                op,
-                what,
-                index,
-                value,
-            } => write!(f, "{op}: {what} holds the non-finite value {value} at flat index {index}"),
+            Error::NonFinite { op, what, index, value } => {
+                write!(f, "{op}: {what} holds the non-finite value {value} at flat index {index}")
+            }
             Error::InvalidArgument { op, detail } => write!(f, "{op}: invalid argument: {detail}"),
-            Error::Label {
-                op,
-                index,
-                label,
-                classes,
-            } => write!(
-                f,
-                "{op}: label {label} at index {index} is outside 0..{classes}"
-            ),
-            Error::NonFiniteParam {
-                op,
-                param,
-                index,
-                value,
-            } => write!(f, "{op}: parameter '{param}' holds the non-finite value {value} at flat index {index}"),
+            Error::Label { op, index, label, classes } => {
+                write!(f, "{op}: label {label} at index {index} is outside 0..{classes}")
+            }
+            Error::NonFiniteParam { op, param, index, value } => {
+                write!(f, "{op}: parameter '{param}' holds the non-finite value {value} at flat index {index}")
+            }
             Error::UnknownVar { op, index } => {
                 write!(f, "{op}: variable {index} does not belong to this tape or store")
             }
@@ -96,11 +62,7 @@ pub fn expect_shape(op: &'static str, got: &[usize], expected: &[usize]) -> Resu
     if got == expected {
         Ok(())
     } else {
-        Err(Error::Shape {
-            op,
-            expected: shape_str(expected),
-            got: shape_str(got),
-        })
+        Err(Error::Shape { op, expected: shape_str(expected), got: shape_str(got) })
     }
 }
 
@@ -108,11 +70,6 @@ pub fn expect_shape(op: &'static str, got: &[usize], expected: &[usize]) -> Resu
 pub fn check_finite(op: &'static str, what: &'static str, data: &[f32]) -> Result<()> {
     match data.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
-        Some(index) => Err(Error::NonFinite {
-            op,
-            what,
-            index,
-            value: data[index],
-        }),
+        Some(index) => Err(Error::NonFinite { op, what, index, value: data[index] }),
     }
 }

@@ -26,10 +26,7 @@ mod imp {
         pub bytes: usize,
     }
 
-    pub static CACHE: Mutex<Cache> = Mutex::new(Cache {
-        bufs: Vec::new(),
-        bytes: 0,
-    });
+    pub static CACHE: Mutex<Cache> = Mutex::new(Cache { bufs: Vec::new(), bytes: 0 });
 
     pub fn take(len: usize) -> Option<Vec<f32>> {
         let mut c = CACHE.lock().ok()?;

@@ -35,10 +35,7 @@ impl Rng {
     /// An independent generator for stream `stream`, derived from this generator's current state
     /// without advancing it. `split(i)` for distinct `i` gives unrelated sequences.
     pub fn split(&self, stream: u64) -> Rng {
-        let mut sm = self.s[0]
-            ^ self.s[1].rotate_left(17)
-            ^ self.s[2].rotate_left(31)
-            ^ self.s[3].rotate_left(47);
+        let mut sm = self.s[0] ^ self.s[1].rotate_left(17) ^ self.s[2].rotate_left(31) ^ self.s[3].rotate_left(47);
         sm ^= splitmix64(&mut stream.wrapping_mul(0xD1B5_4A32_D192_ED03));
         Rng::new(splitmix64(&mut sm))
     }

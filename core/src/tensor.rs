@@ -18,10 +18,7 @@ impl Clone for Tensor {
     fn clone(&self) -> Tensor {
         let mut data = crate::pool::take_scratch(self.data.len());
         data.copy_from_slice(&self.data);
-        Tensor {
-            shape: self.shape.clone(),
-            data,
-        }
+        Tensor { shape: self.shape.clone(), data }
     }
 }
 
@@ -44,10 +41,7 @@ pub fn numel_checked(op: &'static str, shape: &[usize]) -> Result<usize> {
     if n > MAX_ELEMENTS {
         return Err(Error::InvalidArgument {
             op,
-            detail: format!(
-                "shape {} has {n} elements, above the limit {MAX_ELEMENTS}",
-                shape_str(shape)
-            ),
+            detail: format!("shape {} has {n} elements, above the limit {MAX_ELEMENTS}", shape_str(shape)),
         });
     }
     Ok(n)
@@ -64,28 +58,19 @@ impl Tensor {
                 got: format!("{} elements", data.len()),
             });
         }
-        Ok(Tensor {
-            shape: shape.to_vec(),
-            data,
-        })
+        Ok(Tensor { shape: shape.to_vec(), data })
     }
 
     pub fn zeros(shape: &[usize]) -> Result<Tensor> {
         let n = numel_checked("Tensor::zeros", shape)?;
-        Ok(Tensor {
-            shape: shape.to_vec(),
-            data: crate::pool::take_zeroed(n),
-        })
+        Ok(Tensor { shape: shape.to_vec(), data: crate::pool::take_zeroed(n) })
     }
 
     /// A tensor of `shape` whose contents are unspecified (finite but arbitrary): for kernels
     /// that overwrite every element. Reuses cached buffers (see `crate::pool`).
     pub fn for_overwrite(shape: &[usize]) -> Result<Tensor> {
         let n = numel_checked("Tensor::for_overwrite", shape)?;
-        Ok(Tensor {
-            shape: shape.to_vec(),
-            data: crate::pool::take_scratch(n),
-        })
+        Ok(Tensor { shape: shape.to_vec(), data: crate::pool::take_scratch(n) })
     }
 
     pub fn full(shape: &[usize], value: f32) -> Result<Tensor> {
@@ -97,10 +82,7 @@ impl Tensor {
     /// Element i (row-major) is `f(i)`.
     pub fn from_fn(shape: &[usize], f: impl FnMut(usize) -> f32) -> Result<Tensor> {
         let n = numel_checked("Tensor::from_fn", shape)?;
-        Ok(Tensor {
-            shape: shape.to_vec(),
-            data: (0..n).map(f).collect(),
-        })
+        Ok(Tensor { shape: shape.to_vec(), data: (0..n).map(f).collect() })
     }
 
     pub fn shape(&self) -> &[usize] {
@@ -131,11 +113,7 @@ impl Tensor {
     pub fn dims4(&self, op: &'static str) -> Result<(usize, usize, usize, usize)> {
         match self.shape[..] {
             [n, c, h, w] => Ok((n, c, h, w)),
-            _ => Err(Error::Shape {
-                op,
-                expected: "a 4-d NCHW tensor".into(),
-                got: shape_str(&self.shape),
-            }),
+            _ => Err(Error::Shape { op, expected: "a 4-d NCHW tensor".into(), got: shape_str(&self.shape) }),
         }
     }
 
@@ -143,11 +121,7 @@ impl Tensor {
     pub fn dims2(&self, op: &'static str) -> Result<(usize, usize)> {
         match self.shape[..] {
             [r, c] => Ok((r, c)),
-            _ => Err(Error::Shape {
-                op,
-                expected: "a 2-d [rows, cols] tensor".into(),
-                got: shape_str(&self.shape),
-            }),
+            _ => Err(Error::Shape { op, expected: "a 2-d [rows, cols] tensor".into(), got: shape_str(&self.shape) }),
         }
     }
 
@@ -192,12 +166,7 @@ impl Tensor {
     /// Largest absolute element-wise difference; shapes must match.
     pub fn max_abs_diff(&self, other: &Tensor) -> Result<f32> {
         crate::error::expect_shape("Tensor::max_abs_diff", &other.shape, &self.shape)?;
-        Ok(self
-            .data
-            .iter()
-            .zip(&other.data)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max))
+        Ok(self.data.iter().zip(&other.data).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max))
     }
 }
 

@@ -13,10 +13,7 @@ pub fn assert_close(what: &str, fast: &[f32], reference: &[f32], atol: f32, rtol
     assert_eq!(fast.len(), reference.len(), "{what}: lengths differ");
     for (i, (&a, &b)) in fast.iter().zip(reference).enumerate() {
         let ok = (a - b).abs() <= atol + rtol * b.abs();
-        assert!(
-            ok && a.is_finite(),
-            "{what}: element {i}: fast {a} vs reference {b}"
-        );
+        assert!(ok && a.is_finite(), "{what}: element {i}: fast {a} vs reference {b}");
     }
 }
 
@@ -31,10 +28,7 @@ pub fn assert_bits_eq(what: &str, a: &[f32], b: &[f32]) {
 /// Proptest settings for this crate: a fixed seed (CI runs are reproducible; set
 /// `PROPTEST_RNG_SEED` to explore others) and no regression files written into the tree.
 pub fn prop_config(cases: u32) -> proptest::test_runner::Config {
-    let seed = std::env::var("PROPTEST_RNG_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0x686f_6d6e_6574);
+    let seed = std::env::var("PROPTEST_RNG_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0x686f_6d6e_6574);
     proptest::test_runner::Config {
         cases,
         rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
@@ -64,10 +58,7 @@ pub fn finite_diff(x: &[f64], h: f64, f: impl Fn(&[f64]) -> f64) -> Vec<f64> {
 pub fn assert_grad(what: &str, analytical: &[f32], fd: &[f64], rtol: f64, atol: f64) {
     assert_eq!(analytical.len(), fd.len(), "{what}: lengths differ");
     let scale = fd.iter().map(|v| v.abs()).sum::<f64>() / fd.len().max(1) as f64;
-    assert!(
-        scale > 1e-9,
-        "{what}: finite-difference gradient is identically zero; the test would prove nothing"
-    );
+    assert!(scale > 1e-9, "{what}: finite-difference gradient is identically zero; the test would prove nothing");
     for (i, (&a, &n)) in analytical.iter().zip(fd).enumerate() {
         let err = (a as f64 - n).abs();
         assert!(

@@ -16,24 +16,15 @@ fn msg(e: Error) -> String {
 
 #[test]
 fn shape_mismatches_name_the_op_and_shapes() {
-    let e =
-        msg(ops::conv2d::forward(&t(&[1, 3, 8, 8]), &t(&[4, 2, 3, 3]), None, 1, 1).unwrap_err());
-    assert!(
-        e.starts_with("conv2d:") && e.contains("3 input channels") && e.contains("[4, 2, 3, 3]"),
-        "{e}"
-    );
-    let e = msg(
-        ops::conv2d::forward(&t(&[1, 2, 8, 8]), &t(&[4, 2, 3, 3]), Some(&t(&[5])), 1, 1)
-            .unwrap_err(),
-    );
+    let e = msg(ops::conv2d::forward(&t(&[1, 3, 8, 8]), &t(&[4, 2, 3, 3]), None, 1, 1).unwrap_err());
+    assert!(e.starts_with("conv2d:") && e.contains("3 input channels") && e.contains("[4, 2, 3, 3]"), "{e}");
+    let e = msg(ops::conv2d::forward(&t(&[1, 2, 8, 8]), &t(&[4, 2, 3, 3]), Some(&t(&[5])), 1, 1).unwrap_err());
     assert!(e.contains("bias") && e.contains("[5]"), "{e}");
     let e = msg(ops::conv2d::forward(&t(&[1, 2, 8]), &t(&[4, 2, 3, 3]), None, 1, 1).unwrap_err());
     assert!(e.contains("4-d NCHW") && e.contains("[1, 2, 8]"), "{e}");
     let e = msg(ops::linear::forward(&t(&[2, 10]), &t(&[3, 11]), None).unwrap_err());
     assert!(e.starts_with("linear:") && e.contains("[3, 11]"), "{e}");
-    let e = msg(
-        ops::batchnorm::forward_train(&t(&[2, 3, 4, 4]), &t(&[4]), &t(&[3]), 1e-5).unwrap_err(),
-    );
+    let e = msg(ops::batchnorm::forward_train(&t(&[2, 3, 4, 4]), &t(&[4]), &t(&[3]), 1e-5).unwrap_err());
     assert!(e.starts_with("batchnorm2d:") && e.contains("gamma"), "{e}");
     let e = msg(ops::loss::mse(&t(&[2, 8]), &t(&[2, 7])).unwrap_err());
     assert!(e.starts_with("mse_loss:"), "{e}");
@@ -43,10 +34,7 @@ fn shape_mismatches_name_the_op_and_shapes() {
 
 #[test]
 fn empty_and_invalid_arguments() {
-    assert!(matches!(
-        ops::conv2d::forward(&t(&[0, 2, 8, 8]), &t(&[4, 2, 3, 3]), None, 1, 1),
-        Err(Error::Empty { .. })
-    ));
+    assert!(matches!(ops::conv2d::forward(&t(&[0, 2, 8, 8]), &t(&[4, 2, 3, 3]), None, 1, 1), Err(Error::Empty { .. })));
     assert!(matches!(
         ops::conv2d::forward(&t(&[1, 2, 8, 8]), &t(&[4, 2, 3, 3]), None, 0, 1),
         Err(Error::InvalidArgument { .. })
@@ -63,28 +51,11 @@ fn empty_and_invalid_arguments() {
         ops::batchnorm::forward_train(&t(&[1, 3, 4, 4]), &t(&[3]), &t(&[3]), 0.0),
         Err(Error::InvalidArgument { .. })
     ));
-    assert!(matches!(
-        ops::maxpool::forward(&t(&[1, 1, 1, 5])),
-        Err(Error::InvalidArgument { .. })
-    ));
+    assert!(matches!(ops::maxpool::forward(&t(&[1, 1, 1, 5])), Err(Error::InvalidArgument { .. })));
     assert!(ops::dropout::check_p(1.0).is_err() && ops::dropout::check_p(f32::NAN).is_err());
-    assert!(matches!(
-        ops::loss::mse(&t(&[0, 8]), &t(&[0, 8])),
-        Err(Error::Empty { .. })
-    ));
+    assert!(matches!(ops::loss::mse(&t(&[0, 8]), &t(&[0, 8])), Err(Error::Empty { .. })));
     let e = ops::loss::softmax_cross_entropy(&t(&[1, 6]), &[0, 3], 2, 3).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            Error::Label {
-                index: 1,
-                label: 3,
-                classes: 3,
-                ..
-            }
-        ),
-        "{e}"
-    );
+    assert!(matches!(e, Error::Label { index: 1, label: 3, classes: 3, .. }), "{e}");
     assert!(ops::loss::softmax_cross_entropy(&t(&[1, 6]), &[0], 2, 3).is_err());
 }
 
@@ -95,10 +66,7 @@ fn nan_is_rejected_where_it_enters_and_leaves() {
     let store = ParamStore::new();
     let mut tape = Tape::new(&store);
     let e = tape.input(x).unwrap_err();
-    assert!(
-        matches!(e, Error::NonFinite { index: 5, .. }) && e.to_string().contains("Tape::input"),
-        "{e}"
-    );
+    assert!(matches!(e, Error::NonFinite { index: 5, .. }) && e.to_string().contains("Tape::input"), "{e}");
 
     // A NaN parameter is named.
     let mut store = ParamStore::new();
@@ -119,9 +87,7 @@ fn nan_is_rejected_where_it_enters_and_leaves() {
 
     // An overflowing forward gives an infinite loss: backward refuses it.
     let mut store = ParamStore::new();
-    let id = store
-        .add("w", Tensor::full(&[1, 4], 3e38).unwrap())
-        .unwrap();
+    let id = store.add("w", Tensor::full(&[1, 4], 3e38).unwrap()).unwrap();
     let mut tape = Tape::new(&store);
     let x = tape.input(Tensor::full(&[1, 4], 3e38).unwrap()).unwrap();
     let wv = tape.param(id).unwrap();
@@ -135,33 +101,20 @@ fn nan_is_rejected_where_it_enters_and_leaves() {
 fn sgd_refuses_non_finite_gradients_and_changes_nothing() {
     use homnet_core::autodiff::Gradients;
     let mut store = ParamStore::new();
-    store
-        .add("fc.bias", Tensor::full(&[3], 1.0).unwrap())
-        .unwrap();
-    store
-        .add("fc.weight", Tensor::full(&[2, 2], 1.0).unwrap())
-        .unwrap();
+    store.add("fc.bias", Tensor::full(&[3], 1.0).unwrap()).unwrap();
+    store.add("fc.weight", Tensor::full(&[2, 2], 1.0).unwrap()).unwrap();
     let mut sgd = Sgd::new(&store, 0.9, 0.0).unwrap();
     let before = (store.clone(), sgd.clone());
     let mut bad = Tensor::full(&[2, 2], 0.1).unwrap();
     bad.data_mut()[2] = f32::NAN;
     let grads = Gradients::from_params(vec![Some(Tensor::full(&[3], 0.1).unwrap()), Some(bad)]);
     let e = sgd.step(&mut store, &grads, 0.01).unwrap_err();
-    assert!(
-        e.to_string().contains("fc.weight") && e.to_string().contains("index 2"),
-        "{e}"
-    );
-    assert_eq!(
-        (store.clone(), sgd.clone()),
-        before,
-        "nothing changed, not even the first parameter"
-    );
+    assert!(e.to_string().contains("fc.weight") && e.to_string().contains("index 2"), "{e}");
+    assert_eq!((store.clone(), sgd.clone()), before, "nothing changed, not even the first parameter");
     let wrong = Gradients::from_params(vec![Some(Tensor::full(&[4], 0.1).unwrap()), None]);
     assert!(sgd.step(&mut store, &wrong, 0.01).is_err());
     assert!(Sgd::new(&store, 1.5, 0.0).is_err());
-    assert!(sgd
-        .step(&mut store, &Gradients::default(), f32::NAN)
-        .is_err());
+    assert!(sgd.step(&mut store, &Gradients::default(), f32::NAN).is_err());
     assert_eq!((store, sgd), before);
 }
 
@@ -186,8 +139,8 @@ proptest! {
         if let Ok(y) = ops::conv2d::forward(&x, &w, None, stride, pad) {
             let mut dw = Tensor::zeros(w.shape()).unwrap();
             let mut dx = Tensor::zeros(x.shape()).unwrap();
-            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &y, Some(&mut dx), &mut dw, None).is_ok());
-            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &x, Some(&mut dx), &mut dw, None).is_err() || x.shape() == y.shape());
+            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &y, Some(homnet_core::kernels::GradOut::Accumulate(&mut dx)), &mut dw, None).is_ok());
+            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &x, Some(homnet_core::kernels::GradOut::Accumulate(&mut dx)), &mut dw, None).is_err() || x.shape() == y.shape());
         }
     }
 }

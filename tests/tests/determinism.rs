@@ -10,22 +10,12 @@ use homnet_core::{Rng, Tensor};
 use homnet_tests::assert_bits_eq;
 
 fn small_config() -> NetConfig {
-    NetConfig {
-        input: 16,
-        convs: vec![8, 8, 16, 16],
-        pool_after: vec![2, 4],
-        fc: 32,
-        outputs: 8,
-        dropout: 0.5,
-    }
+    NetConfig { input: 16, convs: vec![8, 8, 16, 16], pool_after: vec![2, 4], fc: 32, outputs: 8, dropout: 0.5 }
 }
 
 /// Returns the weights, running statistics and the losses after `steps` steps at `batch`.
 fn train(threads: usize, steps: usize, batch: usize) -> (ParamStore, Vec<f32>, Vec<f32>) {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     pool.install(|| {
         let mut rng = Rng::new(1234);
         let mut store = ParamStore::new();
@@ -39,9 +29,7 @@ fn train(threads: usize, steps: usize, batch: usize) -> (ParamStore, Vec<f32>, V
             let grads = {
                 let mut tape = Tape::new(&store);
                 let xv = tape.input(x).unwrap();
-                let y = net
-                    .forward(&mut tape, xv, true, &rng.split(step as u64))
-                    .unwrap();
+                let y = net.forward(&mut tape, xv, true, &rng.split(step as u64)).unwrap();
                 let loss = tape.mse(y, t).unwrap();
                 losses.push(tape.scalar(loss).unwrap());
                 tape.backward(loss).unwrap()
@@ -69,19 +57,13 @@ fn one_and_two_threads_give_identical_bits() {
     }
     // The run really trained: the weights moved.
     let (w0, _, _) = train(1, 0, 9);
-    assert!(w0
-        .iter()
-        .zip(w1.iter())
-        .any(|((_, _, a), (_, _, b))| a.data() != b.data()));
+    assert!(w0.iter().zip(w1.iter()).any(|((_, _, a), (_, _, b))| a.data() != b.data()));
 }
 
 #[test]
 fn batch_one_inference_is_thread_count_independent() {
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
             let mut rng = Rng::new(9);
             let mut store = ParamStore::new();

@@ -9,11 +9,7 @@ use homnet_core::{Rng, Tensor};
 use serde_json::Value;
 
 fn floats(v: &Value) -> Vec<f32> {
-    v.as_array()
-        .expect("array")
-        .iter()
-        .map(|x| x.as_f64().expect("number") as f32)
-        .collect()
+    v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number") as f32).collect()
 }
 
 /// |a - b| <= 1e-4 * (|b| + mean |b|) element-wise: relative to each value, with the tensor's
@@ -22,10 +18,7 @@ fn assert_rel(what: &str, got: &[f32], want: &[f32]) {
     assert_eq!(got.len(), want.len(), "{what}: lengths differ");
     let mean = want.iter().map(|v| v.abs()).sum::<f32>() / want.len() as f32;
     for (i, (&a, &b)) in got.iter().zip(want).enumerate() {
-        assert!(
-            (a - b).abs() <= 1e-4 * (b.abs() + mean),
-            "{what}[{i}]: homnet {a} vs torch {b}"
-        );
+        assert!((a - b).abs() <= 1e-4 * (b.abs() + mean), "{what}[{i}]: homnet {a} vs torch {b}");
     }
 }
 
@@ -37,16 +30,10 @@ struct Net {
 
 #[test]
 fn matches_pytorch_forward_gradients_and_three_sgd_steps() {
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/fixtures/golden_torch.json"
-    ))
-    .expect("fixture");
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/golden_torch.json")).expect("fixture");
     let g: Value = serde_json::from_str(&text).expect("fixture JSON");
-    assert!(
-        g["torch_version"].as_str().is_some_and(|v| !v.is_empty()),
-        "fixture records its torch version"
-    );
+    assert!(g["torch_version"].as_str().is_some_and(|v| !v.is_empty()), "fixture records its torch version");
     let sh = &g["shapes"];
     let u = |k: &str| sh[k].as_u64().unwrap() as usize;
     let (n, c_in, side, c, out) = (u("n"), u("c_in"), u("side"), u("c"), u("out"));
@@ -91,46 +78,22 @@ fn matches_pytorch_forward_gradients_and_three_sgd_steps() {
             let y = net.fc.forward(&mut tape, h).unwrap();
             let loss = tape.mse(y, t).unwrap();
             if step == 0 {
-                assert_rel(
-                    "output",
-                    tape.value(y).unwrap().data(),
-                    &floats(&g["output"]),
-                );
-                assert_rel(
-                    "loss",
-                    &[tape.scalar(loss).unwrap()],
-                    &[g["loss"].as_f64().unwrap() as f32],
-                );
+                assert_rel("output", tape.value(y).unwrap().data(), &floats(&g["output"]));
+                assert_rel("loss", &[tape.scalar(loss).unwrap()], &[g["loss"].as_f64().unwrap() as f32]);
             }
             tape.backward(loss).unwrap()
         };
         if step == 0 {
             for (id, name, _) in store.iter() {
-                assert_rel(
-                    &format!("grad {name}"),
-                    grads.param(id).unwrap().data(),
-                    &floats(&g["grads"][name]),
-                );
+                assert_rel(&format!("grad {name}"), grads.param(id).unwrap().data(), &floats(&g["grads"][name]));
             }
         }
         sgd.step(&mut store, &grads, lr).unwrap();
     }
     let after = &g["after_steps"];
     for (_, name, t) in store.iter() {
-        assert_rel(
-            &format!("{name} after {steps} steps"),
-            t.data(),
-            &floats(&after[name]),
-        );
+        assert_rel(&format!("{name} after {steps} steps"), t.data(), &floats(&after[name]));
     }
-    assert_rel(
-        "bn.running_mean",
-        &net.bn.running.mean,
-        &floats(&after["bn.running_mean"]),
-    );
-    assert_rel(
-        "bn.running_var",
-        &net.bn.running.var,
-        &floats(&after["bn.running_var"]),
-    );
+    assert_rel("bn.running_mean", &net.bn.running.mean, &floats(&after["bn.running_mean"]));
+    assert_rel("bn.running_var", &net.bn.running.var, &floats(&after["bn.running_var"]));
 }

@@ -178,13 +178,7 @@ fn small_network_all_gradients() {
         let feat = c2 * (side / 2) * (side / 2);
         let fc = Linear::new(&mut store, "fc", feat, outs, true, &mut rng).unwrap();
         // Non-trivial gamma/beta and biases.
-        for name in [
-            "bn1.weight",
-            "bn1.bias",
-            "bn2.weight",
-            "bn2.bias",
-            "fc.bias",
-        ] {
+        for name in ["bn1.weight", "bn1.bias", "bn2.weight", "bn2.bias", "fc.bias"] {
             let id = store.find(name).unwrap();
             for v in store.get_mut(id).data_mut() {
                 *v += rng.range(-0.5, 0.5);
@@ -195,9 +189,7 @@ fn small_network_all_gradients() {
         let labels: Vec<u32> = (0..n * 2).map(|_| rng.below(3) as u32).collect();
 
         let mut tape = Tape::new(&store);
-        let xv = tape
-            .input_requires_grad(Tensor::new(&[n, c0, side, side], x.clone()).unwrap())
-            .unwrap();
+        let xv = tape.input_requires_grad(Tensor::new(&[n, c0, side, side], x.clone()).unwrap()).unwrap();
         let mut h = conv1.forward(&mut tape, xv).unwrap();
         h = bn1.forward(&mut tape, h, true).unwrap();
         h = tape.relu(h).unwrap();
@@ -210,8 +202,7 @@ fn small_network_all_gradients() {
         let loss = if classification {
             tape.softmax_cross_entropy(y, labels.clone(), 2, 3).unwrap()
         } else {
-            tape.mse(y, Tensor::new(&[n, outs], t.clone()).unwrap())
-                .unwrap()
+            tape.mse(y, Tensor::new(&[n, outs], t.clone()).unwrap()).unwrap()
         };
         let g = tape.backward(loss).unwrap();
 
@@ -230,13 +221,7 @@ fn small_network_all_gradients() {
                 r::batchnorm_apply(n, ch, hw, a, &m, &v, gm, bt, 1e-5, &mut y);
                 y
             };
-            let b = bn(
-                &a,
-                c1,
-                side * side,
-                &p[idx("bn1.weight")],
-                &p[idx("bn1.bias")],
-            );
+            let b = bn(&a, c1, side * side, &p[idx("bn1.weight")], &p[idx("bn1.bias")]);
             let mut rl = vec![0.0; b.len()];
             r::relu_forward(&b, &mut rl);
             let half = side / 2;
@@ -246,25 +231,11 @@ fn small_network_all_gradients() {
             let s2 = ConvShape::new(n, c1, half, half, c2, 3, 3, 1, 1).unwrap();
             let mut a2 = vec![0.0; n * c2 * half * half];
             r::conv2d_forward(&s2, &pl, &p[idx("conv2.weight")], None, &mut a2);
-            let b2 = bn(
-                &a2,
-                c2,
-                half * half,
-                &p[idx("bn2.weight")],
-                &p[idx("bn2.bias")],
-            );
+            let b2 = bn(&a2, c2, half * half, &p[idx("bn2.weight")], &p[idx("bn2.bias")]);
             let mut r2 = vec![0.0; b2.len()];
             r::relu_forward(&b2, &mut r2);
             let mut y = vec![0.0; n * outs];
-            r::linear_forward(
-                n,
-                feat,
-                outs,
-                &r2,
-                &p[idx("fc.weight")],
-                Some(&p[idx("fc.bias")]),
-                &mut y,
-            );
+            r::linear_forward(n, feat, outs, &r2, &p[idx("fc.weight")], Some(&p[idx("fc.bias")]), &mut y);
             if classification {
                 let mut probs = vec![0.0; y.len()];
                 r::softmax_ce(n * 2, 3, &y, &labels, &mut probs)
@@ -273,13 +244,7 @@ fn small_network_all_gradients() {
             }
         };
         let x64 = to_f64(&x);
-        assert_grad(
-            "net dx",
-            g.input(xv).unwrap().data(),
-            &finite_diff(&x64, H, |v| forward(v, &params)),
-            2e-3,
-            1e-6,
-        );
+        assert_grad("net dx", g.input(xv).unwrap().data(), &finite_diff(&x64, H, |v| forward(v, &params)), 2e-3, 1e-6);
         for (i, name) in names.iter().enumerate() {
             let fd = finite_diff(&params[i], H, |v| {
                 let mut p = params.clone();
@@ -287,13 +252,7 @@ fn small_network_all_gradients() {
                 forward(&x64, &p)
             });
             let id = store.find(name).unwrap();
-            assert_grad(
-                &format!("net d{name}"),
-                g.param(id).unwrap().data(),
-                &fd,
-                2e-3,
-                1e-6,
-            );
+            assert_grad(&format!("net d{name}"), g.param(id).unwrap().data(), &fd, 2e-3, 1e-6);
         }
     }
 }

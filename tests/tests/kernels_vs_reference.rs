@@ -3,7 +3,7 @@
 //! kernel overwrites, so an element it forgets to write fails the test.
 
 use homnet_core::kernels::gemm::{sgemm_par_cols, sgemm_par_rows, sgemm_with, Backend};
-use homnet_core::kernels::{conv, im2col, norm, pointwise, pool, reference as r, ConvShape};
+use homnet_core::kernels::{conv, im2col, norm, pointwise, pool, reference as r, ConvShape, GradOut};
 use homnet_core::Rng;
 use homnet_tests::{assert_close, rand_vec};
 use proptest::prelude::*;
@@ -84,11 +84,17 @@ proptest! {
         let (mut dx_r, mut dw_r, mut db_r) = (dx0.clone(), dw0.clone(), db0.clone());
         r::conv2d_backward(&s, &x, &wt, &dy, Some(&mut dx_r), &mut dw_r, Some(&mut db_r));
         let (mut dx_f, mut dw_f, mut db_f) = (dx0.clone(), dw0.clone(), db0.clone());
-        conv::conv2d_backward(&s, &x, &wt, &dy, Some(&mut dx_f), &mut dw_f, Some(&mut db_f));
+        conv::conv2d_backward(&s, &x, &wt, &dy, Some(GradOut::Accumulate(&mut dx_f)), &mut dw_f, Some(&mut db_f));
         let tol = 2e-5 * ((n * s.pixels()) as f32).sqrt().max(4.0);
         assert_close("conv dx", &dx_f, &dx_r, tol, tol);
         assert_close("conv dw", &dw_f, &dw_r, tol, tol);
         assert_close("conv db", &db_f, &db_r, tol, tol);
+        // Overwrite mode: a NaN-poisoned dx comes out as the gradient from zero.
+        let mut dx_zero = vec![0.0; x.len()];
+        r::conv2d_backward(&s, &x, &wt, &dy, Some(&mut dx_zero), &mut dw0.clone(), None);
+        let mut dx_over = vec![f32::NAN; x.len()];
+        conv::conv2d_backward(&s, &x, &wt, &dy, Some(GradOut::Overwrite(&mut dx_over)), &mut dw0.clone(), None);
+        assert_close("conv dx overwrite", &dx_over, &dx_zero, tol, tol);
         // Without dx / db the weight gradient is the same.
         let mut dw_only = dw0.clone();
         conv::conv2d_backward(&s, &x, &wt, &dy, None, &mut dw_only, None);
@@ -167,8 +173,13 @@ proptest! {
         let mut dxr = vec![0.25; x.len()];
         r::maxpool2_backward(planes, h, w, &ar, &dy, &mut dxr);
         let mut dxf = vec![0.25; x.len()];
-        pool::maxpool2_backward(planes, h, w, &af, &dy, &mut dxf);
+        pool::maxpool2_backward(planes, h, w, &af, &dy, GradOut::Accumulate(&mut dxf));
         homnet_tests::assert_bits_eq("pool dx", &dxf, &dxr);
+        let mut from_zero = vec![0.0; x.len()];
+        r::maxpool2_backward(planes, h, w, &ar, &dy, &mut from_zero);
+        let mut over = vec![f32::NAN; x.len()];
+        pool::maxpool2_backward(planes, h, w, &af, &dy, GradOut::Overwrite(&mut over));
+        homnet_tests::assert_bits_eq("pool dx overwrite", &over, &from_zero);
     }
 
     #[test]
@@ -240,10 +251,7 @@ fn dropout_keeps_the_right_fraction() {
 fn which_backends_ran() {
     // Printed so a CI log shows which GEMM kernels the tests above really exercised.
     let ran: Vec<_> = Backend::ALL.into_iter().filter(|b| b.available()).collect();
-    println!(
-        "GEMM backends tested on this CPU: {ran:?} (fastest: {:?})",
-        homnet_core::kernels::gemm::backend()
-    );
+    println!("GEMM backends tested on this CPU: {ran:?} (fastest: {:?})", homnet_core::kernels::gemm::backend());
     assert!(ran.contains(&Backend::Portable));
 }
 
@@ -252,12 +260,7 @@ fn which_backends_ran() {
 #[test]
 fn conv_on_homographynet_shapes() {
     let mut rng = Rng::new(11);
-    for &(c, m, hw) in &[
-        (2usize, 64usize, 32usize),
-        (64, 64, 16),
-        (64, 128, 8),
-        (128, 128, 8),
-    ] {
+    for &(c, m, hw) in &[(2usize, 64usize, 32usize), (64, 64, 16), (64, 128, 8), (128, 128, 8)] {
         let s = ConvShape::new(2, c, hw, hw, m, 3, 3, 1, 1).unwrap();
         let x = rand_vec(&mut rng, 2 * c * hw * hw);
         let w = rand_vec(&mut rng, m * s.k());

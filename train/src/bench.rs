@@ -88,17 +88,13 @@ pub fn gemm_bench(reps: usize) {
                         .collect(),
                 )
             };
-            let t1 = time(&mut || {
-                gemm::sgemm_with(backend, m, n, k, &a, k, 1, &b, n, 1, &mut c, n, false)
-            });
+            let t1 = time(&mut || gemm::sgemm_with(backend, m, n, k, &a, k, 1, &b, n, 1, &mut c, n, false));
             emit(
                 json!({"bench": "gemm", "shape": name, "m": m, "k": k, "n": n, "backend": format!("{backend:?}"), "threads": 1, "gflops": round(flops / t1 / 1e9)}),
             );
             if threads > 1 && backend == gemm::backend() {
                 let cols = n.div_ceil(threads * 4).div_ceil(48) * 48;
-                let tn = time(&mut || {
-                    gemm::sgemm_par_cols(m, n, k, &a, k, 1, &b, n, 1, &mut c, n, false, cols)
-                });
+                let tn = time(&mut || gemm::sgemm_par_cols(m, n, k, &a, k, 1, &b, n, 1, &mut c, n, false, cols));
                 emit(
                     json!({"bench": "gemm", "shape": name, "m": m, "k": k, "n": n, "backend": format!("{backend:?}"), "threads": threads, "split": "n", "gflops": round(flops / tn / 1e9)}),
                 );
@@ -144,24 +140,13 @@ fn profiled_forward(
     let mut side = net.config.input;
     let mut cin = 2;
     let rec = |recs: &mut Vec<LayerRec>, name: String, var: Var, t: Instant, flops: f64| {
-        recs.push(LayerRec {
-            name,
-            var,
-            fwd: t.elapsed().as_secs_f64(),
-            flops,
-        })
+        recs.push(LayerRec { name, var, fwd: t.elapsed().as_secs_f64(), flops })
     };
     for (i, block) in net.blocks.iter_mut().enumerate() {
         let cout = net.config.convs[i];
         let t = Instant::now();
         h = block.conv.forward(tape, h)?;
-        rec(
-            recs,
-            format!("conv{}", i + 1),
-            h,
-            t,
-            2.0 * (batch * side * side * cout * cin * 9) as f64,
-        );
+        rec(recs, format!("conv{}", i + 1), h, t, 2.0 * (batch * side * side * cout * cin * 9) as f64);
         let t = Instant::now();
         h = block.bn.forward(tape, h, true)?;
         rec(recs, format!("bn{}", i + 1), h, t, 0.0);
@@ -182,26 +167,14 @@ fn profiled_forward(
     rec(recs, "dropout_conv".into(), h, t, 0.0);
     let t = Instant::now();
     h = net.fc1.forward(tape, h)?;
-    rec(
-        recs,
-        "fc1".into(),
-        h,
-        t,
-        2.0 * (batch * net.config.flat_features() * net.config.fc) as f64,
-    );
+    rec(recs, "fc1".into(), h, t, 2.0 * (batch * net.config.flat_features() * net.config.fc) as f64);
     let t = Instant::now();
     h = tape.relu(h)?;
     h = net.dropout.forward(tape, h, true, &rng.split(1))?;
     rec(recs, "relu_dropout_fc1".into(), h, t, 0.0);
     let t = Instant::now();
     h = net.fc2.forward(tape, h)?;
-    rec(
-        recs,
-        "fc2".into(),
-        h,
-        t,
-        2.0 * (batch * net.config.fc * net.config.outputs) as f64,
-    );
+    rec(recs, "fc2".into(), h, t, 2.0 * (batch * net.config.fc * net.config.outputs) as f64);
     Ok(h)
 }
 
@@ -266,11 +239,7 @@ pub fn engine(batch: usize, reps: usize) -> homnet_core::Result<()> {
         if flops[li] > 0.0 {
             // Backward of a conv/linear is two GEMMs of the forward's size (one for the first
             // conv, whose input needs no gradient).
-            let bwd_flops = if names[li] == "conv1" {
-                flops[li]
-            } else {
-                2.0 * flops[li]
-            };
+            let bwd_flops = if names[li] == "conv1" { flops[li] } else { 2.0 * flops[li] };
             v["fwd_gflops"] = json!(round(flops[li] / f / 1e9));
             v["bwd_gflops"] = json!(round(bwd_flops / b / 1e9));
             v["fwd_pct_peak"] = json!(round(100.0 * flops[li] / f / 1e9 / peak));
@@ -304,11 +273,9 @@ pub fn engine(batch: usize, reps: usize) -> homnet_core::Result<()> {
     }
     let step = median(steps);
     let step_flops = 3.0 * forward_flops_per_sample(&cfg) * batch as f64;
-    emit(
-        json!({"bench": "train_step", "batch": batch, "threads": threads, "step_s": round(step * 1e3) / 1e3,
+    emit(json!({"bench": "train_step", "batch": batch, "threads": threads, "step_s": round(step * 1e3) / 1e3,
                 "samples_per_s": round(batch as f64 / step), "gflops": round(step_flops / step / 1e9),
-                "pct_peak": round(100.0 * step_flops / step / 1e9 / peak)}),
-    );
+                "pct_peak": round(100.0 * step_flops / step / 1e9 / peak)}));
 
     // Batch-1 inference, eval mode.
     let mut infer = Vec::new();
@@ -323,10 +290,8 @@ pub fn engine(batch: usize, reps: usize) -> homnet_core::Result<()> {
     }
     infer.remove(0);
     let ms = median(infer) * 1e3;
-    emit(
-        json!({"bench": "infer", "batch": 1, "threads": threads, "ms": round(ms),
-                "gflops": round(forward_flops_per_sample(&cfg) / ms / 1e6)}),
-    );
+    emit(json!({"bench": "infer", "batch": 1, "threads": threads, "ms": round(ms),
+                "gflops": round(forward_flops_per_sample(&cfg) / ms / 1e6)}));
     Ok(())
 }
 
@@ -361,9 +326,7 @@ fn conv_parts(cfg: &NetConfig, batch: usize, reps: usize) -> homnet_core::Result
         });
         drop(col);
         let t_conv = time(&mut || {
-            std::hint::black_box(
-                homnet_core::ops::conv2d::forward(&x, &w, None, 1, 1).expect("conv"),
-            );
+            std::hint::black_box(homnet_core::ops::conv2d::forward(&x, &w, None, 1, 1).expect("conv"));
         });
         emit(
             json!({"bench": "conv_parts", "layer": format!("conv{}", i + 1), "batch": batch, "conv_fwd_ms": round(t_conv * 1e3),

@@ -78,9 +78,7 @@ fn one_thread(isa: Isa, iters: u64) -> (f64, f32) {
     let (flops, sink) = match isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the ISA was detected at run time.
-        Isa::Avx512 => (iters as f64 * 16.0 * 32.0, unsafe {
-            fma_loop_avx512(iters)
-        }),
+        Isa::Avx512 => (iters as f64 * 16.0 * 32.0, unsafe { fma_loop_avx512(iters) }),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the ISA was detected at run time.
         Isa::Avx2Fma => (iters as f64 * 12.0 * 16.0, unsafe { fma_loop_avx2(iters) }),
@@ -104,9 +102,7 @@ pub fn fma_peak(threads: usize) -> f64 {
     let mut best = 0.0f64;
     for _ in 0..3 {
         let total: f64 = std::thread::scope(|s| {
-            let hs: Vec<_> = (0..threads)
-                .map(|_| s.spawn(|| one_thread(isa, iters)))
-                .collect();
+            let hs: Vec<_> = (0..threads).map(|_| s.spawn(|| one_thread(isa, iters))).collect();
             hs.into_iter()
                 .map(|h| {
                     let (g, sink) = h.join().expect("peak thread");

@@ -19,10 +19,7 @@ impl Gradients {
     /// Gradients for the parameters of a store, indexed by `ParamId` (for gradients computed
     /// or combined outside a tape).
     pub fn from_params(params: Vec<Option<Tensor>>) -> Gradients {
-        Gradients {
-            params,
-            inputs: Vec::new(),
-        }
+        Gradients { params, inputs: Vec::new() }
     }
 
     /// dL/dparam, if the loss depends on the parameter.

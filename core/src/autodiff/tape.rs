@@ -7,6 +7,7 @@
 
 use super::grads::Gradients;
 use crate::error::{Error, Result};
+use crate::kernels::GradOut;
 use crate::nn::{ParamId, ParamStore};
 use crate::ops::{self, batchnorm::Stats};
 use crate::rng::Rng;
@@ -129,26 +130,16 @@ pub struct Tape<'p> {
 
 impl<'p> Tape<'p> {
     pub fn new(params: &'p ParamStore) -> Tape<'p> {
-        Tape {
-            params,
-            nodes: Vec::new(),
-            param_vars: vec![None; params.len()],
-        }
+        Tape { params, nodes: Vec::new(), param_vars: vec![None; params.len()] }
     }
 
     /// The forward value of `v`.
     pub fn value(&self, v: Var) -> Result<&Tensor> {
-        let node = self.nodes.get(v.0).ok_or(Error::UnknownVar {
-            op: "Tape::value",
-            index: v.0,
-        })?;
+        let node = self.nodes.get(v.0).ok_or(Error::UnknownVar { op: "Tape::value", index: v.0 })?;
         match &node.value {
             Value::Param(id) => Ok(self.params.get(*id)),
             Value::Owned(t) => Ok(t),
-            Value::Freed => Err(Error::UnknownVar {
-                op: "Tape::value",
-                index: v.0,
-            }),
+            Value::Freed => Err(Error::UnknownVar { op: "Tape::value", index: v.0 }),
         }
     }
 
@@ -176,12 +167,7 @@ impl<'p> Tape<'p> {
     fn push(&mut self, op: Op, value: Tensor, inputs: &[Var]) -> Var {
         let requires_grad = inputs.iter().any(|v| self.nodes[v.0].requires_grad);
         let shape = value.shape().to_vec();
-        self.nodes.push(Node {
-            op,
-            value: Value::Owned(value),
-            shape,
-            requires_grad,
-        });
+        self.nodes.push(Node { op, value: Value::Owned(value), shape, requires_grad });
         Var(self.nodes.len() - 1)
     }
 
@@ -199,9 +185,7 @@ impl<'p> Tape<'p> {
         t.check_finite("Tape::input", "input")?;
         let shape = t.shape().to_vec();
         self.nodes.push(Node {
-            op: Op::Input {
-                requires_grad: false,
-            },
+            op: Op::Input { requires_grad: false },
             value: Value::Owned(t),
             shape,
             requires_grad: false,
@@ -213,19 +197,14 @@ impl<'p> Tape<'p> {
     pub fn input_requires_grad(&mut self, t: Tensor) -> Result<Var> {
         let v = self.input(t)?;
         self.nodes[v.0].requires_grad = true;
-        self.nodes[v.0].op = Op::Input {
-            requires_grad: true,
-        };
+        self.nodes[v.0].op = Op::Input { requires_grad: true };
         Ok(v)
     }
 
     /// The leaf for parameter `id` (the same `Var` if asked twice). Rejects NaN/Inf values.
     pub fn param(&mut self, id: ParamId) -> Result<Var> {
         if id.0 >= self.params.len() {
-            return Err(Error::UnknownVar {
-                op: "Tape::param",
-                index: id.0,
-            });
+            return Err(Error::UnknownVar { op: "Tape::param", index: id.0 });
         }
         if let Some(v) = self.param_vars[id.0] {
             return Ok(v);
@@ -250,14 +229,7 @@ impl<'p> Tape<'p> {
         Ok(v)
     }
 
-    pub fn conv2d(
-        &mut self,
-        x: Var,
-        w: Var,
-        b: Option<Var>,
-        stride: usize,
-        pad: usize,
-    ) -> Result<Var> {
+    pub fn conv2d(&mut self, x: Var, w: Var, b: Option<Var>, stride: usize, pad: usize) -> Result<Var> {
         self.check("conv2d", &[x, w])?;
         self.check("conv2d", b.as_slice())?;
         let bt = match b {
@@ -267,71 +239,23 @@ impl<'p> Tape<'p> {
         let y = ops::conv2d::forward(self.value(x)?, self.value(w)?, bt, stride, pad)?;
         let mut inputs = vec![x, w];
         inputs.extend(b);
-        Ok(self.push(
-            Op::Conv2d {
-                x,
-                w,
-                b,
-                stride,
-                pad,
-            },
-            y,
-            &inputs,
-        ))
+        Ok(self.push(Op::Conv2d { x, w, b, stride, pad }, y, &inputs))
     }
 
     /// Training-mode batch norm; returns the output and the batch statistics (for the layer's
     /// running averages).
-    pub fn batchnorm_train(
-        &mut self,
-        x: Var,
-        gamma: Var,
-        beta: Var,
-        eps: f32,
-    ) -> Result<(Var, Stats)> {
+    pub fn batchnorm_train(&mut self, x: Var, gamma: Var, beta: Var, eps: f32) -> Result<(Var, Stats)> {
         self.check("batchnorm2d", &[x, gamma, beta])?;
-        let (y, stats) = ops::batchnorm::forward_train(
-            self.value(x)?,
-            self.value(gamma)?,
-            self.value(beta)?,
-            eps,
-        )?;
-        let op = Op::BatchNorm {
-            x,
-            gamma,
-            beta,
-            stats: stats.clone(),
-            eps,
-            training: true,
-        };
+        let (y, stats) = ops::batchnorm::forward_train(self.value(x)?, self.value(gamma)?, self.value(beta)?, eps)?;
+        let op = Op::BatchNorm { x, gamma, beta, stats: stats.clone(), eps, training: true };
         Ok((self.push(op, y, &[x, gamma, beta]), stats))
     }
 
     /// Eval-mode batch norm with fixed statistics.
-    pub fn batchnorm_eval(
-        &mut self,
-        x: Var,
-        gamma: Var,
-        beta: Var,
-        stats: &Stats,
-        eps: f32,
-    ) -> Result<Var> {
+    pub fn batchnorm_eval(&mut self, x: Var, gamma: Var, beta: Var, stats: &Stats, eps: f32) -> Result<Var> {
         self.check("batchnorm2d", &[x, gamma, beta])?;
-        let y = ops::batchnorm::forward_eval(
-            self.value(x)?,
-            self.value(gamma)?,
-            self.value(beta)?,
-            stats,
-            eps,
-        )?;
-        let op = Op::BatchNorm {
-            x,
-            gamma,
-            beta,
-            stats: stats.clone(),
-            eps,
-            training: false,
-        };
+        let y = ops::batchnorm::forward_eval(self.value(x)?, self.value(gamma)?, self.value(beta)?, stats, eps)?;
+        let op = Op::BatchNorm { x, gamma, beta, stats: stats.clone(), eps, training: false };
         Ok(self.push(op, y, &[x, gamma, beta]))
     }
 
@@ -402,16 +326,9 @@ impl<'p> Tape<'p> {
         classes: usize,
     ) -> Result<Var> {
         self.check("softmax_cross_entropy", &[logits])?;
-        let (l, probs) =
-            ops::loss::softmax_cross_entropy(self.value(logits)?, &labels, groups, classes)?;
+        let (l, probs) = ops::loss::softmax_cross_entropy(self.value(logits)?, &labels, groups, classes)?;
         let y = Tensor::new(&[], vec![l])?;
-        let op = Op::SoftmaxCe {
-            logits,
-            labels,
-            groups,
-            classes,
-            probs,
-        };
+        let op = Op::SoftmaxCe { logits, labels, groups, classes, probs };
         Ok(self.push(op, y, &[logits]))
     }
 
@@ -435,27 +352,15 @@ impl<'p> Tape<'p> {
     }
 
     #[allow(unused_variables, unused_mut)]
-    fn backward_inner(
-        mut self,
-        loss: Var,
-        mut times: Option<&mut Vec<NodeTime>>,
-    ) -> Result<Gradients> {
+    fn backward_inner(mut self, loss: Var, mut times: Option<&mut Vec<NodeTime>>) -> Result<Gradients> {
         let l = self.scalar(loss)?;
         if !l.is_finite() {
-            return Err(Error::NonFinite {
-                op: "backward",
-                what: "loss",
-                index: 0,
-                value: l,
-            });
+            return Err(Error::NonFinite { op: "backward", what: "loss", index: 0, value: l });
         }
         let count = loss.0 + 1;
         let mut grads: Vec<Option<Tensor>> = (0..count).map(|_| None).collect();
         grads[loss.0] = Some(Tensor::new(&[], vec![1.0])?);
-        let mut out = Gradients {
-            params: (0..self.params.len()).map(|_| None).collect(),
-            inputs: Vec::new(),
-        };
+        let mut out = Gradients { params: (0..self.params.len()).map(|_| None).collect(), inputs: Vec::new() };
         for i in (0..count).rev() {
             let Some(g) = grads[i].take() else { continue };
             if !self.nodes[i].requires_grad {
@@ -473,20 +378,11 @@ impl<'p> Tape<'p> {
             };
             #[cfg(feature = "std")]
             if let Some(t) = times.as_deref_mut() {
-                t.push(NodeTime {
-                    var: Var(i),
-                    op: self.nodes[i].op.name(),
-                    seconds: start.elapsed().as_secs_f64(),
-                });
+                t.push(NodeTime { var: Var(i), op: self.nodes[i].op.name(), seconds: start.elapsed().as_secs_f64() });
             }
             match (&self.nodes[i].op, g) {
                 (Op::Param(id), Some(g)) => out.params[id.0] = Some(g),
-                (
-                    Op::Input {
-                        requires_grad: true,
-                    },
-                    Some(g),
-                ) => out.inputs.push((Var(i), g)),
+                (Op::Input { requires_grad: true }, Some(g)) => out.inputs.push((Var(i), g)),
                 _ => {}
             }
             self.nodes[i].value = Value::Freed;
@@ -506,6 +402,22 @@ impl<'p> Tape<'p> {
         }
     }
 
+    /// Like `slot`, for ops that can overwrite: a fresh gradient comes back as an unzeroed
+    /// buffer flagged `true` (the op must write every element).
+    fn slot_out(&self, grads: &mut [Option<Tensor>], v: Var) -> Result<Option<(Tensor, bool)>> {
+        if !self.nodes[v.0].requires_grad {
+            return Ok(None);
+        }
+        match grads[v.0].take() {
+            Some(t) => Ok(Some((t, false))),
+            None => Ok(Some((Tensor::for_overwrite(&self.nodes[v.0].shape)?, true))),
+        }
+    }
+
+    fn grad_out(slot: &mut Option<(Tensor, bool)>) -> Option<GradOut<&mut Tensor>> {
+        slot.as_mut().map(|(t, fresh)| if *fresh { GradOut::Overwrite(t) } else { GradOut::Accumulate(t) })
+    }
+
     fn put(grads: &mut [Option<Tensor>], v: Var, t: Option<Tensor>) {
         if t.is_some() {
             grads[v.0] = t;
@@ -522,14 +434,8 @@ impl<'p> Tape<'p> {
         let g_ref = &g;
         match &self.nodes[i].op {
             Op::Input { .. } | Op::Param(_) => {}
-            Op::Conv2d {
-                x,
-                w,
-                b,
-                stride,
-                pad,
-            } => {
-                let mut dx = self.slot(grads, *x)?;
+            Op::Conv2d { x, w, b, stride, pad } => {
+                let mut dx = self.slot_out(grads, *x)?;
                 let mut dw = self.slot(grads, *w)?;
                 let mut db = match b {
                     Some(b) => self.slot(grads, *b)?,
@@ -549,45 +455,28 @@ impl<'p> Tape<'p> {
                     *stride,
                     *pad,
                     g_ref,
-                    dx.as_mut(),
+                    Self::grad_out(&mut dx),
                     dw_ref,
                     db.as_mut(),
                 )?;
-                Self::put(grads, *x, dx);
+                Self::put(grads, *x, dx.map(|(t, _)| t));
                 Self::put(grads, *w, dw);
                 if let Some(b) = b {
                     Self::put(grads, *b, db);
                 }
             }
-            Op::BatchNorm {
-                x,
-                gamma,
-                beta,
-                stats,
-                eps,
-                training,
-            } => {
+            Op::BatchNorm { x, gamma, beta, stats, eps, training } => {
                 let shape_of = |v: &Var| self.nodes[v.0].shape.clone();
-                let mut dg = self
-                    .slot(grads, *gamma)?
-                    .map_or_else(|| Tensor::zeros(&shape_of(gamma)), Ok)?;
-                let mut dbt = self
-                    .slot(grads, *beta)?
-                    .map_or_else(|| Tensor::zeros(&shape_of(beta)), Ok)?;
+                let mut dg = self.slot(grads, *gamma)?.map_or_else(|| Tensor::zeros(&shape_of(gamma)), Ok)?;
+                let mut dbt = self.slot(grads, *beta)?.map_or_else(|| Tensor::zeros(&shape_of(beta)), Ok)?;
                 let xv = self.value(*x)?;
                 let gm = self.value(*gamma)?;
                 if self.fresh(grads, *x) {
-                    ops::batchnorm::backward_inplace(
-                        xv, gm, stats, *eps, *training, &mut g, &mut dg, &mut dbt,
-                    )?;
+                    ops::batchnorm::backward_inplace(xv, gm, stats, *eps, *training, &mut g, &mut dg, &mut dbt)?;
                     grads[x.0] = Some(g);
                 } else {
-                    let mut dx = self
-                        .slot(grads, *x)?
-                        .map_or_else(|| Tensor::zeros(&shape_of(x)), Ok)?;
-                    ops::batchnorm::backward(
-                        xv, gm, stats, *eps, *training, g_ref, &mut dx, &mut dg, &mut dbt,
-                    )?;
+                    let mut dx = self.slot(grads, *x)?.map_or_else(|| Tensor::zeros(&shape_of(x)), Ok)?;
+                    ops::batchnorm::backward(xv, gm, stats, *eps, *training, g_ref, &mut dx, &mut dg, &mut dbt)?;
                     if self.nodes[x.0].requires_grad {
                         grads[x.0] = Some(dx);
                     }
@@ -601,12 +490,7 @@ impl<'p> Tape<'p> {
             Op::Relu { x } => {
                 let y = match &self.nodes[i].value {
                     Value::Owned(t) => t,
-                    _ => {
-                        return Err(Error::UnknownVar {
-                            op: "relu backward",
-                            index: i,
-                        })
-                    }
+                    _ => return Err(Error::UnknownVar { op: "relu backward", index: i }),
                 };
                 if self.fresh(grads, *x) {
                     ops::relu::backward_inplace(y, &mut g)?;
@@ -617,10 +501,11 @@ impl<'p> Tape<'p> {
                 }
             }
             Op::MaxPool2 { x, argmax } => {
-                if let Some(mut dx) = self.slot(grads, *x)? {
-                    ops::maxpool::backward(&self.nodes[x.0].shape, argmax, g_ref, &mut dx)?;
-                    grads[x.0] = Some(dx);
+                let mut dx = self.slot_out(grads, *x)?;
+                if let Some(out) = Self::grad_out(&mut dx) {
+                    ops::maxpool::backward(&self.nodes[x.0].shape, argmax, g_ref, out)?;
                 }
+                Self::put(grads, *x, dx.map(|(t, _)| t));
             }
             Op::Linear { x, w, b } => {
                 let mut dx = self.slot(grads, *x)?;
@@ -632,14 +517,7 @@ impl<'p> Tape<'p> {
                     Some(b) => self.slot(grads, *b)?,
                     None => None,
                 };
-                ops::linear::backward(
-                    self.value(*x)?,
-                    self.value(*w)?,
-                    g_ref,
-                    dx.as_mut(),
-                    &mut dw,
-                    db.as_mut(),
-                )?;
+                ops::linear::backward(self.value(*x)?, self.value(*w)?, g_ref, dx.as_mut(), &mut dw, db.as_mut())?;
                 Self::put(grads, *x, dx);
                 if self.nodes[w.0].requires_grad {
                     grads[w.0] = Some(dw);
@@ -672,13 +550,7 @@ impl<'p> Tape<'p> {
                     grads[pred.0] = Some(dp);
                 }
             }
-            Op::SoftmaxCe {
-                logits,
-                labels,
-                groups,
-                classes,
-                probs,
-            } => {
+            Op::SoftmaxCe { logits, labels, groups, classes, probs } => {
                 if let Some(mut dz) = self.slot(grads, *logits)? {
                     ops::loss::softmax_cross_entropy_backward(
                         probs,

@@ -15,7 +15,7 @@
 
 use super::gemm::{sgemm, sgemm_packed};
 use super::im2col::{col2im, im2col, Im2colB, Im2colTB};
-use super::{par, ConvShape};
+use super::{par, ConvShape, GradOut};
 use crate::pool::Scratch;
 use std::prelude::v1::*;
 
@@ -30,11 +30,7 @@ fn is_pointwise(s: &ConvShape) -> bool {
 
 /// Stride 1, odd square-or-rectangular kernel, pad (k-1)/2 on both axes: output size = input size.
 fn is_same(s: &ConvShape) -> bool {
-    s.stride == 1
-        && s.kh % 2 == 1
-        && s.kw % 2 == 1
-        && s.pad == (s.kh - 1) / 2
-        && s.pad == (s.kw - 1) / 2
+    s.stride == 1 && s.kh % 2 == 1 && s.kw % 2 == 1 && s.pad == (s.kh - 1) / 2 && s.pad == (s.kw - 1) / 2
 }
 
 /// Makes sure `col` holds at least `len` floats (only the portable fallback needs it).
@@ -56,61 +52,26 @@ fn conv_gemm(
 ) {
     let (k, p) = (s.k(), s.pixels());
     if is_pointwise(s) {
-        super::gemm::sgemm_par_cols(
-            s.m,
-            p,
-            k,
-            w,
-            k,
-            1,
-            x,
-            p,
-            1,
-            out,
-            p,
-            accumulate,
-            cols_per_task,
-        );
+        super::gemm::sgemm_par_cols(s.m, p, k, w, k, 1, x, p, 1, out, p, accumulate, cols_per_task);
         return;
     }
-    let src = Im2colB { s, x };
+    let src = Im2colB::new(s, x);
     if sgemm_packed(s.m, p, k, w, k, 1, &src, out, p, accumulate, cols_per_task) {
         return;
     }
     ensure(col, k * p);
     im2col(s, x, col);
-    super::gemm::sgemm_par_cols(
-        s.m,
-        p,
-        k,
-        w,
-        k,
-        1,
-        col,
-        p,
-        1,
-        out,
-        p,
-        accumulate,
-        cols_per_task,
-    );
+    super::gemm::sgemm_par_cols(s.m, p, k, w, k, 1, col, p, 1, out, p, accumulate, cols_per_task);
 }
 
 /// dW[M, K] (+)= dY[M, P] * im2col(x)^T[P, K] for one sample.
-fn conv_weight_grad(
-    s: &ConvShape,
-    x: &[f32],
-    dy: &[f32],
-    dw: &mut [f32],
-    accumulate: bool,
-    col: &mut Scratch,
-) {
+fn conv_weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], accumulate: bool, col: &mut Scratch) {
     let (k, p) = (s.k(), s.pixels());
     if is_pointwise(s) {
         sgemm(s.m, k, p, dy, p, 1, x, 1, p, dw, k, accumulate);
         return;
     }
-    let src = Im2colTB { s, x };
+    let src = Im2colTB::new(s, x);
     if sgemm_packed(s.m, k, p, dy, p, 1, &src, dw, k, accumulate, usize::MAX) {
         return;
     }
@@ -135,15 +96,7 @@ pub fn conv2d_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y:
         out_len,
         || Scratch::new(0),
         |col, n, yn| {
-            conv_gemm(
-                s,
-                &x[n * in_len..(n + 1) * in_len],
-                w,
-                yn,
-                false,
-                col,
-                usize::MAX,
-            );
+            conv_gemm(s, &x[n * in_len..(n + 1) * in_len], w, yn, false, col, usize::MAX);
             add_bias(s.pixels(), b, yn);
         },
     );
@@ -174,46 +127,31 @@ fn flip_transpose(s: &ConvShape, w: &[f32]) -> Vec<f32> {
     wt
 }
 
-/// Gradients of `conv2d_forward`, accumulated: dx += dL/dx (if asked), dw += dL/dw,
-/// db += dL/db (if asked).
+/// Gradients of `conv2d_forward`: dx += dL/dx (or dx = dL/dx with `GradOut::Overwrite`), if
+/// asked; dw += dL/dw; db += dL/db, if asked.
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d_backward(
     s: &ConvShape,
     x: &[f32],
     w: &[f32],
     dy: &[f32],
-    dx: Option<&mut [f32]>,
+    dx: Option<GradOut<&mut [f32]>>,
     dw: &mut [f32],
     db: Option<&mut [f32]>,
 ) {
     let (k, p) = (s.k(), s.pixels());
     let in_len = s.c * s.h * s.w;
     let out_len = s.m * p;
-    assert!(
-        x.len() == s.n * in_len
-            && w.len() == s.m * k
-            && dy.len() == s.n * out_len
-            && dw.len() == s.m * k
-    );
+    assert!(x.len() == s.n * in_len && w.len() == s.m * k && dy.len() == s.n * out_len && dw.len() == s.m * k);
     let chunks = s.n.div_ceil(BWD_CHUNK);
     // partials[ci] = [dw partial (M*K) | db partial (M)]
     let part_len = s.m * k + s.m;
     let mut partials = vec![0.0f32; chunks * part_len];
     // The input gradient of a same conv is the conv of dY with this kernel, [C, M, KH, KW].
     let same = is_same(s);
-    let wt = if same && dx.is_some() {
-        flip_transpose(s, w)
-    } else {
-        Vec::new()
-    };
-    let ts = ConvShape {
-        n: 1,
-        c: s.m,
-        h: s.oh,
-        w: s.ow,
-        m: s.c,
-        ..*s
-    };
+    let wt = if same && dx.is_some() { flip_transpose(s, w) } else { Vec::new() };
+    let overwrite = dx.as_ref().is_some_and(|d| d.is_overwrite());
+    let ts = ConvShape { n: 1, c: s.m, h: s.oh, w: s.ow, m: s.c, ..*s };
 
     let work = |col: &mut Scratch, ci: usize, part: &mut [f32], mut dxc: Option<&mut [f32]>| {
         let (dwp, dbp) = part.split_at_mut(s.m * k);
@@ -227,14 +165,17 @@ pub fn conv2d_backward(
             if let Some(dxc) = dxc.as_deref_mut() {
                 let dxn = &mut dxc[j * in_len..(j + 1) * in_len];
                 if same {
-                    conv_gemm(&ts, dyn_, &wt, dxn, true, col, usize::MAX);
+                    conv_gemm(&ts, dyn_, &wt, dxn, !overwrite, col, usize::MAX);
                 } else if is_pointwise(s) {
                     // dx[C, P] += W^T[C, M] * dY[M, P]
-                    sgemm(k, p, s.m, w, 1, k, dyn_, p, 1, dxn, p, true);
+                    sgemm(k, p, s.m, w, 1, k, dyn_, p, 1, dxn, p, !overwrite);
                 } else {
                     // dcol[K, P] = W^T[K, M] * dY[M, P], then scatter back.
                     ensure(col, k * p);
                     sgemm(k, p, s.m, w, 1, k, dyn_, p, 1, col, p, false);
+                    if overwrite {
+                        dxn.fill(0.0);
+                    }
                     col2im(s, col, dxn);
                 }
             }
@@ -243,18 +184,16 @@ pub fn conv2d_backward(
     let init = || Scratch::new(0);
     match dx {
         Some(dx) => {
+            let dx = dx.into_inner();
             assert!(dx.len() == s.n * in_len);
             let dx_chunks: Vec<&mut [f32]> = dx.chunks_mut(BWD_CHUNK * in_len).collect();
-            let mut jobs: Vec<(&mut [f32], &mut [f32])> =
-                partials.chunks_mut(part_len).zip(dx_chunks).collect();
+            let mut jobs: Vec<(&mut [f32], &mut [f32])> = partials.chunks_mut(part_len).zip(dx_chunks).collect();
             par::for_each_chunk_mut_init(&mut jobs, 1, init, |col, ci, job| {
                 let (part, dxc) = &mut job[0];
                 work(col, ci, part, Some(dxc));
             });
         }
-        None => par::for_each_chunk_mut_init(&mut partials, part_len, init, |col, ci, part| {
-            work(col, ci, part, None)
-        }),
+        None => par::for_each_chunk_mut_init(&mut partials, part_len, init, |col, ci, part| work(col, ci, part, None)),
     }
     // Reduce in chunk order (fixed), then accumulate into the caller's buffers.
     let mut total = vec![0.0f32; part_len];

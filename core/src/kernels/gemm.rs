@@ -74,10 +74,7 @@ fn check_extents(
         assert!((m - 1) * rsa + (k - 1) * csa < a.len(), "gemm: A too short");
         assert!((k - 1) * rsb + (n - 1) * csb < b.len(), "gemm: B too short");
     }
-    assert!(
-        rsc >= n && (m - 1) * rsc + n <= c.len(),
-        "gemm: C too short"
-    );
+    assert!(rsc >= n && (m - 1) * rsc + n <= c.len(), "gemm: C too short");
 }
 
 /// C (+)= A * B with the best available backend. See the module docs for the layout.
@@ -96,21 +93,7 @@ pub fn sgemm(
     rsc: usize,
     accumulate: bool,
 ) {
-    sgemm_with(
-        backend(),
-        m,
-        n,
-        k,
-        a,
-        rsa,
-        csa,
-        b,
-        rsb,
-        csb,
-        c,
-        rsc,
-        accumulate,
-    )
+    sgemm_with(backend(), m, n, k, a, rsa, csa, b, rsb, csb, c, rsc, accumulate)
 }
 
 /// C (+)= A * B with an explicitly chosen backend (`Avx512` falls back to `Portable` on a CPU
@@ -133,23 +116,7 @@ pub fn sgemm_with(
 ) {
     check_extents(m, n, k, a, rsa, csa, b, rsb, csb, c, rsc);
     // SAFETY: extents checked just above.
-    unsafe {
-        sgemm_raw(
-            backend,
-            m,
-            n,
-            k,
-            a.as_ptr(),
-            rsa,
-            csa,
-            b.as_ptr(),
-            rsb,
-            csb,
-            c.as_mut_ptr(),
-            rsc,
-            accumulate,
-        )
-    }
+    unsafe { sgemm_raw(backend, m, n, k, a.as_ptr(), rsa, csa, b.as_ptr(), rsb, csb, c.as_mut_ptr(), rsc, accumulate) }
 }
 
 /// # Safety
@@ -191,11 +158,7 @@ unsafe fn sgemm_raw(
                 core::slice::from_raw_parts(b, (k - 1) * rsb + (n - 1) * csb + 1),
             )
         };
-        let src = packed::DenseB {
-            data: b,
-            rs: rsb,
-            cs: csb,
-        };
+        let src = packed::DenseB { data: b, rs: rsb, cs: csb };
         // SAFETY: forwarded; the ISA is available.
         unsafe { packed::gemm(isa, m, n, k, a, rsa, csa, &src, c, rsc, accumulate) };
         return;
@@ -248,20 +211,7 @@ pub fn sgemm_par_rows(
     par::for_each_chunk_mut(&mut c[..m * n], rows_per_task * n, |t, cc| {
         let i0 = t * rows_per_task;
         let rows = cc.len() / n;
-        sgemm(
-            rows,
-            n,
-            k,
-            &a[i0 * rsa..],
-            rsa,
-            csa,
-            b,
-            rsb,
-            csb,
-            cc,
-            n,
-            accumulate,
-        );
+        sgemm(rows, n, k, &a[i0 * rsa..], rsa, csa, b, rsb, csb, cc, n, accumulate);
     });
 }
 
@@ -322,12 +272,7 @@ pub fn sgemm_par_cols(
 
 /// Runs `f(j0, nb, c_ptr_at_column_j0)` for fixed column blocks of `cols_per_task`, in
 /// parallel. Each call owns the C columns j0..j0+nb (of every row) exclusively.
-fn for_each_col_block(
-    n: usize,
-    cols_per_task: usize,
-    c: &mut [f32],
-    f: impl Fn(usize, usize, *mut f32) + Sync + Send,
-) {
+fn for_each_col_block(n: usize, cols_per_task: usize, c: &mut [f32], f: impl Fn(usize, usize, *mut f32) + Sync + Send) {
     let cols_per_task = cols_per_task.max(1);
     let tasks = n.div_ceil(cols_per_task);
     let cp = SharedMut(c.as_mut_ptr());
@@ -368,27 +313,10 @@ pub fn sgemm_packed(
     if k > 0 {
         assert!((m - 1) * rsa + (k - 1) * csa < a.len(), "gemm: A too short");
     }
-    assert!(
-        rsc >= n && (m - 1) * rsc + n <= c.len(),
-        "gemm: C too short"
-    );
+    assert!(rsc >= n && (m - 1) * rsc + n <= c.len(), "gemm: C too short");
     if cols_per_task >= n {
         // SAFETY: extents checked above; the ISA is available; C is borrowed exclusively.
-        unsafe {
-            packed::gemm(
-                isa,
-                m,
-                n,
-                k,
-                a,
-                rsa,
-                csa,
-                b,
-                c.as_mut_ptr(),
-                rsc,
-                accumulate,
-            )
-        };
+        unsafe { packed::gemm(isa, m, n, k, a, rsa, csa, b, c.as_mut_ptr(), rsc, accumulate) };
         return true;
     }
     for_each_col_block(n, cols_per_task, c, |j0, nb, cp| {

@@ -4,22 +4,15 @@
 
 use super::simd::packed::PackB;
 use super::ConvShape;
+use std::prelude::v1::*;
 
 /// The range of output coordinates o in 0..out for which o*stride + tap - pad lies in 0..size.
 #[inline]
 fn valid_range(out: usize, size: usize, stride: usize, tap: usize, pad: usize) -> (usize, usize) {
     // o*stride + tap >= pad  <=>  o >= ceil((pad - tap) / stride)
-    let lo = if tap >= pad {
-        0
-    } else {
-        (pad - tap).div_ceil(stride)
-    };
+    let lo = if tap >= pad { 0 } else { (pad - tap).div_ceil(stride) };
     // o*stride + tap - pad <= size - 1  <=>  o <= (size - 1 + pad - tap) / stride
-    let hi = if size + pad > tap {
-        ((size - 1 + pad - tap) / stride + 1).min(out)
-    } else {
-        0
-    };
+    let hi = if size + pad > tap { ((size - 1 + pad - tap) / stride + 1).min(out) } else { 0 };
     (lo.min(hi), hi)
 }
 
@@ -92,11 +85,7 @@ impl Tap {
     fn of(s: &ConvShape, kk: usize) -> Tap {
         let taps = s.kh * s.kw;
         let r = kk % taps;
-        Tap {
-            c: kk / taps,
-            ky: r / s.kw,
-            kx: r % s.kw,
-        }
+        Tap { c: kk / taps, ky: r / s.kw, kx: r % s.kw }
     }
 
     fn next(&mut self, s: &ConvShape) {
@@ -113,12 +102,14 @@ impl Tap {
 }
 
 /// Writes im2col row `tap` for `len` output pixels starting at (oy, ox) (row-major, wrapping to
-/// the next output row) of one sample `x` into `dst[i * stride]`, i in 0..len.
+/// the next output row) of one sample `x` into `dst[i * stride]`, i in 0..len. `xr[kx]` is the
+/// range of output columns whose tap kx lands inside the image (see `column_ranges`).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn im2col_run(
     s: &ConvShape,
     x: &[f32],
+    xr: &[(usize, usize)],
     tap: Tap,
     mut oy: usize,
     mut ox: usize,
@@ -127,7 +118,7 @@ fn im2col_run(
     stride: usize,
 ) {
     let plane = &x[tap.c * s.h * s.w..(tap.c + 1) * s.h * s.w];
-    let (x0, x1) = valid_range(s.ow, s.w, s.stride, tap.kx, s.pad);
+    let (x0, x1) = xr[tap.kx];
     let mut i = 0;
     while i < len {
         let run = (s.ow - ox).min(len - i);
@@ -135,11 +126,7 @@ fn im2col_run(
         // Valid outputs of this run: o in [max(x0, ox), min(x1, ox + run)).
         let lo = x0.max(ox).min(ox + run) - ox;
         let hi = x1.min(ox + run).max(ox + lo) - ox;
-        let (lo, hi) = if iy < 0 || iy >= s.h as isize {
-            (run, run)
-        } else {
-            (lo, hi)
-        };
+        let (lo, hi) = if iy < 0 || iy >= s.h as isize { (run, run) } else { (lo, hi) };
         let out = &mut dst[i * stride..];
         for t in 0..lo {
             out[t * stride] = 0.0;
@@ -148,7 +135,7 @@ fn im2col_run(
             let row = &plane[iy as usize * s.w..(iy as usize + 1) * s.w];
             let first = (ox + lo) * s.stride + tap.kx - s.pad;
             if s.stride == 1 && stride == 1 {
-                out[lo..hi].copy_from_slice(&row[first..first + (hi - lo)]);
+                copy_short(&mut out[lo..hi], &row[first..first + (hi - lo)]);
             } else {
                 for t in lo..hi {
                     out[t * stride] = row[first + (t - lo) * s.stride];
@@ -167,40 +154,88 @@ fn im2col_run(
     }
 }
 
+/// Valid output-column ranges per kernel column (computed once: they cost divisions).
+fn column_ranges(s: &ConvShape) -> Vec<(usize, usize)> {
+    (0..s.kw).map(|kx| valid_range(s.ow, s.w, s.stride, kx, s.pad)).collect()
+}
+
 /// The im2col matrix of one sample as a GEMM operand B [K, P] that packs itself straight from
 /// the image: im2col fused into packing, nothing materialised.
 pub struct Im2colB<'a> {
-    pub s: &'a ConvShape,
-    pub x: &'a [f32],
+    s: &'a ConvShape,
+    x: &'a [f32],
+    xr: Vec<(usize, usize)>,
+}
+
+impl<'a> Im2colB<'a> {
+    /// `x`: one sample [C, H, W] of the convolution `s`.
+    pub fn new(s: &'a ConvShape, x: &'a [f32]) -> Im2colB<'a> {
+        Im2colB { s, x, xr: column_ranges(s) }
+    }
 }
 
 impl PackB for Im2colB<'_> {
     fn pack(&self, p0: usize, kc: usize, j0: usize, cols: usize, nr: usize, dst: &mut [f32]) {
-        let (oy, ox) = (j0 / self.s.ow, j0 % self.s.ow);
-        let mut tap = Tap::of(self.s, p0);
+        let s = self.s;
+        let (oy, ox) = (j0 / s.ow, j0 % s.ow);
+        let mut tap = Tap::of(s, p0);
+        // Fast path: stride 1 and all `cols` pixels in one output row, so each tap reads one
+        // contiguous run of the input when it is inside the image.
+        let one_row = s.stride == 1 && ox + cols <= s.ow;
         for p in 0..kc {
             let d = &mut dst[p * nr..(p + 1) * nr];
-            im2col_run(self.s, self.x, tap, oy, ox, cols, d, 1);
+            let (iy, ix) = (oy + tap.ky, ox + tap.kx);
+            if one_row && iy >= s.pad && iy - s.pad < s.h && ix >= s.pad && ix - s.pad + cols <= s.w {
+                let start = (tap.c * s.h + iy - s.pad) * s.w + ix - s.pad;
+                copy_short(&mut d[..cols], &self.x[start..start + cols]);
+            } else {
+                im2col_run(s, self.x, &self.xr, tap, oy, ox, cols, d, 1);
+            }
             d[cols..].fill(0.0);
-            tap.next(self.s);
+            tap.next(s);
         }
+    }
+}
+
+/// Copies a short run with inline 8-wide moves (a `copy_from_slice` of a run-time length calls
+/// `memmove`, which costs more than the copy at these sizes: measured 8% of a conv).
+#[inline(always)]
+fn copy_short(dst: &mut [f32], src: &[f32]) {
+    let mut d = dst.chunks_exact_mut(8);
+    let mut s = src.chunks_exact(8);
+    for (dc, sc) in (&mut d).zip(&mut s) {
+        let v: [f32; 8] = sc.try_into().expect("8-chunk");
+        dc.copy_from_slice(&v);
+    }
+    for (x, y) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *x = *y;
     }
 }
 
 /// The transposed im2col matrix of one sample, B [P, K] (for the weight gradient dW = dY col^T),
 /// packed straight from the image.
 pub struct Im2colTB<'a> {
-    pub s: &'a ConvShape,
-    pub x: &'a [f32],
+    s: &'a ConvShape,
+    x: &'a [f32],
+    xr: Vec<(usize, usize)>,
+}
+
+impl<'a> Im2colTB<'a> {
+    /// `x`: one sample [C, H, W] of the convolution `s`.
+    pub fn new(s: &'a ConvShape, x: &'a [f32]) -> Im2colTB<'a> {
+        Im2colTB { s, x, xr: column_ranges(s) }
+    }
 }
 
 impl PackB for Im2colTB<'_> {
     fn pack(&self, p0: usize, kc: usize, j0: usize, cols: usize, nr: usize, dst: &mut [f32]) {
+        // One im2col row (tap) at a time, stored with stride nr. (Measured against a
+        // pixel-by-pixel gather with precomputed tap offsets: this is about 5% faster on conv2.)
         let (oy, ox) = (p0 / self.s.ow, p0 % self.s.ow);
         let mut tap = Tap::of(self.s, j0);
         for jj in 0..nr {
             if jj < cols {
-                im2col_run(self.s, self.x, tap, oy, ox, kc, &mut dst[jj..], nr);
+                im2col_run(self.s, self.x, &self.xr, tap, oy, ox, kc, &mut dst[jj..], nr);
                 tap.next(self.s);
             } else {
                 for p in 0..kc {

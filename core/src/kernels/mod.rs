@@ -25,6 +25,41 @@ pub mod simd;
 use crate::error::{Error, Result};
 use std::prelude::v1::*;
 
+/// How a backward kernel writes an input gradient.
+#[derive(Debug)]
+pub enum GradOut<T> {
+    /// Add into the existing values (`+=`), the general case.
+    Accumulate(T),
+    /// Write every element, ignoring the prior contents: for a gradient nobody has started yet,
+    /// so the buffer needs no zeroing pass.
+    Overwrite(T),
+}
+
+impl<T> GradOut<T> {
+    pub fn is_overwrite(&self) -> bool {
+        matches!(self, GradOut::Overwrite(_))
+    }
+
+    pub fn get(&self) -> &T {
+        match self {
+            GradOut::Accumulate(t) | GradOut::Overwrite(t) => t,
+        }
+    }
+
+    pub fn into_inner(self) -> T {
+        match self {
+            GradOut::Accumulate(t) | GradOut::Overwrite(t) => t,
+        }
+    }
+
+    pub fn map<U>(self, f: impl FnOnce(T) -> U) -> GradOut<U> {
+        match self {
+            GradOut::Accumulate(t) => GradOut::Accumulate(f(t)),
+            GradOut::Overwrite(t) => GradOut::Overwrite(f(t)),
+        }
+    }
+}
+
 /// The geometry of a 2-d convolution over NCHW input with an [M, C, KH, KW] weight.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConvShape {
@@ -58,25 +93,15 @@ impl ConvShape {
     ) -> Result<ConvShape> {
         let op = "conv2d";
         if n == 0 || c == 0 || h == 0 || w == 0 || m == 0 || kh == 0 || kw == 0 {
-            return Err(Error::Empty {
-                op,
-                what: "input or weight (a dimension is zero)",
-            });
+            return Err(Error::Empty { op, what: "input or weight (a dimension is zero)" });
         }
         if stride == 0 {
-            return Err(Error::InvalidArgument {
-                op,
-                detail: "stride must be at least 1".into(),
-            });
+            return Err(Error::InvalidArgument { op, detail: "stride must be at least 1".into() });
         }
         if h + 2 * pad < kh || w + 2 * pad < kw {
             return Err(Error::InvalidArgument {
                 op,
-                detail: format!(
-                    "kernel {kh}x{kw} is larger than the padded input {}x{}",
-                    h + 2 * pad,
-                    w + 2 * pad
-                ),
+                detail: format!("kernel {kh}x{kw} is larger than the padded input {}x{}", h + 2 * pad, w + 2 * pad),
             });
         }
         if pad >= kh.max(kw) {
@@ -87,19 +112,7 @@ impl ConvShape {
         }
         let oh = (h + 2 * pad - kh) / stride + 1;
         let ow = (w + 2 * pad - kw) / stride + 1;
-        Ok(ConvShape {
-            n,
-            c,
-            h,
-            w,
-            m,
-            kh,
-            kw,
-            stride,
-            pad,
-            oh,
-            ow,
-        })
+        Ok(ConvShape { n, c, h, w, m, kh, kw, stride, pad, oh, ow })
     }
 
     /// Rows of the im2col matrix: C * KH * KW.

@@ -87,14 +87,7 @@ pub fn batchnorm_apply(
     });
 }
 
-fn affine(
-    c: usize,
-    mean: &[f32],
-    var: &[f32],
-    gamma: &[f32],
-    beta: &[f32],
-    eps: f32,
-) -> (Vec<f32>, Vec<f32>) {
+fn affine(c: usize, mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps: f32) -> (Vec<f32>, Vec<f32>) {
     let mut scale = vec![0.0f32; c];
     let mut shift = vec![0.0f32; c];
     for ch in 0..c {
@@ -124,9 +117,7 @@ pub fn batchnorm_train_backward(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    backward_accumulate(
-        true, n, c, hw, x, mean, var, gamma, eps, dy, dx, dgamma, dbeta,
-    )
+    backward_accumulate(true, n, c, hw, x, mean, var, gamma, eps, dy, dx, dgamma, dbeta)
 }
 
 /// Backward of eval-mode batch norm (running statistics are constants): dx += dy gamma inv.
@@ -145,9 +136,7 @@ pub fn batchnorm_eval_backward(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    backward_accumulate(
-        false, n, c, hw, x, mean, var, gamma, eps, dy, dx, dgamma, dbeta,
-    )
+    backward_accumulate(false, n, c, hw, x, mean, var, gamma, eps, dy, dx, dgamma, dbeta)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -166,9 +155,7 @@ fn backward_accumulate(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    let coef = backward_coefficients(
-        training, n, c, hw, x, mean, var, gamma, eps, dy, dgamma, dbeta,
-    );
+    let coef = backward_coefficients(training, n, c, hw, x, mean, var, gamma, eps, dy, dgamma, dbeta);
     par::for_each_chunk_mut(dx, hw, |plane, dxp| {
         let (k1, k2, k3) = coef[plane % c];
         let o = plane * hw;
@@ -195,9 +182,7 @@ pub fn batchnorm_backward_inplace(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    let coef = backward_coefficients(
-        training, n, c, hw, x, mean, var, gamma, eps, dy_dx, dgamma, dbeta,
-    );
+    let coef = backward_coefficients(training, n, c, hw, x, mean, var, gamma, eps, dy_dx, dgamma, dbeta);
     par::for_each_chunk_mut(dy_dx, hw, |plane, gp| {
         let (k1, k2, k3) = coef[plane % c];
         let o = plane * hw;

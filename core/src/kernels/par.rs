@@ -10,20 +10,12 @@ use rayon::prelude::*;
 use std::prelude::v1::*;
 
 /// Runs `f(chunk_index, chunk)` over `data.chunks_mut(chunk_len)`.
-pub fn for_each_chunk_mut<T: Send>(
-    data: &mut [T],
-    chunk_len: usize,
-    f: impl Fn(usize, &mut [T]) + Sync + Send,
-) {
+pub fn for_each_chunk_mut<T: Send>(data: &mut [T], chunk_len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
     let chunk_len = chunk_len.max(1);
     #[cfg(feature = "rayon")]
-    data.par_chunks_mut(chunk_len)
-        .enumerate()
-        .for_each(|(i, c)| f(i, c));
+    data.par_chunks_mut(chunk_len).enumerate().for_each(|(i, c)| f(i, c));
     #[cfg(not(feature = "rayon"))]
-    data.chunks_mut(chunk_len)
-        .enumerate()
-        .for_each(|(i, c)| f(i, c));
+    data.chunks_mut(chunk_len).enumerate().for_each(|(i, c)| f(i, c));
 }
 
 /// Like `for_each_chunk_mut`, with a per-worker scratch value made by `init` (reused across the
@@ -36,15 +28,11 @@ pub fn for_each_chunk_mut_init<T: Send, S>(
 ) {
     let chunk_len = chunk_len.max(1);
     #[cfg(feature = "rayon")]
-    data.par_chunks_mut(chunk_len)
-        .enumerate()
-        .for_each_init(init, |s, (i, c)| f(s, i, c));
+    data.par_chunks_mut(chunk_len).enumerate().for_each_init(init, |s, (i, c)| f(s, i, c));
     #[cfg(not(feature = "rayon"))]
     {
         let mut s = init();
-        data.chunks_mut(chunk_len)
-            .enumerate()
-            .for_each(|(i, c)| f(&mut s, i, c));
+        data.chunks_mut(chunk_len).enumerate().for_each(|(i, c)| f(&mut s, i, c));
     }
 }
 
@@ -58,21 +46,11 @@ pub fn for_each_chunk_pair_mut<A: Send, B: Send>(
     f: impl Fn(usize, &mut [A], &mut [B]) + Sync + Send,
 ) {
     let (la, lb) = (la.max(1), lb.max(1));
-    assert_eq!(
-        a.len().div_ceil(la),
-        b.len().div_ceil(lb),
-        "chunk counts differ"
-    );
+    assert_eq!(a.len().div_ceil(la), b.len().div_ceil(lb), "chunk counts differ");
     #[cfg(feature = "rayon")]
-    a.par_chunks_mut(la)
-        .zip(b.par_chunks_mut(lb))
-        .enumerate()
-        .for_each(|(i, (x, y))| f(i, x, y));
+    a.par_chunks_mut(la).zip(b.par_chunks_mut(lb)).enumerate().for_each(|(i, (x, y))| f(i, x, y));
     #[cfg(not(feature = "rayon"))]
-    a.chunks_mut(la)
-        .zip(b.chunks_mut(lb))
-        .enumerate()
-        .for_each(|(i, (x, y))| f(i, x, y));
+    a.chunks_mut(la).zip(b.chunks_mut(lb)).enumerate().for_each(|(i, (x, y))| f(i, x, y));
 }
 
 /// `(0..n).map(f).collect()`, in parallel; element i is always `f(i)`.

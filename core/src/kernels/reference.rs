@@ -58,11 +58,7 @@ pub fn gemm<T: Real>(
                 acc += a[i * rsa + p * csa].to_f64() * b[p * rsb + j * csb].to_f64();
             }
             let dst = &mut c[i * rsc + j];
-            *dst = if accumulate {
-                T::from_f64(dst.to_f64() + acc)
-            } else {
-                T::from_f64(acc)
-            };
+            *dst = if accumulate { T::from_f64(dst.to_f64() + acc) } else { T::from_f64(acc) };
         }
     }
 }
@@ -229,10 +225,7 @@ pub fn batchnorm_apply<T: Real>(
             let inv = 1.0 / libm::sqrt(var[ch].to_f64() + eps as f64);
             for p in 0..hw {
                 let i = (s * c + ch) * hw + p;
-                y[i] = T::from_f64(
-                    (x[i].to_f64() - mean[ch].to_f64()) * inv * gamma[ch].to_f64()
-                        + beta[ch].to_f64(),
-                );
+                y[i] = T::from_f64((x[i].to_f64() - mean[ch].to_f64()) * inv * gamma[ch].to_f64() + beta[ch].to_f64());
             }
         }
     }
@@ -275,10 +268,7 @@ pub fn batchnorm_train_backward<T: Real>(
             for p in 0..hw {
                 let i = (s * c + ch) * hw + p;
                 let xhat = (x[i].to_f64() - mean[ch].to_f64()) * inv;
-                dx[i] = T::from_f64(
-                    dx[i].to_f64()
-                        + (g * inv / count * (count * dy[i].to_f64() - sdy - xhat * sdyx)),
-                );
+                dx[i] = T::from_f64(dx[i].to_f64() + (g * inv / count * (count * dy[i].to_f64() - sdy - xhat * sdyx)));
             }
         }
     }
@@ -319,11 +309,7 @@ pub fn batchnorm_eval_backward<T: Real>(
 /// y = max(x, 0).
 pub fn relu_forward<T: Real>(x: &[T], y: &mut [T]) {
     for (o, &v) in y.iter_mut().zip(x) {
-        *o = if v.to_f64() > 0.0 {
-            v
-        } else {
-            T::from_f64(0.0)
-        };
+        *o = if v.to_f64() > 0.0 { v } else { T::from_f64(0.0) };
     }
 }
 
@@ -339,14 +325,7 @@ pub fn relu_backward<T: Real>(y: &[T], dy: &[T], dx: &mut [T]) {
 /// 2x2 max pool, stride 2, over `planes` (= N*C) planes of h x w; output (h/2) x (w/2) (floor:
 /// a last odd row or column is dropped). `argmax[o]` is the window position 2*dy + dx of the
 /// chosen element; ties go to the first in row-major window order.
-pub fn maxpool2_forward<T: Real>(
-    planes: usize,
-    h: usize,
-    w: usize,
-    x: &[T],
-    y: &mut [T],
-    argmax: &mut [u8],
-) {
+pub fn maxpool2_forward<T: Real>(planes: usize, h: usize, w: usize, x: &[T], y: &mut [T], argmax: &mut [u8]) {
     let (oh, ow) = (h / 2, w / 2);
     for pl in 0..planes {
         for oy in 0..oh {
@@ -370,14 +349,7 @@ pub fn maxpool2_forward<T: Real>(
 }
 
 /// dx[chosen input of window o] += dy[o].
-pub fn maxpool2_backward<T: Real>(
-    planes: usize,
-    h: usize,
-    w: usize,
-    argmax: &[u8],
-    dy: &[T],
-    dx: &mut [T],
-) {
+pub fn maxpool2_backward<T: Real>(planes: usize, h: usize, w: usize, argmax: &[u8], dy: &[T], dx: &mut [T]) {
     let (oh, ow) = (h / 2, w / 2);
     for pl in 0..planes {
         for oy in 0..oh {
@@ -392,15 +364,7 @@ pub fn maxpool2_backward<T: Real>(
 }
 
 /// y[n,o] = b[o] + sum_i x[n,i] * w[o,i]  (w is [out, in], as in PyTorch).
-pub fn linear_forward<T: Real>(
-    n: usize,
-    i_dim: usize,
-    o_dim: usize,
-    x: &[T],
-    w: &[T],
-    b: Option<&[T]>,
-    y: &mut [T],
-) {
+pub fn linear_forward<T: Real>(n: usize, i_dim: usize, o_dim: usize, x: &[T], w: &[T], b: Option<&[T]>, y: &mut [T]) {
     for s in 0..n {
         for o in 0..o_dim {
             let mut acc = b.map_or(0.0, |b| b[o].to_f64());
@@ -485,13 +449,7 @@ pub fn mse_loss_backward<T: Real>(pred: &[T], target: &[T], g: f32, dp: &mut [T]
 /// Softmax cross-entropy over `rows` independent groups of `classes` logits each (a row of the
 /// classification head is one corner coordinate): L = (1/rows) * sum_r -log softmax(z_r)[label_r].
 /// Writes the softmax probabilities to `probs`.
-pub fn softmax_ce<T: Real>(
-    rows: usize,
-    classes: usize,
-    logits: &[T],
-    labels: &[u32],
-    probs: &mut [T],
-) -> f64 {
+pub fn softmax_ce<T: Real>(rows: usize, classes: usize, logits: &[T], labels: &[u32], probs: &mut [T]) -> f64 {
     let mut total = 0.0f64;
     for r in 0..rows {
         let z = &logits[r * classes..(r + 1) * classes];
@@ -506,21 +464,13 @@ pub fn softmax_ce<T: Real>(
 }
 
 /// dz += g * (softmax(z) - onehot(label)) / rows.
-pub fn softmax_ce_backward<T: Real>(
-    rows: usize,
-    classes: usize,
-    probs: &[T],
-    labels: &[u32],
-    g: f32,
-    dz: &mut [T],
-) {
+pub fn softmax_ce_backward<T: Real>(rows: usize, classes: usize, probs: &[T], labels: &[u32], g: f32, dz: &mut [T]) {
     let scale = g.to_f64() / rows as f64;
     for r in 0..rows {
         for k in 0..classes {
             let onehot = if labels[r] as usize == k { 1.0 } else { 0.0 };
-            dz[r * classes + k] = T::from_f64(
-                dz[r * classes + k].to_f64() + (scale * (probs[r * classes + k].to_f64() - onehot)),
-            );
+            dz[r * classes + k] =
+                T::from_f64(dz[r * classes + k].to_f64() + (scale * (probs[r * classes + k].to_f64() - onehot)));
         }
     }
 }

@@ -57,32 +57,15 @@ impl NetConfig {
     }
 
     fn validate(&self) -> Result<()> {
-        let bad = |detail: String| {
-            Err(Error::InvalidArgument {
-                op: "NetConfig",
-                detail,
-            })
-        };
+        let bad = |detail: String| Err(Error::InvalidArgument { op: "NetConfig", detail });
         if self.convs.is_empty() || self.convs.contains(&0) || self.fc == 0 || self.outputs == 0 {
             return bad("conv widths, fc width and outputs must be non-empty and positive".into());
         }
-        if self
-            .pool_after
-            .iter()
-            .any(|&p| p == 0 || p > self.convs.len())
-        {
-            return bad(format!(
-                "pool positions {:?} must name conv layers 1..={}",
-                self.pool_after,
-                self.convs.len()
-            ));
+        if self.pool_after.iter().any(|&p| p == 0 || p > self.convs.len()) {
+            return bad(format!("pool positions {:?} must name conv layers 1..={}", self.pool_after, self.convs.len()));
         }
         if self.input == 0 || self.input % (1 << self.pool_after.len()) != 0 {
-            return bad(format!(
-                "input side {} must be divisible by 2^{}",
-                self.input,
-                self.pool_after.len()
-            ));
+            return bad(format!("input side {} must be divisible by 2^{}", self.input, self.pool_after.len()));
         }
         crate::ops::dropout::check_p(self.dropout)
     }
@@ -112,35 +95,15 @@ impl HomographyNet {
         let mut blocks = Vec::new();
         let mut cin = 2;
         for (i, &cout) in config.convs.iter().enumerate() {
-            let conv = Conv2d::new(
-                store,
-                &format!("conv{}", i + 1),
-                cin,
-                cout,
-                3,
-                1,
-                1,
-                false,
-                rng,
-            )?;
+            let conv = Conv2d::new(store, &format!("conv{}", i + 1), cin, cout, 3, 1, 1, false, rng)?;
             let bn = BatchNorm2d::new(store, &format!("bn{}", i + 1), cout)?;
-            blocks.push(ConvBlock {
-                conv,
-                bn,
-                pool: config.pool_after.contains(&(i + 1)),
-            });
+            blocks.push(ConvBlock { conv, bn, pool: config.pool_after.contains(&(i + 1)) });
             cin = cout;
         }
         let fc1 = Linear::new(store, "fc1", config.flat_features(), config.fc, true, rng)?;
         let fc2 = Linear::new(store, "fc2", config.fc, config.outputs, true, rng)?;
         let dropout = Dropout::new(config.dropout)?;
-        Ok(HomographyNet {
-            config,
-            blocks,
-            fc1,
-            fc2,
-            dropout,
-        })
+        Ok(HomographyNet { config, blocks, fc1, fc2, dropout })
     }
 
     /// Forward pass on x [N, 2, input, input]; returns the head's outputs [N, outputs]. In

@@ -40,21 +40,9 @@ impl Conv2d {
         bias: bool,
         rng: &mut Rng,
     ) -> Result<Conv2d> {
-        let weight = store.add(
-            &format!("{name}.weight"),
-            he_normal(&[cout, cin, k, k], cin * k * k, rng)?,
-        )?;
-        let bias = if bias {
-            Some(store.add(&format!("{name}.bias"), Tensor::zeros(&[cout])?)?)
-        } else {
-            None
-        };
-        Ok(Conv2d {
-            weight,
-            bias,
-            stride,
-            pad,
-        })
+        let weight = store.add(&format!("{name}.weight"), he_normal(&[cout, cin, k, k], cin * k * k, rng)?)?;
+        let bias = if bias { Some(store.add(&format!("{name}.bias"), Tensor::zeros(&[cout])?)?) } else { None };
+        Ok(Conv2d { weight, bias, stride, pad })
     }
 
     pub fn forward(&self, tape: &mut Tape, x: Var) -> Result<Var> {
@@ -84,10 +72,7 @@ impl BatchNorm2d {
         Ok(BatchNorm2d {
             gamma: store.add(&format!("{name}.weight"), Tensor::full(&[channels], 1.0)?)?,
             beta: store.add(&format!("{name}.bias"), Tensor::zeros(&[channels])?)?,
-            running: Stats {
-                mean: vec![0.0; channels],
-                var: vec![1.0; channels],
-            },
+            running: Stats { mean: vec![0.0; channels], var: vec![1.0; channels] },
             momentum: 0.1,
             eps: 1e-5,
         })
@@ -100,12 +85,7 @@ impl BatchNorm2d {
         let b = tape.param(self.beta)?;
         if training {
             let shape = tape.value(x)?.shape().to_vec();
-            let count = shape
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| *i != 1)
-                .map(|(_, d)| *d)
-                .product();
+            let count = shape.iter().enumerate().filter(|(i, _)| *i != 1).map(|(_, d)| *d).product();
             let (y, stats) = tape.batchnorm_train(x, g, b, self.eps)?;
             update_running(&mut self.running, &stats, self.momentum, count)?;
             Ok(y)
@@ -131,15 +111,8 @@ impl Linear {
         bias: bool,
         rng: &mut Rng,
     ) -> Result<Linear> {
-        let weight = store.add(
-            &format!("{name}.weight"),
-            he_normal(&[fout, fin], fin, rng)?,
-        )?;
-        let bias = if bias {
-            Some(store.add(&format!("{name}.bias"), Tensor::zeros(&[fout])?)?)
-        } else {
-            None
-        };
+        let weight = store.add(&format!("{name}.weight"), he_normal(&[fout, fin], fin, rng)?)?;
+        let bias = if bias { Some(store.add(&format!("{name}.bias"), Tensor::zeros(&[fout])?)?) } else { None };
         Ok(Linear { weight, bias })
     }
 

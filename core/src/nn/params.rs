@@ -59,11 +59,7 @@ impl ParamStore {
 
     /// (id, name, value) in order.
     pub fn iter(&self) -> impl Iterator<Item = (ParamId, &str, &Tensor)> {
-        self.names
-            .iter()
-            .zip(&self.values)
-            .enumerate()
-            .map(|(i, (n, v))| (ParamId(i), n.as_str(), v))
+        self.names.iter().zip(&self.values).enumerate().map(|(i, (n, v))| (ParamId(i), n.as_str(), v))
     }
 
     /// Total number of scalar parameters.

@@ -10,11 +10,7 @@ pub struct StepLr {
 
 impl StepLr {
     pub fn paper() -> StepLr {
-        StepLr {
-            base: 0.005,
-            gamma: 0.1,
-            step: 30_000,
-        }
+        StepLr { base: 0.005, gamma: 0.1, step: 30_000 }
     }
 
     pub fn lr(&self, iter: u64) -> f32 {

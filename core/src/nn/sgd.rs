@@ -29,15 +29,8 @@ impl Sgd {
                 detail: format!("momentum must be in [0, 1) and weight decay >= 0, got {momentum} and {weight_decay}"),
             });
         }
-        let velocity = store
-            .iter()
-            .map(|(_, _, t)| Tensor::zeros(t.shape()))
-            .collect::<Result<_>>()?;
-        Ok(Sgd {
-            momentum,
-            weight_decay,
-            velocity,
-        })
+        let velocity = store.iter().map(|(_, _, t)| Tensor::zeros(t.shape())).collect::<Result<_>>()?;
+        Ok(Sgd { momentum, weight_decay, velocity })
     }
 
     /// One step with learning rate `lr`. Parameters without a gradient are left alone (their
@@ -52,11 +45,7 @@ impl Sgd {
         if self.velocity.len() != store.len() {
             return Err(Error::InvalidArgument {
                 op: "Sgd::step",
-                detail: format!(
-                    "optimiser has {} velocities for {} parameters",
-                    self.velocity.len(),
-                    store.len()
-                ),
+                detail: format!("optimiser has {} velocities for {} parameters", self.velocity.len(), store.len()),
             });
         }
         grads.check_finite(store)?;

@@ -33,77 +33,34 @@ fn check_eps(eps: f32) -> Result<()> {
     if eps > 0.0 && eps.is_finite() {
         Ok(())
     } else {
-        Err(Error::InvalidArgument {
-            op: OP,
-            detail: format!("eps must be positive and finite, got {eps}"),
-        })
+        Err(Error::InvalidArgument { op: OP, detail: format!("eps must be positive and finite, got {eps}") })
     }
 }
 
 /// Training-mode forward: returns y and the batch statistics.
-pub fn forward_train(
-    x: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    eps: f32,
-) -> Result<(Tensor, Stats)> {
+pub fn forward_train(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<(Tensor, Stats)> {
     let (n, c, hw) = dims(x, gamma, beta)?;
     check_eps(eps)?;
-    let mut stats = Stats {
-        mean: vec![0.0; c],
-        var: vec![0.0; c],
-    };
+    let mut stats = Stats { mean: vec![0.0; c], var: vec![0.0; c] };
     norm::batch_stats(n, c, hw, x.data(), &mut stats.mean, &mut stats.var);
     let mut y = Tensor::for_overwrite(x.shape())?;
-    norm::batchnorm_apply(
-        n,
-        c,
-        hw,
-        x.data(),
-        &stats.mean,
-        &stats.var,
-        gamma.data(),
-        beta.data(),
-        eps,
-        y.data_mut(),
-    );
+    norm::batchnorm_apply(n, c, hw, x.data(), &stats.mean, &stats.var, gamma.data(), beta.data(), eps, y.data_mut());
     Ok((y, stats))
 }
 
 /// Eval-mode forward with the given (running) statistics.
-pub fn forward_eval(
-    x: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    stats: &Stats,
-    eps: f32,
-) -> Result<Tensor> {
+pub fn forward_eval(x: &Tensor, gamma: &Tensor, beta: &Tensor, stats: &Stats, eps: f32) -> Result<Tensor> {
     let (n, c, hw) = dims(x, gamma, beta)?;
     check_eps(eps)?;
     if stats.mean.len() != c || stats.var.len() != c {
         return Err(Error::Shape {
             op: OP,
             expected: format!("running statistics for {c} channels"),
-            got: format!(
-                "{} means and {} variances",
-                stats.mean.len(),
-                stats.var.len()
-            ),
+            got: format!("{} means and {} variances", stats.mean.len(), stats.var.len()),
         });
     }
     let mut y = Tensor::for_overwrite(x.shape())?;
-    norm::batchnorm_apply(
-        n,
-        c,
-        hw,
-        x.data(),
-        &stats.mean,
-        &stats.var,
-        gamma.data(),
-        beta.data(),
-        eps,
-        y.data_mut(),
-    );
+    norm::batchnorm_apply(n, c, hw, x.data(), &stats.mean, &stats.var, gamma.data(), beta.data(), eps, y.data_mut());
     Ok(y)
 }
 
@@ -127,11 +84,7 @@ pub fn backward(
     expect(OP, "input gradient", d_x, x.shape())?;
     expect(OP, "gamma gradient", d_gamma, &[c])?;
     expect(OP, "beta gradient", d_beta, &[c])?;
-    let f = if training {
-        norm::batchnorm_train_backward
-    } else {
-        norm::batchnorm_eval_backward
-    };
+    let f = if training { norm::batchnorm_train_backward } else { norm::batchnorm_eval_backward };
     f(
         n,
         c,
@@ -186,12 +139,7 @@ pub fn backward_inplace(
 
 /// running = (1 - momentum) running + momentum batch; the variance enters unbiased
 /// (var * count / (count - 1), count = N*H*W; with count 1 the biased value is used).
-pub fn update_running(
-    running: &mut Stats,
-    batch: &Stats,
-    momentum: f32,
-    count: usize,
-) -> Result<()> {
+pub fn update_running(running: &mut Stats, batch: &Stats, momentum: f32, count: usize) -> Result<()> {
     if running.mean.len() != batch.mean.len() || running.var.len() != batch.var.len() {
         return Err(Error::Shape {
             op: OP,
@@ -199,16 +147,11 @@ pub fn update_running(
             got: format!("{} channels", running.mean.len()),
         });
     }
-    let unbias = if count > 1 {
-        count as f64 / (count - 1) as f64
-    } else {
-        1.0
-    };
+    let unbias = if count > 1 { count as f64 / (count - 1) as f64 } else { 1.0 };
     let m = momentum as f64;
     for i in 0..batch.mean.len() {
         running.mean[i] = ((1.0 - m) * running.mean[i] as f64 + m * batch.mean[i] as f64) as f32;
-        running.var[i] =
-            ((1.0 - m) * running.var[i] as f64 + m * batch.var[i] as f64 * unbias) as f32;
+        running.var[i] = ((1.0 - m) * running.var[i] as f64 + m * batch.var[i] as f64 * unbias) as f32;
     }
     Ok(())
 }

@@ -4,20 +4,14 @@
 
 use super::expect;
 use crate::error::Result;
-use crate::kernels::{conv, ConvShape};
+use crate::kernels::{conv, ConvShape, GradOut};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
 const OP: &str = "conv2d";
 
 /// Validates the shapes and returns the geometry.
-pub fn shape(
-    x: &Tensor,
-    w: &Tensor,
-    b: Option<&Tensor>,
-    stride: usize,
-    pad: usize,
-) -> Result<ConvShape> {
+pub fn shape(x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: usize, pad: usize) -> Result<ConvShape> {
     let (n, c, h, wd) = x.dims4(OP)?;
     let (m, wc, kh, kw) = w.dims4(OP)?;
     if wc != c {
@@ -33,20 +27,15 @@ pub fn shape(
     ConvShape::new(n, c, h, wd, m, kh, kw, stride, pad)
 }
 
-pub fn forward(
-    x: &Tensor,
-    w: &Tensor,
-    b: Option<&Tensor>,
-    stride: usize,
-    pad: usize,
-) -> Result<Tensor> {
+pub fn forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: usize, pad: usize) -> Result<Tensor> {
     let s = shape(x, w, b, stride, pad)?;
     let mut y = Tensor::for_overwrite(&[s.n, s.m, s.oh, s.ow])?;
     conv::conv2d_forward(&s, x.data(), w.data(), b.map(|b| b.data()), y.data_mut());
     Ok(y)
 }
 
-/// Accumulates d_x (if given), d_w and d_b (if given) from the output gradient d_y.
+/// Accumulates d_x (if given; overwritten instead with `GradOut::Overwrite`), d_w and d_b (if
+/// given) from the output gradient d_y.
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
     x: &Tensor,
@@ -54,15 +43,15 @@ pub fn backward(
     stride: usize,
     pad: usize,
     d_y: &Tensor,
-    d_x: Option<&mut Tensor>,
+    d_x: Option<GradOut<&mut Tensor>>,
     d_w: &mut Tensor,
     d_b: Option<&mut Tensor>,
 ) -> Result<()> {
     let s = shape(x, w, None, stride, pad)?;
     expect(OP, "output gradient", d_y, &[s.n, s.m, s.oh, s.ow])?;
     expect(OP, "weight gradient", d_w, w.shape())?;
-    if let Some(d) = d_x.as_deref() {
-        expect(OP, "input gradient", d, x.shape())?;
+    if let Some(d) = d_x.as_ref() {
+        expect(OP, "input gradient", d.get(), x.shape())?;
     }
     if let Some(d) = d_b.as_deref() {
         expect(OP, "bias gradient", d, &[s.m])?;
@@ -72,7 +61,7 @@ pub fn backward(
         x.data(),
         w.data(),
         d_y.data(),
-        d_x.map(|t| t.data_mut()),
+        d_x.map(|d| d.map(|t| t.data_mut())),
         d_w.data_mut(),
         d_b.map(|t| t.data_mut()),
     );

@@ -15,10 +15,7 @@ pub fn check_p(p: f32) -> Result<()> {
     if (0.0..1.0).contains(&p) {
         Ok(())
     } else {
-        Err(Error::InvalidArgument {
-            op: OP,
-            detail: format!("drop probability must be in [0, 1), got {p}"),
-        })
+        Err(Error::InvalidArgument { op: OP, detail: format!("drop probability must be in [0, 1), got {p}") })
     }
 }
 

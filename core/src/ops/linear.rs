@@ -18,10 +18,7 @@ fn dims(x: &Tensor, w: &Tensor) -> Result<(usize, usize, usize)> {
     if wi != i || n == 0 || i == 0 || o == 0 {
         return Err(crate::Error::Shape {
             op: OP,
-            expected: format!(
-                "non-empty input [N, I] and weight [O, I] with the same I (input {:?})",
-                x.shape()
-            ),
+            expected: format!("non-empty input [N, I] and weight [O, I] with the same I (input {:?})", x.shape()),
             got: format!("weight {:?}", w.shape()),
         });
     }
@@ -35,21 +32,7 @@ pub fn forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     }
     let mut y = Tensor::for_overwrite(&[n, o])?;
     // y[N, O] = x[N, I] * w^T[I, O]
-    sgemm_par_cols(
-        n,
-        o,
-        i,
-        x.data(),
-        i,
-        1,
-        w.data(),
-        1,
-        i,
-        y.data_mut(),
-        o,
-        false,
-        COLS_PER_TASK,
-    );
+    sgemm_par_cols(n, o, i, x.data(), i, 1, w.data(), 1, i, y.data_mut(), o, false, COLS_PER_TASK);
     if let Some(b) = b {
         par::for_each_chunk_mut(y.data_mut(), o, |_, row| {
             for (v, &bv) in row.iter_mut().zip(b.data()) {
@@ -75,38 +58,10 @@ pub fn backward(
     if let Some(d_x) = d_x {
         expect(OP, "input gradient", d_x, x.shape())?;
         // d_x[N, I] += d_y[N, O] * w[O, I]
-        sgemm_par_cols(
-            n,
-            i,
-            o,
-            d_y.data(),
-            o,
-            1,
-            w.data(),
-            i,
-            1,
-            d_x.data_mut(),
-            i,
-            true,
-            COLS_PER_TASK * 4,
-        );
+        sgemm_par_cols(n, i, o, d_y.data(), o, 1, w.data(), i, 1, d_x.data_mut(), i, true, COLS_PER_TASK * 4);
     }
     // d_w[O, I] += d_y^T[O, N] * x[N, I]
-    sgemm_par_cols(
-        o,
-        i,
-        n,
-        d_y.data(),
-        1,
-        o,
-        x.data(),
-        i,
-        1,
-        d_w.data_mut(),
-        i,
-        true,
-        COLS_PER_TASK * 4,
-    );
+    sgemm_par_cols(o, i, n, d_y.data(), 1, o, x.data(), i, 1, d_w.data_mut(), i, true, COLS_PER_TASK * 4);
     if let Some(d_b) = d_b {
         expect(OP, "bias gradient", d_b, &[o])?;
         for (j, db) in d_b.data_mut().iter_mut().enumerate() {

@@ -51,28 +51,14 @@ fn ce_rows(logits: &Tensor, labels: &[u32], groups: usize, classes: usize) -> Re
             got: format!("{} labels", labels.len()),
         });
     }
-    if let Some((index, &label)) = labels
-        .iter()
-        .enumerate()
-        .find(|(_, &l)| l as usize >= classes)
-    {
-        return Err(Error::Label {
-            op: OP,
-            index,
-            label,
-            classes,
-        });
+    if let Some((index, &label)) = labels.iter().enumerate().find(|(_, &l)| l as usize >= classes) {
+        return Err(Error::Label { op: OP, index, label, classes });
     }
     Ok(n * groups)
 }
 
 /// Returns the loss and the softmax probabilities (same shape as the logits).
-pub fn softmax_cross_entropy(
-    logits: &Tensor,
-    labels: &[u32],
-    groups: usize,
-    classes: usize,
-) -> Result<(f32, Tensor)> {
+pub fn softmax_cross_entropy(logits: &Tensor, labels: &[u32], groups: usize, classes: usize) -> Result<(f32, Tensor)> {
     let rows = ce_rows(logits, labels, groups, classes)?;
     let mut probs = Tensor::for_overwrite(logits.shape())?;
     let l = reference::softmax_ce(rows, classes, logits.data(), labels, probs.data_mut());
@@ -89,12 +75,7 @@ pub fn softmax_cross_entropy_backward(
     d_logits: &mut Tensor,
 ) -> Result<()> {
     let rows = ce_rows(probs, labels, groups, classes)?;
-    expect(
-        "softmax_cross_entropy",
-        "logit gradient",
-        d_logits,
-        probs.shape(),
-    )?;
+    expect("softmax_cross_entropy", "logit gradient", d_logits, probs.shape())?;
     reference::softmax_ce_backward(rows, classes, probs.data(), labels, g, d_logits.data_mut());
     Ok(())
 }

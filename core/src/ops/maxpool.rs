@@ -4,7 +4,7 @@
 
 use super::expect;
 use crate::error::{Error, Result};
-use crate::kernels::pool;
+use crate::kernels::{pool, GradOut};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
@@ -24,26 +24,21 @@ pub fn forward(x: &Tensor) -> Result<(Tensor, Vec<u8>)> {
     Ok((y, argmax))
 }
 
-/// d_x += the output gradient routed through `argmax` (from `forward` on an input of x's shape).
-pub fn backward(x_shape: &[usize], argmax: &[u8], d_y: &Tensor, d_x: &mut Tensor) -> Result<()> {
+/// d_x += the output gradient routed through `argmax` (from `forward` on an input of x's
+/// shape); with `GradOut::Overwrite`, d_x is overwritten instead.
+pub fn backward(x_shape: &[usize], argmax: &[u8], d_y: &Tensor, d_x: GradOut<&mut Tensor>) -> Result<()> {
     let (n, c, h, w) = match *x_shape {
         [n, c, h, w] => (n, c, h, w),
-        _ => {
-            return Err(Error::Shape {
-                op: OP,
-                expected: "a 4-d input shape".into(),
-                got: format!("{x_shape:?}"),
-            })
-        }
+        _ => return Err(Error::Shape { op: OP, expected: "a 4-d input shape".into(), got: format!("{x_shape:?}") }),
     };
     expect(OP, "output gradient", d_y, &[n, c, h / 2, w / 2])?;
-    expect(OP, "input gradient", d_x, x_shape)?;
+    expect(OP, "input gradient", d_x.get(), x_shape)?;
     if argmax.len() != d_y.numel() || argmax.iter().any(|&a| a > 3) {
         return Err(Error::InvalidArgument {
             op: OP,
             detail: format!("argmax must hold {} window positions in 0..4", d_y.numel()),
         });
     }
-    pool::maxpool2_backward(n * c, h, w, argmax, d_y.data(), d_x.data_mut());
+    pool::maxpool2_backward(n * c, h, w, argmax, d_y.data(), d_x.map(|t| t.data_mut()));
     Ok(())
 }

@@ -25,10 +25,6 @@ pub(crate) fn expect(op: &'static str, what: &str, t: &Tensor, shape: &[usize]) 
     if t.shape() == shape {
         Ok(())
     } else {
-        Err(Error::Shape {
-            op,
-            expected: format!("{what} of shape {}", shape_str(shape)),
-            got: shape_str(t.shape()),
-        })
+        Err(Error::Shape { op, expected: format!("{what} of shape {}", shape_str(shape)), got: shape_str(t.shape()) })
     }
 }

@@ -52,34 +52,21 @@ enum BenchWhat {
 }
 
 fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool, String> {
-    let n = threads.unwrap_or_else(|| {
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-    });
+    let n = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     if n == 0 {
         return Err("--threads must be at least 1".into());
     }
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(n)
-        .build()
-        .map_err(|e| format!("cannot start {n} threads: {e}"))
+    rayon::ThreadPoolBuilder::new().num_threads(n).build().map_err(|e| format!("cannot start {n} threads: {e}"))
 }
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Bench { what } => match what {
-            BenchWhat::Engine {
-                threads,
-                batch,
-                reps,
-            } => {
+            BenchWhat::Engine { threads, batch, reps } => {
                 if batch == 0 || reps == 0 {
                     return Err("--batch and --reps must be at least 1".into());
                 }
-                pool(threads)?
-                    .install(|| homnet_train::bench::engine(batch, reps))
-                    .map_err(|e| e.to_string())
+                pool(threads)?.install(|| homnet_train::bench::engine(batch, reps)).map_err(|e| e.to_string())
             }
             BenchWhat::Gemm { threads, reps } => {
                 pool(threads)?.install(|| homnet_train::bench::gemm_bench(reps.max(1)));

@@ -13,14 +13,7 @@ const NR: usize = 16;
 /// AVX2 and FMA present; `ap` holds kc*6 and `bp` kc*16 floats; `c` is valid for a 6 x 16
 /// tile at row stride `rsc`.
 #[target_feature(enable = "avx2,fma")]
-pub unsafe fn kernel_6x16(
-    kc: usize,
-    ap: *const f32,
-    bp: *const f32,
-    c: *mut f32,
-    rsc: usize,
-    load_c: bool,
-) {
+pub unsafe fn kernel_6x16(kc: usize, ap: *const f32, bp: *const f32, c: *mut f32, rsc: usize, load_c: bool) {
     let mut acc = [[_mm256_setzero_ps(); 2]; MR];
     // SAFETY (whole body): offsets stay inside the panels and the tile, as documented.
     unsafe {
@@ -40,11 +33,7 @@ pub unsafe fn kernel_6x16(
             let cr = c.add(r * rsc);
             for (v, &x) in row.iter().enumerate() {
                 let p = cr.add(8 * v);
-                let y = if load_c {
-                    _mm256_add_ps(x, _mm256_loadu_ps(p))
-                } else {
-                    x
-                };
+                let y = if load_c { _mm256_add_ps(x, _mm256_loadu_ps(p)) } else { x };
                 _mm256_storeu_ps(p, y);
             }
         }

@@ -12,14 +12,7 @@ const NR: usize = 48;
 /// AVX-512F present; `ap` holds kc*8 and `bp` kc*48 floats; `c` is valid for an 8 x 48 tile
 /// at row stride `rsc`.
 #[target_feature(enable = "avx512f")]
-pub unsafe fn kernel_8x48(
-    kc: usize,
-    ap: *const f32,
-    bp: *const f32,
-    c: *mut f32,
-    rsc: usize,
-    load_c: bool,
-) {
+pub unsafe fn kernel_8x48(kc: usize, ap: *const f32, bp: *const f32, c: *mut f32, rsc: usize, load_c: bool) {
     let mut acc = [[_mm512_setzero_ps(); 3]; MR];
     // SAFETY (whole body): offsets stay inside the panels and the tile, as documented.
     unsafe {
@@ -41,11 +34,7 @@ pub unsafe fn kernel_8x48(
             let cr = c.add(r * rsc);
             for (v, &x) in row.iter().enumerate() {
                 let p = cr.add(16 * v);
-                let y = if load_c {
-                    _mm512_add_ps(x, _mm512_loadu_ps(p))
-                } else {
-                    x
-                };
+                let y = if load_c { _mm512_add_ps(x, _mm512_loadu_ps(p)) } else { x };
                 _mm512_storeu_ps(p, y);
             }
         }

@@ -31,9 +31,7 @@ fn detect(isa: Isa) -> bool {
     #[cfg(all(target_arch = "x86_64", feature = "std"))]
     {
         match isa {
-            Isa::Avx2 => {
-                std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-            }
+            Isa::Avx2 => std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma"),
             Isa::Avx512 => std::is_x86_feature_detected!("avx512f"),
         }
     }

@@ -80,17 +80,7 @@ fn nc(isa: Isa) -> usize {
 
 /// Packs A[i0..i0+mc, p0..p0+kc] into MR-row panels: `out[q*kc*mr + p*mr + r]`, zero past m.
 #[allow(clippy::too_many_arguments)]
-fn pack_a(
-    a: &[f32],
-    rsa: usize,
-    csa: usize,
-    i0: usize,
-    mc: usize,
-    p0: usize,
-    kc: usize,
-    mr: usize,
-    out: &mut [f32],
-) {
+fn pack_a(a: &[f32], rsa: usize, csa: usize, i0: usize, mc: usize, p0: usize, kc: usize, mr: usize, out: &mut [f32]) {
     for q in 0..mc.div_ceil(mr) {
         let dst = &mut out[q * kc * mr..(q + 1) * kc * mr];
         let rows = (mc - q * mr).min(mr);
@@ -146,15 +136,7 @@ fn with_buffers<R>(na: usize, nb: usize, f: impl FnOnce(&mut [f32], &mut [f32]) 
 /// `isa` is available; `ap` holds kc*mr and `bp` kc*nr floats; `c` is valid for an mr x nr
 /// tile at row stride `rsc`.
 #[allow(clippy::too_many_arguments)]
-unsafe fn micro(
-    isa: Isa,
-    kc: usize,
-    ap: *const f32,
-    bp: *const f32,
-    c: *mut f32,
-    rsc: usize,
-    load_c: bool,
-) {
+unsafe fn micro(isa: Isa, kc: usize, ap: *const f32, bp: *const f32, c: *mut f32, rsc: usize, load_c: bool) {
     match isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: forwarded.
@@ -215,14 +197,7 @@ pub unsafe fn gemm(
                 let kc = (k - p0).min(KC);
                 for q in 0..panels_b {
                     let cols = (ncur - q * nr).min(nr);
-                    b.pack(
-                        p0,
-                        kc,
-                        j0 + q * nr,
-                        cols,
-                        nr,
-                        &mut pb[q * kc * nr..(q + 1) * kc * nr],
-                    );
+                    b.pack(p0, kc, j0 + q * nr, cols, nr, &mut pb[q * kc * nr..(q + 1) * kc * nr]);
                 }
                 let load_c = accumulate || p0 > 0;
                 for i0 in (0..m).step_by(MC) {
@@ -243,8 +218,7 @@ pub unsafe fn gemm(
                                 } else {
                                     micro(isa, kc, ap, bp, edge.as_mut_ptr(), nr, false);
                                     for rr in 0..rows {
-                                        let crow =
-                                            core::slice::from_raw_parts_mut(ct.add(rr * rsc), cols);
+                                        let crow = core::slice::from_raw_parts_mut(ct.add(rr * rsc), cols);
                                         let erow = &edge[rr * nr..rr * nr + cols];
                                         if load_c {
                                             for (d, s) in crow.iter_mut().zip(erow) {
