@@ -209,15 +209,8 @@ impl<'p> Tape<'p> {
         if let Some(v) = self.param_vars[id.0] {
             return Ok(v);
         }
+        self.params.check_finite(id)?;
         let t = self.params.get(id);
-        if let Some(index) = t.data().iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFiniteParam {
-                op: "Tape::param",
-                param: self.params.name(id).to_string(),
-                index,
-                value: t.data()[index],
-            });
-        }
         self.nodes.push(Node {
             op: Op::Param(id),
             value: Value::Param(id),

@@ -21,8 +21,12 @@ use std::prelude::v1::*;
 
 /// Samples per backward chunk (one weight-gradient partial each).
 pub const BWD_CHUNK: usize = 4;
-/// Output pixels per task when a single sample's GEMM is split across threads.
-const FWD_COLS_PER_TASK: usize = 48 * 8;
+/// Output pixels per task when a single sample's GEMM is split across threads: about an eighth
+/// of the image, a multiple of every micro-kernel's width (16, 48), at most 384. A function of
+/// the shape only; any split gives the same bits anyway (see `gemm`).
+fn fwd_cols_per_task(pixels: usize) -> usize {
+    (pixels / 8).next_multiple_of(48).clamp(48, 384)
+}
 
 fn is_pointwise(s: &ConvShape) -> bool {
     s.kh == 1 && s.kw == 1 && s.stride == 1 && s.pad == 0
@@ -87,7 +91,7 @@ pub fn conv2d_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y:
     assert!(x.len() == s.n * in_len && w.len() == s.m * s.k() && y.len() == s.n * out_len);
     if s.n == 1 {
         // One sample (inference): parallelise the GEMM over fixed blocks of output pixels.
-        conv_gemm(s, x, w, y, false, &mut Scratch::new(0), FWD_COLS_PER_TASK);
+        conv_gemm(s, x, w, y, false, &mut Scratch::new(0), fwd_cols_per_task(s.pixels()));
         add_bias(s.pixels(), b, y);
         return;
     }

@@ -338,3 +338,43 @@ impl packed::PackB for ShiftedB<'_> {
         self.inner.pack(p0, kc, self.j0 + j0, cols, nr, dst)
     }
 }
+
+/// y[o] (+)= sum_i W[o, i] * x[i] for a row-major W [rows, cols]: the matrix-vector product
+/// (a GEMM with one column would pad its register tile with zeros). Rows run in parallel in
+/// fixed blocks; each dot product uses 16 f32 lanes summed in a fixed order, so the bits do not
+/// depend on the thread count.
+pub fn sgemv(rows: usize, cols: usize, w: &[f32], x: &[f32], y: &mut [f32], accumulate: bool) {
+    assert!(w.len() == rows * cols && x.len() == cols && y.len() == rows, "gemv: sizes");
+    par::for_each_chunk_mut(y, 16, |t, yc| {
+        for (j, out) in yc.iter_mut().enumerate() {
+            let row = &w[(t * 16 + j) * cols..(t * 16 + j + 1) * cols];
+            let d = dot(row, x);
+            *out = if accumulate { *out + d } else { d };
+        }
+    });
+}
+
+/// Dot product with 16 independent lanes (vectorisable, fixed summation order).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 16];
+    let mut ia = a.chunks_exact(16);
+    let mut ib = b.chunks_exact(16);
+    for (ca, cb) in (&mut ia).zip(&mut ib) {
+        for l in 0..16 {
+            lanes[l] += ca[l] * cb[l];
+        }
+    }
+    let mut tail = 0.0f32;
+    for (x, y) in ia.remainder().iter().zip(ib.remainder()) {
+        tail += x * y;
+    }
+    // Pairwise tree over the lanes: fixed order.
+    let mut width = 16;
+    while width > 1 {
+        width /= 2;
+        for l in 0..width {
+            lanes[l] += lanes[l + width];
+        }
+    }
+    lanes[0] + tail
+}

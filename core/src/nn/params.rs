@@ -1,5 +1,7 @@
 //! `ParamStore`: the model's parameters as named tensors in insertion order.
 
+use core::sync::atomic::{AtomicBool, Ordering};
+
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
@@ -8,10 +10,29 @@ use std::prelude::v1::*;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct ParamId(pub usize);
 
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Default)]
 pub struct ParamStore {
     names: Vec<String>,
     values: Vec<Tensor>,
+    /// `verified[i]`: parameter i was found finite and has not been handed out mutably since,
+    /// so `check_finite` need not read its 100+ MB again on every forward pass.
+    verified: Vec<AtomicBool>,
+}
+
+impl Clone for ParamStore {
+    fn clone(&self) -> ParamStore {
+        ParamStore {
+            names: self.names.clone(),
+            values: self.values.clone(),
+            verified: self.verified.iter().map(|v| AtomicBool::new(v.load(Ordering::Relaxed))).collect(),
+        }
+    }
+}
+
+impl PartialEq for ParamStore {
+    fn eq(&self, other: &ParamStore) -> bool {
+        self.names == other.names && self.values == other.values
+    }
 }
 
 impl ParamStore {
@@ -29,6 +50,7 @@ impl ParamStore {
         }
         self.names.push(name.to_string());
         self.values.push(value);
+        self.verified.push(AtomicBool::new(false));
         Ok(ParamId(self.values.len() - 1))
     }
 
@@ -45,8 +67,29 @@ impl ParamStore {
         &self.values[id.0]
     }
 
+    /// Mutable access; the parameter will be checked for NaN/Inf again on its next use.
     pub fn get_mut(&mut self, id: ParamId) -> &mut Tensor {
+        *self.verified[id.0].get_mut() = false;
         &mut self.values[id.0]
+    }
+
+    /// Fails naming the parameter if it holds a NaN or Inf. The scan runs once per change (a
+    /// parameter is re-checked only after `get_mut`).
+    pub fn check_finite(&self, id: ParamId) -> Result<()> {
+        if self.verified[id.0].load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        let t = &self.values[id.0];
+        if let Some(index) = t.data().iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFiniteParam {
+                op: "ParamStore::check_finite",
+                param: self.names[id.0].clone(),
+                index,
+                value: t.data()[index],
+            });
+        }
+        self.verified[id.0].store(true, Ordering::Relaxed);
+        Ok(())
     }
 
     pub fn name(&self, id: ParamId) -> &str {

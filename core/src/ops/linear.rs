@@ -3,12 +3,14 @@
 
 use super::expect;
 use crate::error::Result;
-use crate::kernels::gemm::sgemm_par_cols;
+use crate::kernels::gemm::{sgemm_par_cols, sgemv};
 use crate::kernels::par;
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
 const OP: &str = "linear";
+/// Up to this batch size the forward pass runs as matrix-vector products.
+const GEMV_MAX_BATCH: usize = 2;
 /// Columns of the output per parallel task.
 const COLS_PER_TASK: usize = 96;
 
@@ -31,8 +33,15 @@ pub fn forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
         expect(OP, "bias", b, &[o])?;
     }
     let mut y = Tensor::for_overwrite(&[n, o])?;
-    // y[N, O] = x[N, I] * w^T[I, O]
-    sgemm_par_cols(n, o, i, x.data(), i, 1, w.data(), 1, i, y.data_mut(), o, false, COLS_PER_TASK);
+    if n <= GEMV_MAX_BATCH {
+        // A few samples: one matrix-vector product each, streaming w once per sample.
+        for (xs, ys) in x.data().chunks_exact(i).zip(y.data_mut().chunks_exact_mut(o)) {
+            sgemv(o, i, w.data(), xs, ys, false);
+        }
+    } else {
+        // y[N, O] = x[N, I] * w^T[I, O]
+        sgemm_par_cols(n, o, i, x.data(), i, 1, w.data(), 1, i, y.data_mut(), o, false, COLS_PER_TASK);
+    }
     if let Some(b) = b {
         par::for_each_chunk_mut(y.data_mut(), o, |_, row| {
             for (v, &bv) in row.iter_mut().zip(b.data()) {
