@@ -295,8 +295,10 @@ pub fn engine(batch: usize, reps: usize) -> homnet_core::Result<()> {
     Ok(())
 }
 
-/// Where a conv's forward time goes: im2col alone, over the whole batch with the same parallel
-/// split as the conv, against the whole conv.
+/// Where a conv's forward time goes. The conv packs its im2col operand straight from the image
+/// (`kernels::im2col::Im2colB`); against it, the unfused route: im2col materialised for the
+/// batch, then the dense GEMM on it (both parallel over samples, same GEMM backend). The
+/// difference is what fusing saves; `gemm_gflops` is the dense GEMM alone.
 fn conv_parts(cfg: &NetConfig, batch: usize, reps: usize) -> homnet_core::Result<()> {
     let mut rng = Rng::new(5);
     let mut side = cfg.input;
@@ -305,7 +307,9 @@ fn conv_parts(cfg: &NetConfig, batch: usize, reps: usize) -> homnet_core::Result
         let s = ConvShape::new(batch, cin, side, side, cout, 3, 3, 1, 1)?;
         let x = Tensor::from_fn(&[batch, cin, side, side], |_| rng.uniform())?;
         let w = Tensor::from_fn(&[cout, cin, 3, 3], |_| rng.range(-0.1, 0.1))?;
-        let mut col = vec![0.0f32; batch * s.k() * s.pixels()];
+        let (k, p) = (s.k(), s.pixels());
+        let mut col = vec![0.0f32; batch * k * p];
+        let mut y = vec![0.0f32; batch * cout * p];
         let time = |f: &mut dyn FnMut()| {
             f();
             median(
@@ -320,19 +324,23 @@ fn conv_parts(cfg: &NetConfig, batch: usize, reps: usize) -> homnet_core::Result
         };
         let in_len = cin * side * side;
         let t_im2col = time(&mut || {
-            par::for_each_chunk_mut(&mut col, s.k() * s.pixels(), |n, c| {
+            par::for_each_chunk_mut(&mut col, k * p, |n, c| {
                 im2col::im2col(&s, &x.data()[n * in_len..(n + 1) * in_len], c)
+            })
+        });
+        let t_gemm = time(&mut || {
+            par::for_each_chunk_mut(&mut y, cout * p, |n, yn| {
+                gemm::sgemm(cout, p, k, w.data(), k, 1, &col[n * k * p..(n + 1) * k * p], p, 1, yn, p, false)
             })
         });
         drop(col);
         let t_conv = time(&mut || {
             std::hint::black_box(homnet_core::ops::conv2d::forward(&x, &w, None, 1, 1).expect("conv"));
         });
-        emit(
-            json!({"bench": "conv_parts", "layer": format!("conv{}", i + 1), "batch": batch, "conv_fwd_ms": round(t_conv * 1e3),
-                    "im2col_ms": round(t_im2col * 1e3), "gemm_and_rest_ms": round((t_conv - t_im2col) * 1e3),
-                    "gemm_gflops": round(s.flops() / (t_conv - t_im2col).max(1e-9) / 1e9)}),
-        );
+        emit(json!({"bench": "conv_parts", "layer": format!("conv{}", i + 1), "batch": batch,
+                    "fused_conv_fwd_ms": round(t_conv * 1e3), "im2col_ms": round(t_im2col * 1e3),
+                    "gemm_on_materialised_ms": round(t_gemm * 1e3), "unfused_total_ms": round((t_im2col + t_gemm) * 1e3),
+                    "gemm_gflops": round(s.flops() / t_gemm / 1e9), "fused_gflops": round(s.flops() / t_conv / 1e9)}));
         cin = cout;
         if cfg.pool_after.contains(&(i + 1)) {
             side /= 2;
