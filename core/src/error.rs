@@ -19,6 +19,9 @@ pub enum Error {
     Label { op: &'static str, index: usize, label: u32, classes: usize },
     /// A `Var` or parameter id that does not belong to this tape / store.
     UnknownVar { op: &'static str, index: usize },
+    /// Geometry that has no well-defined answer: collinear or coincident corners, a singular or
+    /// non-finite matrix, a point mapped to infinity.
+    Degenerate { op: &'static str, detail: String },
     /// A gradient (or parameter) that turned NaN/Inf, named by the parameter.
     NonFiniteParam { op: &'static str, param: String, index: usize, value: f32 },
 }
@@ -40,6 +43,7 @@ impl fmt::Display for Error {
             Error::NonFiniteParam { op, param, index, value } => {
                 write!(f, "{op}: parameter '{param}' holds the non-finite value {value} at flat index {index}")
             }
+            Error::Degenerate { op, detail } => write!(f, "{op}: degenerate geometry: {detail}"),
             Error::UnknownVar { op, index } => {
                 write!(f, "{op}: variable {index} does not belong to this tape or store")
             }

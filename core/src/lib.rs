@@ -32,6 +32,7 @@ extern crate alloc;
 extern crate no_std_compat as std;
 
 pub mod error;
+pub mod geometry;
 pub mod kernels;
 pub mod ops;
 pub mod pool;
