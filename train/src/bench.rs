@@ -348,3 +348,20 @@ fn conv_parts(cfg: &NetConfig, batch: usize, reps: usize) -> homnet_core::Result
     }
     Ok(())
 }
+
+/// `homnet bench data`: pairs per second of the generator (median of `reps` batches of `pairs`).
+pub fn data(gen: &crate::data::PairGenerator, pairs: usize, reps: usize) -> crate::Result<()> {
+    gen.batch(0, pairs.min(1000))?;
+    let mut times = Vec::new();
+    for r in 0..reps {
+        let t = Instant::now();
+        let batch = gen.batch((r * pairs) as u64, pairs)?;
+        std::hint::black_box(&batch);
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let t = median(times);
+    let p = gen.preset();
+    emit(json!({"bench": "data", "preset": p.name, "patch": p.patch, "threads": par::threads(), "pairs": pairs,
+                "pairs_per_s": round(pairs as f64 / t), "augmented": !gen.augment().is_off()}));
+    Ok(())
+}

@@ -1,7 +1,13 @@
 //! # homnet-train
 //!
-//! The std side of homnet: for now the `homnet` command-line program and its benchmarks
-//! ([`bench`]); the image pipeline, pair generator, trainer and evaluation land here next.
+//! The std side of homnet: image loading and the paper's pair generator ([`data`]), fixed data
+//! sets, the benchmarks ([`bench`]) and the `homnet` command-line program. The trainer and the
+//! evaluation land here next.
 
 pub mod bench;
+pub mod data;
+pub mod error;
+pub mod limits;
 pub mod peak;
+
+pub use error::{Error, Result};

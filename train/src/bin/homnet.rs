@@ -1,7 +1,14 @@
 //! `homnet`: the command-line program.
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
+use homnet_train::data::{self, augment::Augment, dataset, PairGenerator, Preset};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+
+/// The bundled CC0 photographs (see data/ATTRIBUTION.md).
+const BUNDLED_IMAGES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cc0");
 
 #[derive(Parser)]
 #[command(
@@ -14,8 +21,59 @@ struct Cli {
     command: Command,
 }
 
+#[derive(Args, Debug, Clone)]
+struct AugmentArgs {
+    /// Motion blur of up to this many pixels, on half the patches (0: off).
+    #[arg(long, default_value_t = 0)]
+    motion_blur: u32,
+    /// Gaussian noise with sigma up to this (0..1 scale; 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    noise: f32,
+    /// Brightness shift up to +-this (0..1 scale; 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    brightness: f32,
+    /// Contrast factor in 1 +- this (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    contrast: f32,
+    /// Up to this many occluding rectangles per patch (0: off).
+    #[arg(long, default_value_t = 0)]
+    occlusions: u32,
+}
+
+impl AugmentArgs {
+    fn build(&self) -> Augment {
+        Augment {
+            motion_blur: self.motion_blur,
+            noise: self.noise,
+            brightness: self.brightness,
+            contrast: self.contrast,
+            occlusions: self.occlusions,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// Writes a fixed data set of pairs (safetensors: u8 patches [N,2,P,P], f32 offsets [N,8],
+    /// f32 corners [N,4,2], with metadata).
+    Generate {
+        /// Image directory or file (repeatable); directories are scanned recursively.
+        #[arg(long, required = true)]
+        images: Vec<PathBuf>,
+        /// paper-train (320x240, 128 px patches, rho 32) or paper-test (640x480, 256, rho 64).
+        #[arg(long, default_value = "paper-test")]
+        preset: String,
+        /// Number of pairs (default: the preset's, 5000 for paper-test).
+        #[arg(long)]
+        pairs: Option<usize>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output file (.safetensors); written atomically.
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        augment: AugmentArgs,
+    },
     /// Benchmarks; each prints one JSON object per line.
     Bench {
         #[command(subcommand)]
@@ -49,6 +107,67 @@ enum BenchWhat {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// Pair-generator throughput (pairs/s) for paper-train.
+    Data {
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Image directories or files (default: the bundled CC0 images).
+        #[arg(long)]
+        images: Vec<PathBuf>,
+        /// Pairs per timed repetition.
+        #[arg(long, default_value_t = 20_000)]
+        pairs: usize,
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[command(flatten)]
+        augment: AugmentArgs,
+    },
+}
+
+fn load_images(paths: &[PathBuf], preset: &Preset) -> Result<(Arc<Vec<data::GrayImage>>, data::LoadReport), String> {
+    let (images, report) = data::load_dir(paths, preset.width, preset.height).map_err(|e| e.to_string())?;
+    if !report.skipped.is_empty() {
+        eprintln!("homnet: warning: skipped {} unreadable image file(s):", report.skipped.len());
+        for (f, why) in report.skipped.iter().take(10) {
+            eprintln!("  {}: {why}", f.display());
+        }
+    }
+    eprintln!("homnet: {} images loaded and resized to {}x{}", images.len(), preset.width, preset.height);
+    Ok((Arc::new(images), report))
+}
+
+fn generate(
+    images: &[PathBuf],
+    preset: &str,
+    pairs: Option<usize>,
+    seed: u64,
+    out: &PathBuf,
+    augment: Augment,
+) -> Result<(), String> {
+    let preset = Preset::by_name(preset).map_err(|e| e.to_string())?;
+    let n = match pairs.unwrap_or(preset.pairs) {
+        0 => return Err(format!("preset '{}' has no default size: give --pairs", preset.name)),
+        n => n,
+    };
+    let (imgs, report) = load_images(images, &preset)?;
+    let gen = PairGenerator::new(imgs, preset, seed, augment.clone()).map_err(|e| e.to_string())?;
+    let mut extra = BTreeMap::new();
+    extra.insert("sources".to_string(), report.loaded.len().to_string());
+    extra.insert("source_hash".to_string(), dataset::source_hash(&report.loaded));
+    extra.insert("augment".to_string(), format!("{augment:?}"));
+    let bar = indicatif::ProgressBar::new(n as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} generating [{bar:40}] {pos}/{len} pairs, {per_sec}, ETA {eta}",
+        )
+        .expect("template")
+        .progress_chars("=> "),
+    );
+    let t = std::time::Instant::now();
+    dataset::write_dataset(out, &gen, n, &extra, &|done| bar.set_position(done as u64)).map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    eprintln!("homnet: wrote {n} pairs to {} in {:.1} s", out.display(), t.elapsed().as_secs_f64());
+    Ok(())
 }
 
 fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool, String> {
@@ -61,6 +180,9 @@ fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool, String> {
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
+        Command::Generate { images, preset, pairs, seed, out, augment } => {
+            generate(&images, &preset, pairs, seed, &out, augment.build())
+        }
         Command::Bench { what } => match what {
             BenchWhat::Engine { threads, batch, reps } => {
                 if batch == 0 || reps == 0 {
@@ -76,6 +198,15 @@ fn run(cli: Cli) -> Result<(), String> {
                 let p = pool(threads)?;
                 homnet_train::bench::peak(p.current_num_threads());
                 Ok(())
+            }
+            BenchWhat::Data { threads, images, pairs, reps, augment } => {
+                let images = if images.is_empty() { vec![PathBuf::from(BUNDLED_IMAGES)] } else { images };
+                let (imgs, _) = load_images(&images, &Preset::PAPER_TRAIN)?;
+                let gen =
+                    PairGenerator::new(imgs, Preset::PAPER_TRAIN, 0, augment.build()).map_err(|e| e.to_string())?;
+                pool(threads)?
+                    .install(|| homnet_train::bench::data(&gen, pairs.max(1), reps.max(1)))
+                    .map_err(|e| e.to_string())
             }
         },
     }

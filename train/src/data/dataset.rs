@@ -1,0 +1,229 @@
+//! Fixed data sets of pairs on disk, in the safetensors layout (so PyTorch users can read them):
+//!
+//! | tensor | dtype | shape | what |
+//! |---|---|---|---|
+//! | `patches` | U8 | [N, 2, P, P] | channel 0 = patch A, channel 1 = patch B, round(255 v) |
+//! | `offsets` | F32 | [N, 8] | the labels (du1, dv1, ..., du4, dv4), pixels |
+//! | `corners` | F32 | [N, 4, 2] | patch A's corners in the resized source image |
+//!
+//! Metadata (all strings): `format` = "homnet-pairs/1", `preset`, `seed`, `width`, `height`,
+//! `patch`, `rho`, `pairs`, `sources` (image count), `source_hash` (FNV-1a 64 of the sorted
+//! source paths and sizes), `augment`, `program` (homnet version).
+//!
+//! The writer streams patches to disk as they are generated (a paper-test set is 655 MB of
+//! patches) into a temporary file that is fsynced and renamed into place, so a crash never
+//! leaves a torn file under the final name.
+
+use super::pairs::{Pair, PairGenerator};
+use crate::error::{Error, Result};
+use crate::limits;
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub const FORMAT: &str = "homnet-pairs/1";
+/// Pairs generated (in parallel) per write.
+const CHUNK: usize = 256;
+
+/// FNV-1a 64 over each path and its byte length, in order: identifies the source image list.
+pub fn source_hash(paths: &[PathBuf]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    for p in paths {
+        eat(p.to_string_lossy().as_bytes());
+        eat(&std::fs::metadata(p).map(|m| m.len()).unwrap_or(0).to_le_bytes());
+        eat(b"\n");
+    }
+    format!("{h:016x}")
+}
+
+fn header(n: usize, p: usize, meta: &BTreeMap<String, String>) -> Vec<u8> {
+    let patches = n * 2 * p * p;
+    let offsets = n * 8 * 4;
+    let json = serde_json::json!({
+        "patches": {"dtype": "U8", "shape": [n, 2, p, p], "data_offsets": [0, patches]},
+        "offsets": {"dtype": "F32", "shape": [n, 8], "data_offsets": [patches, patches + offsets]},
+        "corners": {"dtype": "F32", "shape": [n, 4, 2], "data_offsets": [patches + offsets, patches + 2 * offsets]},
+        "__metadata__": meta,
+    });
+    let mut h = serde_json::to_vec(&json).expect("JSON of plain values");
+    while h.len() % 8 != 0 {
+        h.push(b' ');
+    }
+    h
+}
+
+/// Writes pairs 0..n of `gen` to `out` (atomically), calling `progress(done)` after each chunk.
+/// `extra` metadata is added to the standard keys.
+pub fn write_dataset(
+    out: &Path,
+    gen: &PairGenerator,
+    n: usize,
+    extra: &BTreeMap<String, String>,
+    progress: &dyn Fn(usize),
+) -> Result<()> {
+    if n == 0 || n > limits::MAX_PAIRS {
+        return Err(Error::Config(format!("the number of pairs must be in 1..={}, got {n}", limits::MAX_PAIRS)));
+    }
+    let pr = gen.preset();
+    let p = pr.patch;
+    let mut meta: BTreeMap<String, String> = extra.clone();
+    for (k, v) in [
+        ("format", FORMAT.to_string()),
+        ("preset", pr.name.to_string()),
+        ("seed", gen.seed().to_string()),
+        ("width", pr.width.to_string()),
+        ("height", pr.height.to_string()),
+        ("patch", p.to_string()),
+        ("rho", pr.rho.to_string()),
+        ("pairs", n.to_string()),
+        ("program", format!("homnet {}", env!("CARGO_PKG_VERSION"))),
+    ] {
+        meta.insert(k.into(), v);
+    }
+    let dir = out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}",
+        out.file_name().and_then(|f| f.to_str()).unwrap_or("dataset"),
+        std::process::id()
+    ));
+    let result = (|| -> Result<()> {
+        let file = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let mut w = std::io::BufWriter::with_capacity(1 << 22, file);
+        let h = header(n, p, &meta);
+        let io = |e| Error::io(&tmp, e);
+        w.write_all(&(h.len() as u64).to_le_bytes()).map_err(io)?;
+        w.write_all(&h).map_err(io)?;
+        let mut offsets = Vec::with_capacity(n * 8);
+        let mut corners = Vec::with_capacity(n * 8);
+        let mut bytes = vec![0u8; CHUNK * 2 * p * p];
+        for start in (0..n).step_by(CHUNK) {
+            let count = CHUNK.min(n - start);
+            let pairs: Vec<Pair> = gen.batch(start as u64, count)?;
+            for (i, pair) in pairs.iter().enumerate() {
+                let dst = &mut bytes[i * 2 * p * p..(i + 1) * 2 * p * p];
+                for (d, &v) in dst.iter_mut().zip(pair.a.iter().chain(&pair.b)) {
+                    *d = super::image_io::to_u8(v);
+                }
+                offsets.extend_from_slice(&pair.offsets);
+                corners.extend(pair.corners.iter().flatten());
+            }
+            w.write_all(&bytes[..count * 2 * p * p]).map_err(io)?;
+            progress(start + count);
+        }
+        for v in offsets.iter().chain(&corners) {
+            w.write_all(&v.to_le_bytes()).map_err(io)?;
+        }
+        let file = w.into_inner().map_err(|e| Error::io(&tmp, e.into_error()))?;
+        file.sync_all().map_err(io)?;
+        std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e))?;
+        Ok(())
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// A data set read back into memory.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub pairs: usize,
+    pub patch: usize,
+    /// [N, 2, P, P]
+    pub patches: Vec<u8>,
+    /// [N, 8]
+    pub offsets: Vec<f32>,
+    /// [N, 4, 2]
+    pub corners: Vec<f32>,
+    pub metadata: BTreeMap<String, String>,
+}
+
+impl Dataset {
+    /// Offsets of pair i.
+    pub fn offsets_of(&self, i: usize) -> [f32; 8] {
+        self.offsets[i * 8..(i + 1) * 8].try_into().expect("8 offsets")
+    }
+
+    /// Patch A and B of pair i.
+    pub fn patches_of(&self, i: usize) -> (&[u8], &[u8]) {
+        let pp = self.patch * self.patch;
+        let base = i * 2 * pp;
+        (&self.patches[base..base + pp], &self.patches[base + pp..base + 2 * pp])
+    }
+}
+
+fn f32s(bytes: &[u8]) -> Vec<f32> {
+    bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+}
+
+/// Reads and validates a data set written by `write_dataset`: size limits, format tag, tensor
+/// names, dtypes, shapes against each other and against the metadata, finite labels.
+pub fn read_dataset(path: &Path) -> Result<Dataset> {
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let len = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
+    if len > limits::MAX_DATASET_BYTES {
+        return Err(bad(format!("file is {len} bytes, above the limit of {}", limits::MAX_DATASET_BYTES)));
+    }
+    if len < 8 {
+        return Err(bad(format!("file is {len} bytes, too short for a header")));
+    }
+    let buf = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let hlen = u64::from_le_bytes(buf[..8].try_into().expect("8 bytes"));
+    if hlen > limits::MAX_HEADER_BYTES || hlen > len - 8 {
+        return Err(bad(format!(
+            "header length {hlen} is impossible for a {len}-byte file (limit {})",
+            limits::MAX_HEADER_BYTES
+        )));
+    }
+    let st = safetensors::SafeTensors::deserialize(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
+    let (_, md) = safetensors::SafeTensors::read_metadata(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
+    let metadata: BTreeMap<String, String> = md.metadata().clone().unwrap_or_default().into_iter().collect();
+    if metadata.get("format").map(String::as_str) != Some(FORMAT) {
+        return Err(bad(format!("metadata 'format' is {:?}, expected \"{FORMAT}\"", metadata.get("format"))));
+    }
+    let get = |name: &str, dtype: safetensors::Dtype| {
+        let t = st.tensor(name).map_err(|e| bad(format!("tensor '{name}': {e}")))?;
+        if t.dtype() != dtype {
+            return Err(bad(format!("tensor '{name}' has dtype {:?}, expected {dtype:?}", t.dtype())));
+        }
+        Ok(t)
+    };
+    let patches = get("patches", safetensors::Dtype::U8)?;
+    let offsets = get("offsets", safetensors::Dtype::F32)?;
+    let corners = get("corners", safetensors::Dtype::F32)?;
+    let (n, p) = match *patches.shape() {
+        [n, 2, p, q] if p == q && n > 0 && p > 0 => (n, p),
+        ref s => return Err(bad(format!("tensor 'patches' has shape {s:?}, expected [N, 2, P, P]"))),
+    };
+    if offsets.shape() != [n, 8] || corners.shape() != [n, 4, 2] {
+        return Err(bad(format!(
+            "shapes disagree: patches {:?}, offsets {:?}, corners {:?}",
+            patches.shape(),
+            offsets.shape(),
+            corners.shape()
+        )));
+    }
+    for (key, want) in [("pairs", n), ("patch", p)] {
+        if metadata.get(key).and_then(|v| v.parse::<usize>().ok()) != Some(want) {
+            return Err(bad(format!("metadata '{key}' is {:?}, the tensors say {want}", metadata.get(key))));
+        }
+    }
+    let ds = Dataset {
+        pairs: n,
+        patch: p,
+        patches: patches.data().to_vec(),
+        offsets: f32s(offsets.data()),
+        corners: f32s(corners.data()),
+        metadata,
+    };
+    if let Some(i) = ds.offsets.iter().chain(&ds.corners).position(|v| !v.is_finite()) {
+        return Err(bad(format!("label or corner value {i} is not finite")));
+    }
+    Ok(ds)
+}

@@ -1,0 +1,15 @@
+//! The data pipeline: photographs in, training pairs out.
+//!
+//! - [`image_io`]: decode JPEG/PNG/PNM with limits, convert to grayscale, resize with an
+//!   anti-aliasing filter, scan directories.
+//! - [`pairs`]: the paper's pair generator, a pure function of (seed, index).
+//! - [`augment`]: optional photometric augmentations (off by default).
+//! - [`dataset`]: fixed data sets on disk (safetensors) and their reader.
+
+pub mod augment;
+pub mod dataset;
+pub mod image_io;
+pub mod pairs;
+
+pub use image_io::{load_dir, load_image, scan_dir, GrayImage, LoadReport};
+pub use pairs::{Pair, PairGenerator, Preset};
