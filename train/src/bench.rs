@@ -349,14 +349,18 @@ fn conv_parts(cfg: &NetConfig, batch: usize, reps: usize) -> homnet_core::Result
     Ok(())
 }
 
-/// `homnet bench data`: pairs per second of the generator (median of `reps` batches of `pairs`).
+/// `homnet bench data`: pairs per second of the generator (median of `reps` runs of `pairs`
+/// pairs, generated in parallel batches of 256 that are dropped as they are made, as a
+/// trainer consumes them).
 pub fn data(gen: &crate::data::PairGenerator, pairs: usize, reps: usize) -> crate::Result<()> {
     gen.batch(0, pairs.min(1000))?;
     let mut times = Vec::new();
     for r in 0..reps {
         let t = Instant::now();
-        let batch = gen.batch((r * pairs) as u64, pairs)?;
-        std::hint::black_box(&batch);
+        for start in (0..pairs).step_by(256) {
+            let batch = gen.batch((r * pairs + start) as u64, 256.min(pairs - start))?;
+            std::hint::black_box(&batch);
+        }
         times.push(t.elapsed().as_secs_f64());
     }
     let t = median(times);

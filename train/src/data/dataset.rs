@@ -174,6 +174,16 @@ pub fn read_dataset(path: &Path) -> Result<Dataset> {
         return Err(bad(format!("file is {len} bytes, too short for a header")));
     }
     let buf = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_dataset(&buf, path)
+}
+
+/// Parses and validates a data set held in memory (`path` only names it in errors).
+pub fn parse_dataset(buf: &[u8], path: &Path) -> Result<Dataset> {
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let len = buf.len() as u64;
+    if len < 8 {
+        return Err(bad(format!("file is {len} bytes, too short for a header")));
+    }
     let hlen = u64::from_le_bytes(buf[..8].try_into().expect("8 bytes"));
     if hlen > limits::MAX_HEADER_BYTES || hlen > len - 8 {
         return Err(bad(format!(
@@ -181,8 +191,8 @@ pub fn read_dataset(path: &Path) -> Result<Dataset> {
             limits::MAX_HEADER_BYTES
         )));
     }
-    let st = safetensors::SafeTensors::deserialize(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
-    let (_, md) = safetensors::SafeTensors::read_metadata(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
+    let st = safetensors::SafeTensors::deserialize(buf).map_err(|e| bad(format!("safetensors: {e}")))?;
+    let (_, md) = safetensors::SafeTensors::read_metadata(buf).map_err(|e| bad(format!("safetensors: {e}")))?;
     let metadata: BTreeMap<String, String> = md.metadata().clone().unwrap_or_default().into_iter().collect();
     if metadata.get("format").map(String::as_str) != Some(FORMAT) {
         return Err(bad(format!("metadata 'format' is {:?}, expected \"{FORMAT}\"", metadata.get("format"))));

@@ -94,6 +94,13 @@ pub fn load_image(path: &Path) -> Result<GrayImage> {
         return Err(decode_err(format!("file is {len} bytes, above the limit of {}", limits::MAX_IMAGE_FILE_BYTES)));
     }
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    decode_image(&bytes, path)
+}
+
+/// Decodes an image held in memory (`path` only names it in errors); the checks of
+/// `load_image` apart from the file size.
+pub fn decode_image(bytes: &[u8], path: &Path) -> Result<GrayImage> {
+    let decode_err = |detail: String| Error::Decode { path: path.into(), detail };
     if bytes.is_empty() {
         return Err(decode_err("file is empty".into()));
     }

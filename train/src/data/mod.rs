@@ -11,5 +11,5 @@ pub mod dataset;
 pub mod image_io;
 pub mod pairs;
 
-pub use image_io::{load_dir, load_image, scan_dir, GrayImage, LoadReport};
+pub use image_io::{decode_image, load_dir, load_image, scan_dir, GrayImage, LoadReport};
 pub use pairs::{Pair, PairGenerator, Preset};

@@ -203,7 +203,21 @@ fn warp_window(img: &GrayImage, h: &Homography, x: usize, y: usize, size: usize,
         let row = &mut out[v * size..(v + 1) * size];
         for o in row.iter_mut() {
             let (sx, sy) = (nx / nw, ny / nw);
-            *o = homnet_core::geometry::warp::sample_bilinear(&img.data, img.width, img.height, sx, sy);
+            // By construction the window maps inside the image with a 1-pixel margin; the
+            // general sampler (with the border rule) is kept for anything else. For the
+            // non-negative coordinates of the fast path, truncation is floor (and, unlike
+            // `f64::floor` on baseline x86_64, not a libm call).
+            *o = if sx >= 0.0 && sy >= 0.0 && sx < (img.width - 1) as f64 && sy < (img.height - 1) as f64 {
+                let (i, j) = (sx as usize, sy as usize);
+                let (ax, ay) = ((sx - i as f64) as f32, (sy - j as f64) as f32);
+                let r0 = &img.data[j * img.width + i..j * img.width + i + 2];
+                let r1 = &img.data[(j + 1) * img.width + i..(j + 1) * img.width + i + 2];
+                let top = r0[0] * (1.0 - ax) + r0[1] * ax;
+                let bot = r1[0] * (1.0 - ax) + r1[1] * ax;
+                top * (1.0 - ay) + bot * ay
+            } else {
+                homnet_core::geometry::warp::sample_bilinear(&img.data, img.width, img.height, sx, sy)
+            };
             nx += m[0];
             ny += m[3];
             nw += m[6];
