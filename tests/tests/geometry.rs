@@ -156,6 +156,35 @@ fn degenerate_input_is_an_error() {
     assert!(warp_perspective_f32(&[0.0; 6], 2, 3, &singular, 2, 2).is_err());
 }
 
+/// Regression (fuzz/geometry): subnormal spreads overflowed the normalised system into NaN, and
+/// nalgebra's SVD panicked on it.
+#[test]
+fn dlt_on_subnormal_coordinates_is_an_error_not_a_panic() {
+    let src = [[0.0, 0.0], [0.0, 1.7581e-319], [4.557231026147829e-305, 0.0], [0.0, 0.0], [3.1083923e-317, 0.0]];
+    let dst = [
+        [128.0, 2.000000000021828],
+        [8.1417e-320, 1.821779221652771e-307],
+        [0.0, 1.821779221652771e-307],
+        [9.5e-322, 1.49e-154],
+        [0.0, -128.0],
+    ];
+    assert!(find_homography_dlt(&src, &dst).is_err());
+    assert!(find_homography_least_squares(&src, &dst, 5).is_err());
+    let huge = [[1e300, 1e300], [-1e300, 1e300], [1e300, -1e300], [-1e300, -1e300], [0.0, 1e300]];
+    let _ = find_homography_least_squares(&huge, &huge, 5);
+    // The fuzzer's input itself, decoded as the fuzz target does.
+    let bytes =
+        std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/fuzz-regressions/geometry-svd-nan")).unwrap();
+    let vals: Vec<f64> = bytes.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect();
+    let n = vals.len() / 4;
+    let s: Vec<Point> = (0..n).map(|i| [vals[2 * i], vals[2 * i + 1]]).collect();
+    let d: Vec<Point> =
+        (0..n).map(|i| [vals[2 * (n + i) % vals.len()], vals[(2 * (n + i) + 1) % vals.len()]]).collect();
+    if let Ok(h) = find_homography_least_squares(&s, &d, 5) {
+        assert!(h.0.iter().all(|v| v.is_finite()));
+    }
+}
+
 fn fixture() -> Value {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/golden_opencv.json")).unwrap();
     serde_json::from_str(&text).unwrap()

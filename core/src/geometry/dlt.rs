@@ -51,9 +51,26 @@ pub fn find_homography_dlt(src: &[Point], dst: &[Point]) -> Result<Homography> {
             a[(2 * i + 1, c)] = r2[c];
         }
     }
-    let svd = a.svd(false, true);
-    let v_t = svd.v_t.ok_or_else(|| Error::Degenerate { op: OP, detail: "SVD did not converge".into() })?;
+    // Coordinates near the limits of f64 (tiny spreads blown up by the normalisation, outliers
+    // far beyond the mean spread) overflow here or inside the SVD, whose norms square the
+    // entries; nalgebra's SVD panics on NaN, so refuse them first. Entries of a usable system
+    // are O(1) to O(1e4) after normalisation; 1e150 keeps every square finite.
+    if a.iter().any(|v| !(v.abs() <= 1e150)) || !ts.0.iter().chain(&td.0).all(|v| v.is_finite()) {
+        return Err(Error::Degenerate {
+            op: OP,
+            detail: "coordinates overflow after normalisation (points nearly coincident, or too large)".into(),
+        });
+    }
+    // Unordered: the ordered variant sorts with a panic on NaN; we order (and check) ourselves.
+    let svd = a
+        .try_svd_unordered(false, true, f64::EPSILON, 10_000)
+        .ok_or_else(|| Error::Degenerate { op: OP, detail: "SVD did not converge".into() })?;
+    let v_t =
+        svd.v_t.ok_or_else(|| Error::Degenerate { op: OP, detail: "SVD returned no right singular vectors".into() })?;
     let sv = &svd.singular_values;
+    if sv.iter().chain(v_t.iter()).any(|v| !v.is_finite()) {
+        return Err(Error::Degenerate { op: OP, detail: "SVD of the normalised system is not finite".into() });
+    }
     let mut order: Vec<usize> = (0..sv.len()).collect();
     order.sort_by(|&i, &j| sv[i].total_cmp(&sv[j]));
     // Rank check: the second-smallest singular value must be clearly non-zero.
