@@ -142,10 +142,10 @@ proptest! {
             let (mut dxf, mut dgf, mut dbf) = (dx0.clone(), vec![0.5; c], vec![-0.5; c]);
             if training {
                 r::batchnorm_train_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxr, &mut dgr, &mut dbr);
-                norm::batchnorm_train_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxf, &mut dgf, &mut dbf);
+                norm::batchnorm_backward(true, n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxf, &mut dgf, &mut dbf);
             } else {
                 r::batchnorm_eval_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxr, &mut dgr, &mut dbr);
-                norm::batchnorm_eval_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxf, &mut dgf, &mut dbf);
+                norm::batchnorm_backward(false, n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxf, &mut dgf, &mut dbf);
             }
             // With a single element per channel the variance is 0 and 1/sqrt(eps) amplifies
             // rounding; tolerances scale with that gain.

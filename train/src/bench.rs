@@ -28,6 +28,20 @@ pub fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+/// Median wall time of `reps` runs of `f`, after one untimed warm-up run.
+fn time_median(reps: usize, f: &mut dyn FnMut()) -> f64 {
+    f();
+    median(
+        (0..reps)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
+}
+
 fn emit(v: serde_json::Value) {
     println!("{v}");
 }
@@ -76,18 +90,7 @@ pub fn gemm_bench(reps: usize) {
             backends.push(gemm::backend());
         }
         for backend in backends {
-            let time = |f: &mut dyn FnMut()| {
-                f();
-                median(
-                    (0..reps)
-                        .map(|_| {
-                            let t = Instant::now();
-                            f();
-                            t.elapsed().as_secs_f64()
-                        })
-                        .collect(),
-                )
-            };
+            let time = |f: &mut dyn FnMut()| time_median(reps, f);
             let t1 = time(&mut || gemm::sgemm_with(backend, m, n, k, &a, k, 1, &b, n, 1, &mut c, n, false));
             emit(
                 json!({"bench": "gemm", "shape": name, "m": m, "k": k, "n": n, "backend": format!("{backend:?}"), "threads": 1, "gflops": round(flops / t1 / 1e9)}),
@@ -310,18 +313,7 @@ fn conv_parts(cfg: &NetConfig, batch: usize, reps: usize) -> homnet_core::Result
         let (k, p) = (s.k(), s.pixels());
         let mut col = vec![0.0f32; batch * k * p];
         let mut y = vec![0.0f32; batch * cout * p];
-        let time = |f: &mut dyn FnMut()| {
-            f();
-            median(
-                (0..reps)
-                    .map(|_| {
-                        let t = Instant::now();
-                        f();
-                        t.elapsed().as_secs_f64()
-                    })
-                    .collect(),
-            )
-        };
+        let time = |f: &mut dyn FnMut()| time_median(reps, f);
         let in_len = cin * side * side;
         let t_im2col = time(&mut || {
             par::for_each_chunk_mut(&mut col, k * p, |n, c| {

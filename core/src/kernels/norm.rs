@@ -99,48 +99,12 @@ fn affine(c: usize, mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps:
     (scale, shift)
 }
 
-/// Backward of training-mode batch norm (statistics depend on x); see
-/// `reference::batchnorm_train_backward`. dx += k1 dy + k2 x + k3 per channel (see
-/// `backward_coefficients`).
+/// Backward of batch norm, accumulating: dx += k1 dy + k2 x + k3 per channel (see
+/// `backward_coefficients`), dgamma += sum dy xhat, dbeta += sum dy. `training`: the statistics
+/// were the batch's and depend on x (`reference::batchnorm_train_backward`); otherwise they are
+/// constants (`reference::batchnorm_eval_backward`).
 #[allow(clippy::too_many_arguments)]
-pub fn batchnorm_train_backward(
-    n: usize,
-    c: usize,
-    hw: usize,
-    x: &[f32],
-    mean: &[f32],
-    var: &[f32],
-    gamma: &[f32],
-    eps: f32,
-    dy: &[f32],
-    dx: &mut [f32],
-    dgamma: &mut [f32],
-    dbeta: &mut [f32],
-) {
-    backward_accumulate(true, n, c, hw, x, mean, var, gamma, eps, dy, dx, dgamma, dbeta)
-}
-
-/// Backward of eval-mode batch norm (running statistics are constants): dx += dy gamma inv.
-#[allow(clippy::too_many_arguments)]
-pub fn batchnorm_eval_backward(
-    n: usize,
-    c: usize,
-    hw: usize,
-    x: &[f32],
-    mean: &[f32],
-    var: &[f32],
-    gamma: &[f32],
-    eps: f32,
-    dy: &[f32],
-    dx: &mut [f32],
-    dgamma: &mut [f32],
-    dbeta: &mut [f32],
-) {
-    backward_accumulate(false, n, c, hw, x, mean, var, gamma, eps, dy, dx, dgamma, dbeta)
-}
-
-#[allow(clippy::too_many_arguments)]
-fn backward_accumulate(
+pub fn batchnorm_backward(
     training: bool,
     n: usize,
     c: usize,

@@ -84,8 +84,8 @@ pub fn backward(
     expect(OP, "input gradient", d_x, x.shape())?;
     expect(OP, "gamma gradient", d_gamma, &[c])?;
     expect(OP, "beta gradient", d_beta, &[c])?;
-    let f = if training { norm::batchnorm_train_backward } else { norm::batchnorm_eval_backward };
-    f(
+    norm::batchnorm_backward(
+        training,
         n,
         c,
         h * w,
