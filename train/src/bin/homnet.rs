@@ -145,9 +145,13 @@ fn generate(
     augment: Augment,
 ) -> Result<(), String> {
     let preset = Preset::by_name(preset).map_err(|e| e.to_string())?;
-    let n = match pairs.unwrap_or(preset.pairs) {
-        0 => return Err(format!("preset '{}' has no default size: give --pairs", preset.name)),
-        n => n,
+    let n = match pairs {
+        Some(n) if n == 0 || n > homnet_train::limits::MAX_PAIRS => {
+            return Err(format!("the number of pairs must be in 1..={}, got {n}", homnet_train::limits::MAX_PAIRS))
+        }
+        Some(n) => n,
+        None if preset.pairs == 0 => return Err(format!("preset '{}' has no default size: give --pairs", preset.name)),
+        None => preset.pairs,
     };
     let (imgs, report) = load_images(images, &preset)?;
     let gen = PairGenerator::new(imgs, preset, seed, augment.clone()).map_err(|e| e.to_string())?;
