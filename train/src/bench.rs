@@ -114,21 +114,6 @@ struct LayerRec {
     flops: f64,
 }
 
-/// Forward FLOPs of HomographyNet per sample (convs and FCs; multiply-add = 2).
-pub fn forward_flops_per_sample(cfg: &NetConfig) -> f64 {
-    let mut side = cfg.input;
-    let mut cin = 2;
-    let mut total = 0.0;
-    for (i, &c) in cfg.convs.iter().enumerate() {
-        total += 2.0 * (side * side * c * cin * 9) as f64;
-        cin = c;
-        if cfg.pool_after.contains(&(i + 1)) {
-            side /= 2;
-        }
-    }
-    total + 2.0 * (cfg.flat_features() * cfg.fc + cfg.fc * cfg.outputs) as f64
-}
-
 /// Runs the model's forward with a timing per layer (same op sequence as
 /// `HomographyNet::forward`, called layer by layer).
 fn profiled_forward(
@@ -187,10 +172,9 @@ fn random_batch(rng: &mut Rng, batch: usize, side: usize) -> homnet_core::Result
     Ok((x, y))
 }
 
-/// `homnet bench engine`.
-pub fn engine(batch: usize, reps: usize) -> homnet_core::Result<()> {
+/// `homnet bench engine` for the network `cfg` (the paper's by default).
+pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<()> {
     let threads = par::threads();
-    let cfg = NetConfig::paper();
     let mut store = ParamStore::new();
     let mut rng = Rng::new(42);
     let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut rng)?;
@@ -275,7 +259,7 @@ pub fn engine(batch: usize, reps: usize) -> homnet_core::Result<()> {
         }
     }
     let step = median(steps);
-    let step_flops = 3.0 * forward_flops_per_sample(&cfg) * batch as f64;
+    let step_flops = 3.0 * cfg.forward_flops() * batch as f64;
     emit(json!({"bench": "train_step", "batch": batch, "threads": threads, "step_s": round(step * 1e3) / 1e3,
                 "samples_per_s": round(batch as f64 / step), "gflops": round(step_flops / step / 1e9),
                 "pct_peak": round(100.0 * step_flops / step / 1e9 / peak)}));
@@ -294,7 +278,7 @@ pub fn engine(batch: usize, reps: usize) -> homnet_core::Result<()> {
     infer.remove(0);
     let ms = median(infer) * 1e3;
     emit(json!({"bench": "infer", "batch": 1, "threads": threads, "ms": round(ms),
-                "gflops": round(forward_flops_per_sample(&cfg) / ms / 1e6)}));
+                "gflops": round(cfg.forward_flops() / ms / 1e6)}));
     Ok(())
 }
 

@@ -94,6 +94,9 @@ enum BenchWhat {
         /// Timed repetitions (after one warm-up); medians are reported.
         #[arg(long, default_value_t = 3)]
         reps: usize,
+        /// Network preset: paper or compact.
+        #[arg(long, default_value = "paper")]
+        preset: String,
     },
     /// GEMM GFLOP/s on HomographyNet's im2col shapes, per backend.
     Gemm {
@@ -188,11 +191,12 @@ fn run(cli: Cli) -> Result<(), String> {
             generate(&images, &preset, pairs, seed, &out, augment.build())
         }
         Command::Bench { what } => match what {
-            BenchWhat::Engine { threads, batch, reps } => {
+            BenchWhat::Engine { threads, batch, reps, preset } => {
                 if batch == 0 || reps == 0 {
                     return Err("--batch and --reps must be at least 1".into());
                 }
-                pool(threads)?.install(|| homnet_train::bench::engine(batch, reps)).map_err(|e| e.to_string())
+                let cfg = homnet_core::model::NetConfig::by_name(&preset).map_err(|e| e.to_string())?;
+                pool(threads)?.install(|| homnet_train::bench::engine(cfg, batch, reps)).map_err(|e| e.to_string())
             }
             BenchWhat::Gemm { threads, reps } => {
                 pool(threads)?.install(|| homnet_train::bench::gemm_bench(reps.max(1)));
