@@ -5,9 +5,11 @@
 //! evaluation land here next.
 
 pub mod bench;
+pub mod checkpoint;
 pub mod data;
 pub mod error;
 pub mod limits;
 pub mod peak;
+pub mod trainer;
 
 pub use error::{Error, Result};

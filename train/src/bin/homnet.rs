@@ -52,8 +52,64 @@ impl AugmentArgs {
     }
 }
 
+#[derive(Args, Debug, Clone)]
+struct TrainArgs {
+    /// Training image directory or file (repeatable); pairs are generated on the fly.
+    #[arg(long, required = true)]
+    images: Vec<PathBuf>,
+    /// Validation image directory or file (repeatable): a fixed set of pairs scored by MACE.
+    #[arg(long)]
+    val_images: Vec<PathBuf>,
+    /// Output directory: config.json, metrics.jsonl, checkpoints, model.safetensors.
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue from the newest checkpoint in --out (same configuration; --iterations may grow).
+    #[arg(long)]
+    resume: bool,
+    /// Network: paper (34.2 M parameters) or compact (1.41 M).
+    #[arg(long, default_value = "paper")]
+    preset: String,
+    /// regression (8 outputs, L2) or classification (8 x bins, cross-entropy).
+    #[arg(long, default_value = "regression")]
+    head: String,
+    #[arg(long, default_value_t = 21)]
+    bins: usize,
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    #[arg(long, default_value_t = 0.005)]
+    lr: f32,
+    #[arg(long, default_value_t = 0.9)]
+    momentum: f32,
+    #[arg(long, default_value_t = 0.0)]
+    weight_decay: f32,
+    /// Divide the learning rate by 1/gamma every this many iterations.
+    #[arg(long, default_value_t = 30_000)]
+    lr_step: u64,
+    #[arg(long, default_value_t = 0.1)]
+    lr_gamma: f32,
+    #[arg(long, default_value_t = 90_000)]
+    iterations: u64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 1000)]
+    checkpoint_every: u64,
+    /// Checkpoints kept (oldest deleted first).
+    #[arg(long, default_value_t = 3)]
+    keep: usize,
+    #[arg(long, default_value_t = 1000)]
+    val_every: u64,
+    #[arg(long, default_value_t = 1000)]
+    val_pairs: usize,
+    #[arg(long)]
+    threads: Option<usize>,
+    #[command(flatten)]
+    augment: AugmentArgs,
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// Trains HomographyNet (the paper's recipe by default), with checkpoints and resume.
+    Train(Box<TrainArgs>),
     /// Writes a fixed data set of pairs (safetensors: u8 patches [N,2,P,P], f32 offsets [N,8],
     /// f32 corners [N,4,2], with metadata).
     Generate {
@@ -185,8 +241,91 @@ fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool, String> {
     rayon::ThreadPoolBuilder::new().num_threads(n).build().map_err(|e| format!("cannot start {n} threads: {e}"))
 }
 
+fn train(a: TrainArgs) -> Result<(), String> {
+    use homnet_train::trainer::{Head, TrainConfig, Trainer};
+    let head = match a.head.as_str() {
+        "regression" => Head::Regression,
+        "classification" => Head::Classification { bins: a.bins },
+        other => return Err(format!("unknown head '{other}' (regression, classification)")),
+    };
+    let mut net = homnet_core::model::NetConfig::by_name(&a.preset).map_err(|e| e.to_string())?;
+    if let Head::Classification { bins } = head {
+        net = net.with_classification_head(bins);
+    }
+    let cfg = TrainConfig {
+        net,
+        head,
+        data: Preset::PAPER_TRAIN,
+        augment: a.augment.build(),
+        batch: a.batch,
+        lr: a.lr,
+        momentum: a.momentum,
+        weight_decay: a.weight_decay,
+        lr_step: a.lr_step,
+        lr_gamma: a.lr_gamma,
+        iterations: a.iterations,
+        seed: a.seed,
+        checkpoint_every: a.checkpoint_every,
+        keep_checkpoints: a.keep,
+        val_every: a.val_every,
+        val_pairs: a.val_pairs,
+    };
+    cfg.validate().map_err(|e| e.to_string())?;
+    let (imgs, report) = load_images(&a.images, &cfg.data)?;
+    let val = if a.val_images.is_empty() { None } else { Some(load_images(&a.val_images, &cfg.data)?.0) };
+    let mut provenance = BTreeMap::new();
+    provenance.insert("train_images".to_string(), report.loaded.len().to_string());
+    provenance.insert("train_source_hash".to_string(), dataset::source_hash(&report.loaded));
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || {
+            eprintln!("\nhomnet: interrupt: saving a checkpoint after the current iteration");
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        })
+        .map_err(|e| format!("cannot install the Ctrl-C handler: {e}"))?;
+    }
+    pool(a.threads)?.install(|| {
+        let mut trainer = Trainer::new(cfg.clone(), imgs, val, &a.out, a.resume).map_err(|e| e.to_string())?;
+        if trainer.iteration() > 0 {
+            eprintln!("homnet: resuming at iteration {}", trainer.iteration());
+        }
+        let bar = indicatif::ProgressBar::new(cfg.iterations);
+        bar.set_position(trainer.iteration());
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} [{bar:30}] {pos}/{len} it  {msg}  ETA {eta}")
+                .expect("template")
+                .progress_chars("=> "),
+        );
+        let start = std::time::Instant::now();
+        let first = trainer.iteration();
+        let mut val_text = String::new();
+        let outcome = trainer
+            .run(&stop, &provenance, &mut |it, loss, lr, val| {
+                if let Some(v) = val {
+                    val_text = format!("  val MACE {v:.2} px");
+                }
+                let sps = (it - first) as f64 * cfg.batch as f64 / start.elapsed().as_secs_f64();
+                bar.set_position(it);
+                bar.set_message(format!("loss {loss:.4}  lr {lr:.2e}  {sps:.1} samples/s{val_text}"));
+            })
+            .map_err(|e| e.to_string())?;
+        bar.finish_and_clear();
+        match outcome.weights {
+            Some(w) => eprintln!("homnet: trained {} iterations; weights in {}", outcome.iteration, w.display()),
+            None => eprintln!(
+                "homnet: stopped at iteration {}; checkpoint saved in {} (continue with --resume)",
+                outcome.iteration,
+                a.out.display()
+            ),
+        }
+        Ok(())
+    })
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
+        Command::Train(a) => train(*a),
         Command::Generate { images, preset, pairs, seed, out, augment } => {
             generate(&images, &preset, pairs, seed, &out, augment.build())
         }

@@ -1,0 +1,258 @@
+//! Model and training-state files, in the safetensors layout (F32 tensors + string metadata),
+//! written atomically: a temporary file in the same directory, fsynced, then renamed over the
+//! target, so a crash or a full disk leaves the previous file intact.
+//!
+//! - **Weights** (`homnet-weights/1`): the parameters under their PyTorch-style names
+//!   (`conv1.weight`, `bn1.weight`, `bn1.bias`, `fc1.weight`, ...) plus each BatchNorm's
+//!   `bnK.running_mean` / `bnK.running_var`; metadata `config` (the network, JSON), `head`,
+//!   `rho`, and the training provenance.
+//! - **Checkpoint** (`homnet-checkpoint/1`): the weights' tensors plus `velocity/<name>` (SGD
+//!   momentum) and metadata `iteration` and `train_config`. Everything else a resumed run needs
+//!   (data position, dropout masks) is a pure function of the seed and the iteration.
+
+use crate::error::{Error, Result};
+use crate::limits;
+use homnet_core::model::{HomographyNet, NetConfig};
+use homnet_core::nn::{ParamStore, Sgd};
+use homnet_core::Tensor;
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub const WEIGHTS_FORMAT: &str = "homnet-weights/1";
+pub const CHECKPOINT_FORMAT: &str = "homnet-checkpoint/1";
+
+/// Writes named F32 tensors and metadata as a safetensors file, atomically.
+pub fn write_tensors(
+    path: &Path,
+    tensors: &[(String, Vec<usize>, &[f32])],
+    meta: &BTreeMap<String, String>,
+) -> Result<()> {
+    let mut header = serde_json::Map::new();
+    let mut offset = 0usize;
+    for (name, shape, data) in tensors {
+        let bytes = data.len() * 4;
+        header.insert(
+            name.clone(),
+            serde_json::json!({"dtype": "F32", "shape": shape, "data_offsets": [offset, offset + bytes]}),
+        );
+        offset += bytes;
+    }
+    header.insert("__metadata__".into(), serde_json::to_value(meta).expect("string map"));
+    let mut h = serde_json::to_vec(&serde_json::Value::Object(header)).expect("JSON of plain values");
+    while h.len() % 8 != 0 {
+        h.push(b' ');
+    }
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().and_then(|f| f.to_str()).unwrap_or("file");
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let result = (|| -> Result<()> {
+        let io = |e| Error::io(&tmp, e);
+        let file = std::fs::File::create(&tmp).map_err(io)?;
+        let mut w = std::io::BufWriter::with_capacity(1 << 22, file);
+        w.write_all(&(h.len() as u64).to_le_bytes()).map_err(io)?;
+        w.write_all(&h).map_err(io)?;
+        for (_, _, data) in tensors {
+            let mut buf = Vec::with_capacity(data.len() * 4);
+            for v in data.iter() {
+                buf.extend_from_slice(&v.to_le_bytes());
+            }
+            w.write_all(&buf).map_err(io)?;
+        }
+        let file = w.into_inner().map_err(|e| Error::io(&tmp, e.into_error()))?;
+        file.sync_all().map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+        Ok(())
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// A safetensors file read back: F32 tensors by name and the metadata.
+pub struct TensorFile {
+    pub tensors: BTreeMap<String, Tensor>,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// Reads a safetensors file of F32 tensors, validating sizes, dtypes and the `format` tag.
+pub fn read_tensors(path: &Path, format: &str) -> Result<TensorFile> {
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let len = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
+    if len > limits::MAX_DATASET_BYTES || len < 8 {
+        return Err(bad(format!("file is {len} bytes: not a weights file")));
+    }
+    let buf = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let hlen = u64::from_le_bytes(buf[..8].try_into().expect("8 bytes"));
+    if hlen > limits::MAX_HEADER_BYTES || hlen > len - 8 {
+        return Err(bad(format!("header length {hlen} is impossible for a {len}-byte file")));
+    }
+    let st = safetensors::SafeTensors::deserialize(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
+    let (_, md) = safetensors::SafeTensors::read_metadata(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
+    let metadata: BTreeMap<String, String> = md.metadata().clone().unwrap_or_default().into_iter().collect();
+    if metadata.get("format").map(String::as_str) != Some(format) {
+        return Err(bad(format!("metadata 'format' is {:?}, expected \"{format}\"", metadata.get("format"))));
+    }
+    let mut tensors = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        if view.dtype() != safetensors::Dtype::F32 {
+            return Err(bad(format!("tensor '{name}' has dtype {:?}, expected F32", view.dtype())));
+        }
+        let data: Vec<f32> =
+            view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let t = Tensor::new(view.shape(), data).map_err(|e| bad(format!("tensor '{name}': {e}")))?;
+        tensors.insert(name, t);
+    }
+    Ok(TensorFile { tensors, metadata })
+}
+
+/// The network description as JSON (for metadata).
+pub fn config_json(cfg: &NetConfig) -> String {
+    serde_json::json!({"input": cfg.input, "convs": cfg.convs, "pool_after": cfg.pool_after, "fc": cfg.fc,
+                       "outputs": cfg.outputs, "dropout": cfg.dropout})
+    .to_string()
+}
+
+/// Parses `config_json`'s output.
+pub fn parse_config(path: &Path, json: &str) -> Result<NetConfig> {
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let v: serde_json::Value =
+        serde_json::from_str(json).map_err(|e| bad(format!("metadata 'config' is not JSON: {e}")))?;
+    let uint = |k: &str| {
+        v[k].as_u64().map(|x| x as usize).ok_or_else(|| bad(format!("config field '{k}' missing or not an integer")))
+    };
+    let list = |k: &str| -> Result<Vec<usize>> {
+        v[k].as_array()
+            .ok_or_else(|| bad(format!("config field '{k}' missing or not a list")))?
+            .iter()
+            .map(|x| {
+                x.as_u64().map(|x| x as usize).ok_or_else(|| bad(format!("config field '{k}' holds a non-integer")))
+            })
+            .collect()
+    };
+    let dropout = v["dropout"].as_f64().ok_or_else(|| bad("config field 'dropout' missing".into()))? as f32;
+    Ok(NetConfig {
+        input: uint("input")?,
+        convs: list("convs")?,
+        pool_after: list("pool_after")?,
+        fc: uint("fc")?,
+        outputs: uint("outputs")?,
+        dropout,
+    })
+}
+
+/// The model's tensors under their names: parameters, then running statistics.
+pub fn model_tensors<'a>(net: &'a HomographyNet, store: &'a ParamStore) -> Vec<(String, Vec<usize>, &'a [f32])> {
+    let mut out: Vec<(String, Vec<usize>, &[f32])> =
+        store.iter().map(|(_, name, t)| (name.to_string(), t.shape().to_vec(), t.data())).collect();
+    for (i, b) in net.blocks.iter().enumerate() {
+        let c = b.bn.running.mean.len();
+        out.push((format!("bn{}.running_mean", i + 1), vec![c], &b.bn.running.mean));
+        out.push((format!("bn{}.running_var", i + 1), vec![c], &b.bn.running.var));
+    }
+    out
+}
+
+/// Copies tensors read from `path` into the model (every parameter and running statistic must
+/// be present with the right shape).
+pub fn load_model_tensors(
+    path: &Path,
+    file: &TensorFile,
+    net: &mut HomographyNet,
+    store: &mut ParamStore,
+) -> Result<()> {
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let get = |name: &str, shape: &[usize]| -> Result<&Tensor> {
+        let t = file.tensors.get(name).ok_or_else(|| bad(format!("tensor '{name}' is missing")))?;
+        if t.shape() != shape {
+            return Err(bad(format!("tensor '{name}' has shape {:?}, the model needs {shape:?}", t.shape())));
+        }
+        Ok(t)
+    };
+    let ids: Vec<_> = store.iter().map(|(id, name, t)| (id, name.to_string(), t.shape().to_vec())).collect();
+    for (id, name, shape) in ids {
+        let t = get(&name, &shape)?.clone();
+        *store.get_mut(id) = t;
+    }
+    for (i, b) in net.blocks.iter_mut().enumerate() {
+        let c = [b.bn.running.mean.len()];
+        b.bn.running.mean = get(&format!("bn{}.running_mean", i + 1), &c)?.data().to_vec();
+        b.bn.running.var = get(&format!("bn{}.running_var", i + 1), &c)?.data().to_vec();
+    }
+    Ok(())
+}
+
+/// Saves a checkpoint: the model, the optimiser's velocities, the iteration reached.
+pub fn save_checkpoint(
+    path: &Path,
+    net: &HomographyNet,
+    store: &ParamStore,
+    sgd: &Sgd,
+    iteration: u64,
+    train_config: &str,
+) -> Result<()> {
+    let mut tensors = model_tensors(net, store);
+    for ((_, name, _), v) in store.iter().zip(&sgd.velocity) {
+        tensors.push((format!("velocity/{name}"), v.shape().to_vec(), v.data()));
+    }
+    let mut meta = BTreeMap::new();
+    meta.insert("format".into(), CHECKPOINT_FORMAT.to_string());
+    meta.insert("iteration".into(), iteration.to_string());
+    meta.insert("config".into(), config_json(&net.config));
+    meta.insert("train_config".into(), train_config.to_string());
+    meta.insert("program".into(), format!("homnet {}", env!("CARGO_PKG_VERSION")));
+    write_tensors(path, &tensors, &meta)
+}
+
+/// Restores a checkpoint into a model and optimiser built from the same configuration; returns
+/// the iteration to continue from.
+pub fn load_checkpoint(path: &Path, net: &mut HomographyNet, store: &mut ParamStore, sgd: &mut Sgd) -> Result<u64> {
+    let file = read_tensors(path, CHECKPOINT_FORMAT)?;
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let cfg = parse_config(path, file.metadata.get("config").map(String::as_str).unwrap_or(""))?;
+    if cfg != net.config {
+        return Err(bad(format!("checkpoint is for the network {cfg:?}, this run builds {:?}", net.config)));
+    }
+    load_model_tensors(path, &file, net, store)?;
+    for (i, (_, name, t)) in store.iter().enumerate() {
+        let key = format!("velocity/{name}");
+        let v = file.tensors.get(&key).ok_or_else(|| bad(format!("tensor '{key}' is missing")))?;
+        if v.shape() != t.shape() {
+            return Err(bad(format!("tensor '{key}' has shape {:?}, expected {:?}", v.shape(), t.shape())));
+        }
+        sgd.velocity[i] = v.clone();
+    }
+    file.metadata
+        .get("iteration")
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| bad(format!("metadata 'iteration' is {:?}", file.metadata.get("iteration"))))
+}
+
+/// Checkpoint file name for an iteration (sorts by iteration).
+pub fn checkpoint_path(dir: &Path, iteration: u64) -> PathBuf {
+    dir.join(format!("checkpoint-{iteration:09}.safetensors"))
+}
+
+/// Existing checkpoints in `dir`, oldest first.
+pub fn list_checkpoints(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    match std::fs::read_dir(dir) {
+        Ok(entries) => {
+            for e in entries {
+                let p = e.map_err(|e| Error::io(dir, e))?.path();
+                let name = p.file_name().and_then(|f| f.to_str()).unwrap_or("");
+                if name.starts_with("checkpoint-") && name.ends_with(".safetensors") {
+                    out.push(p);
+                }
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(Error::io(dir, e)),
+    }
+    out.sort();
+    Ok(out)
+}

@@ -1,0 +1,422 @@
+//! The training loop: the paper's recipe by default (batch 64, SGD momentum 0.9, lr 0.005
+//! divided by 10 every 30,000 iterations, 90,000 iterations, pairs streamed from the
+//! `paper-train` generator), with atomic checkpoints, bit-for-bit resume, a metrics log,
+//! validation MACE, a NaN guard and a clean stop on request (Ctrl-C).
+//!
+//! Reproducibility: iteration i trains on pairs i*B .. (i+1)*B of the generator and draws its
+//! dropout masks from `Rng::new(seed ^ DROPOUT_STREAM).split(i)`, so the whole run is a pure
+//! function of the configuration, and resuming from a checkpoint (model, momentum, BatchNorm
+//! statistics, iteration) gives the same bits as never stopping.
+
+use crate::checkpoint;
+use crate::data::augment::Augment;
+use crate::data::{Pair, PairGenerator, Preset};
+use crate::error::{Error, Result};
+use homnet_core::autodiff::Tape;
+use homnet_core::geometry::mean_corner_error;
+use homnet_core::model::heads::{decode_classification, normalize_input, regression_offset, regression_target, Bins};
+use homnet_core::model::{HomographyNet, NetConfig};
+use homnet_core::nn::{ParamStore, Sgd, StepLr};
+use homnet_core::{Rng, Tensor};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+const DROPOUT_STREAM: u64 = 0xD20F_0D20;
+const INIT_STREAM: u64 = 0x1A17;
+const VAL_SEED: u64 = 0x7A1;
+
+/// Which head the network has.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Head {
+    /// 8 outputs, MSE on offsets / rho.
+    Regression,
+    /// 8 x `bins` logits over [-rho, rho], softmax cross-entropy.
+    Classification { bins: usize },
+}
+
+/// Everything that defines a run (written as JSON next to its outputs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainConfig {
+    /// The network; `outputs` must match the head.
+    pub net: NetConfig,
+    pub head: Head,
+    /// Pair geometry (patch size must equal the network's input).
+    pub data: Preset,
+    pub augment: Augment,
+    pub batch: usize,
+    pub lr: f32,
+    pub momentum: f32,
+    pub weight_decay: f32,
+    pub lr_step: u64,
+    pub lr_gamma: f32,
+    pub iterations: u64,
+    pub seed: u64,
+    pub checkpoint_every: u64,
+    pub keep_checkpoints: usize,
+    pub val_every: u64,
+    pub val_pairs: usize,
+}
+
+impl TrainConfig {
+    /// The paper's recipe on the paper network, regression head.
+    pub fn paper() -> TrainConfig {
+        TrainConfig {
+            net: NetConfig::paper(),
+            head: Head::Regression,
+            data: Preset::PAPER_TRAIN,
+            augment: Augment::default(),
+            batch: 64,
+            lr: 0.005,
+            momentum: 0.9,
+            weight_decay: 0.0,
+            lr_step: 30_000,
+            lr_gamma: 0.1,
+            iterations: 90_000,
+            seed: 0,
+            checkpoint_every: 1000,
+            keep_checkpoints: 3,
+            val_every: 1000,
+            val_pairs: 1000,
+        }
+    }
+
+    pub fn schedule(&self) -> StepLr {
+        StepLr { base: self.lr, gamma: self.lr_gamma, step: self.lr_step }
+    }
+
+    fn bins(&self) -> Option<Bins> {
+        match self.head {
+            Head::Classification { bins } => Some(Bins { count: bins, rho: self.data.rho }),
+            Head::Regression => None,
+        }
+    }
+
+    /// Fails naming the first inconsistent setting.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(m));
+        self.data.check()?;
+        if self.net.input != self.data.patch {
+            return bad(format!(
+                "the network's input {} differs from the patch size {}",
+                self.net.input, self.data.patch
+            ));
+        }
+        let want = match self.head {
+            Head::Regression => 8,
+            Head::Classification { bins } if bins >= 2 => 8 * bins,
+            Head::Classification { bins } => {
+                return bad(format!("the classification head needs at least 2 bins, got {bins}"))
+            }
+        };
+        if self.net.outputs != want {
+            return bad(format!("the network has {} outputs, the head needs {want}", self.net.outputs));
+        }
+        if self.batch == 0 || self.iterations == 0 {
+            return bad("batch size and iterations must be at least 1".into());
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) || !(self.lr_gamma > 0.0 && self.lr_gamma <= 1.0) {
+            return bad(format!(
+                "learning rate must be positive and gamma in (0, 1], got {} and {}",
+                self.lr, self.lr_gamma
+            ));
+        }
+        if self.checkpoint_every == 0 || self.keep_checkpoints == 0 {
+            return bad("checkpoint interval and the number kept must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    /// The configuration as JSON (what `config.json` holds; also compared on resume).
+    pub fn to_json(&self) -> String {
+        let head = match self.head {
+            Head::Regression => serde_json::json!({"kind": "regression"}),
+            Head::Classification { bins } => serde_json::json!({"kind": "classification", "bins": bins}),
+        };
+        serde_json::json!({
+            "net": serde_json::from_str::<serde_json::Value>(&checkpoint::config_json(&self.net)).expect("valid JSON"),
+            "head": head,
+            "data": {"preset": self.data.name, "width": self.data.width, "height": self.data.height, "patch": self.data.patch, "rho": self.data.rho},
+            "augment": format!("{:?}", self.augment),
+            "batch": self.batch, "lr": self.lr, "momentum": self.momentum, "weight_decay": self.weight_decay,
+            "lr_step": self.lr_step, "lr_gamma": self.lr_gamma, "iterations": self.iterations, "seed": self.seed,
+            "checkpoint_every": self.checkpoint_every, "keep_checkpoints": self.keep_checkpoints,
+            "val_every": self.val_every, "val_pairs": self.val_pairs,
+        })
+        .to_string()
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    /// Iterations completed (in total, across resumes).
+    pub iteration: u64,
+    /// True if stopped on request before the last iteration (a checkpoint was saved).
+    pub interrupted: bool,
+    pub last_loss: f32,
+    pub last_val_mace: Option<f64>,
+    /// The final weights file (only when the run completed).
+    pub weights: Option<PathBuf>,
+}
+
+/// A training run over `images` (and `val_images` for validation), writing into `out_dir`.
+pub struct Trainer {
+    cfg: TrainConfig,
+    net: HomographyNet,
+    store: ParamStore,
+    sgd: Sgd,
+    gen: PairGenerator,
+    val: Vec<Pair>,
+    out_dir: PathBuf,
+    iteration: u64,
+}
+
+/// The network input for pairs: [N, 2, P, P], channel 0 = A, 1 = B, normalised.
+pub fn input_tensor(pairs: &[Pair], patch: usize) -> Result<Tensor> {
+    let pp = patch * patch;
+    let mut data = Vec::with_capacity(pairs.len() * 2 * pp);
+    for p in pairs {
+        data.extend(p.a.iter().chain(&p.b).map(|&v| normalize_input(v)));
+    }
+    Ok(Tensor::new(&[pairs.len(), 2, patch, patch], data)?)
+}
+
+impl Trainer {
+    /// Builds the model from the configuration's seed (or, with `resume`, restores the latest
+    /// checkpoint in `out_dir`, which must come from the same configuration).
+    pub fn new(
+        cfg: TrainConfig,
+        images: Arc<Vec<crate::data::GrayImage>>,
+        val_images: Option<Arc<Vec<crate::data::GrayImage>>>,
+        out_dir: &Path,
+        resume: bool,
+    ) -> Result<Trainer> {
+        cfg.validate()?;
+        std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+        let mut store = ParamStore::new();
+        let mut init = Rng::new(cfg.seed).split(INIT_STREAM);
+        let mut net = HomographyNet::new(cfg.net.clone(), &mut store, &mut init)?;
+        let mut sgd = Sgd::new(&store, cfg.momentum, cfg.weight_decay)?;
+        let gen = PairGenerator::new(images, cfg.data, cfg.seed, cfg.augment.clone())?;
+        let val = match (&val_images, cfg.val_every) {
+            (Some(v), n) if n > 0 && cfg.val_pairs > 0 => {
+                PairGenerator::new(v.clone(), cfg.data, VAL_SEED, Augment::default())?.batch(0, cfg.val_pairs)?
+            }
+            _ => Vec::new(),
+        };
+        let mut iteration = 0;
+        if resume {
+            if let Some(last) = checkpoint::list_checkpoints(out_dir)?.last() {
+                iteration = checkpoint::load_checkpoint(last, &mut net, &mut store, &mut sgd)?;
+                let file = checkpoint::read_tensors(last, checkpoint::CHECKPOINT_FORMAT)?;
+                let saved = file.metadata.get("train_config").cloned().unwrap_or_default();
+                if !same_run(&saved, &cfg.to_json()) {
+                    return Err(Error::Config(format!(
+                        "{}: the checkpoint was written by a different configuration (only --iterations may change on resume)",
+                        last.display()
+                    )));
+                }
+            }
+        }
+        std::fs::write(out_dir.join("config.json"), cfg.to_json())
+            .map_err(|e| Error::io(out_dir.join("config.json"), e))?;
+        Ok(Trainer { cfg, net, store, sgd, gen, val, out_dir: out_dir.to_path_buf(), iteration })
+    }
+
+    pub fn iteration(&self) -> u64 {
+        self.iteration
+    }
+
+    pub fn store(&self) -> &ParamStore {
+        &self.store
+    }
+
+    pub fn net(&self) -> &HomographyNet {
+        &self.net
+    }
+
+    /// One SGD step on the next batch; returns the loss. A non-finite loss is an error naming
+    /// the iteration (nothing is written, so the last checkpoint stays the last good state).
+    pub fn step(&mut self) -> Result<f32> {
+        let (b, p) = (self.cfg.batch, self.cfg.data.patch);
+        let pairs = self.gen.batch(self.iteration * b as u64, b)?;
+        let x = input_tensor(&pairs, p)?;
+        let dropout = Rng::new(self.cfg.seed ^ DROPOUT_STREAM).split(self.iteration);
+        let it = self.iteration;
+        let nan = |e: homnet_core::Error| match e {
+            homnet_core::Error::NonFinite { what: "loss", value, .. } => {
+                Error::Config(format!("iteration {it}: the loss is {value}; stopping (the last checkpoint is intact)"))
+            }
+            other => Error::Config(format!("iteration {it}: {other}")),
+        };
+        let (loss, grads) = {
+            let mut tape = Tape::new(&self.store);
+            let xv = tape.input(x)?;
+            let out = self.net.forward(&mut tape, xv, true, &dropout)?;
+            let loss = match self.cfg.bins() {
+                None => {
+                    let t: Vec<f32> =
+                        pairs.iter().flat_map(|q| q.offsets.map(|o| regression_target(o, self.cfg.data.rho))).collect();
+                    tape.mse(out, Tensor::new(&[b, 8], t)?)?
+                }
+                Some(bins) => {
+                    let labels = pairs
+                        .iter()
+                        .flat_map(|q| q.offsets)
+                        .map(|o| bins.label(o))
+                        .collect::<homnet_core::Result<Vec<u32>>>()?;
+                    tape.softmax_cross_entropy(out, labels, 8, bins.count)?
+                }
+            };
+            let l = tape.scalar(loss)?;
+            (l, tape.backward(loss).map_err(nan)?)
+        };
+        self.sgd.step(&mut self.store, &grads, self.cfg.schedule().lr(self.iteration)).map_err(nan)?;
+        self.iteration += 1;
+        Ok(loss)
+    }
+
+    /// Offsets predicted for pairs (eval mode), pixels.
+    pub fn predict(&mut self, pairs: &[Pair]) -> Result<Vec<[f32; 8]>> {
+        let mut out = Vec::with_capacity(pairs.len());
+        for chunk in pairs.chunks(64) {
+            let x = input_tensor(chunk, self.cfg.data.patch)?;
+            let mut tape = Tape::new(&self.store);
+            let xv = tape.input(x)?;
+            let y = self.net.forward(&mut tape, xv, false, &Rng::new(0))?;
+            let y = tape.value(y)?;
+            for row in y.data().chunks_exact(self.cfg.net.outputs) {
+                out.push(match self.cfg.bins() {
+                    None => std::array::from_fn(|k| regression_offset(row[k], self.cfg.data.rho)),
+                    Some(bins) => decode_classification(row, bins)?.argmax,
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    /// Mean Average Corner Error on the validation pairs (None without validation images).
+    pub fn validate(&mut self) -> Result<Option<f64>> {
+        if self.val.is_empty() {
+            return Ok(None);
+        }
+        let val = std::mem::take(&mut self.val);
+        let pred = self.predict(&val);
+        let result = pred.and_then(|pred| {
+            let mut total = 0.0;
+            for (p, q) in pred.iter().zip(&val) {
+                total += mean_corner_error(&q.offsets.map(|v| v as f64), &p.map(|v| v as f64))?;
+            }
+            Ok(total / val.len() as f64)
+        });
+        self.val = val;
+        result.map(Some)
+    }
+
+    /// Writes a checkpoint for the current iteration and deletes all but the newest
+    /// `keep_checkpoints`.
+    pub fn checkpoint(&self) -> Result<PathBuf> {
+        let path = checkpoint::checkpoint_path(&self.out_dir, self.iteration);
+        checkpoint::save_checkpoint(&path, &self.net, &self.store, &self.sgd, self.iteration, &self.cfg.to_json())?;
+        let all = checkpoint::list_checkpoints(&self.out_dir)?;
+        for old in all.iter().take(all.len().saturating_sub(self.cfg.keep_checkpoints)) {
+            std::fs::remove_file(old).map_err(|e| Error::io(old, e))?;
+        }
+        Ok(path)
+    }
+
+    /// Writes the final weights file with the configuration and provenance in its metadata.
+    pub fn write_weights(&self, path: &Path, provenance: &BTreeMap<String, String>) -> Result<()> {
+        let mut meta = provenance.clone();
+        meta.insert("format".into(), checkpoint::WEIGHTS_FORMAT.into());
+        meta.insert("config".into(), checkpoint::config_json(&self.net.config));
+        meta.insert("train_config".into(), self.cfg.to_json());
+        meta.insert("iterations".into(), self.iteration.to_string());
+        meta.insert(
+            "head".into(),
+            match self.cfg.head {
+                Head::Regression => "regression".into(),
+                Head::Classification { bins } => format!("classification/{bins}"),
+            },
+        );
+        meta.insert("rho".into(), self.cfg.data.rho.to_string());
+        meta.insert("program".into(), format!("homnet {}", env!("CARGO_PKG_VERSION")));
+        checkpoint::write_tensors(path, &checkpoint::model_tensors(&self.net, &self.store), &meta)
+    }
+
+    /// Trains up to `cfg.iterations`, checkpointing, validating and logging; stops cleanly
+    /// (with a checkpoint) when `stop` becomes true. `on_step(iteration, loss, lr)` reports
+    /// progress.
+    pub fn run(
+        &mut self,
+        stop: &AtomicBool,
+        provenance: &BTreeMap<String, String>,
+        on_step: &mut dyn FnMut(u64, f32, f32, Option<f64>),
+    ) -> Result<Outcome> {
+        let log_path = self.out_dir.join("metrics.jsonl");
+        let mut log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .map_err(|e| Error::io(&log_path, e))?;
+        let start = Instant::now();
+        let first = self.iteration;
+        let (mut last_loss, mut last_val) = (f32::NAN, None);
+        while self.iteration < self.cfg.iterations {
+            if stop.load(Ordering::Relaxed) {
+                self.checkpoint()?;
+                return Ok(Outcome {
+                    iteration: self.iteration,
+                    interrupted: true,
+                    last_loss,
+                    last_val_mace: last_val,
+                    weights: None,
+                });
+            }
+            let lr = self.cfg.schedule().lr(self.iteration);
+            last_loss = self.step()?;
+            let it = self.iteration;
+            let mut val = None;
+            if self.cfg.val_every > 0 && (it % self.cfg.val_every == 0 || it == self.cfg.iterations) {
+                val = self.validate()?;
+                last_val = val.or(last_val);
+            }
+            let elapsed = start.elapsed().as_secs_f64();
+            let lr_shown = (lr as f64 * 1e12).round() / 1e12;
+            let mut rec = serde_json::json!({"iteration": it, "loss": last_loss, "lr": lr_shown, "time_s": (elapsed * 1000.0).round() / 1000.0,
+                                             "samples_per_s": ((it - first) as f64 * self.cfg.batch as f64 / elapsed * 100.0).round() / 100.0});
+            if let Some(v) = val {
+                rec["val_mace"] = serde_json::json!(v);
+            }
+            writeln!(log, "{rec}").map_err(|e| Error::io(&log_path, e))?;
+            on_step(it, last_loss, lr, val);
+            if it % self.cfg.checkpoint_every == 0 && it < self.cfg.iterations {
+                self.checkpoint()?;
+            }
+        }
+        self.checkpoint()?;
+        let weights = self.out_dir.join("model.safetensors");
+        self.write_weights(&weights, provenance)?;
+        Ok(Outcome {
+            iteration: self.iteration,
+            interrupted: false,
+            last_loss,
+            last_val_mace: last_val,
+            weights: Some(weights),
+        })
+    }
+}
+
+/// True if two `to_json` configurations differ at most in `iterations`.
+fn same_run(a: &str, b: &str) -> bool {
+    let strip = |s: &str| -> Option<serde_json::Value> {
+        let mut v: serde_json::Value = serde_json::from_str(s).ok()?;
+        v.as_object_mut()?.remove("iterations");
+        Some(v)
+    };
+    matches!((strip(a), strip(b)), (Some(x), Some(y)) if x == y)
+}

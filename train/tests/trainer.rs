@@ -1,0 +1,156 @@
+//! The trainer: 2n iterations straight equal n + resume + n bit for bit; checkpoints are kept
+//! to the configured number; a NaN loss stops with an error naming the iteration and leaves the
+//! last checkpoint intact; a changed configuration refuses to resume.
+
+use homnet_core::model::NetConfig;
+use homnet_train::checkpoint;
+use homnet_train::data::{load_dir, Preset};
+use homnet_train::trainer::{Head, TrainConfig, Trainer};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+fn tiny() -> TrainConfig {
+    TrainConfig {
+        net: NetConfig { input: 32, convs: vec![4, 8], pool_after: vec![1], fc: 16, outputs: 8, dropout: 0.5 },
+        head: Head::Regression,
+        data: Preset { name: "tiny", width: 64, height: 56, patch: 32, rho: 6.0, pairs: 0 },
+        batch: 6,
+        iterations: 6,
+        checkpoint_every: 2,
+        keep_checkpoints: 2,
+        val_every: 3,
+        val_pairs: 12,
+        lr: 0.01,
+        ..TrainConfig::paper()
+    }
+}
+
+fn images() -> Arc<Vec<homnet_train::data::GrayImage>> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/cc0");
+    Arc::new(load_dir(&[dir], 64, 56).unwrap().0)
+}
+
+fn weights_of(t: &Trainer) -> Vec<(String, Vec<u32>)> {
+    let mut out: Vec<(String, Vec<u32>)> =
+        t.store().iter().map(|(_, n, v)| (n.to_string(), v.data().iter().map(|x| x.to_bits()).collect())).collect();
+    for (i, b) in t.net().blocks.iter().enumerate() {
+        out.push((format!("bn{i}"), b.bn.running.mean.iter().chain(&b.bn.running.var).map(|x| x.to_bits()).collect()));
+    }
+    out
+}
+
+#[test]
+fn resume_is_bit_for_bit_and_checkpoints_rotate() {
+    let imgs = images();
+    let stop = AtomicBool::new(false);
+    let meta = BTreeMap::new();
+    let straight_dir = tempfile::tempdir().unwrap();
+    let mut straight = Trainer::new(tiny(), imgs.clone(), Some(imgs.clone()), straight_dir.path(), false).unwrap();
+    let out = straight.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    assert_eq!(out.iteration, 6);
+    assert!(out.last_loss.is_finite() && out.last_val_mace.is_some_and(|m| m.is_finite()));
+    let names: Vec<String> = checkpoint::list_checkpoints(straight_dir.path())
+        .unwrap()
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into())
+        .collect();
+    assert_eq!(names, ["checkpoint-000000004.safetensors", "checkpoint-000000006.safetensors"]);
+    let log = std::fs::read_to_string(straight_dir.path().join("metrics.jsonl")).unwrap();
+    assert_eq!(log.lines().count(), 6);
+    assert!(log.lines().nth(2).unwrap().contains("val_mace"));
+    assert!(straight_dir.path().join("config.json").exists() && out.weights.as_ref().unwrap().exists());
+
+    // Half, then a new process-like trainer resuming from the checkpoint, then the rest.
+    let split_dir = tempfile::tempdir().unwrap();
+    let mut first = Trainer::new(
+        TrainConfig { iterations: 3, ..tiny() },
+        imgs.clone(),
+        Some(imgs.clone()),
+        split_dir.path(),
+        false,
+    )
+    .unwrap();
+    first.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    drop(first);
+    let mut second = Trainer::new(tiny(), imgs.clone(), Some(imgs.clone()), split_dir.path(), true).unwrap();
+    assert_eq!(second.iteration(), 3);
+    second.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    assert_eq!(weights_of(&straight), weights_of(&second), "n + resume + n differs from 2n");
+
+    // The final weights file reads back into the same numbers.
+    let file = checkpoint::read_tensors(out.weights.as_ref().unwrap(), checkpoint::WEIGHTS_FORMAT).unwrap();
+    assert_eq!(file.metadata["iterations"], "6");
+    assert_eq!(checkpoint::parse_config(Path::new("x"), &file.metadata["config"]).unwrap(), tiny().net);
+    for (_, name, t) in straight.store().iter() {
+        assert_eq!(file.tensors[name].data(), t.data(), "{name}");
+    }
+
+    // A stop request saves a checkpoint and returns.
+    let stop_now = AtomicBool::new(true);
+    let dir = tempfile::tempdir().unwrap();
+    let mut t = Trainer::new(tiny(), imgs.clone(), None, dir.path(), false).unwrap();
+    let o = t.run(&stop_now, &meta, &mut |_, _, _, _| {}).unwrap();
+    assert!(o.interrupted && o.weights.is_none());
+    assert_eq!(checkpoint::list_checkpoints(dir.path()).unwrap().len(), 1);
+
+    // A different configuration refuses to resume from it.
+    let e = match Trainer::new(TrainConfig { lr: 0.02, ..tiny() }, imgs, None, split_dir.path(), true) {
+        Ok(_) => panic!("resumed with another configuration"),
+        Err(e) => e.to_string(),
+    };
+    assert!(e.contains("different configuration"), "{e}");
+}
+
+#[test]
+fn nan_loss_stops_naming_the_iteration_and_keeps_the_checkpoint() {
+    let imgs = images();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = TrainConfig {
+        lr: 1e30,
+        lr_step: 1_000_000,
+        iterations: 50,
+        checkpoint_every: 1,
+        keep_checkpoints: 50,
+        val_every: 0,
+        ..tiny()
+    };
+    let mut t = Trainer::new(cfg, imgs, None, dir.path(), false).unwrap();
+    let e = t.run(&AtomicBool::new(false), &BTreeMap::new(), &mut |_, _, _, _| {}).unwrap_err().to_string();
+    assert!(e.contains("iteration") && (e.contains("NaN") || e.contains("inf") || e.contains("non-finite")), "{e}");
+    let cps = checkpoint::list_checkpoints(dir.path()).unwrap();
+    assert!(!cps.is_empty(), "a checkpoint before the failure");
+    // The last checkpoint is whole and loadable.
+    checkpoint::read_tensors(cps.last().unwrap(), checkpoint::CHECKPOINT_FORMAT).unwrap();
+    println!("{e}; {} checkpoints kept", cps.len());
+}
+
+#[test]
+fn bad_configurations_are_refused() {
+    let imgs = images();
+    let dir = tempfile::tempdir().unwrap();
+    for (cfg, want) in [
+        (TrainConfig { head: Head::Classification { bins: 21 }, ..tiny() }, "outputs"),
+        (TrainConfig { batch: 0, ..tiny() }, "at least 1"),
+        (TrainConfig { lr: -1.0, ..tiny() }, "learning rate"),
+        (TrainConfig { net: NetConfig { input: 64, ..tiny().net }, ..tiny() }, "patch size"),
+    ] {
+        let e = match Trainer::new(cfg, imgs.clone(), None, dir.path(), false) {
+            Ok(_) => panic!("accepted a bad configuration"),
+            Err(e) => e.to_string(),
+        };
+        assert!(e.contains(want), "{e}");
+    }
+    // The classification head trains too.
+    let cls = TrainConfig {
+        head: Head::Classification { bins: 21 },
+        net: NetConfig { outputs: 168, ..tiny().net },
+        iterations: 2,
+        val_every: 1,
+        ..tiny()
+    };
+    let mut t = Trainer::new(cls, imgs.clone(), Some(imgs), dir.path(), false).unwrap();
+    let o = t.run(&AtomicBool::new(false), &BTreeMap::new(), &mut |_, _, _, _| {}).unwrap();
+    assert!(o.last_loss.is_finite() && o.last_val_mace.is_some());
+}
