@@ -386,7 +386,7 @@ impl Trainer {
                 last_val = val.or(last_val);
             }
             let elapsed = start.elapsed().as_secs_f64();
-            let lr_shown = (lr as f64 * 1e12).round() / 1e12;
+            let lr_shown: f64 = lr.to_string().parse().unwrap_or(lr as f64); // 0.005, not 0.004999999888
             let mut rec = serde_json::json!({"iteration": it, "loss": last_loss, "lr": lr_shown, "time_s": (elapsed * 1000.0).round() / 1000.0,
                                              "samples_per_s": ((it - first) as f64 * self.cfg.batch as f64 / elapsed * 100.0).round() / 100.0});
             if let Some(v) = val {
