@@ -53,6 +53,13 @@ fn empty_and_invalid_arguments() {
     ));
     assert!(matches!(ops::maxpool::forward(&t(&[1, 1, 1, 5])), Err(Error::InvalidArgument { .. })));
     assert!(ops::dropout::check_p(1.0).is_err() && ops::dropout::check_p(f32::NAN).is_err());
+    // Batch-norm backward with statistics for the wrong number of channels.
+    let stats = ops::batchnorm::Stats { mean: vec![0.0; 2], var: vec![1.0; 2] };
+    let (x, g) = (t(&[1, 3, 4, 4]), t(&[3]));
+    let (mut dx, mut dg, mut db) = (t(&[1, 3, 4, 4]), t(&[3]), t(&[3]));
+    let e = ops::batchnorm::backward(&x, &g, &stats, 1e-5, true, &x, &mut dx, &mut dg, &mut db).unwrap_err();
+    assert!(e.to_string().contains("statistics for 3 channels"), "{e}");
+    assert!(ops::batchnorm::backward_inplace(&x, &g, &stats, 1e-5, false, &mut dx, &mut dg, &mut db).is_err());
     assert!(matches!(ops::loss::mse(&t(&[0, 8]), &t(&[0, 8])), Err(Error::Empty { .. })));
     let e = ops::loss::softmax_cross_entropy(&t(&[1, 6]), &[0, 3], 2, 3).unwrap_err();
     assert!(matches!(e, Error::Label { index: 1, label: 3, classes: 3, .. }), "{e}");

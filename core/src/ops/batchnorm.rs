@@ -64,6 +64,30 @@ pub fn forward_eval(x: &Tensor, gamma: &Tensor, beta: &Tensor, stats: &Stats, ep
     Ok(y)
 }
 
+/// The shape checks shared by both backward functions; returns (N, C, H*W).
+fn check_backward(
+    x: &Tensor,
+    gamma: &Tensor,
+    stats: &Stats,
+    d_y: &Tensor,
+    d_gamma: &Tensor,
+    d_beta: &Tensor,
+) -> Result<(usize, usize, usize)> {
+    let (n, c, h, w) = x.dims4(OP)?;
+    expect(OP, "gamma", gamma, &[c])?;
+    expect(OP, "output gradient", d_y, x.shape())?;
+    expect(OP, "gamma gradient", d_gamma, &[c])?;
+    expect(OP, "beta gradient", d_beta, &[c])?;
+    if stats.mean.len() != c || stats.var.len() != c {
+        return Err(Error::Shape {
+            op: OP,
+            expected: format!("statistics for {c} channels"),
+            got: format!("{} means and {} variances", stats.mean.len(), stats.var.len()),
+        });
+    }
+    Ok((n, c, h * w))
+}
+
 /// Accumulates d_x, d_gamma and d_beta. `training` selects whether the statistics depend on x
 /// (training mode) or are constants (eval mode).
 #[allow(clippy::too_many_arguments)]
@@ -78,17 +102,13 @@ pub fn backward(
     d_gamma: &mut Tensor,
     d_beta: &mut Tensor,
 ) -> Result<()> {
-    let (n, c, h, w) = x.dims4(OP)?;
-    expect(OP, "gamma", gamma, &[c])?;
-    expect(OP, "output gradient", d_y, x.shape())?;
+    let (n, c, hw) = check_backward(x, gamma, stats, d_y, d_gamma, d_beta)?;
     expect(OP, "input gradient", d_x, x.shape())?;
-    expect(OP, "gamma gradient", d_gamma, &[c])?;
-    expect(OP, "beta gradient", d_beta, &[c])?;
     norm::batchnorm_backward(
         training,
         n,
         c,
-        h * w,
+        hw,
         x.data(),
         &stats.mean,
         &stats.var,
@@ -115,16 +135,12 @@ pub fn backward_inplace(
     d_gamma: &mut Tensor,
     d_beta: &mut Tensor,
 ) -> Result<()> {
-    let (n, c, h, w) = x.dims4(OP)?;
-    expect(OP, "gamma", gamma, &[c])?;
-    expect(OP, "output gradient", d_y_to_d_x, x.shape())?;
-    expect(OP, "gamma gradient", d_gamma, &[c])?;
-    expect(OP, "beta gradient", d_beta, &[c])?;
+    let (n, c, hw) = check_backward(x, gamma, stats, d_y_to_d_x, d_gamma, d_beta)?;
     norm::batchnorm_backward_inplace(
         training,
         n,
         c,
-        h * w,
+        hw,
         x.data(),
         &stats.mean,
         &stats.var,
