@@ -10,6 +10,7 @@ pub mod data;
 pub mod error;
 pub mod limits;
 pub mod peak;
+pub mod plot;
 pub mod trainer;
 
 pub use error::{Error, Result};

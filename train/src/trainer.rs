@@ -401,6 +401,7 @@ impl Trainer {
         self.checkpoint()?;
         let weights = self.out_dir.join("model.safetensors");
         self.write_weights(&weights, provenance)?;
+        crate::plot::plot_training_curve(&log_path, &self.out_dir.join("training.png"), "HomographyNet training")?;
         Ok(Outcome {
             iteration: self.iteration,
             interrupted: false,

@@ -61,6 +61,9 @@ fn resume_is_bit_for_bit_and_checkpoints_rotate() {
     assert_eq!(log.lines().count(), 6);
     assert!(log.lines().nth(2).unwrap().contains("val_mace"));
     assert!(straight_dir.path().join("config.json").exists() && out.weights.as_ref().unwrap().exists());
+    // The training curve is drawn at the end.
+    let png = image::open(straight_dir.path().join("training.png")).unwrap();
+    assert_eq!((png.width(), png.height()), (1000, 700));
 
     // Half, then a new process-like trainer resuming from the checkpoint, then the rest.
     let split_dir = tempfile::tempdir().unwrap();

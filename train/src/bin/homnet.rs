@@ -110,6 +110,15 @@ struct TrainArgs {
 enum Command {
     /// Trains HomographyNet (the paper's recipe by default), with checkpoints and resume.
     Train(Box<TrainArgs>),
+    /// Draws a run's training curve (loss, validation MACE) from its metrics.jsonl as a PNG.
+    Plot {
+        /// The run's output directory (as given to `homnet train --out`).
+        #[arg(long)]
+        run: PathBuf,
+        /// The PNG to write (default: RUN/training.png).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Writes a fixed data set of pairs (safetensors: u8 patches [N,2,P,P], f32 offsets [N,8],
     /// f32 corners [N,4,2], with metadata).
     Generate {
@@ -326,6 +335,13 @@ fn train(a: TrainArgs) -> Result<(), String> {
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Train(a) => train(*a),
+        Command::Plot { run, out } => {
+            let out = out.unwrap_or_else(|| run.join("training.png"));
+            homnet_train::plot::plot_training_curve(&run.join("metrics.jsonl"), &out, "HomographyNet training")
+                .map_err(|e| e.to_string())?;
+            eprintln!("homnet: wrote {}", out.display());
+            Ok(())
+        }
         Command::Generate { images, preset, pairs, seed, out, augment } => {
             generate(&images, &preset, pairs, seed, &out, augment.build())
         }
