@@ -8,6 +8,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod data;
 pub mod error;
+pub mod eval;
 pub mod limits;
 pub mod peak;
 pub mod plot;

@@ -157,3 +157,44 @@ fn bad_configurations_are_refused() {
     let o = t.run(&AtomicBool::new(false), &BTreeMap::new(), &mut |_, _, _, _| {}).unwrap();
     assert!(o.last_loss.is_finite() && o.last_val_mace.is_some());
 }
+
+/// `eval` on a model trained by the trainer: the protocol's resize and offset scaling, and the
+/// identity baseline computed independently.
+#[test]
+fn eval_scores_a_model_with_the_papers_protocol() {
+    use homnet_train::data::dataset::{read_dataset, write_dataset};
+    use homnet_train::data::{augment::Augment, PairGenerator};
+    use homnet_train::eval;
+    let imgs = images();
+    let dir = tempfile::tempdir().unwrap();
+    let mut t =
+        Trainer::new(TrainConfig { iterations: 2, val_every: 0, ..tiny() }, imgs, None, dir.path(), false).unwrap();
+    let out = t.run(&AtomicBool::new(false), &BTreeMap::new(), &mut |_, _, _, _| {}).unwrap();
+    // A test set at twice the training scale (64 px patches, rho 12), like paper-test vs paper-train.
+    let test_preset = Preset { name: "tiny-test", width: 128, height: 112, patch: 64, rho: 12.0, pairs: 0 };
+    let big = Arc::new(load_dir(&[Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/cc0")], 128, 112).unwrap().0);
+    let gen = PairGenerator::new(big, test_preset, 9, Augment::default()).unwrap();
+    let path = dir.path().join("test.safetensors");
+    write_dataset(&path, &gen, 70, &BTreeMap::new(), &|_| {}).unwrap();
+    let ds = read_dataset(&path).unwrap();
+    let mut model = eval::load_model(out.weights.as_ref().unwrap()).unwrap();
+    assert_eq!(model.rho, 6.0);
+    let net = eval::network(&mut model, &ds, &|_| {}).unwrap();
+    let id = eval::identity(&ds).unwrap();
+    assert_eq!((net.errors.len(), net.name.as_str()), (70, "regression"));
+    let direct: f64 = (0..70)
+        .map(|i| ds.offsets_of(i).chunks(2).map(|c| (c[0] as f64).hypot(c[1] as f64)).sum::<f64>() / 4.0)
+        .sum::<f64>()
+        / 70.0;
+    assert!((id.mace - direct).abs() < 1e-9, "{} vs {direct}", id.mace);
+    assert!(net.mace.is_finite() && net.median <= net.p90);
+    // Predictions are in [-rho, rho] at the input scale, so at most 2 rho after scaling by 2:
+    // the network's error cannot exceed |label| + 2 rho * sqrt 2 per corner.
+    assert!(net.mace <= id.mace + 2.0 * 6.0 * 2f64.sqrt() * 2.0 + 1e-6);
+    // A weights file that is not one is refused with a clear error.
+    let e = match eval::load_model(&path) {
+        Ok(_) => panic!("a data set loaded as a model"),
+        Err(e) => e.to_string(),
+    };
+    assert!(e.contains("homnet-weights/1"), "{e}");
+}

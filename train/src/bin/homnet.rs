@@ -110,6 +110,21 @@ struct TrainArgs {
 enum Command {
     /// Trains HomographyNet (the paper's recipe by default), with checkpoints and resume.
     Train(Box<TrainArgs>),
+    /// Scores a model on a fixed test set with the paper's protocol (resize to the network's
+    /// input, offsets scaled back), against the identity baseline.
+    Eval {
+        /// Weights file (model.safetensors from `homnet train`).
+        #[arg(long)]
+        model: PathBuf,
+        /// Test set from `homnet generate --preset paper-test`.
+        #[arg(long)]
+        test: PathBuf,
+        /// Also write the results as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Draws a run's training curve (loss, validation MACE) from its metrics.jsonl as a PNG.
     Plot {
         /// The run's output directory (as given to `homnet train --out`).
@@ -332,9 +347,39 @@ fn train(a: TrainArgs) -> Result<(), String> {
     })
 }
 
+fn eval(model: &std::path::Path, test: &std::path::Path, json: Option<&std::path::Path>) -> Result<(), String> {
+    use homnet_train::eval;
+    let ds = dataset::read_dataset(test).map_err(|e| e.to_string())?;
+    let mut m = eval::load_model(model).map_err(|e| e.to_string())?;
+    let bar = indicatif::ProgressBar::new(ds.pairs as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} evaluating [{bar:30}] {pos}/{len} pairs, ETA {eta}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    let net = eval::network(&mut m, &ds, &|n| bar.set_position(n as u64)).map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    let methods = [net, eval::identity(&ds).map_err(|e| e.to_string())?];
+    println!("{:<16} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
+    for s in &methods {
+        println!("{:<16} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
+    }
+    if let Some(path) = json {
+        let v = serde_json::json!({
+            "test": test.display().to_string(),
+            "pairs": ds.pairs,
+            "methods": methods.iter().map(|s| serde_json::json!({"name": s.name, "mace": s.mace, "median": s.median, "p90": s.p90, "ms_per_pair": s.ms_per_pair})).collect::<Vec<_>>(),
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&v).expect("JSON"))
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Train(a) => train(*a),
+        Command::Eval { model, test, json, threads } => pool(threads)?.install(|| eval(&model, &test, json.as_deref())),
         Command::Plot { run, out } => {
             let out = out.unwrap_or_else(|| run.join("training.png"));
             homnet_train::plot::plot_training_curve(&run.join("metrics.jsonl"), &out, "HomographyNet training")

@@ -1,0 +1,132 @@
+//! The paper's evaluation protocol on a fixed test set (`homnet generate --preset paper-test`):
+//! each 256x256 pair is resized to the network's 128x128 input (the same anti-aliasing filter
+//! as training images), the network runs in eval mode, and its offsets are multiplied by the
+//! resize factor (2). Regression outputs are clipped to the trained range [-rho, rho] (as the
+//! paper's ORB baseline clips to [-64, 64]); the classification head cannot leave it. Scored by
+//! Mean Average Corner Error against the labels; the identity (all offsets 0) is the trivial
+//! baseline.
+
+use crate::checkpoint;
+use crate::data::dataset::Dataset;
+use crate::data::GrayImage;
+use crate::error::{Error, Result};
+use homnet_core::autodiff::Tape;
+use homnet_core::geometry::mean_corner_error;
+use homnet_core::model::heads::{decode_classification, normalize_input, regression_offset, Bins};
+use homnet_core::model::HomographyNet;
+use homnet_core::nn::ParamStore;
+use homnet_core::{Rng, Tensor};
+use std::path::Path;
+use std::time::Instant;
+
+/// A trained network read from a weights file.
+pub struct Model {
+    pub net: HomographyNet,
+    pub store: ParamStore,
+    /// None: regression head; Some: classification bins.
+    pub bins: Option<Bins>,
+    /// The rho the model was trained with (offsets are predicted in [-rho, rho]).
+    pub rho: f32,
+}
+
+/// Reads a `homnet-weights/1` file: the network from its `config` metadata, then every tensor.
+pub fn load_model(path: &Path) -> Result<Model> {
+    let file = checkpoint::read_tensors(path, checkpoint::WEIGHTS_FORMAT)?;
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let cfg = checkpoint::parse_config(path, file.metadata.get("config").map(String::as_str).unwrap_or(""))?;
+    let rho: f32 = file
+        .metadata
+        .get("rho")
+        .and_then(|v| v.parse().ok())
+        .filter(|r: &f32| *r > 0.0)
+        .ok_or_else(|| bad("metadata 'rho' missing or invalid".into()))?;
+    let head = file.metadata.get("head").cloned().unwrap_or_default();
+    let bins = match head.as_str() {
+        "regression" => None,
+        h if h.starts_with("classification/") => {
+            let n: usize =
+                h["classification/".len()..].parse().map_err(|_| bad(format!("metadata 'head' is '{h}'")))?;
+            Some(Bins { count: n, rho })
+        }
+        other => return Err(bad(format!("metadata 'head' is '{other}', expected regression or classification/N"))),
+    };
+    let mut store = ParamStore::new();
+    let mut net = HomographyNet::new(cfg, &mut store, &mut Rng::new(0))?;
+    checkpoint::load_model_tensors(path, &file, &mut net, &mut store)?;
+    Ok(Model { net, store, bins, rho })
+}
+
+impl Model {
+    /// Offsets (pixels of the network's input) for a batch of input tensors [N, 2, S, S].
+    pub fn predict(&mut self, x: Tensor) -> Result<Vec<[f32; 8]>> {
+        let outputs = self.net.config.outputs;
+        let mut tape = Tape::new(&self.store);
+        let xv = tape.input(x)?;
+        let y = self.net.forward(&mut tape, xv, false, &Rng::new(0))?;
+        let y = tape.value(y)?;
+        y.data()
+            .chunks_exact(outputs)
+            .map(|row| match self.bins {
+                None => Ok(std::array::from_fn(|k| regression_offset(row[k], self.rho).clamp(-self.rho, self.rho))),
+                Some(b) => Ok(decode_classification(row, b)?.argmax),
+            })
+            .collect()
+    }
+}
+
+/// Corner-error statistics of one method.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Score {
+    pub name: String,
+    pub mace: f64,
+    pub median: f64,
+    pub p90: f64,
+    pub ms_per_pair: f64,
+    pub errors: Vec<f64>,
+}
+
+fn score(name: &str, mut errors: Vec<f64>, ms_per_pair: f64) -> Score {
+    let mace = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
+    let mut sorted = errors.clone();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let q = |p: f64| sorted.get(((sorted.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(f64::NAN);
+    let (median, p90) = (q(0.5), q(0.9));
+    errors.shrink_to_fit();
+    Score { name: name.to_string(), mace, median, p90, ms_per_pair, errors }
+}
+
+/// The identity baseline: offsets 0.
+pub fn identity(ds: &Dataset) -> Result<Score> {
+    let errors = (0..ds.pairs)
+        .map(|i| mean_corner_error(&ds.offsets_of(i).map(|v| v as f64), &[0.0; 8]))
+        .collect::<homnet_core::Result<Vec<_>>>()?;
+    Ok(score("identity", errors, 0.0))
+}
+
+/// The network on the paper's protocol (resize to the input, scale the offsets back).
+pub fn network(model: &mut Model, ds: &Dataset, progress: &dyn Fn(usize)) -> Result<Score> {
+    let side = model.net.config.input;
+    let scale = ds.patch as f32 / side as f32;
+    let name = if model.bins.is_some() { "classification" } else { "regression" };
+    let mut errors = Vec::with_capacity(ds.pairs);
+    let start = Instant::now();
+    for first in (0..ds.pairs).step_by(64) {
+        let idx: Vec<usize> = (first..(first + 64).min(ds.pairs)).collect();
+        let mut data = Vec::with_capacity(idx.len() * 2 * side * side);
+        for &i in &idx {
+            let (a, b) = ds.patches_of(i);
+            for patch in [a, b] {
+                let g = GrayImage::new(ds.patch, ds.patch, patch.iter().map(|&v| v as f32 / 255.0).collect())?;
+                data.extend(g.resized(side, side)?.data.iter().map(|&v| normalize_input(v)));
+            }
+        }
+        let pred = model.predict(Tensor::new(&[idx.len(), 2, side, side], data)?)?;
+        for (&i, p) in idx.iter().zip(&pred) {
+            let est = p.map(|v| (v * scale) as f64);
+            errors.push(mean_corner_error(&ds.offsets_of(i).map(|v| v as f64), &est)?);
+        }
+        progress(first + idx.len());
+    }
+    let ms = start.elapsed().as_secs_f64() * 1e3 / ds.pairs.max(1) as f64;
+    Ok(score(name, errors, ms))
+}
