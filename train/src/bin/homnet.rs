@@ -74,6 +74,9 @@ struct TrainArgs {
     head: String,
     #[arg(long, default_value_t = 21)]
     bins: usize,
+    /// Dropout probability after the last conv block and after FC1 (default: the preset's, 0.5).
+    #[arg(long)]
+    dropout: Option<f32>,
     #[arg(long, default_value_t = 64)]
     batch: usize,
     #[arg(long, default_value_t = 0.005)]
@@ -275,6 +278,10 @@ fn train(a: TrainArgs) -> Result<(), String> {
     let mut net = homnet_core::model::NetConfig::by_name(&a.preset).map_err(|e| e.to_string())?;
     if let Head::Classification { bins } = head {
         net = net.with_classification_head(bins);
+    }
+    if let Some(p) = a.dropout {
+        homnet_core::ops::dropout::check_p(p).map_err(|e| e.to_string())?;
+        net.dropout = p;
     }
     let cfg = TrainConfig {
         net,
