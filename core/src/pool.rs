@@ -94,24 +94,6 @@ pub fn give(v: Vec<f32>) {
     drop(v);
 }
 
-/// Frees every cached buffer.
-pub fn clear() {
-    #[cfg(feature = "std")]
-    if let Ok(mut c) = imp::CACHE.lock() {
-        c.bufs.clear();
-        c.bytes = 0;
-    }
-}
-
-/// Bytes currently cached.
-pub fn cached_bytes() -> usize {
-    #[cfg(feature = "std")]
-    if let Ok(c) = imp::CACHE.lock() {
-        return c.bytes;
-    }
-    0
-}
-
 /// A pooled scratch buffer that returns itself to the cache when dropped.
 pub struct Scratch(Vec<f32>);
 

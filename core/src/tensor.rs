@@ -162,12 +162,6 @@ impl Tensor {
         }
         Ok(())
     }
-
-    /// Largest absolute element-wise difference; shapes must match.
-    pub fn max_abs_diff(&self, other: &Tensor) -> Result<f32> {
-        crate::error::expect_shape("Tensor::max_abs_diff", &other.shape, &self.shape)?;
-        Ok(self.data.iter().zip(&other.data).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max))
-    }
 }
 
 #[cfg(test)]

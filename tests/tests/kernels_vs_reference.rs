@@ -2,7 +2,7 @@
 //! including odd sizes, strides and paddings. Output buffers start poisoned with NaN where the
 //! kernel overwrites, so an element it forgets to write fails the test.
 
-use homnet_core::kernels::gemm::{sgemm_par_cols, sgemm_par_rows, sgemm_with, Backend};
+use homnet_core::kernels::gemm::{sgemm_par_cols, sgemm_with, Backend};
 use homnet_core::kernels::{conv, im2col, norm, pointwise, pool, reference as r, ConvShape, GradOut};
 use homnet_core::Rng;
 use homnet_tests::{assert_close, rand_vec};
@@ -49,11 +49,8 @@ proptest! {
         let b = rand_vec(&mut rng, k * n);
         let mut one = vec![f32::NAN; m * n];
         homnet_core::kernels::gemm::sgemm(m, n, k, &a, k, 1, &b, n, 1, &mut one, n, false);
-        let mut rows = vec![f32::NAN; m * n];
-        sgemm_par_rows(m, n, k, &a, k, 1, &b, n, 1, &mut rows, false, split);
         let mut cols = vec![f32::NAN; m * n];
         sgemm_par_cols(m, n, k, &a, k, 1, &b, n, 1, &mut cols, n, false, split);
-        homnet_tests::assert_bits_eq("par rows", &rows, &one);
         homnet_tests::assert_bits_eq("par cols", &cols, &one);
     }
 

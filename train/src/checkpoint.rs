@@ -43,13 +43,8 @@ pub fn write_tensors(
     while h.len() % 8 != 0 {
         h.push(b' ');
     }
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().and_then(|f| f.to_str()).unwrap_or("file");
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| -> Result<()> {
-        let io = |e| Error::io(&tmp, e);
-        let file = std::fs::File::create(&tmp).map_err(io)?;
-        let mut w = std::io::BufWriter::with_capacity(1 << 22, file);
+    crate::atomic::write_atomically(path, |w, tmp| {
+        let io = |e| Error::io(tmp, e);
         w.write_all(&(h.len() as u64).to_le_bytes()).map_err(io)?;
         w.write_all(&h).map_err(io)?;
         for (_, _, data) in tensors {
@@ -59,18 +54,8 @@ pub fn write_tensors(
             }
             w.write_all(&buf).map_err(io)?;
         }
-        let file = w.into_inner().map_err(|e| Error::io(&tmp, e.into_error()))?;
-        file.sync_all().map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
-        if let Ok(d) = std::fs::File::open(dir) {
-            let _ = d.sync_all();
-        }
         Ok(())
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    })
 }
 
 /// A safetensors file read back: F32 tensors by name and the metadata.

@@ -4,6 +4,7 @@
 //! sets, the benchmarks ([`bench`]) and the `homnet` command-line program. The trainer and the
 //! evaluation land here next.
 
+pub mod atomic;
 pub mod bench;
 pub mod checkpoint;
 pub mod data;

@@ -339,11 +339,6 @@ impl<'p> Tape<'p> {
         Ok((g, times))
     }
 
-    /// The op of node `v`.
-    pub fn op(&self, v: Var) -> Option<&Op> {
-        self.nodes.get(v.0).map(|n| &n.op)
-    }
-
     #[allow(unused_variables, unused_mut)]
     fn backward_inner(mut self, loss: Var, mut times: Option<&mut Vec<NodeTime>>) -> Result<Gradients> {
         let l = self.scalar(loss)?;

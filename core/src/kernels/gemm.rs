@@ -185,36 +185,6 @@ unsafe fn sgemm_raw(
     }
 }
 
-/// C (+)= A * B with the rows of C split into fixed blocks of `rows_per_task` that run in
-/// parallel. Each block is an independent GEMM on its rows: the same bits as one call, whatever
-/// the thread count. C is contiguous ([m, n]).
-#[allow(clippy::too_many_arguments)]
-pub fn sgemm_par_rows(
-    m: usize,
-    n: usize,
-    k: usize,
-    a: &[f32],
-    rsa: usize,
-    csa: usize,
-    b: &[f32],
-    rsb: usize,
-    csb: usize,
-    c: &mut [f32],
-    accumulate: bool,
-    rows_per_task: usize,
-) {
-    check_extents(m, n, k, a, rsa, csa, b, rsb, csb, c, n);
-    if m == 0 || n == 0 {
-        return;
-    }
-    let rows_per_task = rows_per_task.max(1);
-    par::for_each_chunk_mut(&mut c[..m * n], rows_per_task * n, |t, cc| {
-        let i0 = t * rows_per_task;
-        let rows = cc.len() / n;
-        sgemm(rows, n, k, &a[i0 * rsa..], rsa, csa, b, rsb, csb, cc, n, accumulate);
-    });
-}
-
 /// A pointer that may cross threads; used only for writes to disjoint column blocks of C.
 #[derive(Clone, Copy)]
 struct SharedMut(*mut f32);

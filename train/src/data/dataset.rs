@@ -86,17 +86,9 @@ pub fn write_dataset(
     ] {
         meta.insert(k.into(), v);
     }
-    let dir = out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(
-        ".{}.tmp-{}",
-        out.file_name().and_then(|f| f.to_str()).unwrap_or("dataset"),
-        std::process::id()
-    ));
-    let result = (|| -> Result<()> {
-        let file = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        let mut w = std::io::BufWriter::with_capacity(1 << 22, file);
+    crate::atomic::write_atomically(out, |w, tmp| {
         let h = header(n, p, &meta);
-        let io = |e| Error::io(&tmp, e);
+        let io = |e| Error::io(tmp, e);
         w.write_all(&(h.len() as u64).to_le_bytes()).map_err(io)?;
         w.write_all(&h).map_err(io)?;
         let mut offsets = Vec::with_capacity(n * 8);
@@ -119,15 +111,8 @@ pub fn write_dataset(
         for v in offsets.iter().chain(&corners) {
             w.write_all(&v.to_le_bytes()).map_err(io)?;
         }
-        let file = w.into_inner().map_err(|e| Error::io(&tmp, e.into_error()))?;
-        file.sync_all().map_err(io)?;
-        std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e))?;
         Ok(())
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    })
 }
 
 /// A data set read back into memory.
