@@ -6,14 +6,15 @@
 //!   (`conv1.weight`, `bn1.weight`, `bn1.bias`, `fc1.weight`, ...) plus each BatchNorm's
 //!   `bnK.running_mean` / `bnK.running_var`; metadata `config` (the network, JSON), `head`,
 //!   `rho`, and the training provenance.
-//! - **Checkpoint** (`homnet-checkpoint/1`): the weights' tensors plus `velocity/<name>` (SGD
-//!   momentum) and metadata `iteration` and `train_config`. Everything else a resumed run needs
+//! - **Checkpoint** (`homnet-checkpoint/1`): the weights' tensors plus the optimiser's state,
+//!   `velocity/<name>` (SGD) or `adam_m/<name>` and `adam_v/<name>` (Adam, with metadata
+//!   `optimizer_steps`), and metadata `iteration` and `train_config`. Everything else a resumed run needs
 //!   (data position, dropout masks) is a pure function of the seed and the iteration.
 
 use crate::error::{Error, Result};
 use crate::limits;
 use homnet_core::model::{HomographyNet, NetConfig};
-use homnet_core::nn::{ParamStore, Sgd};
+use homnet_core::nn::{Optimizer, ParamStore};
 use homnet_core::Tensor;
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -176,15 +177,18 @@ pub fn save_checkpoint(
     path: &Path,
     net: &HomographyNet,
     store: &ParamStore,
-    sgd: &Sgd,
+    opt: &Optimizer,
     iteration: u64,
     train_config: &str,
 ) -> Result<()> {
     let mut tensors = model_tensors(net, store);
-    for ((_, name, _), v) in store.iter().zip(&sgd.velocity) {
-        tensors.push((format!("velocity/{name}"), v.shape().to_vec(), v.data()));
+    for (prefix, slot) in opt.slots() {
+        for ((_, name, _), v) in store.iter().zip(slot) {
+            tensors.push((format!("{prefix}/{name}"), v.shape().to_vec(), v.data()));
+        }
     }
     let mut meta = BTreeMap::new();
+    meta.insert("optimizer_steps".into(), opt.steps().to_string());
     meta.insert("format".into(), CHECKPOINT_FORMAT.to_string());
     meta.insert("iteration".into(), iteration.to_string());
     meta.insert("config".into(), config_json(&net.config));
@@ -195,7 +199,12 @@ pub fn save_checkpoint(
 
 /// Restores a checkpoint into a model and optimiser built from the same configuration; returns
 /// the iteration to continue from.
-pub fn load_checkpoint(path: &Path, net: &mut HomographyNet, store: &mut ParamStore, sgd: &mut Sgd) -> Result<u64> {
+pub fn load_checkpoint(
+    path: &Path,
+    net: &mut HomographyNet,
+    store: &mut ParamStore,
+    opt: &mut Optimizer,
+) -> Result<u64> {
     let file = read_tensors(path, CHECKPOINT_FORMAT)?;
     let bad = |detail: String| Error::Dataset { path: path.into(), detail };
     let cfg = parse_config(path, file.metadata.get("config").map(String::as_str).unwrap_or(""))?;
@@ -203,13 +212,24 @@ pub fn load_checkpoint(path: &Path, net: &mut HomographyNet, store: &mut ParamSt
         return Err(bad(format!("checkpoint is for the network {cfg:?}, this run builds {:?}", net.config)));
     }
     load_model_tensors(path, &file, net, store)?;
-    for (i, (_, name, t)) in store.iter().enumerate() {
-        let key = format!("velocity/{name}");
-        let v = file.tensors.get(&key).ok_or_else(|| bad(format!("tensor '{key}' is missing")))?;
-        if v.shape() != t.shape() {
-            return Err(bad(format!("tensor '{key}' has shape {:?}, expected {:?}", v.shape(), t.shape())));
+    let prefixes: Vec<&'static str> = opt.slots().iter().map(|(p, _)| *p).collect();
+    for prefix in prefixes {
+        for (i, (_, name, t)) in store.iter().enumerate() {
+            let key = format!("{prefix}/{name}");
+            let v = file.tensors.get(&key).ok_or_else(|| {
+                bad(format!("tensor '{key}' is missing (was the checkpoint written with another optimiser?)"))
+            })?;
+            if v.shape() != t.shape() {
+                return Err(bad(format!("tensor '{key}' has shape {:?}, expected {:?}", v.shape(), t.shape())));
+            }
+            opt.set_slot(prefix, i, v.clone()).map_err(|e| bad(format!("tensor '{key}': {e}")))?;
         }
-        sgd.velocity[i] = v.clone();
+    }
+    let steps = file.metadata.get("optimizer_steps").map(|s| s.parse::<u64>());
+    match steps {
+        Some(Ok(n)) => opt.set_steps(n),
+        None if opt.steps() == 0 && matches!(opt, Optimizer::Sgd(_)) => {}
+        other => return Err(bad(format!("metadata 'optimizer_steps' is {other:?}"))),
     }
     file.metadata
         .get("iteration")

@@ -85,3 +85,71 @@ pub fn plot_training_curve(metrics: &Path, out: &Path, title: &str) -> Result<()
     };
     draw().map_err(|e| Error::Config(format!("{}: cannot draw the training curve: {e}", out.display())))
 }
+
+/// The paper's figures (DeTone et al. 2016, Fig. 7), MACE in pixels, for the bar chart.
+pub const PAPER_MACE: [(&str, f64); 4] =
+    [("regression", 9.2), ("orb", 11.7), ("classification", 24.1), ("identity", 49.1)];
+
+/// The paper's comparison figure: one bar per method (ours, blue) beside the paper's figure for
+/// the same method where it has one (grey), MACE in pixels, into `out` (PNG, 900 x 560).
+pub fn plot_mace_bars(methods: &[(String, f64)], out: &Path, title: &str) -> Result<()> {
+    register();
+    if methods.is_empty() || methods.iter().any(|(_, m)| !m.is_finite()) {
+        return Err(Error::Config(format!("{}: nothing finite to plot ({methods:?})", out.display())));
+    }
+    let paper = |name: &str| PAPER_MACE.iter().find(|(n, _)| name.starts_with(n)).map(|(_, v)| *v);
+    let draw = || -> std::result::Result<(), Box<dyn std::error::Error>> {
+        let root = BitMapBackend::new(out, (900, 560)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let ymax = methods.iter().map(|(n, m)| m.max(paper(n).unwrap_or(0.0))).fold(0.0f64, f64::max) * 1.15;
+        let n = methods.len();
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(16)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..n as f64, 0.0..ymax.max(1.0))?;
+        let names: Vec<String> = methods.iter().map(|(n, _)| n.clone()).collect();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n * 2 + 1)
+            .x_label_formatter(&|x| {
+                let i = x.floor() as usize;
+                if (x - i as f64 - 0.5).abs() < 0.01 && i < names.len() {
+                    names[i].clone()
+                } else {
+                    String::new()
+                }
+            })
+            .y_desc("Mean Average Corner Error (px)")
+            .label_style(("sans-serif", 15))
+            .draw()?;
+        for (i, (name, mace)) in methods.iter().enumerate() {
+            let x = i as f64;
+            let ours_blue = RGBColor(52, 101, 164);
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(x + 0.12, 0.0), (x + 0.48, *mace)],
+                ours_blue.filled(),
+            )))?;
+            chart.draw_series(std::iter::once(Text::new(
+                format!("{mace:.1}"),
+                (x + 0.17, *mace + ymax * 0.045),
+                ("sans-serif", 15),
+            )))?;
+            if let Some(p) = paper(name) {
+                let grey = RGBColor(170, 170, 170);
+                chart.draw_series(std::iter::once(Rectangle::new([(x + 0.52, 0.0), (x + 0.88, p)], grey.filled())))?;
+                chart.draw_series(std::iter::once(Text::new(
+                    format!("{p:.1}"),
+                    (x + 0.57, p + ymax * 0.045),
+                    ("sans-serif", 15),
+                )))?;
+            }
+        }
+        root.draw(&Text::new("blue: homnet (this run)   grey: the paper", (90, 50), ("sans-serif", 15)))?;
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| Error::Config(format!("{}: cannot draw the bar chart: {e}", out.display())))
+}

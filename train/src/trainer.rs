@@ -16,7 +16,7 @@ use homnet_core::autodiff::Tape;
 use homnet_core::geometry::mean_corner_error;
 use homnet_core::model::heads::{decode_classification, normalize_input, regression_offset, regression_target, Bins};
 use homnet_core::model::{HomographyNet, NetConfig};
-use homnet_core::nn::{ParamStore, Sgd, StepLr};
+use homnet_core::nn::{Adam, Optimizer, ParamStore, Sgd, StepLr};
 use homnet_core::{Rng, Tensor};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -38,6 +38,19 @@ pub enum Head {
     Classification { bins: usize },
 }
 
+/// Which optimiser a run uses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum OptimizerKind {
+    /// The paper's: SGD with momentum `TrainConfig::momentum`.
+    Sgd,
+    /// Adam with PyTorch's defaults for betas and eps unless set.
+    Adam { beta1: f32, beta2: f32, eps: f32 },
+}
+
+impl OptimizerKind {
+    pub const ADAM_DEFAULT: OptimizerKind = OptimizerKind::Adam { beta1: 0.9, beta2: 0.999, eps: 1e-8 };
+}
+
 /// Everything that defines a run (written as JSON next to its outputs).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainConfig {
@@ -48,6 +61,7 @@ pub struct TrainConfig {
     pub data: Preset,
     pub augment: Augment,
     pub batch: usize,
+    pub optimizer: OptimizerKind,
     pub lr: f32,
     pub momentum: f32,
     pub weight_decay: f32,
@@ -70,6 +84,7 @@ impl TrainConfig {
             data: Preset::PAPER_TRAIN,
             augment: Augment::default(),
             batch: 64,
+            optimizer: OptimizerKind::Sgd,
             lr: 0.005,
             momentum: 0.9,
             weight_decay: 0.0,
@@ -136,7 +151,14 @@ impl TrainConfig {
             Head::Regression => serde_json::json!({"kind": "regression"}),
             Head::Classification { bins } => serde_json::json!({"kind": "classification", "bins": bins}),
         };
+        let optimizer = match self.optimizer {
+            OptimizerKind::Sgd => serde_json::json!({"kind": "sgd"}),
+            OptimizerKind::Adam { beta1, beta2, eps } => {
+                serde_json::json!({"kind": "adam", "beta1": beta1, "beta2": beta2, "eps": eps})
+            }
+        };
         serde_json::json!({
+            "optimizer": optimizer,
             "net": serde_json::from_str::<serde_json::Value>(&checkpoint::config_json(&self.net)).expect("valid JSON"),
             "head": head,
             "data": {"preset": self.data.name, "width": self.data.width, "height": self.data.height, "patch": self.data.patch, "rho": self.data.rho},
@@ -168,7 +190,7 @@ pub struct Trainer {
     cfg: TrainConfig,
     net: HomographyNet,
     store: ParamStore,
-    sgd: Sgd,
+    opt: Optimizer,
     gen: PairGenerator,
     val: Vec<Pair>,
     out_dir: PathBuf,
@@ -200,7 +222,12 @@ impl Trainer {
         let mut store = ParamStore::new();
         let mut init = Rng::new(cfg.seed).split(INIT_STREAM);
         let mut net = HomographyNet::new(cfg.net.clone(), &mut store, &mut init)?;
-        let mut sgd = Sgd::new(&store, cfg.momentum, cfg.weight_decay)?;
+        let mut opt = match cfg.optimizer {
+            OptimizerKind::Sgd => Optimizer::Sgd(Sgd::new(&store, cfg.momentum, cfg.weight_decay)?),
+            OptimizerKind::Adam { beta1, beta2, eps } => {
+                Optimizer::Adam(Adam::new(&store, beta1, beta2, eps, cfg.weight_decay)?)
+            }
+        };
         let gen = PairGenerator::new(images, cfg.data, cfg.seed, cfg.augment.clone())?;
         let val = match (&val_images, cfg.val_every) {
             (Some(v), n) if n > 0 && cfg.val_pairs > 0 => {
@@ -211,7 +238,7 @@ impl Trainer {
         let mut iteration = 0;
         if resume {
             if let Some(last) = checkpoint::list_checkpoints(out_dir)?.last() {
-                iteration = checkpoint::load_checkpoint(last, &mut net, &mut store, &mut sgd)?;
+                iteration = checkpoint::load_checkpoint(last, &mut net, &mut store, &mut opt)?;
                 let file = checkpoint::read_tensors(last, checkpoint::CHECKPOINT_FORMAT)?;
                 let saved = file.metadata.get("train_config").cloned().unwrap_or_default();
                 if !same_run(&saved, &cfg.to_json()) {
@@ -224,7 +251,7 @@ impl Trainer {
         }
         std::fs::write(out_dir.join("config.json"), cfg.to_json())
             .map_err(|e| Error::io(out_dir.join("config.json"), e))?;
-        Ok(Trainer { cfg, net, store, sgd, gen, val, out_dir: out_dir.to_path_buf(), iteration })
+        Ok(Trainer { cfg, net, store, opt, gen, val, out_dir: out_dir.to_path_buf(), iteration })
     }
 
     pub fn iteration(&self) -> u64 {
@@ -239,7 +266,7 @@ impl Trainer {
         &self.net
     }
 
-    /// One SGD step on the next batch; returns the loss. A non-finite loss is an error naming
+    /// One optimiser step on the next batch; returns the loss. A non-finite loss is an error naming
     /// the iteration (nothing is written, so the last checkpoint stays the last good state).
     pub fn step(&mut self) -> Result<f32> {
         let (b, p) = (self.cfg.batch, self.cfg.data.patch);
@@ -275,7 +302,7 @@ impl Trainer {
             let l = tape.scalar(loss)?;
             (l, tape.backward(loss).map_err(nan)?)
         };
-        self.sgd.step(&mut self.store, &grads, self.cfg.schedule().lr(self.iteration)).map_err(nan)?;
+        self.opt.step(&mut self.store, &grads, self.cfg.schedule().lr(self.iteration)).map_err(nan)?;
         self.iteration += 1;
         Ok(loss)
     }
@@ -321,7 +348,7 @@ impl Trainer {
     /// `keep_checkpoints`.
     pub fn checkpoint(&self) -> Result<PathBuf> {
         let path = checkpoint::checkpoint_path(&self.out_dir, self.iteration);
-        checkpoint::save_checkpoint(&path, &self.net, &self.store, &self.sgd, self.iteration, &self.cfg.to_json())?;
+        checkpoint::save_checkpoint(&path, &self.net, &self.store, &self.opt, self.iteration, &self.cfg.to_json())?;
         let all = checkpoint::list_checkpoints(&self.out_dir)?;
         for old in all.iter().take(all.len().saturating_sub(self.cfg.keep_checkpoints)) {
             std::fs::remove_file(old).map_err(|e| Error::io(old, e))?;

@@ -58,3 +58,47 @@ fn bad_arguments_fail_clearly() {
         assert!(!out.exists(), "{args:?} left a file behind");
     }
 }
+
+/// `eval` with the baselines only: the JSON contract, the bar chart, and ORB + RANSAC far better
+/// than the identity on the paper's test protocol.
+#[test]
+fn eval_scores_the_baselines_and_draws_the_chart() {
+    let dir = tempfile::tempdir().unwrap();
+    let test = dir.path().join("test.safetensors");
+    let run = homnet()
+        .args(["generate", "--images", &bundled(), "--preset", "paper-test", "--pairs", "24", "--out"])
+        .arg(&test)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let (json, png) = (dir.path().join("eval.json"), dir.path().join("eval.png"));
+    let run = homnet()
+        .args(["eval", "--baselines", "identity,orb", "--test"])
+        .arg(&test)
+        .arg("--json")
+        .arg(&json)
+        .arg("--plot")
+        .arg(&png)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("identity") && stdout.contains("orb"), "{stdout}");
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(v["pairs"], 24);
+    let methods = v["methods"].as_array().unwrap();
+    let mace = |name: &str| methods.iter().find(|m| m["name"] == name).unwrap()["mace"].as_f64().unwrap();
+    for m in methods {
+        for key in ["name", "mace", "median", "p90", "ms_per_pair"] {
+            assert!(!m[key].is_null(), "{key} missing in {m}");
+        }
+    }
+    let (id, orb) = (mace("identity"), mace("orb"));
+    assert!(id > 30.0 && id < 70.0, "identity {id}");
+    assert!(orb < 0.6 * id, "ORB + RANSAC {orb} px vs identity {id} px");
+    let png_bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&png_bytes[1..4], b"PNG");
+    let run = homnet().args(["eval", "--baselines", "sift", "--test"]).arg(&test).output().unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("unknown baseline 'sift'"));
+}

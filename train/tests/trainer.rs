@@ -198,3 +198,42 @@ fn eval_scores_a_model_with_the_papers_protocol() {
     };
     assert!(e.contains("homnet-weights/1"), "{e}");
 }
+
+/// Adam's state (both moments and the step counter behind the bias correction) survives a
+/// resume: 2n straight equals n + resume + n, and Adam really trains differently from SGD. An
+/// SGD checkpoint does not resume an Adam run.
+#[test]
+fn adam_resumes_bit_for_bit() {
+    use homnet_train::trainer::OptimizerKind;
+    let imgs = images();
+    let stop = AtomicBool::new(false);
+    let meta = BTreeMap::new();
+    let adam = || TrainConfig { optimizer: OptimizerKind::ADAM_DEFAULT, lr: 1e-3, val_every: 0, ..tiny() };
+    let straight_dir = tempfile::tempdir().unwrap();
+    let mut straight = Trainer::new(adam(), imgs.clone(), None, straight_dir.path(), false).unwrap();
+    straight.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    let ckpt = checkpoint::list_checkpoints(straight_dir.path()).unwrap().pop().unwrap();
+    let file = checkpoint::read_tensors(&ckpt, checkpoint::CHECKPOINT_FORMAT).unwrap();
+    assert_eq!(file.metadata["optimizer_steps"], "6");
+    assert!(file.tensors.contains_key("adam_v/fc1.weight") && !file.tensors.contains_key("velocity/fc1.weight"));
+
+    let split_dir = tempfile::tempdir().unwrap();
+    let mut first =
+        Trainer::new(TrainConfig { iterations: 3, ..adam() }, imgs.clone(), None, split_dir.path(), false).unwrap();
+    first.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    drop(first);
+    let mut second = Trainer::new(adam(), imgs.clone(), None, split_dir.path(), true).unwrap();
+    second.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    assert_eq!(weights_of(&straight), weights_of(&second), "Adam: n + resume + n differs from 2n");
+
+    let sgd_dir = tempfile::tempdir().unwrap();
+    let mut sgd =
+        Trainer::new(TrainConfig { val_every: 0, ..tiny() }, imgs.clone(), None, sgd_dir.path(), false).unwrap();
+    sgd.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    assert_ne!(weights_of(&straight), weights_of(&sgd));
+    let e = match Trainer::new(adam(), imgs, None, sgd_dir.path(), true) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("an SGD checkpoint resumed an Adam run"),
+    };
+    assert!(e.contains("adam_m/") || e.contains("different configuration"), "{e}");
+}

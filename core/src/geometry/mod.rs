@@ -20,12 +20,14 @@ pub mod dlt;
 pub mod error;
 pub mod four_point;
 pub mod homography;
+pub mod ransac;
 pub mod warp;
 
 pub use dlt::{find_homography_dlt, find_homography_least_squares};
 pub use error::{corner_errors, mean_corner_error};
 pub use four_point::{a_to_b_from_offsets, b_to_a_from_offsets, homography_from_4, offsets_from_b_to_a, patch_corners};
 pub use homography::Homography;
+pub use ransac::{find_homography_ransac, RansacFit, RansacParams};
 
 /// A point (x, y) in pixels.
 pub type Point = [f64; 2];

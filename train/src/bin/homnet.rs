@@ -79,10 +79,20 @@ struct TrainArgs {
     dropout: Option<f32>,
     #[arg(long, default_value_t = 64)]
     batch: usize,
+    /// sgd (the paper's, with --momentum) or adam (PyTorch's rule; --beta1, --beta2, --eps).
+    #[arg(long, default_value = "sgd")]
+    optimizer: String,
     #[arg(long, default_value_t = 0.005)]
     lr: f32,
+    /// SGD momentum.
     #[arg(long, default_value_t = 0.9)]
     momentum: f32,
+    #[arg(long, default_value_t = 0.9)]
+    beta1: f32,
+    #[arg(long, default_value_t = 0.999)]
+    beta2: f32,
+    #[arg(long, default_value_t = 1e-8)]
+    eps: f32,
     #[arg(long, default_value_t = 0.0)]
     weight_decay: f32,
     /// Divide the learning rate by 1/gamma every this many iterations.
@@ -116,15 +126,22 @@ enum Command {
     /// Scores a model on a fixed test set with the paper's protocol (resize to the network's
     /// input, offsets scaled back), against the identity baseline.
     Eval {
-        /// Weights file (model.safetensors from `homnet train`).
+        /// Weights file (model.safetensors from `homnet train`); repeatable; none scores only
+        /// the baselines.
         #[arg(long)]
-        model: PathBuf,
+        model: Vec<PathBuf>,
         /// Test set from `homnet generate --preset paper-test`.
         #[arg(long)]
         test: PathBuf,
+        /// Baselines, comma-separated: identity, orb (ORB + RANSAC, pure Rust).
+        #[arg(long, default_value = "identity", value_delimiter = ',')]
+        baselines: Vec<String>,
         /// Also write the results as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Draw the paper's bar chart (MACE per method, beside the paper's figures) as a PNG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
         #[arg(long)]
         threads: Option<usize>,
     },
@@ -269,7 +286,12 @@ fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool, String> {
 }
 
 fn train(a: TrainArgs) -> Result<(), String> {
-    use homnet_train::trainer::{Head, TrainConfig, Trainer};
+    use homnet_train::trainer::{Head, OptimizerKind, TrainConfig, Trainer};
+    let optimizer = match a.optimizer.as_str() {
+        "sgd" => OptimizerKind::Sgd,
+        "adam" => OptimizerKind::Adam { beta1: a.beta1, beta2: a.beta2, eps: a.eps },
+        other => return Err(format!("unknown optimizer '{other}' (sgd, adam)")),
+    };
     let head = match a.head.as_str() {
         "regression" => Head::Regression,
         "classification" => Head::Classification { bins: a.bins },
@@ -289,6 +311,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
         data: Preset::PAPER_TRAIN,
         augment: a.augment.build(),
         batch: a.batch,
+        optimizer,
         lr: a.lr,
         momentum: a.momentum,
         weight_decay: a.weight_decay,
@@ -354,19 +377,62 @@ fn train(a: TrainArgs) -> Result<(), String> {
     })
 }
 
-fn eval(model: &std::path::Path, test: &std::path::Path, json: Option<&std::path::Path>) -> Result<(), String> {
+fn eval(
+    models: &[PathBuf],
+    test: &std::path::Path,
+    baselines: &[String],
+    json: Option<&std::path::Path>,
+    plot: Option<&std::path::Path>,
+) -> Result<(), String> {
     use homnet_train::eval;
+    for b in baselines {
+        if !["identity", "orb"].contains(&b.as_str()) {
+            return Err(format!("unknown baseline '{b}' (identity, orb)"));
+        }
+    }
+    if models.is_empty() && baselines.is_empty() {
+        return Err("nothing to evaluate: give --model and/or --baselines".into());
+    }
     let ds = dataset::read_dataset(test).map_err(|e| e.to_string())?;
-    let mut m = eval::load_model(model).map_err(|e| e.to_string())?;
-    let bar = indicatif::ProgressBar::new(ds.pairs as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} evaluating [{bar:30}] {pos}/{len} pairs, ETA {eta}")
+    let mut loaded = Vec::new();
+    for m in models {
+        loaded.push(eval::load_model(m).map_err(|e| e.to_string())?);
+    }
+    let bar = |what: &str| {
+        let bar = indicatif::ProgressBar::new(ds.pairs as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(&format!(
+                "{{spinner}} {what} [{{bar:30}}] {{pos}}/{{len}} pairs, ETA {{eta}}"
+            ))
             .expect("template")
             .progress_chars("=> "),
-    );
-    let net = eval::network(&mut m, &ds, &|n| bar.set_position(n as u64)).map_err(|e| e.to_string())?;
-    bar.finish_and_clear();
-    let methods = [net, eval::identity(&ds).map_err(|e| e.to_string())?];
+        );
+        bar
+    };
+    let mut methods = Vec::new();
+    for m in &mut loaded {
+        let b = bar("network");
+        let s = eval::network(m, &ds, &|n| b.set_position(n as u64)).map_err(|e| e.to_string())?;
+        b.finish_and_clear();
+        methods.push(s);
+    }
+    for name in baselines {
+        match name.as_str() {
+            "identity" => methods.push(eval::identity(&ds).map_err(|e| e.to_string())?),
+            _ => {
+                let b = bar("ORB + RANSAC");
+                let (s, fallbacks) =
+                    eval::orb_baseline(&ds, &|n| b.set_position(n as u64)).map_err(|e| e.to_string())?;
+                b.finish_and_clear();
+                eprintln!(
+                    "homnet: ORB + RANSAC found no homography on {fallbacks} of {} pairs (identity used)",
+                    ds.pairs
+                );
+                methods.push(s);
+            }
+        }
+    }
+    println!("{} pairs from {}", ds.pairs, test.display());
     println!("{:<16} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
     for s in &methods {
         println!("{:<16} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
@@ -377,8 +443,19 @@ fn eval(model: &std::path::Path, test: &std::path::Path, json: Option<&std::path
             "pairs": ds.pairs,
             "methods": methods.iter().map(|s| serde_json::json!({"name": s.name, "mace": s.mace, "median": s.median, "p90": s.p90, "ms_per_pair": s.ms_per_pair})).collect::<Vec<_>>(),
         });
-        std::fs::write(path, serde_json::to_string_pretty(&v).expect("JSON"))
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let text = serde_json::to_string_pretty(&v).expect("JSON");
+        homnet_train::atomic::write_atomically(path, |w, p| {
+            use std::io::Write;
+            w.write_all(text.as_bytes()).map_err(|e| homnet_train::error::Error::io(p, e))
+        })
+        .map_err(|e| e.to_string())?;
+    }
+    if let Some(path) = plot {
+        let bars: Vec<(String, f64)> = methods.iter().map(|s| (s.name.clone(), s.mace)).collect();
+        let title =
+            format!("MACE on {} test pairs ({})", ds.pairs, test.file_name().and_then(|f| f.to_str()).unwrap_or(""));
+        homnet_train::plot::plot_mace_bars(&bars, path, &title).map_err(|e| e.to_string())?;
+        eprintln!("homnet: wrote {}", path.display());
     }
     Ok(())
 }
@@ -386,7 +463,9 @@ fn eval(model: &std::path::Path, test: &std::path::Path, json: Option<&std::path
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Train(a) => train(*a),
-        Command::Eval { model, test, json, threads } => pool(threads)?.install(|| eval(&model, &test, json.as_deref())),
+        Command::Eval { model, test, baselines, json, plot, threads } => {
+            pool(threads)?.install(|| eval(&model, &test, &baselines, json.as_deref(), plot.as_deref()))
+        }
         Command::Plot { run, out } => {
             let out = out.unwrap_or_else(|| run.join("training.png"));
             homnet_train::plot::plot_training_curve(&run.join("metrics.jsonl"), &out, "HomographyNet training")

@@ -6,6 +6,8 @@
 //! Mean Average Corner Error against the labels; the identity (all offsets 0) is the trivial
 //! baseline.
 
+pub mod orb;
+
 use crate::checkpoint;
 use crate::data::dataset::Dataset;
 use crate::data::GrayImage;
@@ -129,4 +131,43 @@ pub fn network(model: &mut Model, ds: &Dataset, progress: &dyn Fn(usize)) -> Res
     }
     let ms = start.elapsed().as_secs_f64() * 1e3 / ds.pairs.max(1) as f64;
     Ok(score(name, errors, ms))
+}
+
+/// The paper's ORB + RANSAC baseline on every test pair (patch A -> patch B at full test
+/// resolution): the identity where ORB finds no homography, offsets clipped to [-rho, rho] with
+/// rho = P / 4 (64 for the 256 px test patches). Returns the score and how many pairs fell back
+/// to the identity.
+pub fn orb_baseline(ds: &Dataset, progress: &(dyn Fn(usize) + Sync)) -> Result<(Score, usize)> {
+    use homnet_core::geometry::{offsets_from_b_to_a, patch_corners, RansacParams};
+    use rayon::prelude::*;
+    let p = ds.patch;
+    let rho = p as f64 / 4.0;
+    let corners = patch_corners(0.0, 0.0, p as f64);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let start = Instant::now();
+    let results: Vec<Result<(f64, bool)>> = (0..ds.pairs)
+        .into_par_iter()
+        .map(|i| {
+            let (a, b) = ds.patches_of(i);
+            let ga = orb::Gray8::new(p, p, a.to_vec()).expect("patch size checked by the reader");
+            let gb = orb::Gray8::new(p, p, b.to_vec()).expect("patch size checked by the reader");
+            let fit = orb::estimate_a_to_b(&ga, &gb, &orb::OrbParams::default(), 25, &RansacParams::default());
+            // ORB finds A -> B; the label is B -> A (geometry module docs).
+            let est = fit.ok().and_then(|f| f.h.inverse().ok()).and_then(|h| offsets_from_b_to_a(&h, &corners).ok());
+            let fell_back = est.is_none();
+            let est = est.unwrap_or([0.0; 8]).map(|v| if v.is_finite() { v.clamp(-rho, rho) } else { 0.0 });
+            let e = mean_corner_error(&ds.offsets_of(i).map(|v| v as f64), &est)?;
+            progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+            Ok((e, fell_back))
+        })
+        .collect();
+    let ms = start.elapsed().as_secs_f64() * 1e3 / ds.pairs.max(1) as f64;
+    let mut errors = Vec::with_capacity(ds.pairs);
+    let mut fallbacks = 0;
+    for r in results {
+        let (e, f) = r?;
+        errors.push(e);
+        fallbacks += f as usize;
+    }
+    Ok((score("orb", errors, ms), fallbacks))
 }
