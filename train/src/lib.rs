@@ -9,10 +9,12 @@ pub mod bench;
 pub mod checkpoint;
 pub mod data;
 pub mod error;
+pub mod estimate;
 pub mod eval;
 pub mod limits;
 pub mod peak;
 pub mod plot;
 pub mod trainer;
+pub mod viz;
 
 pub use error::{Error, Result};

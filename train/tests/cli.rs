@@ -102,3 +102,84 @@ fn eval_scores_the_baselines_and_draws_the_chart() {
     assert!(!run.status.success());
     assert!(String::from_utf8_lossy(&run.stderr).contains("unknown baseline 'sift'"));
 }
+
+/// Trains a 2-iteration compact model (tiny batch) into `dir` and returns its weights path.
+fn quick_model(dir: &Path, head: &str) -> std::path::PathBuf {
+    let out = dir.join(format!("run-{head}"));
+    let run = homnet()
+        .args(["train", "--preset", "compact", "--head", head, "--iterations", "2", "--batch", "2", "--val-every", "0"])
+        .args(["--images", &bundled(), "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    out.join("model.safetensors")
+}
+
+/// `estimate` end to end: the matrix and offsets (text and JSON), the visualisation, a ground
+/// truth file, and clear errors for images of different sizes and malformed ground truth.
+#[test]
+fn estimate_reports_h_offsets_and_draws_the_pair() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = Path::new(&bundled()).join("camera.png");
+    // B: A shifted, written as a PNG of the same size.
+    let img = image::open(&a).unwrap().to_luma8();
+    let (w, h) = img.dimensions();
+    let shifted = image::GrayImage::from_fn(w, h, |x, y| *img.get_pixel(x.saturating_sub(6), y.saturating_sub(4)));
+    let b = dir.path().join("b.png");
+    shifted.save(&b).unwrap();
+    let gt = dir.path().join("H1to2p");
+    std::fs::write(&gt, "1 0 6\n0 1 4\n0 0 1\n").unwrap();
+    for head in ["regression", "classification"] {
+        let model = quick_model(dir.path(), head);
+        let viz = dir.path().join(format!("viz-{head}.png"));
+        let run = homnet()
+            .args(["estimate", "--json", "--model"])
+            .arg(&model)
+            .arg(&a)
+            .arg(&b)
+            .arg("--gt")
+            .arg(&gt)
+            .arg("--viz")
+            .arg(&viz)
+            .output()
+            .unwrap();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+        assert_eq!(v["h"].as_array().unwrap().len(), 9);
+        assert!((v["h"][8].as_f64().unwrap() - 1.0).abs() < 1e-12);
+        assert_eq!(v["offsets"].as_array().unwrap().len(), 8);
+        assert!(v["gt_corner_error"].as_f64().unwrap().is_finite());
+        assert_eq!(v["confidence"].is_array(), head == "classification", "{v}");
+        let png = image::open(&viz).unwrap();
+        assert_eq!(png.width(), 2 * w + 12);
+        assert!(png.height() > h || head == "regression", "heat maps below the pair for classification");
+        // Text output names the matrix and the corners.
+        let run = homnet().args(["estimate", "--refine", "2", "--model"]).arg(&model).arg(&a).arg(&b).output().unwrap();
+        let text = String::from_utf8_lossy(&run.stdout);
+        assert!(run.status.success() && text.contains("H (A -> B") && text.contains("bottom-left"), "{text}");
+    }
+    let model = dir.path().join("run-regression/model.safetensors");
+    let other = Path::new(&bundled()).join("chelsea.png");
+    let bad_gt = dir.path().join("bad.txt");
+    std::fs::write(&bad_gt, "1 0 0\n0 1 0\n").unwrap();
+    let cases: Vec<(Vec<std::ffi::OsString>, &str)> = vec![
+        (vec![a.clone().into(), other.clone().into()], "same size"),
+        (vec![a.clone().into(), b.clone().into(), "--gt".into(), bad_gt.clone().into()], "expected 9 numbers"),
+        (vec![a.clone().into(), b.clone().into(), "--fit".into(), "stretch".into()], "unknown --fit"),
+        (vec![a.clone().into(), dir.path().join("missing.png").into()], "missing.png"),
+    ];
+    for (args, want) in cases {
+        let run = homnet().args(["estimate", "--model"]).arg(&model).args(&args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success() && stderr.contains(want), "{args:?}: {stderr}");
+    }
+    let run = homnet()
+        .args(["estimate", "--allow-different-sizes", "--model"])
+        .arg(&model)
+        .arg(&a)
+        .arg(&other)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+}

@@ -84,6 +84,9 @@ pub struct Decoded {
     pub expected: [f32; 8],
     /// Per corner: product of its two coordinates' top probabilities.
     pub corner_confidence: [f32; 4],
+    /// The softmax of every coordinate, 8 x bins (coordinate-major): corner k's joint
+    /// distribution over (du, dv) bins is the outer product of rows 2k and 2k + 1.
+    pub probabilities: Vec<f32>,
 }
 
 /// Decodes one sample's 8 x `bins.count` logits.
@@ -98,7 +101,8 @@ pub fn decode_classification(logits: &[f32], bins: Bins) -> Result<Decoded> {
         });
     }
     crate::error::check_finite("decode_classification", "logits", logits)?;
-    let mut out = Decoded { argmax: [0.0; 8], expected: [0.0; 8], corner_confidence: [1.0; 4] };
+    let mut out =
+        Decoded { argmax: [0.0; 8], expected: [0.0; 8], corner_confidence: [1.0; 4], probabilities: vec![0.0; 8 * k] };
     for c in 0..8 {
         let z = &logits[c * k..(c + 1) * k];
         let mx = z.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
@@ -106,6 +110,7 @@ pub fn decode_classification(logits: &[f32], bins: Bins) -> Result<Decoded> {
         let (mut best, mut best_p, mut mean) = (0usize, 0.0f64, 0.0f64);
         for (b, &v) in z.iter().enumerate() {
             let p = libm::exp((v - mx) as f64) / e;
+            out.probabilities[c * k + b] = p as f32;
             mean += p * bins.centre(b) as f64;
             if p > best_p {
                 best_p = p;

@@ -74,6 +74,10 @@ struct TrainArgs {
     head: String,
     #[arg(long, default_value_t = 21)]
     bins: usize,
+    /// Corner perturbation of the training pairs, pixels (the paper's: 32); the regression
+    /// target is offset / rho.
+    #[arg(long, default_value_t = 32.0)]
+    rho: f32,
     /// Dropout probability after the last conv block and after FC1 (default: the preset's, 0.5).
     #[arg(long)]
     dropout: Option<f32>,
@@ -153,6 +157,34 @@ enum Command {
         /// The PNG to write (default: RUN/training.png).
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Estimates the homography between two images with a trained model: prints the 3x3 matrix
+    /// mapping A's pixels to B's and the 4-point offsets at A's corners (the data set's label
+    /// convention: d_i = H_ba(c_i) - c_i).
+    Estimate {
+        #[arg(long)]
+        model: PathBuf,
+        a: PathBuf,
+        b: PathBuf,
+        /// Print JSON ({"h": [9 numbers], "offsets": [8], "confidence": [4] for classification}).
+        #[arg(long)]
+        json: bool,
+        /// Draw A and B side by side with A's outline mapped into B (green: estimate, blue:
+        /// ground truth) and, for the classification head, the 4 corner distributions.
+        #[arg(long)]
+        viz: Option<PathBuf>,
+        /// Ground-truth homography A -> B: 9 numbers, row-major (the Oxford H1toNp layout).
+        #[arg(long)]
+        gt: Option<PathBuf>,
+        /// resize (the whole image, default) or center-crop (the largest centred square).
+        #[arg(long, default_value = "resize")]
+        fit: String,
+        /// Re-estimate on A warped by the estimate this many times (beyond the paper).
+        #[arg(long, default_value_t = 0)]
+        refine: usize,
+        /// Accept images of different sizes (each is mapped to the input on its own).
+        #[arg(long)]
+        allow_different_sizes: bool,
     },
     /// Writes a fixed data set of pairs (safetensors: u8 patches [N,2,P,P], f32 offsets [N,8],
     /// f32 corners [N,4,2], with metadata).
@@ -308,7 +340,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
     let cfg = TrainConfig {
         net,
         head,
-        data: Preset::PAPER_TRAIN,
+        data: Preset { rho: a.rho, ..Preset::PAPER_TRAIN },
         augment: a.augment.build(),
         batch: a.batch,
         optimizer,
@@ -460,6 +492,121 @@ fn eval(
     Ok(())
 }
 
+fn parse_fit(fit: &str) -> Result<homnet_train::estimate::Fit, String> {
+    match fit {
+        "resize" => Ok(homnet_train::estimate::Fit::Resize),
+        "center-crop" => Ok(homnet_train::estimate::Fit::CenterCrop),
+        other => Err(format!("unknown --fit '{other}' (resize, center-crop)")),
+    }
+}
+
+/// A and B side by side, A's outline mapped into B by each homography (A -> B).
+fn draw_pair(
+    a: &data::GrayImage,
+    b: &data::GrayImage,
+    quads: &[(&homnet_core::geometry::Homography, [u8; 3])],
+    probabilities: Option<(&[f32], usize)>,
+    path: &std::path::Path,
+) -> Result<(), String> {
+    use homnet_train::viz::{corner_distribution, Canvas};
+    let gap = 12;
+    let mut c = Canvas::side_by_side(&[a, b], gap);
+    let (w, h) = (a.width as f64, a.height as f64);
+    let outline = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]];
+    for (hm, color) in quads {
+        let mapped: Vec<[f64; 2]> = outline.iter().filter_map(|p| hm.apply(*p).ok()).collect();
+        if let Ok(q) = <[[f64; 2]; 4]>::try_from(mapped) {
+            c.quad(&q, (a.width + gap) as f64, *color);
+        }
+    }
+    if let Some((probs, bins)) = probabilities {
+        let cell = 4;
+        let side = bins * cell;
+        let top = c.height + 10;
+        c.extend_down(side + 20);
+        for k in 0..4 {
+            c.heat_map(&corner_distribution(probs, bins, k), bins, 10 + k * (side + 16), top, cell);
+        }
+    }
+    c.save_png(path).map_err(|e| e.to_string())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn estimate(
+    model: &std::path::Path,
+    a: &std::path::Path,
+    b: &std::path::Path,
+    json: bool,
+    viz: Option<&std::path::Path>,
+    gt: Option<&std::path::Path>,
+    fit: &str,
+    refine: usize,
+    allow_different_sizes: bool,
+) -> Result<(), String> {
+    use homnet_train::estimate as est;
+    let fit = parse_fit(fit)?;
+    let ia = data::load_image(a).map_err(|e| e.to_string())?;
+    let ib = data::load_image(b).map_err(|e| e.to_string())?;
+    if (ia.width, ia.height) != (ib.width, ib.height) && !allow_different_sizes {
+        return Err(format!(
+            "{} is {}x{} but {} is {}x{}: give two images of the same size, or --allow-different-sizes",
+            a.display(),
+            ia.width,
+            ia.height,
+            b.display(),
+            ib.width,
+            ib.height
+        ));
+    }
+    let truth = gt.map(est::read_homography).transpose().map_err(|e| e.to_string())?;
+    let mut m = homnet_train::eval::load_model(model).map_err(|e| e.to_string())?;
+    let e = est::estimate_pair(&mut m, &ia, &ib, fit, refine).map_err(|e| e.to_string())?;
+    let gt_error = truth
+        .as_ref()
+        .map(|t| est::corner_error(&e.a_to_b, t, ia.width, ia.height))
+        .transpose()
+        .map_err(|e| e.to_string())?;
+    if json {
+        let mut v = serde_json::json!({"h": e.a_to_b.0, "offsets": e.offsets});
+        if let Some(c) = e.confidence {
+            v["confidence"] = serde_json::json!(c);
+        }
+        if let Some(g) = gt_error {
+            v["gt_corner_error"] = serde_json::json!(g);
+        }
+        println!("{v}");
+    } else {
+        println!("H (A -> B, row-major, h33 = 1):");
+        for r in 0..3 {
+            println!(
+                "  {:>14.6e} {:>14.6e} {:>14.6e}",
+                e.a_to_b.0[3 * r],
+                e.a_to_b.0[3 * r + 1],
+                e.a_to_b.0[3 * r + 2]
+            );
+        }
+        let names = ["top-left", "top-right", "bottom-right", "bottom-left"];
+        println!("offsets at A's corners (label convention, px):");
+        for (k, n) in names.iter().enumerate() {
+            let conf = e.confidence.map(|c| format!("  confidence {:.3}", c[k])).unwrap_or_default();
+            println!("  {n:<13} du {:>8.2}  dv {:>8.2}{conf}", e.offsets[2 * k], e.offsets[2 * k + 1]);
+        }
+        if let Some(g) = gt_error {
+            println!("corner error against the ground truth: {g:.2} px");
+        }
+    }
+    if let Some(path) = viz {
+        let mut quads = vec![(&e.a_to_b, homnet_train::viz::GREEN)];
+        if let Some(t) = truth.as_ref() {
+            quads.push((t, homnet_train::viz::BLUE));
+        }
+        let probs = e.probabilities.as_deref().zip(m.bins.map(|b| b.count));
+        draw_pair(&ia, &ib, &quads, probs, path)?;
+        eprintln!("homnet: wrote {}", path.display());
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Train(a) => train(*a),
@@ -472,6 +619,9 @@ fn run(cli: Cli) -> Result<(), String> {
                 .map_err(|e| e.to_string())?;
             eprintln!("homnet: wrote {}", out.display());
             Ok(())
+        }
+        Command::Estimate { model, a, b, json, viz, gt, fit, refine, allow_different_sizes } => {
+            estimate(&model, &a, &b, json, viz.as_deref(), gt.as_deref(), &fit, refine, allow_different_sizes)
         }
         Command::Generate { images, preset, pairs, seed, out, augment } => {
             generate(&images, &preset, pairs, seed, &out, augment.build())

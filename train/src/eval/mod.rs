@@ -14,7 +14,7 @@ use crate::data::GrayImage;
 use crate::error::{Error, Result};
 use homnet_core::autodiff::Tape;
 use homnet_core::geometry::mean_corner_error;
-use homnet_core::model::heads::{decode_classification, normalize_input, regression_offset, Bins};
+use homnet_core::model::heads::{decode_classification, normalize_input, regression_offset, Bins, Decoded};
 use homnet_core::model::HomographyNet;
 use homnet_core::nn::ParamStore;
 use homnet_core::{Rng, Tensor};
@@ -61,18 +61,29 @@ pub fn load_model(path: &Path) -> Result<Model> {
 impl Model {
     /// Offsets (pixels of the network's input) for a batch of input tensors [N, 2, S, S].
     pub fn predict(&mut self, x: Tensor) -> Result<Vec<[f32; 8]>> {
+        Ok(self.predict_detailed(x)?.0)
+    }
+
+    /// Offsets, and for the classification head each sample's decoded distributions.
+    pub fn predict_detailed(&mut self, x: Tensor) -> Result<(Vec<[f32; 8]>, Vec<Decoded>)> {
         let outputs = self.net.config.outputs;
         let mut tape = Tape::new(&self.store);
         let xv = tape.input(x)?;
         let y = self.net.forward(&mut tape, xv, false, &Rng::new(0))?;
         let y = tape.value(y)?;
-        y.data()
-            .chunks_exact(outputs)
-            .map(|row| match self.bins {
-                None => Ok(std::array::from_fn(|k| regression_offset(row[k], self.rho).clamp(-self.rho, self.rho))),
-                Some(b) => Ok(decode_classification(row, b)?.argmax),
-            })
-            .collect()
+        let (mut offsets, mut decoded) = (Vec::new(), Vec::new());
+        for row in y.data().chunks_exact(outputs) {
+            match self.bins {
+                None => offsets
+                    .push(std::array::from_fn(|k| regression_offset(row[k], self.rho).clamp(-self.rho, self.rho))),
+                Some(b) => {
+                    let d = decode_classification(row, b)?;
+                    offsets.push(d.argmax);
+                    decoded.push(d);
+                }
+            }
+        }
+        Ok((offsets, decoded))
     }
 }
 

@@ -1,0 +1,156 @@
+//! Homography estimation on a user's own image pair with a trained model.
+//!
+//! Each image is brought to the network's square input by [`Fit`] (a resize of the whole image,
+//! or a centre crop then a resize); the map from image pixels to input pixels is
+//! N(x) = s (x - o + 0.5) - 0.5 per axis (pixel centres at integers, `o` the crop origin). The
+//! network's offsets d at the input's corners c give H_ba = homography_from_4(c, c + d) (the
+//! label's direction, see `homnet_core::geometry`), so A -> B in input pixels is its inverse,
+//! and in the images' own pixels H_ab = N_b^-1 H_ab,net N_a.
+//!
+//! `refine` > 0 repeats the estimate on A warped by the current estimate (beyond the paper):
+//! the residual A' -> B is composed onto H_ab.
+
+use crate::data::GrayImage;
+use crate::error::{Error, Result};
+use crate::eval::Model;
+use homnet_core::geometry::warp::warp_inverse_f32;
+use homnet_core::geometry::{a_to_b_from_offsets, patch_corners, Homography};
+use homnet_core::model::heads::normalize_input;
+use homnet_core::Tensor;
+
+/// How an image becomes the network's square input.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Fit {
+    /// The whole image resized (aspect ratio not kept).
+    Resize,
+    /// The largest centred square, resized.
+    CenterCrop,
+}
+
+/// Smallest image side accepted: below this there is nothing to align.
+pub const MIN_SIDE: usize = 16;
+
+/// The network input for an image and the map from image pixels to input pixels.
+pub fn to_network_input(img: &GrayImage, side: usize, fit: Fit) -> Result<(GrayImage, Homography)> {
+    if img.width < MIN_SIDE || img.height < MIN_SIDE {
+        return Err(Error::Config(format!(
+            "the image is {}x{}; both sides must be at least {MIN_SIDE} px",
+            img.width, img.height
+        )));
+    }
+    let (ox, oy, w, h) = match fit {
+        Fit::Resize => (0, 0, img.width, img.height),
+        Fit::CenterCrop => {
+            let m = img.width.min(img.height);
+            ((img.width - m) / 2, (img.height - m) / 2, m, m)
+        }
+    };
+    let cropped = if (w, h) == (img.width, img.height) {
+        img.clone()
+    } else {
+        let mut data = Vec::with_capacity(w * h);
+        for y in oy..oy + h {
+            data.extend_from_slice(&img.data[y * img.width + ox..y * img.width + ox + w]);
+        }
+        GrayImage::new(w, h, data)?
+    };
+    let input = cropped.resized(side, side)?;
+    let (sx, sy) = (side as f64 / w as f64, side as f64 / h as f64);
+    let n = Homography([sx, 0.0, sx * (0.5 - ox as f64) - 0.5, 0.0, sy, sy * (0.5 - oy as f64) - 0.5, 0.0, 0.0, 1.0]);
+    Ok((input, n))
+}
+
+/// What the model says about a pair.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// Maps A's pixels to B's (row-major, h33 = 1).
+    pub a_to_b: Homography,
+    /// The same in network-input pixels.
+    pub a_to_b_input: Homography,
+    /// The 4-point parameterisation at A's own corners (0,0), (W,0), (W,H), (0,H), in the
+    /// data set's label convention: d_i = H_ba(c_i) - c_i, pixels of the images.
+    pub offsets: [f64; 8],
+    /// Classification head: per corner, the product of its two coordinates' top probabilities
+    /// (of the first pass).
+    pub confidence: Option<[f32; 4]>,
+    /// Classification head: the softmax per coordinate, 8 x bins (first pass).
+    pub probabilities: Option<Vec<f32>>,
+}
+
+/// The network's A -> B estimate on two input-sized images (values in [0, 1]).
+fn pass(model: &mut Model, a: &[f32], b: &[f32], side: usize) -> Result<(Homography, Option<([f32; 4], Vec<f32>)>)> {
+    let data: Vec<f32> = a.iter().chain(b).map(|&v| normalize_input(v)).collect();
+    let (offsets, decoded) = model.predict_detailed(Tensor::new(&[1, 2, side, side], data)?)?;
+    let c = patch_corners(0.0, 0.0, side as f64);
+    let h = a_to_b_from_offsets(&c, &offsets[0].map(|v| v as f64))?;
+    Ok((h, decoded.into_iter().next().map(|d| (d.corner_confidence, d.probabilities))))
+}
+
+/// Estimates the homography from A to B (images of any size, each mapped by `fit`).
+pub fn estimate_pair(model: &mut Model, a: &GrayImage, b: &GrayImage, fit: Fit, refine: usize) -> Result<Estimate> {
+    let side = model.net.config.input;
+    let (ia, na) = to_network_input(a, side, fit).map_err(|e| Error::Config(format!("image A: {e}")))?;
+    let (ib, nb) = to_network_input(b, side, fit).map_err(|e| Error::Config(format!("image B: {e}")))?;
+    let (mut h, extra) = pass(model, &ia.data, &ib.data, side)?;
+    let mut warped = vec![0.0f32; side * side];
+    for _ in 0..refine {
+        // A' = A warped into B's frame by the current estimate: A'(x) = A(H_ba(x)).
+        warp_inverse_f32(&ia.data, side, side, &h.inverse()?, &mut warped, side, side)?;
+        let (residual, _) = pass(model, &warped, &ib.data, side)?;
+        h = residual.then_after(&h).normalized_h33()?;
+    }
+    let a_to_b = nb.inverse()?.then_after(&h.then_after(&na)).normalized_h33()?;
+    let b_to_a = a_to_b.inverse()?;
+    let corners = [[0.0, 0.0], [a.width as f64, 0.0], [a.width as f64, a.height as f64], [0.0, a.height as f64]];
+    let mut offsets = [0.0; 8];
+    for (i, c) in corners.iter().enumerate() {
+        let p = b_to_a.apply(*c)?;
+        offsets[2 * i] = p[0] - c[0];
+        offsets[2 * i + 1] = p[1] - c[1];
+    }
+    let (confidence, probabilities) = match extra {
+        Some((c, p)) => (Some(c), Some(p)),
+        None => (None, None),
+    };
+    Ok(Estimate { a_to_b, a_to_b_input: h, offsets, confidence, probabilities })
+}
+
+/// Reads a ground-truth homography: 9 whitespace-separated numbers, row-major (the Oxford /
+/// HPatches `H1toNp` layout, mapping image 1's pixels to image N's).
+pub fn read_homography(path: &std::path::Path) -> Result<Homography> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if meta.len() > 4096 {
+        return Err(Error::Dataset {
+            path: path.into(),
+            detail: format!("{} bytes; a 3x3 matrix file is tiny", meta.len()),
+        });
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let nums: Vec<f64> = text
+        .split_whitespace()
+        .map(|t| t.parse::<f64>().map_err(|_| bad(format!("'{t}' is not a number"))))
+        .collect::<Result<_>>()?;
+    if nums.len() != 9 {
+        return Err(bad(format!("expected 9 numbers (a 3x3 matrix), found {}", nums.len())));
+    }
+    let h = Homography::new(std::array::from_fn(|i| nums[i])).map_err(|e| bad(e.to_string()))?;
+    h.inverse().map_err(|e| bad(format!("the matrix is singular: {e}")))?;
+    Ok(h)
+}
+
+/// Mean distance between where two A -> B homographies send A's four corners (W x H image).
+pub fn corner_error(est: &Homography, truth: &Homography, width: usize, height: usize) -> Result<f64> {
+    let (w, h) = (width as f64, height as f64);
+    let mut total = 0.0;
+    for c in [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]] {
+        let (p, q) = (est.apply(c)?, truth.apply(c)?);
+        total += (p[0] - q[0]).hypot(p[1] - q[1]);
+    }
+    let e = total / 4.0;
+    if e.is_finite() {
+        Ok(e)
+    } else {
+        Err(Error::Config("a corner maps to infinity".into()))
+    }
+}
