@@ -183,3 +183,26 @@ fn estimate_reports_h_offsets_and_draws_the_pair() {
         .unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
 }
+
+/// `demo` with a given model: the table on stdout, and report.md, the chart and the pictures in
+/// --out; the temporary test set is removed.
+#[test]
+fn demo_writes_its_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = quick_model(dir.path(), "regression");
+    let out = dir.path().join("demo");
+    let run = homnet().args(["demo", "--pairs", "12", "--model"]).arg(&model).arg("--out").arg(&out).output().unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    for name in ["regression", "orb", "identity"] {
+        assert!(stdout.contains(name), "{stdout}");
+    }
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("| orb |") && report.contains("12 test pairs"), "{report}");
+    for f in ["mace.png", "pair-1.png", "pair-4.png"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 6, "only the report, the chart and 4 pictures");
+    let run = homnet().args(["demo", "--model"]).arg(dir.path().join("nope.safetensors")).output().unwrap();
+    assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("nope.safetensors"));
+}

@@ -186,6 +186,41 @@ enum Command {
         #[arg(long)]
         allow_different_sizes: bool,
     },
+    /// Scores real image pairs with ground truth (Oxford layout: img1..imgN, H1to2p..H1toNp):
+    /// corner error of image 1's corners per pair, and the share correct at 1, 3 and 5 px.
+    EvalPairs {
+        /// Weights file; without it only the baselines are scored.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// A scene folder, or a folder of scene folders.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Extra baselines, comma-separated: orb. (The identity is always scored.)
+        #[arg(long, value_delimiter = ',')]
+        baselines: Vec<String>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// The whole pipeline on the bundled CC0 images and the bundled model: a small test set with
+    /// the paper's protocol, the model vs identity vs ORB + RANSAC, and a report in --out.
+    Demo {
+        /// Images to cut test pairs from (default: the repository's data/cc0).
+        #[arg(long)]
+        images: Option<PathBuf>,
+        /// Weights file (default: the repository's models/compact-regression.safetensors).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long, default_value = "homnet-demo")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 200)]
+        pairs: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Writes a fixed data set of pairs (safetensors: u8 patches [N,2,P,P], f32 offsets [N,8],
     /// f32 corners [N,4,2], with metadata).
     Generate {
@@ -607,6 +642,66 @@ fn estimate(
     Ok(())
 }
 
+fn eval_pairs(
+    model: Option<&std::path::Path>,
+    dir: &std::path::Path,
+    baselines: &[String],
+    json: Option<&std::path::Path>,
+) -> Result<(), String> {
+    use homnet_train::eval::real_pairs;
+    for b in baselines {
+        if b != "orb" && b != "identity" {
+            return Err(format!("unknown baseline '{b}' (orb)"));
+        }
+    }
+    let pairs = real_pairs::find_pairs(dir).map_err(|e| e.to_string())?;
+    let mut m = model.map(homnet_train::eval::load_model).transpose().map_err(|e| e.to_string())?;
+    let scores =
+        real_pairs::evaluate(&pairs, m.as_mut(), baselines.iter().any(|b| b == "orb")).map_err(|e| e.to_string())?;
+    print!("{:<24}", "pair");
+    for s in &scores {
+        print!(" {:>14}", s.name);
+    }
+    println!();
+    for (i, p) in pairs.iter().enumerate() {
+        print!("{:<24}", format!("{} 1-{}", p.scene, p.n));
+        for s in &scores {
+            print!(" {:>14.2}", s.pairs[i].error);
+        }
+        println!();
+    }
+    print!("{:<24}", "mean corner error (px)");
+    for s in &scores {
+        print!(" {:>14.2}", s.mean);
+    }
+    println!();
+    for (k, t) in real_pairs::THRESHOLDS.iter().enumerate() {
+        print!("{:<24}", format!("correct at {t} px"));
+        for s in &scores {
+            print!(" {:>13.1}%", 100.0 * s.correct[k]);
+        }
+        println!();
+    }
+    if let Some(path) = json {
+        let v = serde_json::json!({
+            "dir": dir.display().to_string(),
+            "pairs": pairs.len(),
+            "methods": scores.iter().map(|s| serde_json::json!({
+                "name": s.name, "mean_corner_error": s.mean,
+                "correct_1px": s.correct[0], "correct_3px": s.correct[1], "correct_5px": s.correct[2],
+                "per_pair": s.pairs.iter().map(|p| serde_json::json!({"scene": p.scene, "n": p.n, "corner_error": p.error})).collect::<Vec<_>>(),
+            })).collect::<Vec<_>>(),
+        });
+        let text = serde_json::to_string_pretty(&v).expect("JSON");
+        homnet_train::atomic::write_atomically(path, |w, p| {
+            use std::io::Write;
+            w.write_all(text.as_bytes()).map_err(|e| homnet_train::error::Error::io(p, e))
+        })
+        .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Train(a) => train(*a),
@@ -622,6 +717,34 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         Command::Estimate { model, a, b, json, viz, gt, fit, refine, allow_different_sizes } => {
             estimate(&model, &a, &b, json, viz.as_deref(), gt.as_deref(), &fit, refine, allow_different_sizes)
+        }
+        Command::EvalPairs { model, dir, baselines, json, threads } => {
+            pool(threads)?.install(|| eval_pairs(model.as_deref(), &dir, &baselines, json.as_deref()))
+        }
+        Command::Demo { images, model, out, pairs, seed, threads } => {
+            let d = homnet_train::demo::DemoOptions::default();
+            let opts = homnet_train::demo::DemoOptions {
+                images: images.unwrap_or(d.images),
+                model: model.unwrap_or(d.model),
+                out,
+                pairs,
+                seed,
+                ..d
+            };
+            let start = std::time::Instant::now();
+            let scores = pool(threads)?
+                .install(|| homnet_train::demo::run(&opts, &|m| eprintln!("homnet demo: {m}")))
+                .map_err(|e| e.to_string())?;
+            println!("{:<16} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
+            for s in &scores {
+                println!("{:<16} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
+            }
+            eprintln!(
+                "homnet demo: wrote {}/report.md, mace.png and pictures in {:.1} s",
+                opts.out.display(),
+                start.elapsed().as_secs_f64()
+            );
+            Ok(())
         }
         Command::Generate { images, preset, pairs, seed, out, augment } => {
             generate(&images, &preset, pairs, seed, &out, augment.build())

@@ -7,6 +7,7 @@
 //! baseline.
 
 pub mod orb;
+pub mod real_pairs;
 
 use crate::checkpoint;
 use crate::data::dataset::Dataset;

@@ -1,0 +1,155 @@
+//! `homnet demo`: the whole pipeline on a fresh clone, with the bundled CC0 photographs and the
+//! bundled model: a small test set made with the paper's protocol (640x480 images, 256 px
+//! patches, rho 64), the model (resized to its input, offsets scaled back) against the identity
+//! and ORB + RANSAC, a report, the bar chart and a few pictures of estimates.
+
+use crate::data::{dataset, load_dir, PairGenerator, Preset};
+use crate::error::{Error, Result};
+use crate::eval::{self, Score};
+use crate::viz::{Canvas, BLUE, GREEN};
+use homnet_core::geometry::{a_to_b_from_offsets, patch_corners};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Where the demo finds its inputs by default: the repository's own `data/cc0` and `models/`.
+pub fn repo_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    dir.canonicalize().unwrap_or(dir)
+}
+
+pub const DEFAULT_MODEL: &str = "models/compact-regression.safetensors";
+
+pub struct DemoOptions {
+    pub images: PathBuf,
+    pub model: PathBuf,
+    pub out: PathBuf,
+    pub pairs: usize,
+    pub seed: u64,
+    pub pictures: usize,
+}
+
+impl Default for DemoOptions {
+    fn default() -> DemoOptions {
+        DemoOptions {
+            images: repo_dir().join("data/cc0"),
+            model: repo_dir().join(DEFAULT_MODEL),
+            out: PathBuf::from("homnet-demo"),
+            pairs: 200,
+            seed: 0,
+            pictures: 4,
+        }
+    }
+}
+
+/// Runs the demo; returns the scores (model, identity, orb) and writes `opts.out`.
+pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
+    let mut model = eval::load_model(&opts.model)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
+    let preset = Preset::PAPER_TEST;
+    let (images, report) = load_dir(std::slice::from_ref(&opts.images), preset.width, preset.height)?;
+    log(&format!("{} images from {}", images.len(), opts.images.display()));
+    if !report.skipped.is_empty() {
+        log(&format!("skipped {} unreadable files", report.skipped.len()));
+    }
+    let gen = PairGenerator::new(Arc::new(images), preset, opts.seed, Default::default())?;
+    let test_path = opts.out.join(".demo-test.safetensors");
+    let mut extra = BTreeMap::new();
+    extra.insert("sources".to_string(), report.loaded.len().to_string());
+    dataset::write_dataset(&test_path, &gen, opts.pairs, &extra, &|_| {})?;
+    let ds = dataset::read_dataset(&test_path);
+    let _ = std::fs::remove_file(&test_path);
+    let ds = ds?;
+    log(&format!("{} test pairs (paper protocol: 640x480, 256 px patches, rho 64, seed {})", ds.pairs, opts.seed));
+    let net = eval::network(&mut model, &ds, &|_| {})?;
+    let id = eval::identity(&ds)?;
+    let (orb, fallbacks) = eval::orb_baseline(&ds, &|_| {})?;
+    let scores = vec![net, orb, id];
+    let bars: Vec<(String, f64)> = scores.iter().map(|s| (s.name.clone(), s.mace)).collect();
+    crate::plot::plot_mace_bars(
+        &bars,
+        &opts.out.join("mace.png"),
+        &format!("homnet demo: MACE on {} pairs", ds.pairs),
+    )?;
+
+    // Pictures: A | B, A's outline mapped into B by the ground truth (blue) and the model (green).
+    let p = ds.patch;
+    let corners = patch_corners(0.0, 0.0, p as f64);
+    let side = model.net.config.input;
+    let mut pictures = Vec::new();
+    for k in 0..opts.pictures.min(ds.pairs) {
+        let i = k * ds.pairs / opts.pictures.max(1);
+        let (a, b) = ds.patches_of(i);
+        let to_img = |v: &[u8]| crate::data::GrayImage::new(p, p, v.iter().map(|&x| x as f32 / 255.0).collect());
+        let (ga, gb) = (to_img(a)?, to_img(b)?);
+        let input: Vec<f32> = [&ga, &gb]
+            .iter()
+            .map(|g| g.resized(side, side))
+            .collect::<Result<Vec<_>>>()?
+            .iter()
+            .flat_map(|g| g.data.iter().map(|&v| homnet_core::model::heads::normalize_input(v)).collect::<Vec<_>>())
+            .collect();
+        let pred = model.predict(homnet_core::Tensor::new(&[1, 2, side, side], input)?)?;
+        let scale = p as f64 / side as f64;
+        let est = a_to_b_from_offsets(&corners, &pred[0].map(|v| v as f64 * scale))?;
+        let truth = a_to_b_from_offsets(&corners, &ds.offsets_of(i).map(|v| v as f64))?;
+        let mut c = Canvas::side_by_side(&[&ga, &gb], 12);
+        for (h, color) in [(&truth, BLUE), (&est, GREEN)] {
+            let q = corners.map(|pt| h.apply(pt).unwrap_or([f64::NAN; 2]));
+            c.quad(&q, (p + 12) as f64, color);
+        }
+        let name = format!("pair-{}.png", k + 1);
+        c.save_png(&opts.out.join(&name))?;
+        pictures.push((name, i, net_error(&scores[0], i)));
+    }
+
+    let mut md = String::new();
+    md.push_str("# homnet demo\n\n");
+    md.push_str(&format!(
+        "Model `{}`; {} test pairs from the {} images in `{}` (paper protocol: images resized to 640x480, \
+         256 px patches, corners perturbed by up to 64 px, seed {}); the network sees each pair resized to \
+         {side}x{side} and its offsets are scaled by {}.\n\n",
+        opts.model.display(),
+        ds.pairs,
+        gen_sources(&ds),
+        opts.images.display(),
+        opts.seed,
+        p / side
+    ));
+    md.push_str("| method | MACE (px) | median | p90 | ms/pair | the paper's MACE |\n|---|---:|---:|---:|---:|---:|\n");
+    for s in &scores {
+        let paper = crate::plot::PAPER_MACE.iter().find(|(n, _)| *n == s.name).map(|(_, v)| format!("{v}"));
+        md.push_str(&format!(
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
+            s.name,
+            s.mace,
+            s.median,
+            s.p90,
+            s.ms_per_pair,
+            paper.unwrap_or_default()
+        ));
+    }
+    md.push_str(&format!(
+        "\nORB + RANSAC found no homography on {fallbacks} pairs (the identity was used there). The paper's \
+         figures are on MS-COCO; these 8 images are textures and photographs, so the numbers are a smoke \
+         test of the pipeline, not a benchmark (docs/eval.md has the 5,000-pair BSDS500 figures).\n\n![MACE](mace.png)\n\n"
+    ));
+    md.push_str("Pictures: patch A | patch B; A's outline mapped into B by the ground truth (blue) and by the model (green).\n\n");
+    for (name, i, e) in &pictures {
+        md.push_str(&format!("- pair {i}: corner error {e:.1} px  \n  ![{name}]({name})\n"));
+    }
+    let path = opts.out.join("report.md");
+    crate::atomic::write_atomically(&path, |w, p| {
+        use std::io::Write;
+        w.write_all(md.as_bytes()).map_err(|e| Error::io(p, e))
+    })?;
+    Ok(scores)
+}
+
+fn net_error(s: &Score, i: usize) -> f64 {
+    s.errors.get(i).copied().unwrap_or(f64::NAN)
+}
+
+fn gen_sources(ds: &dataset::Dataset) -> String {
+    ds.metadata.get("sources").cloned().unwrap_or_else(|| "?".into())
+}
