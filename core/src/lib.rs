@@ -34,15 +34,15 @@ extern crate no_std_compat as std;
 pub mod error;
 pub mod geometry;
 pub mod kernels;
+pub mod model;
 pub mod ops;
 pub mod pool;
+pub mod quant;
 pub mod rng;
 pub mod tensor;
 
 #[cfg(feature = "autodiff")]
 pub mod autodiff;
-#[cfg(feature = "autodiff")]
-pub mod model;
 #[cfg(feature = "autodiff")]
 pub mod nn;
 

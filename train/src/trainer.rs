@@ -62,6 +62,8 @@ pub struct TrainConfig {
     pub augment: Augment,
     pub batch: usize,
     pub optimizer: OptimizerKind,
+    /// Regression head: pixels per output unit (1: regress pixels, the paper's setup).
+    pub target_scale: f32,
     pub lr: f32,
     pub momentum: f32,
     pub weight_decay: f32,
@@ -85,6 +87,7 @@ impl TrainConfig {
             augment: Augment::default(),
             batch: 64,
             optimizer: OptimizerKind::Sgd,
+            target_scale: 1.0,
             lr: 0.005,
             momentum: 0.9,
             weight_decay: 0.0,
@@ -139,6 +142,9 @@ impl TrainConfig {
                 self.lr, self.lr_gamma
             ));
         }
+        if !(self.target_scale > 0.0 && self.target_scale.is_finite()) {
+            return bad(format!("the target scale must be positive, got {}", self.target_scale));
+        }
         if self.checkpoint_every == 0 || self.keep_checkpoints == 0 {
             return bad("checkpoint interval and the number kept must be at least 1".into());
         }
@@ -159,6 +165,7 @@ impl TrainConfig {
         };
         serde_json::json!({
             "optimizer": optimizer,
+            "target_scale": self.target_scale,
             "net": serde_json::from_str::<serde_json::Value>(&checkpoint::config_json(&self.net)).expect("valid JSON"),
             "head": head,
             "data": {"preset": self.data.name, "width": self.data.width, "height": self.data.height, "patch": self.data.patch, "rho": self.data.rho},
@@ -287,7 +294,7 @@ impl Trainer {
             let loss = match self.cfg.bins() {
                 None => {
                     let t: Vec<f32> =
-                        pairs.iter().flat_map(|q| q.offsets.map(|o| regression_target(o, self.cfg.data.rho))).collect();
+                        pairs.iter().flat_map(|q| q.offsets.map(|o| regression_target(o, self.cfg.target_scale))).collect();
                     tape.mse(out, Tensor::new(&[b, 8], t)?)?
                 }
                 Some(bins) => {
@@ -318,7 +325,7 @@ impl Trainer {
             let y = tape.value(y)?;
             for row in y.data().chunks_exact(self.cfg.net.outputs) {
                 out.push(match self.cfg.bins() {
-                    None => std::array::from_fn(|k| regression_offset(row[k], self.cfg.data.rho)),
+                    None => std::array::from_fn(|k| regression_offset(row[k], self.cfg.target_scale)),
                     Some(bins) => decode_classification(row, bins)?.argmax,
                 });
             }
@@ -371,6 +378,7 @@ impl Trainer {
             },
         );
         meta.insert("rho".into(), self.cfg.data.rho.to_string());
+        meta.insert("target_scale".into(), self.cfg.target_scale.to_string());
         meta.insert("program".into(), format!("homnet {}", env!("CARGO_PKG_VERSION")));
         checkpoint::write_tensors(path, &checkpoint::model_tensors(&self.net, &self.store), &meta)
     }

@@ -15,6 +15,7 @@
 pub mod conv;
 pub mod gemm;
 pub mod im2col;
+pub mod int8;
 pub mod norm;
 pub mod par;
 pub mod pointwise;

@@ -1,8 +1,12 @@
 //! The two heads' conventions, and the model's input and label normalisation, in one place.
 //!
 //! - **Input**: patches in [0, 1] (u8 / 255) enter the network as 2 (v - 0.5), in [-1, 1].
-//! - **Regression head** (8 outputs): the target is the offsets divided by rho, in [-1, 1];
-//!   the prediction is multiplied by rho to give pixels.
+//! - **Regression head** (8 outputs): the target is the offsets divided by a target scale
+//!   (pixels per output unit), the prediction multiplied by it. The default scale is 1: the
+//!   network regresses pixels, as the paper's Caffe Euclidean loss did. This matters for SGD:
+//!   with targets divided by rho = 32 the same recipe (lr 0.005) never left the predict-the-mean
+//!   plateau in our runs, while pixel targets learn from the first hundred iterations
+//!   (docs/training.md has the experiment).
 //! - **Classification head** (8 x `bins` logits, coordinate-major: logit c * bins + b is
 //!   coordinate c = (du1, dv1, ..., dv4), bin b): bin b is centred at
 //!   -rho + b * 2 rho / (bins - 1), so the first and last bins sit on -rho and rho and the middle
@@ -19,16 +23,16 @@ pub fn normalize_input(v: f32) -> f32 {
     2.0 * (v - 0.5)
 }
 
-/// The regression target for an offset in pixels.
+/// The regression target for an offset in pixels (`scale`: pixels per output unit).
 #[inline]
-pub fn regression_target(offset: f32, rho: f32) -> f32 {
-    offset / rho
+pub fn regression_target(offset: f32, scale: f32) -> f32 {
+    offset / scale
 }
 
-/// The offset in pixels for a regression output.
+/// The offset in pixels for a regression output (`scale`: pixels per output unit).
 #[inline]
-pub fn regression_offset(output: f32, rho: f32) -> f32 {
-    output * rho
+pub fn regression_offset(output: f32, scale: f32) -> f32 {
+    output * scale
 }
 
 /// Bin layout of the classification head.

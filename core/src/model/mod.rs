@@ -1,6 +1,12 @@
-//! Models built from the core's layers.
+//! Models built from the core's layers: the architecture description and presets
+//! ([`config`]), the heads' conventions ([`heads`]), and the training graph
+//! ([`homographynet`], with the `autodiff` feature).
 
+pub mod config;
 pub mod heads;
+#[cfg(feature = "autodiff")]
 pub mod homographynet;
 
-pub use homographynet::{HomographyNet, NetConfig};
+pub use config::NetConfig;
+#[cfg(feature = "autodiff")]
+pub use homographynet::HomographyNet;

@@ -78,6 +78,9 @@ struct TrainArgs {
     /// target is offset / rho.
     #[arg(long, default_value_t = 32.0)]
     rho: f32,
+    /// Regression head: pixels per output unit (1: regress pixels, as the paper's Caffe setup).
+    #[arg(long, default_value_t = 1.0)]
+    target_scale: f32,
     /// Dropout probability after the last conv block and after FC1 (default: the preset's, 0.5).
     #[arg(long)]
     dropout: Option<f32>,
@@ -379,6 +382,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
         augment: a.augment.build(),
         batch: a.batch,
         optimizer,
+        target_scale: a.target_scale,
         lr: a.lr,
         momentum: a.momentum,
         weight_decay: a.weight_decay,

@@ -30,6 +30,9 @@ pub struct Model {
     pub bins: Option<Bins>,
     /// The rho the model was trained with (offsets are predicted in [-rho, rho]).
     pub rho: f32,
+    /// Regression head: pixels per output unit (metadata `target_scale`; files without it were
+    /// trained on offsets / rho).
+    pub target_scale: f32,
 }
 
 /// Reads a `homnet-weights/1` file: the network from its `config` metadata, then every tensor.
@@ -43,6 +46,14 @@ pub fn load_model(path: &Path) -> Result<Model> {
         .and_then(|v| v.parse().ok())
         .filter(|r: &f32| *r > 0.0)
         .ok_or_else(|| bad("metadata 'rho' missing or invalid".into()))?;
+    let target_scale: f32 = match file.metadata.get("target_scale") {
+        None => rho,
+        Some(v) => v
+            .parse()
+            .ok()
+            .filter(|s: &f32| *s > 0.0 && s.is_finite())
+            .ok_or_else(|| bad(format!("metadata 'target_scale' is '{v}'")))?,
+    };
     let head = file.metadata.get("head").cloned().unwrap_or_default();
     let bins = match head.as_str() {
         "regression" => None,
@@ -56,7 +67,7 @@ pub fn load_model(path: &Path) -> Result<Model> {
     let mut store = ParamStore::new();
     let mut net = HomographyNet::new(cfg, &mut store, &mut Rng::new(0))?;
     checkpoint::load_model_tensors(path, &file, &mut net, &mut store)?;
-    Ok(Model { net, store, bins, rho })
+    Ok(Model { net, store, bins, rho, target_scale })
 }
 
 impl Model {
@@ -76,7 +87,7 @@ impl Model {
         for row in y.data().chunks_exact(outputs) {
             match self.bins {
                 None => offsets
-                    .push(std::array::from_fn(|k| regression_offset(row[k], self.rho).clamp(-self.rho, self.rho))),
+                    .push(std::array::from_fn(|k| regression_offset(row[k], self.target_scale).clamp(-self.rho, self.rho))),
                 Some(b) => {
                     let d = decode_classification(row, b)?;
                     offsets.push(d.argmax);

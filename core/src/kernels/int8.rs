@@ -1,0 +1,167 @@
+//! Integer kernels of the int8 forward engine: dot products of int8 rows accumulated in int32,
+//! and the fused epilogue (bias, fixed-point requantisation, ReLU, clamp to int8).
+//!
+//! Layout: a weight matrix is [rows][k_pad] and an activation matrix [cols][k_pad], both int8
+//! row-major with the same `k_pad` (a multiple of [`K_ALIGN`], zero-padded), so every dot
+//! product runs over contiguous memory. Sums are exact in int32 for k <= 2^17 (|w|, |x| <= 127),
+//! so every kernel gives the same bits as the plain loop whatever its order of summation.
+//!
+//! [`dots_reference`] is the specification; [`dots`] picks the AVX2 kernel where the CPU has it.
+
+use crate::quant::requant::Requant;
+
+/// Inner dimensions are padded to this many elements.
+pub const K_ALIGN: usize = 32;
+
+/// Largest inner dimension whose int32 sums cannot overflow.
+pub const MAX_K: usize = 1 << 17;
+
+/// `k` rounded up to [`K_ALIGN`].
+pub fn padded(k: usize) -> usize {
+    k.div_ceil(K_ALIGN) * K_ALIGN
+}
+
+/// out[c * rows + r] = sum_k w[r][k] x[c][k] for r < rows, c < cols (plain loops).
+pub fn dots_reference(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
+    for c in 0..cols {
+        let xc = &x[c * k_pad..(c + 1) * k_pad];
+        for r in 0..rows {
+            let wr = &w[r * k_pad..(r + 1) * k_pad];
+            out[c * rows + r] = wr.iter().zip(xc).map(|(&a, &b)| a as i32 * b as i32).sum();
+        }
+    }
+}
+
+/// The same as [`dots_reference`], with the fastest kernel this CPU has.
+pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
+    assert!(k_pad % K_ALIGN == 0 && k_pad <= MAX_K);
+    assert!(w.len() >= rows * k_pad && x.len() >= cols * k_pad && out.len() >= rows * cols);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+            // SAFETY: AVX2 is available (checked above); sizes asserted above.
+            unsafe { avx2::dots(w, rows, x, cols, k_pad, out) };
+            return;
+        }
+    }
+    dots_reference(w, rows, x, cols, k_pad, out)
+}
+
+/// The epilogue for one output vector: y[r] = clamp(requant[r](acc[r] + bias[r]), lo, 127),
+/// lo = 0 with ReLU, -127 without. Symmetric int8: -128 is never produced.
+pub fn requantize(acc: &[i32], bias: &[i32], requant: &[Requant], relu: bool, out: &mut [i8]) {
+    let lo = if relu { 0 } else { -127 };
+    for (((o, &a), &b), rq) in out.iter_mut().zip(acc).zip(bias).zip(requant) {
+        *o = rq.apply(a.saturating_add(b)).clamp(lo, 127) as i8;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use core::arch::x86_64::*;
+
+    /// 32 int8 products of two rows summed into 8 int32 lanes (sign-extended to int16 first,
+    /// so `madd` is exact).
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn madd32(acc: __m256i, a: *const i8, b: *const i8) -> __m256i {
+        // SAFETY: the caller keeps a..a+32 and b..b+32 inside their slices.
+        let (va, vb) = unsafe { (_mm256_loadu_si256(a as *const __m256i), _mm256_loadu_si256(b as *const __m256i)) };
+        let a_lo = _mm256_cvtepi8_epi16(_mm256_castsi256_si128(va));
+        let a_hi = _mm256_cvtepi8_epi16(_mm256_extracti128_si256(va, 1));
+        let b_lo = _mm256_cvtepi8_epi16(_mm256_castsi256_si128(vb));
+        let b_hi = _mm256_cvtepi8_epi16(_mm256_extracti128_si256(vb, 1));
+        let s = _mm256_add_epi32(_mm256_madd_epi16(a_lo, b_lo), _mm256_madd_epi16(a_hi, b_hi));
+        _mm256_add_epi32(acc, s)
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn hsum(v: __m256i) -> i32 {
+        let s = _mm_add_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256(v, 1));
+        let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b01_00_11_10));
+        let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b10_11_00_01));
+        _mm_cvtsi128_si32(s)
+    }
+
+    /// 4 weight rows x 2 activation columns per step (8 accumulators), remainders one by one.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
+        let (wp, xp) = (w.as_ptr(), x.as_ptr());
+        let mut c = 0;
+        while c < cols {
+            let cn = if c + 2 <= cols { 2 } else { 1 };
+            let mut r = 0;
+            while r < rows {
+                let rn = (rows - r).min(4);
+                let mut acc = [[_mm256_setzero_si256(); 2]; 4];
+                let mut k = 0;
+                while k < k_pad {
+                    for i in 0..rn {
+                        for j in 0..cn {
+                            // SAFETY: r + i < rows, c + j < cols and k + 32 <= k_pad: in bounds.
+                            acc[i][j] = unsafe {
+                                madd32(acc[i][j], wp.add((r + i) * k_pad + k), xp.add((c + j) * k_pad + k))
+                            };
+                        }
+                    }
+                    k += 32;
+                }
+                for i in 0..rn {
+                    for j in 0..cn {
+                        out[(c + j) * rows + r + i] = hsum(acc[i][j]);
+                    }
+                }
+                r += rn;
+            }
+            c += cn;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+    use std::prelude::v1::*;
+
+    #[test]
+    fn fast_dots_equal_the_reference_exactly() {
+        let mut rng = Rng::new(5);
+        for &(rows, cols, k) in &[(1, 1, 1), (3, 5, 18), (4, 2, 32), (7, 3, 288), (64, 9, 576), (5, 1, 1152)] {
+            let k_pad = padded(k);
+            let mut w = vec![0i8; rows * k_pad];
+            let mut x = vec![0i8; cols * k_pad];
+            for r in 0..rows {
+                for i in 0..k {
+                    w[r * k_pad + i] = (rng.below(255) as i32 - 127) as i8;
+                }
+            }
+            for c in 0..cols {
+                for i in 0..k {
+                    x[c * k_pad + i] = (rng.below(255) as i32 - 127) as i8;
+                }
+            }
+            let (mut a, mut b) = (vec![i32::MIN; rows * cols], vec![i32::MAX; rows * cols]);
+            dots_reference(&w, rows, &x, cols, k_pad, &mut a);
+            dots(&w, rows, &x, cols, k_pad, &mut b);
+            assert_eq!(a, b, "{rows}x{cols}x{k}");
+        }
+        // Extremes: every product 127 * -127 at the largest k.
+        let k = 4096;
+        let (w, x) = (vec![127i8; k], vec![-127i8; k]);
+        let mut o = [0i32; 1];
+        dots(&w, 1, &x, 1, k, &mut o);
+        assert_eq!(o[0], -127 * 127 * k as i32);
+    }
+
+    #[test]
+    fn epilogue_adds_bias_requantises_and_clamps() {
+        let rq = [Requant::from_real(0.5).unwrap(); 4];
+        let mut out = [0i8; 4];
+        requantize(&[10, -10, 1000, 3], &[1, 0, 0, 0], &rq, true, &mut out);
+        assert_eq!(out, [6, 0, 127, 2]); // 5.5 -> 6, -5 -> 0 (ReLU), 500 -> 127, 1.5 -> 2
+        requantize(&[10, -10, -1000, -3], &[1, 0, 0, 0], &rq, false, &mut out);
+        assert_eq!(out, [6, -5, -127, -2]);
+    }
+}
