@@ -32,7 +32,9 @@ extern crate alloc;
 extern crate no_std_compat as std;
 
 pub mod error;
+pub mod format;
 pub mod geometry;
+pub mod infer;
 pub mod kernels;
 pub mod model;
 pub mod ops;

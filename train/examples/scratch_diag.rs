@@ -1,6 +1,6 @@
 use homnet_core::autodiff::Tape;
-use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::model::heads::regression_target;
+use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::nn::{ParamId, ParamStore};
 use homnet_core::{Rng, Tensor};
 use homnet_train::data::{load_dir, PairGenerator, Preset};
@@ -12,21 +12,39 @@ fn main() {
     let rho: f32 = std::env::args().nth(6).map(|a| a.parse().unwrap()).unwrap_or(3.0);
     let preset = Preset { name: "s", width: 120, height: 90, patch: 48, rho, pairs: 0 };
     let gen = PairGenerator::new(imgs, preset, 0, Default::default()).unwrap();
-    let cfg = NetConfig { input: 48, convs: vec![16, 16, 32, 32], pool_after: vec![1, 2, 3], fc: 64, outputs: 8, dropout: std::env::args().nth(7).map(|a| a.parse().unwrap()).unwrap_or(0.0) };
+    let cfg = NetConfig {
+        input: 48,
+        convs: vec![16, 16, 32, 32],
+        pool_after: vec![1, 2, 3],
+        fc: 64,
+        outputs: 8,
+        dropout: std::env::args().nth(7).map(|a| a.parse().unwrap()).unwrap_or(0.0),
+    };
     let mut store = ParamStore::new();
     let mut net = HomographyNet::new(cfg, &mut store, &mut Rng::new(1)).unwrap();
     let lr: f32 = std::env::args().nth(1).map(|a| a.parse().unwrap()).unwrap_or(1e-3);
     let opt_name = std::env::args().nth(3).unwrap_or("adam".into());
     let tscale: f32 = std::env::args().nth(4).map(|a| a.parse().unwrap()).unwrap_or(3.0);
     let iters: u64 = std::env::args().nth(5).map(|a| a.parse().unwrap()).unwrap_or(400);
-    let mut adam = if opt_name == "adam" { homnet_core::nn::Optimizer::Adam(homnet_core::nn::Adam::new(&store, 0.9, 0.999, 1e-8, 0.0).unwrap()) } else { homnet_core::nn::Optimizer::Sgd(homnet_core::nn::Sgd::new(&store, 0.9, 0.0).unwrap()) };
+    let mut adam = if opt_name == "adam" {
+        homnet_core::nn::Optimizer::Adam(homnet_core::nn::Adam::new(&store, 0.9, 0.999, 1e-8, 0.0).unwrap())
+    } else {
+        homnet_core::nn::Optimizer::Sgd(homnet_core::nn::Sgd::new(&store, 0.9, 0.0).unwrap())
+    };
     let mut acc = 0.0;
     for it in 0..iters {
         let pairs = gen.batch(1000 + it * 32, 32).unwrap();
         let x = input_tensor(&pairs, 48).unwrap();
         let mode = std::env::args().nth(2).unwrap_or_default();
         let t: Vec<f32> = if mode == "bright" {
-            pairs.iter().flat_map(|q| { let m = q.a.iter().sum::<f32>() / q.a.len() as f32; let mb = q.b[..24*48].iter().sum::<f32>() / (24*48) as f32; [(m - 0.45) * 4.0, (mb - 0.45) * 4.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0] }).collect()
+            pairs
+                .iter()
+                .flat_map(|q| {
+                    let m = q.a.iter().sum::<f32>() / q.a.len() as f32;
+                    let mb = q.b[..24 * 48].iter().sum::<f32>() / (24 * 48) as f32;
+                    [(m - 0.45) * 4.0, (mb - 0.45) * 4.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+                })
+                .collect()
         } else {
             pairs.iter().flat_map(|q| q.offsets.map(|o| regression_target(o, tscale))).collect()
         };
@@ -37,7 +55,16 @@ fn main() {
         let l = tape.scalar(loss).unwrap();
         let g = tape.backward(loss).unwrap();
         adam.step(&mut store, &g, lr).unwrap();
-        acc += l; if it % 100 == 99 { println!("it {} loss {:.4} (normalised {:.4})", it + 1, acc / 100.0, acc / 100.0 * tscale * tscale / (rho * rho)); acc = 0.0; }
+        acc += l;
+        if it % 100 == 99 {
+            println!(
+                "it {} loss {:.4} (normalised {:.4})",
+                it + 1,
+                acc / 100.0,
+                acc / 100.0 * tscale * tscale / (rho * rho)
+            );
+            acc = 0.0;
+        }
     }
     let pairs = gen.batch(0, 32).unwrap();
     let x = input_tensor(&pairs, 48).unwrap();
@@ -45,8 +72,16 @@ fn main() {
     let pp = 48 * 48;
     // A vs B difference per sample
     let mut diff = 0.0f64;
-    for n in 0..4 { for i in 0..pp { diff += (xd[n*2*pp + i] - xd[n*2*pp + pp + i]).abs() as f64; } }
-    println!("mean |A-B| over 4 samples {:.4}, x range {:?}", diff / (4 * pp) as f64, xd.iter().fold((f32::MAX, f32::MIN), |a, &b| (a.0.min(b), a.1.max(b))));
+    for n in 0..4 {
+        for i in 0..pp {
+            diff += (xd[n * 2 * pp + i] - xd[n * 2 * pp + pp + i]).abs() as f64;
+        }
+    }
+    println!(
+        "mean |A-B| over 4 samples {:.4}, x range {:?}",
+        diff / (4 * pp) as f64,
+        xd.iter().fold((f32::MAX, f32::MIN), |a, &b| (a.0.min(b), a.1.max(b)))
+    );
     println!("offsets[0] {:?}", pairs[0].offsets);
     let t: Vec<f32> = pairs.iter().flat_map(|q| q.offsets.map(|o| regression_target(o, 3.0))).collect();
     let mut tape = Tape::new(&store);

@@ -293,8 +293,10 @@ impl Trainer {
             let out = self.net.forward(&mut tape, xv, true, &dropout)?;
             let loss = match self.cfg.bins() {
                 None => {
-                    let t: Vec<f32> =
-                        pairs.iter().flat_map(|q| q.offsets.map(|o| regression_target(o, self.cfg.target_scale))).collect();
+                    let t: Vec<f32> = pairs
+                        .iter()
+                        .flat_map(|q| q.offsets.map(|o| regression_target(o, self.cfg.target_scale)))
+                        .collect();
                     tape.mse(out, Tensor::new(&[b, 8], t)?)?
                 }
                 Some(bins) => {

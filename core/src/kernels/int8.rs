@@ -100,9 +100,8 @@ mod avx2 {
                     for i in 0..rn {
                         for j in 0..cn {
                             // SAFETY: r + i < rows, c + j < cols and k + 32 <= k_pad: in bounds.
-                            acc[i][j] = unsafe {
-                                madd32(acc[i][j], wp.add((r + i) * k_pad + k), xp.add((c + j) * k_pad + k))
-                            };
+                            acc[i][j] =
+                                unsafe { madd32(acc[i][j], wp.add((r + i) * k_pad + k), xp.add((c + j) * k_pad + k)) };
                         }
                     }
                     k += 32;

@@ -128,4 +128,3 @@ impl NetConfig {
         crate::ops::dropout::check_p(self.dropout)
     }
 }
-

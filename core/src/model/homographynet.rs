@@ -10,9 +10,9 @@
 //! `fc1.weight`, ...), in forward order: the one layout the weights file, trainer and inference
 //! engine share.
 
+use super::NetConfig;
 use crate::autodiff::{Tape, Var};
 use crate::error::{Error, Result};
-use super::NetConfig;
 use crate::nn::{BatchNorm2d, Conv2d, Dropout, Linear, ParamStore};
 use crate::rng::Rng;
 use std::prelude::v1::*;

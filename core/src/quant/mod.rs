@@ -14,6 +14,7 @@
 //! - Output layer: the int32 accumulator is dequantised, y = acc s_x s_w[c].
 
 pub mod fold;
+pub mod quantize;
 pub mod requant;
 
 pub use requant::Requant;

@@ -14,6 +14,7 @@
 
 /// A fixed-point multiplier: real value `multiplier * 2^-shift`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(C)]
 pub struct Requant {
     pub multiplier: i32,
     pub shift: u32,

@@ -86,8 +86,9 @@ impl Model {
         let (mut offsets, mut decoded) = (Vec::new(), Vec::new());
         for row in y.data().chunks_exact(outputs) {
             match self.bins {
-                None => offsets
-                    .push(std::array::from_fn(|k| regression_offset(row[k], self.target_scale).clamp(-self.rho, self.rho))),
+                None => offsets.push(std::array::from_fn(|k| {
+                    regression_offset(row[k], self.target_scale).clamp(-self.rho, self.rho)
+                })),
                 Some(b) => {
                     let d = decode_classification(row, b)?;
                     offsets.push(d.argmax);

@@ -1,0 +1,197 @@
+//! The f32 forward pass over a planned arena: the same NHWC structure, tiling and memory plan
+//! as the int8 engine, with BatchNorm folded into the convs at load. It equals the training
+//! graph's eval-mode forward to float rounding (tests: 1e-5), and is what calibration observes.
+
+use super::int8::{im2col_rows, pool_rows};
+use super::plan::{as_words, conv_geometry, Carved, Plan, Precision};
+use crate::error::{Error, Result};
+use crate::format::parse_net_config;
+use crate::format::safetensors::{Dtype, SafeTensors};
+use crate::kernels::int8::padded;
+use crate::model::NetConfig;
+use crate::quant::fold::fold_batchnorm;
+use std::prelude::v1::*;
+
+/// BatchNorm's epsilon in homnet's training graph.
+pub const BN_EPS: f32 = 1e-5;
+
+/// One layer: weights [rows][k_pad] (zero padding), bias [rows].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FLayer {
+    pub rows: usize,
+    pub k: usize,
+    pub k_pad: usize,
+    pub weights: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct F32Model {
+    pub config: NetConfig,
+    pub convs: Vec<FLayer>,
+    pub fc1: FLayer,
+    pub fc2: FLayer,
+}
+
+fn floats(f: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
+    let t = f.expect(name, Dtype::F32, shape)?;
+    let v: Vec<f32> = (0..t.len()).map(|i| t.f32_at(i)).collect();
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(Error::InvalidArgument { op: "F32Model", detail: format!("tensor '{name}' has {} at {i}", v[i]) });
+    }
+    Ok(v)
+}
+
+impl F32Model {
+    /// From a `homnet-weights/1` file (training layout: NCHW conv weights, BatchNorm separate):
+    /// folds BatchNorm, reorders conv columns to (ky, kx, cin) and FC1's columns from NCHW to
+    /// NHWC flatten order.
+    pub fn from_weights_file(f: &SafeTensors) -> Result<F32Model> {
+        if f.meta("format") != Some("homnet-weights/1") {
+            return Err(Error::InvalidArgument {
+                op: "F32Model",
+                detail: format!("metadata 'format' is {:?}, expected 'homnet-weights/1'", f.meta("format")),
+            });
+        }
+        let config = parse_net_config(f.meta("config").unwrap_or(""))?;
+        let mut convs = Vec::new();
+        for (i, g) in conv_geometry(&config).iter().enumerate() {
+            let n = i + 1;
+            let w = floats(f, &format!("conv{n}.weight"), &[g.cout, g.cin, 3, 3])?;
+            let c = [g.cout];
+            let (gamma, beta) = (floats(f, &format!("bn{n}.weight"), &c)?, floats(f, &format!("bn{n}.bias"), &c)?);
+            let (mean, var) =
+                (floats(f, &format!("bn{n}.running_mean"), &c)?, floats(f, &format!("bn{n}.running_var"), &c)?);
+            let (wf, bias) = fold_batchnorm(&w, g.cout, &gamma, &beta, &mean, &var, BN_EPS);
+            let mut weights = vec![0.0; g.cout * g.k_pad];
+            for co in 0..g.cout {
+                for ci in 0..g.cin {
+                    for t in 0..9 {
+                        weights[co * g.k_pad + t * g.cin + ci] = wf[(co * g.cin + ci) * 9 + t];
+                    }
+                }
+            }
+            convs.push(FLayer { rows: g.cout, k: g.k, k_pad: g.k_pad, weights, bias });
+        }
+        let flat = config.flat_features();
+        let (side, ch) = (config.final_side(), *config.convs.last().expect("validated"));
+        let w1 = floats(f, "fc1.weight", &[config.fc, flat])?;
+        let k1 = padded(flat);
+        let mut fc1w = vec![0.0; config.fc * k1];
+        for r in 0..config.fc {
+            for c in 0..ch {
+                for y in 0..side {
+                    for x in 0..side {
+                        fc1w[r * k1 + (y * side + x) * ch + c] = w1[r * flat + (c * side + y) * side + x];
+                    }
+                }
+            }
+        }
+        let fc1 =
+            FLayer { rows: config.fc, k: flat, k_pad: k1, weights: fc1w, bias: floats(f, "fc1.bias", &[config.fc])? };
+        let w2 = floats(f, "fc2.weight", &[config.outputs, config.fc])?;
+        let k2 = padded(config.fc);
+        let mut fc2w = vec![0.0; config.outputs * k2];
+        for r in 0..config.outputs {
+            fc2w[r * k2..r * k2 + config.fc].copy_from_slice(&w2[r * config.fc..(r + 1) * config.fc]);
+        }
+        let fc2 = FLayer {
+            rows: config.outputs,
+            k: config.fc,
+            k_pad: k2,
+            weights: fc2w,
+            bias: floats(f, "fc2.bias", &[config.outputs])?,
+        };
+        Ok(F32Model { config, convs, fc1, fc2 })
+    }
+}
+
+/// out[c * rows + r] = sum_k w[r][k] x[c][k] + bias[r], eight partial sums per dot (in a fixed
+/// order, so results do not depend on the CPU).
+fn dots_f32(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
+    for c in 0..cols {
+        let xc = &x[c * k_pad..][..k_pad];
+        for r in 0..rows {
+            let wr = &w[r * k_pad..][..k_pad];
+            let mut s = [0.0f32; 8];
+            for (a, b) in wr.chunks_exact(8).zip(xc.chunks_exact(8)) {
+                for i in 0..8 {
+                    s[i] += a[i] * b[i];
+                }
+            }
+            out[c * rows + r] = ((s[0] + s[4]) + (s[1] + s[5])) + ((s[2] + s[6]) + (s[3] + s[7])) + bias[r];
+        }
+    }
+}
+
+/// The f32 forward pass (`input` [2][P][P] normalised, `out` the head's outputs). With
+/// `observe`, records per layer (convs, then FC1) the largest output value, for calibration.
+pub fn forward(
+    m: &F32Model,
+    plan: &Plan,
+    input: &[f32],
+    arena: &mut [u8],
+    out: &mut [f32],
+    mut observe: Option<&mut [f32]>,
+) -> Result<()> {
+    let cfg = &m.config;
+    let p = cfg.input;
+    if plan.precision != Precision::F32 || *plan != Plan::new(cfg, Precision::F32)? {
+        return Err(Error::InvalidArgument {
+            op: "infer::f32",
+            detail: "the plan is not this model's f32 plan".into(),
+        });
+    }
+    if input.len() != 2 * p * p || out.len() != cfg.outputs {
+        return Err(Error::Shape {
+            op: "infer::f32",
+            expected: format!("input 2x{p}x{p} and {} outputs", cfg.outputs),
+            got: format!("input {} and {} outputs", input.len(), out.len()),
+        });
+    }
+    crate::error::check_finite("infer::f32", "input", input)?;
+    let mut carved = Carved::new(plan, arena)?;
+    let mut src: &mut [f32] = as_words(carved.take("act0"));
+    let mut dst: &mut [f32] = as_words(carved.take("act1"));
+    let cols: &mut [f32] = as_words(carved.take("cols"));
+    let rows: &mut [f32] = as_words(carved.take("rows"));
+    for y in 0..p {
+        for x in 0..p {
+            for c in 0..2 {
+                src[(y * p + x) * 2 + c] = input[c * p * p + y * p + x];
+            }
+        }
+    }
+    let mut record = |layer: usize, v: &[f32]| {
+        if let Some(o) = observe.as_deref_mut() {
+            o[layer] = v.iter().fold(o[layer], |a, &b| a.max(b));
+        }
+    };
+    for (li, (g, l)) in conv_geometry(cfg).iter().zip(&m.convs).enumerate() {
+        let (s, co) = (g.side, g.cout);
+        let mut y0 = 0;
+        while y0 < s {
+            let n = (s - y0).min(2);
+            im2col_rows(src, g, y0, n, cols);
+            dots_f32(&l.weights, co, cols, n * s, g.k_pad, &l.bias, rows);
+            rows[..n * s * co].iter_mut().for_each(|v| *v = v.max(0.0));
+            record(li, &rows[..n * s * co]);
+            if g.pool {
+                pool_rows(&rows[..2 * s * co], s, co, &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co]);
+            } else {
+                dst[y0 * s * co..][..n * s * co].copy_from_slice(&rows[..n * s * co]);
+            }
+            y0 += n;
+        }
+        core::mem::swap(&mut src, &mut dst);
+    }
+    let flat = cfg.flat_features();
+    cols[..flat].copy_from_slice(&src[..flat]);
+    cols[flat..m.fc1.k_pad].fill(0.0);
+    dots_f32(&m.fc1.weights, cfg.fc, cols, 1, m.fc1.k_pad, &m.fc1.bias, dst);
+    dst[..cfg.fc].iter_mut().for_each(|v| *v = v.max(0.0));
+    record(m.convs.len(), &dst[..cfg.fc]);
+    dst[cfg.fc..m.fc2.k_pad].fill(0.0);
+    dots_f32(&m.fc2.weights, cfg.outputs, dst, 1, m.fc2.k_pad, &m.fc2.bias, out);
+    Ok(())
+}

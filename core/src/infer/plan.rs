@@ -1,0 +1,193 @@
+//! The memory plan of a forward pass: every buffer the engine touches, as a named region of one
+//! caller-provided arena, with the range of layers during which it is live. Computed once from
+//! the architecture; the forward pass allocates nothing.
+//!
+//! Activations are NHWC. Layer i (0-based; conv layers, then FC1, then FC2) reads slot i % 2
+//! and writes slot (i + 1) % 2, so each slot is sized for the largest tensor it ever holds. A
+//! convolution runs two output rows at a time: their im2col rows (`cols`), their accumulators
+//! (`acc`, int8 only) and their outputs before the 2x2 pool (`rows`) are the only scratch, so
+//! scratch is bounded by two rows of the widest layer, not by a whole feature map.
+
+use crate::error::{Error, Result};
+use crate::kernels::int8::padded;
+use crate::model::NetConfig;
+use std::prelude::v1::*;
+
+/// Element type of an engine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    F32,
+    Int8,
+}
+
+/// One buffer of the plan.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Region {
+    pub name: &'static str,
+    /// Byte offset from the (64-byte aligned) arena start.
+    pub offset: usize,
+    pub bytes: usize,
+    /// Layers (inclusive) during which the region holds data that is still needed.
+    pub first_layer: usize,
+    pub last_layer: usize,
+}
+
+/// Shapes of one conv layer as the engine runs it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvGeom {
+    pub side: usize,
+    pub cin: usize,
+    pub cout: usize,
+    pub pool: bool,
+    pub k: usize,
+    pub k_pad: usize,
+}
+
+impl ConvGeom {
+    pub fn out_side(&self) -> usize {
+        if self.pool {
+            self.side / 2
+        } else {
+            self.side
+        }
+    }
+}
+
+/// The layer geometry of a network.
+pub fn conv_geometry(cfg: &NetConfig) -> Vec<ConvGeom> {
+    let mut side = cfg.input;
+    let mut cin = 2;
+    let mut out = Vec::with_capacity(cfg.convs.len());
+    for (i, &cout) in cfg.convs.iter().enumerate() {
+        let pool = cfg.pool_after.contains(&(i + 1));
+        out.push(ConvGeom { side, cin, cout, pool, k: 9 * cin, k_pad: padded(9 * cin) });
+        if pool {
+            side /= 2;
+        }
+        cin = cout;
+    }
+    out
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Plan {
+    pub precision: Precision,
+    pub regions: Vec<Region>,
+    /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
+    pub arena_bytes: usize,
+}
+
+/// Alignment of every region.
+pub const ALIGN: usize = 64;
+
+impl Plan {
+    pub fn new(cfg: &NetConfig, precision: Precision) -> Result<Plan> {
+        cfg.validate()?;
+        let geo = conv_geometry(cfg);
+        let es = match precision {
+            Precision::F32 => 4,
+            Precision::Int8 => 1,
+        };
+        let flat = cfg.flat_features();
+        let layers = geo.len() + 2;
+        // Tensor sizes in elements: input of layer i is tensors[i]; layer i writes tensors[i + 1].
+        let mut tensors = vec![2 * cfg.input * cfg.input];
+        for g in &geo {
+            tensors.push(g.out_side() * g.out_side() * g.cout);
+        }
+        tensors.push(padded(cfg.fc));
+        tensors.push(padded(cfg.outputs));
+        if tensors[geo.len()] != flat {
+            return Err(Error::InvalidArgument { op: "Plan::new", detail: format!("flat features {flat} mismatch") });
+        }
+        let slot = |parity: usize| tensors.iter().enumerate().filter(|(i, _)| i % 2 == parity).map(|(_, &n)| n).max();
+        let cols = geo.iter().map(|g| 2 * g.side * g.k_pad).max().unwrap_or(0).max(padded(flat));
+        let rows = geo.iter().map(|g| 2 * g.side * g.cout).max().unwrap_or(0);
+        let widest = geo.iter().map(|g| g.cout).chain([cfg.fc, cfg.outputs]).max().unwrap_or(0);
+        let mut spec: Vec<(&'static str, usize, usize, usize)> = vec![
+            ("act0", slot(0).unwrap_or(0) * es, 0, layers - 1),
+            ("act1", slot(1).unwrap_or(0) * es, 0, layers - 1),
+            ("cols", cols * es, 0, layers - 1),
+            ("rows", rows * es, 0, geo.len().saturating_sub(1)),
+        ];
+        if precision == Precision::Int8 {
+            spec.push(("acc", rows.max(widest) * 4, 0, layers - 1));
+            spec.push(("params", widest * 12, 0, layers - 1));
+        }
+        let mut regions = Vec::new();
+        let mut off = 0usize;
+        for (name, bytes, first_layer, last_layer) in spec {
+            regions.push(Region { name, offset: off, bytes, first_layer, last_layer });
+            off += bytes.div_ceil(ALIGN) * ALIGN;
+        }
+        Ok(Plan { precision, regions, arena_bytes: off + ALIGN - 1 })
+    }
+
+    pub fn region(&self, name: &str) -> &Region {
+        self.regions.iter().find(|r| r.name == name).expect("planned region")
+    }
+
+    /// True if no two regions that are live at the same time share a byte.
+    pub fn live_regions_are_disjoint(&self) -> bool {
+        for (i, a) in self.regions.iter().enumerate() {
+            for b in &self.regions[i + 1..] {
+                let live_together = a.first_layer <= b.last_layer && b.first_layer <= a.last_layer;
+                let overlap = a.offset < b.offset + b.bytes && b.offset < a.offset + a.bytes;
+                if live_together && overlap && a.bytes > 0 && b.bytes > 0 {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+}
+
+/// The arena as named, disjoint, aligned slices.
+pub(crate) struct Carved<'a> {
+    pub parts: Vec<(&'static str, &'a mut [u8])>,
+}
+
+impl<'a> Carved<'a> {
+    pub fn new(plan: &Plan, arena: &'a mut [u8]) -> Result<Carved<'a>> {
+        if arena.len() < plan.arena_bytes {
+            return Err(Error::InvalidArgument {
+                op: "infer",
+                detail: format!("the arena has {} bytes, the plan needs {}", arena.len(), plan.arena_bytes),
+            });
+        }
+        let skip = arena.as_ptr().align_offset(ALIGN).min(ALIGN - 1);
+        let mut rest = &mut arena[skip..];
+        let mut at = 0;
+        let mut parts = Vec::with_capacity(plan.regions.len());
+        for r in &plan.regions {
+            let (_, tail) = core::mem::take(&mut rest).split_at_mut(r.offset - at);
+            let (mine, tail) = tail.split_at_mut(r.bytes);
+            parts.push((r.name, mine));
+            rest = tail;
+            at = r.offset + r.bytes;
+        }
+        Ok(Carved { parts })
+    }
+
+    pub fn take(&mut self, name: &str) -> &'a mut [u8] {
+        let i = self.parts.iter().position(|(n, _)| *n == name).expect("planned region");
+        core::mem::take(&mut self.parts[i].1)
+    }
+}
+
+/// Views aligned bytes as f32 or i32 (every bit pattern is a valid value of both).
+pub(crate) fn as_words<T: Copy>(bytes: &mut [u8]) -> &mut [T] {
+    debug_assert!(core::mem::size_of::<T>() == 4);
+    // SAFETY: T is f32 or i32 (4 bytes, any bit pattern valid); align_to_mut returns only the
+    // aligned middle, which is all of a region because regions start 64-byte aligned and the
+    // prefix is therefore empty.
+    let (pre, mid, _) = unsafe { bytes.align_to_mut::<T>() };
+    debug_assert!(pre.is_empty());
+    mid
+}
+
+/// Views bytes as int8.
+pub(crate) fn as_i8(bytes: &mut [u8]) -> &mut [i8] {
+    // SAFETY: i8 and u8 have the same size, alignment and validity.
+    unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr() as *mut i8, bytes.len()) }
+}

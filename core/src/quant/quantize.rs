@@ -1,0 +1,129 @@
+//! Post-training quantisation of an [`F32Model`] (BatchNorm already folded) into a
+//! `homnet-int8/1` file, with activation scales calibrated on real inputs (module docs of
+//! `quant` state the rules).
+
+use super::requant::{quantize_value, Requant};
+use crate::error::{Error, Result};
+use crate::format::safetensors::{serialize, Dtype};
+use crate::infer::f32::{forward, F32Model, FLayer};
+use crate::infer::int8::FORMAT;
+use crate::infer::{Plan, Precision};
+use std::prelude::v1::*;
+
+/// Inputs are normalised to [-1, 1]: scale 1/127.
+pub const INPUT_SCALE: f32 = 1.0 / 127.0;
+
+/// Largest activation per layer (convs, then FC1) of the f32 engine over the inputs.
+pub fn calibrate(model: &F32Model, inputs: &[Vec<f32>]) -> Result<Vec<f32>> {
+    if inputs.is_empty() {
+        return Err(Error::Empty { op: "quant::calibrate", what: "calibration inputs" });
+    }
+    let plan = Plan::new(&model.config, Precision::F32)?;
+    let mut arena = vec![0u8; plan.arena_bytes];
+    let mut out = vec![0.0; model.config.outputs];
+    let mut maxima = vec![0.0f32; model.convs.len() + 1];
+    for x in inputs {
+        forward(model, &plan, x, &mut arena, &mut out, Some(&mut maxima))?;
+    }
+    Ok(maxima)
+}
+
+struct QuantLayer {
+    weights: Vec<u8>,
+    weight_scale: Vec<f32>,
+    bias: Vec<i32>,
+}
+
+fn quantize_layer(l: &FLayer, in_scale: f32) -> QuantLayer {
+    let mut weights = vec![0u8; l.rows * l.k_pad];
+    let mut weight_scale = Vec::with_capacity(l.rows);
+    let mut bias = Vec::with_capacity(l.rows);
+    for r in 0..l.rows {
+        let row = &l.weights[r * l.k_pad..][..l.k];
+        let max = row.iter().fold(0.0f32, |a, &b| a.max(b.abs()));
+        let s = if max > 0.0 { max / 127.0 } else { 1.0 };
+        for (k, &w) in row.iter().enumerate() {
+            weights[r * l.k_pad + k] = quantize_value(w, s, -127, 127) as i8 as u8;
+        }
+        weight_scale.push(s);
+        let b = l.bias[r] as f64 / (in_scale as f64 * s as f64);
+        bias.push(libm::round(b).clamp(i32::MIN as f64 / 2.0, i32::MAX as f64 / 2.0) as i32);
+    }
+    QuantLayer { weights, weight_scale, bias }
+}
+
+fn le<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
+    v.iter().flat_map(|&x| f(x)).collect()
+}
+
+/// The int8 file for `model`, activation scales from `maxima` (see [`calibrate`]); `meta` is
+/// added to the file's metadata (head, rho, target scale, provenance).
+pub fn quantize(model: &F32Model, maxima: &[f32], meta: &[(String, String)]) -> Result<Vec<u8>> {
+    let n = model.convs.len();
+    if maxima.len() != n + 1 || maxima.iter().any(|m| !m.is_finite() || *m < 0.0) {
+        return Err(Error::InvalidArgument {
+            op: "quant::quantize",
+            detail: format!("bad calibration maxima {maxima:?}"),
+        });
+    }
+    let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> =
+        vec![("input_scale".into(), Dtype::F32, vec![1], INPUT_SCALE.to_le_bytes().to_vec())];
+    let mut in_scale = INPUT_SCALE;
+    let layers: Vec<(String, &FLayer)> = model
+        .convs
+        .iter()
+        .enumerate()
+        .map(|(i, l)| (format!("conv{}", i + 1), l))
+        .chain([("fc1".to_string(), &model.fc1)])
+        .collect();
+    for ((name, l), &mx) in layers.iter().zip(maxima) {
+        let q = quantize_layer(l, in_scale);
+        // A layer that never fired on the calibration set gets scale 1/127 (any value works:
+        // its outputs are 0).
+        let out_scale = if mx > 0.0 { mx / 127.0 } else { 1.0 / 127.0 };
+        let mut mult = Vec::with_capacity(l.rows);
+        let mut shift = Vec::with_capacity(l.rows);
+        for &ws in &q.weight_scale {
+            let m = in_scale as f64 * ws as f64 / out_scale as f64;
+            let r = Requant::from_real(m).ok_or_else(|| Error::InvalidArgument {
+                op: "quant::quantize",
+                detail: format!("{name}: requantisation multiplier {m} out of range"),
+            })?;
+            mult.push(r.multiplier);
+            shift.push(r.shift as u8);
+        }
+        tensors.push((format!("{name}.weight_q"), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
+        tensors.push((format!("{name}.bias_q"), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
+        tensors.push((format!("{name}.multiplier"), Dtype::I32, vec![l.rows], le(&mult, i32::to_le_bytes)));
+        tensors.push((format!("{name}.shift"), Dtype::U8, vec![l.rows], shift));
+        tensors.push((format!("{name}.weight_scale"), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
+        tensors.push((format!("{name}.output_scale"), Dtype::F32, vec![1], out_scale.to_le_bytes().to_vec()));
+        in_scale = out_scale;
+    }
+    let q = quantize_layer(&model.fc2, in_scale);
+    let dequant: Vec<f32> = q.weight_scale.iter().map(|&ws| in_scale * ws).collect();
+    let l = &model.fc2;
+    tensors.push(("fc2.weight_q".into(), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
+    tensors.push(("fc2.bias_q".into(), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
+    tensors.push(("fc2.dequant".into(), Dtype::F32, vec![l.rows], le(&dequant, f32::to_le_bytes)));
+    tensors.push(("fc2.weight_scale".into(), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
+    let c = &model.config;
+    let list = |v: &[usize]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
+    let config = format!(
+        "{{\"input\":{},\"convs\":[{}],\"pool_after\":[{}],\"fc\":{},\"outputs\":{},\"dropout\":{}}}",
+        c.input,
+        list(&c.convs),
+        list(&c.pool_after),
+        c.fc,
+        c.outputs,
+        c.dropout
+    );
+    let mut metadata = vec![
+        ("format".to_string(), FORMAT.to_string()),
+        ("config".to_string(), config),
+        ("calibration".to_string(), "max |activation| per layer over the calibration inputs / 127".to_string()),
+        ("rounding".to_string(), "half away from zero".to_string()),
+    ];
+    metadata.extend(meta.iter().filter(|(k, _)| !["format", "config"].contains(&k.as_str())).cloned());
+    Ok(serialize(&tensors, &metadata))
+}

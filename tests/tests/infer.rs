@@ -1,0 +1,189 @@
+//! The forward-only engine: its f32 path equals the training graph's eval-mode forward; its
+//! int8 path is the same bits with the AVX2 and the portable kernels and stays close to f32;
+//! the memory plan never lets live buffers overlap; the no_std readers refuse bad files.
+
+use homnet_core::autodiff::Tape;
+use homnet_core::format::safetensors::SafeTensors;
+use homnet_core::infer::int8::{Int8Model, Kernels};
+use homnet_core::infer::{f32 as engine_f32, int8, Plan, Precision};
+use homnet_core::model::{HomographyNet, NetConfig};
+use homnet_core::nn::ParamStore;
+use homnet_core::quant::quantize::{calibrate, quantize};
+use homnet_core::{Rng, Tensor};
+use std::collections::BTreeMap;
+
+fn small() -> NetConfig {
+    NetConfig { input: 32, convs: vec![8, 8, 16, 16], pool_after: vec![1, 3], fc: 24, outputs: 8, dropout: 0.5 }
+}
+
+/// A random network with non-trivial BatchNorm statistics, and its weights file bytes.
+fn random_model(cfg: &NetConfig, seed: u64) -> (HomographyNet, ParamStore, Vec<u8>) {
+    let mut store = ParamStore::new();
+    let mut rng = Rng::new(seed);
+    let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut rng).unwrap();
+    let ids: Vec<_> = store.iter().map(|(id, name, _)| (id, name.to_string())).collect();
+    for (id, name) in ids {
+        if name.starts_with("bn") || name.ends_with(".bias") {
+            for v in store.get_mut(id).data_mut() {
+                *v = if name.ends_with("weight") { 0.5 + rng.uniform() } else { rng.range(-0.3, 0.3) };
+            }
+        }
+    }
+    for b in &mut net.blocks {
+        for (m, v) in b.bn.running.mean.iter_mut().zip(b.bn.running.var.iter_mut()) {
+            *m = rng.range(-0.5, 0.5);
+            *v = 0.3 + rng.uniform() * 2.0;
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("w.safetensors");
+    let mut meta = BTreeMap::new();
+    meta.insert("format".to_string(), "homnet-weights/1".to_string());
+    meta.insert("config".to_string(), homnet_train::checkpoint::config_json(cfg));
+    homnet_train::checkpoint::write_tensors(&path, &homnet_train::checkpoint::model_tensors(&net, &store), &meta)
+        .unwrap();
+    (net, store, std::fs::read(&path).unwrap())
+}
+
+fn inputs(cfg: &NetConfig, n: usize, seed: u64) -> Vec<Vec<f32>> {
+    // Smooth images with a shifted copy, like real pairs.
+    let p = cfg.input;
+    let mut rng = Rng::new(seed);
+    (0..n)
+        .map(|_| {
+            let (fx, fy, ph) = (rng.range(0.1, 0.6), rng.range(0.1, 0.6), rng.range(0.0, 6.0));
+            let (dx, dy) = (rng.range(-3.0, 3.0), rng.range(-3.0, 3.0));
+            let mut v = Vec::with_capacity(2 * p * p);
+            for c in 0..2 {
+                for y in 0..p {
+                    for x in 0..p {
+                        let (xs, ys) = (x as f32 + c as f32 * dx, y as f32 + c as f32 * dy);
+                        v.push(((xs * fx + ph).sin() * (ys * fy).cos() * 0.9).clamp(-1.0, 1.0));
+                    }
+                }
+            }
+            v
+        })
+        .collect()
+}
+
+fn graph_forward(net: &mut HomographyNet, store: &ParamStore, x: &[f32]) -> Vec<f32> {
+    let p = net.config.input;
+    let mut tape = Tape::new(store);
+    let xv = tape.input(Tensor::new(&[1, 2, p, p], x.to_vec()).unwrap()).unwrap();
+    let y = net.forward(&mut tape, xv, false, &Rng::new(0)).unwrap();
+    tape.value(y).unwrap().data().to_vec()
+}
+
+#[test]
+fn f32_engine_equals_the_training_graph_in_eval_mode() {
+    for cfg in [small(), NetConfig { outputs: 8 * 21, ..small() }] {
+        let (mut net, store, bytes) = random_model(&cfg, 3);
+        let file = SafeTensors::parse(&bytes).unwrap();
+        let m = engine_f32::F32Model::from_weights_file(&file).unwrap();
+        let plan = Plan::new(&cfg, Precision::F32).unwrap();
+        let mut arena = vec![0xAAu8; plan.arena_bytes];
+        for x in inputs(&cfg, 3, 1) {
+            let want = graph_forward(&mut net, &store, &x);
+            let mut got = vec![f32::NAN; cfg.outputs];
+            engine_f32::forward(&m, &plan, &x, &mut arena, &mut got, None).unwrap();
+            let scale = want.iter().fold(0.0f32, |a, b| a.max(b.abs())).max(1e-3);
+            for (g, w) in got.iter().zip(&want) {
+                assert!((g - w).abs() <= 1e-5 * scale.max(1.0), "{g} vs {w} (scale {scale})");
+            }
+        }
+    }
+}
+
+#[test]
+fn int8_engine_is_exact_across_kernels_and_close_to_f32() {
+    let cfg = small();
+    let (_, _, bytes) = random_model(&cfg, 5);
+    let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+    let calib = inputs(&cfg, 16, 9);
+    let maxima = calibrate(&fm, &calib).unwrap();
+    let qbytes = quantize(&fm, &maxima, &[("head".into(), "regression".into())]).unwrap();
+    let file = SafeTensors::parse(&qbytes).unwrap();
+    let qm = Int8Model::from_file(&file).unwrap();
+    assert_eq!(file.meta("head"), Some("regression"));
+    let (pf, pq) = (Plan::new(&cfg, Precision::F32).unwrap(), Plan::new(&cfg, Precision::Int8).unwrap());
+    let (mut af, mut aq) = (vec![0u8; pf.arena_bytes], vec![0x55u8; pq.arena_bytes]);
+    let (mut err, mut mag) = (0.0f64, 0.0f64);
+    for x in inputs(&cfg, 8, 21) {
+        let (mut yf, mut yr, mut yk) = (vec![0.0; 8], vec![f32::NAN; 8], vec![f32::NAN; 8]);
+        engine_f32::forward(&fm, &pf, &x, &mut af, &mut yf, None).unwrap();
+        int8::forward(&qm, &pq, &x, &mut aq, &mut yr, Kernels::Reference).unwrap();
+        int8::forward(&qm, &pq, &x, &mut aq, &mut yk, Kernels::Fast).unwrap();
+        assert_eq!(
+            yr.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            yk.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+        for (a, b) in yf.iter().zip(&yr) {
+            err += ((a - b) as f64).abs();
+            mag += (*a as f64).abs();
+        }
+    }
+    assert!(err / mag < 0.1, "int8 deviates from f32 by {:.1}% on average", 100.0 * err / mag);
+}
+
+#[test]
+fn plans_keep_live_buffers_apart_and_fit_the_boards() {
+    let compact = NetConfig::compact();
+    for cfg in [NetConfig::paper(), compact.clone(), small(), NetConfig::paper().with_classification_head(21)] {
+        for prec in [Precision::F32, Precision::Int8] {
+            let plan = Plan::new(&cfg, prec).unwrap();
+            assert!(plan.live_regions_are_disjoint(), "{cfg:?} {prec:?}: {:?}", plan.regions);
+            let end = plan.regions.iter().map(|r| r.offset + r.bytes).max().unwrap();
+            assert!(end + 63 <= plan.arena_bytes);
+        }
+    }
+    // The compact int8 forward pass fits a 1 MB-RAM board with room to spare.
+    let b = Plan::new(&compact, Precision::Int8).unwrap().arena_bytes;
+    assert!(b < 512 * 1024, "compact int8 arena {b} bytes");
+    // A deliberately overlapping plan is caught.
+    let mut p = Plan::new(&compact, Precision::Int8).unwrap();
+    p.regions[1].offset = p.regions[0].offset + 8;
+    assert!(!p.live_regions_are_disjoint());
+}
+
+#[test]
+fn readers_and_engines_refuse_bad_input() {
+    let cfg = small();
+    let (_, _, bytes) = random_model(&cfg, 5);
+    let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+    let maxima = calibrate(&fm, &inputs(&cfg, 4, 2)).unwrap();
+    let q = quantize(&fm, &maxima, &[]).unwrap();
+    // Truncations anywhere: an error, never a panic.
+    for n in (0..q.len()).step_by(q.len() / 97 + 1) {
+        assert!(SafeTensors::parse(&q[..n]).and_then(|f| Int8Model::from_file(&f).map(|_| ())).is_err(), "{n}");
+    }
+    // The f32 file is not an int8 file, and vice versa.
+    let e = Int8Model::from_file(&SafeTensors::parse(&bytes).unwrap()).unwrap_err().to_string();
+    assert!(e.contains("homnet-int8/1"), "{e}");
+    assert!(engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&q).unwrap()).is_err());
+    // A config that does not match the tensors (another preset): names the tensor.
+    let mut other = q.clone();
+    let at = q.windows(9).position(|w| w == br#"\"fc\":24"#).unwrap();
+    other[at..at + 9].copy_from_slice(br#"\"fc\":32"#);
+    let e = Int8Model::from_file(&SafeTensors::parse(&other).unwrap()).unwrap_err().to_string();
+    assert!(e.contains("fc1.weight_q"), "{e}");
+    // A bad shift value.
+    let f = SafeTensors::parse(&q).unwrap();
+    let shift = f.tensor("conv1.shift").unwrap();
+    let at = shift.bytes.as_ptr() as usize - q.as_ptr() as usize;
+    let mut bad = q.clone();
+    bad[at] = 0;
+    let e = Int8Model::from_file(&SafeTensors::parse(&bad).unwrap()).unwrap_err().to_string();
+    assert!(e.contains("conv1") && e.contains("shift"), "{e}");
+    // Wrong input size, NaN input, a short arena.
+    let qm = Int8Model::from_file(&f).unwrap();
+    let plan = Plan::new(&cfg, Precision::Int8).unwrap();
+    let mut arena = vec![0u8; plan.arena_bytes];
+    let mut out = vec![0.0; 8];
+    assert!(int8::forward(&qm, &plan, &[0.0; 10], &mut arena, &mut out, Kernels::Fast).is_err());
+    let mut x = inputs(&cfg, 1, 0).pop().unwrap();
+    x[7] = f32::NAN;
+    assert!(int8::forward(&qm, &plan, &x, &mut arena, &mut out, Kernels::Fast).is_err());
+    let x = inputs(&cfg, 1, 0).pop().unwrap();
+    assert!(int8::forward(&qm, &plan, &x, &mut arena[..100], &mut out, Kernels::Fast).is_err());
+}
