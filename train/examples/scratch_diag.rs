@@ -8,15 +8,25 @@ use homnet_train::trainer::input_tensor;
 use std::sync::Arc;
 fn main() {
     let dirs = vec!["/work/shared/data/bsds500/train".into()];
-    let imgs = Arc::new(load_dir(&dirs, 120, 90).unwrap().0);
+    let big = std::env::args().nth(8).as_deref() == Some("big");
+    let (iw, ih, ps) = if big { (320, 240, 128) } else { (120, 90, 48) };
+    let imgs = Arc::new(load_dir(&dirs, iw, ih).unwrap().0);
     let rho: f32 = std::env::args().nth(6).map(|a| a.parse().unwrap()).unwrap_or(3.0);
-    let preset = Preset { name: "s", width: 120, height: 90, patch: 48, rho, pairs: 0 };
+    let preset = Preset { name: "s", width: iw, height: ih, patch: ps, rho, pairs: 0 };
     let gen = PairGenerator::new(imgs, preset, 0, Default::default()).unwrap();
+    let arch = std::env::args().nth(9).unwrap_or_default();
+    let (convs, pools): (Vec<usize>, Vec<usize>) = if arch == "compact" {
+        (vec![32, 32, 64, 64, 64, 64, 128, 128], vec![1, 2, 4, 6])
+    } else if big {
+        (vec![16, 16, 32, 32], vec![1, 2, 3, 4])
+    } else {
+        (vec![16, 16, 32, 32], vec![1, 2, 3])
+    };
     let cfg = NetConfig {
-        input: 48,
-        convs: vec![16, 16, 32, 32],
-        pool_after: vec![1, 2, 3],
-        fc: 64,
+        input: ps,
+        convs,
+        pool_after: pools,
+        fc: if arch == "compact" { 128 } else { 64 },
         outputs: 8,
         dropout: std::env::args().nth(7).map(|a| a.parse().unwrap()).unwrap_or(0.0),
     };
@@ -34,14 +44,14 @@ fn main() {
     let mut acc = 0.0;
     for it in 0..iters {
         let pairs = gen.batch(1000 + it * 32, 32).unwrap();
-        let x = input_tensor(&pairs, 48).unwrap();
+        let x = input_tensor(&pairs, ps).unwrap();
         let mode = std::env::args().nth(2).unwrap_or_default();
         let t: Vec<f32> = if mode == "bright" {
             pairs
                 .iter()
                 .flat_map(|q| {
                     let m = q.a.iter().sum::<f32>() / q.a.len() as f32;
-                    let mb = q.b[..24 * 48].iter().sum::<f32>() / (24 * 48) as f32;
+                    let mb = q.b[..ps * ps / 2].iter().sum::<f32>() / (ps * ps / 2) as f32;
                     [(m - 0.45) * 4.0, (mb - 0.45) * 4.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
                 })
                 .collect()
@@ -67,9 +77,9 @@ fn main() {
         }
     }
     let pairs = gen.batch(0, 32).unwrap();
-    let x = input_tensor(&pairs, 48).unwrap();
+    let x = input_tensor(&pairs, ps).unwrap();
     let xd = x.data();
-    let pp = 48 * 48;
+    let pp = ps * ps;
     // A vs B difference per sample
     let mut diff = 0.0f64;
     for n in 0..4 {

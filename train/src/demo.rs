@@ -75,7 +75,7 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     // Pictures: A | B, A's outline mapped into B by the ground truth (blue) and the model (green).
     let p = ds.patch;
     let corners = patch_corners(0.0, 0.0, p as f64);
-    let side = model.net.config.input;
+    let side = model.config.input;
     let mut pictures = Vec::new();
     for k in 0..opts.pictures.min(ds.pairs) {
         let i = k * ds.pairs / opts.pictures.max(1);

@@ -88,7 +88,7 @@ fn pass(model: &mut Model, a: &[f32], b: &[f32], side: usize) -> Result<(Homogra
 
 /// Estimates the homography from A to B (images of any size, each mapped by `fit`).
 pub fn estimate_pair(model: &mut Model, a: &GrayImage, b: &GrayImage, fit: Fit, refine: usize) -> Result<Estimate> {
-    let side = model.net.config.input;
+    let side = model.config.input;
     let (ia, na) = to_network_input(a, side, fit).map_err(|e| Error::Config(format!("image A: {e}")))?;
     let (ib, nb) = to_network_input(b, side, fit).map_err(|e| Error::Config(format!("image B: {e}")))?;
     let (mut h, extra) = pass(model, &ia.data, &ib.data, side)?;

@@ -15,6 +15,7 @@ pub mod eval;
 pub mod limits;
 pub mod peak;
 pub mod plot;
+pub mod quantize;
 pub mod trainer;
 pub mod viz;
 

@@ -224,6 +224,22 @@ enum Command {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// Post-training int8 quantisation: BatchNorm folded, per-channel int8 weights, activation
+    /// scales from the largest activations over calibration pairs; writes a homnet-int8/1 file.
+    Quantize {
+        /// The f32 weights file (model.safetensors from `homnet train`).
+        #[arg(long)]
+        model: PathBuf,
+        /// Images to cut calibration pairs from (repeatable).
+        #[arg(long, required = true)]
+        calib_images: Vec<PathBuf>,
+        #[arg(long, default_value_t = 256)]
+        calib_pairs: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Writes a fixed data set of pairs (safetensors: u8 patches [N,2,P,P], f32 offsets [N,8],
     /// f32 corners [N,4,2], with metadata).
     Generate {
@@ -748,6 +764,17 @@ fn run(cli: Cli) -> Result<(), String> {
                 opts.out.display(),
                 start.elapsed().as_secs_f64()
             );
+            Ok(())
+        }
+        Command::Quantize { model, calib_images, calib_pairs, seed, out } => {
+            let r = homnet_train::quantize::quantize_file(&model, &calib_images, calib_pairs, seed, &out)
+                .map_err(|e| e.to_string())?;
+            eprintln!(
+                "homnet: calibrated on {} pairs; activation maxima per layer {:?}",
+                r.calibration_pairs,
+                r.maxima.iter().map(|m| (m * 1000.0).round() / 1000.0).collect::<Vec<_>>()
+            );
+            eprintln!("homnet: wrote {} ({} bytes)", out.display(), r.bytes);
             Ok(())
         }
         Command::Generate { images, preset, pairs, seed, out, augment } => {

@@ -16,16 +16,29 @@ use crate::error::{Error, Result};
 use homnet_core::autodiff::Tape;
 use homnet_core::geometry::mean_corner_error;
 use homnet_core::model::heads::{decode_classification, normalize_input, regression_offset, Bins, Decoded};
-use homnet_core::model::HomographyNet;
+use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::nn::ParamStore;
 use homnet_core::{Rng, Tensor};
 use std::path::Path;
 use std::time::Instant;
 
-/// A trained network read from a weights file.
+/// What runs a model: the training graph on f32 weights, or the int8 engine on a quantised file.
+pub enum Engine {
+    Graph {
+        net: Box<HomographyNet>,
+        store: ParamStore,
+    },
+    /// The file's bytes (the engine borrows its weights from them; re-validated per call, which
+    /// costs little next to a batch).
+    Int8 {
+        bytes: Vec<u8>,
+    },
+}
+
+/// A trained network read from a weights file (f32 `homnet-weights/1` or int8 `homnet-int8/1`).
 pub struct Model {
-    pub net: HomographyNet,
-    pub store: ParamStore,
+    pub config: NetConfig,
+    pub engine: Engine,
     /// None: regression head; Some: classification bins.
     pub bins: Option<Bins>,
     /// The rho the model was trained with (offsets are predicted in [-rho, rho]).
@@ -35,18 +48,14 @@ pub struct Model {
     pub target_scale: f32,
 }
 
-/// Reads a `homnet-weights/1` file: the network from its `config` metadata, then every tensor.
-pub fn load_model(path: &Path) -> Result<Model> {
-    let file = checkpoint::read_tensors(path, checkpoint::WEIGHTS_FORMAT)?;
+/// The head, rho and target scale from a file's metadata.
+fn head_meta(path: &Path, meta: &dyn Fn(&str) -> Option<String>) -> Result<(Option<Bins>, f32, f32)> {
     let bad = |detail: String| Error::Dataset { path: path.into(), detail };
-    let cfg = checkpoint::parse_config(path, file.metadata.get("config").map(String::as_str).unwrap_or(""))?;
-    let rho: f32 = file
-        .metadata
-        .get("rho")
+    let rho: f32 = meta("rho")
         .and_then(|v| v.parse().ok())
-        .filter(|r: &f32| *r > 0.0)
+        .filter(|r: &f32| *r > 0.0 && r.is_finite())
         .ok_or_else(|| bad("metadata 'rho' missing or invalid".into()))?;
-    let target_scale: f32 = match file.metadata.get("target_scale") {
+    let target_scale: f32 = match meta("target_scale") {
         None => rho,
         Some(v) => v
             .parse()
@@ -54,7 +63,7 @@ pub fn load_model(path: &Path) -> Result<Model> {
             .filter(|s: &f32| *s > 0.0 && s.is_finite())
             .ok_or_else(|| bad(format!("metadata 'target_scale' is '{v}'")))?,
     };
-    let head = file.metadata.get("head").cloned().unwrap_or_default();
+    let head = meta("head").unwrap_or_default();
     let bins = match head.as_str() {
         "regression" => None,
         h if h.starts_with("classification/") => {
@@ -64,13 +73,92 @@ pub fn load_model(path: &Path) -> Result<Model> {
         }
         other => return Err(bad(format!("metadata 'head' is '{other}', expected regression or classification/N"))),
     };
-    let mut store = ParamStore::new();
-    let mut net = HomographyNet::new(cfg, &mut store, &mut Rng::new(0))?;
-    checkpoint::load_model_tensors(path, &file, &mut net, &mut store)?;
-    Ok(Model { net, store, bins, rho, target_scale })
+    Ok((bins, rho, target_scale))
+}
+
+/// Reads a weights file: `homnet-weights/1` (f32, the training graph) or `homnet-int8/1` (the
+/// int8 engine), checking its head against its outputs.
+pub fn load_model(path: &Path) -> Result<Model> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let int8 = homnet_core::format::safetensors::SafeTensors::parse(&bytes)
+        .ok()
+        .is_some_and(|f| f.meta("format") == Some(homnet_core::infer::int8::FORMAT));
+    let model = if int8 {
+        let file = homnet_core::format::safetensors::SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
+        let q = homnet_core::infer::int8::Int8Model::from_file(&file).map_err(|e| bad(e.to_string()))?;
+        let (bins, rho, target_scale) = head_meta(path, &|k| file.meta(k).map(str::to_string))?;
+        let config = q.config.clone();
+        drop(q);
+        drop(file);
+        Model { config, engine: Engine::Int8 { bytes }, bins, rho, target_scale }
+    } else {
+        let file = checkpoint::read_tensors(path, checkpoint::WEIGHTS_FORMAT)?;
+        let cfg = checkpoint::parse_config(path, file.metadata.get("config").map(String::as_str).unwrap_or(""))?;
+        let (bins, rho, target_scale) = head_meta(path, &|k| file.metadata.get(k).cloned())?;
+        let mut store = ParamStore::new();
+        let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut Rng::new(0))?;
+        checkpoint::load_model_tensors(path, &file, &mut net, &mut store)?;
+        Model { config: cfg, engine: Engine::Graph { net: Box::new(net), store }, bins, rho, target_scale }
+    };
+    let want = model.bins.map_or(8, |b| 8 * b.count);
+    if model.config.outputs != want {
+        return Err(bad(format!(
+            "the network has {} outputs but the head ({:?}) needs {want}",
+            model.config.outputs, model.bins
+        )));
+    }
+    Ok(model)
 }
 
 impl Model {
+    /// "regression" / "classification", with "-int8" for quantised models.
+    pub fn name(&self) -> String {
+        let head = if self.bins.is_some() { "classification" } else { "regression" };
+        match self.engine {
+            Engine::Graph { .. } => head.to_string(),
+            Engine::Int8 { .. } => format!("{head}-int8"),
+        }
+    }
+
+    /// Raw head outputs for a batch [N, 2, S, S] of normalised inputs.
+    fn raw_outputs(&mut self, x: Tensor) -> Result<Vec<f32>> {
+        match &mut self.engine {
+            Engine::Graph { net, store } => {
+                let mut tape = Tape::new(store);
+                let xv = tape.input(x)?;
+                let y = net.forward(&mut tape, xv, false, &Rng::new(0))?;
+                Ok(tape.value(y)?.data().to_vec())
+            }
+            Engine::Int8 { bytes } => {
+                use homnet_core::infer::int8::{forward, Int8Model, Kernels};
+                use homnet_core::infer::{Plan, Precision};
+                use rayon::prelude::*;
+                let file = homnet_core::format::safetensors::SafeTensors::parse(bytes)?;
+                let q = Int8Model::from_file(&file)?;
+                let plan = Plan::new(&q.config, Precision::Int8)?;
+                let (per, outs) = (x.data().len() / x.shape()[0].max(1), q.config.outputs);
+                let rows: Vec<Result<Vec<f32>>> = x
+                    .data()
+                    .par_chunks(per)
+                    .map_init(
+                        || vec![0u8; plan.arena_bytes],
+                        |arena, sample| {
+                            let mut out = vec![0.0f32; outs];
+                            forward(&q, &plan, sample, arena, &mut out, Kernels::Fast)?;
+                            Ok(out)
+                        },
+                    )
+                    .collect();
+                let mut all = Vec::with_capacity(rows.len() * outs);
+                for r in rows {
+                    all.extend(r?);
+                }
+                Ok(all)
+            }
+        }
+    }
+
     /// Offsets (pixels of the network's input) for a batch of input tensors [N, 2, S, S].
     pub fn predict(&mut self, x: Tensor) -> Result<Vec<[f32; 8]>> {
         Ok(self.predict_detailed(x)?.0)
@@ -78,13 +166,10 @@ impl Model {
 
     /// Offsets, and for the classification head each sample's decoded distributions.
     pub fn predict_detailed(&mut self, x: Tensor) -> Result<(Vec<[f32; 8]>, Vec<Decoded>)> {
-        let outputs = self.net.config.outputs;
-        let mut tape = Tape::new(&self.store);
-        let xv = tape.input(x)?;
-        let y = self.net.forward(&mut tape, xv, false, &Rng::new(0))?;
-        let y = tape.value(y)?;
+        let outputs = self.config.outputs;
+        let y = self.raw_outputs(x)?;
         let (mut offsets, mut decoded) = (Vec::new(), Vec::new());
-        for row in y.data().chunks_exact(outputs) {
+        for row in y.chunks_exact(outputs) {
             match self.bins {
                 None => offsets.push(std::array::from_fn(|k| {
                     regression_offset(row[k], self.target_scale).clamp(-self.rho, self.rho)
@@ -131,9 +216,9 @@ pub fn identity(ds: &Dataset) -> Result<Score> {
 
 /// The network on the paper's protocol (resize to the input, scale the offsets back).
 pub fn network(model: &mut Model, ds: &Dataset, progress: &dyn Fn(usize)) -> Result<Score> {
-    let side = model.net.config.input;
+    let side = model.config.input;
     let scale = ds.patch as f32 / side as f32;
-    let name = if model.bins.is_some() { "classification" } else { "regression" };
+    let name = model.name();
     let mut errors = Vec::with_capacity(ds.pairs);
     let start = Instant::now();
     for first in (0..ds.pairs).step_by(64) {
@@ -154,7 +239,7 @@ pub fn network(model: &mut Model, ds: &Dataset, progress: &dyn Fn(usize)) -> Res
         progress(first + idx.len());
     }
     let ms = start.elapsed().as_secs_f64() * 1e3 / ds.pairs.max(1) as f64;
-    Ok(score(name, errors, ms))
+    Ok(score(&name, errors, ms))
 }
 
 /// The paper's ORB + RANSAC baseline on every test pair (patch A -> patch B at full test

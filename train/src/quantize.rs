@@ -1,0 +1,61 @@
+//! `homnet quantize`: a trained f32 model to a `homnet-int8/1` file, activation scales
+//! calibrated on pairs cut from real images with the training geometry (`paper-train`).
+
+use crate::data::{load_dir, PairGenerator, Preset};
+use crate::error::{Error, Result};
+use crate::trainer::input_tensor;
+use homnet_core::format::safetensors::SafeTensors;
+use homnet_core::infer::f32::F32Model;
+use homnet_core::quant::quantize::{calibrate, quantize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// What a quantisation run did.
+pub struct QuantizeReport {
+    pub calibration_pairs: usize,
+    pub maxima: Vec<f32>,
+    pub bytes: usize,
+}
+
+/// Quantises `model` (a `homnet-weights/1` file) into `out`.
+pub fn quantize_file(
+    model: &Path,
+    calib_images: &[PathBuf],
+    pairs: usize,
+    seed: u64,
+    out: &Path,
+) -> Result<QuantizeReport> {
+    let bytes = std::fs::read(model).map_err(|e| Error::io(model, e))?;
+    let bad = |detail: String| Error::Dataset { path: model.into(), detail };
+    let file = SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
+    let fm = F32Model::from_weights_file(&file).map_err(|e| bad(e.to_string()))?;
+    if pairs == 0 {
+        return Err(Error::Config("--calib-pairs must be at least 1".into()));
+    }
+    let preset = Preset { patch: fm.config.input, ..Preset::PAPER_TRAIN };
+    let (images, report) = load_dir(calib_images, preset.width, preset.height)?;
+    if images.is_empty() {
+        return Err(Error::Config(format!("no calibration images could be read ({} skipped)", report.skipped.len())));
+    }
+    let gen = PairGenerator::new(Arc::new(images), preset, seed, Default::default())?;
+    let batch = gen.batch(0, pairs)?;
+    let p = fm.config.input;
+    let x = input_tensor(&batch, p)?;
+    let inputs: Vec<Vec<f32>> = x.data().chunks(2 * p * p).map(|c| c.to_vec()).collect();
+    let maxima = calibrate(&fm, &inputs)?;
+    let mut meta: Vec<(String, String)> = Vec::new();
+    for key in ["head", "rho", "target_scale", "iterations", "train_config"] {
+        if let Some(v) = file.meta(key) {
+            meta.push((key.to_string(), v.to_string()));
+        }
+    }
+    meta.push(("source_model".into(), model.display().to_string()));
+    meta.push(("calibration_pairs".into(), format!("{pairs} pairs, seed {seed}, paper-train geometry")));
+    meta.push(("program".into(), format!("homnet {}", env!("CARGO_PKG_VERSION"))));
+    let q = quantize(&fm, &maxima, &meta)?;
+    crate::atomic::write_atomically(out, |w, path| {
+        use std::io::Write;
+        w.write_all(&q).map_err(|e| Error::io(path, e))
+    })?;
+    Ok(QuantizeReport { calibration_pairs: pairs, maxima, bytes: q.len() })
+}
