@@ -345,3 +345,104 @@ pub fn data(gen: &crate::data::PairGenerator, pairs: usize, reps: usize) -> crat
                 "pairs_per_s": round(pairs as f64 / t), "augmented": !gen.augment().is_off()}));
     Ok(())
 }
+
+/// A weights file (homnet-weights/1 bytes) for a randomly initialised network of `cfg`, with
+/// non-trivial BatchNorm statistics, for benchmarks without a trained model.
+pub fn random_weights(cfg: &NetConfig, seed: u64) -> crate::error::Result<Vec<u8>> {
+    let mut store = ParamStore::new();
+    let mut rng = Rng::new(seed);
+    let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut rng)?;
+    for b in &mut net.blocks {
+        for (m, v) in b.bn.running.mean.iter_mut().zip(b.bn.running.var.iter_mut()) {
+            *m = rng.range(-0.2, 0.2);
+            *v = 0.5 + rng.uniform();
+        }
+    }
+    let path = std::env::temp_dir().join(format!("homnet-bench-{}-{seed}.safetensors", std::process::id()));
+    let mut meta = std::collections::BTreeMap::new();
+    meta.insert("format".to_string(), crate::checkpoint::WEIGHTS_FORMAT.to_string());
+    meta.insert("config".to_string(), crate::checkpoint::config_json(cfg));
+    crate::checkpoint::write_tensors(&path, &crate::checkpoint::model_tensors(&net, &store), &meta)?;
+    let bytes = std::fs::read(&path).map_err(|e| crate::error::Error::io(&path, e));
+    let _ = std::fs::remove_file(&path);
+    bytes
+}
+
+/// Smooth two-channel inputs with a shifted copy (calibration and timing inputs for random
+/// models).
+pub fn synthetic_inputs(side: usize, n: usize, seed: u64) -> Vec<Vec<f32>> {
+    let mut rng = Rng::new(seed);
+    (0..n)
+        .map(|_| {
+            let (fx, fy, ph, dx) =
+                (rng.range(0.05, 0.4), rng.range(0.05, 0.4), rng.range(0.0, 6.0), rng.range(-8.0, 8.0));
+            let mut v = Vec::with_capacity(2 * side * side);
+            for c in 0..2 {
+                for y in 0..side {
+                    for x in 0..side {
+                        let xs = x as f32 + c as f32 * dx;
+                        v.push(((xs * fx + ph).sin() * (y as f32 * fy).cos() * 0.9).clamp(-1.0, 1.0));
+                    }
+                }
+            }
+            v
+        })
+        .collect()
+}
+
+/// `homnet bench infer`: batch-1 latency of the planned engine, f32 and int8, per preset (or for
+/// the f32 model file given), as JSON lines. The planned engine runs one sample on one thread.
+pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps: usize) -> crate::error::Result<()> {
+    use homnet_core::format::safetensors::SafeTensors;
+    use homnet_core::infer::f32::{forward as forward_f32, F32Model};
+    use homnet_core::infer::int8::{forward as forward_int8, Int8Model, Kernels};
+    use homnet_core::infer::{Plan, Precision};
+    use homnet_core::quant::quantize::{calibrate, quantize};
+    let files: Vec<(String, Vec<u8>)> = match model {
+        Some(p) => vec![(p.display().to_string(), std::fs::read(p).map_err(|e| crate::error::Error::io(p, e))?)],
+        None => presets
+            .iter()
+            .map(|c| {
+                Ok((
+                    if c.convs.len() == 8 && c.fc == 1024 { "paper" } else { "compact" }.to_string(),
+                    random_weights(c, 7)?,
+                ))
+            })
+            .collect::<crate::error::Result<_>>()?,
+    };
+    for (name, bytes) in files {
+        let fm = F32Model::from_weights_file(&SafeTensors::parse(&bytes)?)?;
+        let cfg = fm.config.clone();
+        let inputs = synthetic_inputs(cfg.input, 4, 3);
+        let q = quantize(&fm, &calibrate(&fm, &inputs)?, &[])?;
+        let qf = SafeTensors::parse(&q)?;
+        let qm = Int8Model::from_file(&qf)?;
+        let preset = if model.is_some() { name.clone() } else { name.clone() };
+        let mut out = vec![0.0f32; cfg.outputs];
+        let pf = Plan::new(&cfg, Precision::F32)?;
+        let mut arena = vec![0u8; pf.arena_bytes];
+        let t_f32 = time_median(reps, &mut || {
+            forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None).expect("f32 forward")
+        });
+        let pq = Plan::new(&cfg, Precision::Int8)?;
+        let mut arena = vec![0u8; pq.arena_bytes];
+        let t_int8 = time_median(reps, &mut || {
+            forward_int8(&qm, &pq, &inputs[0], &mut arena, &mut out, Kernels::Fast).expect("int8 forward")
+        });
+        let t_int8_ref = time_median(1.max(reps / 4), &mut || {
+            forward_int8(&qm, &pq, &inputs[0], &mut arena, &mut out, Kernels::Reference).expect("int8 forward")
+        });
+        for (prec, kernels, ms, arena_bytes) in [
+            ("f32", "portable", t_f32, pf.arena_bytes),
+            ("int8", "fast", t_int8, pq.arena_bytes),
+            ("int8", "portable", t_int8_ref, pq.arena_bytes),
+        ] {
+            emit(
+                json!({"bench": "infer", "engine": "planned", "precision": prec, "kernels": kernels, "preset": preset,
+                        "batch": 1, "threads": 1, "ms": round(ms * 1e3), "arena_bytes": arena_bytes}),
+            );
+        }
+        emit(json!({"bench": "infer_ratio", "preset": preset, "f32_over_int8": round(t_f32 / t_int8)}));
+    }
+    Ok(())
+}

@@ -32,15 +32,19 @@ pub fn dots_reference(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize
     }
 }
 
-/// The same as [`dots_reference`], with the fastest kernel this CPU has.
+/// The same as [`dots_reference`], with the fastest kernel this CPU has. When every x is
+/// non-negative (activations after ReLU), the AVX2 kernel multiplies unsigned x by signed w
+/// directly (`vpmaddubsw`; pairs of products stay below 2 * 127 * 127 < 2^15, so nothing
+/// saturates); otherwise it widens both to int16 first.
 pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
     assert!(k_pad % K_ALIGN == 0 && k_pad <= MAX_K);
     assert!(w.len() >= rows * k_pad && x.len() >= cols * k_pad && out.len() >= rows * cols);
     #[cfg(target_arch = "x86_64")]
     {
         if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
-            // SAFETY: AVX2 is available (checked above); sizes asserted above.
-            unsafe { avx2::dots(w, rows, x, cols, k_pad, out) };
+            let nonneg = x[..cols * k_pad].iter().all(|&v| v >= 0);
+            // SAFETY: AVX2 is available (checked above); sizes asserted above; `nonneg` checked.
+            unsafe { avx2::dots(w, rows, x, cols, k_pad, out, nonneg) };
             return;
         }
     }
@@ -75,6 +79,17 @@ mod avx2 {
         _mm256_add_epi32(acc, s)
     }
 
+    /// The same for x known to be in 0..=127: unsigned x times signed w, pairs summed to int16
+    /// (no saturation possible), then to int32.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn maddubs32(acc: __m256i, w: *const i8, x: *const i8) -> __m256i {
+        // SAFETY: the caller keeps w..w+32 and x..x+32 inside their slices.
+        let (vw, vx) = unsafe { (_mm256_loadu_si256(w as *const __m256i), _mm256_loadu_si256(x as *const __m256i)) };
+        let p16 = _mm256_maddubs_epi16(vx, vw);
+        _mm256_add_epi32(acc, _mm256_madd_epi16(p16, _mm256_set1_epi16(1)))
+    }
+
     #[inline]
     #[target_feature(enable = "avx2")]
     fn hsum(v: __m256i) -> i32 {
@@ -86,7 +101,7 @@ mod avx2 {
 
     /// 4 weight rows x 2 activation columns per step (8 accumulators), remainders one by one.
     #[target_feature(enable = "avx2")]
-    pub unsafe fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
+    pub unsafe fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32], nonneg: bool) {
         let (wp, xp) = (w.as_ptr(), x.as_ptr());
         let mut c = 0;
         while c < cols {
@@ -100,8 +115,14 @@ mod avx2 {
                     for i in 0..rn {
                         for j in 0..cn {
                             // SAFETY: r + i < rows, c + j < cols and k + 32 <= k_pad: in bounds.
-                            acc[i][j] =
-                                unsafe { madd32(acc[i][j], wp.add((r + i) * k_pad + k), xp.add((c + j) * k_pad + k)) };
+                            let (a, b) = (wp.wrapping_add((r + i) * k_pad + k), xp.wrapping_add((c + j) * k_pad + k));
+                            acc[i][j] = unsafe {
+                                if nonneg {
+                                    maddubs32(acc[i][j], a, b)
+                                } else {
+                                    madd32(acc[i][j], a, b)
+                                }
+                            };
                         }
                     }
                     k += 32;
@@ -141,10 +162,15 @@ mod tests {
                     x[c * k_pad + i] = (rng.below(255) as i32 - 127) as i8;
                 }
             }
-            let (mut a, mut b) = (vec![i32::MIN; rows * cols], vec![i32::MAX; rows * cols]);
-            dots_reference(&w, rows, &x, cols, k_pad, &mut a);
-            dots(&w, rows, &x, cols, k_pad, &mut b);
-            assert_eq!(a, b, "{rows}x{cols}x{k}");
+            for nonneg in [false, true] {
+                if nonneg {
+                    x.iter_mut().for_each(|v| *v = (*v as i32).unsigned_abs().min(127) as i8);
+                }
+                let (mut a, mut b) = (vec![i32::MIN; rows * cols], vec![i32::MAX; rows * cols]);
+                dots_reference(&w, rows, &x, cols, k_pad, &mut a);
+                dots(&w, rows, &x, cols, k_pad, &mut b);
+                assert_eq!(a, b, "{rows}x{cols}x{k} nonneg {nonneg}");
+            }
         }
         // Extremes: every product 127 * -127 at the largest k.
         let k = 4096;
@@ -152,6 +178,9 @@ mod tests {
         let mut o = [0i32; 1];
         dots(&w, 1, &x, 1, k, &mut o);
         assert_eq!(o[0], -127 * 127 * k as i32);
+        let (w, x) = (vec![-127i8; k], vec![127i8; k]);
+        dots(&w, 1, &x, 1, k, &mut o);
+        assert_eq!(o[0], -127 * 127 * k as i32, "unsigned path at the extremes");
     }
 
     #[test]

@@ -284,6 +284,17 @@ enum BenchWhat {
         #[arg(long, default_value = "paper")]
         preset: String,
     },
+    /// Batch-1 latency of the planned (no-allocation) engine, f32 and int8, as JSON lines.
+    Infer {
+        /// An f32 weights file to time (default: random weights for both presets).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Presets to time with random weights (comma-separated).
+        #[arg(long, default_value = "compact,paper", value_delimiter = ',')]
+        presets: Vec<String>,
+        #[arg(long, default_value_t = 9)]
+        reps: usize,
+    },
     /// GEMM GFLOP/s on HomographyNet's im2col shapes, per backend.
     Gemm {
         #[arg(long)]
@@ -787,6 +798,14 @@ fn run(cli: Cli) -> Result<(), String> {
                 }
                 let cfg = homnet_core::model::NetConfig::by_name(&preset).map_err(|e| e.to_string())?;
                 pool(threads)?.install(|| homnet_train::bench::engine(cfg, batch, reps)).map_err(|e| e.to_string())
+            }
+            BenchWhat::Infer { model, presets, reps } => {
+                let cfgs = presets
+                    .iter()
+                    .map(|p| homnet_core::model::NetConfig::by_name(p))
+                    .collect::<homnet_core::Result<Vec<_>>>()
+                    .map_err(|e| e.to_string())?;
+                homnet_train::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)).map_err(|e| e.to_string())
             }
             BenchWhat::Gemm { threads, reps } => {
                 pool(threads)?.install(|| homnet_train::bench::gemm_bench(reps.max(1)));
