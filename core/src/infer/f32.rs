@@ -136,7 +136,7 @@ pub fn forward(
 ) -> Result<()> {
     let cfg = &m.config;
     let p = cfg.input;
-    if plan.precision != Precision::F32 || *plan != Plan::new(cfg, Precision::F32)? {
+    if plan.precision != Precision::F32 || plan.config != *cfg {
         return Err(Error::InvalidArgument {
             op: "infer::f32",
             detail: "the plan is not this model's f32 plan".into(),
@@ -167,7 +167,7 @@ pub fn forward(
             o[layer] = v.iter().fold(o[layer], |a, &b| a.max(b));
         }
     };
-    for (li, (g, l)) in conv_geometry(cfg).iter().zip(&m.convs).enumerate() {
+    for (li, (g, l)) in plan.geometry.iter().zip(&m.convs).enumerate() {
         let (s, co) = (g.side, g.cout);
         let mut y0 = 0;
         while y0 < s {

@@ -175,7 +175,7 @@ pub fn forward(
 ) -> Result<()> {
     let cfg = &m.config;
     let p = cfg.input;
-    if plan.precision != Precision::Int8 || *plan != Plan::new(cfg, Precision::Int8)? {
+    if plan.precision != Precision::Int8 || plan.config != *cfg {
         return Err(Error::InvalidArgument {
             op: "infer::int8",
             detail: "the plan is not this model's int8 plan".into(),
@@ -219,7 +219,7 @@ pub fn forward(
             }
         }
     }
-    for (g, l) in conv_geometry(cfg).iter().zip(&m.convs) {
+    for (g, l) in plan.geometry.iter().zip(&m.convs) {
         decode(l, &mut par);
         let (s, co) = (g.side, g.cout);
         let mut y0 = 0;

@@ -69,9 +69,13 @@ pub fn conv_geometry(cfg: &NetConfig) -> Vec<ConvGeom> {
     out
 }
 
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
     pub precision: Precision,
+    /// The network planned for, and its conv geometry (so the forward pass computes nothing
+    /// that allocates).
+    pub config: NetConfig,
+    pub geometry: Vec<ConvGeom>,
     pub regions: Vec<Region>,
     /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
     pub arena_bytes: usize,
@@ -120,7 +124,7 @@ impl Plan {
             regions.push(Region { name, offset: off, bytes, first_layer, last_layer });
             off += bytes.div_ceil(ALIGN) * ALIGN;
         }
-        Ok(Plan { precision, regions, arena_bytes: off + ALIGN - 1 })
+        Ok(Plan { precision, config: cfg.clone(), geometry: geo, regions, arena_bytes: off + ALIGN - 1 })
     }
 
     pub fn region(&self, name: &str) -> &Region {
@@ -142,14 +146,17 @@ impl Plan {
     }
 }
 
-/// The arena as named, disjoint, aligned slices.
+/// Most regions a plan has.
+pub const MAX_REGIONS: usize = 8;
+
+/// The arena as named, disjoint, aligned slices (a fixed array: carving allocates nothing).
 pub(crate) struct Carved<'a> {
-    pub parts: Vec<(&'static str, &'a mut [u8])>,
+    parts: [(&'static str, &'a mut [u8]); MAX_REGIONS],
 }
 
 impl<'a> Carved<'a> {
     pub fn new(plan: &Plan, arena: &'a mut [u8]) -> Result<Carved<'a>> {
-        if arena.len() < plan.arena_bytes {
+        if arena.len() < plan.arena_bytes || plan.regions.len() > MAX_REGIONS {
             return Err(Error::InvalidArgument {
                 op: "infer",
                 detail: format!("the arena has {} bytes, the plan needs {}", arena.len(), plan.arena_bytes),
@@ -158,11 +165,11 @@ impl<'a> Carved<'a> {
         let skip = arena.as_ptr().align_offset(ALIGN).min(ALIGN - 1);
         let mut rest = &mut arena[skip..];
         let mut at = 0;
-        let mut parts = Vec::with_capacity(plan.regions.len());
-        for r in &plan.regions {
+        let mut parts: [(&'static str, &'a mut [u8]); MAX_REGIONS] = Default::default();
+        for (slot, r) in parts.iter_mut().zip(&plan.regions) {
             let (_, tail) = core::mem::take(&mut rest).split_at_mut(r.offset - at);
             let (mine, tail) = tail.split_at_mut(r.bytes);
-            parts.push((r.name, mine));
+            *slot = (r.name, mine);
             rest = tail;
             at = r.offset + r.bytes;
         }
