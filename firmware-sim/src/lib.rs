@@ -1,10 +1,94 @@
 //! # homnet-firmware-sim
 //!
-//! The forward path as a bare-metal program for real embedded targets (Cortex-M7, Cortex-A53),
-//! run under QEMU with a fixed memory budget. Until the int8 engine lands this crate is a shell:
-//! it proves that `homnet-core` without default features links into a `no_std` crate (built for
-//! `thumbv7em-none-eabihf` by `.ci/run`), and `probe/` holds the host-side no_std probe binary.
+//! The forward path as it runs on a bare-metal board: the int8 model and a few test pairs are
+//! embedded in flash, the engine runs in a static arena, and each pair's 8 offsets are printed
+//! as text lines that a host can compare bit for bit with its own int8 engine.
+//!
+//! This library is the board-independent part (no_std + alloc): [`run`] formats the lines; the
+//! board crates under `boards/` (their own workspaces, built for `thumbv7em-none-eabihf` and
+//! `aarch64-unknown-none`) provide the entry point, the allocator for the model's small tables,
+//! the arena and the output (semihosting). `run-qemu.sh` builds a board, runs it under QEMU and
+//! compares its lines with `host-reference`, which calls the same [`run`] on the host.
+//!
+//! Pairs file: `u32` little-endian count, then per pair 2 x P x P bytes (A then B, u8 pixels).
 
 #![no_std]
 
-pub use homnet_core as core_engine;
+extern crate alloc;
+
+use alloc::format;
+use alloc::string::String;
+use homnet_core::format::safetensors::SafeTensors;
+use homnet_core::infer::int8::{forward, Int8Model, Kernels};
+use homnet_core::infer::{Plan, Precision};
+
+/// The network input for u8 pixels: 2 (p / 255 - 0.5), as the training input.
+pub fn pixel_to_input(p: u8) -> f32 {
+    2.0 * (p as f32 / 255.0 - 0.5)
+}
+
+/// Arena bytes the embedded model needs (for sizing the static arena; the build checks it).
+pub fn arena_bytes(model: &[u8]) -> Result<usize, String> {
+    let f = SafeTensors::parse(model).map_err(|e| format!("{e}"))?;
+    let m = Int8Model::from_file(&f).map_err(|e| format!("{e}"))?;
+    Plan::new(&m.config, Precision::Int8).map(|p| p.arena_bytes).map_err(|e| format!("{e}"))
+}
+
+/// The input side of the embedded model.
+pub fn model_input_side(model: &[u8]) -> Result<usize, String> {
+    let f = SafeTensors::parse(model).map_err(|e| format!("{e}"))?;
+    Int8Model::from_file(&f).map(|m| m.config.input).map_err(|e| format!("{e}"))
+}
+
+/// Runs every pair through the int8 engine; `emit` receives one line per pair
+/// (`pair <i> <8 offsets as f32 bit patterns, hex> | <the same in decimal>`), then
+/// `arena_bytes <n>`. `input` is scratch for one pair's normalised input (2 x P x P floats).
+pub fn run(
+    model: &[u8],
+    pairs: &[u8],
+    arena: &mut [u8],
+    input: &mut [f32],
+    emit: &mut dyn FnMut(&str),
+    mut between: impl FnMut(bool),
+) -> Result<(), String> {
+    let f = SafeTensors::parse(model).map_err(|e| format!("model: {e}"))?;
+    let m = Int8Model::from_file(&f).map_err(|e| format!("model: {e}"))?;
+    let plan = Plan::new(&m.config, Precision::Int8).map_err(|e| format!("{e}"))?;
+    let p = m.config.input;
+    let per = 2 * p * p;
+    if pairs.len() < 4 || input.len() < per {
+        return Err(format!(
+            "pairs file of {} bytes or input scratch of {} floats too small",
+            pairs.len(),
+            input.len()
+        ));
+    }
+    let n = u32::from_le_bytes([pairs[0], pairs[1], pairs[2], pairs[3]]) as usize;
+    if pairs.len() != 4 + n * per {
+        return Err(format!("pairs file holds {} bytes, {n} pairs of {per} need {}", pairs.len(), 4 + n * per));
+    }
+    let mut out = [0.0f32; 8];
+    if m.config.outputs != 8 {
+        return Err(format!("the firmware prints regression offsets; this model has {} outputs", m.config.outputs));
+    }
+    let scale: f32 = f.meta("target_scale").and_then(|s| s.parse().ok()).unwrap_or(1.0);
+    for i in 0..n {
+        for (d, &s) in input[..per].iter_mut().zip(&pairs[4 + i * per..4 + (i + 1) * per]) {
+            *d = pixel_to_input(s);
+        }
+        between(true);
+        forward(&m, &plan, &input[..per], arena, &mut out, Kernels::Fast).map_err(|e| format!("pair {i}: {e}"))?;
+        between(false);
+        let mut line = format!("pair {i}");
+        for v in out {
+            line.push_str(&format!(" {:08x}", (v * scale).to_bits()));
+        }
+        line.push_str(" |");
+        for v in out {
+            line.push_str(&format!(" {:.3}", v * scale));
+        }
+        emit(&line);
+    }
+    emit(&format!("arena_bytes {}", plan.arena_bytes));
+    Ok(())
+}

@@ -261,3 +261,39 @@ pub fn list_checkpoints(dir: &Path) -> Result<Vec<PathBuf>> {
     out.sort();
     Ok(out)
 }
+
+/// Initialises a model from another run's weights or checkpoint file: every parameter and
+/// BatchNorm statistic whose name and shape match is copied; returns the names skipped (e.g.
+/// a different head). Fails if nothing matches.
+pub fn init_from(path: &Path, net: &mut HomographyNet, store: &mut ParamStore) -> Result<Vec<String>> {
+    let file = read_tensors(path, WEIGHTS_FORMAT).or_else(|_| read_tensors(path, CHECKPOINT_FORMAT))?;
+    let mut skipped = Vec::new();
+    let mut copied = 0;
+    let ids: Vec<_> = store.iter().map(|(id, name, t)| (id, name.to_string(), t.shape().to_vec())).collect();
+    for (id, name, shape) in ids {
+        match file.tensors.get(&name) {
+            Some(t) if t.shape() == shape.as_slice() => {
+                *store.get_mut(id) = t.clone();
+                copied += 1;
+            }
+            _ => skipped.push(name),
+        }
+    }
+    for (i, b) in net.blocks.iter_mut().enumerate() {
+        let c = b.bn.running.mean.len();
+        for (key, dst) in [("running_mean", &mut b.bn.running.mean), ("running_var", &mut b.bn.running.var)] {
+            let name = format!("bn{}.{key}", i + 1);
+            match file.tensors.get(&name) {
+                Some(t) if t.shape() == [c] => {
+                    *dst = t.data().to_vec();
+                    copied += 1;
+                }
+                _ => skipped.push(name),
+            }
+        }
+    }
+    if copied == 0 {
+        return Err(Error::Dataset { path: path.into(), detail: "no tensor matches this network".into() });
+    }
+    Ok(skipped)
+}

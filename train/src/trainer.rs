@@ -75,6 +75,9 @@ pub struct TrainConfig {
     pub keep_checkpoints: usize,
     pub val_every: u64,
     pub val_pairs: usize,
+    /// Start from another run's weights (tensors whose name and shape match; e.g. a run at a
+    /// smaller rho, or the regression trunk for the classification head).
+    pub init_from: Option<PathBuf>,
 }
 
 impl TrainConfig {
@@ -99,6 +102,7 @@ impl TrainConfig {
             keep_checkpoints: 3,
             val_every: 1000,
             val_pairs: 1000,
+            init_from: None,
         }
     }
 
@@ -174,6 +178,7 @@ impl TrainConfig {
             "lr_step": self.lr_step, "lr_gamma": self.lr_gamma, "iterations": self.iterations, "seed": self.seed,
             "checkpoint_every": self.checkpoint_every, "keep_checkpoints": self.keep_checkpoints,
             "val_every": self.val_every, "val_pairs": self.val_pairs,
+            "init_from": self.init_from.as_ref().map(|p| p.display().to_string()),
         })
         .to_string()
     }
@@ -229,6 +234,12 @@ impl Trainer {
         let mut store = ParamStore::new();
         let mut init = Rng::new(cfg.seed).split(INIT_STREAM);
         let mut net = HomographyNet::new(cfg.net.clone(), &mut store, &mut init)?;
+        if let Some(src) = &cfg.init_from {
+            let skipped = checkpoint::init_from(src, &mut net, &mut store)?;
+            if !skipped.is_empty() {
+                eprintln!("homnet: initialised from {}; kept fresh: {}", src.display(), skipped.join(", "));
+            }
+        }
         let mut opt = match cfg.optimizer {
             OptimizerKind::Sgd => Optimizer::Sgd(Sgd::new(&store, cfg.momentum, cfg.weight_decay)?),
             OptimizerKind::Adam { beta1, beta2, eps } => {
@@ -453,7 +464,12 @@ impl Trainer {
 fn same_run(a: &str, b: &str) -> bool {
     let strip = |s: &str| -> Option<serde_json::Value> {
         let mut v: serde_json::Value = serde_json::from_str(s).ok()?;
-        v.as_object_mut()?.remove("iterations");
+        let o = v.as_object_mut()?;
+        o.remove("iterations");
+        // Fields added later with a null default (files written before them lack the key).
+        if o.get("init_from").is_some_and(|x| x.is_null()) {
+            o.remove("init_from");
+        }
         Some(v)
     };
     matches!((strip(a), strip(b)), (Some(x), Some(y)) if x == y)

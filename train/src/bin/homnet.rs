@@ -122,6 +122,9 @@ struct TrainArgs {
     val_pairs: usize,
     #[arg(long)]
     threads: Option<usize>,
+    /// Start from another run's weights or checkpoint (matching tensors only).
+    #[arg(long)]
+    init_from: Option<PathBuf>,
     #[command(flatten)]
     augment: AugmentArgs,
 }
@@ -235,6 +238,18 @@ enum Command {
         calib_images: Vec<PathBuf>,
         #[arg(long, default_value_t = 256)]
         calib_pairs: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Writes pairs for the firmware (u32 LE count, then per pair A and B as P x P u8 pixels),
+    /// cut with the training geometry (paper-train: 128 px patches, rho 32).
+    ExportPairs {
+        #[arg(long, required = true)]
+        images: Vec<PathBuf>,
+        #[arg(long, default_value_t = 3)]
+        pairs: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long)]
@@ -421,6 +436,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
         keep_checkpoints: a.keep,
         val_every: a.val_every,
         val_pairs: a.val_pairs,
+        init_from: a.init_from.clone(),
     };
     cfg.validate().map_err(|e| e.to_string())?;
     let (imgs, report) = load_images(&a.images, &cfg.data)?;
@@ -786,6 +802,25 @@ fn run(cli: Cli) -> Result<(), String> {
                 r.maxima.iter().map(|m| (m * 1000.0).round() / 1000.0).collect::<Vec<_>>()
             );
             eprintln!("homnet: wrote {} ({} bytes)", out.display(), r.bytes);
+            Ok(())
+        }
+        Command::ExportPairs { images, pairs, seed, out } => {
+            if pairs == 0 || pairs > 1000 {
+                return Err(format!("--pairs must be in 1..=1000, got {pairs}"));
+            }
+            let (imgs, _) = load_images(&images, &Preset::PAPER_TRAIN)?;
+            let gen =
+                PairGenerator::new(imgs, Preset::PAPER_TRAIN, seed, Augment::default()).map_err(|e| e.to_string())?;
+            let mut bytes = (pairs as u32).to_le_bytes().to_vec();
+            for p in gen.batch(0, pairs).map_err(|e| e.to_string())? {
+                bytes.extend(p.a.iter().chain(&p.b).map(|&v| homnet_train::data::image_io::to_u8(v)));
+            }
+            homnet_train::atomic::write_atomically(&out, |w, path| {
+                use std::io::Write;
+                w.write_all(&bytes).map_err(|e| homnet_train::error::Error::io(path, e))
+            })
+            .map_err(|e| e.to_string())?;
+            eprintln!("homnet: wrote {pairs} pairs to {}", out.display());
             Ok(())
         }
         Command::Generate { images, preset, pairs, seed, out, augment } => {

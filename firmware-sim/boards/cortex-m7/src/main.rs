@@ -1,0 +1,121 @@
+//! HomographyNet (compact preset, int8) on a Cortex-M7: the model and pairs in flash, the
+//! engine's arena a static array, the model's small tables on a bump heap filled once at start.
+//! Prints each pair's offsets over semihosting, the arena size, and the SysTick ticks per
+//! inference (under `qemu -icount shift=0` one instruction is 1 ns of virtual time and SysTick
+//! runs at the MPS2 board's 25 MHz, so instructions = ticks x 40).
+
+#![no_std]
+#![no_main]
+
+use core::alloc::{GlobalAlloc, Layout};
+use core::cell::UnsafeCell;
+use core::sync::atomic::{AtomicU32, AtomicUsize, Ordering};
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m_rt::{entry, exception};
+use cortex_m_semihosting::{debug, hprintln};
+
+include!(concat!(env!("OUT_DIR"), "/budget.rs"));
+
+static MODEL: &[u8] = include_bytes!(env!("HOMNET_MODEL"));
+static PAIRS: &[u8] = include_bytes!(env!("HOMNET_PAIRS"));
+
+#[repr(C, align(64))]
+struct Arena(UnsafeCell<[u8; ARENA_BYTES]>);
+// SAFETY: single core, used by `main` only.
+unsafe impl Sync for Arena {}
+static ARENA: Arena = Arena(UnsafeCell::new([0; ARENA_BYTES]));
+
+#[repr(C, align(8))]
+struct Input(UnsafeCell<[f32; INPUT_FLOATS]>);
+// SAFETY: single core, used by `main` only.
+unsafe impl Sync for Input {}
+static INPUT: Input = Input(UnsafeCell::new([0.0; INPUT_FLOATS]));
+
+/// A bump allocator over a static buffer: the model's tables are allocated once; nothing is
+/// freed (the forward pass itself allocates nothing).
+#[repr(C, align(16))]
+struct Bump {
+    heap: UnsafeCell<[u8; HEAP_BYTES]>,
+    next: AtomicUsize,
+}
+// SAFETY: single core; `next` is advanced atomically.
+unsafe impl Sync for Bump {}
+
+unsafe impl GlobalAlloc for Bump {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let base = self.heap.get() as usize;
+        let start = (base + self.next.load(Ordering::Relaxed)).next_multiple_of(layout.align());
+        let end = start + layout.size();
+        if end > base + HEAP_BYTES {
+            return core::ptr::null_mut();
+        }
+        self.next.store(end - base, Ordering::Relaxed);
+        start as *mut u8
+    }
+    unsafe fn dealloc(&self, _ptr: *mut u8, _layout: Layout) {}
+}
+
+#[global_allocator]
+static HEAP: Bump = Bump { heap: UnsafeCell::new([0; HEAP_BYTES]), next: AtomicUsize::new(0) };
+
+static WRAPS: AtomicU32 = AtomicU32::new(0);
+const RELOAD: u32 = 0x00FF_FFFF;
+
+#[exception]
+fn SysTick() {
+    WRAPS.fetch_add(1, Ordering::Relaxed);
+}
+
+fn ticks(syst: &cortex_m::peripheral::SYST) -> u64 {
+    loop {
+        let w = WRAPS.load(Ordering::Relaxed);
+        let v = cortex_m::peripheral::SYST::get_current();
+        if WRAPS.load(Ordering::Relaxed) == w {
+            let _ = syst;
+            return w as u64 * (RELOAD as u64 + 1) + (RELOAD - v) as u64;
+        }
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let mut cp = cortex_m::Peripherals::take().unwrap();
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(RELOAD);
+    cp.SYST.clear_current();
+    cp.SYST.enable_counter();
+    cp.SYST.enable_interrupt();
+    hprintln!(
+        "homnet cortex-m7: model {} bytes, pairs {} bytes in flash; arena {} bytes",
+        MODEL.len(),
+        PAIRS.len(),
+        ARENA_BYTES
+    );
+    // SAFETY: the only references to ARENA and INPUT, taken once.
+    let (arena, input) = unsafe { (&mut *ARENA.0.get(), &mut *INPUT.0.get()) };
+    let mut t0 = 0u64;
+    let syst = &cp.SYST;
+    let r = homnet_firmware_sim::run(MODEL, PAIRS, arena, input, &mut |l| hprintln!("{}", l), |start| {
+        if start {
+            t0 = ticks(syst);
+        } else {
+            hprintln!("systick_ticks {}", ticks(syst) - t0);
+        }
+    });
+    hprintln!("heap_used {}", HEAP.next.load(Ordering::Relaxed));
+    match r {
+        Ok(()) => debug::exit(debug::EXIT_SUCCESS),
+        Err(e) => {
+            hprintln!("error: {}", e);
+            debug::exit(debug::EXIT_FAILURE)
+        }
+    }
+    loop {}
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    hprintln!("panic: {}", info);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {}
+}
