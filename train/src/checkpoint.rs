@@ -263,8 +263,9 @@ pub fn list_checkpoints(dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 /// Initialises a model from another run's weights or checkpoint file: every parameter and
-/// BatchNorm statistic whose name and shape match is copied; returns the names skipped (e.g.
-/// a different head). Fails if nothing matches.
+/// BatchNorm statistic is copied; only the output layer (`fc2.*`) may differ (a new head), and
+/// is then left fresh. Returns the names left fresh; fails naming the first other tensor that is
+/// missing or has another shape.
 pub fn init_from(path: &Path, net: &mut HomographyNet, store: &mut ParamStore) -> Result<Vec<String>> {
     let file = read_tensors(path, WEIGHTS_FORMAT).or_else(|_| read_tensors(path, CHECKPOINT_FORMAT))?;
     let mut skipped = Vec::new();
@@ -276,7 +277,16 @@ pub fn init_from(path: &Path, net: &mut HomographyNet, store: &mut ParamStore) -
                 *store.get_mut(id) = t.clone();
                 copied += 1;
             }
-            _ => skipped.push(name),
+            _ if name.starts_with("fc2.") => skipped.push(name),
+            other => {
+                return Err(Error::Dataset {
+                    path: path.into(),
+                    detail: format!(
+                        "cannot initialise '{name}' {shape:?} from {}: only the output layer may differ",
+                        other.map_or("a missing tensor".to_string(), |t| format!("a tensor of shape {:?}", t.shape()))
+                    ),
+                })
+            }
         }
     }
     for (i, b) in net.blocks.iter_mut().enumerate() {
@@ -288,7 +298,12 @@ pub fn init_from(path: &Path, net: &mut HomographyNet, store: &mut ParamStore) -
                     *dst = t.data().to_vec();
                     copied += 1;
                 }
-                _ => skipped.push(name),
+                _ => {
+                    return Err(Error::Dataset {
+                        path: path.into(),
+                        detail: format!("cannot initialise '{name}': missing or of another shape"),
+                    })
+                }
             }
         }
     }

@@ -237,3 +237,46 @@ fn adam_resumes_bit_for_bit() {
     };
     assert!(e.contains("adam_m/") || e.contains("different configuration"), "{e}");
 }
+
+/// `init_from`: a run starts from another run's weights; a different head keeps only its own
+/// output layer fresh; a file for another network is refused.
+#[test]
+fn init_from_copies_matching_tensors() {
+    let imgs = images();
+    let stop = AtomicBool::new(false);
+    let meta = BTreeMap::new();
+    let first_dir = tempfile::tempdir().unwrap();
+    let mut first =
+        Trainer::new(TrainConfig { val_every: 0, ..tiny() }, imgs.clone(), None, first_dir.path(), false).unwrap();
+    let out = first.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    let weights = out.weights.unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = TrainConfig { init_from: Some(weights.clone()), val_every: 0, ..tiny() };
+    let second = Trainer::new(cfg, imgs.clone(), None, dir.path(), false).unwrap();
+    assert_eq!(weights_of(&first), weights_of(&second), "every tensor copied");
+    let cls = TrainConfig {
+        net: NetConfig { outputs: 8 * 21, ..tiny().net },
+        head: Head::Classification { bins: 21 },
+        init_from: Some(weights.clone()),
+        val_every: 0,
+        ..tiny()
+    };
+    let third = Trainer::new(cls, imgs.clone(), None, tempfile::tempdir().unwrap().path(), false).unwrap();
+    let (a, c) = (weights_of(&first), weights_of(&third));
+    for (x, y) in a.iter().zip(&c) {
+        assert_eq!(x.0, y.0);
+        if x.0.starts_with("fc2") {
+            assert_ne!(x.1, y.1, "{} should stay fresh", x.0);
+        } else {
+            assert_eq!(x.1, y.1, "{} should be copied", x.0);
+        }
+    }
+    let other = TrainConfig {
+        net: NetConfig { convs: vec![5, 7], ..tiny().net },
+        init_from: Some(weights),
+        val_every: 0,
+        ..tiny()
+    };
+    let r = Trainer::new(other, imgs, None, tempfile::tempdir().unwrap().path(), false);
+    assert!(r.is_err_and(|e| e.to_string().contains("cannot initialise 'conv1.weight'")));
+}
