@@ -61,7 +61,7 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     let _ = std::fs::remove_file(&test_path);
     let ds = ds?;
     log(&format!("{} test pairs (paper protocol: 640x480, 256 px patches, rho 64, seed {})", ds.pairs, opts.seed));
-    let net = eval::network(&mut model, &ds, &|_| {})?;
+    let net = eval::network(&mut model, &ds, 0, &|_| {})?;
     let id = eval::identity(&ds)?;
     let (orb, fallbacks) = eval::orb_baseline(&ds, &|_| {})?;
     let scores = vec![net, orb, id];

@@ -179,7 +179,7 @@ fn eval_scores_a_model_with_the_papers_protocol() {
     let ds = read_dataset(&path).unwrap();
     let mut model = eval::load_model(out.weights.as_ref().unwrap()).unwrap();
     assert_eq!(model.rho, 6.0);
-    let net = eval::network(&mut model, &ds, &|_| {}).unwrap();
+    let net = eval::network(&mut model, &ds, 0, &|_| {}).unwrap();
     let id = eval::identity(&ds).unwrap();
     assert_eq!((net.errors.len(), net.name.as_str()), (70, "regression"));
     let direct: f64 = (0..70)

@@ -152,6 +152,9 @@ enum Command {
         /// Draw the paper's bar chart (MACE per method, beside the paper's figures) as a PNG.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Also score each model with this many refinement passes (beyond the paper).
+        #[arg(long, default_value_t = 0)]
+        refine: usize,
         #[arg(long)]
         threads: Option<usize>,
     },
@@ -497,6 +500,7 @@ fn eval(
     baselines: &[String],
     json: Option<&std::path::Path>,
     plot: Option<&std::path::Path>,
+    refine: usize,
 ) -> Result<(), String> {
     use homnet_train::eval;
     for b in baselines {
@@ -526,9 +530,15 @@ fn eval(
     let mut methods = Vec::new();
     for m in &mut loaded {
         let b = bar("network");
-        let s = eval::network(m, &ds, &|n| b.set_position(n as u64)).map_err(|e| e.to_string())?;
+        let s = eval::network(m, &ds, 0, &|n| b.set_position(n as u64)).map_err(|e| e.to_string())?;
         b.finish_and_clear();
         methods.push(s);
+        if refine > 0 {
+            let b = bar("network + refinement");
+            let s = eval::network(m, &ds, refine, &|n| b.set_position(n as u64)).map_err(|e| e.to_string())?;
+            b.finish_and_clear();
+            methods.push(s);
+        }
     }
     for name in baselines {
         match name.as_str() {
@@ -752,8 +762,8 @@ fn eval_pairs(
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Train(a) => train(*a),
-        Command::Eval { model, test, baselines, json, plot, threads } => {
-            pool(threads)?.install(|| eval(&model, &test, &baselines, json.as_deref(), plot.as_deref()))
+        Command::Eval { model, test, baselines, json, plot, refine, threads } => {
+            pool(threads)?.install(|| eval(&model, &test, &baselines, json.as_deref(), plot.as_deref(), refine))
         }
         Command::Plot { run, out } => {
             let out = out.unwrap_or_else(|| run.join("training.png"));

@@ -215,10 +215,17 @@ pub fn identity(ds: &Dataset) -> Result<Score> {
 }
 
 /// The network on the paper's protocol (resize to the input, scale the offsets back).
-pub fn network(model: &mut Model, ds: &Dataset, progress: &dyn Fn(usize)) -> Result<Score> {
+///
+/// `refine` > 0 (beyond the paper): A is warped by the current estimate and the network's
+/// residual estimate composed on, that many times (`estimate` module docs).
+pub fn network(model: &mut Model, ds: &Dataset, refine: usize, progress: &dyn Fn(usize)) -> Result<Score> {
+    use homnet_core::geometry::warp::warp_inverse_f32;
+    use homnet_core::geometry::{a_to_b_from_offsets, offsets_from_b_to_a, patch_corners};
     let side = model.config.input;
     let scale = ds.patch as f32 / side as f32;
-    let name = model.name();
+    let name = if refine > 0 { format!("{}+refine{refine}", model.name()) } else { model.name() };
+    let corners = patch_corners(0.0, 0.0, side as f64);
+    let rho = model.rho as f64;
     let mut errors = Vec::with_capacity(ds.pairs);
     let start = Instant::now();
     for first in (0..ds.pairs).step_by(64) {
@@ -231,7 +238,34 @@ pub fn network(model: &mut Model, ds: &Dataset, progress: &dyn Fn(usize)) -> Res
                 data.extend(g.resized(side, side)?.data.iter().map(|&v| normalize_input(v)));
             }
         }
-        let pred = model.predict(Tensor::new(&[idx.len(), 2, side, side], data)?)?;
+        let mut pred = model.predict(Tensor::new(&[idx.len(), 2, side, side], data.clone())?)?;
+        if refine > 0 {
+            let pp = side * side;
+            let mut h: Vec<homnet_core::geometry::Homography> = pred
+                .iter()
+                .map(|p| a_to_b_from_offsets(&corners, &p.map(|v| v as f64)))
+                .collect::<homnet_core::Result<_>>()?;
+            for _ in 0..refine {
+                let mut warped = data.clone();
+                for (j, hj) in h.iter().enumerate() {
+                    // A' = A warped into B's frame (values normalised; the border becomes -1 = black).
+                    let a: Vec<f32> = data[j * 2 * pp..j * 2 * pp + pp].iter().map(|&v| v * 0.5 + 0.5).collect();
+                    let mut out = vec![0.0f32; pp];
+                    warp_inverse_f32(&a, side, side, &hj.inverse()?, &mut out, side, side)?;
+                    for (d, v) in warped[j * 2 * pp..j * 2 * pp + pp].iter_mut().zip(&out) {
+                        *d = normalize_input(*v);
+                    }
+                }
+                let res = model.predict(Tensor::new(&[idx.len(), 2, side, side], warped)?)?;
+                for (hj, r) in h.iter_mut().zip(&res) {
+                    *hj = a_to_b_from_offsets(&corners, &r.map(|v| v as f64))?.then_after(hj).normalized_h33()?;
+                }
+            }
+            for (p, hj) in pred.iter_mut().zip(&h) {
+                let d = offsets_from_b_to_a(&hj.inverse()?, &corners)?;
+                *p = d.map(|v| if v.is_finite() { v.clamp(-rho, rho) as f32 } else { 0.0 });
+            }
+        }
         for (&i, p) in idx.iter().zip(&pred) {
             let est = p.map(|v| (v * scale) as f64);
             errors.push(mean_corner_error(&ds.offsets_of(i).map(|v| v as f64), &est)?);
