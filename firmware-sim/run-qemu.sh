@@ -5,27 +5,47 @@
 #
 #   firmware-sim/run-qemu.sh cortex-m7
 #
-# Needs: rustup target thumbv7em-none-eabihf, qemu-system-arm (Debian: apt-get install
-# qemu-system-arm). Model and pairs: firmware-sim/assets/ (or HOMNET_FW_MODEL / HOMNET_FW_PAIRS).
+# Needs: rustup targets thumbv7em-none-eabihf / aarch64-unknown-none, qemu-system-arm (Debian's
+# qemu-system-arm package has qemu-system-aarch64 too). Model and pairs: firmware-sim/assets/
+# (or HOMNET_FW_MODEL / HOMNET_FW_PAIRS).
+#   firmware-sim/run-qemu.sh cortex-a53
 set -euo pipefail
 board="${1:-cortex-m7}"
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/.." && pwd)"
-model="${HOMNET_FW_MODEL:-$here/assets/compact.int8.safetensors}"
 pairs="${HOMNET_FW_PAIRS:-$here/assets/pairs.bin}"
-export HOMNET_FW_MODEL="$model" HOMNET_FW_PAIRS="$pairs"
 case "$board" in
   cortex-m7)
     target=thumbv7em-none-eabihf
+    model="${HOMNET_FW_MODEL:-$here/assets/compact.int8.safetensors}"
     qemu=(qemu-system-arm -cpu cortex-m7 -machine mps2-an500 -nographic
           -semihosting-config enable=on,target=native -icount shift=0)
+    per_tick=40   # 25 MHz SysTick, 1 instruction = 1 ns
+    tick_name=systick_ticks
     ;;
-  *) echo "run-qemu.sh: unknown board '$board' (cortex-m7)" >&2; exit 2 ;;
+  cortex-a53)
+    target=aarch64-unknown-none
+    model="${HOMNET_FW_MODEL:-$here/assets/generated/paper.int8.safetensors}"
+    if [ ! -f "$model" ]; then
+        # No trained paper model is bundled (137 MB in f32): an untrained one, quantised.
+        mkdir -p "$(dirname "$model")"
+        (cd "$root" && cargo run --release --quiet -p homnet-train --bin homnet -- random-model --preset paper \
+            --out "$here/assets/generated/paper.f32.safetensors" \
+            && cargo run --release --quiet -p homnet-train --bin homnet -- quantize \
+            --model "$here/assets/generated/paper.f32.safetensors" --calib-images data/cc0 --calib-pairs 16 --out "$model")
+    fi
+    qemu=(qemu-system-aarch64 -machine virt -cpu cortex-a53 -m 512M -nographic -nic none
+          -semihosting-config enable=on,target=native -icount shift=0)
+    per_tick=16   # 62.5 MHz generic timer, 1 instruction = 1 ns
+    tick_name=timer_ticks
+    ;;
+  *) echo "run-qemu.sh: unknown board '$board' (cortex-m7, cortex-a53)" >&2; exit 2 ;;
 esac
+export HOMNET_FW_MODEL="$model" HOMNET_FW_PAIRS="$pairs"
 (cd "$here/boards/$board" && cargo build --release --quiet)
 elf="$here/boards/$board/target/$target/release/homnet-fw-$board"
 out="$(mktemp)"; ref="$(mktemp)"; trap 'rm -f "$out" "$ref"' EXIT
-timeout 900 "${qemu[@]}" -kernel "$elf" > "$out"
+timeout 900 "${qemu[@]}" -kernel "$elf" 2>&1 | tr -d '\r' > "$out"
 (cd "$root" && cargo run --release --quiet -p homnet-firmware-sim --bin host-reference -- "$model" "$pairs") > "$ref"
 if ! diff <(grep -E '^(pair|arena_bytes)' "$out") "$ref"; then
   echo "run-qemu.sh: $board and the host disagree (above: < board, > host)" >&2
@@ -39,7 +59,7 @@ read -r flash ram < <(readelf -SW "$elf" | sed 's/\[ */[/' | while read -r _ nam
     .bss|.uninit) echo "r $((16#$size))" ;;
   esac
 done | awk '$1 == "f" { f += $2 } $1 == "r" { r += $2 } END { print f + 0, r + 0 }')
-ticks="$(grep -m1 '^systick_ticks' "$out" | awk '{print $2}')"
+ticks="$(grep -m1 "^$tick_name" "$out" | awk '{print $2}')"
 echo "board $board: outputs equal the host int8 engine bit for bit ($(grep -c '^pair' "$ref") pairs)"
 echo "board $board: flash ${flash} bytes, static RAM ${ram} bytes (arena $(grep '^arena_bytes' "$ref" | awk '{print $2}'), heap used $(grep '^heap_used' "$out" | awk '{print $2}'))"
-echo "board $board: ${ticks} SysTick ticks per inference = $((ticks * 40)) instructions (qemu -icount shift=0, 25 MHz SysTick)"
+echo "board $board: ${ticks} timer ticks per inference = $((ticks * per_tick)) instructions (qemu -icount shift=0: 1 instruction = 1 ns; ${per_tick} ns per tick)"

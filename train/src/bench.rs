@@ -362,6 +362,10 @@ pub fn random_weights(cfg: &NetConfig, seed: u64) -> crate::error::Result<Vec<u8
     let mut meta = std::collections::BTreeMap::new();
     meta.insert("format".to_string(), crate::checkpoint::WEIGHTS_FORMAT.to_string());
     meta.insert("config".to_string(), crate::checkpoint::config_json(cfg));
+    meta.insert("head".to_string(), "regression".to_string());
+    meta.insert("rho".to_string(), "32".to_string());
+    meta.insert("target_scale".to_string(), "1".to_string());
+    meta.insert("trained".to_string(), format!("no: random initialisation, seed {seed}"));
     crate::checkpoint::write_tensors(&path, &crate::checkpoint::model_tensors(&net, &store), &meta)?;
     let bytes = std::fs::read(&path).map_err(|e| crate::error::Error::io(&path, e));
     let _ = std::fs::remove_file(&path);

@@ -246,6 +246,16 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Writes an untrained (randomly initialised, He init, varied BatchNorm statistics) f32
+    /// weights file: for benchmarks and the firmware profiles where no trained model exists.
+    RandomModel {
+        #[arg(long, default_value = "paper")]
+        preset: String,
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Writes pairs for the firmware (u32 LE count, then per pair A and B as P x P u8 pixels),
     /// cut with the training geometry (paper-train: 128 px patches, rho 32).
     ExportPairs {
@@ -812,6 +822,18 @@ fn run(cli: Cli) -> Result<(), String> {
                 r.maxima.iter().map(|m| (m * 1000.0).round() / 1000.0).collect::<Vec<_>>()
             );
             eprintln!("homnet: wrote {} ({} bytes)", out.display(), r.bytes);
+            Ok(())
+        }
+        Command::RandomModel { preset, seed, out } => {
+            let cfg = homnet_core::model::NetConfig::by_name(&preset).map_err(|e| e.to_string())?;
+            // The metadata says `trained: no`, so the file is never mistaken for a trained model.
+            let bytes = homnet_train::bench::random_weights(&cfg, seed).map_err(|e| e.to_string())?;
+            homnet_train::atomic::write_atomically(&out, |w, path| {
+                use std::io::Write;
+                w.write_all(&bytes).map_err(|e| homnet_train::error::Error::io(path, e))
+            })
+            .map_err(|e| e.to_string())?;
+            eprintln!("homnet: wrote an untrained {preset} model to {} (head: regression, rho 32)", out.display());
             Ok(())
         }
         Command::ExportPairs { images, pairs, seed, out } => {
