@@ -135,6 +135,27 @@ fn fast_score(img: &Gray8, x: usize, y: usize) -> i32 {
     best
 }
 
+/// True if 9 contiguous circle pixels are all brighter than p + thr or all darker than p - thr
+/// (bit masks of the 16 pixels, doubled so runs may wrap, ANDed with 8 shifts of themselves).
+fn is_fast_corner(img: &Gray8, x: usize, y: usize, thr: i32) -> bool {
+    let p = img.at(x, y) as i32;
+    let (mut bright, mut dark) = (0u32, 0u32);
+    for (k, &(dx, dy)) in CIRCLE.iter().enumerate() {
+        let v = img.at((x as i32 + dx) as usize, (y as i32 + dy) as usize) as i32;
+        bright |= ((v > p + thr) as u32) << k;
+        dark |= ((v < p - thr) as u32) << k;
+    }
+    let run9 = |m: u32| {
+        let m = m | (m << 16);
+        let mut r = m;
+        for s in 1..9 {
+            r &= m >> s;
+        }
+        r != 0
+    };
+    run9(bright) || run9(dark)
+}
+
 /// FAST-9 corners with 3x3 non-maximum suppression: (x, y, score), row-major order.
 fn fast_corners(img: &Gray8, threshold: u8) -> Vec<(usize, usize, i32)> {
     let (w, h) = (img.width, img.height);
@@ -151,6 +172,9 @@ fn fast_corners(img: &Gray8, threshold: u8) -> Vec<(usize, usize, i32)> {
             let bright = compass.iter().filter(|&&v| v as i32 > p + thr).count();
             let dark = compass.iter().filter(|&&v| (v as i32) < p - thr).count();
             if bright < 2 && dark < 2 {
+                continue;
+            }
+            if !is_fast_corner(img, x, y, thr) {
                 continue;
             }
             let s = fast_score(img, x, y);
@@ -254,20 +278,28 @@ fn gaussian_blur7(img: &Gray8) -> Gray8 {
     let (w, h) = (img.width, img.height);
     let mut tmp = vec![0f32; w * h];
     for y in 0..h {
+        let row = &img.data[y * w..(y + 1) * w];
         for x in 0..w {
             let mut acc = 0.0;
-            for (i, k) in kernel.iter().enumerate() {
-                acc += k * img.at(reflect101(x as isize + i as isize - 3, w), y) as f32;
+            if x >= 3 && x + 3 < w {
+                for (i, k) in kernel.iter().enumerate() {
+                    acc += k * row[x + i - 3] as f32;
+                }
+            } else {
+                for (i, k) in kernel.iter().enumerate() {
+                    acc += k * row[reflect101(x as isize + i as isize - 3, w)] as f32;
+                }
             }
             tmp[y * w + x] = acc;
         }
     }
     let mut data = vec![0u8; w * h];
     for y in 0..h {
+        let rows: [usize; 7] = core::array::from_fn(|i| reflect101(y as isize + i as isize - 3, h) * w);
         for x in 0..w {
             let mut acc = 0.0;
-            for (i, k) in kernel.iter().enumerate() {
-                acc += k * tmp[reflect101(y as isize + i as isize - 3, h) * w + x];
+            for (k, r) in kernel.iter().zip(&rows) {
+                acc += k * tmp[r + x];
             }
             data[y * w + x] = (acc + 0.5).clamp(0.0, 255.0) as u8;
         }
@@ -503,6 +535,18 @@ mod tests {
         }
         let img = Gray8::new(7, 7, data).unwrap();
         assert_eq!(fast_score(&img, 3, 3), 36);
+    }
+
+    #[test]
+    fn the_corner_test_agrees_with_the_score() {
+        let img = textured(64, 64, 3);
+        for y in 3..61 {
+            for x in 3..61 {
+                for thr in [5, 20, 60] {
+                    assert_eq!(is_fast_corner(&img, x, y, thr), fast_score(&img, x, y) >= thr, "({x}, {y}) at {thr}");
+                }
+            }
+        }
     }
 
     #[test]
