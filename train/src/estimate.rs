@@ -118,14 +118,9 @@ pub fn estimate_pair(model: &mut Model, a: &GrayImage, b: &GrayImage, fit: Fit, 
 /// Reads a ground-truth homography: 9 whitespace-separated numbers, row-major (the Oxford /
 /// HPatches `H1toNp` layout, mapping image 1's pixels to image N's).
 pub fn read_homography(path: &std::path::Path) -> Result<Homography> {
-    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if meta.len() > 4096 {
-        return Err(Error::Dataset {
-            path: path.into(),
-            detail: format!("{} bytes; a 3x3 matrix file is tiny", meta.len()),
-        });
-    }
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::limits::read_limited(path, crate::limits::MAX_HOMOGRAPHY_FILE_BYTES)?;
+    let text = String::from_utf8(bytes)
+        .map_err(|_| Error::Dataset { path: path.into(), detail: "not text (a 3x3 matrix of numbers)".into() })?;
     let bad = |detail: String| Error::Dataset { path: path.into(), detail };
     let nums: Vec<f64> = text
         .split_whitespace()

@@ -25,7 +25,7 @@ pub fn quantize_file(
     seed: u64,
     out: &Path,
 ) -> Result<QuantizeReport> {
-    let bytes = std::fs::read(model).map_err(|e| Error::io(model, e))?;
+    let bytes = crate::limits::read_limited(model, crate::limits::MAX_WEIGHTS_BYTES)?;
     let bad = |detail: String| Error::Dataset { path: model.into(), detail };
     let file = SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
     let fm = F32Model::from_weights_file(&file).map_err(|e| bad(e.to_string()))?;

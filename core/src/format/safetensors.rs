@@ -100,6 +100,10 @@ impl<'a> SafeTensors<'a> {
         if entries.len() > MAX_TENSORS + 1 {
             return Err(bad(format!("{} entries; at most {MAX_TENSORS} tensors", entries.len())));
         }
+        let count = entries.iter().filter(|(k, _)| k != "__metadata__").count();
+        if count > MAX_TENSORS {
+            return Err(bad(format!("{count} tensors; at most {MAX_TENSORS}")));
+        }
         let mut tensors = Vec::new();
         let mut metadata = Vec::new();
         for (name, v) in &entries {

@@ -79,7 +79,7 @@ fn head_meta(path: &Path, meta: &dyn Fn(&str) -> Option<String>) -> Result<(Opti
 /// Reads a weights file: `homnet-weights/1` (f32, the training graph) or `homnet-int8/1` (the
 /// int8 engine), checking its head against its outputs.
 pub fn load_model(path: &Path) -> Result<Model> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::limits::read_limited(path, crate::limits::MAX_WEIGHTS_BYTES)?;
     let bad = |detail: String| Error::Dataset { path: path.into(), detail };
     let int8 = homnet_core::format::safetensors::SafeTensors::parse(&bytes)
         .ok()
