@@ -22,6 +22,50 @@ use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::int8::{forward, Int8Model, Kernels};
 use homnet_core::infer::{Plan, Precision};
 
+/// A bump allocator over a static buffer, for the boards' `#[global_allocator]`: the model's
+/// small tables are allocated once at start and nothing is freed (the forward pass itself
+/// allocates nothing). Returns null when the buffer is exhausted.
+#[repr(C, align(64))]
+pub struct BumpHeap<const N: usize> {
+    heap: core::cell::UnsafeCell<[u8; N]>,
+    next: core::sync::atomic::AtomicUsize,
+}
+
+// SAFETY: the boards are single-core; `next` is only advanced, never rewound, so two
+// allocations never share bytes.
+unsafe impl<const N: usize> Sync for BumpHeap<N> {}
+
+impl<const N: usize> BumpHeap<N> {
+    pub const fn new() -> BumpHeap<N> {
+        BumpHeap { heap: core::cell::UnsafeCell::new([0; N]), next: core::sync::atomic::AtomicUsize::new(0) }
+    }
+    /// Bytes handed out so far.
+    pub fn used(&self) -> usize {
+        self.next.load(core::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+impl<const N: usize> Default for BumpHeap<N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+unsafe impl<const N: usize> core::alloc::GlobalAlloc for BumpHeap<N> {
+    unsafe fn alloc(&self, layout: core::alloc::Layout) -> *mut u8 {
+        use core::sync::atomic::Ordering;
+        let base = self.heap.get() as usize;
+        let start = (base + self.next.load(Ordering::Relaxed)).next_multiple_of(layout.align());
+        let end = start + layout.size();
+        if end > base + N {
+            return core::ptr::null_mut();
+        }
+        self.next.store(end - base, Ordering::Relaxed);
+        start as *mut u8
+    }
+    unsafe fn dealloc(&self, _ptr: *mut u8, _layout: core::alloc::Layout) {}
+}
+
 /// The network input for u8 pixels: 2 (p / 255 - 0.5), as the training input.
 pub fn pixel_to_input(p: u8) -> f32 {
     2.0 * (p as f32 / 255.0 - 0.5)

@@ -3,7 +3,7 @@
 //! graph's eval-mode forward to float rounding (tests: 1e-5), and is what calibration observes.
 
 use super::int8::{im2col_rows, pool_rows};
-use super::plan::{as_words, conv_geometry, Carved, Plan, Precision};
+use super::plan::{as_words, check_call, conv_geometry, Carved, Plan, Precision};
 use crate::error::{Error, Result};
 use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors};
@@ -136,20 +136,7 @@ pub fn forward(
 ) -> Result<()> {
     let cfg = &m.config;
     let p = cfg.input;
-    if plan.precision != Precision::F32 || plan.config != *cfg {
-        return Err(Error::InvalidArgument {
-            op: "infer::f32",
-            detail: "the plan is not this model's f32 plan".into(),
-        });
-    }
-    if input.len() != 2 * p * p || out.len() != cfg.outputs {
-        return Err(Error::Shape {
-            op: "infer::f32",
-            expected: format!("input 2x{p}x{p} and {} outputs", cfg.outputs),
-            got: format!("input {} and {} outputs", input.len(), out.len()),
-        });
-    }
-    crate::error::check_finite("infer::f32", "input", input)?;
+    check_call("infer::f32", plan, cfg, Precision::F32, input, out)?;
     let mut carved = Carved::new(plan, arena)?;
     let mut src: &mut [f32] = as_words(carved.take("act0"));
     let mut dst: &mut [f32] = as_words(carved.take("act1"));

@@ -6,7 +6,7 @@
 //! board the weights stay in flash; only the small per-layer tables are allocated, once, at
 //! load.
 
-use super::plan::{as_i8, as_words, conv_geometry, Carved, ConvGeom, Plan, Precision};
+use super::plan::{as_i8, as_words, check_call, conv_geometry, Carved, ConvGeom, Plan, Precision};
 use crate::error::{Error, Result};
 use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
@@ -175,20 +175,7 @@ pub fn forward(
 ) -> Result<()> {
     let cfg = &m.config;
     let p = cfg.input;
-    if plan.precision != Precision::Int8 || plan.config != *cfg {
-        return Err(Error::InvalidArgument {
-            op: "infer::int8",
-            detail: "the plan is not this model's int8 plan".into(),
-        });
-    }
-    if input.len() != 2 * p * p || out.len() != cfg.outputs {
-        return Err(Error::Shape {
-            op: "infer::int8",
-            expected: format!("input 2x{p}x{p} and {} outputs", cfg.outputs),
-            got: format!("input {} and {} outputs", input.len(), out.len()),
-        });
-    }
-    crate::error::check_finite("infer::int8", "input", input)?;
+    check_call("infer::int8", plan, cfg, Precision::Int8, input, out)?;
     let dot = match kernels {
         Kernels::Reference => dots_reference,
         Kernels::Fast => dots,

@@ -146,6 +146,30 @@ impl Plan {
     }
 }
 
+/// The checks every forward pass makes before touching the arena: the plan is for this network
+/// and precision, the input is [2][P][P] and finite, the output has one slot per head output.
+pub(crate) fn check_call(
+    op: &'static str,
+    plan: &Plan,
+    cfg: &NetConfig,
+    precision: Precision,
+    input: &[f32],
+    out: &[f32],
+) -> Result<()> {
+    if plan.precision != precision || plan.config != *cfg {
+        return Err(Error::InvalidArgument { op, detail: format!("the plan is not this model's {precision:?} plan") });
+    }
+    let p = cfg.input;
+    if input.len() != 2 * p * p || out.len() != cfg.outputs {
+        return Err(Error::Shape {
+            op,
+            expected: format!("input 2x{p}x{p} and {} outputs", cfg.outputs),
+            got: format!("input {} and {} outputs", input.len(), out.len()),
+        });
+    }
+    crate::error::check_finite(op, "input", input)
+}
+
 /// Most regions a plan has.
 pub const MAX_REGIONS: usize = 8;
 

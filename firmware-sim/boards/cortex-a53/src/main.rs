@@ -7,9 +7,7 @@
 #![no_std]
 #![no_main]
 
-use core::alloc::{GlobalAlloc, Layout};
 use core::cell::UnsafeCell;
-use core::sync::atomic::{AtomicUsize, Ordering};
 
 include!(concat!(env!("OUT_DIR"), "/budget.rs"));
 
@@ -80,27 +78,8 @@ unsafe impl<const N: usize> Sync for Buf<N> {}
 static ARENA: Buf<ARENA_BYTES> = Buf(UnsafeCell::new([0; ARENA_BYTES]));
 static INPUT: Buf<{ INPUT_FLOATS * 4 }> = Buf(UnsafeCell::new([0; INPUT_FLOATS * 4]));
 
-struct Bump {
-    heap: Buf<HEAP_BYTES>,
-    next: AtomicUsize,
-}
-
-unsafe impl GlobalAlloc for Bump {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let base = self.heap.0.get() as usize;
-        let start = (base + self.next.load(Ordering::Relaxed)).next_multiple_of(layout.align());
-        let end = start + layout.size();
-        if end > base + HEAP_BYTES {
-            return core::ptr::null_mut();
-        }
-        self.next.store(end - base, Ordering::Relaxed);
-        start as *mut u8
-    }
-    unsafe fn dealloc(&self, _ptr: *mut u8, _layout: Layout) {}
-}
-
 #[global_allocator]
-static HEAP: Bump = Bump { heap: Buf(UnsafeCell::new([0; HEAP_BYTES])), next: AtomicUsize::new(0) };
+static HEAP: homnet_firmware_sim::BumpHeap<HEAP_BYTES> = homnet_firmware_sim::BumpHeap::new();
 
 struct Line([u8; 256], usize);
 impl core::fmt::Write for Line {
@@ -139,7 +118,7 @@ extern "C" fn rust_main() -> ! {
             say(format_args!("timer_ticks {}", ticks() - t0));
         }
     });
-    say(format_args!("heap_used {}", HEAP.next.load(Ordering::Relaxed)));
+    say(format_args!("heap_used {}", HEAP.used()));
     match r {
         Ok(()) => exit(0),
         Err(e) => {

@@ -7,9 +7,8 @@
 #![no_std]
 #![no_main]
 
-use core::alloc::{GlobalAlloc, Layout};
 use core::cell::UnsafeCell;
-use core::sync::atomic::{AtomicU32, AtomicUsize, Ordering};
+use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::{debug, hprintln};
@@ -31,32 +30,8 @@ struct Input(UnsafeCell<[f32; INPUT_FLOATS]>);
 unsafe impl Sync for Input {}
 static INPUT: Input = Input(UnsafeCell::new([0.0; INPUT_FLOATS]));
 
-/// A bump allocator over a static buffer: the model's tables are allocated once; nothing is
-/// freed (the forward pass itself allocates nothing).
-#[repr(C, align(16))]
-struct Bump {
-    heap: UnsafeCell<[u8; HEAP_BYTES]>,
-    next: AtomicUsize,
-}
-// SAFETY: single core; `next` is advanced atomically.
-unsafe impl Sync for Bump {}
-
-unsafe impl GlobalAlloc for Bump {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let base = self.heap.get() as usize;
-        let start = (base + self.next.load(Ordering::Relaxed)).next_multiple_of(layout.align());
-        let end = start + layout.size();
-        if end > base + HEAP_BYTES {
-            return core::ptr::null_mut();
-        }
-        self.next.store(end - base, Ordering::Relaxed);
-        start as *mut u8
-    }
-    unsafe fn dealloc(&self, _ptr: *mut u8, _layout: Layout) {}
-}
-
 #[global_allocator]
-static HEAP: Bump = Bump { heap: UnsafeCell::new([0; HEAP_BYTES]), next: AtomicUsize::new(0) };
+static HEAP: homnet_firmware_sim::BumpHeap<HEAP_BYTES> = homnet_firmware_sim::BumpHeap::new();
 
 static WRAPS: AtomicU32 = AtomicU32::new(0);
 const RELOAD: u32 = 0x00FF_FFFF;
@@ -102,7 +77,7 @@ fn main() -> ! {
             hprintln!("systick_ticks {}", ticks(syst) - t0);
         }
     });
-    hprintln!("heap_used {}", HEAP.next.load(Ordering::Relaxed));
+    hprintln!("heap_used {}", HEAP.used());
     match r {
         Ok(()) => debug::exit(debug::EXIT_SUCCESS),
         Err(e) => {
