@@ -17,7 +17,7 @@ pairs="${HOMNET_FW_PAIRS:-$here/assets/pairs.bin}"
 case "$board" in
   cortex-m7)
     target=thumbv7em-none-eabihf
-    model="${HOMNET_FW_MODEL:-$here/assets/compact.int8.safetensors}"
+    model="${HOMNET_FW_MODEL:-$root/models/compact-regression.int8.safetensors}"
     qemu=(qemu-system-arm -cpu cortex-m7 -machine mps2-an500 -nographic
           -semihosting-config enable=on,target=native -icount shift=0)
     per_tick=40   # 25 MHz SysTick, 1 instruction = 1 ns

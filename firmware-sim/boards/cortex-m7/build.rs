@@ -15,7 +15,7 @@ const STACK: usize = 32 * 1024;
 fn main() {
     let dir = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap());
     let assets = dir.join("../../assets");
-    let model = std::env::var("HOMNET_FW_MODEL").map(PathBuf::from).unwrap_or(assets.join("compact.int8.safetensors"));
+    let model = std::env::var("HOMNET_FW_MODEL").map(PathBuf::from).unwrap_or(dir.join("../../../models/compact-regression.int8.safetensors"));
     let pairs = std::env::var("HOMNET_FW_PAIRS").map(PathBuf::from).unwrap_or(assets.join("pairs.bin"));
     for p in [&model, &pairs] {
         println!("cargo:rerun-if-changed={}", p.display());
