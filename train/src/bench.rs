@@ -421,7 +421,7 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         let q = quantize(&fm, &calibrate(&fm, &inputs)?, &[])?;
         let qf = SafeTensors::parse(&q)?;
         let qm = Int8Model::from_file(&qf)?;
-        let preset = if model.is_some() { name.clone() } else { name.clone() };
+        let preset = name.clone();
         let mut out = vec![0.0f32; cfg.outputs];
         let pf = Plan::new(&cfg, Precision::F32)?;
         let mut arena = vec![0u8; pf.arena_bytes];

@@ -10,7 +10,7 @@ use super::plan::{as_i8, as_words, check_call, conv_geometry, Carved, ConvGeom, 
 use crate::error::{Error, Result};
 use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
-use crate::kernels::int8::{dots, dots_reference, padded};
+use crate::kernels::int8::{dots, dots_reference, padded, requantize};
 use crate::model::NetConfig;
 use crate::quant::requant::{quantize_value, Requant};
 use std::prelude::v1::*;
@@ -159,10 +159,6 @@ fn decode(l: &QLayer, p: &mut Params) {
     }
 }
 
-fn epilogue(acc: &[i32], bias: &[i32], rq: &[Requant], relu: bool, out: &mut [i8]) {
-    crate::kernels::int8::requantize(acc, bias, rq, relu, out)
-}
-
 /// The int8 forward pass: `input` is [2][P][P] (A then B), normalised as the training input
 /// (`model::heads::normalize_input`); `out` receives the head's outputs, dequantised.
 pub fn forward(
@@ -215,7 +211,7 @@ pub fn forward(
             im2col_rows(src, g, y0, n, cols);
             dot(l.weights, co, cols, n * s, g.k_pad, acc);
             for pix in 0..n * s {
-                epilogue(&acc[pix * co..][..co], &par.bias[..co], &par.rq[..co], true, &mut rows[pix * co..][..co]);
+                requantize(&acc[pix * co..][..co], &par.bias[..co], &par.rq[..co], true, &mut rows[pix * co..][..co]);
             }
             if g.pool {
                 pool_rows(&rows[..2 * s * co], s, co, &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co]);
@@ -232,7 +228,7 @@ pub fn forward(
     cols[flat..m.fc1.k_pad].fill(0);
     decode(&m.fc1, &mut par);
     dot(m.fc1.weights, cfg.fc, cols, 1, m.fc1.k_pad, acc);
-    epilogue(&acc[..cfg.fc], &par.bias[..cfg.fc], &par.rq[..cfg.fc], true, &mut dst[..cfg.fc]);
+    requantize(&acc[..cfg.fc], &par.bias[..cfg.fc], &par.rq[..cfg.fc], true, &mut dst[..cfg.fc]);
     dst[cfg.fc..m.fc2.k_pad].fill(0);
     dot(m.fc2.weights, cfg.outputs, dst, 1, m.fc2.k_pad, acc);
     let dq = m.fc2.dequant.as_ref().expect("output layer");
