@@ -57,5 +57,7 @@ fuzz_target!(|data: &[u8]| {
     assert!(a.iter().all(|v| v.is_finite()));
     let pf = Plan::new(&cfg, Precision::F32).unwrap();
     let mut arena = vec![0u8; pf.arena_bytes];
-    f32_forward(&fm, &pf, &x, &mut arena, &mut a, None).unwrap();
+    f32_forward(&fm, &pf, &x, &mut arena, &mut a, None, Kernels::Fast).unwrap();
+    f32_forward(&fm, &pf, &x, &mut arena, &mut r, None, Kernels::Reference).unwrap();
+    assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), r.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
 });

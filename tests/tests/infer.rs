@@ -86,7 +86,15 @@ fn f32_engine_equals_the_training_graph_in_eval_mode() {
         for x in inputs(&cfg, 3, 1) {
             let want = graph_forward(&mut net, &store, &x);
             let mut got = vec![f32::NAN; cfg.outputs];
-            engine_f32::forward(&m, &plan, &x, &mut arena, &mut got, None).unwrap();
+            engine_f32::forward(&m, &plan, &x, &mut arena, &mut got, None, Kernels::Reference).unwrap();
+            // The fast kernels, on 1 and 2 threads, give the reference's bits.
+            for threads in [1, 2] {
+                let mut fast = vec![f32::NAN; cfg.outputs];
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                pool.install(|| engine_f32::forward(&m, &plan, &x, &mut arena, &mut fast, None, Kernels::Fast))
+                    .unwrap();
+                assert_eq!(bits(&fast), bits(&got), "f32 fast kernels, {threads} threads");
+            }
             let scale = want.iter().fold(0.0f32, |a, b| a.max(b.abs())).max(1e-3);
             for (g, w) in got.iter().zip(&want) {
                 assert!((g - w).abs() <= 1e-5 * scale.max(1.0), "{g} vs {w} (scale {scale})");
@@ -111,13 +119,13 @@ fn int8_engine_is_exact_across_kernels_and_close_to_f32() {
     let (mut err, mut mag) = (0.0f64, 0.0f64);
     for x in inputs(&cfg, 8, 21) {
         let (mut yf, mut yr, mut yk) = (vec![0.0; 8], vec![f32::NAN; 8], vec![f32::NAN; 8]);
-        engine_f32::forward(&fm, &pf, &x, &mut af, &mut yf, None).unwrap();
+        engine_f32::forward(&fm, &pf, &x, &mut af, &mut yf, None, Kernels::Fast).unwrap();
         int8::forward(&qm, &pq, &x, &mut aq, &mut yr, Kernels::Reference).unwrap();
-        int8::forward(&qm, &pq, &x, &mut aq, &mut yk, Kernels::Fast).unwrap();
-        assert_eq!(
-            yr.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-            yk.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
-        );
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| int8::forward(&qm, &pq, &x, &mut aq, &mut yk, Kernels::Fast)).unwrap();
+            assert_eq!(bits(&yr), bits(&yk), "int8 fast kernels, {threads} threads");
+        }
         for (a, b) in yf.iter().zip(&yr) {
             err += ((a - b) as f64).abs();
             mag += (*a as f64).abs();
@@ -186,4 +194,8 @@ fn readers_and_engines_refuse_bad_input() {
     assert!(int8::forward(&qm, &plan, &x, &mut arena, &mut out, Kernels::Fast).is_err());
     let x = inputs(&cfg, 1, 0).pop().unwrap();
     assert!(int8::forward(&qm, &plan, &x, &mut arena[..100], &mut out, Kernels::Fast).is_err());
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
 }

@@ -1,5 +1,10 @@
-//! The forward pass allocates nothing: a counting global allocator watches this thread while
-//! the f32 and int8 engines run (after the model is loaded and the arena handed in).
+//! The forward pass allocates nothing: a counting global allocator watches every thread while
+//! the f32 and int8 engines run, after the model is loaded and the arena handed in (this file
+//! holds one test, so nothing else runs in the window). Called from outside a rayon pool, as on
+//! a board, both kinds of kernels run on the calling thread. Inside a pool the fast kernels
+//! spread over its workers and the engine still asks for no memory, but rayon's scheduler
+//! itself allocated a little bookkeeping now and then (2 allocations in some of 20 runs when
+//! tried), so that case is not claimed here.
 
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::int8::{Int8Model, Kernels};
@@ -7,18 +12,15 @@ use homnet_core::infer::{f32 as engine_f32, int8, Plan, Precision};
 use homnet_core::model::NetConfig;
 use homnet_core::quant::quantize::{calibrate, quantize};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 struct Counting;
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-thread_local! {
-    static WATCHING: Cell<bool> = const { Cell::new(false) };
-}
+static WATCHING: AtomicBool = AtomicBool::new(false);
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if WATCHING.with(|w| w.get()) {
+        if WATCHING.load(Ordering::SeqCst) {
             ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
         }
         // SAFETY: forwarded unchanged to the system allocator.
@@ -35,9 +37,9 @@ static GLOBAL: Counting = Counting;
 
 fn watched<R>(f: impl FnOnce() -> R) -> (R, usize) {
     let before = ALLOCATIONS.load(Ordering::SeqCst);
-    WATCHING.with(|w| w.set(true));
+    WATCHING.store(true, Ordering::SeqCst);
     let r = f();
-    WATCHING.with(|w| w.set(false));
+    WATCHING.store(false, Ordering::SeqCst);
     (r, ALLOCATIONS.load(Ordering::SeqCst) - before)
 }
 
@@ -54,12 +56,13 @@ fn forward_passes_allocate_nothing() {
     let (pf, pq) = (Plan::new(&cfg, Precision::F32).unwrap(), Plan::new(&cfg, Precision::Int8).unwrap());
     let (mut af, mut aq) = (vec![0u8; pf.arena_bytes], vec![0u8; pq.arena_bytes]);
     let mut out = [0.0f32; 8];
-    // Warm up (the kernels' CPU-feature cache is filled once per process).
+    // Warm up (the kernels' CPU-feature cache and rayon's pool are set up once per process).
     int8::forward(&qm, &pq, &inputs[0], &mut aq, &mut out, Kernels::Fast).unwrap();
-    let (r, n) = watched(|| engine_f32::forward(&fm, &pf, &inputs[1], &mut af, &mut out, None));
-    r.unwrap();
-    assert_eq!(n, 0, "the f32 forward pass allocated {n} times");
+    engine_f32::forward(&fm, &pf, &inputs[0], &mut af, &mut out, None, Kernels::Fast).unwrap();
     for k in [Kernels::Fast, Kernels::Reference] {
+        let (r, n) = watched(|| engine_f32::forward(&fm, &pf, &inputs[1], &mut af, &mut out, None, k));
+        r.unwrap();
+        assert_eq!(n, 0, "the f32 forward pass ({k:?}) allocated {n} times");
         let (r, n) = watched(|| int8::forward(&qm, &pq, &inputs[1], &mut aq, &mut out, k));
         r.unwrap();
         assert_eq!(n, 0, "the int8 forward pass ({k:?}) allocated {n} times");

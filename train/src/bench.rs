@@ -395,8 +395,10 @@ pub fn synthetic_inputs(side: usize, n: usize, seed: u64) -> Vec<Vec<f32>> {
 }
 
 /// `homnet bench infer`: batch-1 latency of the planned engine, f32 and int8, per preset (or for
-/// the f32 model file given), as JSON lines. The planned engine runs one sample on one thread.
+/// the f32 model file given), as JSON lines: the fast kernels on the current rayon pool's
+/// threads, and the portable reference kernels on one thread.
 pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps: usize) -> crate::error::Result<()> {
+    let threads = par::threads();
     use homnet_core::format::safetensors::SafeTensors;
     use homnet_core::infer::f32::{forward as forward_f32, F32Model};
     use homnet_core::infer::int8::{forward as forward_int8, Int8Model, Kernels};
@@ -426,7 +428,10 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         let pf = Plan::new(&cfg, Precision::F32)?;
         let mut arena = vec![0u8; pf.arena_bytes];
         let t_f32 = time_median(reps, &mut || {
-            forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None).expect("f32 forward")
+            forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::Fast).expect("f32 forward")
+        });
+        let t_f32_ref = time_median(1.max(reps / 4), &mut || {
+            forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::Reference).expect("f32 forward")
         });
         let pq = Plan::new(&cfg, Precision::Int8)?;
         let mut arena = vec![0u8; pq.arena_bytes];
@@ -436,17 +441,21 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         let t_int8_ref = time_median(1.max(reps / 4), &mut || {
             forward_int8(&qm, &pq, &inputs[0], &mut arena, &mut out, Kernels::Reference).expect("int8 forward")
         });
-        for (prec, kernels, ms, arena_bytes) in [
-            ("f32", "portable", t_f32, pf.arena_bytes),
-            ("int8", "fast", t_int8, pq.arena_bytes),
-            ("int8", "portable", t_int8_ref, pq.arena_bytes),
+        // The portable kernels always run on the calling thread.
+        for (prec, kernels, ms, arena_bytes, threads) in [
+            ("f32", "fast", t_f32, pf.arena_bytes, threads),
+            ("f32", "portable", t_f32_ref, pf.arena_bytes, 1),
+            ("int8", "fast", t_int8, pq.arena_bytes, threads),
+            ("int8", "portable", t_int8_ref, pq.arena_bytes, 1),
         ] {
             emit(
                 json!({"bench": "infer", "engine": "planned", "precision": prec, "kernels": kernels, "preset": preset,
-                        "batch": 1, "threads": 1, "ms": round(ms * 1e3), "arena_bytes": arena_bytes}),
+                        "batch": 1, "threads": threads, "ms": round(ms * 1e3), "arena_bytes": arena_bytes}),
             );
         }
-        emit(json!({"bench": "infer_ratio", "preset": preset, "f32_over_int8": round(t_f32 / t_int8)}));
+        emit(
+            json!({"bench": "infer_ratio", "preset": preset, "threads": threads, "f32_over_int8": round(t_f32 / t_int8)}),
+        );
     }
     Ok(())
 }

@@ -2,11 +2,13 @@
 //! as the int8 engine, with BatchNorm folded into the convs at load. It equals the training
 //! graph's eval-mode forward to float rounding (tests: 1e-5), and is what calibration observes.
 
-use super::int8::{im2col_rows, pool_rows};
 use super::plan::{as_words, check_call, conv_geometry, Carved, Plan, Precision};
+use super::tiles::{chunks, conv_layer, PAR_PIXELS, PAR_ROWS};
+use super::Kernels;
 use crate::error::{Error, Result};
 use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors};
+use crate::kernels::dots_f32::{dots, dots_reference};
 use crate::kernels::int8::padded;
 use crate::model::NetConfig;
 use crate::quant::fold::fold_batchnorm;
@@ -106,24 +108,6 @@ impl F32Model {
     }
 }
 
-/// out[c * rows + r] = sum_k w[r][k] x[c][k] + bias[r], eight partial sums per dot (in a fixed
-/// order, so results do not depend on the CPU).
-fn dots_f32(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
-    for c in 0..cols {
-        let xc = &x[c * k_pad..][..k_pad];
-        for r in 0..rows {
-            let wr = &w[r * k_pad..][..k_pad];
-            let mut s = [0.0f32; 8];
-            for (a, b) in wr.chunks_exact(8).zip(xc.chunks_exact(8)) {
-                for i in 0..8 {
-                    s[i] += a[i] * b[i];
-                }
-            }
-            out[c * rows + r] = ((s[0] + s[4]) + (s[1] + s[5])) + ((s[2] + s[6]) + (s[3] + s[7])) + bias[r];
-        }
-    }
-}
-
 /// The f32 forward pass (`input` [2][P][P] normalised, `out` the head's outputs). With
 /// `observe`, records per layer (convs, then FC1) the largest output value, for calibration.
 pub fn forward(
@@ -133,6 +117,7 @@ pub fn forward(
     arena: &mut [u8],
     out: &mut [f32],
     mut observe: Option<&mut [f32]>,
+    kernels: Kernels,
 ) -> Result<()> {
     let cfg = &m.config;
     let p = cfg.input;
@@ -155,30 +140,46 @@ pub fn forward(
         }
     };
     for (li, (g, l)) in plan.geometry.iter().zip(&m.convs).enumerate() {
-        let (s, co) = (g.side, g.cout);
-        let mut y0 = 0;
-        while y0 < s {
-            let n = (s - y0).min(2);
-            im2col_rows(src, g, y0, n, cols);
-            dots_f32(&l.weights, co, cols, n * s, g.k_pad, &l.bias, rows);
-            rows[..n * s * co].iter_mut().for_each(|v| *v = v.max(0.0));
-            record(li, &rows[..n * s * co]);
-            if g.pool {
-                pool_rows(&rows[..2 * s * co], s, co, &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co]);
+        let (co, kp) = (g.cout, g.k_pad);
+        let pixels = |cols: &[f32], n: usize, y: &mut [f32], fast: bool| {
+            if fast {
+                dots(&l.weights, co, cols, n, kp, &l.bias, y)
             } else {
-                dst[y0 * s * co..][..n * s * co].copy_from_slice(&rows[..n * s * co]);
+                dots_reference(&l.weights, co, cols, n, kp, &l.bias, y)
             }
-            y0 += n;
-        }
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+        };
+        conv_layer(g, src, dst, cols, rows, |cols, n, y| {
+            match kernels {
+                Kernels::Reference => pixels(cols, n, y, false),
+                Kernels::Fast => chunks(y, PAR_PIXELS * co, |i, o| {
+                    let n = o.len() / co;
+                    pixels(&cols[i * PAR_PIXELS * kp..][..n * kp], n, o, true)
+                }),
+            }
+            record(li, y);
+        });
         core::mem::swap(&mut src, &mut dst);
     }
     let flat = cfg.flat_features();
     cols[..flat].copy_from_slice(&src[..flat]);
     cols[flat..m.fc1.k_pad].fill(0.0);
-    dots_f32(&m.fc1.weights, cfg.fc, cols, 1, m.fc1.k_pad, &m.fc1.bias, dst);
+    linear(&m.fc1, cols, &mut dst[..cfg.fc], kernels);
     dst[..cfg.fc].iter_mut().for_each(|v| *v = v.max(0.0));
     record(m.convs.len(), &dst[..cfg.fc]);
     dst[cfg.fc..m.fc2.k_pad].fill(0.0);
-    dots_f32(&m.fc2.weights, cfg.outputs, dst, 1, m.fc2.k_pad, &m.fc2.bias, out);
+    linear(&m.fc2, dst, out, kernels);
     Ok(())
+}
+
+/// y = W x + b for one column `x` (k_pad long); the fast path splits the rows over threads.
+fn linear(l: &FLayer, x: &[f32], y: &mut [f32], kernels: Kernels) {
+    let kp = l.k_pad;
+    match kernels {
+        Kernels::Reference => dots_reference(&l.weights, l.rows, x, 1, kp, &l.bias, y),
+        Kernels::Fast => chunks(y, PAR_ROWS, |i, o| {
+            let r0 = i * PAR_ROWS;
+            dots(&l.weights[r0 * kp..][..o.len() * kp], o.len(), &x[..kp], 1, kp, &l.bias[r0..][..o.len()], o)
+        }),
+    }
 }

@@ -6,7 +6,8 @@
 //! board the weights stay in flash; only the small per-layer tables are allocated, once, at
 //! load.
 
-use super::plan::{as_i8, as_words, check_call, conv_geometry, Carved, ConvGeom, Plan, Precision};
+use super::plan::{as_i8, as_words, check_call, conv_geometry, Carved, Plan, Precision};
+use super::tiles::{chunk_pairs, chunks, conv_layer, PAR_PIXELS, PAR_ROWS};
 use crate::error::{Error, Result};
 use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
@@ -43,12 +44,7 @@ pub struct Int8Model<'a> {
     pub metadata: Vec<(String, String)>,
 }
 
-/// Which dot-product kernel to run: the plain loops or the fastest this CPU has (same bits).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Kernels {
-    Reference,
-    Fast,
-}
+pub use super::Kernels;
 
 fn layer<'a>(f: &SafeTensors<'a>, name: &str, rows: usize, k: usize, output: bool) -> Result<QLayer<'a>> {
     let k_pad = padded(k);
@@ -105,46 +101,6 @@ impl<'a> Int8Model<'a> {
     }
 }
 
-/// im2col of output rows y0 .. y0 + n of a 3x3 same conv on NHWC `x`: one k_pad row per pixel,
-/// columns (ky, kx, cin), zero outside the image and in the padding.
-pub(crate) fn im2col_rows<T: Copy + Default>(x: &[T], g: &ConvGeom, y0: usize, n: usize, cols: &mut [T]) {
-    let (s, c) = (g.side, g.cin);
-    for dy in 0..n {
-        let y = y0 + dy;
-        for xo in 0..s {
-            let row = &mut cols[(dy * s + xo) * g.k_pad..][..g.k_pad];
-            for ky in 0..3 {
-                for kx in 0..3 {
-                    let dst = &mut row[(ky * 3 + kx) * c..][..c];
-                    let (sy, sx) = (y as isize + ky as isize - 1, xo as isize + kx as isize - 1);
-                    if sy >= 0 && sx >= 0 && (sy as usize) < s && (sx as usize) < s {
-                        dst.copy_from_slice(&x[(sy as usize * s + sx as usize) * c..][..c]);
-                    } else {
-                        dst.fill(T::default());
-                    }
-                }
-            }
-            row[g.k..].fill(T::default());
-        }
-    }
-}
-
-/// 2x2 max pool of two NHWC rows (`rows`: [2][s][c]) into one output row.
-pub(crate) fn pool_rows<T: Copy + PartialOrd>(rows: &[T], s: usize, c: usize, out: &mut [T]) {
-    for xo in 0..s / 2 {
-        for ch in 0..c {
-            let v = |dy: usize, dx: usize| rows[(dy * s + 2 * xo + dx) * c + ch];
-            let mut m = v(0, 0);
-            for (dy, dx) in [(0, 1), (1, 0), (1, 1)] {
-                if v(dy, dx) > m {
-                    m = v(dy, dx);
-                }
-            }
-            out[xo * c + ch] = m;
-        }
-    }
-}
-
 struct Params<'b> {
     bias: &'b mut [i32],
     rq: &'b mut [Requant],
@@ -172,10 +128,6 @@ pub fn forward(
     let cfg = &m.config;
     let p = cfg.input;
     check_call("infer::int8", plan, cfg, Precision::Int8, input, out)?;
-    let dot = match kernels {
-        Kernels::Reference => dots_reference,
-        Kernels::Fast => dots,
-    };
     let mut carved = Carved::new(plan, arena)?;
     let mut src = as_i8(carved.take("act0"));
     let mut dst = as_i8(carved.take("act1"));
@@ -193,7 +145,7 @@ pub fn forward(
         debug_assert!(pre.is_empty());
         mid
     };
-    let mut par = Params { bias, rq };
+    let mut tab = Params { bias, rq };
 
     for y in 0..p {
         for x in 0..p {
@@ -203,37 +155,54 @@ pub fn forward(
         }
     }
     for (g, l) in plan.geometry.iter().zip(&m.convs) {
-        decode(l, &mut par);
-        let (s, co) = (g.side, g.cout);
-        let mut y0 = 0;
-        while y0 < s {
-            let n = (s - y0).min(2);
-            im2col_rows(src, g, y0, n, cols);
-            dot(l.weights, co, cols, n * s, g.k_pad, acc);
-            for pix in 0..n * s {
-                requantize(&acc[pix * co..][..co], &par.bias[..co], &par.rq[..co], true, &mut rows[pix * co..][..co]);
-            }
-            if g.pool {
-                pool_rows(&rows[..2 * s * co], s, co, &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co]);
+        decode(l, &mut tab);
+        let (co, kp) = (g.cout, g.k_pad);
+        let (bias, rq) = (&tab.bias[..co], &tab.rq[..co]);
+        let pixels = |cols: &[i8], n: usize, acc: &mut [i32], y: &mut [i8], fast: bool| {
+            if fast {
+                dots(l.weights, co, cols, n, kp, acc)
             } else {
-                dst[y0 * s * co..][..n * s * co].copy_from_slice(&rows[..n * s * co]);
+                dots_reference(l.weights, co, cols, n, kp, acc)
             }
-            y0 += n;
-        }
+            for (a, o) in acc.chunks_exact(co).zip(y.chunks_exact_mut(co)) {
+                requantize(a, bias, rq, true, o);
+            }
+        };
+        conv_layer(g, src, dst, cols, rows, |cols, n, y| {
+            let acc = &mut acc[..n * co];
+            match kernels {
+                Kernels::Reference => pixels(cols, n, acc, y, false),
+                Kernels::Fast => chunk_pairs(acc, PAR_PIXELS * co, y, PAR_PIXELS * co, |i, a, o| {
+                    let n = a.len() / co;
+                    pixels(&cols[i * PAR_PIXELS * kp..][..n * kp], n, a, o, true)
+                }),
+            }
+        });
         core::mem::swap(&mut src, &mut dst);
     }
     // FC1 on the NHWC-flattened features (its columns were permuted to this order).
     let flat = cfg.flat_features();
     cols[..flat].copy_from_slice(&src[..flat]);
     cols[flat..m.fc1.k_pad].fill(0);
-    decode(&m.fc1, &mut par);
-    dot(m.fc1.weights, cfg.fc, cols, 1, m.fc1.k_pad, acc);
-    requantize(&acc[..cfg.fc], &par.bias[..cfg.fc], &par.rq[..cfg.fc], true, &mut dst[..cfg.fc]);
+    decode(&m.fc1, &mut tab);
+    linear(&m.fc1, cols, &mut acc[..cfg.fc], kernels);
+    requantize(&acc[..cfg.fc], &tab.bias[..cfg.fc], &tab.rq[..cfg.fc], true, &mut dst[..cfg.fc]);
     dst[cfg.fc..m.fc2.k_pad].fill(0);
-    dot(m.fc2.weights, cfg.outputs, dst, 1, m.fc2.k_pad, acc);
+    linear(&m.fc2, dst, &mut acc[..cfg.outputs], kernels);
     let dq = m.fc2.dequant.as_ref().expect("output layer");
     for (c, o) in out.iter_mut().enumerate() {
         *o = (acc[c] as i64 + m.fc2.bias.i32_at(c) as i64) as f32 * dq.f32_at(c);
     }
     Ok(())
+}
+
+/// acc = W x for one column `x` (k_pad long); the fast path splits the rows over threads.
+fn linear(l: &QLayer, x: &[i8], acc: &mut [i32], kernels: Kernels) {
+    let kp = l.k_pad;
+    match kernels {
+        Kernels::Reference => dots_reference(l.weights, l.rows, x, 1, kp, acc),
+        Kernels::Fast => chunks(acc, PAR_ROWS, |i, a| {
+            dots(&l.weights[i * PAR_ROWS * kp..][..a.len() * kp], a.len(), &x[..kp], 1, kp, a)
+        }),
+    }
 }

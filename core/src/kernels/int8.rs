@@ -53,10 +53,28 @@ pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mu
 
 /// The epilogue for one output vector: y[r] = clamp(requant[r](acc[r] + bias[r]), lo, 127),
 /// lo = 0 with ReLU, -127 without. Symmetric int8: -128 is never produced.
+///
+/// Written without data-dependent branches (half the pre-activations are negative, and a
+/// mispredicted sign test per element cost more than the arithmetic); the result is
+/// [`Requant::apply`]'s, which stays the specification (a test compares them).
 pub fn requantize(acc: &[i32], bias: &[i32], requant: &[Requant], relu: bool, out: &mut [i8]) {
-    let lo = if relu { 0 } else { -127 };
-    for (((o, &a), &b), rq) in out.iter_mut().zip(acc).zip(bias).zip(requant) {
-        *o = rq.apply(a.saturating_add(b)).clamp(lo, 127) as i8;
+    if relu {
+        for (((o, &a), &b), rq) in out.iter_mut().zip(acc).zip(bias).zip(requant) {
+            // ReLU first: for x <= 0 the product is <= 0 and rounds to <= 0, which clamps to 0;
+            // for x = 0 the rounding term alone (half < 2^shift) also gives 0.
+            let x = a.saturating_add(b).max(0) as i64;
+            let y = (x * rq.multiplier as i64 + (1i64 << (rq.shift - 1))) >> rq.shift;
+            *o = y.min(127) as i8;
+        }
+    } else {
+        for (((o, &a), &b), rq) in out.iter_mut().zip(acc).zip(bias).zip(requant) {
+            let x = a.saturating_add(b) as i64;
+            // |x| * m rounded half up, then the sign put back: half away from zero.
+            let sign = x >> 63;
+            let mag = ((x ^ sign) - sign) * rq.multiplier as i64;
+            let y = ((mag + (1i64 << (rq.shift - 1))) >> rq.shift ^ sign) - sign;
+            *o = y.clamp(-127, 127) as i8;
+        }
     }
 }
 
@@ -99,42 +117,90 @@ mod avx2 {
         _mm_cvtsi128_si32(s)
     }
 
-    /// 4 weight rows x 2 activation columns per step (8 accumulators), remainders one by one.
+    /// An R x C tile: rows r..r+R of w against columns c..c+C of x, accumulators in registers.
+    #[inline]
     #[target_feature(enable = "avx2")]
-    pub unsafe fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32], nonneg: bool) {
-        let (wp, xp) = (w.as_ptr(), x.as_ptr());
+    unsafe fn tile<const R: usize, const C: usize, const NONNEG: bool>(
+        w: &[i8],
+        x: &[i8],
+        (rows, k_pad): (usize, usize),
+        (r, c): (usize, usize),
+        out: &mut [i32],
+    ) {
+        let (wp, xp) = (w[r * k_pad..(r + R) * k_pad].as_ptr(), x[c * k_pad..(c + C) * k_pad].as_ptr());
+        let mut acc = [[_mm256_setzero_si256(); C]; R];
+        let mut k = 0;
+        while k < k_pad {
+            for (i, a) in acc.iter_mut().enumerate() {
+                for (j, aj) in a.iter_mut().enumerate() {
+                    // SAFETY: i < R, j < C and k + 32 <= k_pad: inside the rows and columns
+                    // sliced above.
+                    let (pw, px) = (wp.wrapping_add(i * k_pad + k), xp.wrapping_add(j * k_pad + k));
+                    *aj = unsafe {
+                        if NONNEG {
+                            maddubs32(*aj, pw, px)
+                        } else {
+                            madd32(*aj, pw, px)
+                        }
+                    };
+                }
+            }
+            k += 32;
+        }
+        for (i, a) in acc.iter().enumerate() {
+            for (j, &v) in a.iter().enumerate() {
+                out[(c + j) * rows + r + i] = hsum(v);
+            }
+        }
+    }
+
+    /// 4 weight rows x 2 activation columns per tile, then the edges with smaller tiles.
+    #[target_feature(enable = "avx2")]
+    unsafe fn dots_with<const NONNEG: bool>(
+        w: &[i8],
+        rows: usize,
+        x: &[i8],
+        cols: usize,
+        k_pad: usize,
+        out: &mut [i32],
+    ) {
+        let dims = (rows, k_pad);
         let mut c = 0;
         while c < cols {
-            let cn = if c + 2 <= cols { 2 } else { 1 };
+            let cn = (cols - c).min(2);
             let mut r = 0;
             while r < rows {
                 let rn = (rows - r).min(4);
-                let mut acc = [[_mm256_setzero_si256(); 2]; 4];
-                let mut k = 0;
-                while k < k_pad {
-                    for i in 0..rn {
-                        for j in 0..cn {
-                            // SAFETY: r + i < rows, c + j < cols and k + 32 <= k_pad: in bounds.
-                            let (a, b) = (wp.wrapping_add((r + i) * k_pad + k), xp.wrapping_add((c + j) * k_pad + k));
-                            acc[i][j] = unsafe {
-                                if nonneg {
-                                    maddubs32(acc[i][j], a, b)
-                                } else {
-                                    madd32(acc[i][j], a, b)
-                                }
-                            };
-                        }
-                    }
-                    k += 32;
-                }
-                for i in 0..rn {
-                    for j in 0..cn {
-                        out[(c + j) * rows + r + i] = hsum(acc[i][j]);
+                // SAFETY (all arms): AVX2 is enabled in this function; the tile's rows and
+                // columns lie inside the slices (r + rn <= rows, c + cn <= cols).
+                unsafe {
+                    match (rn, cn) {
+                        (4, 2) => tile::<4, 2, NONNEG>(w, x, dims, (r, c), out),
+                        (4, _) => tile::<4, 1, NONNEG>(w, x, dims, (r, c), out),
+                        (3, 2) => tile::<3, 2, NONNEG>(w, x, dims, (r, c), out),
+                        (3, _) => tile::<3, 1, NONNEG>(w, x, dims, (r, c), out),
+                        (2, 2) => tile::<2, 2, NONNEG>(w, x, dims, (r, c), out),
+                        (2, _) => tile::<2, 1, NONNEG>(w, x, dims, (r, c), out),
+                        (_, 2) => tile::<1, 2, NONNEG>(w, x, dims, (r, c), out),
+                        _ => tile::<1, 1, NONNEG>(w, x, dims, (r, c), out),
                     }
                 }
                 r += rn;
             }
             c += cn;
+        }
+    }
+
+    /// [`super::dots_reference`] on AVX2; `nonneg`: every x is in 0..=127.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32], nonneg: bool) {
+        // SAFETY: AVX2 is enabled in this function; the caller asserted the sizes.
+        unsafe {
+            if nonneg {
+                dots_with::<true>(w, rows, x, cols, k_pad, out)
+            } else {
+                dots_with::<false>(w, rows, x, cols, k_pad, out)
+            }
         }
     }
 }
@@ -181,6 +247,32 @@ mod tests {
         let (w, x) = (vec![-127i8; k], vec![127i8; k]);
         dots(&w, 1, &x, 1, k, &mut o);
         assert_eq!(o[0], -127 * 127 * k as i32, "unsigned path at the extremes");
+    }
+
+    #[test]
+    fn branchless_epilogue_equals_requant_apply() {
+        let mut rng = Rng::new(17);
+        let n = 4096;
+        let rq: Vec<Requant> = (0..n)
+            .map(|i| {
+                Requant::from_real([1e-6, 3e-4, 0.01, 0.37, 1.0, 5.5][i % 6] * (1.0 + rng.below(1000) as f64 / 999.0))
+                    .unwrap()
+            })
+            .collect();
+        let edge = [0, 1, -1, i32::MAX, i32::MIN, i32::MAX - 3, i32::MIN + 5];
+        let acc: Vec<i32> = (0..n)
+            .map(|i| if i < edge.len() { edge[i] } else { (rng.below(1 << 24) as i32 - (1 << 23)) >> (i % 12) })
+            .collect();
+        let bias: Vec<i32> =
+            (0..n).map(|i| if i % 5 == 0 { i32::MAX } else { rng.below(4001) as i32 - 2000 }).collect();
+        for relu in [true, false] {
+            let lo = if relu { 0 } else { -127 };
+            let want: Vec<i8> =
+                (0..n).map(|i| rq[i].apply(acc[i].saturating_add(bias[i])).clamp(lo, 127) as i8).collect();
+            let mut got = vec![0i8; n];
+            requantize(&acc, &bias, &rq, relu, &mut got);
+            assert_eq!(got, want, "relu {relu}");
+        }
     }
 
     #[test]

@@ -13,6 +13,7 @@
 //! `debug_assert!` and index-checked slicing, so a bug is a panic, never a wrong number.
 
 pub mod conv;
+pub mod dots_f32;
 pub mod gemm;
 pub mod im2col;
 pub mod int8;

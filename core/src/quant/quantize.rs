@@ -7,7 +7,7 @@ use crate::error::{Error, Result};
 use crate::format::safetensors::{serialize, Dtype};
 use crate::infer::f32::{forward, F32Model, FLayer};
 use crate::infer::int8::FORMAT;
-use crate::infer::{Plan, Precision};
+use crate::infer::{Kernels, Plan, Precision};
 use std::prelude::v1::*;
 
 /// Inputs are normalised to [-1, 1]: scale 1/127.
@@ -23,7 +23,7 @@ pub fn calibrate(model: &F32Model, inputs: &[Vec<f32>]) -> Result<Vec<f32>> {
     let mut out = vec![0.0; model.config.outputs];
     let mut maxima = vec![0.0f32; model.convs.len() + 1];
     for x in inputs {
-        forward(model, &plan, x, &mut arena, &mut out, Some(&mut maxima))?;
+        forward(model, &plan, x, &mut arena, &mut out, Some(&mut maxima), Kernels::Fast)?;
     }
     Ok(maxima)
 }

@@ -322,6 +322,9 @@ enum BenchWhat {
         presets: Vec<String>,
         #[arg(long, default_value_t = 9)]
         reps: usize,
+        /// Threads for the fast kernels (default: all cores); the portable kernels use one.
+        #[arg(long)]
+        threads: Option<usize>,
     },
     /// GEMM GFLOP/s on HomographyNet's im2col shapes, per backend.
     Gemm {
@@ -866,13 +869,15 @@ fn run(cli: Cli) -> Result<(), String> {
                 let cfg = homnet_core::model::NetConfig::by_name(&preset).map_err(|e| e.to_string())?;
                 pool(threads)?.install(|| homnet_train::bench::engine(cfg, batch, reps)).map_err(|e| e.to_string())
             }
-            BenchWhat::Infer { model, presets, reps } => {
+            BenchWhat::Infer { model, presets, reps, threads } => {
                 let cfgs = presets
                     .iter()
                     .map(|p| homnet_core::model::NetConfig::by_name(p))
                     .collect::<homnet_core::Result<Vec<_>>>()
                     .map_err(|e| e.to_string())?;
-                homnet_train::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)).map_err(|e| e.to_string())
+                pool(threads)?
+                    .install(|| homnet_train::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)))
+                    .map_err(|e| e.to_string())
             }
             BenchWhat::Gemm { threads, reps } => {
                 pool(threads)?.install(|| homnet_train::bench::gemm_bench(reps.max(1)));

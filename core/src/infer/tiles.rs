@@ -1,0 +1,114 @@
+//! The convolution driver both forward engines share: a 3x3 same conv (+ 2x2 max pool) on NHWC
+//! activations, two output rows at a time, so the column buffer holds two rows of pixels and
+//! pooling happens as soon as its two input rows exist (the plan sizes `cols` and `rows` for
+//! that). The precision-specific part, dot products plus epilogue for a batch of pixels, is the
+//! caller's closure; the engines split it over threads in chunks of [`PAR_PIXELS`] pixels.
+
+use super::plan::ConvGeom;
+#[cfg(feature = "rayon")]
+use crate::kernels::par;
+
+/// Pixels per parallel work item: a function of the problem only, never of the thread count
+/// (and every output is computed the same way whichever thread runs it).
+pub(crate) const PAR_PIXELS: usize = 32;
+
+/// Output rows per parallel work item of a linear layer (one column).
+pub(crate) const PAR_ROWS: usize = 64;
+
+/// Whether the fast kernels may spread over threads: only when called from inside a rayon pool
+/// (`pool.install(..)`, a parallel iterator). Called from any other thread they run in order
+/// on it, so the forward pass never hands a job to rayon's injector queue, which allocates a
+/// block now and then; inside a pool, work-stealing from the workers' own deques does not.
+#[cfg(feature = "rayon")]
+fn in_pool() -> bool {
+    rayon::current_thread_index().is_some()
+}
+
+/// `f(i, chunk)` over `data.chunks_mut(len)`: in parallel inside a rayon pool, else in order.
+pub(crate) fn chunks<T: Send>(data: &mut [T], len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
+    #[cfg(feature = "rayon")]
+    if in_pool() {
+        return par::for_each_chunk_mut(data, len, f);
+    }
+    data.chunks_mut(len.max(1)).enumerate().for_each(|(i, c)| f(i, c));
+}
+
+/// `f(i, a_chunk, b_chunk)` over two slices chunked in lockstep, like [`chunks`].
+pub(crate) fn chunk_pairs<A: Send, B: Send>(
+    a: &mut [A],
+    la: usize,
+    b: &mut [B],
+    lb: usize,
+    f: impl Fn(usize, &mut [A], &mut [B]) + Sync + Send,
+) {
+    #[cfg(feature = "rayon")]
+    if in_pool() {
+        return par::for_each_chunk_pair_mut(a, la, b, lb, f);
+    }
+    a.chunks_mut(la.max(1)).zip(b.chunks_mut(lb.max(1))).enumerate().for_each(|(i, (x, y))| f(i, x, y));
+}
+
+/// Runs one conv layer from `src` to `dst`. `compute(cols, pixels, out)` must fill
+/// `out` ([pixels][cout]) from the im2col rows `cols` ([pixels][k_pad]).
+pub(crate) fn conv_layer<T: Copy + Default + PartialOrd>(
+    g: &ConvGeom,
+    src: &[T],
+    dst: &mut [T],
+    cols: &mut [T],
+    rows: &mut [T],
+    mut compute: impl FnMut(&[T], usize, &mut [T]),
+) {
+    let (s, co) = (g.side, g.cout);
+    let mut y0 = 0;
+    while y0 < s {
+        let n = (s - y0).min(2);
+        im2col_rows(src, g, y0, n, cols);
+        compute(&cols[..n * s * g.k_pad], n * s, &mut rows[..n * s * co]);
+        if g.pool {
+            pool_rows(&rows[..2 * s * co], s, co, &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co]);
+        } else {
+            dst[y0 * s * co..][..n * s * co].copy_from_slice(&rows[..n * s * co]);
+        }
+        y0 += n;
+    }
+}
+
+/// im2col of output rows y0 .. y0 + n of a 3x3 same conv on NHWC `x`: one k_pad row per pixel,
+/// columns (ky, kx, cin), zero outside the image and in the padding.
+fn im2col_rows<T: Copy + Default>(x: &[T], g: &ConvGeom, y0: usize, n: usize, cols: &mut [T]) {
+    let (s, c) = (g.side, g.cin);
+    for dy in 0..n {
+        let y = y0 + dy;
+        for xo in 0..s {
+            let row = &mut cols[(dy * s + xo) * g.k_pad..][..g.k_pad];
+            for ky in 0..3 {
+                for kx in 0..3 {
+                    let dst = &mut row[(ky * 3 + kx) * c..][..c];
+                    let (sy, sx) = (y as isize + ky as isize - 1, xo as isize + kx as isize - 1);
+                    if sy >= 0 && sx >= 0 && (sy as usize) < s && (sx as usize) < s {
+                        dst.copy_from_slice(&x[(sy as usize * s + sx as usize) * c..][..c]);
+                    } else {
+                        dst.fill(T::default());
+                    }
+                }
+            }
+            row[g.k..].fill(T::default());
+        }
+    }
+}
+
+/// 2x2 max pool of two NHWC rows (`rows`: [2][s][c]) into one output row.
+fn pool_rows<T: Copy + PartialOrd>(rows: &[T], s: usize, c: usize, out: &mut [T]) {
+    for xo in 0..s / 2 {
+        for ch in 0..c {
+            let v = |dy: usize, dx: usize| rows[(dy * s + 2 * xo + dx) * c + ch];
+            let mut m = v(0, 0);
+            for (dy, dx) in [(0, 1), (1, 0), (1, 1)] {
+                if v(dy, dx) > m {
+                    m = v(dy, dx);
+                }
+            }
+            out[xo * c + ch] = m;
+        }
+    }
+}
