@@ -47,7 +47,7 @@ elf="$here/boards/$board/target/$target/release/homnet-fw-$board"
 out="$(mktemp)"; ref="$(mktemp)"; trap 'rm -f "$out" "$ref"' EXIT
 timeout 900 "${qemu[@]}" -kernel "$elf" 2>&1 | tr -d '\r' > "$out"
 (cd "$root" && cargo run --release --quiet -p homnet-firmware-sim --bin host-reference -- "$model" "$pairs") > "$ref"
-if ! diff <(grep -E '^(pair|arena_bytes)' "$out") "$ref"; then
+if ! diff <(grep -E '^(kernel_check|pair|arena_bytes)' "$out") "$ref"; then
   echo "run-qemu.sh: $board and the host disagree (above: < board, > host)" >&2
   exit 1
 fi

@@ -1,4 +1,4 @@
-//! The weights readers on arbitrary bytes: the no_std safetensors reader, the int8 model reader
+//! The weights readers on arbitrary bytes (as given, and resealed with a matching checksum): the no_std safetensors reader, the int8 model reader
 //! and the f32 model reader give a validated model or an error, never a panic; a small int8
 //! model that loads also runs (no out-of-bounds in the engine).
 #![no_main]
@@ -10,6 +10,16 @@ use homnet_core::infer::{Plan, Precision};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
+    check(data);
+    // Mutated files almost never keep a matching checksum; resealed, the readers behind the
+    // check see them too.
+    let mut sealed = data.to_vec();
+    if homnet_core::format::checksum::reseal(&mut sealed).is_ok() {
+        check(&sealed);
+    }
+});
+
+fn check(data: &[u8]) {
     let Ok(file) = SafeTensors::parse(data) else { return };
     for t in &file.tensors {
         assert_eq!(t.bytes.len(), t.shape.iter().product::<usize>() * t.dtype.size());
@@ -25,4 +35,4 @@ fuzz_target!(|data: &[u8]| {
             forward(&m, &plan, &input, &mut arena, &mut out, Kernels::Fast).unwrap();
         }
     }
-});
+}

@@ -131,7 +131,8 @@ fn data_set_round_trip_and_rejects_damaged_files() {
                 assert_eq!(path, p);
                 detail
             }
-            other => panic!("{name}: expected a data-set error, got {other:?}"),
+            Err(other) => panic!("{name}: expected a data-set error, got {other}"),
+            Ok(ds) => panic!("{name}: accepted ({} pairs)", ds.pairs),
         }
     };
     println!("truncated: {}", damaged("truncated.safetensors", &bytes[..bytes.len() - 100]));
@@ -141,11 +142,19 @@ fn data_set_round_trip_and_rejects_damaged_files() {
     assert!(damaged("huge-header.safetensors", &huge).contains("header length"));
     let text =
         String::from_utf8_lossy(&bytes[8..8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize]).to_string();
-    let wrong_format = text.replace("homnet-pairs/1", "homnet-pairs/9");
+    // Another version, resealed so that the checksum matches: the version is what is refused.
+    let at = text.find("crc32:").unwrap() + 6;
+    let mut wrong_format = text.replace("homnet-pairs/2", "homnet-pairs/9");
+    wrong_format.replace_range(at..at + 8, "00000000");
     let mut v = bytes[..8].to_vec();
     v.extend(wrong_format.as_bytes());
     v.extend(&bytes[8 + text.len()..]);
+    homnet_core::format::checksum::seal(&mut v).unwrap();
     assert!(damaged("version.safetensors", &v).contains("homnet-pairs/9"));
+    // The same edit without resealing: the checksum names the damage.
+    let mut unsealed = v.clone();
+    unsealed[8 + at] ^= 1;
+    assert!(damaged("unsealed.safetensors", &unsealed).contains("checksum"));
     let mut flipped = bytes.clone();
     flipped[20] ^= 0x40;
     damaged("flipped.safetensors", &flipped);

@@ -38,7 +38,7 @@ fn random_model(cfg: &NetConfig, seed: u64) -> (HomographyNet, ParamStore, Vec<u
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("w.safetensors");
     let mut meta = BTreeMap::new();
-    meta.insert("format".to_string(), "homnet-weights/1".to_string());
+    meta.insert("format".to_string(), homnet_core::format::WEIGHTS.to_string());
     meta.insert("config".to_string(), homnet_train::checkpoint::config_json(cfg));
     homnet_train::checkpoint::write_tensors(&path, &homnet_train::checkpoint::model_tensors(&net, &store), &meta)
         .unwrap();
@@ -167,12 +167,15 @@ fn readers_and_engines_refuse_bad_input() {
     }
     // The f32 file is not an int8 file, and vice versa.
     let e = Int8Model::from_file(&SafeTensors::parse(&bytes).unwrap()).unwrap_err().to_string();
-    assert!(e.contains("homnet-int8/1"), "{e}");
+    assert!(e.contains(homnet_core::format::INT8), "{e}");
     assert!(engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&q).unwrap()).is_err());
-    // A config that does not match the tensors (another preset): names the tensor.
+    // A config that does not match the tensors (another preset): names the tensor. (The
+    // edited files are resealed, so that the checks behind the checksum are what answers.)
     let mut other = q.clone();
     let at = q.windows(9).position(|w| w == br#"\"fc\":24"#).unwrap();
     other[at..at + 9].copy_from_slice(br#"\"fc\":32"#);
+    assert!(SafeTensors::parse(&other).unwrap_err().to_string().contains("checksum mismatch"));
+    homnet_core::format::checksum::reseal(&mut other).unwrap();
     let e = Int8Model::from_file(&SafeTensors::parse(&other).unwrap()).unwrap_err().to_string();
     assert!(e.contains("fc1.weight_q"), "{e}");
     // A bad shift value.
@@ -181,6 +184,7 @@ fn readers_and_engines_refuse_bad_input() {
     let at = shift.bytes.as_ptr() as usize - q.as_ptr() as usize;
     let mut bad = q.clone();
     bad[at] = 0;
+    homnet_core::format::checksum::reseal(&mut bad).unwrap();
     let e = Int8Model::from_file(&SafeTensors::parse(&bad).unwrap()).unwrap_err().to_string();
     assert!(e.contains("conv1") && e.contains("shift"), "{e}");
     // Wrong input size, NaN input, a short arena.

@@ -346,7 +346,7 @@ pub fn data(gen: &crate::data::PairGenerator, pairs: usize, reps: usize) -> crat
     Ok(())
 }
 
-/// A weights file (homnet-weights/1 bytes) for a randomly initialised network of `cfg`, with
+/// A weights file (homnet-weights/2 bytes) for a randomly initialised network of `cfg`, with
 /// non-trivial BatchNorm statistics, for benchmarks without a trained model.
 pub fn random_weights(cfg: &NetConfig, seed: u64) -> crate::error::Result<Vec<u8>> {
     let mut store = ParamStore::new();

@@ -2,17 +2,21 @@
 //! written atomically: a temporary file in the same directory, fsynced, then renamed over the
 //! target, so a crash or a full disk leaves the previous file intact.
 //!
-//! - **Weights** (`homnet-weights/1`): the parameters under their PyTorch-style names
+//! - **Weights** (`homnet-weights/2`): the parameters under their PyTorch-style names
 //!   (`conv1.weight`, `bn1.weight`, `bn1.bias`, `fc1.weight`, ...) plus each BatchNorm's
 //!   `bnK.running_mean` / `bnK.running_var`; metadata `config` (the network, JSON), `head`,
 //!   `rho`, and the training provenance.
-//! - **Checkpoint** (`homnet-checkpoint/1`): the weights' tensors plus the optimiser's state,
+//! - **Checkpoint** (`homnet-checkpoint/2`): the weights' tensors plus the optimiser's state,
 //!   `velocity/<name>` (SGD) or `adam_m/<name>` and `adam_v/<name>` (Adam, with metadata
 //!   `optimizer_steps`), and metadata `iteration` and `train_config`. Everything else a resumed run needs
 //!   (data position, dropout masks) is a pure function of the seed and the iteration.
+//!
+//! Every file carries metadata `checksum`, a CRC-32 of its bytes (`homnet_core::format::checksum`),
+//! checked on reading; version-1 files (before the checksum) are still read, unchecked.
 
 use crate::error::{Error, Result};
 use crate::limits;
+use homnet_core::format::checksum;
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::nn::{Optimizer, ParamStore};
 use homnet_core::Tensor;
@@ -20,10 +24,11 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-pub const WEIGHTS_FORMAT: &str = "homnet-weights/1";
-pub const CHECKPOINT_FORMAT: &str = "homnet-checkpoint/1";
+pub const WEIGHTS_FORMAT: &str = homnet_core::format::WEIGHTS;
+pub const CHECKPOINT_FORMAT: &str = homnet_core::format::CHECKPOINT;
 
-/// Writes named F32 tensors and metadata as a safetensors file, atomically.
+/// Writes named F32 tensors and metadata as a safetensors file, atomically, sealed with the
+/// checksum (`homnet_core::format::checksum`).
 pub fn write_tensors(
     path: &Path,
     tensors: &[(String, Vec<usize>, &[f32])],
@@ -39,21 +44,29 @@ pub fn write_tensors(
         );
         offset += bytes;
     }
-    header.insert("__metadata__".into(), serde_json::to_value(meta).expect("string map"));
+    let mut meta = meta.clone();
+    meta.insert(checksum::KEY.into(), checksum::PLACEHOLDER.into());
+    header.insert("__metadata__".into(), serde_json::to_value(&meta).expect("string map"));
     let mut h = serde_json::to_vec(&serde_json::Value::Object(header)).expect("JSON of plain values");
     while h.len() % 8 != 0 {
         h.push(b' ');
     }
+    let le = |data: &[f32]| -> Vec<u8> { data.iter().flat_map(|v| v.to_le_bytes()).collect() };
+    // Sum the file as it will be written (digits as zeros), then put the sum in the header.
+    let at = checksum::placeholder_offset(&h).expect("the placeholder was just inserted");
+    let mut sum = checksum::Crc32::new();
+    sum.update(&(h.len() as u64).to_le_bytes());
+    sum.update(&h);
+    for (_, _, data) in tensors {
+        sum.update(&le(data));
+    }
+    h[at..at + 8].copy_from_slice(&checksum::value(sum.finish()));
     crate::atomic::write_atomically(path, |w, tmp| {
         let io = |e| Error::io(tmp, e);
         w.write_all(&(h.len() as u64).to_le_bytes()).map_err(io)?;
         w.write_all(&h).map_err(io)?;
         for (_, _, data) in tensors {
-            let mut buf = Vec::with_capacity(data.len() * 4);
-            for v in data.iter() {
-                buf.extend_from_slice(&v.to_le_bytes());
-            }
-            w.write_all(&buf).map_err(io)?;
+            w.write_all(&le(data)).map_err(io)?;
         }
         Ok(())
     })
@@ -77,12 +90,12 @@ pub fn read_tensors(path: &Path, format: &str) -> Result<TensorFile> {
     if hlen > limits::MAX_HEADER_BYTES || hlen > len - 8 {
         return Err(bad(format!("header length {hlen} is impossible for a {len}-byte file")));
     }
+    let checked = checksum::verify(&buf).map_err(|e| bad(e.to_string()))?;
     let st = safetensors::SafeTensors::deserialize(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
     let (_, md) = safetensors::SafeTensors::read_metadata(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
     let metadata: BTreeMap<String, String> = md.metadata().clone().unwrap_or_default().into_iter().collect();
-    if metadata.get("format").map(String::as_str) != Some(format) {
-        return Err(bad(format!("metadata 'format' is {:?}, expected \"{format}\"", metadata.get("format"))));
-    }
+    homnet_core::format::check_format(metadata.get("format").map(String::as_str), format, checked)
+        .map_err(|e| bad(e.to_string()))?;
     let mut tensors = BTreeMap::new();
     for (name, view) in st.tensors() {
         if view.dtype() != safetensors::Dtype::F32 {
@@ -267,7 +280,7 @@ pub fn list_checkpoints(dir: &Path) -> Result<Vec<PathBuf>> {
 /// is then left fresh. Returns the names left fresh; fails naming the first other tensor that is
 /// missing or has another shape.
 pub fn init_from(path: &Path, net: &mut HomographyNet, store: &mut ParamStore) -> Result<Vec<String>> {
-    let file = read_tensors(path, WEIGHTS_FORMAT).or_else(|_| read_tensors(path, CHECKPOINT_FORMAT))?;
+    let file = read_tensors(path, WEIGHTS_FORMAT).or_else(|e| read_tensors(path, CHECKPOINT_FORMAT).map_err(|_| e))?;
     let mut skipped = Vec::new();
     let mut copied = 0;
     let ids: Vec<_> = store.iter().map(|(id, name, t)| (id, name.to_string(), t.shape().to_vec())).collect();

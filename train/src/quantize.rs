@@ -1,4 +1,4 @@
-//! `homnet quantize`: a trained f32 model to a `homnet-int8/1` file, activation scales
+//! `homnet quantize`: a trained f32 model to a `homnet-int8/2` file, activation scales
 //! calibrated on pairs cut from real images with the training geometry (`paper-train`).
 
 use crate::data::{load_dir, PairGenerator, Preset};
@@ -17,7 +17,7 @@ pub struct QuantizeReport {
     pub bytes: usize,
 }
 
-/// Quantises `model` (a `homnet-weights/1` file) into `out`.
+/// Quantises `model` (a `homnet-weights/2` file) into `out`.
 pub fn quantize_file(
     model: &Path,
     calib_images: &[PathBuf],

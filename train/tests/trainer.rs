@@ -196,7 +196,7 @@ fn eval_scores_a_model_with_the_papers_protocol() {
         Ok(_) => panic!("a data set loaded as a model"),
         Err(e) => e.to_string(),
     };
-    assert!(e.contains("homnet-weights/1"), "{e}");
+    assert!(e.contains(homnet_train::checkpoint::WEIGHTS_FORMAT), "{e}");
 }
 
 /// Adam's state (both moments and the step counter behind the bias correction) survives a

@@ -1,12 +1,47 @@
 //! File formats read without std: the safetensors layout ([`safetensors`]) with its own small
-//! JSON parser ([`json`]), and the model configuration stored in a file's metadata.
+//! JSON parser ([`json`]), the checksum and format tags every homnet file carries
+//! ([`checksum`]), and the model configuration stored in a file's metadata.
 
+pub mod checksum;
 pub mod json;
 pub mod safetensors;
 
 use crate::error::{Error, Result};
 use crate::model::NetConfig;
 use std::prelude::v1::*;
+
+/// Format tags (metadata `format`, `<family>/<version>`) of the files homnet writes. Version 2
+/// of each family is version 1 plus the checksum ([`checksum`]), which a version-2 file must
+/// carry, so a flip that breaks the checksum's own key is caught too; version-1 files, written
+/// before the checksum existed, are still read, unchecked.
+pub const WEIGHTS: &str = "homnet-weights/2";
+pub const CHECKPOINT: &str = "homnet-checkpoint/2";
+pub const INT8: &str = "homnet-int8/2";
+pub const PAIRS: &str = "homnet-pairs/2";
+
+fn tag_error(detail: String) -> Error {
+    Error::InvalidArgument { op: "format", detail }
+}
+
+/// Accepts the metadata `format` tag `found` for a reader of `current` (`<family>/2`): the
+/// current version, which must carry a checksum (`checked`: [`checksum::verify`] returned
+/// true), or the family's version 1 (read unchecked).
+pub fn check_format(found: Option<&str>, current: &str, checked: bool) -> Result<()> {
+    let family = current.rsplit_once('/').map(|(f, _)| f).unwrap_or(current);
+    match found {
+        Some(f) if f == current => {
+            if checked {
+                Ok(())
+            } else {
+                Err(tag_error(format!(
+                    "format '{f}' requires a checksum in the metadata and the file has none (corrupt?)"
+                )))
+            }
+        }
+        Some(f) if f.strip_prefix(family) == Some("/1") => Ok(()),
+        other => Err(tag_error(format!("metadata 'format' is {other:?}, expected '{current}' (or '{family}/1')"))),
+    }
+}
 
 /// Parses the `config` metadata written by homnet (`{"input", "convs", "pool_after", "fc",
 /// "outputs", "dropout"}`) and validates it.
@@ -37,4 +72,18 @@ pub fn parse_net_config(text: &str) -> Result<NetConfig> {
     }
     cfg.validate()?;
     Ok(cfg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn format_rule() {
+        assert!(check_format(Some("homnet-int8/2"), INT8, true).is_ok());
+        assert!(check_format(Some("homnet-int8/2"), INT8, false).is_err());
+        assert!(check_format(Some("homnet-int8/1"), INT8, false).is_ok());
+        assert!(check_format(Some("homnet-pairs/2"), INT8, true).is_err());
+        assert!(check_format(None, INT8, true).is_err());
+    }
 }

@@ -76,6 +76,8 @@ impl<'a> TensorView<'a> {
 pub struct SafeTensors<'a> {
     pub tensors: Vec<TensorView<'a>>,
     pub metadata: Vec<(String, String)>,
+    /// The file carried a checksum and it matched ([`super::checksum`]); false: it had none.
+    pub checked: bool,
 }
 
 fn bad(detail: String) -> Error {
@@ -95,6 +97,7 @@ impl<'a> SafeTensors<'a> {
             )));
         }
         let header = parse(&bytes[8..8 + n as usize]).map_err(|e| bad(format!("header: {e}")))?;
+        let checked = super::checksum::verify(bytes)?;
         let data = &bytes[8 + n as usize..];
         let Json::Object(entries) = header else { return Err(bad("header is not a JSON object".into())) };
         if entries.len() > MAX_TENSORS + 1 {
@@ -162,7 +165,7 @@ impl<'a> SafeTensors<'a> {
                 return Err(bad(format!("tensors '{}' and '{}' overlap", w[0].2, w[1].2)));
             }
         }
-        Ok(SafeTensors { tensors, metadata })
+        Ok(SafeTensors { tensors, metadata, checked })
     }
 
     pub fn tensor(&self, name: &str) -> Result<&TensorView<'a>> {
@@ -184,7 +187,8 @@ impl<'a> SafeTensors<'a> {
 }
 
 /// Serialises tensors (name, dtype, shape, little-endian bytes) and metadata in this layout
-/// (the std side writes files with it; the reader above reads them back).
+/// (the std side writes files with it; the reader above reads them back), sealed with the
+/// checksum ([`super::checksum`]; a `checksum` entry in `metadata` is replaced).
 pub fn serialize(tensors: &[(String, Dtype, Vec<usize>, Vec<u8>)], metadata: &[(String, String)]) -> Vec<u8> {
     fn quote(s: &str) -> String {
         let mut o = String::from("\"");
@@ -201,12 +205,15 @@ pub fn serialize(tensors: &[(String, Dtype, Vec<usize>, Vec<u8>)], metadata: &[(
         o
     }
     let mut h = String::from("{");
-    if !metadata.is_empty() {
-        h.push_str("\"__metadata__\":{");
-        let kv: Vec<String> = metadata.iter().map(|(k, v)| format!("{}:{}", quote(k), quote(v))).collect();
-        h.push_str(&kv.join(","));
-        h.push_str("},");
-    }
+    h.push_str("\"__metadata__\":{");
+    let mut kv: Vec<String> = metadata
+        .iter()
+        .filter(|(k, _)| k != super::checksum::KEY)
+        .map(|(k, v)| format!("{}:{}", quote(k), quote(v)))
+        .collect();
+    kv.push(format!("{}:{}", quote(super::checksum::KEY), quote(super::checksum::PLACEHOLDER)));
+    h.push_str(&kv.join(","));
+    h.push_str("},");
     let mut off = 0;
     let mut parts = Vec::new();
     for (name, dtype, shape, bytes) in tensors {
@@ -237,6 +244,7 @@ pub fn serialize(tensors: &[(String, Dtype, Vec<usize>, Vec<u8>)], metadata: &[(
     for (_, _, _, bytes) in tensors {
         out.extend_from_slice(bytes);
     }
+    super::checksum::seal(&mut out).expect("the header written above holds one placeholder");
     out
 }
 
@@ -258,6 +266,7 @@ mod tests {
     fn round_trip() {
         let bytes = sample();
         let f = SafeTensors::parse(&bytes).unwrap();
+        assert!(f.checked, "serialize seals its output");
         assert_eq!(f.meta("format"), Some("x\"1"));
         assert_eq!(f.expect("a", Dtype::I8, &[2, 2]).unwrap().as_i8().unwrap(), &[1, -1, 3, 4]);
         assert_eq!(f.tensor("b").unwrap().f32_at(0), 1.5);
@@ -280,6 +289,22 @@ mod tests {
             let patched = text.as_bytes();
             if patched.len() == bytes.len() {
                 assert!(SafeTensors::parse(patched).is_err(), "{from} -> {to}");
+            }
+        }
+    }
+
+    #[test]
+    fn every_single_bit_flip_is_caught() {
+        // Each flip either fails to parse (bad header, checksum mismatch) or leaves a file that
+        // no longer carries a checksum, which the format check of a version-2 reader refuses.
+        let bytes = sample();
+        for i in 0..bytes.len() {
+            for bit in 0..8 {
+                let mut b = bytes.clone();
+                b[i] ^= 1 << bit;
+                if let Ok(f) = SafeTensors::parse(&b) {
+                    assert!(!f.checked, "flip of bit {bit} of byte {i} went unnoticed");
+                }
             }
         }
     }

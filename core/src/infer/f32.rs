@@ -45,16 +45,11 @@ fn floats(f: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
 }
 
 impl F32Model {
-    /// From a `homnet-weights/1` file (training layout: NCHW conv weights, BatchNorm separate):
+    /// From a `homnet-weights` file (version 2, or 1 unchecked) (training layout: NCHW conv weights, BatchNorm separate):
     /// folds BatchNorm, reorders conv columns to (ky, kx, cin) and FC1's columns from NCHW to
     /// NHWC flatten order.
     pub fn from_weights_file(f: &SafeTensors) -> Result<F32Model> {
-        if f.meta("format") != Some("homnet-weights/1") {
-            return Err(Error::InvalidArgument {
-                op: "F32Model",
-                detail: format!("metadata 'format' is {:?}, expected 'homnet-weights/1'", f.meta("format")),
-            });
-        }
+        crate::format::check_format(f.meta("format"), crate::format::WEIGHTS, f.checked)?;
         let config = parse_net_config(f.meta("config").unwrap_or(""))?;
         let mut convs = Vec::new();
         for (i, g) in conv_geometry(&config).iter().enumerate() {

@@ -16,7 +16,7 @@ use crate::model::NetConfig;
 use crate::quant::requant::{quantize_value, Requant};
 use std::prelude::v1::*;
 
-pub const FORMAT: &str = "homnet-int8/1";
+pub const FORMAT: &str = crate::format::INT8;
 
 /// One quantised layer, borrowed from the file.
 #[derive(Debug, Clone)]
@@ -77,13 +77,11 @@ fn layer<'a>(f: &SafeTensors<'a>, name: &str, rows: usize, k: usize, output: boo
 }
 
 impl<'a> Int8Model<'a> {
-    /// Reads and validates a `homnet-int8/1` file: format, config, every tensor's dtype and
+    /// Reads and validates a `homnet-int8` file (version 2, or 1 unchecked): format, checksum, config, every tensor's dtype and
     /// shape against the config, requantisation parameters in range.
     pub fn from_file(f: &SafeTensors<'a>) -> Result<Int8Model<'a>> {
         let bad = |detail: String| Error::InvalidArgument { op: "Int8Model", detail };
-        if f.meta("format") != Some(FORMAT) {
-            return Err(bad(format!("metadata 'format' is {:?}, expected '{FORMAT}'", f.meta("format"))));
-        }
+        crate::format::check_format(f.meta("format"), FORMAT, f.checked)?;
         let config = parse_net_config(f.meta("config").ok_or_else(|| bad("metadata 'config' is missing".into()))?)?;
         let input_scale = f.expect("input_scale", Dtype::F32, &[1])?.f32_at(0);
         if !(input_scale > 0.0 && input_scale.is_finite()) {

@@ -6,7 +6,11 @@
 //! product runs over contiguous memory. Sums are exact in int32 for k <= 2^17 (|w|, |x| <= 127),
 //! so every kernel gives the same bits as the plain loop whatever its order of summation.
 //!
-//! [`dots_reference`] is the specification; [`dots`] picks the AVX2 kernel where the CPU has it.
+//! [`dots_reference`] is the specification; [`dots`] picks the AVX2 kernel where the CPU has it,
+//! on AArch64 the NEON kernel (`smull` 8 x 8 -> 16-bit products, `sadalp` pairwise into 32-bit
+//! lanes), and on 32-bit Arm with the `arm-dsp` feature (Armv7E-M such as the Cortex-M4/M7, Armv8-M
+//! Mainline with the DSP extension) the `SMLAD` kernel: two 16 x 16-bit products and their sum
+//! per instruction.
 
 use crate::quant::requant::Requant;
 
@@ -39,6 +43,10 @@ pub fn dots_reference(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize
 pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
     assert!(k_pad % K_ALIGN == 0 && k_pad <= MAX_K);
     assert!(w.len() >= rows * k_pad && x.len() >= cols * k_pad && out.len() >= rows * cols);
+    #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
+    return dsp::dots(w, rows, x, cols, k_pad, out);
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    return neon::dots(w, rows, x, cols, k_pad, out);
     #[cfg(target_arch = "x86_64")]
     {
         if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
@@ -48,6 +56,7 @@ pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mu
             return;
         }
     }
+    #[allow(unreachable_code)]
     dots_reference(w, rows, x, cols, k_pad, out)
 }
 
@@ -205,6 +214,212 @@ mod avx2 {
     }
 }
 
+#[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
+mod dsp {
+    use core::arch::asm;
+
+    /// Bytes 0 and 2 of `v`, sign-extended to the two halfwords.
+    #[inline(always)]
+    fn even(v: u32) -> u32 {
+        let r: u32;
+        // SAFETY: a register-only DSP instruction (the `arm-dsp` feature promises the extension).
+        unsafe { asm!("sxtb16 {r}, {v}", r = lateout(reg) r, v = in(reg) v, options(pure, nomem, nostack)) };
+        r
+    }
+
+    /// Bytes 1 and 3 of `v`, sign-extended to the two halfwords.
+    #[inline(always)]
+    fn odd(v: u32) -> u32 {
+        let r: u32;
+        // SAFETY: as above.
+        unsafe { asm!("sxtb16 {r}, {v}, ror #8", r = lateout(reg) r, v = in(reg) v, options(pure, nomem, nostack)) };
+        r
+    }
+
+    /// acc + a.lo * b.lo + a.hi * b.hi (signed halfwords; exact here, see the module docs).
+    #[inline(always)]
+    fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+        let r: i32;
+        // SAFETY: as above. SMLAD only sets the Q flag on overflow, which no sum here reaches.
+        unsafe {
+            asm!("smlad {r}, {a}, {b}, {c}", r = lateout(reg) r, a = in(reg) a, b = in(reg) b, c = in(reg) acc,
+                 options(pure, nomem, nostack))
+        };
+        r
+    }
+
+    /// Four bytes as one little-endian word (`c` is a chunk of exactly 4).
+    #[inline(always)]
+    fn word(c: &[i8]) -> u32 {
+        u32::from_le_bytes([c[0] as u8, c[1] as u8, c[2] as u8, c[3] as u8])
+    }
+
+    /// 2 weight rows x 2 columns per tile (4 accumulators), 4 bytes of k per step; edges one
+    /// by one. (Measured under QEMU on the compact model: 405 M instructions per inference with
+    /// this tile, 443 M with 2 x 1, 605 M with the portable loop.)
+    pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
+        let mut c = 0;
+        while c < cols {
+            let cn = (cols - c).min(2);
+            let mut r = 0;
+            while r < rows {
+                let rn = (rows - r).min(2);
+                if rn == 2 && cn == 2 {
+                    let (w0, w1) = (&w[r * k_pad..][..k_pad], &w[(r + 1) * k_pad..][..k_pad]);
+                    let (x0, x1) = (&x[c * k_pad..][..k_pad], &x[(c + 1) * k_pad..][..k_pad]);
+                    let (mut a00, mut a01, mut a10, mut a11) = (0i32, 0i32, 0i32, 0i32);
+                    let quads =
+                        w0.chunks_exact(4).zip(w1.chunks_exact(4)).zip(x0.chunks_exact(4).zip(x1.chunks_exact(4)));
+                    for ((u, v), (p, q)) in quads {
+                        let (p, q) = (word(p), word(q));
+                        let (pe, po, qe, qo) = (even(p), odd(p), even(q), odd(q));
+                        let u = word(u);
+                        let (ue, uo) = (even(u), odd(u));
+                        a00 = smlad(ue, pe, smlad(uo, po, a00));
+                        a01 = smlad(ue, qe, smlad(uo, qo, a01));
+                        let v = word(v);
+                        let (ve, vo) = (even(v), odd(v));
+                        a10 = smlad(ve, pe, smlad(vo, po, a10));
+                        a11 = smlad(ve, qe, smlad(vo, qo, a11));
+                    }
+                    out[c * rows + r] = a00;
+                    out[(c + 1) * rows + r] = a01;
+                    out[c * rows + r + 1] = a10;
+                    out[(c + 1) * rows + r + 1] = a11;
+                } else {
+                    for i in 0..rn {
+                        for j in 0..cn {
+                            let (wr, xc) = (&w[(r + i) * k_pad..][..k_pad], &x[(c + j) * k_pad..][..k_pad]);
+                            let mut a = 0i32;
+                            for (u, p) in wr.chunks_exact(4).zip(xc.chunks_exact(4)) {
+                                let (u, p) = (word(u), word(p));
+                                a = smlad(even(u), even(p), smlad(odd(u), odd(p), a));
+                            }
+                            out[(c + j) * rows + r + i] = a;
+                        }
+                    }
+                }
+                r += rn;
+            }
+            c += cn;
+        }
+    }
+}
+
+#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+mod neon {
+    use core::arch::aarch64::*;
+    use core::arch::asm;
+
+    /// 16 bytes with `ld1 {v.16b}`: byte elements, so no alignment is needed even on targets
+    /// built for strict alignment (aarch64-unknown-none), where the compiler would otherwise
+    /// split an unaligned vector load into sixteen byte loads.
+    #[inline(always)]
+    unsafe fn load16(p: *const i8) -> int8x16_t {
+        let v: int8x16_t;
+        // SAFETY: the caller keeps p..p+16 inside one slice.
+        unsafe {
+            asm!("ld1 {{{v:v}.16b}}, [{p}]", v = out(vreg) v, p = in(reg) p, options(pure, readonly, nostack, preserves_flags))
+        };
+        v
+    }
+
+    /// An R x C tile, 16 bytes of k per step: each product pair of int8 fits int16
+    /// (|w x| <= 127 * 127), `sadalp` adds neighbouring int16 into the int32 lanes.
+    #[inline(always)]
+    fn tile<const R: usize, const C: usize>(
+        w: &[i8],
+        x: &[i8],
+        (rows, k_pad): (usize, usize),
+        (r, c): (usize, usize),
+        out: &mut [i32],
+    ) {
+        let (ws, xs) = (&w[r * k_pad..(r + R) * k_pad], &x[c * k_pad..(c + C) * k_pad]);
+        // SAFETY: NEON is part of the target (cfg above); every load reads 16 bytes at
+        // i * k_pad + k with k + 16 <= k_pad, inside the rows and columns sliced above.
+        unsafe {
+            let mut acc = [[vdupq_n_s32(0); C]; R];
+            let mut k = 0;
+            while k < k_pad {
+                let mut xv = [vdupq_n_s8(0); C];
+                for (j, v) in xv.iter_mut().enumerate() {
+                    *v = load16(xs.as_ptr().add(j * k_pad + k));
+                }
+                for (i, a) in acc.iter_mut().enumerate() {
+                    let wv = load16(ws.as_ptr().add(i * k_pad + k));
+                    for (aj, &xj) in a.iter_mut().zip(&xv) {
+                        *aj = vpadalq_s16(*aj, vmull_s8(vget_low_s8(wv), vget_low_s8(xj)));
+                        *aj = vpadalq_s16(*aj, vmull_high_s8(wv, xj));
+                    }
+                }
+                k += 16;
+            }
+            for (i, a) in acc.iter().enumerate() {
+                for (j, &v) in a.iter().enumerate() {
+                    out[(c + j) * rows + r + i] = vaddvq_s32(v);
+                }
+            }
+        }
+    }
+
+    /// 4 weight rows x 2 columns per tile, then the edges with smaller tiles.
+    pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
+        let dims = (rows, k_pad);
+        let mut c = 0;
+        while c < cols {
+            let cn = (cols - c).min(2);
+            let mut r = 0;
+            while r < rows {
+                let rn = (rows - r).min(4);
+                match (rn, cn) {
+                    (4, 2) => tile::<4, 2>(w, x, dims, (r, c), out),
+                    (4, _) => tile::<4, 1>(w, x, dims, (r, c), out),
+                    (3, 2) => tile::<3, 2>(w, x, dims, (r, c), out),
+                    (3, _) => tile::<3, 1>(w, x, dims, (r, c), out),
+                    (2, 2) => tile::<2, 2>(w, x, dims, (r, c), out),
+                    (2, _) => tile::<2, 1>(w, x, dims, (r, c), out),
+                    (_, 2) => tile::<1, 2>(w, x, dims, (r, c), out),
+                    _ => tile::<1, 1>(w, x, dims, (r, c), out),
+                }
+                r += rn;
+            }
+            c += cn;
+        }
+    }
+}
+
+/// Compares [`dots`] with [`dots_reference`] on pseudo-random data of several shapes (the
+/// boards run this at start, where the host's unit tests cannot run). Returns the first
+/// mismatching shape.
+pub fn self_check() -> Result<(), (usize, usize, usize)> {
+    let mut state = 0x2545_F491u32;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        state
+    };
+    let mut w = [0i8; 7 * 160];
+    let mut x = [0i8; 5 * 160];
+    let (mut a, mut b) = ([0i32; 35], [0i32; 35]);
+    for &(rows, cols, k_pad) in &[(1, 1, 32), (2, 2, 64), (7, 5, 160), (4, 3, 96), (3, 1, 128)] {
+        for v in w.iter_mut().chain(x.iter_mut()) {
+            // -127..=127, with the extremes often.
+            *v = match next() % 8 {
+                0 => 127,
+                1 => -127,
+                _ => ((next() % 255) as i32 - 127) as i8,
+            };
+        }
+        dots_reference(&w, rows, &x, cols, k_pad, &mut a);
+        dots(&w, rows, &x, cols, k_pad, &mut b);
+        if a[..rows * cols] != b[..rows * cols] {
+            return Err((rows, cols, k_pad));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -247,6 +462,11 @@ mod tests {
         let (w, x) = (vec![-127i8; k], vec![127i8; k]);
         dots(&w, 1, &x, 1, k, &mut o);
         assert_eq!(o[0], -127 * 127 * k as i32, "unsigned path at the extremes");
+    }
+
+    #[test]
+    fn self_check_passes_on_the_host() {
+        assert_eq!(self_check(), Ok(()));
     }
 
     #[test]

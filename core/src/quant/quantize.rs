@@ -1,5 +1,5 @@
 //! Post-training quantisation of an [`F32Model`] (BatchNorm already folded) into a
-//! `homnet-int8/1` file, with activation scales calibrated on real inputs (module docs of
+//! `homnet-int8/2` file, with activation scales calibrated on real inputs (module docs of
 //! `quant` state the rules).
 
 use super::requant::{quantize_value, Requant};

@@ -231,7 +231,7 @@ enum Command {
         threads: Option<usize>,
     },
     /// Post-training int8 quantisation: BatchNorm folded, per-channel int8 weights, activation
-    /// scales from the largest activations over calibration pairs; writes a homnet-int8/1 file.
+    /// scales from the largest activations over calibration pairs; writes a homnet-int8/2 file.
     Quantize {
         /// The f32 weights file (model.safetensors from `homnet train`).
         #[arg(long)]

@@ -6,7 +6,7 @@
 //! | `offsets` | F32 | [N, 8] | the labels (du1, dv1, ..., du4, dv4), pixels |
 //! | `corners` | F32 | [N, 4, 2] | patch A's corners in the resized source image |
 //!
-//! Metadata (all strings): `format` = "homnet-pairs/1", `preset`, `seed`, `width`, `height`,
+//! Metadata (all strings): `format` = "homnet-pairs/2", `preset`, `seed`, `width`, `height`,
 //! `patch`, `rho`, `pairs`, `sources` (image count), `source_hash` (FNV-1a 64 of the sorted
 //! source paths and sizes), `augment`, `program` (homnet version).
 //!
@@ -17,11 +17,12 @@
 use super::pairs::{Pair, PairGenerator};
 use crate::error::{Error, Result};
 use crate::limits;
+use homnet_core::format::checksum;
 use std::collections::BTreeMap;
-use std::io::Write;
+use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 
-pub const FORMAT: &str = "homnet-pairs/1";
+pub const FORMAT: &str = homnet_core::format::PAIRS;
 /// Pairs generated (in parallel) per write.
 const CHUNK: usize = 256;
 
@@ -83,14 +84,22 @@ pub fn write_dataset(
         ("rho", pr.rho.to_string()),
         ("pairs", n.to_string()),
         ("program", format!("homnet {}", env!("CARGO_PKG_VERSION"))),
+        (checksum::KEY, checksum::PLACEHOLDER.to_string()),
     ] {
         meta.insert(k.into(), v);
     }
     crate::atomic::write_atomically(out, |w, tmp| {
         let h = header(n, p, &meta);
         let io = |e| Error::io(tmp, e);
-        w.write_all(&(h.len() as u64).to_le_bytes()).map_err(io)?;
-        w.write_all(&h).map_err(io)?;
+        // Everything written is summed (the checksum's digits as zeros), and the sum is
+        // written over the digits at the end.
+        let mut sum = checksum::Crc32::new();
+        let mut put = |w: &mut std::io::BufWriter<std::fs::File>, bytes: &[u8]| -> Result<()> {
+            sum.update(bytes);
+            w.write_all(bytes).map_err(io)
+        };
+        put(w, &(h.len() as u64).to_le_bytes())?;
+        put(w, &h)?;
         let mut offsets = Vec::with_capacity(n * 8);
         let mut corners = Vec::with_capacity(n * 8);
         let mut bytes = vec![0u8; CHUNK * 2 * p * p];
@@ -105,12 +114,14 @@ pub fn write_dataset(
                 offsets.extend_from_slice(&pair.offsets);
                 corners.extend(pair.corners.iter().flatten());
             }
-            w.write_all(&bytes[..count * 2 * p * p]).map_err(io)?;
+            put(w, &bytes[..count * 2 * p * p])?;
             progress(start + count);
         }
-        for v in offsets.iter().chain(&corners) {
-            w.write_all(&v.to_le_bytes()).map_err(io)?;
-        }
+        let tail: Vec<u8> = offsets.iter().chain(&corners).flat_map(|v| v.to_le_bytes()).collect();
+        put(w, &tail)?;
+        let at = 8 + checksum::placeholder_offset(&h).expect("the placeholder is in the metadata");
+        w.seek(std::io::SeekFrom::Start(at as u64)).map_err(io)?;
+        w.write_all(&checksum::value(sum.finish())).map_err(io)?;
         Ok(())
     })
 }
@@ -176,12 +187,12 @@ pub fn parse_dataset(buf: &[u8], path: &Path) -> Result<Dataset> {
             limits::MAX_HEADER_BYTES
         )));
     }
+    let checked = checksum::verify(buf).map_err(|e| bad(e.to_string()))?;
     let st = safetensors::SafeTensors::deserialize(buf).map_err(|e| bad(format!("safetensors: {e}")))?;
     let (_, md) = safetensors::SafeTensors::read_metadata(buf).map_err(|e| bad(format!("safetensors: {e}")))?;
     let metadata: BTreeMap<String, String> = md.metadata().clone().unwrap_or_default().into_iter().collect();
-    if metadata.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err(bad(format!("metadata 'format' is {:?}, expected \"{FORMAT}\"", metadata.get("format"))));
-    }
+    homnet_core::format::check_format(metadata.get("format").map(String::as_str), FORMAT, checked)
+        .map_err(|e| bad(e.to_string()))?;
     let get = |name: &str, dtype: safetensors::Dtype| {
         let t = st.tensor(name).map_err(|e| bad(format!("tensor '{name}': {e}")))?;
         if t.dtype() != dtype {

@@ -35,7 +35,7 @@ pub enum Engine {
     },
 }
 
-/// A trained network read from a weights file (f32 `homnet-weights/1` or int8 `homnet-int8/1`).
+/// A trained network read from a weights file (f32 `homnet-weights/2` or int8 `homnet-int8/2`).
 pub struct Model {
     pub config: NetConfig,
     pub engine: Engine,
@@ -76,14 +76,18 @@ fn head_meta(path: &Path, meta: &dyn Fn(&str) -> Option<String>) -> Result<(Opti
     Ok((bins, rho, target_scale))
 }
 
-/// Reads a weights file: `homnet-weights/1` (f32, the training graph) or `homnet-int8/1` (the
+/// Reads a weights file: `homnet-weights/2` (f32, the training graph) or `homnet-int8/2` (the
 /// int8 engine), checking its head against its outputs.
 pub fn load_model(path: &Path) -> Result<Model> {
     let bytes = crate::limits::read_limited(path, crate::limits::MAX_WEIGHTS_BYTES)?;
     let bad = |detail: String| Error::Dataset { path: path.into(), detail };
-    let int8 = homnet_core::format::safetensors::SafeTensors::parse(&bytes)
-        .ok()
-        .is_some_and(|f| f.meta("format") == Some(homnet_core::infer::int8::FORMAT));
+    // The core reader checks the checksum of either kind of file; a mismatch is reported as
+    // such, not as "not an int8 model".
+    let int8 = match homnet_core::format::safetensors::SafeTensors::parse(&bytes) {
+        Ok(f) => f.meta("format").is_some_and(|t| t.starts_with("homnet-int8/")),
+        Err(e @ homnet_core::Error::InvalidArgument { op: "checksum", .. }) => return Err(bad(e.to_string())),
+        Err(_) => false,
+    };
     let model = if int8 {
         let file = homnet_core::format::safetensors::SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
         let q = homnet_core::infer::int8::Int8Model::from_file(&file).map_err(|e| bad(e.to_string()))?;
