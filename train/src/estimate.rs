@@ -86,6 +86,18 @@ fn pass(model: &mut Model, a: &[f32], b: &[f32], side: usize) -> Result<(Homogra
     Ok((h, decoded.into_iter().next().map(|d| (d.corner_confidence, d.probabilities))))
 }
 
+/// The input of one refinement step: A warped into B's frame by the current A-to-B estimate
+/// `h` of the network's input, A'(x) = A(H_ba(x)) (values as given; 0 outside A). Shared by
+/// `estimate` and `eval`.
+pub fn warp_a_by_estimate(a: &[f32], side: usize, h: &Homography, out: &mut [f32]) -> Result<()> {
+    Ok(warp_inverse_f32(a, side, side, &h.inverse()?, out, side, side)?)
+}
+
+/// The estimate after one refinement step: the residual A' -> B composed after `h`.
+pub fn compose_refinement(residual: &Homography, h: &Homography) -> Result<Homography> {
+    Ok(residual.then_after(h).normalized_h33()?)
+}
+
 /// Estimates the homography from A to B (images of any size, each mapped by `fit`).
 pub fn estimate_pair(model: &mut Model, a: &GrayImage, b: &GrayImage, fit: Fit, refine: usize) -> Result<Estimate> {
     let side = model.config.input;
@@ -94,10 +106,9 @@ pub fn estimate_pair(model: &mut Model, a: &GrayImage, b: &GrayImage, fit: Fit, 
     let (mut h, extra) = pass(model, &ia.data, &ib.data, side)?;
     let mut warped = vec![0.0f32; side * side];
     for _ in 0..refine {
-        // A' = A warped into B's frame by the current estimate: A'(x) = A(H_ba(x)).
-        warp_inverse_f32(&ia.data, side, side, &h.inverse()?, &mut warped, side, side)?;
+        warp_a_by_estimate(&ia.data, side, &h, &mut warped)?;
         let (residual, _) = pass(model, &warped, &ib.data, side)?;
-        h = residual.then_after(&h).normalized_h33()?;
+        h = compose_refinement(&residual, &h)?;
     }
     let a_to_b = nb.inverse()?.then_after(&h.then_after(&na)).normalized_h33()?;
     let b_to_a = a_to_b.inverse()?;

@@ -223,7 +223,6 @@ pub fn identity(ds: &Dataset) -> Result<Score> {
 /// `refine` > 0 (beyond the paper): A is warped by the current estimate and the network's
 /// residual estimate composed on, that many times (`estimate` module docs).
 pub fn network(model: &mut Model, ds: &Dataset, refine: usize, progress: &dyn Fn(usize)) -> Result<Score> {
-    use homnet_core::geometry::warp::warp_inverse_f32;
     use homnet_core::geometry::{a_to_b_from_offsets, offsets_from_b_to_a, patch_corners};
     let side = model.config.input;
     let scale = ds.patch as f32 / side as f32;
@@ -252,17 +251,18 @@ pub fn network(model: &mut Model, ds: &Dataset, refine: usize, progress: &dyn Fn
             for _ in 0..refine {
                 let mut warped = data.clone();
                 for (j, hj) in h.iter().enumerate() {
-                    // A' = A warped into B's frame (values normalised; the border becomes -1 = black).
+                    // A' = A warped into B's frame (un-normalised first; outside A is black).
                     let a: Vec<f32> = data[j * 2 * pp..j * 2 * pp + pp].iter().map(|&v| v * 0.5 + 0.5).collect();
                     let mut out = vec![0.0f32; pp];
-                    warp_inverse_f32(&a, side, side, &hj.inverse()?, &mut out, side, side)?;
+                    crate::estimate::warp_a_by_estimate(&a, side, hj, &mut out)?;
                     for (d, v) in warped[j * 2 * pp..j * 2 * pp + pp].iter_mut().zip(&out) {
                         *d = normalize_input(*v);
                     }
                 }
                 let res = model.predict(Tensor::new(&[idx.len(), 2, side, side], warped)?)?;
                 for (hj, r) in h.iter_mut().zip(&res) {
-                    *hj = a_to_b_from_offsets(&corners, &r.map(|v| v as f64))?.then_after(hj).normalized_h33()?;
+                    *hj =
+                        crate::estimate::compose_refinement(&a_to_b_from_offsets(&corners, &r.map(|v| v as f64))?, hj)?;
                 }
             }
             for (p, hj) in pred.iter_mut().zip(&h) {
