@@ -126,3 +126,19 @@ fn full_disk_while_checkpointing_keeps_the_previous_checkpoint() {
     assert!(st.success());
     assert_eq!(tensor_bytes(&weights(&out)), tensor_bytes(&weights(&straight)));
 }
+
+#[test]
+fn an_output_directory_that_cannot_be_made_is_a_clear_error() {
+    // (Tests run as root here, so permission bits would not stop a write: the output path runs
+    // through a regular file instead, which no user can create a directory under.)
+    let exe = env!("CARGO_BIN_EXE_homnet");
+    let dir = tempfile::tempdir().unwrap();
+    let blocker = dir.path().join("not-a-dir");
+    std::fs::write(&blocker, b"x").unwrap();
+    let out = blocker.join("run");
+    let run = Command::new(exe).args(train_args(&out, 3)).output().unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success(), "the run should fail");
+    assert!(stderr.contains("not-a-dir"), "the error should name the path: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
