@@ -21,7 +21,7 @@ use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::nn::{Optimizer, ParamStore};
 use homnet_core::Tensor;
 use std::collections::BTreeMap;
-use std::io::Write;
+use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 
 pub const WEIGHTS_FORMAT: &str = homnet_core::format::WEIGHTS;
@@ -51,23 +51,23 @@ pub fn write_tensors(
     while h.len() % 8 != 0 {
         h.push(b' ');
     }
-    let le = |data: &[f32]| -> Vec<u8> { data.iter().flat_map(|v| v.to_le_bytes()).collect() };
-    // Sum the file as it will be written (digits as zeros), then put the sum in the header.
-    let at = checksum::placeholder_offset(&h).expect("the placeholder was just inserted");
-    let mut sum = checksum::Crc32::new();
-    sum.update(&(h.len() as u64).to_le_bytes());
-    sum.update(&h);
-    for (_, _, data) in tensors {
-        sum.update(&le(data));
-    }
-    h[at..at + 8].copy_from_slice(&checksum::value(sum.finish()));
+    // Write while summing (the checksum's digits as zeros), then put the sum over the digits.
+    let at = 8 + checksum::placeholder_offset(&h).expect("the placeholder was just inserted");
     crate::atomic::write_atomically(path, |w, tmp| {
         let io = |e| Error::io(tmp, e);
-        w.write_all(&(h.len() as u64).to_le_bytes()).map_err(io)?;
-        w.write_all(&h).map_err(io)?;
+        let mut sum = checksum::Crc32::new();
+        let mut put = |w: &mut std::io::BufWriter<std::fs::File>, bytes: &[u8]| -> Result<()> {
+            sum.update(bytes);
+            w.write_all(bytes).map_err(io)
+        };
+        put(w, &(h.len() as u64).to_le_bytes())?;
+        put(w, &h)?;
         for (_, _, data) in tensors {
-            w.write_all(&le(data)).map_err(io)?;
+            let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+            put(w, &bytes)?;
         }
+        w.seek(std::io::SeekFrom::Start(at as u64)).map_err(io)?;
+        w.write_all(&checksum::value(sum.finish())).map_err(io)?;
         Ok(())
     })
 }
