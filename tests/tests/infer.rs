@@ -134,6 +134,35 @@ fn int8_engine_is_exact_across_kernels_and_close_to_f32() {
     assert!(err / mag < 0.1, "int8 deviates from f32 by {:.1}% on average", 100.0 * err / mag);
 }
 
+/// The compact preset runs convs 2-8 as Winograd F(2x2, 3x3) on the fast path (x86_64 + AVX2):
+/// its outputs must still be the portable direct kernels' bits, on 1 and 2 threads.
+#[test]
+fn int8_winograd_layers_give_the_reference_bits() {
+    let cfg = NetConfig::compact();
+    let (_, _, bytes) = random_model(&cfg, 8);
+    let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+    let qbytes = quantize(&fm, &calibrate(&fm, &inputs(&cfg, 4, 2)).unwrap(), &[]).unwrap();
+    let file = SafeTensors::parse(&qbytes).unwrap();
+    let qm = Int8Model::from_file(&file).unwrap();
+    let wino = qm.winograd.iter().filter(|w| w.is_some()).count();
+    if homnet_core::kernels::winograd::available() {
+        assert_eq!(wino, 7, "convs 2-8 of compact are Winograd-eligible");
+    } else {
+        assert_eq!(wino, 0);
+    }
+    let pq = Plan::new(&cfg, Precision::Int8).unwrap();
+    let mut aq = vec![0xA5u8; pq.arena_bytes];
+    for x in inputs(&cfg, 2, 13) {
+        let (mut yr, mut yk) = (vec![f32::NAN; 8], vec![f32::NAN; 8]);
+        int8::forward(&qm, &pq, &x, &mut aq, &mut yr, Kernels::Reference).unwrap();
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| int8::forward(&qm, &pq, &x, &mut aq, &mut yk, Kernels::Fast)).unwrap();
+            assert_eq!(bits(&yr), bits(&yk), "compact int8, fast kernels, {threads} threads");
+        }
+    }
+}
+
 #[test]
 fn plans_keep_live_buffers_apart_and_fit_the_boards() {
     let compact = NetConfig::compact();

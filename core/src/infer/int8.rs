@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
 use crate::kernels::int8::{dots, dots_reference, padded, requantize};
+use crate::kernels::winograd;
 use crate::model::NetConfig;
 use crate::quant::requant::{quantize_value, Requant};
 use std::prelude::v1::*;
@@ -42,6 +43,9 @@ pub struct Int8Model<'a> {
     pub fc1: QLayer<'a>,
     pub fc2: QLayer<'a>,
     pub metadata: Vec<(String, String)>,
+    /// Per conv layer, its Winograd-transformed weights where the fast kernels run that layer as
+    /// Winograd F(2x2, 3x3) ([`winograd`]: x86_64 with AVX2, eligible shapes); made once at load.
+    pub winograd: Vec<Option<winograd::Weights>>,
 }
 
 pub use super::Kernels;
@@ -95,7 +99,14 @@ impl<'a> Int8Model<'a> {
             .collect::<Result<Vec<_>>>()?;
         let fc1 = layer(f, "fc1", config.fc, config.flat_features(), false)?;
         let fc2 = layer(f, "fc2", config.outputs, padded(config.fc), true)?;
-        Ok(Int8Model { config, input_scale, convs, fc1, fc2, metadata: f.metadata.clone() })
+        let winograd = geo
+            .iter()
+            .zip(&convs)
+            .map(|(g, l)| {
+                (winograd::available() && winograd::eligible(g)).then(|| winograd::Weights::new(l.weights, g))
+            })
+            .collect();
+        Ok(Int8Model { config, input_scale, convs, fc1, fc2, metadata: f.metadata.clone(), winograd })
     }
 }
 
@@ -152,10 +163,15 @@ pub fn forward(
             }
         }
     }
-    for (g, l) in plan.geometry.iter().zip(&m.convs) {
+    for (i, (g, l)) in plan.geometry.iter().zip(&m.convs).enumerate() {
         decode(l, &mut tab);
         let (co, kp) = (g.cout, g.k_pad);
         let (bias, rq) = (&tab.bias[..co], &tab.rq[..co]);
+        if let (Kernels::Fast, Some(Some(wl))) = (kernels, m.winograd.get(i)) {
+            winograd_layer(g, wl, src, dst, cols, acc, bias, rq);
+            core::mem::swap(&mut src, &mut dst);
+            continue;
+        }
         let pixels = |cols: &[i8], n: usize, acc: &mut [i32], y: &mut [i8], fast: bool| {
             if fast {
                 dots(l.weights, co, cols, n, kp, acc)
@@ -192,6 +208,55 @@ pub fn forward(
         *o = (acc[c] as i64 + m.fc2.bias.i32_at(c) as i64) as f32 * dq.f32_at(c);
     }
     Ok(())
+}
+
+/// One conv layer (+ ReLU, + 2x2 max pool) as Winograd F(2x2, 3x3), one tile row (two output
+/// rows) at a time, split over threads in items of [`winograd::chunk_tiles`] tiles. Each item
+/// uses its own part of `cols` for the transformed inputs and then for its int8 outputs (tile
+/// by tile), and of `acc` for the sums; pooling or the copy into `dst` follows in order.
+#[allow(clippy::too_many_arguments)]
+fn winograd_layer(
+    g: &crate::infer::plan::ConvGeom,
+    wl: &winograd::Weights,
+    src: &[i8],
+    dst: &mut [i8],
+    cols: &mut [i8],
+    acc: &mut [i32],
+    bias: &[i32],
+    rq: &[Requant],
+) {
+    let (s, cin, co) = (g.side, g.cin, g.cout);
+    let (tiles, ct) = (s / 2, winograd::chunk_tiles(s));
+    let (acc_len, col_len) = (ct * 4 * co, ct * 32 * cin);
+    let acc = &mut acc[..tiles * 4 * co];
+    let cols = &mut cols[..tiles * 32 * cin];
+    for y0 in (0..s).step_by(2) {
+        chunk_pairs(acc, acc_len, cols, col_len, |i, a, c| {
+            let nt = a.len() / (4 * co);
+            // SAFETY: i16 has no invalid bit patterns; the item starts a multiple of 32 bytes
+            // into the 64-byte aligned region, so the aligned middle is all of it.
+            let (pre, v, _) = unsafe { c.align_to_mut::<i16>() };
+            debug_assert!(pre.is_empty());
+            winograd::tile_sums(g, wl, src, y0, i * ct, nt, v, a);
+            for (sums, out) in a.chunks_exact(co).zip(c.chunks_exact_mut(co)) {
+                requantize(sums, bias, rq, true, out);
+            }
+        });
+        for t in 0..tiles {
+            let y = &cols[(t / ct) * col_len + (t % ct) * 4 * co..][..4 * co];
+            let px = |o: usize| &y[o * co..][..co];
+            if g.pool {
+                let out = &mut dst[((y0 / 2) * (s / 2) + t) * co..][..co];
+                for (c, o) in out.iter_mut().enumerate() {
+                    *o = px(0)[c].max(px(1)[c]).max(px(2)[c]).max(px(3)[c]);
+                }
+            } else {
+                for o in 0..4 {
+                    dst[((y0 + o / 2) * s + 2 * t + o % 2) * co..][..co].copy_from_slice(px(o));
+                }
+            }
+        }
+    }
 }
 
 /// acc = W x for one column `x` (k_pad long); the fast path splits the rows over threads.

@@ -50,7 +50,8 @@ pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mu
     #[cfg(target_arch = "x86_64")]
     {
         if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
-            let nonneg = x[..cols * k_pad].iter().all(|&v| v >= 0);
+            // A branch-free OR over the bytes (vectorised), not an early-exit scan.
+            let nonneg = x[..cols * k_pad].iter().fold(0u8, |a, &v| a | v as u8) < 0x80;
             // SAFETY: AVX2 is available (checked above); sizes asserted above; `nonneg` checked.
             unsafe { avx2::dots(w, rows, x, cols, k_pad, out, nonneg) };
             return;

@@ -5,6 +5,7 @@
 //! - [`gemm`]: the GEMM behind convolution and linear layers (own AVX-512 kernel where the CPU
 //!   has it, `matrixmultiply` otherwise).
 //! - [`im2col`]: the lowering of convolution to GEMM, and its adjoint `col2im`.
+//! - [`winograd`]: exact integer Winograd F(2x2, 3x3) for the int8 engine's convolutions.
 //! - [`conv`], [`norm`], [`pool`], [`pointwise`]: the fast kernels, parallel over disjoint
 //!   outputs with a work split that does not depend on the thread count.
 //!
@@ -23,6 +24,7 @@ pub mod pointwise;
 pub mod pool;
 pub mod reference;
 pub mod simd;
+pub mod winograd;
 
 use crate::error::{Error, Result};
 use std::prelude::v1::*;

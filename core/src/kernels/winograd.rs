@@ -1,0 +1,452 @@
+//! Exact integer Winograd F(2x2, 3x3) (Lavin and Gray, "Fast Algorithms for Convolutional Neural
+//! Networks", 2016) for the int8 engine's 3x3 same convolutions, on x86_64 with AVX2: each 2x2
+//! block of outputs comes from a 4x4 block of inputs with 16 multiplications per (input channel,
+//! output channel) instead of the direct method's 36.
+//!
+//! With G scaled by 2 so that it has no halves, everything is an integer:
+//!
+//! ```text
+//! U = (2G) g (2G)^T            int16 per (output, input) channel; |U| <= 9 * 128 (|2G| row sums <= 3)
+//! V = B^T d B                  int16 per input channel;           |V| <= 4 * 128
+//! 4 y = A^T (sum_cin U . V) A  int32
+//! ```
+//!
+//! For cin <= [`MAX_CIN`] no partial sum leaves int32 (|sum| <= 9 * 1152 * 512 * cin < 2^31), and
+//! 4 y is exactly four times the direct sum, so `y = (4 y) >> 2` is the direct convolution's
+//! int32 accumulator bit for bit; bias, requantisation and ReLU then run unchanged
+//! ([`super::int8::requantize`]). The tests compare the whole layer with the direct reference
+//! (`dots_reference` on im2col rows), extremes included.
+//!
+//! Layouts (int16): transformed weights `[16 xi][cout / 16][cin / 2][16 cout][2 cin]`, so one
+//! 256-bit load holds 8 output channels x 2 input channels for `vpmaddwd` against a broadcast
+//! pair of transformed inputs; transformed inputs `[16 xi][tiles][cin]`.
+
+use crate::infer::plan::ConvGeom;
+use core::fmt;
+use std::prelude::v1::*;
+
+/// Largest input channel count for which every sum stays inside int32 (see the module docs).
+pub const MAX_CIN: usize = 256;
+
+/// Output channels per weight block (two 8-lane registers).
+pub const COUT_BLOCK: usize = 16;
+
+/// Tiles (2x2 output blocks) per work item: 8 (32 output pixels), or fewer on narrow layers
+/// so that a tile row still splits into at least two items.
+pub fn chunk_tiles(side: usize) -> usize {
+    (side / 4).clamp(1, 8)
+}
+
+/// Whether a layer can run as Winograd here: a 2x2-tileable side, channel counts that fill the
+/// blocks and keep the sums in int32, and room for the outputs in the transformed-input buffer
+/// (4 x cout bytes per tile inside 32 x cin).
+pub fn eligible(g: &ConvGeom) -> bool {
+    g.side >= 2
+        && g.side % 2 == 0
+        && g.cin >= 16
+        && g.cin % 16 == 0
+        && g.cin <= MAX_CIN
+        && g.cout % COUT_BLOCK == 0
+        && g.cout <= 8 * g.cin
+        && g.k == 9 * g.cin
+}
+
+/// True if this machine runs the Winograd kernel (x86_64 with AVX2).
+pub fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2);
+    #[cfg(not(target_arch = "x86_64"))]
+    return false;
+}
+
+/// A layer's transformed weights.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Weights {
+    pub cin: usize,
+    pub cout: usize,
+    /// `[16][cout / 16][cin / 2][16][2]`.
+    pub u: Vec<i16>,
+}
+
+impl fmt::Debug for Weights {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "winograd::Weights {{ cin: {}, cout: {}, {} values }}", self.cin, self.cout, self.u.len())
+    }
+}
+
+/// 2G: rows of Lavin and Gray's G for F(2, 3), doubled.
+const G2: [[i32; 3]; 4] = [[2, 0, 0], [1, 1, 1], [1, -1, 1], [0, 0, 2]];
+
+/// A^T for F(2, 3): output i of a tile is sum_a AT[i][a] m[a].
+const AT: [[i32; 4]; 2] = [[1, 1, 1, 0], [0, 1, -1, -1]];
+
+/// Index into the packed weights.
+fn u_index(cin: usize, cout: usize, xi: usize, co: usize, ci: usize) -> usize {
+    let (cb, lane) = (co / COUT_BLOCK, co % COUT_BLOCK);
+    (((xi * (cout / COUT_BLOCK) + cb) * (cin / 2) + ci / 2) * COUT_BLOCK + lane) * 2 + ci % 2
+}
+
+impl Weights {
+    /// Transforms an int8 conv layer's weights ([cout][k_pad], columns (ky, kx, cin)).
+    pub fn new(w: &[i8], g: &ConvGeom) -> Weights {
+        assert!(eligible(g) && w.len() >= g.cout * g.k_pad);
+        let (cin, cout) = (g.cin, g.cout);
+        let mut u = vec![0i16; 16 * cout * cin];
+        for co in 0..cout {
+            let row = &w[co * g.k_pad..][..g.k];
+            for ci in 0..cin {
+                let tap = |ky: usize, kx: usize| row[(ky * 3 + kx) * cin + ci] as i32;
+                for a in 0..4 {
+                    for b in 0..4 {
+                        let mut s = 0i32;
+                        for ky in 0..3 {
+                            for kx in 0..3 {
+                                s += G2[a][ky] * tap(ky, kx) * G2[b][kx];
+                            }
+                        }
+                        u[u_index(cin, cout, a * 4 + b, co, ci)] = s as i16;
+                    }
+                }
+            }
+        }
+        Weights { cin, cout, u }
+    }
+}
+
+/// For transformed position xi = (a, b): the tile outputs o = 2 i + j it feeds, with sign
+/// AT[i][a] * AT[j][b] (+1 or -1; zeros left out). At most 4 entries, `n` used.
+#[derive(Clone, Copy)]
+struct Feeds {
+    n: usize,
+    to: [(usize, i32); 4],
+}
+
+const fn feeds(xi: usize) -> Feeds {
+    let (a, b) = (xi / 4, xi % 4);
+    let mut f = Feeds { n: 0, to: [(0, 0); 4] };
+    let mut o = 0;
+    while o < 4 {
+        let c = AT[o / 2][a] * AT[o % 2][b];
+        if c != 0 {
+            f.to[f.n] = (o, c);
+            f.n += 1;
+        }
+        o += 1;
+    }
+    f
+}
+
+const FEEDS: [Feeds; 16] = {
+    let mut t = [Feeds { n: 0, to: [(0, 0); 4] }; 16];
+    let mut xi = 0;
+    while xi < 16 {
+        t[xi] = feeds(xi);
+        xi += 1;
+    }
+    t
+};
+
+/// One work item of one tile row: tiles `t0 .. t0 + nt` of output rows `y0, y0 + 1` of a 3x3
+/// same conv on NHWC int8 `src` (side x side x cin). On return `acc` ([nt][4][cout], output
+/// o = 2 dy + dx of each tile) holds the direct convolution's int32 sums, bias not added.
+/// `v` is scratch of 16 * nt * cin values.
+///
+/// # Panics
+/// If the geometry is not [`eligible`], the buffers are short, or this CPU lacks AVX2.
+#[allow(clippy::too_many_arguments)]
+pub fn tile_sums(
+    g: &ConvGeom,
+    w: &Weights,
+    src: &[i8],
+    y0: usize,
+    t0: usize,
+    nt: usize,
+    v: &mut [i16],
+    acc: &mut [i32],
+) {
+    assert!(eligible(g) && w.cin == g.cin && w.cout == g.cout && y0 % 2 == 0 && y0 < g.side);
+    assert!(2 * (t0 + nt) <= g.side && src.len() >= g.side * g.side * g.cin);
+    assert!(v.len() >= 16 * nt * g.cin && acc.len() >= nt * 4 * g.cout && w.u.len() == 16 * g.cin * g.cout);
+    assert!(available(), "the Winograd kernel needs AVX2");
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: AVX2 is available (asserted); the sizes are asserted above.
+    unsafe {
+        avx2::input_transform(g, src, y0, t0, nt, v);
+        avx2::products(g, w, nt, v, acc);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{ConvGeom, Weights, COUT_BLOCK, FEEDS};
+    use core::arch::x86_64::*;
+
+    const L: usize = 16;
+    type Lanes = [i16; L];
+
+    #[inline(always)]
+    fn sub(a: &Lanes, b: &Lanes) -> Lanes {
+        core::array::from_fn(|i| a[i] - b[i])
+    }
+
+    #[inline(always)]
+    fn add(a: &Lanes, b: &Lanes) -> Lanes {
+        core::array::from_fn(|i| a[i] + b[i])
+    }
+
+    /// B^T x for four vectors x[0..4] (rows of a 4-point transform).
+    #[inline(always)]
+    fn bt(x: &[Lanes; 4]) -> [Lanes; 4] {
+        [sub(&x[0], &x[2]), add(&x[1], &x[2]), sub(&x[2], &x[1]), sub(&x[1], &x[3])]
+    }
+
+    /// V = B^T d B for every tile of the item and every input channel, 16 channels at a time
+    /// (plain array code, vectorised by the compiler inside this AVX2 function).
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn input_transform(g: &ConvGeom, src: &[i8], y0: usize, t0: usize, nt: usize, v: &mut [i16]) {
+        let (s, cin) = (g.side, g.cin);
+        for tl in 0..nt {
+            let x0 = 2 * (t0 + tl) as isize - 1;
+            let y_top = y0 as isize - 1;
+            for c0 in (0..cin).step_by(L) {
+                // d[r][c]: input pixel (y_top + r, x0 + c), channels c0 .. c0 + 16; zero outside.
+                let mut d = [[[0i16; L]; 4]; 4];
+                for (r, dr) in d.iter_mut().enumerate() {
+                    let y = y_top + r as isize;
+                    if y < 0 || y >= s as isize {
+                        continue;
+                    }
+                    for (c, dc) in dr.iter_mut().enumerate() {
+                        let x = x0 + c as isize;
+                        if x < 0 || x >= s as isize {
+                            continue;
+                        }
+                        let px = &src[(y as usize * s + x as usize) * cin + c0..][..L];
+                        for (o, &p) in dc.iter_mut().zip(px) {
+                            *o = p as i16;
+                        }
+                    }
+                }
+                // Columns first (B^T along r for each c), then rows (along c).
+                let cols: [[Lanes; 4]; 4] = core::array::from_fn(|c| bt(&[d[0][c], d[1][c], d[2][c], d[3][c]]));
+                for a in 0..4 {
+                    let t = bt(&[cols[0][a], cols[1][a], cols[2][a], cols[3][a]]);
+                    for (b, tb) in t.iter().enumerate() {
+                        v[((a * 4 + b) * nt + tl) * cin + c0..][..L].copy_from_slice(tb);
+                    }
+                }
+            }
+        }
+    }
+
+    /// `NT` tiles x 16 output channels of one transformed position: the int32 sums over input
+    /// channels, as [tile][half] (8 output channels per register).
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn block<const NT: usize>(u: &[i16], v: &[i16], cin: usize) -> [[__m256i; 2]; NT] {
+        debug_assert!(u.len() >= cin * COUT_BLOCK && v.len() >= NT * cin);
+        let mut acc = [[_mm256_setzero_si256(); 2]; NT];
+        let (up, vp) = (u.as_ptr(), v.as_ptr());
+        for cp in 0..cin / 2 {
+            // SAFETY: cp * 32 + 32 <= cin * 16 <= u.len(); (t * cin + 2 cp) + 2 <= NT * cin <= v.len().
+            unsafe {
+                let u0 = _mm256_loadu_si256(up.add(cp * 32) as *const __m256i);
+                let u1 = _mm256_loadu_si256(up.add(cp * 32 + 16) as *const __m256i);
+                for (t, a) in acc.iter_mut().enumerate() {
+                    let pair = (vp.add(t * cin + 2 * cp) as *const i32).read_unaligned();
+                    let x = _mm256_set1_epi32(pair);
+                    a[0] = _mm256_add_epi32(a[0], _mm256_madd_epi16(x, u0));
+                    a[1] = _mm256_add_epi32(a[1], _mm256_madd_epi16(x, u1));
+                }
+            }
+        }
+        acc
+    }
+
+    /// Adds (or subtracts) a block's sums into the tile outputs it feeds.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn scatter<const NT: usize>(
+        m: &[[__m256i; 2]; NT],
+        xi: usize,
+        t0: usize,
+        co: usize,
+        cout: usize,
+        acc: &mut [i32],
+    ) {
+        let f = &FEEDS[xi];
+        for (t, mt) in m.iter().enumerate() {
+            for &(o, sign) in &f.to[..f.n] {
+                let at = &mut acc[((t0 + t) * 4 + o) * cout + co..][..COUT_BLOCK];
+                let p = at.as_mut_ptr() as *mut __m256i;
+                // SAFETY: `at` holds 16 int32 = two 256-bit vectors.
+                unsafe {
+                    for (h, &mh) in mt.iter().enumerate() {
+                        let cur = _mm256_loadu_si256(p.add(h));
+                        let new = if sign > 0 { _mm256_add_epi32(cur, mh) } else { _mm256_sub_epi32(cur, mh) };
+                        _mm256_storeu_si256(p.add(h), new);
+                    }
+                }
+            }
+        }
+    }
+
+    /// acc = the direct convolution's sums for the item's tiles: the 16 products summed over
+    /// input channels, folded through A^T . A, divided by 4.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn products(g: &ConvGeom, w: &Weights, nt: usize, v: &[i16], acc: &mut [i32]) {
+        let (cin, cout) = (g.cin, g.cout);
+        let acc = &mut acc[..nt * 4 * cout];
+        acc.fill(0);
+        for xi in 0..16 {
+            let vx = &v[xi * nt * cin..][..nt * cin];
+            for cb in 0..cout / COUT_BLOCK {
+                let u = &w.u[(xi * (cout / COUT_BLOCK) + cb) * cin * COUT_BLOCK..][..cin * COUT_BLOCK];
+                let co = cb * COUT_BLOCK;
+                let mut t = 0;
+                // SAFETY (all calls): AVX2 is enabled here; each block reads tiles t .. t + NT
+                // of `vx` (t + NT <= nt) and writes those tiles' outputs in `acc`.
+                unsafe {
+                    while t + 4 <= nt {
+                        let m = block::<4>(u, &vx[t * cin..], cin);
+                        scatter(&m, xi, t, co, cout, acc);
+                        t += 4;
+                    }
+                    match nt - t {
+                        3 => scatter(&block::<3>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
+                        2 => scatter(&block::<2>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
+                        1 => scatter(&block::<1>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
+                        _ => {}
+                    }
+                }
+            }
+        }
+        // 4 y is exact and a multiple of 4: the shift is an exact division.
+        for a in acc.iter_mut() {
+            *a >>= 2;
+        }
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+    use crate::infer::plan::ConvGeom;
+    use crate::kernels::int8::{dots_reference, padded};
+    use crate::rng::Rng;
+
+    fn geom(side: usize, cin: usize, cout: usize) -> ConvGeom {
+        ConvGeom { side, cin, cout, pool: false, k: 9 * cin, k_pad: padded(9 * cin) }
+    }
+
+    /// The direct sums of output pixel (y, x), all output channels, through im2col + the
+    /// reference dot products.
+    fn direct(g: &ConvGeom, w: &[i8], src: &[i8], y: usize, x: usize) -> Vec<i32> {
+        let mut col = vec![0i8; g.k_pad];
+        for ky in 0..3 {
+            for kx in 0..3 {
+                let (sy, sx) = (y as isize + ky as isize - 1, x as isize + kx as isize - 1);
+                if sy >= 0 && sx >= 0 && (sy as usize) < g.side && (sx as usize) < g.side {
+                    let p = &src[(sy as usize * g.side + sx as usize) * g.cin..][..g.cin];
+                    col[(ky * 3 + kx) * g.cin..][..g.cin].copy_from_slice(p);
+                }
+            }
+        }
+        let mut out = vec![0i32; g.cout];
+        dots_reference(w, g.cout, &col, 1, g.k_pad, &mut out);
+        out
+    }
+
+    fn check(g: &ConvGeom, w: &[i8], src: &[i8]) {
+        let wt = Weights::new(w, g);
+        let ct = chunk_tiles(g.side);
+        let tiles = g.side / 2;
+        let mut v = vec![0i16; 16 * ct * g.cin];
+        let mut acc = vec![0i32; ct * 4 * g.cout];
+        for y0 in (0..g.side).step_by(2) {
+            for t0 in (0..tiles).step_by(ct) {
+                let nt = (tiles - t0).min(ct);
+                tile_sums(g, &wt, src, y0, t0, nt, &mut v, &mut acc);
+                for tl in 0..nt {
+                    for o in 0..4 {
+                        let (y, x) = (y0 + o / 2, 2 * (t0 + tl) + o % 2);
+                        let want = direct(g, w, src, y, x);
+                        let got = &acc[(tl * 4 + o) * g.cout..][..g.cout];
+                        assert!(
+                            got == &want[..],
+                            "side {} cin {} cout {}: pixel ({y}, {x}) differs",
+                            g.side,
+                            g.cin,
+                            g.cout
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    fn random(n: usize, rng: &mut Rng, lo: i32, hi: i32) -> Vec<i8> {
+        (0..n).map(|_| (lo + (rng.next_u64() % (hi - lo + 1) as u64) as i32) as i8).collect()
+    }
+
+    fn weights(g: &ConvGeom, rng: &mut Rng, lo: i32, hi: i32) -> Vec<i8> {
+        let mut w = vec![0i8; g.cout * g.k_pad];
+        for co in 0..g.cout {
+            let r = random(g.k, rng, lo, hi);
+            w[co * g.k_pad..][..g.k].copy_from_slice(&r);
+        }
+        w
+    }
+
+    #[test]
+    fn equals_the_direct_convolution_exactly() {
+        if !available() {
+            eprintln!("skipped: no AVX2 on this CPU");
+            return;
+        }
+        let mut rng = Rng::new(5);
+        // Odd tile counts (remainder blocks), narrow and wide layers, cout = 8 cin.
+        for (side, cin, cout) in [(8, 16, 16), (10, 16, 32), (6, 32, 16), (16, 64, 128), (4, 16, 128), (14, 48, 48)] {
+            let g = geom(side, cin, cout);
+            let w = weights(&g, &mut rng, -128, 127);
+            let src = random(side * side * cin, &mut rng, -128, 127);
+            check(&g, &w, &src);
+        }
+    }
+
+    #[test]
+    fn extremes_at_the_channel_limit_stay_exact() {
+        if !available() {
+            eprintln!("skipped: no AVX2 on this CPU");
+            return;
+        }
+        // cin = MAX_CIN with every weight and input at the extremes: the largest sums there are.
+        let g = geom(4, MAX_CIN, 16);
+        let mut rng = Rng::new(6);
+        for (w, x) in [(-128i8, -128i8), (127, -128), (-128, 127), (127, 127)] {
+            let mut wv = vec![w; g.cout * g.k_pad];
+            for r in wv.chunks_mut(g.k_pad) {
+                r[g.k..].fill(0);
+            }
+            check(&g, &wv, &vec![x; 16 * g.cin]);
+        }
+        // Alternating signs, so that the transformed values reach their bounds too.
+        let w = weights(&g, &mut rng, -128, 127).iter().map(|&v| if v >= 0 { 127 } else { -128 }).collect::<Vec<_>>();
+        let src = random(16 * g.cin, &mut rng, -128, 127)
+            .iter()
+            .map(|&v| if v >= 0 { 127 } else { -128 })
+            .collect::<Vec<_>>();
+        check(&g, &w, &src);
+    }
+
+    #[test]
+    fn eligibility_rules() {
+        assert!(eligible(&geom(128, 64, 64)));
+        assert!(!eligible(&geom(128, 2, 64)), "too few input channels");
+        assert!(!eligible(&geom(7, 64, 64)), "odd side");
+        assert!(!eligible(&geom(8, 64, 24)), "cout not a multiple of 16");
+        assert!(!eligible(&geom(8, 16, 256)), "outputs would not fit the transform buffer");
+        assert!(!eligible(&geom(8, 2 * MAX_CIN, 16)), "sums could leave int32");
+        assert_eq!(FEEDS.iter().map(|f| f.n).sum::<usize>(), 36, "A^T . A has 36 non-zero terms");
+    }
+}
