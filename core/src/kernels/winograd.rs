@@ -21,6 +21,10 @@
 //! 256-bit load holds 8 output channels x 2 input channels for `vpmaddwd` against a broadcast
 //! pair of transformed inputs; transformed inputs `[16 xi][tiles][cin]`.
 
+// The tables and the tile driver serve the x86_64 kernel; elsewhere only `eligible` and
+// `available` (false) are used.
+#![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+
 use crate::infer::plan::ConvGeom;
 use core::fmt;
 use std::prelude::v1::*;
@@ -98,12 +102,7 @@ impl Weights {
                 let tap = |ky: usize, kx: usize| row[(ky * 3 + kx) * cin + ci] as i32;
                 for a in 0..4 {
                     for b in 0..4 {
-                        let mut s = 0i32;
-                        for ky in 0..3 {
-                            for kx in 0..3 {
-                                s += G2[a][ky] * tap(ky, kx) * G2[b][kx];
-                            }
-                        }
+                        let s: i32 = (0..9).map(|t| G2[a][t / 3] * tap(t / 3, t % 3) * G2[b][t % 3]).sum();
                         u[u_index(cin, cout, a * 4 + b, co, ci)] = s as i16;
                     }
                 }
