@@ -76,15 +76,22 @@ impl Requant {
     }
 }
 
-/// Rounds a real value half away from zero to the nearest integer and clamps to [lo, hi].
+/// Rounds a real value half away from zero to the nearest integer and clamps to [lo, hi]
+/// (NaN gives 0, infinities the bounds).
+///
+/// Exact for every f32: the truncation `q as i64` is exact, and so is the fraction `q - t`
+/// (both have the same sign and |t| <= |q| < |t| + 1; from 2^23 on, q is already an integer).
+/// `floor(q + 0.5)` is not: 0.49999997 + 0.5 rounds up to 1.0 in f32.
 #[inline]
 pub fn quantize_value(v: f32, scale: f32, lo: i32, hi: i32) -> i32 {
     let q = v / scale;
-    let r = if q >= 0.0 { libm::floorf(q + 0.5) } else { -libm::floorf(-q + 0.5) };
-    if !(r == r) {
-        return 0;
+    if !q.is_finite() {
+        return if q.is_nan() { 0 } else if q > 0.0 { hi } else { lo };
     }
-    (r.clamp(lo as f32, hi as f32)) as i32
+    let t = q as i64; // saturating beyond +-2^63, where the clamp below decides anyway
+    let frac = q - t as f32;
+    let r = t.saturating_add((frac >= 0.5) as i64 - (frac <= -0.5) as i64);
+    r.clamp(lo as i64, hi as i64) as i32
 }
 
 #[cfg(test)]
@@ -108,6 +115,25 @@ mod tests {
         assert_eq!(quantize_value(-2.5, 1.0, -127, 127), -3);
         assert_eq!(quantize_value(1000.0, 1.0, -127, 127), 127);
         assert_eq!(quantize_value(f32::NAN, 1.0, -127, 127), 0);
+        assert_eq!(quantize_value(f32::INFINITY, 1.0, -127, 127), 127);
+        assert_eq!(quantize_value(f32::NEG_INFINITY, 1.0, -127, 127), -127);
+        // Where floor(q + 0.5) goes wrong in f32: just below a half, and odd integers past 2^23.
+        let below_half = f32::from_bits(0.5f32.to_bits() - 1);
+        assert_eq!(quantize_value(below_half, 1.0, -127, 127), 0);
+        assert_eq!(quantize_value(-below_half, 1.0, -127, 127), 0);
+        assert_eq!(quantize_value(8_388_609.0, 1.0, i32::MIN, i32::MAX), 8_388_609);
+        assert_eq!(quantize_value(-8_388_609.0, 1.0, i32::MIN, i32::MAX), -8_388_609);
+        assert_eq!(quantize_value(126.5, 1.0, -127, 127), 127);
+        assert_eq!(quantize_value(-0.5, 1.0, -127, 127), -1);
+        assert_eq!(quantize_value(3e20, 1.0, i32::MIN, i32::MAX), i32::MAX);
+        // Against an f64 reference on a sweep (exact there: f64 holds every f32 and its + 0.5).
+        let mut v = -300.0f32;
+        while v < 300.0 {
+            let d = v as f64;
+            let want = if d >= 0.0 { libm::floor(d + 0.5) } else { -libm::floor(-d + 0.5) };
+            assert_eq!(quantize_value(v, 1.0, -1000, 1000), want as i32, "{v}");
+            v += 0.0625 + f32::EPSILON * v.abs();
+        }
     }
 
     #[test]
