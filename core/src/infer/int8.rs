@@ -11,7 +11,7 @@ use super::tiles::{chunk_pairs, chunks, conv_layer, PAR_PIXELS, PAR_ROWS};
 use crate::error::{Error, Result};
 use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
-use crate::kernels::int8::{dots, dots_reference, padded, requantize};
+use crate::kernels::int8::{dots, dots_reference, padded, requantize, requantize_pixels};
 use crate::kernels::winograd;
 use crate::model::NetConfig;
 use crate::quant::requant::{quantize_value, Requant};
@@ -178,8 +178,12 @@ pub fn forward(
             } else {
                 dots_reference(l.weights, co, cols, n, kp, acc)
             }
-            for (a, o) in acc.chunks_exact(co).zip(y.chunks_exact_mut(co)) {
-                requantize(a, bias, rq, true, o);
+            if fast {
+                requantize_pixels(acc, co, bias, rq, true, y);
+            } else {
+                for (a, o) in acc.chunks_exact(co).zip(y.chunks_exact_mut(co)) {
+                    requantize(a, bias, rq, true, o);
+                }
             }
         };
         conv_layer(g, src, dst, cols, rows, |cols, n, y| {
@@ -238,9 +242,7 @@ fn winograd_layer(
             let (pre, v, _) = unsafe { c.align_to_mut::<i16>() };
             debug_assert!(pre.is_empty());
             winograd::tile_sums(g, wl, src, y0, i * ct, nt, v, a);
-            for (sums, out) in a.chunks_exact(co).zip(c.chunks_exact_mut(co)) {
-                requantize(sums, bias, rq, true, out);
-            }
+            requantize_pixels(a, co, bias, rq, true, &mut c[..a.len()]);
         });
         for t in 0..tiles {
             let y = &cols[(t / ct) * col_len + (t % ct) * 4 * co..][..4 * co];

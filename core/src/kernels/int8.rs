@@ -88,6 +88,28 @@ pub fn requantize(acc: &[i32], bias: &[i32], requant: &[Requant], relu: bool, ou
     }
 }
 
+/// [`requantize`] for `acc.len() / c` pixels of `c` channels each, the same per-channel bias and
+/// requantisation for every pixel. With ReLU on x86_64 with AVX2 it runs 8 channels per step
+/// (64-bit products by `vpmuldq`, per-lane shifts by `vpsrlvq`); the bits are [`requantize`]'s
+/// (a test compares them), which it falls back to for parameters outside the engine's checked
+/// range (multiplier < 0, shift outside 1..=62).
+pub fn requantize_pixels(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant], relu: bool, out: &mut [i8]) {
+    assert!(c > 0 && acc.len() % c == 0 && out.len() >= acc.len() && bias.len() >= c && requant.len() >= c);
+    let (bias, requant) = (&bias[..c], &requant[..c]);
+    #[cfg(target_arch = "x86_64")]
+    {
+        let in_range = requant.iter().all(|r| r.multiplier >= 0 && (1..=62).contains(&r.shift));
+        if relu && in_range && crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+            // SAFETY: AVX2 is available; lengths asserted above; parameters checked in range.
+            unsafe { avx2::requantize_relu(acc, c, bias, requant, out) };
+            return;
+        }
+    }
+    for (a, o) in acc.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
+        requantize(a, bias, requant, relu, o);
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use core::arch::x86_64::*;
@@ -198,6 +220,54 @@ mod avx2 {
                 r += rn;
             }
             c += cn;
+        }
+    }
+
+    /// Four channels in 64-bit lanes: x (0 ..= i32::MAX in the low halves) times the multiplier,
+    /// plus half, shifted right, capped at 127. `rq` holds four `Requant`s (multiplier, shift).
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn scale4(x: __m256i, rq: __m256i) -> __m256i {
+        let shift = _mm256_srli_epi64(rq, 32);
+        let half = _mm256_sllv_epi64(_mm256_set1_epi64x(1), _mm256_sub_epi64(shift, _mm256_set1_epi64x(1)));
+        // Both factors are non-negative, so the signed product and the logical shift are exact.
+        let y = _mm256_srlv_epi64(_mm256_add_epi64(_mm256_mul_epi32(x, rq), half), shift);
+        let cap = _mm256_set1_epi64x(127);
+        _mm256_blendv_epi8(y, cap, _mm256_cmpgt_epi64(y, cap))
+    }
+
+    /// [`super::requantize`] with ReLU over pixels of `c` channels; multipliers >= 0 and shifts
+    /// in 1..=62 (checked by the caller).
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn requantize_relu(acc: &[i32], c: usize, bias: &[i32], rq: &[super::Requant], out: &mut [i8]) {
+        let body = c / 8 * 8;
+        let low_halves = _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6);
+        for (a, o) in acc.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
+            let mut i = 0;
+            while i < body {
+                // SAFETY: i + 8 <= body <= c: inside this pixel's a and o, and inside bias and rq
+                // (length c); Requant is repr(C) (i32, u32), 8 bytes, so four make 256 bits.
+                unsafe {
+                    let va = _mm256_loadu_si256(a.as_ptr().add(i) as *const __m256i);
+                    let vb = _mm256_loadu_si256(bias.as_ptr().add(i) as *const __m256i);
+                    let sum = _mm256_add_epi32(va, vb);
+                    // Saturating add: on overflow the sign of a tells which end (ReLU zeroes the low one).
+                    let overflow =
+                        _mm256_srai_epi32(_mm256_and_si256(_mm256_xor_si256(va, sum), _mm256_xor_si256(vb, sum)), 31);
+                    let high = _mm256_andnot_si256(_mm256_srai_epi32(va, 31), _mm256_set1_epi32(i32::MAX));
+                    let x = _mm256_blendv_epi8(_mm256_max_epi32(sum, _mm256_setzero_si256()), high, overflow);
+                    let r0 = _mm256_loadu_si256(rq.as_ptr().add(i) as *const __m256i);
+                    let r1 = _mm256_loadu_si256(rq.as_ptr().add(i + 4) as *const __m256i);
+                    let y0 = scale4(_mm256_cvtepu32_epi64(_mm256_castsi256_si128(x)), r0);
+                    let y1 = scale4(_mm256_cvtepu32_epi64(_mm256_extracti128_si256(x, 1)), r1);
+                    let p0 = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(y0, low_halves));
+                    let p1 = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(y1, low_halves));
+                    let w = _mm_packs_epi32(p0, p1);
+                    _mm_storel_epi64(o.as_mut_ptr().add(i) as *mut __m128i, _mm_packs_epi16(w, w));
+                }
+                i += 8;
+            }
+            super::requantize(&a[body..], &bias[body..], &rq[body..], true, &mut o[body..]);
         }
     }
 
@@ -494,6 +564,49 @@ mod tests {
             requantize(&acc, &bias, &rq, relu, &mut got);
             assert_eq!(got, want, "relu {relu}");
         }
+    }
+
+    #[test]
+    fn vector_epilogue_equals_the_scalar_one() {
+        let mut rng = Rng::new(23);
+        let edge = [0, 1, -1, i32::MAX, i32::MIN, i32::MAX - 3, i32::MIN + 5, 1 << 30, -(1 << 30)];
+        for c in [1, 7, 8, 9, 16, 23, 64] {
+            let pixels = 37;
+            let rq: Vec<Requant> = (0..c)
+                .map(|i| match i % 4 {
+                    0 => Requant { multiplier: i32::MAX, shift: 1 + rng.below(62) as u32 },
+                    1 => Requant { multiplier: 0, shift: 62 },
+                    _ => Requant { multiplier: rng.below(1 << 31) as i32, shift: 1 + rng.below(62) as u32 },
+                })
+                .collect();
+            let bias: Vec<i32> = (0..c)
+                .map(|i| match i % 3 {
+                    0 => edge[rng.below(edge.len() as u64) as usize],
+                    _ => rng.below(1 << 20) as i32 - (1 << 19),
+                })
+                .collect();
+            let acc: Vec<i32> = (0..pixels * c)
+                .map(|i| match i % 4 {
+                    0 => edge[rng.below(edge.len() as u64) as usize],
+                    _ => (rng.next_u64() as i32) >> rng.below(31),
+                })
+                .collect();
+            for relu in [true, false] {
+                let mut want = vec![0i8; acc.len()];
+                for (a, o) in acc.chunks(c).zip(want.chunks_mut(c)) {
+                    requantize(a, &bias, &rq, relu, o);
+                }
+                let mut got = vec![0x55i8; acc.len()];
+                requantize_pixels(&acc, c, &bias, &rq, relu, &mut got);
+                assert!(got == want, "c {c}, relu {relu}: the vector epilogue differs");
+            }
+        }
+        // Out-of-range parameters take the scalar path (same results by construction).
+        let rq = [Requant { multiplier: -5, shift: 3 }; 8];
+        let (mut a, mut b) = ([0i8; 8], [0i8; 8]);
+        requantize_pixels(&[100; 8], 8, &[0; 8], &rq, true, &mut a);
+        requantize(&[100; 8], &[0; 8], &rq, true, &mut b);
+        assert_eq!(a, b);
     }
 
     #[test]

@@ -86,7 +86,13 @@ impl Requant {
 pub fn quantize_value(v: f32, scale: f32, lo: i32, hi: i32) -> i32 {
     let q = v / scale;
     if !q.is_finite() {
-        return if q.is_nan() { 0 } else if q > 0.0 { hi } else { lo };
+        return if q.is_nan() {
+            0
+        } else if q > 0.0 {
+            hi
+        } else {
+            lo
+        };
     }
     let t = q as i64; // saturating beyond +-2^63, where the clamp below decides anyway
     let frac = q - t as f32;
