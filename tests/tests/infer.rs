@@ -4,7 +4,7 @@
 
 use homnet_core::autodiff::Tape;
 use homnet_core::format::safetensors::SafeTensors;
-use homnet_core::infer::int8::{Int8Model, Kernels};
+use homnet_core::infer::int8::{FastConv, Int8Model, Kernels};
 use homnet_core::infer::{f32 as engine_f32, int8, Plan, Precision};
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::nn::ParamStore;
@@ -134,7 +134,8 @@ fn int8_engine_is_exact_across_kernels_and_close_to_f32() {
     assert!(err / mag < 0.1, "int8 deviates from f32 by {:.1}% on average", 100.0 * err / mag);
 }
 
-/// The compact preset runs convs 2-8 as Winograd F(2x2, 3x3) on the fast path (x86_64 + AVX2):
+/// The compact preset runs conv1 tap by tap and convs 2-8 as Winograd F(2x2, 3x3) on the fast
+/// path (x86_64 + AVX2):
 /// its outputs must still be the portable direct kernels' bits, on 1 and 2 threads.
 #[test]
 fn int8_winograd_layers_give_the_reference_bits() {
@@ -144,9 +145,10 @@ fn int8_winograd_layers_give_the_reference_bits() {
     let qbytes = quantize(&fm, &calibrate(&fm, &inputs(&cfg, 4, 2)).unwrap(), &[]).unwrap();
     let file = SafeTensors::parse(&qbytes).unwrap();
     let qm = Int8Model::from_file(&file).unwrap();
-    let wino = qm.winograd.iter().filter(|w| w.is_some()).count();
+    let wino = qm.fast_convs.iter().filter(|w| matches!(w, FastConv::Winograd(_))).count();
     if homnet_core::kernels::winograd::available() {
         assert_eq!(wino, 7, "convs 2-8 of compact are Winograd-eligible");
+        assert!(matches!(qm.fast_convs[0], FastConv::Taps(_)), "conv1 (2 input channels) runs tap by tap");
     } else {
         assert_eq!(wino, 0);
     }

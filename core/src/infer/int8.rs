@@ -7,12 +7,12 @@
 //! load.
 
 use super::plan::{as_i8, as_words, check_call, conv_geometry, Carved, Plan, Precision};
-use super::tiles::{chunk_pairs, chunks, conv_layer, PAR_PIXELS, PAR_ROWS};
+use super::tiles::{chunk_pairs, chunks, conv_layer, conv_layer_by_rows, PAR_PIXELS, PAR_ROWS};
 use crate::error::{Error, Result};
 use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
 use crate::kernels::int8::{dots, dots_reference, padded, requantize, requantize_pixels};
-use crate::kernels::winograd;
+use crate::kernels::{int8_taps, winograd};
 use crate::model::NetConfig;
 use crate::quant::requant::{quantize_value, Requant};
 use std::prelude::v1::*;
@@ -43,9 +43,33 @@ pub struct Int8Model<'a> {
     pub fc1: QLayer<'a>,
     pub fc2: QLayer<'a>,
     pub metadata: Vec<(String, String)>,
-    /// Per conv layer, its Winograd-transformed weights where the fast kernels run that layer as
-    /// Winograd F(2x2, 3x3) ([`winograd`]: x86_64 with AVX2, eligible shapes); made once at load.
-    pub winograd: Vec<Option<winograd::Weights>>,
+    /// Per conv layer, how the fast kernels run it on this CPU (chosen, and any re-laid
+    /// weights made, once at load).
+    pub fast_convs: Vec<FastConv>,
+}
+
+/// How the fast kernels run one conv layer. All three give the portable kernels' bits.
+#[derive(Debug, Clone)]
+pub enum FastConv {
+    /// im2col rows and the int8 dot-product kernel ([`dots`]): any shape, any CPU.
+    Dots,
+    /// Exact integer Winograd F(2x2, 3x3) ([`winograd`]; x86_64 with AVX2, eligible shapes).
+    Winograd(winograd::Weights),
+    /// Tap by tap on channel pairs, for narrow inputs ([`int8_taps`]; x86_64 with AVX2).
+    Taps(int8_taps::Weights),
+}
+
+impl FastConv {
+    /// The fastest way this CPU has for a layer.
+    pub fn choose(w: &[i8], g: &crate::infer::plan::ConvGeom) -> FastConv {
+        if winograd::available() && winograd::eligible(g) {
+            FastConv::Winograd(winograd::Weights::new(w, g))
+        } else if int8_taps::available() && int8_taps::eligible(g) {
+            FastConv::Taps(int8_taps::Weights::new(w, g))
+        } else {
+            FastConv::Dots
+        }
+    }
 }
 
 pub use super::Kernels;
@@ -99,14 +123,8 @@ impl<'a> Int8Model<'a> {
             .collect::<Result<Vec<_>>>()?;
         let fc1 = layer(f, "fc1", config.fc, config.flat_features(), false)?;
         let fc2 = layer(f, "fc2", config.outputs, padded(config.fc), true)?;
-        let winograd = geo
-            .iter()
-            .zip(&convs)
-            .map(|(g, l)| {
-                (winograd::available() && winograd::eligible(g)).then(|| winograd::Weights::new(l.weights, g))
-            })
-            .collect();
-        Ok(Int8Model { config, input_scale, convs, fc1, fc2, metadata: f.metadata.clone(), winograd })
+        let fast_convs = geo.iter().zip(&convs).map(|(g, l)| FastConv::choose(l.weights, g)).collect();
+        Ok(Int8Model { config, input_scale, convs, fc1, fc2, metadata: f.metadata.clone(), fast_convs })
     }
 }
 
@@ -167,10 +185,24 @@ pub fn forward(
         decode(l, &mut tab);
         let (co, kp) = (g.cout, g.k_pad);
         let (bias, rq) = (&tab.bias[..co], &tab.rq[..co]);
-        if let (Kernels::Fast, Some(Some(wl))) = (kernels, m.winograd.get(i)) {
-            winograd_layer(g, wl, src, dst, cols, acc, bias, rq);
-            core::mem::swap(&mut src, &mut dst);
-            continue;
+        match (kernels, &m.fast_convs[i]) {
+            (Kernels::Fast, FastConv::Winograd(wl)) => {
+                winograd_layer(g, wl, src, dst, cols, acc, bias, rq);
+                core::mem::swap(&mut src, &mut dst);
+                continue;
+            }
+            (Kernels::Fast, FastConv::Taps(wl)) => {
+                let s = g.side;
+                conv_layer_by_rows(g, dst, rows, |y0, n, out| {
+                    chunk_pairs(&mut acc[..n * s * co], PAR_PIXELS * co, out, PAR_PIXELS * co, |j, a, o| {
+                        int8_taps::pixel_sums(g, wl, src, y0 * s + j * PAR_PIXELS, a.len() / co, a);
+                        requantize_pixels(a, co, bias, rq, true, o);
+                    })
+                });
+                core::mem::swap(&mut src, &mut dst);
+                continue;
+            }
+            _ => {}
         }
         let pixels = |cols: &[i8], n: usize, acc: &mut [i32], y: &mut [i8], fast: bool| {
             if fast {

@@ -58,12 +58,26 @@ pub(crate) fn conv_layer<T: Copy + Default + PartialOrd>(
     rows: &mut [T],
     mut compute: impl FnMut(&[T], usize, &mut [T]),
 ) {
+    conv_layer_by_rows(g, dst, rows, |y0, n, out| {
+        im2col_rows(src, g, y0, n, cols);
+        compute(&cols[..n * g.side * g.k_pad], n * g.side, out)
+    })
+}
+
+/// The same driver for kernels that read the input themselves: `compute(y0, n, out)` must fill
+/// `out` ([n * side][cout]) with output rows y0 .. y0 + n; pooling or the copy into `dst`
+/// follows.
+pub(crate) fn conv_layer_by_rows<T: Copy + PartialOrd>(
+    g: &ConvGeom,
+    dst: &mut [T],
+    rows: &mut [T],
+    mut compute: impl FnMut(usize, usize, &mut [T]),
+) {
     let (s, co) = (g.side, g.cout);
     let mut y0 = 0;
     while y0 < s {
         let n = (s - y0).min(2);
-        im2col_rows(src, g, y0, n, cols);
-        compute(&cols[..n * s * g.k_pad], n * s, &mut rows[..n * s * co]);
+        compute(y0, n, &mut rows[..n * s * co]);
         if g.pool {
             pool_rows(&rows[..2 * s * co], s, co, &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co]);
         } else {

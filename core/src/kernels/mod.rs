@@ -5,6 +5,7 @@
 //! - [`gemm`]: the GEMM behind convolution and linear layers (own AVX-512 kernel where the CPU
 //!   has it, `matrixmultiply` otherwise).
 //! - [`im2col`]: the lowering of convolution to GEMM, and its adjoint `col2im`.
+//! - [`int8_taps`]: direct int8 conv tap by tap for narrow inputs (the first layer).
 //! - [`winograd`]: exact integer Winograd F(2x2, 3x3) for the int8 engine's convolutions.
 //! - [`conv`], [`norm`], [`pool`], [`pointwise`]: the fast kernels, parallel over disjoint
 //!   outputs with a work split that does not depend on the thread count.
@@ -18,6 +19,7 @@ pub mod dots_f32;
 pub mod gemm;
 pub mod im2col;
 pub mod int8;
+pub mod int8_taps;
 pub mod norm;
 pub mod par;
 pub mod pointwise;
