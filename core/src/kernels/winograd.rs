@@ -35,10 +35,12 @@ pub const MAX_CIN: usize = 256;
 /// Output channels per weight block (two 8-lane registers).
 pub const COUT_BLOCK: usize = 16;
 
-/// Tiles (2x2 output blocks) per work item: 8 (32 output pixels), or fewer on narrow layers
-/// so that a tile row still splits into at least two items.
+/// Tiles (2x2 output blocks) per work item: 16 (64 output pixels), or fewer on narrow layers so
+/// that a tile row still splits into at least two items. (Measured on the paper preset, int8, 2
+/// threads: 8 tiles 24.5 ms, 16 tiles 21.7 ms, 32 tiles 24-27 ms; fewer, larger items cost less
+/// scheduling and reuse the transformed weights longer, but two per row balance badly.)
 pub fn chunk_tiles(side: usize) -> usize {
-    (side / 4).clamp(1, 8)
+    (side / 4).clamp(1, 16)
 }
 
 /// Whether a layer can run as Winograd here: a 2x2-tileable side, channel counts that fill the
