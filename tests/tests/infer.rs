@@ -146,7 +146,7 @@ fn int8_winograd_layers_give_the_reference_bits() {
     let file = SafeTensors::parse(&qbytes).unwrap();
     let qm = Int8Model::from_file(&file).unwrap();
     let wino = qm.fast_convs.iter().filter(|w| matches!(w, FastConv::Winograd(_))).count();
-    if homnet_core::kernels::winograd::available() {
+    if homnet_core::kernels::winograd::available() && !homnet_core::kernels::simd::vnni_available() {
         assert_eq!(wino, 7, "convs 2-8 of compact are Winograd-eligible");
         assert!(matches!(qm.fast_convs[0], FastConv::Taps(_)), "conv1 (2 input channels) runs tap by tap");
     } else {

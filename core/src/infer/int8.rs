@@ -60,9 +60,12 @@ pub enum FastConv {
 }
 
 impl FastConv {
-    /// The fastest way this CPU has for a layer.
+    /// The fastest way this CPU has for a layer. With AVX-512 VNNI the dot kernel's `vpdpbusd`
+    /// (64 products per instruction) outruns Winograd on 256-bit `vpmaddwd` (16 products, 2.25x
+    /// fewer needed) on paper, so eligible layers stay on [`FastConv::Dots`] there; that choice
+    /// is from instruction counts, not measured (no VNNI machine here).
     pub fn choose(w: &[i8], g: &crate::infer::plan::ConvGeom) -> FastConv {
-        if winograd::available() && winograd::eligible(g) {
+        if winograd::available() && winograd::eligible(g) && !crate::kernels::simd::vnni_available() {
             FastConv::Winograd(winograd::Weights::new(w, g))
         } else if int8_taps::available() && int8_taps::eligible(g) {
             FastConv::Taps(int8_taps::Weights::new(w, g))

@@ -37,7 +37,8 @@ pub fn dots_reference(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize
 }
 
 /// The same as [`dots_reference`], with the fastest kernel this CPU has. When every x is
-/// non-negative (activations after ReLU), the AVX2 kernel multiplies unsigned x by signed w
+/// non-negative (activations after ReLU) and the CPU has AVX-512 VNNI, `vpdpbusd` (64 unsigned x
+/// signed byte products summed into 16 int32 lanes per instruction); otherwise the AVX2 kernel multiplies unsigned x by signed w
 /// directly (`vpmaddubsw`; pairs of products stay below 2 * 127 * 127 < 2^15, so nothing
 /// saturates); otherwise it widens both to int16 first.
 pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
@@ -49,9 +50,15 @@ pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mu
     return neon::dots(w, rows, x, cols, k_pad, out);
     #[cfg(target_arch = "x86_64")]
     {
-        if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
-            // A branch-free OR over the bytes (vectorised), not an early-exit scan.
-            let nonneg = x[..cols * k_pad].iter().fold(0u8, |a, &v| a | v as u8) < 0x80;
+        use crate::kernels::simd::{available, vnni_available, Isa};
+        // A branch-free OR over the bytes (vectorised), not an early-exit scan.
+        let nonneg = x[..cols * k_pad].iter().fold(0u8, |a, &v| a | v as u8) < 0x80;
+        if nonneg && vnni_available() {
+            // SAFETY: AVX-512 F/BW/VL/VNNI are available (checked); sizes asserted above; x >= 0.
+            unsafe { vnni::dots(w, rows, x, cols, k_pad, out) };
+            return;
+        }
+        if available(Isa::Avx2) {
             // SAFETY: AVX2 is available (checked above); sizes asserted above; `nonneg` checked.
             unsafe { avx2::dots(w, rows, x, cols, k_pad, out, nonneg) };
             return;
@@ -285,6 +292,95 @@ mod avx2 {
     }
 }
 
+/// AVX-512 VNNI: `vpdpbusd` multiplies unsigned bytes (x, known to be 0..=127 here, so the same
+/// values as signed) by signed bytes (w) and adds each group of four products into an int32
+/// lane, without saturation. Exact, as every kernel here (sums stay far inside int32).
+#[cfg(target_arch = "x86_64")]
+mod vnni {
+    use core::arch::x86_64::*;
+
+    /// An R x C tile: 64 bytes of k per step in zmm registers, a 32-byte tail (k_pad is a
+    /// multiple of 32) in ymm registers.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+    unsafe fn tile<const R: usize, const C: usize>(
+        w: &[i8],
+        x: &[i8],
+        (rows, k_pad): (usize, usize),
+        (r, c): (usize, usize),
+        out: &mut [i32],
+    ) {
+        let (wp, xp) = (w[r * k_pad..(r + R) * k_pad].as_ptr(), x[c * k_pad..(c + C) * k_pad].as_ptr());
+        let mut acc = [[_mm512_setzero_si512(); C]; R];
+        let mut k = 0;
+        while k + 64 <= k_pad {
+            for (i, a) in acc.iter_mut().enumerate() {
+                for (j, aj) in a.iter_mut().enumerate() {
+                    // SAFETY: i < R, j < C, k + 64 <= k_pad: inside the rows and columns sliced above.
+                    *aj = unsafe {
+                        let vw = _mm512_loadu_si512(wp.add(i * k_pad + k) as *const _);
+                        let vx = _mm512_loadu_si512(xp.add(j * k_pad + k) as *const _);
+                        _mm512_dpbusd_epi32(*aj, vx, vw)
+                    };
+                }
+            }
+            k += 64;
+        }
+        let mut tail = [[_mm256_setzero_si256(); C]; R];
+        if k < k_pad {
+            for (i, a) in tail.iter_mut().enumerate() {
+                for (j, aj) in a.iter_mut().enumerate() {
+                    // SAFETY: k + 32 == k_pad: the last 32 bytes of each row and column.
+                    *aj = unsafe {
+                        let vw = _mm256_loadu_si256(wp.add(i * k_pad + k) as *const __m256i);
+                        let vx = _mm256_loadu_si256(xp.add(j * k_pad + k) as *const __m256i);
+                        _mm256_dpbusd_epi32(*aj, vx, vw)
+                    };
+                }
+            }
+        }
+        for i in 0..R {
+            for j in 0..C {
+                let t = tail[i][j];
+                let t = _mm_add_epi32(_mm256_castsi256_si128(t), _mm256_extracti128_si256(t, 1));
+                let t = _mm_add_epi32(t, _mm_shuffle_epi32(t, 0b01_00_11_10));
+                let t = _mm_add_epi32(t, _mm_shuffle_epi32(t, 0b10_11_00_01));
+                out[(c + j) * rows + r + i] = _mm512_reduce_add_epi32(acc[i][j]).wrapping_add(_mm_cvtsi128_si32(t));
+            }
+        }
+    }
+
+    /// [`super::dots_reference`] for x in 0..=127: 4 weight rows x 2 columns per tile, then the edges.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+    pub unsafe fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
+        let dims = (rows, k_pad);
+        let mut c = 0;
+        while c < cols {
+            let cn = (cols - c).min(2);
+            let mut r = 0;
+            while r < rows {
+                let rn = (rows - r).min(4);
+                // SAFETY (all arms): the features are enabled in this function; the tile lies
+                // inside the slices (r + rn <= rows, c + cn <= cols).
+                unsafe {
+                    match (rn, cn) {
+                        (4, 2) => tile::<4, 2>(w, x, dims, (r, c), out),
+                        (4, _) => tile::<4, 1>(w, x, dims, (r, c), out),
+                        (3, 2) => tile::<3, 2>(w, x, dims, (r, c), out),
+                        (3, _) => tile::<3, 1>(w, x, dims, (r, c), out),
+                        (2, 2) => tile::<2, 2>(w, x, dims, (r, c), out),
+                        (2, _) => tile::<2, 1>(w, x, dims, (r, c), out),
+                        (_, 2) => tile::<1, 2>(w, x, dims, (r, c), out),
+                        _ => tile::<1, 1>(w, x, dims, (r, c), out),
+                    }
+                }
+                r += rn;
+            }
+            c += cn;
+        }
+    }
+}
+
 #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
 mod dsp {
     use core::arch::asm;
@@ -482,10 +578,19 @@ pub fn self_check() -> Result<(), (usize, usize, usize)> {
                 _ => ((next() % 255) as i32 - 127) as i8,
             };
         }
-        dots_reference(&w, rows, &x, cols, k_pad, &mut a);
-        dots(&w, rows, &x, cols, k_pad, &mut b);
-        if a[..rows * cols] != b[..rows * cols] {
-            return Err((rows, cols, k_pad));
+        // Signed x, then the same made non-negative (activations after ReLU: the kernels that
+        // multiply unsigned x, AVX2 `vpmaddubsw` and VNNI `vpdpbusd`).
+        for pass in 0..2 {
+            if pass == 1 {
+                for v in x.iter_mut() {
+                    *v = v.saturating_abs();
+                }
+            }
+            dots_reference(&w, rows, &x, cols, k_pad, &mut a);
+            dots(&w, rows, &x, cols, k_pad, &mut b);
+            if a[..rows * cols] != b[..rows * cols] {
+                return Err((rows, cols, k_pad));
+            }
         }
     }
     Ok(())

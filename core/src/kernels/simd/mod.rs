@@ -51,16 +51,45 @@ fn detect(isa: Isa) -> bool {
 
 /// True if this CPU can run `isa`'s micro-kernel (and `HOMNET_NO_SIMD` is not set, on std).
 pub fn available(isa: Isa) -> bool {
+    cached(isa as usize, || detect(isa))
+}
+
+/// True if this CPU has AVX-512 F, BW, VL and VNNI, for the int8 `vpdpbusd` dot kernel (not a
+/// GEMM micro-kernel; `HOMNET_NO_SIMD` switches it off too, on std).
+pub fn vnni_available() -> bool {
+    #[cfg(all(target_arch = "x86_64", feature = "std"))]
+    let detect = || {
+        std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512vl")
+            && std::is_x86_feature_detected!("avx512vnni")
+    };
+    #[cfg(all(target_arch = "x86_64", not(feature = "std")))]
+    let detect = || {
+        cfg!(all(
+            target_feature = "avx512f",
+            target_feature = "avx512bw",
+            target_feature = "avx512vl",
+            target_feature = "avx512vnni"
+        ))
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let detect = || false;
+    cached(2, detect)
+}
+
+/// A detection result, computed once per slot on std (where `HOMNET_NO_SIMD` forces false).
+fn cached(slot: usize, detect: impl Fn() -> bool) -> bool {
     #[cfg(feature = "std")]
     {
         use core::sync::atomic::{AtomicU8, Ordering};
-        static CACHE: [AtomicU8; 2] = [AtomicU8::new(0), AtomicU8::new(0)]; // 0 unknown, 1 no, 2 yes
-        let slot = &CACHE[isa as usize];
+        static CACHE: [AtomicU8; 3] = [AtomicU8::new(0), AtomicU8::new(0), AtomicU8::new(0)]; // 0 unknown, 1 no, 2 yes
+        let slot = &CACHE[slot];
         match slot.load(Ordering::Relaxed) {
             1 => false,
             2 => true,
             _ => {
-                let ok = detect(isa) && std::env::var_os("HOMNET_NO_SIMD").is_none();
+                let ok = detect() && std::env::var_os("HOMNET_NO_SIMD").is_none();
                 slot.store(if ok { 2 } else { 1 }, Ordering::Relaxed);
                 ok
             }
@@ -68,7 +97,8 @@ pub fn available(isa: Isa) -> bool {
     }
     #[cfg(not(feature = "std"))]
     {
-        detect(isa)
+        let _ = slot;
+        detect()
     }
 }
 
