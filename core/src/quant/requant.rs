@@ -79,24 +79,26 @@ impl Requant {
 /// Rounds a real value half away from zero to the nearest integer and clamps to [lo, hi]
 /// (NaN gives 0, infinities the bounds).
 ///
-/// Exact for every f32: the truncation `q as i64` is exact, and so is the fraction `q - t`
-/// (both have the same sign and |t| <= |q| < |t| + 1; from 2^23 on, q is already an integer).
-/// `floor(q + 0.5)` is not: 0.49999997 + 0.5 rounds up to 1.0 in f32.
+/// Exact for every f32: values at or beyond a bound give the bound (rounding is monotone and the
+/// bounds are integers); inside, |q| < 2^31, so the truncation `q as i32` is exact, and so is the
+/// fraction `q - t` (same sign, |t| <= |q| < |t| + 1; from 2^23 on q is an integer and t = q).
+/// `floor(q + 0.5)` is not: 0.49999997 + 0.5 rounds up to 1.0 in f32. (One f32 -> i32
+/// conversion: a single instruction on FPU boards, unlike a 64-bit one.)
 #[inline]
 pub fn quantize_value(v: f32, scale: f32, lo: i32, hi: i32) -> i32 {
     let q = v / scale;
-    if !q.is_finite() {
-        return if q.is_nan() {
-            0
-        } else if q > 0.0 {
-            hi
-        } else {
-            lo
-        };
+    if q.is_nan() {
+        return 0;
     }
-    let t = q as i64; // saturating beyond +-2^63, where the clamp below decides anyway
+    if q >= hi as f32 {
+        return hi;
+    }
+    if q <= lo as f32 {
+        return lo;
+    }
+    let t = q as i32;
     let frac = q - t as f32;
-    let r = t.saturating_add((frac >= 0.5) as i64 - (frac <= -0.5) as i64);
+    let r = t as i64 + (frac >= 0.5) as i64 - (frac <= -0.5) as i64;
     r.clamp(lo as i64, hi as i64) as i32
 }
 
