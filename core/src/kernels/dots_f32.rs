@@ -102,30 +102,9 @@ mod avx2 {
     #[target_feature(enable = "avx2")]
     pub unsafe fn dots(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
         let dims = (rows, k_pad);
-        let mut c = 0;
-        while c < cols {
-            let cn = (cols - c).min(2);
-            let mut r = 0;
-            while r < rows {
-                let rn = (rows - r).min(4);
-                // SAFETY (all arms): AVX2 is enabled in this function; the tile's rows and
-                // columns lie inside the slices (r + rn <= rows, c + cn <= cols).
-                unsafe {
-                    match (rn, cn) {
-                        (4, 2) => tile::<4, 2>(w, x, dims, (r, c), bias, out),
-                        (4, _) => tile::<4, 1>(w, x, dims, (r, c), bias, out),
-                        (3, 2) => tile::<3, 2>(w, x, dims, (r, c), bias, out),
-                        (3, _) => tile::<3, 1>(w, x, dims, (r, c), bias, out),
-                        (2, 2) => tile::<2, 2>(w, x, dims, (r, c), bias, out),
-                        (2, _) => tile::<2, 1>(w, x, dims, (r, c), bias, out),
-                        (_, 2) => tile::<1, 2>(w, x, dims, (r, c), bias, out),
-                        _ => tile::<1, 1>(w, x, dims, (r, c), bias, out),
-                    }
-                }
-                r += rn;
-            }
-            c += cn;
-        }
+        // SAFETY (every tile): AVX2 is enabled in this function; the tile's rows and
+        // columns lie inside the slices (r + rn <= rows, c + cn <= cols).
+        unsafe { tiles_4x2!(rows, cols, (r, c) => tile[](w, x, dims, (r, c), bias, out)) }
     }
 }
 

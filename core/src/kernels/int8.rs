@@ -204,30 +204,9 @@ mod avx2 {
         out: &mut [i32],
     ) {
         let dims = (rows, k_pad);
-        let mut c = 0;
-        while c < cols {
-            let cn = (cols - c).min(2);
-            let mut r = 0;
-            while r < rows {
-                let rn = (rows - r).min(4);
-                // SAFETY (all arms): AVX2 is enabled in this function; the tile's rows and
-                // columns lie inside the slices (r + rn <= rows, c + cn <= cols).
-                unsafe {
-                    match (rn, cn) {
-                        (4, 2) => tile::<4, 2, NONNEG>(w, x, dims, (r, c), out),
-                        (4, _) => tile::<4, 1, NONNEG>(w, x, dims, (r, c), out),
-                        (3, 2) => tile::<3, 2, NONNEG>(w, x, dims, (r, c), out),
-                        (3, _) => tile::<3, 1, NONNEG>(w, x, dims, (r, c), out),
-                        (2, 2) => tile::<2, 2, NONNEG>(w, x, dims, (r, c), out),
-                        (2, _) => tile::<2, 1, NONNEG>(w, x, dims, (r, c), out),
-                        (_, 2) => tile::<1, 2, NONNEG>(w, x, dims, (r, c), out),
-                        _ => tile::<1, 1, NONNEG>(w, x, dims, (r, c), out),
-                    }
-                }
-                r += rn;
-            }
-            c += cn;
-        }
+        // SAFETY (every tile): AVX2 is enabled in this function; the tile's rows and
+        // columns lie inside the slices (r + rn <= rows, c + cn <= cols).
+        unsafe { tiles_4x2!(rows, cols, (r, c) => tile[, NONNEG](w, x, dims, (r, c), out)) }
     }
 
     /// Four channels in 64-bit lanes: x (0 ..= i32::MAX in the low halves) times the multiplier,
@@ -354,30 +333,9 @@ mod vnni {
     #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
     pub unsafe fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
         let dims = (rows, k_pad);
-        let mut c = 0;
-        while c < cols {
-            let cn = (cols - c).min(2);
-            let mut r = 0;
-            while r < rows {
-                let rn = (rows - r).min(4);
-                // SAFETY (all arms): the features are enabled in this function; the tile lies
-                // inside the slices (r + rn <= rows, c + cn <= cols).
-                unsafe {
-                    match (rn, cn) {
-                        (4, 2) => tile::<4, 2>(w, x, dims, (r, c), out),
-                        (4, _) => tile::<4, 1>(w, x, dims, (r, c), out),
-                        (3, 2) => tile::<3, 2>(w, x, dims, (r, c), out),
-                        (3, _) => tile::<3, 1>(w, x, dims, (r, c), out),
-                        (2, 2) => tile::<2, 2>(w, x, dims, (r, c), out),
-                        (2, _) => tile::<2, 1>(w, x, dims, (r, c), out),
-                        (_, 2) => tile::<1, 2>(w, x, dims, (r, c), out),
-                        _ => tile::<1, 1>(w, x, dims, (r, c), out),
-                    }
-                }
-                r += rn;
-            }
-            c += cn;
-        }
+        // SAFETY (every tile): the features are enabled in this function; the tile lies
+        // inside the slices (r + rn <= rows, c + cn <= cols).
+        unsafe { tiles_4x2!(rows, cols, (r, c) => tile[](w, x, dims, (r, c), out)) }
     }
 }
 
@@ -532,26 +490,7 @@ mod neon {
     /// 4 weight rows x 2 columns per tile, then the edges with smaller tiles.
     pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
         let dims = (rows, k_pad);
-        let mut c = 0;
-        while c < cols {
-            let cn = (cols - c).min(2);
-            let mut r = 0;
-            while r < rows {
-                let rn = (rows - r).min(4);
-                match (rn, cn) {
-                    (4, 2) => tile::<4, 2>(w, x, dims, (r, c), out),
-                    (4, _) => tile::<4, 1>(w, x, dims, (r, c), out),
-                    (3, 2) => tile::<3, 2>(w, x, dims, (r, c), out),
-                    (3, _) => tile::<3, 1>(w, x, dims, (r, c), out),
-                    (2, 2) => tile::<2, 2>(w, x, dims, (r, c), out),
-                    (2, _) => tile::<2, 1>(w, x, dims, (r, c), out),
-                    (_, 2) => tile::<1, 2>(w, x, dims, (r, c), out),
-                    _ => tile::<1, 1>(w, x, dims, (r, c), out),
-                }
-                r += rn;
-            }
-            c += cn;
-        }
+        tiles_4x2!(rows, cols, (r, c) => tile[](w, x, dims, (r, c), out))
     }
 }
 

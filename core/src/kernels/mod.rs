@@ -14,6 +14,39 @@
 //! layer checks shapes and returns errors); kernels assert their preconditions with
 //! `debug_assert!` and index-checked slicing, so a bug is a panic, never a wrong number.
 
+/// The register-tile walk every dot kernel shares: tiles of up to 4 weight rows x 2 columns over
+/// a rows x cols output, calling `tile::<R, C ...>(args)` with the tile's constant size (so
+/// its accumulators stay in registers). `(r, c)` name the tile's corner in `args`; the tokens
+/// in brackets follow `R, C` in the generic list (e.g. `[, NONNEG]`). Expands inside the
+/// caller, so the tile calls inherit its `#[target_feature]`s and inline; the caller wraps it in
+/// `unsafe` when the tiles are unsafe.
+#[allow(unused_macros)] // no dot kernel of its kind on some targets (32-bit Arm)
+macro_rules! tiles_4x2 {
+    ($rows:expr, $cols:expr, ($r:ident, $c:ident) => $tile:ident [$($gen:tt)*] ($($arg:expr),* $(,)?)) => {{
+        let (rows, cols) = ($rows, $cols);
+        let mut $c = 0;
+        while $c < cols {
+            let cn = (cols - $c).min(2);
+            let mut $r = 0;
+            while $r < rows {
+                let rn = (rows - $r).min(4);
+                match (rn, cn) {
+                    (4, 2) => $tile::<4, 2 $($gen)*>($($arg),*),
+                    (4, _) => $tile::<4, 1 $($gen)*>($($arg),*),
+                    (3, 2) => $tile::<3, 2 $($gen)*>($($arg),*),
+                    (3, _) => $tile::<3, 1 $($gen)*>($($arg),*),
+                    (2, 2) => $tile::<2, 2 $($gen)*>($($arg),*),
+                    (2, _) => $tile::<2, 1 $($gen)*>($($arg),*),
+                    (_, 2) => $tile::<1, 2 $($gen)*>($($arg),*),
+                    _ => $tile::<1, 1 $($gen)*>($($arg),*),
+                }
+                $r += rn;
+            }
+            $c += cn;
+        }
+    }};
+}
+
 pub mod conv;
 pub mod dots_f32;
 pub mod gemm;
