@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Builds the x86-vnni board profile (a bare-metal x86_64 program with homnet-core's AVX-512 VNNI
 # int8 kernel compiled in), boots it under Bochs' Tiger Lake CPU model (AVX-512 VNNI; QEMU's TCG
-# has no AVX-512) and checks what it printed on Bochs' port 0xE9 console: the VNNI kernel selected,
-# `kernels::int8::self_check` and 120 random shapes equal to the portable kernel. Exit status 0
-# only if all three hold.
+# has no AVX-512) with the bundled compact int8 model and the test pairs on its disk, and checks
+# what it printed on Bochs' port 0xE9 console: the VNNI kernel selected, 120 random shapes equal
+# to the portable kernel, and `kernel_check`, every pair's offsets and the arena size equal to the
+# host int8 engine's, bit for bit. Exit status 0 only if all hold.
 #
 #   firmware-sim/run-bochs.sh
 #
@@ -11,8 +12,11 @@
 # for the boot sector, objcopy.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
+root="$(cd "$here/.." && pwd)"
+model="${HOMNET_FW_MODEL:-$root/models/compact-regression.int8.safetensors}"
+pairs="${HOMNET_FW_PAIRS:-$here/assets/pairs.bin}"
 board="$here/boards/x86-vnni"
-work="$(mktemp -d)"; trap 'rm -rf "$work"' EXIT
+work="$(mktemp -d)"; trap 'rm -rf "$work"' EXIT; [ -n "${HOMNET_BOCHS_KEEP:-}" ] && trap - EXIT && echo "work dir: $work"
 (cd "$board" && cargo build --release --quiet)
 elf="$board/target/x86_64-unknown-linux-gnu/release/homnet-fw-x86-vnni"
 objcopy -O binary "$elf" "$work/payload.bin"
@@ -23,16 +27,28 @@ if [ "$size" -gt $((1024 * 512)) ]; then
 fi
 gcc -c "$board/boot.S" -o "$work/boot.o"
 ld -m elf_x86_64 -e _boot -Ttext 0x7c00 --oformat binary "$work/boot.o" -o "$work/boot.bin"
-# Disk: boot sector, the program from LBA 1, padded to 32 whole 16-head x 63-sector cylinders.
-truncate -s $((32 * 16 * 63 * 512)) "$work/disk.img"
+# Disk: boot sector; the program from LBA 1; from LBA 1025 a header sector (HNDATA01, model and
+# pairs sizes as u32 LE), the model, the pairs (each from a sector boundary); padded to whole
+# 16-head x 63-sector cylinders.
+ms=$(stat -c %s "$model"); ps=$(stat -c %s "$pairs")
+python3 - "$work/blob" "$model" "$pairs" <<'PY'
+import struct, sys
+out, model, pairs = sys.argv[1], open(sys.argv[2], 'rb').read(), open(sys.argv[3], 'rb').read()
+pad = lambda b: b + bytes(-len(b) % 512)
+open(out, 'wb').write(pad(b'HNDATA01' + struct.pack('<II', len(model), len(pairs))) + pad(model) + pad(pairs))
+PY
+blob=$(stat -c %s "$work/blob")
+cyl=$(( (512 * 1025 + blob + 16 * 63 * 512 - 1) / (16 * 63 * 512) ))
+truncate -s $((cyl * 16 * 63 * 512)) "$work/disk.img"
 dd if="$work/boot.bin" of="$work/disk.img" conv=notrunc status=none
 dd if="$work/payload.bin" of="$work/disk.img" bs=512 seek=1 conv=notrunc status=none
+dd if="$work/blob" of="$work/disk.img" bs=512 seek=1025 conv=notrunc status=none
 cat > "$work/bochsrc" <<RC
 megs: 64
 cpu: model=tigerlake, count=1, ips=100000000, reset_on_triple_fault=0
 romimage: file=/usr/share/bochs/BIOS-bochs-latest
 vgaromimage: file=/usr/share/bochs/VGABIOS-lgpl-latest
-ata0-master: type=disk, path="$work/disk.img", mode=flat, cylinders=32, heads=16, spt=63
+ata0-master: type=disk, path="$work/disk.img", mode=flat, cylinders=$cyl, heads=16, spt=63
 boot: disk
 display_library: term
 port_e9_hack: enabled=1
@@ -43,13 +59,20 @@ RC
 # Bochs' Debian build has its debugger compiled in: the command file starts the simulation.
 echo c > "$work/cmds"
 timeout 600 script -qec "bochs -q -f $work/bochsrc -rc $work/cmds" /dev/null < /dev/null > "$work/out.raw" 2>&1 || true
-tr -d '\r' < "$work/out.raw" | sed 's/\x1b\[[0-9;?]*[a-zA-Z]//g' | grep -aE '^(vnni_selected|kernel_check|vnni_dots|panic)' > "$work/out" || true
-cat "$work/out"
-if grep -q '^vnni_selected yes' "$work/out" && grep -q '^kernel_check ok' "$work/out" && grep -q '^vnni_dots ok' "$work/out"; then
-    echo "board x86-vnni: the AVX-512 VNNI int8 kernel equals the portable kernel under Bochs (model tigerlake)"
-else
-    echo "run-bochs.sh: x86-vnni did not pass (Bochs log: kept in ${work}.log)" >&2
+tr -d '\r' < "$work/out.raw" | sed 's/\x1b\[[0-9;?]*[a-zA-Z]//g' \
+    | grep -aE '^(vnni_selected|vnni_dots|kernel_check|pair|arena_bytes|heap_used|tsc_ticks|tsc_end|error|panic)' > "$work/out" || true
+(cd "$root" && cargo run --release --quiet -p homnet-firmware-sim --bin host-reference -- "$model" "$pairs") > "$work/ref"
+fail() {
+    echo "run-bochs.sh: $1 (Bochs log kept in ${work}.log)" >&2
     cp "$work/bochs.log" "${work}.log" 2>/dev/null || true
     tail -20 "$work/out.raw" >&2
     exit 1
+}
+grep -q '^vnni_selected yes' "$work/out" || fail "the VNNI kernel was not selected"
+grep -q '^vnni_dots ok' "$work/out" || fail "the VNNI kernel differs from the portable one"
+if ! diff <(grep -E '^(kernel_check|pair|arena_bytes)' "$work/out") "$work/ref"; then
+    fail "x86-vnni and the host disagree (above: < board, > host)"
 fi
+count="$(grep -a 'Shutdown port' -A3 "$work/out.raw" | grep -aoE '^\(0\)\.\[[0-9]+\]' | tr -dc '0-9' | sed 's/^0//')"
+echo "board x86-vnni: $(grep '^vnni_dots' "$work/out"); outputs equal the host int8 engine bit for bit ($(grep -c '^pair' "$work/ref") pairs, model $ms bytes, $(grep '^heap_used' "$work/out"))"
+echo "board x86-vnni: $(grep -m1 '^tsc_ticks' "$work/out" | awk '{print $2}') instructions per inference (time-stamp counter; Bochs counts one per instruction: $(grep '^tsc_end' "$work/out" | awk '{print $2}') at power-off against Bochs' own count ${count:-?})"

@@ -1,20 +1,21 @@
 //! The x86-vnni board profile: a bare-metal x86_64 program (no OS) run under Bochs' Tiger Lake
-//! CPU model, which has AVX-512 VNNI (this project's own machines do not). It runs homnet-core's
-//! int8 kernel checks with the VNNI kernel compiled in and selected, prints the results on
-//! Bochs' port 0xE9 console, and powers off through Bochs' shutdown port.
+//! CPU model, which has AVX-512 VNNI (this project's own machines do not). With the VNNI kernel
+//! compiled in and selected it checks the int8 kernels, then reads an int8 model and test pairs
+//! from the disk (ATA PIO; `run-bochs.sh` writes them after the program) and runs them through
+//! the engine, printing on Bochs' port 0xE9 console, and powers off through Bochs' shutdown port.
 //!
-//! Printed lines (compared by `firmware-sim/run-bochs.sh`):
+//! Printed lines (checked by `firmware-sim/run-bochs.sh`):
 //! - `vnni_selected yes|no`: whether the no_std build selects the VNNI kernel;
-//! - `kernel_check ok`: `kernels::int8::self_check` (fast dot kernels == portable, 5 shapes,
-//!   signed and non-negative inputs, the extremes often);
 //! - `vnni_dots ok <cases>`: random shapes (rows 1-19, columns 1-9, k_pad 32-1152) with
-//!   non-negative inputs, every result equal to `dots_reference`.
+//!   non-negative inputs, every result equal to `dots_reference`;
+//! - then `homnet_firmware_sim::run`'s lines, compared with the host's int8 engine bit for bit:
+//!   `kernel_check ok` (`kernels::int8::self_check`), one `pair` line per pair, `arena_bytes`.
 
 #![no_std]
 #![no_main]
 
 use core::fmt::Write;
-use homnet_core::kernels::int8::{dots, dots_reference, self_check};
+use homnet_core::kernels::int8::{dots, dots_reference};
 use homnet_core::kernels::simd::vnni_available;
 
 core::arch::global_asm!(
@@ -60,17 +61,92 @@ fn panic(info: &core::panic::PanicInfo) -> ! {
     power_off()
 }
 
-/// The allocator homnet-core's `alloc` needs linked; nothing here allocates.
-struct NoHeap;
-// SAFETY: alloc always fails (returns null), which the GlobalAlloc contract allows.
-unsafe impl core::alloc::GlobalAlloc for NoHeap {
-    unsafe fn alloc(&self, _: core::alloc::Layout) -> *mut u8 {
-        core::ptr::null_mut()
-    }
-    unsafe fn dealloc(&self, _: *mut u8, _: core::alloc::Layout) {}
-}
 #[global_allocator]
-static HEAP: NoHeap = NoHeap;
+static HEAP: homnet_firmware_sim::BumpHeap<{ 1 << 20 }> = homnet_firmware_sim::BumpHeap::new();
+
+fn inb(port: u16) -> u8 {
+    let v: u8;
+    // SAFETY: port I/O to the emulated ATA controller.
+    unsafe { core::arch::asm!("in al, dx", out("al") v, in("dx") port, options(nomem, nostack, preserves_flags)) };
+    v
+}
+
+fn inw(port: u16) -> u16 {
+    let v: u16;
+    // SAFETY: as inb.
+    unsafe { core::arch::asm!("in ax, dx", out("ax") v, in("dx") port, options(nomem, nostack, preserves_flags)) };
+    v
+}
+
+/// Reads `dst.len() / 512` sectors from LBA `lba` of the primary ATA disk (28-bit PIO).
+fn ata_read(lba: u32, dst: &mut [u8]) -> Result<(), &'static str> {
+    let sectors = dst.len() / 512;
+    let mut done = 0;
+    while done < sectors {
+        let n = (sectors - done).min(255);
+        let l = lba + done as u32;
+        while inb(0x1F7) & 0x80 != 0 {}
+        outb(0x1F6, 0xE0 | ((l >> 24) & 0x0F) as u8);
+        outb(0x1F2, n as u8);
+        outb(0x1F3, l as u8);
+        outb(0x1F4, (l >> 8) as u8);
+        outb(0x1F5, (l >> 16) as u8);
+        outb(0x1F7, 0x20);
+        for s in 0..n {
+            loop {
+                let st = inb(0x1F7);
+                if st & 0x01 != 0 {
+                    return Err("the disk reported an error");
+                }
+                if st & 0x80 == 0 && st & 0x08 != 0 {
+                    break;
+                }
+            }
+            for w in dst[(done + s) * 512..][..512].chunks_exact_mut(2) {
+                w.copy_from_slice(&inw(0x1F0).to_le_bytes());
+            }
+        }
+        done += n;
+    }
+    Ok(())
+}
+
+/// Where the data blob goes (identity-mapped by boot.S; Bochs is given 64 MiB).
+const DATA_AT: usize = 0x100_0000;
+const DATA_MAX: usize = 32 << 20;
+/// The blob's first sector: after the boot sector and the 1024 sectors of this program.
+const DATA_LBA: u32 = 1025;
+
+/// The blob: a 512-byte header (`HNDATA01`, model bytes, pairs bytes as u32 LE), the model, the
+/// pairs (each part starting on a sector).
+fn load_data() -> Result<(&'static [u8], &'static [u8]), &'static str> {
+    let mut head = [0u8; 512];
+    ata_read(DATA_LBA, &mut head)?;
+    if &head[..8] != b"HNDATA01" {
+        return Err("no data blob after the program on the disk");
+    }
+    let word = |i: usize| u32::from_le_bytes([head[i], head[i + 1], head[i + 2], head[i + 3]]) as usize;
+    let (model_len, pairs_len) = (word(8), word(12));
+    let (ms, ps) = (model_len.div_ceil(512), pairs_len.div_ceil(512));
+    if (ms + ps) * 512 > DATA_MAX {
+        return Err("the data blob is larger than its window");
+    }
+    // SAFETY: DATA_AT .. DATA_AT + DATA_MAX is RAM nothing else uses (above the stack at 8 MiB).
+    let buf = unsafe { core::slice::from_raw_parts_mut(DATA_AT as *mut u8, (ms + ps) * 512) };
+    ata_read(DATA_LBA + 1, buf)?;
+    let buf: &'static [u8] = buf;
+    Ok((&buf[..model_len], &buf[ms * 512..ms * 512 + pairs_len]))
+}
+
+const ARENA_BYTES: usize = 1 << 18;
+const INPUT_FLOATS: usize = 2 * 128 * 128;
+
+#[repr(C, align(64))]
+struct Buf<const N: usize>(core::cell::UnsafeCell<[u8; N]>);
+// SAFETY: one CPU, used once by `board_main`.
+unsafe impl<const N: usize> Sync for Buf<N> {}
+static ARENA: Buf<ARENA_BYTES> = Buf(core::cell::UnsafeCell::new([0; ARENA_BYTES]));
+static INPUT: Buf<{ INPUT_FLOATS * 4 }> = Buf(core::cell::UnsafeCell::new([0; INPUT_FLOATS * 4]));
 
 // The C memory functions the compiler calls (no libc here); string instructions, so the
 // compiler cannot turn them back into calls to themselves.
@@ -135,14 +211,6 @@ static mut B: [i32; MAX_ROWS * MAX_COLS] = [0; MAX_ROWS * MAX_COLS];
 extern "C" fn board_main() -> ! {
     let mut con = Console;
     let _ = writeln!(con, "vnni_selected {}", if vnni_available() { "yes" } else { "no" });
-    match self_check() {
-        Ok(()) => {
-            let _ = writeln!(con, "kernel_check ok");
-        }
-        Err((r, c, k)) => {
-            let _ = writeln!(con, "kernel_check FAILED rows {r} cols {c} k_pad {k}");
-        }
-    }
     // SAFETY: single-threaded program; these statics are only used here.
     let (w, x, a, b) = unsafe {
         (
@@ -182,5 +250,44 @@ extern "C" fn board_main() -> ! {
         }
     }
     let _ = writeln!(con, "vnni_dots ok {cases}");
+    let (model, pairs) = match load_data() {
+        Ok(d) => d,
+        Err(e) => {
+            let _ = writeln!(con, "error: {e}");
+            power_off()
+        }
+    };
+    // SAFETY: the only references to the arena and input buffers; INPUT is 64-byte aligned and
+    // INPUT_FLOATS * 4 bytes long, and any bit pattern is a valid f32.
+    let (arena, input) =
+        unsafe { (&mut *ARENA.0.get(), core::slice::from_raw_parts_mut(INPUT.0.get() as *mut f32, INPUT_FLOATS)) };
+    // Bochs advances the time-stamp counter by one per instruction (checked: the counter read
+    // just before power-off is within a few hundred of Bochs' own instruction count), so the
+    // difference is one inference's instruction count.
+    let mut t0 = 0u64;
+    let r = homnet_firmware_sim::run(
+        model,
+        pairs,
+        arena,
+        input,
+        &mut |l| {
+            let _ = writeln!(Console, "{l}");
+        },
+        |start| {
+            // SAFETY: rdtsc has no side effects.
+            let t = unsafe { core::arch::x86_64::_rdtsc() };
+            if start {
+                t0 = t;
+            } else {
+                let _ = writeln!(Console, "tsc_ticks {}", t - t0);
+            }
+        },
+    );
+    let _ = writeln!(con, "heap_used {}", HEAP.used());
+    // SAFETY: rdtsc has no side effects.
+    let _ = writeln!(con, "tsc_end {}", unsafe { core::arch::x86_64::_rdtsc() });
+    if let Err(e) = r {
+        let _ = writeln!(con, "error: {e}");
+    }
     power_off()
 }
