@@ -31,12 +31,13 @@ ld -m elf_x86_64 -e _boot -Ttext 0x7c00 --oformat binary "$work/boot.o" -o "$wor
 # pairs sizes as u32 LE), the model, the pairs (each from a sector boundary); padded to whole
 # 16-head x 63-sector cylinders.
 ms=$(stat -c %s "$model"); ps=$(stat -c %s "$pairs")
-python3 - "$work/blob" "$model" "$pairs" <<'PY'
-import struct, sys
-out, model, pairs = sys.argv[1], open(sys.argv[2], 'rb').read(), open(sys.argv[3], 'rb').read()
-pad = lambda b: b + bytes(-len(b) % 512)
-open(out, 'wb').write(pad(b'HNDATA01' + struct.pack('<II', len(model), len(pairs))) + pad(model) + pad(pairs))
-PY
+le32() { printf '\\x%02x\\x%02x\\x%02x\\x%02x' $(($1 & 255)) $((($1 >> 8) & 255)) $((($1 >> 16) & 255)) $((($1 >> 24) & 255)); }
+{ printf 'HNDATA01'; printf "$(le32 "$ms")"; printf "$(le32 "$ps")"; } > "$work/head"
+cp "$model" "$work/model"; cp "$pairs" "$work/pairs"
+truncate -s 512 "$work/head"
+truncate -s $(( (ms + 511) / 512 * 512 )) "$work/model"
+truncate -s $(( (ps + 511) / 512 * 512 )) "$work/pairs"
+cat "$work/head" "$work/model" "$work/pairs" > "$work/blob"
 blob=$(stat -c %s "$work/blob")
 cyl=$(( (512 * 1025 + blob + 16 * 63 * 512 - 1) / (16 * 63 * 512) ))
 truncate -s $((cyl * 16 * 63 * 512)) "$work/disk.img"
