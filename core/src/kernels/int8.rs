@@ -13,6 +13,7 @@
 //! per instruction.
 
 use crate::quant::requant::Requant;
+use std::prelude::v1::*;
 
 /// Inner dimensions are padded to this many elements.
 pub const K_ALIGN: usize = 32;
@@ -92,6 +93,30 @@ pub fn requantize(acc: &[i32], bias: &[i32], requant: &[Requant], relu: bool, ou
             let y = ((mag + (1i64 << (rq.shift - 1))) >> rq.shift ^ sign) - sign;
             *o = y.clamp(-127, 127) as i8;
         }
+    }
+}
+
+/// An int8 conv layer's weights re-laid out as int16 for one of the fast conv kernels
+/// ([`super::winograd`], [`super::int8_taps`]); `L` names the layout, so one kernel's weights
+/// cannot be handed to the other.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Relaid<L> {
+    pub cin: usize,
+    pub cout: usize,
+    pub values: Vec<i16>,
+    layout: core::marker::PhantomData<L>,
+}
+
+impl<L> Relaid<L> {
+    pub(crate) fn from_values(cin: usize, cout: usize, values: Vec<i16>) -> Relaid<L> {
+        Relaid { cin, cout, values, layout: core::marker::PhantomData }
+    }
+}
+
+impl<L> core::fmt::Debug for Relaid<L> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let name = core::any::type_name::<L>().rsplit("::").next().unwrap_or("?");
+        write!(f, "Relaid<{name}> {{ cin: {}, cout: {}, {} values }}", self.cin, self.cout, self.values.len())
     }
 }
 
@@ -539,7 +564,6 @@ pub fn self_check() -> Result<(), (usize, usize, usize)> {
 mod tests {
     use super::*;
     use crate::rng::Rng;
-    use std::prelude::v1::*;
 
     #[test]
     fn fast_dots_equal_the_reference_exactly() {

@@ -13,7 +13,7 @@
 #![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 
 use crate::infer::plan::ConvGeom;
-use core::fmt;
+use crate::kernels::int8::Relaid;
 use std::prelude::v1::*;
 
 /// Widest input this kernel is used for (wider layers run as Winograd or on the dot kernel).
@@ -27,28 +27,17 @@ pub fn eligible(g: &ConvGeom) -> bool {
 
 /// True if this machine runs the kernel (x86_64 with AVX2).
 pub fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    return crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2);
-    #[cfg(not(target_arch = "x86_64"))]
-    return false;
+    crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2)
 }
 
-/// A layer's weights re-laid for the kernel.
-#[derive(Clone, PartialEq, Eq)]
-pub struct Weights {
-    pub cin: usize,
-    pub cout: usize,
-    /// `[9][cin / 2][cout][2]`.
-    pub w: Vec<i16>,
-}
+/// Marks [`Relaid`] weights in this kernel's layout (`[9][cin / 2][cout][2]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TapsLayout {}
 
-impl fmt::Debug for Weights {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "int8_taps::Weights {{ cin: {}, cout: {}, {} values }}", self.cin, self.cout, self.w.len())
-    }
-}
+/// A layer's weights for this kernel.
+pub type Weights = Relaid<TapsLayout>;
 
-impl Weights {
+impl Relaid<TapsLayout> {
     /// From an int8 conv layer's weights ([cout][k_pad], columns (ky, kx, cin)).
     pub fn new(w: &[i8], g: &ConvGeom) -> Weights {
         assert!(eligible(g) && w.len() >= g.cout * g.k_pad);
@@ -62,7 +51,7 @@ impl Weights {
                 }
             }
         }
-        Weights { cin, cout, w: out }
+        Relaid::from_values(cin, cout, out)
     }
 }
 
@@ -72,7 +61,7 @@ impl Weights {
 /// # Panics
 /// If the geometry is not [`eligible`], the buffers are short, or this CPU lacks AVX2.
 pub fn pixel_sums(g: &ConvGeom, w: &Weights, src: &[i8], p0: usize, n: usize, acc: &mut [i32]) {
-    assert!(eligible(g) && w.cin == g.cin && w.cout == g.cout && w.w.len() == 9 * g.cin * g.cout);
+    assert!(eligible(g) && w.cin == g.cin && w.cout == g.cout && w.values.len() == 9 * g.cin * g.cout);
     assert!(p0 + n <= g.side * g.side && src.len() >= g.side * g.side * g.cin && acc.len() >= n * g.cout);
     assert!(available(), "the tap kernel needs AVX2");
     #[cfg(target_arch = "x86_64")]
@@ -110,7 +99,7 @@ mod avx2 {
                 let lo = px[2 * pair] as i16 as u16 as u32;
                 let hi = px[2 * pair + 1] as i16 as u16 as u32;
                 let xb = _mm256_set1_epi32((lo | hi << 16) as i32);
-                let wrow = &w.w[((tap * (cin / 2) + pair) * cout + c0) * 2..][..NB * 16];
+                let wrow = &w.values[((tap * (cin / 2) + pair) * cout + c0) * 2..][..NB * 16];
                 for (j, rj) in r.iter_mut().enumerate() {
                     // SAFETY: (j + 1) * 16 <= NB * 16 = wrow.len().
                     let wv = unsafe { _mm256_loadu_si256(wrow.as_ptr().add(j * 16) as *const __m256i) };

@@ -26,7 +26,7 @@
 #![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 
 use crate::infer::plan::ConvGeom;
-use core::fmt;
+use crate::kernels::int8::Relaid;
 use std::prelude::v1::*;
 
 /// Largest input channel count for which every sum stays inside int32 (see the module docs).
@@ -59,26 +59,15 @@ pub fn eligible(g: &ConvGeom) -> bool {
 
 /// True if this machine runs the Winograd kernel (x86_64 with AVX2).
 pub fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    return crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2);
-    #[cfg(not(target_arch = "x86_64"))]
-    return false;
+    crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2)
 }
 
-/// A layer's transformed weights.
-#[derive(Clone, PartialEq, Eq)]
-pub struct Weights {
-    pub cin: usize,
-    pub cout: usize,
-    /// `[16][cout / 16][cin / 2][16][2]`.
-    pub u: Vec<i16>,
-}
+/// Marks [`Relaid`] weights in this kernel's layout (`[16][cout / 16][cin / 2][16][2]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WinogradLayout {}
 
-impl fmt::Debug for Weights {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "winograd::Weights {{ cin: {}, cout: {}, {} values }}", self.cin, self.cout, self.u.len())
-    }
-}
+/// A layer's weights for this kernel.
+pub type Weights = Relaid<WinogradLayout>;
 
 /// 2G: rows of Lavin and Gray's G for F(2, 3), doubled.
 const G2: [[i32; 3]; 4] = [[2, 0, 0], [1, 1, 1], [1, -1, 1], [0, 0, 2]];
@@ -92,7 +81,7 @@ fn u_index(cin: usize, cout: usize, xi: usize, co: usize, ci: usize) -> usize {
     (((xi * (cout / COUT_BLOCK) + cb) * (cin / 2) + ci / 2) * COUT_BLOCK + lane) * 2 + ci % 2
 }
 
-impl Weights {
+impl Relaid<WinogradLayout> {
     /// Transforms an int8 conv layer's weights ([cout][k_pad], columns (ky, kx, cin)).
     pub fn new(w: &[i8], g: &ConvGeom) -> Weights {
         assert!(eligible(g) && w.len() >= g.cout * g.k_pad);
@@ -110,7 +99,7 @@ impl Weights {
                 }
             }
         }
-        Weights { cin, cout, u }
+        Relaid::from_values(cin, cout, u)
     }
 }
 
@@ -167,7 +156,7 @@ pub fn tile_sums(
 ) {
     assert!(eligible(g) && w.cin == g.cin && w.cout == g.cout && y0 % 2 == 0 && y0 < g.side);
     assert!(2 * (t0 + nt) <= g.side && src.len() >= g.side * g.side * g.cin);
-    assert!(v.len() >= 16 * nt * g.cin && acc.len() >= nt * 4 * g.cout && w.u.len() == 16 * g.cin * g.cout);
+    assert!(v.len() >= 16 * nt * g.cin && acc.len() >= nt * 4 * g.cout && w.values.len() == 16 * g.cin * g.cout);
     assert!(available(), "the Winograd kernel needs AVX2");
     #[cfg(target_arch = "x86_64")]
     // SAFETY: AVX2 is available (asserted); the sizes are asserted above.
@@ -302,7 +291,7 @@ mod avx2 {
         for xi in 0..16 {
             let vx = &v[xi * nt * cin..][..nt * cin];
             for cb in 0..cout / COUT_BLOCK {
-                let u = &w.u[(xi * (cout / COUT_BLOCK) + cb) * cin * COUT_BLOCK..][..cin * COUT_BLOCK];
+                let u = &w.values[(xi * (cout / COUT_BLOCK) + cb) * cin * COUT_BLOCK..][..cin * COUT_BLOCK];
                 let co = cb * COUT_BLOCK;
                 let mut t = 0;
                 // SAFETY (all calls): AVX2 is enabled here; each block reads tiles t .. t + NT
