@@ -53,7 +53,8 @@ pub struct Int8Model<'a> {
 pub enum FastConv {
     /// im2col rows and the int8 dot-product kernel ([`dots`]): any shape, any CPU.
     Dots,
-    /// Exact integer Winograd F(2x2, 3x3) ([`winograd`]; x86_64 with AVX2, eligible shapes).
+    /// Exact integer Winograd F(2x2, 3x3) ([`winograd`]; x86_64 with AVX2 or AArch64 with NEON,
+    /// eligible shapes).
     Winograd(winograd::Weights),
     /// Tap by tap on channel pairs, for narrow inputs ([`int8_taps`]; x86_64 with AVX2).
     Taps(int8_taps::Weights),

@@ -1,7 +1,7 @@
 //! Exact integer Winograd F(2x2, 3x3) (Lavin and Gray, "Fast Algorithms for Convolutional Neural
-//! Networks", 2016) for the int8 engine's 3x3 same convolutions, on x86_64 with AVX2: each 2x2
-//! block of outputs comes from a 4x4 block of inputs with 16 multiplications per (input channel,
-//! output channel) instead of the direct method's 36.
+//! Networks", 2016) for the int8 engine's 3x3 same convolutions, on x86_64 with AVX2 and on
+//! AArch64 with NEON: each 2x2 block of outputs comes from a 4x4 block of inputs with 16
+//! multiplications per (input channel, output channel) instead of the direct method's 36.
 //!
 //! With G scaled by 2 so that it has no halves, everything is an integer:
 //!
@@ -23,7 +23,7 @@
 
 // The tables and the tile driver serve the x86_64 kernel; elsewhere only `eligible` and
 // `available` (false) are used.
-#![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+#![cfg_attr(not(any(target_arch = "x86_64", target_arch = "aarch64")), allow(dead_code))]
 
 use crate::infer::plan::ConvGeom;
 use crate::kernels::int8::Relaid;
@@ -57,9 +57,12 @@ pub fn eligible(g: &ConvGeom) -> bool {
         && g.k == 9 * g.cin
 }
 
-/// True if this machine runs the Winograd kernel (x86_64 with AVX2).
+/// True if this machine runs the Winograd kernel (x86_64 with AVX2, AArch64 with NEON).
 pub fn available() -> bool {
-    crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2)
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    return true;
+    #[cfg(not(all(target_arch = "aarch64", target_feature = "neon")))]
+    return crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2);
 }
 
 /// Marks [`Relaid`] weights in this kernel's layout (`[16][cout / 16][cin / 2][16][2]`).
@@ -157,12 +160,17 @@ pub fn tile_sums(
     assert!(eligible(g) && w.cin == g.cin && w.cout == g.cout && y0 % 2 == 0 && y0 < g.side);
     assert!(2 * (t0 + nt) <= g.side && src.len() >= g.side * g.side * g.cin);
     assert!(v.len() >= 16 * nt * g.cin && acc.len() >= nt * 4 * g.cout && w.values.len() == 16 * g.cin * g.cout);
-    assert!(available(), "the Winograd kernel needs AVX2");
+    assert!(available(), "the Winograd kernel needs AVX2 or NEON");
     #[cfg(target_arch = "x86_64")]
     // SAFETY: AVX2 is available (asserted); the sizes are asserted above.
     unsafe {
         avx2::input_transform(g, src, y0, t0, nt, v);
         avx2::products(g, w, nt, v, acc);
+    }
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    {
+        neon::input_transform(g, src, y0, t0, nt, v);
+        neon::products(g, w, nt, v, acc);
     }
 }
 
@@ -312,6 +320,206 @@ mod avx2 {
             }
         }
         // 4 y is exact and a multiple of 4: the shift is an exact division.
+        for a in acc.iter_mut() {
+            *a >>= 2;
+        }
+    }
+}
+
+/// NEON: per group of 8 input channels, the tiles' transformed inputs as lanes; `ld2` splits the
+/// packed weight pairs into even and odd input channels, and `smlal` (by lane) adds 4 products
+/// into 4 output channels' int32 lanes. The same sums as the AVX2 kernel (exact in int32).
+#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+mod neon {
+    use super::{ConvGeom, Weights, COUT_BLOCK, FEEDS};
+    use core::arch::aarch64::*;
+    use core::arch::asm;
+
+    /// 8 int16 with `ld1 {v.8h}`: element alignment is enough on the strict-alignment target.
+    #[inline(always)]
+    unsafe fn load8(p: *const i16) -> int16x8_t {
+        let v: int16x8_t;
+        // SAFETY: the caller keeps p..p+8 inside one slice.
+        unsafe {
+            asm!("ld1 {{{v:v}.8h}}, [{p}]", v = out(vreg) v, p = in(reg) p, options(pure, readonly, nostack, preserves_flags))
+        };
+        v
+    }
+
+    /// 16 bytes with `ld1 {v.16b}` (see `load8`).
+    #[inline(always)]
+    unsafe fn load16b(p: *const i8) -> int8x16_t {
+        let v: int8x16_t;
+        // SAFETY: the caller keeps p..p+16 inside one slice.
+        unsafe {
+            asm!("ld1 {{{v:v}.16b}}, [{p}]", v = out(vreg) v, p = in(reg) p, options(pure, readonly, nostack, preserves_flags))
+        };
+        v
+    }
+
+    /// 8 int16 with `st1 {v.8h}`.
+    #[inline(always)]
+    unsafe fn store8(p: *mut i16, v: int16x8_t) {
+        // SAFETY: the caller keeps p..p+8 inside one mutable slice.
+        unsafe { asm!("st1 {{{v:v}.8h}}, [{p}]", v = in(vreg) v, p = in(reg) p, options(nostack, preserves_flags)) };
+    }
+
+    /// 16 channels as two int16x8 halves.
+    type Px = [int16x8_t; 2];
+
+    #[inline(always)]
+    fn add(a: Px, b: Px) -> Px {
+        // SAFETY: register-only NEON arithmetic.
+        unsafe { [vaddq_s16(a[0], b[0]), vaddq_s16(a[1], b[1])] }
+    }
+
+    #[inline(always)]
+    fn sub(a: Px, b: Px) -> Px {
+        // SAFETY: register-only NEON arithmetic.
+        unsafe { [vsubq_s16(a[0], b[0]), vsubq_s16(a[1], b[1])] }
+    }
+
+    #[inline(always)]
+    fn bt(x: [Px; 4]) -> [Px; 4] {
+        [sub(x[0], x[2]), add(x[1], x[2]), sub(x[2], x[1]), sub(x[1], x[3])]
+    }
+
+    /// The portable `input_transform` with NEON loads and stores: on the strict-alignment
+    /// target the compiler turns the plain version's 16-byte copies into single bytes.
+    pub fn input_transform(g: &ConvGeom, src: &[i8], y0: usize, t0: usize, nt: usize, v: &mut [i16]) {
+        let (s, cin) = (g.side, g.cin);
+        assert!(src.len() >= s * s * cin && v.len() >= 16 * nt * cin && cin % 16 == 0);
+        for tl in 0..nt {
+            let x0 = 2 * (t0 + tl) as isize - 1;
+            let y_top = y0 as isize - 1;
+            for c0 in (0..cin).step_by(16) {
+                // SAFETY: register-only NEON; each load reads 16 bytes of one pixel inside the
+                // image (c0 + 16 <= cin), each store 8 values inside v
+                // (((a * 4 + b) * nt + tl) * cin + c0 + 16 <= 16 * nt * cin).
+                unsafe {
+                    let zero = vdupq_n_s16(0);
+                    let mut d = [[[zero; 2]; 4]; 4];
+                    for (r, dr) in d.iter_mut().enumerate() {
+                        let y = y_top + r as isize;
+                        if y < 0 || y >= s as isize {
+                            continue;
+                        }
+                        for (c, dc) in dr.iter_mut().enumerate() {
+                            let x = x0 + c as isize;
+                            if x < 0 || x >= s as isize {
+                                continue;
+                            }
+                            let b = load16b(src.as_ptr().add((y as usize * s + x as usize) * cin + c0));
+                            *dc = [vmovl_s8(vget_low_s8(b)), vmovl_high_s8(b)];
+                        }
+                    }
+                    let cols: [[Px; 4]; 4] = core::array::from_fn(|c| bt([d[0][c], d[1][c], d[2][c], d[3][c]]));
+                    for a in 0..4 {
+                        let t = bt([cols[0][a], cols[1][a], cols[2][a], cols[3][a]]);
+                        for (b, tb) in t.iter().enumerate() {
+                            let at = v.as_mut_ptr().add(((a * 4 + b) * nt + tl) * cin + c0);
+                            store8(at, tb[0]);
+                            store8(at.add(8), tb[1]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Two input channels (lanes E, O of `x`) into 16 output channels' accumulators.
+    #[inline(always)]
+    fn pair<const E: i32, const O: i32>(a: &mut [int32x4_t; 4], lo: int16x8x2_t, hi: int16x8x2_t, x: int16x8_t) {
+        // SAFETY: register-only NEON arithmetic (NEON is enabled for this module).
+        unsafe {
+            a[0] = vmlal_laneq_s16::<E>(a[0], vget_low_s16(lo.0), x);
+            a[1] = vmlal_high_laneq_s16::<E>(a[1], lo.0, x);
+            a[2] = vmlal_laneq_s16::<E>(a[2], vget_low_s16(hi.0), x);
+            a[3] = vmlal_high_laneq_s16::<E>(a[3], hi.0, x);
+            a[0] = vmlal_laneq_s16::<O>(a[0], vget_low_s16(lo.1), x);
+            a[1] = vmlal_high_laneq_s16::<O>(a[1], lo.1, x);
+            a[2] = vmlal_laneq_s16::<O>(a[2], vget_low_s16(hi.1), x);
+            a[3] = vmlal_high_laneq_s16::<O>(a[3], hi.1, x);
+        }
+    }
+
+    /// `NT` tiles x 16 output channels of one transformed position, as [tile][4 channels].
+    #[inline(always)]
+    fn block<const NT: usize>(u: &[i16], v: &[i16], cin: usize) -> [[int32x4_t; 4]; NT] {
+        assert!(u.len() >= cin * COUT_BLOCK && v.len() >= NT * cin && cin % 8 == 0);
+        // SAFETY: every load below stays inside u (cp * 32 + 32 <= cin * 16) and v
+        // (t * cin + c8 * 8 + 8 <= NT * cin), as asserted.
+        unsafe {
+            let mut acc = [[vdupq_n_s32(0); 4]; NT];
+            let (up, vp) = (u.as_ptr(), v.as_ptr());
+            for c8 in 0..cin / 8 {
+                let x: [int16x8_t; NT] = core::array::from_fn(|t| load8(vp.add(t * cin + c8 * 8)));
+                let w = |q: usize| (vld2q_s16(up.add((c8 * 4 + q) * 32)), vld2q_s16(up.add((c8 * 4 + q) * 32 + 16)));
+                // One channel pair's weights at a time, so that 16 accumulators, the tiles'
+                // inputs and 4 weight registers fit the 32 vector registers.
+                let (l, h) = w(0);
+                acc.iter_mut().zip(&x).for_each(|(a, &xt)| pair::<0, 1>(a, l, h, xt));
+                let (l, h) = w(1);
+                acc.iter_mut().zip(&x).for_each(|(a, &xt)| pair::<2, 3>(a, l, h, xt));
+                let (l, h) = w(2);
+                acc.iter_mut().zip(&x).for_each(|(a, &xt)| pair::<4, 5>(a, l, h, xt));
+                let (l, h) = w(3);
+                acc.iter_mut().zip(&x).for_each(|(a, &xt)| pair::<6, 7>(a, l, h, xt));
+            }
+            acc
+        }
+    }
+
+    fn scatter<const NT: usize>(
+        m: &[[int32x4_t; 4]; NT],
+        xi: usize,
+        t0: usize,
+        co: usize,
+        cout: usize,
+        acc: &mut [i32],
+    ) {
+        let f = &FEEDS[xi];
+        for (t, mt) in m.iter().enumerate() {
+            for &(o, sign) in &f.to[..f.n] {
+                let at = &mut acc[((t0 + t) * 4 + o) * cout + co..][..COUT_BLOCK];
+                for (q, &mq) in mt.iter().enumerate() {
+                    // SAFETY: `at` holds 16 int32, four per q; int32 loads and stores need only
+                    // element alignment.
+                    unsafe {
+                        let p = at.as_mut_ptr().add(4 * q);
+                        let cur: int32x4_t;
+                        asm!("ld1 {{{v:v}.4s}}, [{p}]", v = out(vreg) cur, p = in(reg) p, options(pure, readonly, nostack, preserves_flags));
+                        let new = if sign > 0 { vaddq_s32(cur, mq) } else { vsubq_s32(cur, mq) };
+                        asm!("st1 {{{v:v}.4s}}, [{p}]", v = in(vreg) new, p = in(reg) p, options(nostack, preserves_flags));
+                    }
+                }
+            }
+        }
+    }
+
+    /// As the AVX2 `products`.
+    pub fn products(g: &ConvGeom, w: &Weights, nt: usize, v: &[i16], acc: &mut [i32]) {
+        let (cin, cout) = (g.cin, g.cout);
+        let acc = &mut acc[..nt * 4 * cout];
+        acc.fill(0);
+        for xi in 0..16 {
+            let vx = &v[xi * nt * cin..][..nt * cin];
+            for cb in 0..cout / COUT_BLOCK {
+                let u = &w.values[(xi * (cout / COUT_BLOCK) + cb) * cin * COUT_BLOCK..][..cin * COUT_BLOCK];
+                let co = cb * COUT_BLOCK;
+                let mut t = 0;
+                while t + 4 <= nt {
+                    scatter(&block::<4>(u, &vx[t * cin..], cin), xi, t, co, cout, acc);
+                    t += 4;
+                }
+                match nt - t {
+                    3 => scatter(&block::<3>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
+                    2 => scatter(&block::<2>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
+                    1 => scatter(&block::<1>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
+                    _ => {}
+                }
+            }
+        }
         for a in acc.iter_mut() {
             *a >>= 2;
         }

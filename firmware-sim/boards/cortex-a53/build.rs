@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 const RAM: usize = 512 * 1024 * 1024;
-const HEAP: usize = 1024 * 1024;
+const HEAP: usize = 4 * 1024 * 1024; // the model tables and the Winograd-transformed weights (2.2 MB for paper)
 const STACK: usize = 1024 * 1024;
 const CODE: usize = 1024 * 1024;
 
