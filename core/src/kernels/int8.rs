@@ -234,51 +234,57 @@ mod avx2 {
         unsafe { tiles_4x2!(rows, cols, (r, c) => tile[, NONNEG](w, x, dims, (r, c), out)) }
     }
 
-    /// Four channels in 64-bit lanes: x (0 ..= i32::MAX in the low halves) times the multiplier,
-    /// plus half, shifted right, capped at 127. `rq` holds four `Requant`s (multiplier, shift).
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    fn scale4(x: __m256i, rq: __m256i) -> __m256i {
-        let shift = _mm256_srli_epi64(rq, 32);
-        let half = _mm256_sllv_epi64(_mm256_set1_epi64x(1), _mm256_sub_epi64(shift, _mm256_set1_epi64x(1)));
-        // Both factors are non-negative, so the signed product and the logical shift are exact.
-        let y = _mm256_srlv_epi64(_mm256_add_epi64(_mm256_mul_epi32(x, rq), half), shift);
-        let cap = _mm256_set1_epi64x(127);
-        _mm256_blendv_epi8(y, cap, _mm256_cmpgt_epi64(y, cap))
-    }
-
     /// [`super::requantize`] with ReLU over pixels of `c` channels; multipliers >= 0 and shifts
-    /// in 1..=62 (checked by the caller).
+    /// in 1..=62 (checked by the caller). Channel blocks of 8 outermost, so each block's
+    /// multipliers, shifts, halves and biases stay in registers across the pixels; the products
+    /// run in 64-bit lanes, even channels and odd channels apart.
     #[target_feature(enable = "avx2")]
     pub unsafe fn requantize_relu(acc: &[i32], c: usize, bias: &[i32], rq: &[super::Requant], out: &mut [i8]) {
         let body = c / 8 * 8;
-        let low_halves = _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6);
-        for (a, o) in acc.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
-            let mut i = 0;
-            while i < body {
-                // SAFETY: i + 8 <= body <= c: inside this pixel's a and o, and inside bias and rq
-                // (length c); Requant is repr(C) (i32, u32), 8 bytes, so four make 256 bits.
+        let pixels = acc.len() / c;
+        let (one, cap) = (_mm256_set1_epi64x(1), _mm256_set1_epi64x(127));
+        let mut i = 0;
+        while i < body {
+            let lane = |k: usize, f: fn(&super::Requant) -> i64| {
+                _mm256_setr_epi64x(f(&rq[i + k]), f(&rq[i + k + 2]), f(&rq[i + k + 4]), f(&rq[i + k + 6]))
+            };
+            let (m_even, m_odd) = (lane(0, |r| r.multiplier as i64), lane(1, |r| r.multiplier as i64));
+            let (s_even, s_odd) = (lane(0, |r| r.shift as i64), lane(1, |r| r.shift as i64));
+            let h_even = _mm256_sllv_epi64(one, _mm256_sub_epi64(s_even, one));
+            let h_odd = _mm256_sllv_epi64(one, _mm256_sub_epi64(s_odd, one));
+            // SAFETY: i + 8 <= body <= c = bias.len().
+            let vb = unsafe { _mm256_loadu_si256(bias.as_ptr().add(i) as *const __m256i) };
+            for p in 0..pixels {
+                // SAFETY: p * c + i + 8 <= pixels * c = acc.len() <= out.len().
                 unsafe {
-                    let va = _mm256_loadu_si256(a.as_ptr().add(i) as *const __m256i);
-                    let vb = _mm256_loadu_si256(bias.as_ptr().add(i) as *const __m256i);
+                    let va = _mm256_loadu_si256(acc.as_ptr().add(p * c + i) as *const __m256i);
                     let sum = _mm256_add_epi32(va, vb);
                     // Saturating add: on overflow the sign of a tells which end (ReLU zeroes the low one).
                     let overflow =
                         _mm256_srai_epi32(_mm256_and_si256(_mm256_xor_si256(va, sum), _mm256_xor_si256(vb, sum)), 31);
                     let high = _mm256_andnot_si256(_mm256_srai_epi32(va, 31), _mm256_set1_epi32(i32::MAX));
                     let x = _mm256_blendv_epi8(_mm256_max_epi32(sum, _mm256_setzero_si256()), high, overflow);
-                    let r0 = _mm256_loadu_si256(rq.as_ptr().add(i) as *const __m256i);
-                    let r1 = _mm256_loadu_si256(rq.as_ptr().add(i + 4) as *const __m256i);
-                    let y0 = scale4(_mm256_cvtepu32_epi64(_mm256_castsi256_si128(x)), r0);
-                    let y1 = scale4(_mm256_cvtepu32_epi64(_mm256_extracti128_si256(x, 1)), r1);
-                    let p0 = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(y0, low_halves));
-                    let p1 = _mm256_castsi256_si128(_mm256_permutevar8x32_epi32(y1, low_halves));
-                    let w = _mm_packs_epi32(p0, p1);
-                    _mm_storel_epi64(o.as_mut_ptr().add(i) as *mut __m128i, _mm_packs_epi16(w, w));
+                    // x >= 0 and the multipliers >= 0: the signed products and logical shifts are exact.
+                    let ye = _mm256_srlv_epi64(_mm256_add_epi64(_mm256_mul_epi32(x, m_even), h_even), s_even);
+                    let xo = _mm256_srli_epi64(x, 32);
+                    let yo = _mm256_srlv_epi64(_mm256_add_epi64(_mm256_mul_epi32(xo, m_odd), h_odd), s_odd);
+                    let ye = _mm256_blendv_epi8(ye, cap, _mm256_cmpgt_epi64(ye, cap));
+                    let yo = _mm256_blendv_epi8(yo, cap, _mm256_cmpgt_epi64(yo, cap));
+                    // Both are <= 127: odd channels into the high halves gives the 8 in order.
+                    let y = _mm256_or_si256(ye, _mm256_slli_epi64(yo, 32));
+                    let w = _mm256_packs_epi32(y, y);
+                    let b = _mm256_packs_epi16(w, w);
+                    let lo = _mm_cvtsi128_si32(_mm256_castsi256_si128(b)) as u32 as u64;
+                    let hi = _mm_cvtsi128_si32(_mm256_extracti128_si256(b, 1)) as u32 as u64;
+                    (out.as_mut_ptr().add(p * c + i) as *mut u64).write_unaligned(lo | hi << 32);
                 }
-                i += 8;
             }
-            super::requantize(&a[body..], &bias[body..], &rq[body..], true, &mut o[body..]);
+            i += 8;
+        }
+        if body < c {
+            for (a, o) in acc.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
+                super::requantize(&a[body..], &bias[body..], &rq[body..], true, &mut o[body..]);
+            }
         }
     }
 
