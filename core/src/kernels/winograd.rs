@@ -174,6 +174,40 @@ pub fn tile_sums(
     }
 }
 
+/// The products loop both kernels share, expanded inside the kernel's module so that `block` and
+/// `scatter` are that module's: for every transformed position and block of 16 output channels,
+/// the tiles in blocks of 4 (then the remainder), each block's sums folded into the tile outputs
+/// it feeds; then the exact division by 4 (4 y is exact and a multiple of 4).
+#[allow(unused_macros)] // no kernel of this kind on some targets
+macro_rules! products_loop {
+    ($g:expr, $w:expr, $nt:expr, $v:expr, $acc:expr) => {{
+        let (cin, cout, nt, v) = ($g.cin, $g.cout, $nt, $v);
+        let acc = &mut $acc[..nt * 4 * cout];
+        acc.fill(0);
+        for xi in 0..16 {
+            let vx = &v[xi * nt * cin..][..nt * cin];
+            for cb in 0..cout / COUT_BLOCK {
+                let u = &$w.values[(xi * (cout / COUT_BLOCK) + cb) * cin * COUT_BLOCK..][..cin * COUT_BLOCK];
+                let co = cb * COUT_BLOCK;
+                let mut t = 0;
+                while t + 4 <= nt {
+                    scatter(&block::<4>(u, &vx[t * cin..], cin), xi, t, co, cout, acc);
+                    t += 4;
+                }
+                match nt - t {
+                    3 => scatter(&block::<3>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
+                    2 => scatter(&block::<2>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
+                    1 => scatter(&block::<1>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
+                    _ => {}
+                }
+            }
+        }
+        for a in acc.iter_mut() {
+            *a >>= 2;
+        }
+    }};
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::{ConvGeom, Weights, COUT_BLOCK, FEEDS};
@@ -293,36 +327,9 @@ mod avx2 {
     /// input channels, folded through A^T . A, divided by 4.
     #[target_feature(enable = "avx2")]
     pub unsafe fn products(g: &ConvGeom, w: &Weights, nt: usize, v: &[i16], acc: &mut [i32]) {
-        let (cin, cout) = (g.cin, g.cout);
-        let acc = &mut acc[..nt * 4 * cout];
-        acc.fill(0);
-        for xi in 0..16 {
-            let vx = &v[xi * nt * cin..][..nt * cin];
-            for cb in 0..cout / COUT_BLOCK {
-                let u = &w.values[(xi * (cout / COUT_BLOCK) + cb) * cin * COUT_BLOCK..][..cin * COUT_BLOCK];
-                let co = cb * COUT_BLOCK;
-                let mut t = 0;
-                // SAFETY (all calls): AVX2 is enabled here; each block reads tiles t .. t + NT
-                // of `vx` (t + NT <= nt) and writes those tiles' outputs in `acc`.
-                unsafe {
-                    while t + 4 <= nt {
-                        let m = block::<4>(u, &vx[t * cin..], cin);
-                        scatter(&m, xi, t, co, cout, acc);
-                        t += 4;
-                    }
-                    match nt - t {
-                        3 => scatter(&block::<3>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
-                        2 => scatter(&block::<2>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
-                        1 => scatter(&block::<1>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
-                        _ => {}
-                    }
-                }
-            }
-        }
-        // 4 y is exact and a multiple of 4: the shift is an exact division.
-        for a in acc.iter_mut() {
-            *a >>= 2;
-        }
+        // SAFETY (every block and scatter): AVX2 is enabled here; each block reads tiles
+        // t .. t + NT of the position's inputs (t + NT <= nt) and writes those tiles' outputs.
+        unsafe { products_loop!(g, w, nt, v, acc) }
     }
 }
 
@@ -499,30 +506,7 @@ mod neon {
 
     /// As the AVX2 `products`.
     pub fn products(g: &ConvGeom, w: &Weights, nt: usize, v: &[i16], acc: &mut [i32]) {
-        let (cin, cout) = (g.cin, g.cout);
-        let acc = &mut acc[..nt * 4 * cout];
-        acc.fill(0);
-        for xi in 0..16 {
-            let vx = &v[xi * nt * cin..][..nt * cin];
-            for cb in 0..cout / COUT_BLOCK {
-                let u = &w.values[(xi * (cout / COUT_BLOCK) + cb) * cin * COUT_BLOCK..][..cin * COUT_BLOCK];
-                let co = cb * COUT_BLOCK;
-                let mut t = 0;
-                while t + 4 <= nt {
-                    scatter(&block::<4>(u, &vx[t * cin..], cin), xi, t, co, cout, acc);
-                    t += 4;
-                }
-                match nt - t {
-                    3 => scatter(&block::<3>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
-                    2 => scatter(&block::<2>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
-                    1 => scatter(&block::<1>(u, &vx[t * cin..], cin), xi, t, co, cout, acc),
-                    _ => {}
-                }
-            }
-        }
-        for a in acc.iter_mut() {
-            *a >>= 2;
-        }
+        products_loop!(g, w, nt, v, acc)
     }
 }
 
