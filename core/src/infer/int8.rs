@@ -190,11 +190,7 @@ pub fn forward(
         let (co, kp) = (g.cout, g.k_pad);
         let (bias, rq) = (&tab.bias[..co], &tab.rq[..co]);
         match (kernels, &m.fast_convs[i]) {
-            (Kernels::Fast, FastConv::Winograd(wl)) => {
-                winograd_layer(g, wl, src, dst, cols, acc, bias, rq);
-                core::mem::swap(&mut src, &mut dst);
-                continue;
-            }
+            (Kernels::Fast, FastConv::Winograd(wl)) => winograd_layer(g, wl, src, dst, cols, acc, bias, rq),
             (Kernels::Fast, FastConv::Taps(wl)) => {
                 let s = g.side;
                 conv_layer_by_rows(g, dst, rows, |y0, n, out| {
@@ -203,35 +199,22 @@ pub fn forward(
                         requantize_pixels(a, co, bias, rq, true, o);
                     })
                 });
-                core::mem::swap(&mut src, &mut dst);
-                continue;
             }
-            _ => {}
-        }
-        let pixels = |cols: &[i8], n: usize, acc: &mut [i32], y: &mut [i8], fast: bool| {
-            if fast {
-                dots(l.weights, co, cols, n, kp, acc)
-            } else {
-                dots_reference(l.weights, co, cols, n, kp, acc)
-            }
-            if fast {
-                requantize_pixels(acc, co, bias, rq, true, y);
-            } else {
+            (Kernels::Fast, FastConv::Dots) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
+                chunk_pairs(&mut acc[..n * co], PAR_PIXELS * co, y, PAR_PIXELS * co, |i, a, o| {
+                    let n = a.len() / co;
+                    dots(l.weights, co, &cols[i * PAR_PIXELS * kp..][..n * kp], n, kp, a);
+                    requantize_pixels(a, co, bias, rq, true, o);
+                })
+            }),
+            (Kernels::Reference, _) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
+                let acc = &mut acc[..n * co];
+                dots_reference(l.weights, co, cols, n, kp, acc);
                 for (a, o) in acc.chunks_exact(co).zip(y.chunks_exact_mut(co)) {
                     requantize(a, bias, rq, true, o);
                 }
-            }
-        };
-        conv_layer(g, src, dst, cols, rows, |cols, n, y| {
-            let acc = &mut acc[..n * co];
-            match kernels {
-                Kernels::Reference => pixels(cols, n, acc, y, false),
-                Kernels::Fast => chunk_pairs(acc, PAR_PIXELS * co, y, PAR_PIXELS * co, |i, a, o| {
-                    let n = a.len() / co;
-                    pixels(&cols[i * PAR_PIXELS * kp..][..n * kp], n, a, o, true)
-                }),
-            }
-        });
+            }),
+        }
         core::mem::swap(&mut src, &mut dst);
     }
     // FC1 on the NHWC-flattened features (its columns were permuted to this order).
