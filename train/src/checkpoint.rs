@@ -21,7 +21,6 @@ use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::nn::{Optimizer, ParamStore};
 use homnet_core::Tensor;
 use std::collections::BTreeMap;
-use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 
 pub const WEIGHTS_FORMAT: &str = homnet_core::format::WEIGHTS;
@@ -51,23 +50,11 @@ pub fn write_tensors(
     while h.len() % 8 != 0 {
         h.push(b' ');
     }
-    // Write while summing (the checksum's digits as zeros), then put the sum over the digits.
-    let at = 8 + checksum::placeholder_offset(&h).expect("the placeholder was just inserted");
-    crate::atomic::write_atomically(path, |w, tmp| {
-        let io = |e| Error::io(tmp, e);
-        let mut sum = checksum::Crc32::new();
-        let mut put = |w: &mut std::io::BufWriter<std::fs::File>, bytes: &[u8]| -> Result<()> {
-            sum.update(bytes);
-            w.write_all(bytes).map_err(io)
-        };
-        put(w, &(h.len() as u64).to_le_bytes())?;
-        put(w, &h)?;
+    crate::atomic::write_sealed(path, &h, |out| {
         for (_, _, data) in tensors {
             let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
-            put(w, &bytes)?;
+            out.put(&bytes)?;
         }
-        w.seek(std::io::SeekFrom::Start(at as u64)).map_err(io)?;
-        w.write_all(&checksum::value(sum.finish())).map_err(io)?;
         Ok(())
     })
 }

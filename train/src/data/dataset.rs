@@ -19,7 +19,6 @@ use crate::error::{Error, Result};
 use crate::limits;
 use homnet_core::format::checksum;
 use std::collections::BTreeMap;
-use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 
 pub const FORMAT: &str = homnet_core::format::PAIRS;
@@ -88,18 +87,8 @@ pub fn write_dataset(
     ] {
         meta.insert(k.into(), v);
     }
-    crate::atomic::write_atomically(out, |w, tmp| {
-        let h = header(n, p, &meta);
-        let io = |e| Error::io(tmp, e);
-        // Everything written is summed (the checksum's digits as zeros), and the sum is
-        // written over the digits at the end.
-        let mut sum = checksum::Crc32::new();
-        let mut put = |w: &mut std::io::BufWriter<std::fs::File>, bytes: &[u8]| -> Result<()> {
-            sum.update(bytes);
-            w.write_all(bytes).map_err(io)
-        };
-        put(w, &(h.len() as u64).to_le_bytes())?;
-        put(w, &h)?;
+    let h = header(n, p, &meta);
+    crate::atomic::write_sealed(out, &h, |w| {
         let mut offsets = Vec::with_capacity(n * 8);
         let mut corners = Vec::with_capacity(n * 8);
         let mut bytes = vec![0u8; CHUNK * 2 * p * p];
@@ -114,14 +103,11 @@ pub fn write_dataset(
                 offsets.extend_from_slice(&pair.offsets);
                 corners.extend(pair.corners.iter().flatten());
             }
-            put(w, &bytes[..count * 2 * p * p])?;
+            w.put(&bytes[..count * 2 * p * p])?;
             progress(start + count);
         }
         let tail: Vec<u8> = offsets.iter().chain(&corners).flat_map(|v| v.to_le_bytes()).collect();
-        put(w, &tail)?;
-        let at = 8 + checksum::placeholder_offset(&h).expect("the placeholder is in the metadata");
-        w.seek(std::io::SeekFrom::Start(at as u64)).map_err(io)?;
-        w.write_all(&checksum::value(sum.finish())).map_err(io)?;
+        w.put(&tail)?;
         Ok(())
     })
 }
