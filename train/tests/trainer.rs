@@ -182,15 +182,37 @@ fn eval_scores_a_model_with_the_papers_protocol() {
     let net = eval::network(&mut model, &ds, 0, &|_| {}).unwrap();
     let id = eval::identity(&ds).unwrap();
     assert_eq!((net.errors.len(), net.name.as_str()), (70, "regression"));
-    let direct: f64 = (0..70)
-        .map(|i| ds.offsets_of(i).chunks(2).map(|c| (c[0] as f64).hypot(c[1] as f64)).sum::<f64>() / 4.0)
-        .sum::<f64>()
-        / 70.0;
+    let corner_mean = |i: usize, pred: &[f32; 8]| -> f64 {
+        let l = ds.offsets_of(i);
+        (0..4).map(|c| ((l[2 * c] - pred[2 * c]) as f64).hypot((l[2 * c + 1] - pred[2 * c + 1]) as f64)).sum::<f64>()
+            / 4.0
+    };
+    let direct: f64 = (0..70).map(|i| corner_mean(i, &[0.0; 8])).sum::<f64>() / 70.0;
     assert!((id.mace - direct).abs() < 1e-9, "{} vs {direct}", id.mace);
     assert!(net.mace.is_finite() && net.median <= net.p90);
-    // Predictions are in [-rho, rho] at the input scale, so at most 2 rho after scaling by 2:
-    // the network's error cannot exceed |label| + 2 rho * sqrt 2 per corner.
-    assert!(net.mace <= id.mace + 2.0 * 6.0 * 2f64.sqrt() * 2.0 + 1e-6);
+    // The scale, checked on a network whose answer is known: FC2's weights zeroed and its bias
+    // set, so it predicts `b` pixels at its 32 px input (target scale 1, inside the clamp at
+    // rho 6) whatever the pair, hence 2 b on the 64 px test pairs. A dropped or doubled x2
+    // moves the score far from the one computed here.
+    let b = [1.5f32, -2.0, 0.5, 2.5, -1.0, 1.0, -2.5, 0.25];
+    match &mut model.engine {
+        eval::Engine::Graph { store, .. } => {
+            let w = store.find("fc2.weight").expect("fc2.weight");
+            store.get_mut(w).data_mut().fill(0.0);
+            let bias = store.find("fc2.bias").expect("fc2.bias");
+            store.get_mut(bias).data_mut().copy_from_slice(&b);
+        }
+        eval::Engine::Int8 { .. } => unreachable!("an f32 weights file"),
+    }
+    let constant = eval::network(&mut model, &ds, 0, &|_| {}).unwrap();
+    let scaled: [f32; 8] = std::array::from_fn(|k| 2.0 * b[k]);
+    let want: f64 = (0..70).map(|i| corner_mean(i, &scaled)).sum::<f64>() / 70.0;
+    assert!((constant.mace - want).abs() < 1e-4, "MACE {} but a network predicting 2b scores {want}", constant.mace);
+    for wrong in [1.0f32, 4.0] {
+        let off: [f32; 8] = std::array::from_fn(|k| wrong * b[k]);
+        let other: f64 = (0..70).map(|i| corner_mean(i, &off)).sum::<f64>() / 70.0;
+        assert!((other - want).abs() > 0.1, "the test could not tell scale {wrong} from 2 ({other} vs {want})");
+    }
     // A weights file that is not one is refused with a clear error.
     let e = match eval::load_model(&path) {
         Ok(_) => panic!("a data set loaded as a model"),

@@ -283,14 +283,35 @@ mod tests {
         let mut huge = bytes.clone();
         huge[..8].copy_from_slice(&(u64::MAX).to_le_bytes());
         assert!(SafeTensors::parse(&huge).is_err());
-        // Offsets past the end, overlapping tensors, wrong size for the shape.
-        for (from, to) in [("[0,4]", "[0,9]"), ("[4,8]", "[2,6]"), ("[2,2]", "[2,3]")] {
-            let text = String::from_utf8_lossy(&bytes).replacen(from, to, 1);
-            let patched = text.as_bytes();
-            if patched.len() == bytes.len() {
-                assert!(SafeTensors::parse(patched).is_err(), "{from} -> {to}");
-            }
+        // Offsets past the end, overlapping tensors, wrong size for the shape: each edit keeps the
+        // file's length, is made on the bytes of the header and resealed, so the parser behind the
+        // checksum sees it and must name the fault.
+        for (from, to, expect) in [
+            ("[0,4]", "[0,9]", "outside the 8 data bytes"),
+            ("[4,8]", "[2,6]", "overlap"),
+            ("[2,2]", "[2,3]", "needs Some(6) bytes, the offsets give 4"),
+        ] {
+            let patched = patched_and_resealed(&bytes, from, to);
+            let e = SafeTensors::parse(&patched).expect_err(from);
+            assert!(e.to_string().contains(expect), "{from} -> {to}: {e}");
         }
+    }
+
+    /// `bytes` with the first occurrence of `from` in its header replaced by `to` (same length),
+    /// and its checksum recomputed.
+    fn patched_and_resealed(bytes: &[u8], from: &str, to: &str) -> Vec<u8> {
+        assert_eq!(from.len(), to.len());
+        let header_end = 8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let at = bytes[8..header_end]
+            .windows(from.len())
+            .position(|w| w == from.as_bytes())
+            .expect("the pattern is in the header")
+            + 8;
+        let mut out = bytes.to_vec();
+        out[at..at + to.len()].copy_from_slice(to.as_bytes());
+        super::super::checksum::reseal(&mut out).unwrap();
+        assert!(SafeTensors::parse(bytes).is_ok());
+        out
     }
 
     #[test]
