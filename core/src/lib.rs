@@ -15,6 +15,22 @@
 //! - **References.** Every fast kernel has a plain-loop twin in [`kernels::reference`]; the tests
 //!   hold them equal.
 //!
+//! ## Where each part lives, and the layering rule
+//! Modules form layers; a module names (`use crate::...`) only modules of **lower** layers,
+//! never one beside or above it (`tests/tests/layering.rs` reads the source and enforces this).
+//! A type lives in the lowest layer that needs it.
+//!
+//! | layer | modules | what |
+//! |---|---|---|
+//! | 0 | [`error`], [`rng`], [`buffers`] | the error type, the seeded generator, the buffer cache |
+//! | 1 | [`kernels`], [`tensor`], [`format`], [`geometry`] | every computed number (`kernels::reference`, `kernels::nchw` for training, `kernels::nhwc` for the engine, `kernels::simd`); the tensor type; file formats (no_std reader, checksum); 4-point, DLT, RANSAC, warps |
+//! | 2 | [`ops`] | tensor-level ops with shape checks, forward and backward |
+//! | 3 | `autodiff` | the tape and the parameter store it reads |
+//! | 4 | `nn` | layers with parameters, SGD, Adam, schedules |
+//! | 5 | [`model`] | HomographyNet: its config (parsed from a file's metadata here), heads, presets, the training graph |
+//! | 6 | [`infer`] | the planned forward engine, f32 and int8, BatchNorm folding at load |
+//! | 7 | [`quant`] | calibration and quantisation into an int8 file (runs the f32 engine) |
+//!
 //! ## Features
 //! | feature | default | adds |
 //! |---|---|---|
@@ -31,6 +47,7 @@
 extern crate alloc;
 extern crate no_std_compat as std;
 
+pub mod buffers;
 pub mod error;
 pub mod format;
 pub mod geometry;
@@ -38,7 +55,6 @@ pub mod infer;
 pub mod kernels;
 pub mod model;
 pub mod ops;
-pub mod pool;
 pub mod quant;
 pub mod rng;
 pub mod tensor;

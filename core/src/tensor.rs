@@ -16,16 +16,16 @@ pub struct Tensor {
 
 impl Clone for Tensor {
     fn clone(&self) -> Tensor {
-        let mut data = crate::pool::take_scratch(self.data.len());
+        let mut data = crate::buffers::take_scratch(self.data.len());
         data.copy_from_slice(&self.data);
         Tensor { shape: self.shape.clone(), data }
     }
 }
 
-/// Large buffers go back to the cache in `crate::pool` instead of the allocator.
+/// Large buffers go back to the cache in `crate::buffers` instead of the allocator.
 impl Drop for Tensor {
     fn drop(&mut self) {
-        crate::pool::give(core::mem::take(&mut self.data));
+        crate::buffers::give(core::mem::take(&mut self.data));
     }
 }
 
@@ -63,14 +63,14 @@ impl Tensor {
 
     pub fn zeros(shape: &[usize]) -> Result<Tensor> {
         let n = numel_checked("Tensor::zeros", shape)?;
-        Ok(Tensor { shape: shape.to_vec(), data: crate::pool::take_zeroed(n) })
+        Ok(Tensor { shape: shape.to_vec(), data: crate::buffers::take_zeroed(n) })
     }
 
     /// A tensor of `shape` whose contents are unspecified (finite but arbitrary): for kernels
-    /// that overwrite every element. Reuses cached buffers (see `crate::pool`).
+    /// that overwrite every element. Reuses cached buffers (see `crate::buffers`).
     pub fn for_overwrite(shape: &[usize]) -> Result<Tensor> {
         let n = numel_checked("Tensor::for_overwrite", shape)?;
-        Ok(Tensor { shape: shape.to_vec(), data: crate::pool::take_scratch(n) })
+        Ok(Tensor { shape: shape.to_vec(), data: crate::buffers::take_scratch(n) })
     }
 
     pub fn full(shape: &[usize], value: f32) -> Result<Tensor> {

@@ -96,7 +96,7 @@ pub fn run(
     mut between: impl FnMut(bool),
 ) -> Result<(), String> {
     // The fast int8 kernel against the portable one, on this target.
-    homnet_core::kernels::int8::self_check()
+    homnet_core::kernels::nhwc::dots_int8::self_check()
         .map_err(|(r, c, k)| format!("kernel_check: fast and portable int8 kernels differ on {r}x{c}x{k}"))?;
     emit("kernel_check ok");
     let f = SafeTensors::parse(model).map_err(|e| format!("model: {e}"))?;

@@ -8,7 +8,7 @@ use homnet_core::infer::f32::{forward as f32_forward, F32Model, FLayer};
 use homnet_core::infer::int8::{forward, Int8Model, Kernels};
 use homnet_core::infer::plan::conv_geometry;
 use homnet_core::infer::{Plan, Precision};
-use homnet_core::kernels::int8::padded;
+use homnet_core::kernels::nhwc::padded;
 use homnet_core::model::NetConfig;
 use homnet_core::quant::quantize::{calibrate, quantize};
 use homnet_core::Rng;

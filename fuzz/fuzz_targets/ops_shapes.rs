@@ -3,7 +3,7 @@
 #![no_main]
 
 use homnet_core::autodiff::Tape;
-use homnet_core::nn::ParamStore;
+use homnet_core::autodiff::ParamStore;
 use homnet_core::ops;
 use homnet_core::Tensor;
 use libfuzzer_sys::fuzz_target;

@@ -1,7 +1,8 @@
 //! Bad input is an error value naming the op and the problem, never a panic or a NaN.
 
+use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
-use homnet_core::nn::{ParamStore, Sgd};
+use homnet_core::nn::Sgd;
 use homnet_core::ops;
 use homnet_core::{Error, Tensor};
 use proptest::prelude::*;
@@ -146,8 +147,8 @@ proptest! {
         if let Ok(y) = ops::conv2d::forward(&x, &w, None, stride, pad) {
             let mut dw = Tensor::zeros(w.shape()).unwrap();
             let mut dx = Tensor::zeros(x.shape()).unwrap();
-            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &y, Some(homnet_core::kernels::GradOut::Accumulate(&mut dx)), &mut dw, None).is_ok());
-            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &x, Some(homnet_core::kernels::GradOut::Accumulate(&mut dx)), &mut dw, None).is_err() || x.shape() == y.shape());
+            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &y, Some(homnet_core::kernels::nchw::GradOut::Accumulate(&mut dx)), &mut dw, None).is_ok());
+            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &x, Some(homnet_core::kernels::nchw::GradOut::Accumulate(&mut dx)), &mut dw, None).is_err() || x.shape() == y.shape());
         }
     }
 }

@@ -3,9 +3,10 @@
 //! bit-identical weights, running statistics and losses. (Equivalent to RAYON_NUM_THREADS=1
 //! vs =2: every parallel loop runs in the installed pool.)
 
+use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
 use homnet_core::model::{HomographyNet, NetConfig};
-use homnet_core::nn::{ParamStore, Sgd};
+use homnet_core::nn::Sgd;
 use homnet_core::{Rng, Tensor};
 use homnet_tests::assert_bits_eq;
 

@@ -3,8 +3,9 @@
 //! output, loss, every parameter gradient, and weights plus BatchNorm running statistics after
 //! 3 SGD-momentum steps, to 1e-4 relative.
 
+use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
-use homnet_core::nn::{BatchNorm2d, Conv2d, Linear, ParamStore, Sgd};
+use homnet_core::nn::{BatchNorm2d, Conv2d, Linear, Sgd};
 use homnet_core::{Rng, Tensor};
 use serde_json::Value;
 

@@ -3,9 +3,10 @@
 //! against random targets (or cross-entropy against random labels), so every output's gradient
 //! is non-zero; convolutions and batch norm fan every input out to many outputs.
 
+use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
-use homnet_core::kernels::{reference as r, ConvShape};
-use homnet_core::nn::ParamStore;
+use homnet_core::kernels::nchw::ConvShape;
+use homnet_core::kernels::reference as r;
 use homnet_core::{Rng, Tensor};
 use homnet_tests::{assert_grad, assert_grad_or_zero, finite_diff, prop_config, rand_vec, to_f64};
 use proptest::prelude::*;
@@ -123,7 +124,7 @@ proptest! {
         let g = tape.backward(loss).unwrap();
 
         let mut mask = vec![0.0f32; n * feat];
-        homnet_core::kernels::pointwise::dropout_mask(0.3, &drop_rng, &mut mask);
+        homnet_core::kernels::nchw::pointwise::dropout_mask(0.3, &drop_rng, &mut mask);
         let f = |x: &[f64], fw: &[f64], fb: &[f64]| {
             let mut a = vec![0.0f64; x.len()];
             r::relu_forward(x, &mut a);

@@ -2,12 +2,12 @@
 //! int8 path is the same bits with the AVX2 and the portable kernels and stays close to f32;
 //! the memory plan never lets live buffers overlap; the no_std readers refuse bad files.
 
+use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::int8::{FastConv, Int8Model, Kernels};
 use homnet_core::infer::{f32 as engine_f32, int8, Plan, Precision};
 use homnet_core::model::{HomographyNet, NetConfig};
-use homnet_core::nn::ParamStore;
 use homnet_core::quant::quantize::{calibrate, quantize};
 use homnet_core::{Rng, Tensor};
 use std::collections::BTreeMap;
@@ -146,7 +146,7 @@ fn int8_winograd_layers_give_the_reference_bits() {
     let file = SafeTensors::parse(&qbytes).unwrap();
     let qm = Int8Model::from_file(&file).unwrap();
     let wino = qm.fast_convs.iter().filter(|w| matches!(w, FastConv::Winograd(_))).count();
-    if homnet_core::kernels::winograd::available() && !homnet_core::kernels::simd::vnni_available() {
+    if homnet_core::kernels::nhwc::winograd::available() && !homnet_core::kernels::simd::vnni_available() {
         assert_eq!(wino, 7, "convs 2-8 of compact are Winograd-eligible");
         assert!(matches!(qm.fast_convs[0], FastConv::Taps(_)), "conv1 (2 input channels) runs tap by tap");
     } else {

@@ -2,8 +2,9 @@
 //! including odd sizes, strides and paddings. Output buffers start poisoned with NaN where the
 //! kernel overwrites, so an element it forgets to write fails the test.
 
-use homnet_core::kernels::gemm::{sgemm_par_cols, sgemm_with, Backend};
-use homnet_core::kernels::{conv, im2col, norm, pointwise, pool, reference as r, ConvShape, GradOut};
+use homnet_core::kernels::nchw::gemm::{sgemm_par_cols, sgemm_with, Backend};
+use homnet_core::kernels::nchw::{conv, im2col, maxpool, norm, pointwise, ConvShape, GradOut};
+use homnet_core::kernels::reference as r;
 use homnet_core::Rng;
 use homnet_tests::{assert_close, rand_vec};
 use proptest::prelude::*;
@@ -48,7 +49,7 @@ proptest! {
         let a = rand_vec(&mut rng, m * k);
         let b = rand_vec(&mut rng, k * n);
         let mut one = vec![f32::NAN; m * n];
-        homnet_core::kernels::gemm::sgemm(m, n, k, &a, k, 1, &b, n, 1, &mut one, n, false);
+        homnet_core::kernels::nchw::gemm::sgemm(m, n, k, &a, k, 1, &b, n, 1, &mut one, n, false);
         let mut cols = vec![f32::NAN; m * n];
         sgemm_par_cols(m, n, k, &a, k, 1, &b, n, 1, &mut cols, n, false, split);
         homnet_tests::assert_bits_eq("par cols", &cols, &one);
@@ -163,19 +164,19 @@ proptest! {
         let (mut yr, mut ar) = (vec![0.0; olen], vec![0u8; olen]);
         r::maxpool2_forward(planes, h, w, &x, &mut yr, &mut ar);
         let (mut yf, mut af) = (vec![f32::NAN; olen], vec![9u8; olen]);
-        pool::maxpool2_forward(planes, h, w, &x, &mut yf, &mut af);
+        maxpool::maxpool2_forward(planes, h, w, &x, &mut yf, &mut af);
         homnet_tests::assert_bits_eq("pool y", &yf, &yr);
         prop_assert_eq!(&af, &ar);
         let dy = rand_vec(&mut rng, olen);
         let mut dxr = vec![0.25; x.len()];
         r::maxpool2_backward(planes, h, w, &ar, &dy, &mut dxr);
         let mut dxf = vec![0.25; x.len()];
-        pool::maxpool2_backward(planes, h, w, &af, &dy, GradOut::Accumulate(&mut dxf));
+        maxpool::maxpool2_backward(planes, h, w, &af, &dy, GradOut::Accumulate(&mut dxf));
         homnet_tests::assert_bits_eq("pool dx", &dxf, &dxr);
         let mut from_zero = vec![0.0; x.len()];
         r::maxpool2_backward(planes, h, w, &ar, &dy, &mut from_zero);
         let mut over = vec![f32::NAN; x.len()];
-        pool::maxpool2_backward(planes, h, w, &af, &dy, GradOut::Overwrite(&mut over));
+        maxpool::maxpool2_backward(planes, h, w, &af, &dy, GradOut::Overwrite(&mut over));
         homnet_tests::assert_bits_eq("pool dx overwrite", &over, &from_zero);
     }
 
@@ -248,7 +249,7 @@ fn dropout_keeps_the_right_fraction() {
 fn which_backends_ran() {
     // Printed so a CI log shows which GEMM kernels the tests above really exercised.
     let ran: Vec<_> = Backend::ALL.into_iter().filter(|b| b.available()).collect();
-    println!("GEMM backends tested on this CPU: {ran:?} (fastest: {:?})", homnet_core::kernels::gemm::backend());
+    println!("GEMM backends tested on this CPU: {ran:?} (fastest: {:?})", homnet_core::kernels::nchw::gemm::backend());
     assert!(ran.contains(&Backend::Portable));
 }
 

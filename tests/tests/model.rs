@@ -1,10 +1,10 @@
 //! HomographyNet's presets and heads: sizes, output shapes, the classification bins and their
 //! decoding.
 
+use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
 use homnet_core::model::heads::{decode_classification, normalize_input, regression_offset, regression_target, Bins};
 use homnet_core::model::{HomographyNet, NetConfig};
-use homnet_core::nn::ParamStore;
 use homnet_core::{Rng, Tensor};
 
 #[test]

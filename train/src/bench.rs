@@ -6,11 +6,13 @@
 //!   a whole SGD training step (`"bench":"train_step"`) and batch-1 inference (`"bench":"infer"`).
 //! - `gemm`: GEMM GFLOP/s on the network's im2col shapes, for each backend.
 
+use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::{Tape, Var};
-use homnet_core::kernels::gemm::{self, Backend};
-use homnet_core::kernels::{im2col, par, ConvShape};
+use homnet_core::kernels::nchw::gemm::{self, Backend};
+use homnet_core::kernels::nchw::{im2col, ConvShape};
+use homnet_core::kernels::par;
 use homnet_core::model::{HomographyNet, NetConfig};
-use homnet_core::nn::{ParamStore, Sgd};
+use homnet_core::nn::Sgd;
 use homnet_core::{Rng, Tensor};
 use serde_json::json;
 use std::time::Instant;
@@ -283,7 +285,7 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
 }
 
 /// Where a conv's forward time goes. The conv packs its im2col operand straight from the image
-/// (`kernels::im2col::Im2colB`); against it, the unfused route: im2col materialised for the
+/// (`kernels::nchw::im2col::Im2colB`); against it, the unfused route: im2col materialised for the
 /// batch, then the dense GEMM on it (both parallel over samples, same GEMM backend). The
 /// difference is what fusing saves; `gemm_gflops` is the dense GEMM alone.
 fn conv_parts(cfg: &NetConfig, batch: usize, reps: usize) -> homnet_core::Result<()> {

@@ -16,9 +16,10 @@
 
 use crate::error::{Error, Result};
 use crate::limits;
+use homnet_core::autodiff::ParamStore;
 use homnet_core::format::checksum;
 use homnet_core::model::{HomographyNet, NetConfig};
-use homnet_core::nn::{Optimizer, ParamStore};
+use homnet_core::nn::Optimizer;
 use homnet_core::Tensor;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -2,8 +2,8 @@
 //! one.
 
 use super::tape::Var;
+use super::{ParamId, ParamStore};
 use crate::error::{Error, Result};
-use crate::nn::{ParamId, ParamStore};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 

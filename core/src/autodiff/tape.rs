@@ -6,9 +6,9 @@
 //! so peak memory during backward does not exceed that of the forward pass by much.
 
 use super::grads::Gradients;
+use super::{ParamId, ParamStore};
 use crate::error::{Error, Result};
-use crate::kernels::GradOut;
-use crate::nn::{ParamId, ParamStore};
+use crate::kernels::nchw::GradOut;
 use crate::ops::{self, batchnorm::Stats};
 use crate::rng::Rng;
 use crate::tensor::Tensor;

@@ -1,13 +1,13 @@
 //! File formats read without std: the safetensors layout ([`safetensors`]) with its own small
 //! JSON parser ([`json`]), the checksum and format tags every homnet file carries
-//! ([`checksum`]), and the model configuration stored in a file's metadata.
+//! ([`checksum`]). The model configuration a file's metadata holds is parsed by its owner,
+//! `model::config` (this module knows no model).
 
 pub mod checksum;
 pub mod json;
 pub mod safetensors;
 
 use crate::error::{Error, Result};
-use crate::model::NetConfig;
 use std::prelude::v1::*;
 
 /// Format tags (metadata `format`, `<family>/<version>`) of the files homnet writes. Version 2
@@ -41,37 +41,6 @@ pub fn check_format(found: Option<&str>, current: &str, checked: bool) -> Result
         Some(f) if f.strip_prefix(family) == Some("/1") => Ok(()),
         other => Err(tag_error(format!("metadata 'format' is {other:?}, expected '{current}' (or '{family}/1')"))),
     }
-}
-
-/// Parses the `config` metadata written by homnet (`{"input", "convs", "pool_after", "fc",
-/// "outputs", "dropout"}`) and validates it.
-pub fn parse_net_config(text: &str) -> Result<NetConfig> {
-    let v = json::parse(text.as_bytes())?;
-    let bad =
-        |f: &str| Error::InvalidArgument { op: "parse_net_config", detail: format!("field '{f}' missing or invalid") };
-    let uint = |f: &str| v.get(f).and_then(|x| x.as_usize()).ok_or_else(|| bad(f));
-    let list = |f: &str| -> Result<Vec<usize>> {
-        v.get(f)
-            .and_then(|x| x.as_array())
-            .ok_or_else(|| bad(f))?
-            .iter()
-            .map(|x| x.as_usize().ok_or_else(|| bad(f)))
-            .collect()
-    };
-    let cfg = NetConfig {
-        input: uint("input")?,
-        convs: list("convs")?,
-        pool_after: list("pool_after")?,
-        fc: uint("fc")?,
-        outputs: uint("outputs")?,
-        dropout: v.get("dropout").and_then(|x| x.as_f64()).ok_or_else(|| bad("dropout"))? as f32,
-    };
-    if cfg.convs.len() > 64 || cfg.input > 4096 || cfg.convs.iter().chain([&cfg.fc, &cfg.outputs]).any(|&c| c > 1 << 16)
-    {
-        return Err(Error::InvalidArgument { op: "parse_net_config", detail: format!("implausible sizes in {cfg:?}") });
-    }
-    cfg.validate()?;
-    Ok(cfg)
 }
 
 #[cfg(test)]

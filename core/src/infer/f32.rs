@@ -2,16 +2,16 @@
 //! as the int8 engine, with BatchNorm folded into the convs at load. It equals the training
 //! graph's eval-mode forward to float rounding (tests: 1e-5), and is what calibration observes.
 
+use super::fold::fold_batchnorm;
 use super::plan::{as_words, check_call, conv_geometry, Carved, Plan, Precision};
-use super::tiles::{chunks, conv_layer, PAR_PIXELS, PAR_ROWS};
 use super::Kernels;
 use crate::error::{Error, Result};
-use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors};
-use crate::kernels::dots_f32::{dots, dots_reference};
-use crate::kernels::int8::padded;
+use crate::kernels::nhwc::dots_f32::{dots, dots_reference};
+use crate::kernels::nhwc::padded;
+use crate::kernels::nhwc::rows::{chunks, conv_layer, PAR_PIXELS, PAR_ROWS};
+use crate::model::config::parse_net_config;
 use crate::model::NetConfig;
-use crate::quant::fold::fold_batchnorm;
 use std::prelude::v1::*;
 
 /// BatchNorm's epsilon in homnet's training graph.

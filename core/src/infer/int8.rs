@@ -7,14 +7,14 @@
 //! load.
 
 use super::plan::{as_i8, as_words, check_call, conv_geometry, Carved, Plan, Precision};
-use super::tiles::{chunk_pairs, chunks, conv_layer, conv_layer_by_rows, PAR_PIXELS, PAR_ROWS};
 use crate::error::{Error, Result};
-use crate::format::parse_net_config;
 use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
-use crate::kernels::int8::{dots, dots_reference, padded, requantize, requantize_pixels};
-use crate::kernels::{int8_taps, winograd};
+use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
+use crate::kernels::nhwc::requant::{quantize_value, Requant};
+use crate::kernels::nhwc::rows::{chunk_pairs, chunks, conv_layer, conv_layer_by_rows, PAR_PIXELS, PAR_ROWS};
+use crate::kernels::nhwc::{padded, taps, winograd, ConvGeom};
+use crate::model::config::parse_net_config;
 use crate::model::NetConfig;
-use crate::quant::requant::{quantize_value, Requant};
 use std::prelude::v1::*;
 
 pub const FORMAT: &str = crate::format::INT8;
@@ -56,8 +56,8 @@ pub enum FastConv {
     /// Exact integer Winograd F(2x2, 3x3) ([`winograd`]; x86_64 with AVX2 or AArch64 with NEON,
     /// eligible shapes).
     Winograd(winograd::Weights),
-    /// Tap by tap on channel pairs, for narrow inputs ([`int8_taps`]; x86_64 with AVX2).
-    Taps(int8_taps::Weights),
+    /// Tap by tap on channel pairs, for narrow inputs ([`taps`]; x86_64 with AVX2).
+    Taps(taps::Weights),
 }
 
 impl FastConv {
@@ -65,11 +65,11 @@ impl FastConv {
     /// (64 products per instruction) outruns Winograd on 256-bit `vpmaddwd` (16 products, 2.25x
     /// fewer needed) on paper, so eligible layers stay on [`FastConv::Dots`] there; that choice
     /// is from instruction counts, not measured (no VNNI machine here).
-    pub fn choose(w: &[i8], g: &crate::infer::plan::ConvGeom) -> FastConv {
+    pub fn choose(w: &[i8], g: &ConvGeom) -> FastConv {
         if winograd::available() && winograd::eligible(g) && !crate::kernels::simd::vnni_available() {
             FastConv::Winograd(winograd::Weights::new(w, g))
-        } else if int8_taps::available() && int8_taps::eligible(g) {
-            FastConv::Taps(int8_taps::Weights::new(w, g))
+        } else if taps::available() && taps::eligible(g) {
+            FastConv::Taps(taps::Weights::new(w, g))
         } else {
             FastConv::Dots
         }
@@ -190,12 +190,12 @@ pub fn forward(
         let (co, kp) = (g.cout, g.k_pad);
         let (bias, rq) = (&tab.bias[..co], &tab.rq[..co]);
         match (kernels, &m.fast_convs[i]) {
-            (Kernels::Fast, FastConv::Winograd(wl)) => winograd_layer(g, wl, src, dst, cols, acc, bias, rq),
+            (Kernels::Fast, FastConv::Winograd(wl)) => winograd::layer(g, wl, src, dst, cols, acc, bias, rq),
             (Kernels::Fast, FastConv::Taps(wl)) => {
                 let s = g.side;
                 conv_layer_by_rows(g, dst, rows, |y0, n, out| {
                     chunk_pairs(&mut acc[..n * s * co], PAR_PIXELS * co, out, PAR_PIXELS * co, |j, a, o| {
-                        int8_taps::pixel_sums(g, wl, src, y0 * s + j * PAR_PIXELS, a.len() / co, a);
+                        taps::pixel_sums(g, wl, src, y0 * s + j * PAR_PIXELS, a.len() / co, a);
                         requantize_pixels(a, co, bias, rq, true, o);
                     })
                 });
@@ -231,53 +231,6 @@ pub fn forward(
         *o = (acc[c] as i64 + m.fc2.bias.i32_at(c) as i64) as f32 * dq.f32_at(c);
     }
     Ok(())
-}
-
-/// One conv layer (+ ReLU, + 2x2 max pool) as Winograd F(2x2, 3x3), one tile row (two output
-/// rows) at a time, split over threads in items of [`winograd::chunk_tiles`] tiles. Each item
-/// uses its own part of `cols` for the transformed inputs and then for its int8 outputs (tile
-/// by tile), and of `acc` for the sums; pooling or the copy into `dst` follows in order.
-#[allow(clippy::too_many_arguments)]
-fn winograd_layer(
-    g: &crate::infer::plan::ConvGeom,
-    wl: &winograd::Weights,
-    src: &[i8],
-    dst: &mut [i8],
-    cols: &mut [i8],
-    acc: &mut [i32],
-    bias: &[i32],
-    rq: &[Requant],
-) {
-    let (s, cin, co) = (g.side, g.cin, g.cout);
-    let (tiles, ct) = (s / 2, winograd::chunk_tiles(s));
-    let (acc_len, col_len) = (ct * 4 * co, ct * 32 * cin);
-    let acc = &mut acc[..tiles * 4 * co];
-    let cols = &mut cols[..tiles * 32 * cin];
-    for y0 in (0..s).step_by(2) {
-        chunk_pairs(acc, acc_len, cols, col_len, |i, a, c| {
-            let nt = a.len() / (4 * co);
-            // SAFETY: i16 has no invalid bit patterns; the item starts a multiple of 32 bytes
-            // into the 64-byte aligned region, so the aligned middle is all of it.
-            let (pre, v, _) = unsafe { c.align_to_mut::<i16>() };
-            debug_assert!(pre.is_empty());
-            winograd::tile_sums(g, wl, src, y0, i * ct, nt, v, a);
-            requantize_pixels(a, co, bias, rq, true, &mut c[..a.len()]);
-        });
-        for t in 0..tiles {
-            let y = &cols[(t / ct) * col_len + (t % ct) * 4 * co..][..4 * co];
-            let px = |o: usize| &y[o * co..][..co];
-            if g.pool {
-                let out = &mut dst[((y0 / 2) * (s / 2) + t) * co..][..co];
-                for (c, o) in out.iter_mut().enumerate() {
-                    *o = px(0)[c].max(px(1)[c]).max(px(2)[c]).max(px(3)[c]);
-                }
-            } else {
-                for o in 0..4 {
-                    dst[((y0 + o / 2) * s + 2 * t + o % 2) * co..][..co].copy_from_slice(px(o));
-                }
-            }
-        }
-    }
 }
 
 /// acc = W x for one column `x` (k_pad long); the fast path splits the rows over threads.

@@ -8,9 +8,9 @@
 //! ```
 
 pub mod f32;
+pub mod fold;
 pub mod int8;
 pub mod plan;
-mod tiles;
 
 pub use plan::{Plan, Precision};
 

@@ -9,7 +9,7 @@
 //! scratch is bounded by two rows of the widest layer, not by a whole feature map.
 
 use crate::error::{Error, Result};
-use crate::kernels::int8::padded;
+use crate::kernels::nhwc::{padded, ConvGeom};
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
@@ -30,27 +30,6 @@ pub struct Region {
     /// Layers (inclusive) during which the region holds data that is still needed.
     pub first_layer: usize,
     pub last_layer: usize,
-}
-
-/// Shapes of one conv layer as the engine runs it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ConvGeom {
-    pub side: usize,
-    pub cin: usize,
-    pub cout: usize,
-    pub pool: bool,
-    pub k: usize,
-    pub k_pad: usize,
-}
-
-impl ConvGeom {
-    pub fn out_side(&self) -> usize {
-        if self.pool {
-            self.side / 2
-        } else {
-            self.side
-        }
-    }
 }
 
 /// The layer geometry of a network.

@@ -3,7 +3,7 @@
 //! these. All tensors are row-major; 4-d ones are NCHW. Backward functions *accumulate* into the
 //! gradient buffers (`+=`), like the fast ones.
 
-use super::ConvShape;
+use super::nchw::ConvShape;
 
 /// The element types the references run on: f32 (to check the fast kernels) and f64 (for finite
 /// differences in the gradient tests). All arithmetic happens in f64 either way.

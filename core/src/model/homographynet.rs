@@ -11,9 +11,10 @@
 //! engine share.
 
 use super::NetConfig;
+use crate::autodiff::ParamStore;
 use crate::autodiff::{Tape, Var};
 use crate::error::{Error, Result};
-use crate::nn::{BatchNorm2d, Conv2d, Dropout, Linear, ParamStore};
+use crate::nn::{BatchNorm2d, Conv2d, Dropout, Linear};
 use crate::rng::Rng;
 use std::prelude::v1::*;
 

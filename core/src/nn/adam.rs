@@ -13,8 +13,8 @@
 //! plateau of this regression task far sooner on a CPU budget (docs/training.md).
 
 use crate::autodiff::Gradients;
+use crate::autodiff::{ParamId, ParamStore};
 use crate::error::{Error, Result};
-use crate::nn::{ParamId, ParamStore};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 

@@ -5,9 +5,9 @@
 //! fan_in = in_channels * kh * kw (conv) or in_features (linear); biases 0; BatchNorm gamma 1,
 //! beta 0, running mean 0, running var 1.
 
+use crate::autodiff::{ParamId, ParamStore};
 use crate::autodiff::{Tape, Var};
 use crate::error::Result;
-use crate::nn::{ParamId, ParamStore};
 use crate::ops::batchnorm::{update_running, Stats};
 use crate::rng::Rng;
 use crate::tensor::Tensor;

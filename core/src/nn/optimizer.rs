@@ -2,8 +2,9 @@
 //! state exposed as named tensor slots so a checkpoint can save and restore it exactly.
 
 use crate::autodiff::Gradients;
+use crate::autodiff::ParamStore;
 use crate::error::{Error, Result};
-use crate::nn::{Adam, ParamStore, Sgd};
+use crate::nn::{Adam, Sgd};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 

@@ -8,8 +8,8 @@
 //! ```
 
 use crate::autodiff::Gradients;
+use crate::autodiff::{ParamId, ParamStore};
 use crate::error::{Error, Result};
-use crate::nn::{ParamId, ParamStore};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 

@@ -7,7 +7,7 @@
 
 use super::expect;
 use crate::error::{Error, Result};
-use crate::kernels::norm;
+use crate::kernels::nchw::norm;
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 

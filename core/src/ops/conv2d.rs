@@ -4,7 +4,7 @@
 
 use super::expect;
 use crate::error::Result;
-use crate::kernels::{conv, ConvShape, GradOut};
+use crate::kernels::nchw::{conv, ConvShape, GradOut};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 

@@ -4,7 +4,7 @@
 
 use super::expect;
 use crate::error::{Error, Result};
-use crate::kernels::pointwise;
+use crate::kernels::nchw::pointwise;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 use std::prelude::v1::*;

@@ -3,7 +3,7 @@
 
 use super::expect;
 use crate::error::Result;
-use crate::kernels::gemm::{sgemm_par_cols, sgemv};
+use crate::kernels::nchw::gemm::{sgemm_par_cols, sgemv};
 use crate::kernels::par;
 use crate::tensor::Tensor;
 use std::prelude::v1::*;

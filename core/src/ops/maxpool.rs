@@ -4,7 +4,7 @@
 
 use super::expect;
 use crate::error::{Error, Result};
-use crate::kernels::{pool, GradOut};
+use crate::kernels::nchw::{maxpool, GradOut};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
@@ -20,7 +20,7 @@ pub fn forward(x: &Tensor) -> Result<(Tensor, Vec<u8>)> {
     }
     let mut y = Tensor::for_overwrite(&[n, c, h / 2, w / 2])?;
     let mut argmax = vec![0u8; y.numel()];
-    pool::maxpool2_forward(n * c, h, w, x.data(), y.data_mut(), &mut argmax);
+    maxpool::maxpool2_forward(n * c, h, w, x.data(), y.data_mut(), &mut argmax);
     Ok((y, argmax))
 }
 
@@ -39,6 +39,6 @@ pub fn backward(x_shape: &[usize], argmax: &[u8], d_y: &Tensor, d_x: GradOut<&mu
             detail: format!("argmax must hold {} window positions in 0..4", d_y.numel()),
         });
     }
-    pool::maxpool2_backward(n * c, h, w, argmax, d_y.data(), d_x.map(|t| t.data_mut()));
+    maxpool::maxpool2_backward(n * c, h, w, argmax, d_y.data(), d_x.map(|t| t.data_mut()));
     Ok(())
 }

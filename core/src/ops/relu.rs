@@ -2,7 +2,7 @@
 
 use super::expect;
 use crate::error::Result;
-use crate::kernels::pointwise;
+use crate::kernels::nchw::pointwise;
 use crate::tensor::Tensor;
 
 const OP: &str = "relu";

@@ -2,12 +2,12 @@
 //! `homnet-int8/2` file, with activation scales calibrated on real inputs (module docs of
 //! `quant` state the rules).
 
-use super::requant::{quantize_value, Requant};
 use crate::error::{Error, Result};
 use crate::format::safetensors::{serialize, Dtype};
 use crate::infer::f32::{forward, F32Model, FLayer};
 use crate::infer::int8::FORMAT;
 use crate::infer::{Kernels, Plan, Precision};
+use crate::kernels::nhwc::requant::{quantize_value, Requant};
 use std::prelude::v1::*;
 
 /// Inputs are normalised to [-1, 1]: scale 1/127.

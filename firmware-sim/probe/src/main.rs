@@ -10,7 +10,8 @@ use alloc::vec;
 use core::alloc::{GlobalAlloc, Layout};
 use core::cell::UnsafeCell;
 use core::sync::atomic::{AtomicUsize, Ordering};
-use homnet_core::kernels::{reference, ConvShape};
+use homnet_core::kernels::nchw::ConvShape;
+use homnet_core::kernels::reference;
 use homnet_core::{Rng, Tensor};
 
 core::arch::global_asm!(

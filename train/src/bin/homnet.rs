@@ -405,7 +405,7 @@ fn generate(
     Ok(())
 }
 
-fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool, String> {
+fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool, String> {
     let n = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     if n == 0 {
         return Err("--threads must be at least 1".into());
@@ -469,7 +469,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
         })
         .map_err(|e| format!("cannot install the Ctrl-C handler: {e}"))?;
     }
-    pool(a.threads)?.install(|| {
+    thread_pool(a.threads)?.install(|| {
         let mut trainer = Trainer::new(cfg.clone(), imgs, val, &a.out, a.resume).map_err(|e| e.to_string())?;
         if trainer.iteration() > 0 {
             eprintln!("homnet: resuming at iteration {}", trainer.iteration());
@@ -776,7 +776,7 @@ fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Train(a) => train(*a),
         Command::Eval { model, test, baselines, json, plot, refine, threads } => {
-            pool(threads)?.install(|| eval(&model, &test, &baselines, json.as_deref(), plot.as_deref(), refine))
+            thread_pool(threads)?.install(|| eval(&model, &test, &baselines, json.as_deref(), plot.as_deref(), refine))
         }
         Command::Plot { run, out } => {
             let out = out.unwrap_or_else(|| run.join("training.png"));
@@ -789,7 +789,7 @@ fn run(cli: Cli) -> Result<(), String> {
             estimate(&model, &a, &b, json, viz.as_deref(), gt.as_deref(), &fit, refine, allow_different_sizes)
         }
         Command::EvalPairs { model, dir, baselines, json, threads } => {
-            pool(threads)?.install(|| eval_pairs(model.as_deref(), &dir, &baselines, json.as_deref()))
+            thread_pool(threads)?.install(|| eval_pairs(model.as_deref(), &dir, &baselines, json.as_deref()))
         }
         Command::Demo { images, model, out, pairs, seed, threads } => {
             let d = homnet_train::demo::DemoOptions::default();
@@ -802,7 +802,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 ..d
             };
             let start = std::time::Instant::now();
-            let scores = pool(threads)?
+            let scores = thread_pool(threads)?
                 .install(|| homnet_train::demo::run(&opts, &|m| eprintln!("homnet demo: {m}")))
                 .map_err(|e| e.to_string())?;
             println!("{:<16} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
@@ -867,7 +867,9 @@ fn run(cli: Cli) -> Result<(), String> {
                     return Err("--batch and --reps must be at least 1".into());
                 }
                 let cfg = homnet_core::model::NetConfig::by_name(&preset).map_err(|e| e.to_string())?;
-                pool(threads)?.install(|| homnet_train::bench::engine(cfg, batch, reps)).map_err(|e| e.to_string())
+                thread_pool(threads)?
+                    .install(|| homnet_train::bench::engine(cfg, batch, reps))
+                    .map_err(|e| e.to_string())
             }
             BenchWhat::Infer { model, presets, reps, threads } => {
                 let cfgs = presets
@@ -875,16 +877,16 @@ fn run(cli: Cli) -> Result<(), String> {
                     .map(|p| homnet_core::model::NetConfig::by_name(p))
                     .collect::<homnet_core::Result<Vec<_>>>()
                     .map_err(|e| e.to_string())?;
-                pool(threads)?
+                thread_pool(threads)?
                     .install(|| homnet_train::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)))
                     .map_err(|e| e.to_string())
             }
             BenchWhat::Gemm { threads, reps } => {
-                pool(threads)?.install(|| homnet_train::bench::gemm_bench(reps.max(1)));
+                thread_pool(threads)?.install(|| homnet_train::bench::gemm_bench(reps.max(1)));
                 Ok(())
             }
             BenchWhat::Peak { threads } => {
-                let p = pool(threads)?;
+                let p = thread_pool(threads)?;
                 homnet_train::bench::peak(p.current_num_threads());
                 Ok(())
             }
@@ -893,7 +895,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 let (imgs, _) = load_images(&images, &Preset::PAPER_TRAIN)?;
                 let gen =
                     PairGenerator::new(imgs, Preset::PAPER_TRAIN, 0, augment.build()).map_err(|e| e.to_string())?;
-                pool(threads)?
+                thread_pool(threads)?
                     .install(|| homnet_train::bench::data(&gen, pairs.max(1), reps.max(1)))
                     .map_err(|e| e.to_string())
             }

@@ -9,13 +9,13 @@
 //! - `vnni_dots ok <cases>`: random shapes (rows 1-19, columns 1-9, k_pad 32-1152) with
 //!   non-negative inputs, every result equal to `dots_reference`;
 //! - then `homnet_firmware_sim::run`'s lines, compared with the host's int8 engine bit for bit:
-//!   `kernel_check ok` (`kernels::int8::self_check`), one `pair` line per pair, `arena_bytes`.
+//!   `kernel_check ok` (`kernels::nhwc::dots_int8::self_check`), one `pair` line per pair, `arena_bytes`.
 
 #![no_std]
 #![no_main]
 
 use core::fmt::Write;
-use homnet_core::kernels::int8::{dots, dots_reference};
+use homnet_core::kernels::nhwc::dots_int8::{dots, dots_reference};
 use homnet_core::kernels::simd::vnni_available;
 
 core::arch::global_asm!(

@@ -15,8 +15,9 @@
 
 use super::gemm::{sgemm, sgemm_packed};
 use super::im2col::{col2im, im2col, Im2colB, Im2colTB};
-use super::{par, ConvShape, GradOut};
-use crate::pool::Scratch;
+use super::{ConvShape, GradOut};
+use crate::buffers::Scratch;
+use crate::kernels::par;
 use std::prelude::v1::*;
 
 /// Samples per backward chunk (one weight-gradient partial each).

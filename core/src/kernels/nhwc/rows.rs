@@ -1,10 +1,12 @@
-//! The convolution driver both forward engines share: a 3x3 same conv (+ 2x2 max pool) on NHWC
-//! activations, two output rows at a time, so the column buffer holds two rows of pixels and
-//! pooling happens as soon as its two input rows exist (the plan sizes `cols` and `rows` for
-//! that). The precision-specific part, dot products plus epilogue for a batch of pixels, is the
-//! caller's closure; the engines split it over threads in chunks of [`PAR_PIXELS`] pixels.
+//! The one NHWC convolution driver, shared by both forward engines and every engine kernel: a
+//! 3x3 same conv (+ 2x2 max pool) two output rows at a time, so the column buffer holds two rows
+//! of pixels and pooling happens as soon as its two input rows exist (the plan sizes `cols` and
+//! `rows` for that). The precision-specific part, dot products plus epilogue for a batch of
+//! pixels, is the caller's closure; the engines split it over threads in chunks of
+//! [`PAR_PIXELS`] pixels. Kernels that read the input themselves use [`conv_layer_by_rows`];
+//! Winograd, whose outputs come as 2x2 tiles, ends each tile row with [`store_tile_row`].
 
-use super::plan::ConvGeom;
+use super::ConvGeom;
 #[cfg(feature = "rayon")]
 use crate::kernels::par;
 
@@ -20,14 +22,14 @@ pub(crate) const PAR_ROWS: usize = 64;
 /// on it, so the forward pass never hands a job to rayon's injector queue, which allocates a
 /// block now and then; inside a pool, work-stealing from the workers' own deques does not.
 #[cfg(feature = "rayon")]
-fn in_pool() -> bool {
+fn in_thread_pool() -> bool {
     rayon::current_thread_index().is_some()
 }
 
 /// `f(i, chunk)` over `data.chunks_mut(len)`: in parallel inside a rayon pool, else in order.
 pub(crate) fn chunks<T: Send>(data: &mut [T], len: usize, f: impl Fn(usize, &mut [T]) + Sync + Send) {
     #[cfg(feature = "rayon")]
-    if in_pool() {
+    if in_thread_pool() {
         return par::for_each_chunk_mut(data, len, f);
     }
     data.chunks_mut(len.max(1)).enumerate().for_each(|(i, c)| f(i, c));
@@ -42,7 +44,7 @@ pub(crate) fn chunk_pairs<A: Send, B: Send>(
     f: impl Fn(usize, &mut [A], &mut [B]) + Sync + Send,
 ) {
     #[cfg(feature = "rayon")]
-    if in_pool() {
+    if in_thread_pool() {
         return par::for_each_chunk_pair_mut(a, la, b, lb, f);
     }
     a.chunks_mut(la.max(1)).zip(b.chunks_mut(lb.max(1))).enumerate().for_each(|(i, (x, y))| f(i, x, y));
@@ -116,13 +118,47 @@ fn pool_rows<T: Copy + PartialOrd>(rows: &[T], s: usize, c: usize, out: &mut [T]
     for xo in 0..s / 2 {
         for ch in 0..c {
             let v = |dy: usize, dx: usize| rows[(dy * s + 2 * xo + dx) * c + ch];
-            let mut m = v(0, 0);
-            for (dy, dx) in [(0, 1), (1, 0), (1, 1)] {
-                if v(dy, dx) > m {
-                    m = v(dy, dx);
-                }
+            out[xo * c + ch] = max4(v(0, 0), v(0, 1), v(1, 0), v(1, 1));
+        }
+    }
+}
+
+/// The largest of a 2x2 window, the first one met on ties (the order both drivers use).
+#[inline]
+fn max4<T: Copy + PartialOrd>(a: T, b: T, c: T, d: T) -> T {
+    let mut m = a;
+    for v in [b, c, d] {
+        if v > m {
+            m = v;
+        }
+    }
+    m
+}
+
+/// The driver's last step for kernels whose outputs come in 2x2 tiles (Winograd F(2x2, 3x3)):
+/// stores the tile row covering output rows `y0` and `y0 + 1`. `tile(t)` holds tile t's four
+/// pixels, (0, 0), (0, 1), (1, 0), (1, 1), each `cout` channels; with the layer's pool each
+/// tile is exactly one pooling window.
+#[inline]
+pub(crate) fn store_tile_row<'c, T: Copy + PartialOrd + 'c>(
+    g: &ConvGeom,
+    y0: usize,
+    dst: &mut [T],
+    tile: impl Fn(usize) -> &'c [T],
+) {
+    let (s, co) = (g.side, g.cout);
+    for t in 0..s / 2 {
+        let y = tile(t);
+        let px = |o: usize| &y[o * co..][..co];
+        if g.pool {
+            let out = &mut dst[((y0 / 2) * (s / 2) + t) * co..][..co];
+            for (c, o) in out.iter_mut().enumerate() {
+                *o = max4(px(0)[c], px(1)[c], px(2)[c], px(3)[c]);
             }
-            out[xo * c + ch] = m;
+        } else {
+            for o in 0..4 {
+                dst[((y0 + o / 2) * s + 2 * t + o % 2) * co..][..co].copy_from_slice(px(o));
+            }
         }
     }
 }

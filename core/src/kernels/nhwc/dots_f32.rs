@@ -1,6 +1,6 @@
 //! Dot products of f32 rows for the planned forward engine (`infer::f32`), with the bias added.
 //!
-//! Layout as in [`crate::kernels::int8`]: weights [rows][k_pad], activations [cols][k_pad], the
+//! Layout as in [`super::dots_int8`]: weights [rows][k_pad], activations [cols][k_pad], the
 //! same `k_pad` (a multiple of [`LANES`], zero-padded); out[c * rows + r].
 //!
 //! The order of every floating-point operation is part of the specification, so the result is

@@ -2,8 +2,8 @@
 //! col [K = C*KH*KW, P = OH*OW] with col[(c, ky, kx), (oy, ox)] = x[c, oy*s+ky-p, ox*s+kx-p]
 //! (0 in the padding), so that y = W[M, K] * col. `col2im` is its adjoint: dx += col^T-scatter.
 
-use super::simd::packed::PackB;
 use super::ConvShape;
+use crate::kernels::simd::packed::PackB;
 use std::prelude::v1::*;
 
 /// The range of output coordinates o in 0..out for which o*stride + tap - pad lies in 0..size.

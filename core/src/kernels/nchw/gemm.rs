@@ -13,8 +13,8 @@
 //! a given machine. The two backends may differ from each other in the last bits; both are
 //! tested against `reference::gemm`.
 
-use super::par;
-use super::simd::{self, packed, Isa};
+use crate::kernels::par;
+use crate::kernels::simd::{self, packed, Isa};
 
 /// Which GEMM implementation runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -12,8 +12,8 @@
 
 #![cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 
-use crate::infer::plan::ConvGeom;
-use crate::kernels::int8::Relaid;
+use super::ConvGeom;
+use super::Relaid;
 use std::prelude::v1::*;
 
 /// Widest input this kernel is used for (wider layers run as Winograd or on the dot kernel).
@@ -144,7 +144,8 @@ mod avx2 {
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
     use super::*;
-    use crate::kernels::int8::{dots_reference, padded};
+    use crate::kernels::nhwc::dots_int8::dots_reference;
+    use crate::kernels::nhwc::padded;
     use crate::rng::Rng;
 
     fn geom(side: usize, cin: usize, cout: usize) -> ConvGeom {

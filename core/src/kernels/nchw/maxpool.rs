@@ -2,7 +2,8 @@
 //! `reference::maxpool2_forward` / `maxpool2_backward`: `argmax[o]` is the window position
 //! (0..4, row-major: 2*dy + dx) of the chosen input; ties go to the first.
 
-use super::{par, GradOut};
+use super::GradOut;
+use crate::kernels::par;
 
 /// Planes per parallel task.
 const PLANES_PER_TASK: usize = 8;

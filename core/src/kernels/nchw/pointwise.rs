@@ -2,7 +2,7 @@
 //! These are simple enough that the plain loop is both reference and fast path; the reference
 //! module keeps its own copy so the tests compare two independent writings.
 
-use super::par;
+use crate::kernels::par;
 use crate::rng::Rng;
 
 const CHUNK: usize = 1 << 14;

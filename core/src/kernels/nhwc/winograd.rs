@@ -14,7 +14,7 @@
 //! For cin <= [`MAX_CIN`] no partial sum leaves int32 (|sum| <= 9 * 1152 * 512 * cin < 2^31), and
 //! 4 y is exactly four times the direct sum, so `y = (4 y) >> 2` is the direct convolution's
 //! int32 accumulator bit for bit; bias, requantisation and ReLU then run unchanged
-//! ([`super::int8::requantize`]). The tests compare the whole layer with the direct reference
+//! ([`super::dots_int8::requantize`]). The tests compare the whole layer with the direct reference
 //! (`dots_reference` on im2col rows), extremes included.
 //!
 //! Layouts (int16): transformed weights `[16 xi][cout / 16][cin / 2][16 cout][2 cin]`, so one
@@ -25,8 +25,11 @@
 // `available` (false) are used.
 #![cfg_attr(not(any(target_arch = "x86_64", target_arch = "aarch64")), allow(dead_code))]
 
-use crate::infer::plan::ConvGeom;
-use crate::kernels::int8::Relaid;
+use super::dots_int8::requantize_pixels;
+use super::requant::Requant;
+use super::rows::{chunk_pairs, store_tile_row};
+use super::ConvGeom;
+use super::Relaid;
 use std::prelude::v1::*;
 
 /// Largest input channel count for which every sum stays inside int32 (see the module docs).
@@ -510,11 +513,47 @@ mod neon {
     }
 }
 
+/// One conv layer (+ ReLU, + 2x2 max pool) as Winograd F(2x2, 3x3), one tile row (two output
+/// rows) at a time, split over threads in items of [`chunk_tiles`] tiles. Each item
+/// uses its own part of `cols` for the transformed inputs and then for its int8 outputs (tile
+/// by tile), and of `acc` for the sums; pooling or the copy into `dst` follows in order
+/// ([`store_tile_row`]).
+#[allow(clippy::too_many_arguments)]
+pub fn layer(
+    g: &ConvGeom,
+    wl: &Weights,
+    src: &[i8],
+    dst: &mut [i8],
+    cols: &mut [i8],
+    acc: &mut [i32],
+    bias: &[i32],
+    rq: &[Requant],
+) {
+    let (s, cin, co) = (g.side, g.cin, g.cout);
+    let (tiles, ct) = (s / 2, chunk_tiles(s));
+    let (acc_len, col_len) = (ct * 4 * co, ct * 32 * cin);
+    let acc = &mut acc[..tiles * 4 * co];
+    let cols = &mut cols[..tiles * 32 * cin];
+    for y0 in (0..s).step_by(2) {
+        chunk_pairs(acc, acc_len, cols, col_len, |i, a, c| {
+            let nt = a.len() / (4 * co);
+            // SAFETY: i16 has no invalid bit patterns; the item starts a multiple of 32 bytes
+            // into the 64-byte aligned region, so the aligned middle is all of it.
+            let (pre, v, _) = unsafe { c.align_to_mut::<i16>() };
+            debug_assert!(pre.is_empty());
+            tile_sums(g, wl, src, y0, i * ct, nt, v, a);
+            requantize_pixels(a, co, bias, rq, true, &mut c[..a.len()]);
+        });
+        store_tile_row(g, y0, dst, |t| &cols[(t / ct) * col_len + (t % ct) * 4 * co..][..4 * co]);
+    }
+}
+
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
     use super::*;
-    use crate::infer::plan::ConvGeom;
-    use crate::kernels::int8::{dots_reference, padded};
+    use crate::kernels::nhwc::dots_int8::dots_reference;
+    use crate::kernels::nhwc::padded;
+    use crate::kernels::nhwc::ConvGeom;
     use crate::rng::Rng;
 
     fn geom(side: usize, cin: usize, cout: usize) -> ConvGeom {

@@ -2,7 +2,7 @@
 //! planes (element-wise parts). Same contract as the `reference::batchnorm_*` functions.
 //! Reductions use 8 f64 lanes in a fixed order, so they are both accurate and deterministic.
 
-use super::par;
+use crate::kernels::par;
 use std::prelude::v1::*;
 
 /// (sum x, sum x^2) in f64 with 8 independent lanes.

@@ -2,7 +2,7 @@
 //! and the fused epilogue (bias, fixed-point requantisation, ReLU, clamp to int8).
 //!
 //! Layout: a weight matrix is [rows][k_pad] and an activation matrix [cols][k_pad], both int8
-//! row-major with the same `k_pad` (a multiple of [`K_ALIGN`], zero-padded), so every dot
+//! row-major with the same `k_pad` (a multiple of [`K_ALIGN`](super::K_ALIGN), zero-padded), so every dot
 //! product runs over contiguous memory. Sums are exact in int32 for k <= 2^17 (|w|, |x| <= 127),
 //! so every kernel gives the same bits as the plain loop whatever its order of summation.
 //!
@@ -12,19 +12,9 @@
 //! Mainline with the DSP extension) the `SMLAD` kernel: two 16 x 16-bit products and their sum
 //! per instruction.
 
-use crate::quant::requant::Requant;
+use super::requant::Requant;
+use super::{K_ALIGN, MAX_K};
 use std::prelude::v1::*;
-
-/// Inner dimensions are padded to this many elements.
-pub const K_ALIGN: usize = 32;
-
-/// Largest inner dimension whose int32 sums cannot overflow.
-pub const MAX_K: usize = 1 << 17;
-
-/// `k` rounded up to [`K_ALIGN`].
-pub fn padded(k: usize) -> usize {
-    k.div_ceil(K_ALIGN) * K_ALIGN
-}
 
 /// out[c * rows + r] = sum_k w[r][k] x[c][k] for r < rows, c < cols (plain loops).
 pub fn dots_reference(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
@@ -93,30 +83,6 @@ pub fn requantize(acc: &[i32], bias: &[i32], requant: &[Requant], relu: bool, ou
             let y = ((mag + (1i64 << (rq.shift - 1))) >> rq.shift ^ sign) - sign;
             *o = y.clamp(-127, 127) as i8;
         }
-    }
-}
-
-/// An int8 conv layer's weights re-laid out as int16 for one of the fast conv kernels
-/// ([`super::winograd`], [`super::int8_taps`]); `L` names the layout, so one kernel's weights
-/// cannot be handed to the other.
-#[derive(Clone, PartialEq, Eq)]
-pub struct Relaid<L> {
-    pub cin: usize,
-    pub cout: usize,
-    pub values: Vec<i16>,
-    layout: core::marker::PhantomData<L>,
-}
-
-impl<L> Relaid<L> {
-    pub(crate) fn from_values(cin: usize, cout: usize, values: Vec<i16>) -> Relaid<L> {
-        Relaid { cin, cout, values, layout: core::marker::PhantomData }
-    }
-}
-
-impl<L> core::fmt::Debug for Relaid<L> {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        let name = core::any::type_name::<L>().rsplit("::").next().unwrap_or("?");
-        write!(f, "Relaid<{name}> {{ cin: {}, cout: {}, {} values }}", self.cin, self.cout, self.values.len())
     }
 }
 
@@ -569,6 +535,7 @@ pub fn self_check() -> Result<(), (usize, usize, usize)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::nhwc::padded;
     use crate::rng::Rng;
 
     #[test]

@@ -1,0 +1,125 @@
+//! The training side's kernels (`ops/` wraps them with shape checks, `autodiff/` records them):
+//! f32 NCHW batches, each op forward and backward, parallel over disjoint outputs with a work
+//! split that does not depend on the thread count. Each has a plain-loop twin in
+//! [`super::reference`].
+//!
+//! - [`conv`]: convolution by [`im2col`] + [`gemm`] (own AVX-512 / AVX2 micro-kernels where the
+//!   CPU has them, `matrixmultiply` otherwise), and its backward pass.
+//! - [`norm`]: BatchNorm statistics, normalisation and backward; [`maxpool`]: 2x2 max pool;
+//!   [`pointwise`]: ReLU, dropout masks and other element-wise passes.
+
+pub mod conv;
+pub mod gemm;
+pub mod im2col;
+pub mod maxpool;
+pub mod norm;
+pub mod pointwise;
+
+use crate::error::{Error, Result};
+use std::prelude::v1::*;
+
+/// How a backward kernel writes an input gradient.
+#[derive(Debug)]
+pub enum GradOut<T> {
+    /// Add into the existing values (`+=`), the general case.
+    Accumulate(T),
+    /// Write every element, ignoring the prior contents: for a gradient nobody has started yet,
+    /// so the buffer needs no zeroing pass.
+    Overwrite(T),
+}
+
+impl<T> GradOut<T> {
+    pub fn is_overwrite(&self) -> bool {
+        matches!(self, GradOut::Overwrite(_))
+    }
+
+    pub fn get(&self) -> &T {
+        match self {
+            GradOut::Accumulate(t) | GradOut::Overwrite(t) => t,
+        }
+    }
+
+    pub fn into_inner(self) -> T {
+        match self {
+            GradOut::Accumulate(t) | GradOut::Overwrite(t) => t,
+        }
+    }
+
+    pub fn map<U>(self, f: impl FnOnce(T) -> U) -> GradOut<U> {
+        match self {
+            GradOut::Accumulate(t) => GradOut::Accumulate(f(t)),
+            GradOut::Overwrite(t) => GradOut::Overwrite(f(t)),
+        }
+    }
+}
+
+/// The geometry of a 2-d convolution over NCHW input with an [M, C, KH, KW] weight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvShape {
+    pub n: usize,
+    pub c: usize,
+    pub h: usize,
+    pub w: usize,
+    pub m: usize,
+    pub kh: usize,
+    pub kw: usize,
+    pub stride: usize,
+    pub pad: usize,
+    pub oh: usize,
+    pub ow: usize,
+}
+
+impl ConvShape {
+    /// Validates the geometry: positive sizes, stride >= 1, and a kernel that fits the padded
+    /// input. Output size is `(h + 2 pad - kh) / stride + 1` (floor), as in PyTorch.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        n: usize,
+        c: usize,
+        h: usize,
+        w: usize,
+        m: usize,
+        kh: usize,
+        kw: usize,
+        stride: usize,
+        pad: usize,
+    ) -> Result<ConvShape> {
+        let op = "conv2d";
+        if n == 0 || c == 0 || h == 0 || w == 0 || m == 0 || kh == 0 || kw == 0 {
+            return Err(Error::Empty { op, what: "input or weight (a dimension is zero)" });
+        }
+        if stride == 0 {
+            return Err(Error::InvalidArgument { op, detail: "stride must be at least 1".into() });
+        }
+        if h + 2 * pad < kh || w + 2 * pad < kw {
+            return Err(Error::InvalidArgument {
+                op,
+                detail: format!("kernel {kh}x{kw} is larger than the padded input {}x{}", h + 2 * pad, w + 2 * pad),
+            });
+        }
+        if pad >= kh.max(kw) {
+            return Err(Error::InvalidArgument {
+                op,
+                detail: format!("padding {pad} must be smaller than the kernel {kh}x{kw}"),
+            });
+        }
+        let oh = (h + 2 * pad - kh) / stride + 1;
+        let ow = (w + 2 * pad - kw) / stride + 1;
+        Ok(ConvShape { n, c, h, w, m, kh, kw, stride, pad, oh, ow })
+    }
+
+    /// Rows of the im2col matrix: C * KH * KW.
+    pub fn k(&self) -> usize {
+        self.c * self.kh * self.kw
+    }
+
+    /// Output pixels per sample: OH * OW.
+    pub fn pixels(&self) -> usize {
+        self.oh * self.ow
+    }
+
+    /// Multiply-adds * 2 of the forward pass.
+    pub fn flops(&self) -> f64 {
+        2.0 * (self.n * self.m * self.pixels() * self.k()) as f64
+    }
+}
