@@ -6,6 +6,7 @@
 
 pub mod atomic;
 pub mod bench;
+pub mod cascade;
 pub mod checkpoint;
 pub mod data;
 pub mod demo;
@@ -15,6 +16,7 @@ pub mod eval;
 pub mod limits;
 pub mod peak;
 pub mod plot;
+pub mod provenance;
 pub mod quantize;
 pub mod trainer;
 pub mod viz;

@@ -49,7 +49,7 @@ pub fn quantize_file(
             meta.push((key.to_string(), v.to_string()));
         }
     }
-    meta.push(("source_model".into(), model.display().to_string()));
+    meta.push(("source_model".into(), crate::provenance::describe(&[model.to_path_buf()])?));
     meta.push(("calibration_pairs".into(), format!("{pairs} pairs, seed {seed}, paper-train geometry")));
     meta.push(("program".into(), format!("homnet {}", env!("CARGO_PKG_VERSION"))));
     let q = quantize(&fm, &maxima, &meta)?;

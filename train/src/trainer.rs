@@ -29,6 +29,7 @@ use std::time::Instant;
 const DROPOUT_STREAM: u64 = 0xD20F_0D20;
 const INIT_STREAM: u64 = 0x1A17;
 const VAL_SEED: u64 = 0x7A1;
+const RESIDUAL_STREAM: u64 = 0x5E51_D0A1;
 
 /// Which head the network has.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,6 +80,16 @@ pub struct TrainConfig {
     /// Start from another run's weights (tensors whose name and shape match; e.g. a run at a
     /// smaller rho, or the regression trunk for the classification head).
     pub init_from: Option<PathBuf>,
+    /// A later cascade stage: the earlier stages' files, in order (empty: a first stage). Pairs
+    /// are made as the stage sees them at test time (`data::residuals`).
+    pub stage_of: Vec<PathBuf>,
+    /// Training pairs on which the earlier stages' errors are measured at start-up.
+    pub residual_pairs: usize,
+    /// Set by [`Trainer::new`]: the earlier stages' file names and checksums (recorded in the
+    /// config, so a resume with other stage files is refused).
+    pub stage_source: Option<String>,
+    /// Set by [`Trainer::new`]: `init_from`'s file name and checksum (no machine's path).
+    pub init_source: Option<String>,
 }
 
 impl TrainConfig {
@@ -104,6 +115,10 @@ impl TrainConfig {
             val_every: 1000,
             val_pairs: 1000,
             init_from: None,
+            stage_of: Vec::new(),
+            residual_pairs: 2048,
+            stage_source: None,
+            init_source: None,
         }
     }
 
@@ -150,6 +165,9 @@ impl TrainConfig {
         if !(self.target_scale > 0.0 && self.target_scale.is_finite()) {
             return bad(format!("the target scale must be positive, got {}", self.target_scale));
         }
+        if !self.stage_of.is_empty() && self.residual_pairs == 0 {
+            return bad("a later stage needs --residual-pairs of at least 1".into());
+        }
         if self.checkpoint_every == 0 || self.keep_checkpoints == 0 {
             return bad("checkpoint interval and the number kept must be at least 1".into());
         }
@@ -179,7 +197,9 @@ impl TrainConfig {
             "lr_step": self.lr_step, "lr_gamma": self.lr_gamma, "iterations": self.iterations, "seed": self.seed,
             "checkpoint_every": self.checkpoint_every, "keep_checkpoints": self.keep_checkpoints,
             "val_every": self.val_every, "val_pairs": self.val_pairs,
-            "init_from": self.init_from.as_ref().map(|p| p.display().to_string()),
+            "init_from": self.init_source.clone().or_else(|| self.init_from.as_ref().map(|p| crate::provenance::file_name(p))),
+            "stage_of": self.stage_source,
+            "residual_pairs": if self.stage_of.is_empty() { None } else { Some(self.residual_pairs) },
         })
         .to_string()
     }
@@ -235,7 +255,9 @@ impl Trainer {
         let mut store = ParamStore::new();
         let mut init = Rng::new(cfg.seed).split(INIT_STREAM);
         let mut net = HomographyNet::new(cfg.net.clone(), &mut store, &mut init)?;
+        let mut cfg = cfg;
         if let Some(src) = &cfg.init_from {
+            cfg.init_source = Some(crate::provenance::describe(std::slice::from_ref(src))?);
             let skipped = checkpoint::init_from(src, &mut net, &mut store)?;
             if !skipped.is_empty() {
                 eprintln!("homnet: initialised from {}; kept fresh: {}", src.display(), skipped.join(", "));
@@ -247,10 +269,32 @@ impl Trainer {
                 Optimizer::Adam(Adam::new(&store, beta1, beta2, eps, cfg.weight_decay)?)
             }
         };
-        let gen = PairGenerator::new(images, cfg.data, cfg.seed, cfg.augment.clone())?;
+        let mut gen = PairGenerator::new(images.clone(), cfg.data, cfg.seed, cfg.augment.clone())?;
+        let residuals = if cfg.stage_of.is_empty() {
+            None
+        } else {
+            let mut earlier = crate::cascade::Cascade::load(&cfg.stage_of)?;
+            let plain = PairGenerator::new(images, cfg.data, cfg.seed ^ RESIDUAL_STREAM, Augment::default())?;
+            let r = Arc::new(crate::cascade::measure_residuals(&mut earlier, &plain, 0, cfg.residual_pairs)?);
+            eprintln!(
+                "homnet: a later stage after {}: their error on {} training pairs: MACE {:.2} px, rms {:.2} px per coordinate",
+                r.source,
+                r.rows.len(),
+                r.mace(),
+                r.rms()
+            );
+            cfg.stage_source = Some(r.source.clone());
+            gen = gen.with_residuals(r.clone());
+            Some(r)
+        };
         let val = match (&val_images, cfg.val_every) {
             (Some(v), n) if n > 0 && cfg.val_pairs > 0 => {
-                PairGenerator::new(v.clone(), cfg.data, VAL_SEED, Augment::default())?.batch(0, cfg.val_pairs)?
+                let g = PairGenerator::new(v.clone(), cfg.data, VAL_SEED, Augment::default())?;
+                let g = match &residuals {
+                    Some(r) => g.with_residuals(r.clone()),
+                    None => g,
+                };
+                g.batch(0, cfg.val_pairs)?
             }
             _ => Vec::new(),
         };
@@ -468,8 +512,13 @@ fn same_run(a: &str, b: &str) -> bool {
         let o = v.as_object_mut()?;
         o.remove("iterations");
         // Fields added later with a null default (files written before them lack the key).
-        if o.get("init_from").is_some_and(|x| x.is_null()) {
-            o.remove("init_from");
+        // Where the weights started does not matter once a checkpoint holds them (and files
+        // written before init_from was recorded as a name and checksum held a path).
+        o.remove("init_from");
+        for key in ["stage_of", "residual_pairs"] {
+            if o.get(key).is_some_and(|x| x.is_null()) {
+                o.remove(key);
+            }
         }
         Some(v)
     };

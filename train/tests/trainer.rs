@@ -302,3 +302,54 @@ fn init_from_copies_matching_tensors() {
     let r = Trainer::new(other, imgs, None, tempfile::tempdir().unwrap().path(), false);
     assert!(r.is_err_and(|e| e.to_string().contains("cannot initialise 'conv1.weight'")));
 }
+
+/// A later cascade stage: trained after an earlier stage's file (its errors measured at start,
+/// recorded with the file's checksum), resumable bit for bit, and scored as a cascade; a stage
+/// for another network is refused, naming the stage.
+#[test]
+fn a_later_stage_trains_on_residual_pairs_and_cascades_refuse_mismatched_stages() {
+    use homnet_train::cascade::Cascade;
+    let imgs = images();
+    let stop = AtomicBool::new(false);
+    let meta = BTreeMap::new();
+    let first_dir = tempfile::tempdir().unwrap();
+    let mut first =
+        Trainer::new(TrainConfig { val_every: 0, ..tiny() }, imgs.clone(), None, first_dir.path(), false).unwrap();
+    let stage1 = first.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap().weights.unwrap();
+    let later = || TrainConfig {
+        stage_of: vec![stage1.clone()],
+        residual_pairs: 40,
+        init_from: Some(stage1.clone()),
+        val_every: 0,
+        ..tiny()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let mut straight = Trainer::new(later(), imgs.clone(), None, dir.path(), false).unwrap();
+    let out = straight.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    let config = std::fs::read_to_string(dir.path().join("config.json")).unwrap();
+    assert!(config.contains("\"stage_of\":\"model.safetensors (crc32:"), "{config}");
+    assert!(!config.contains(&*first_dir.path().to_string_lossy()), "an absolute path in {config}");
+    // Resume: 3 + 3 iterations equal 6 straight (the residuals are measured again, identically).
+    let split = tempfile::tempdir().unwrap();
+    let mut a =
+        Trainer::new(TrainConfig { iterations: 3, ..later() }, imgs.clone(), None, split.path(), false).unwrap();
+    a.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    drop(a);
+    let mut b = Trainer::new(later(), imgs.clone(), None, split.path(), true).unwrap();
+    b.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    assert_eq!(weights_of(&straight), weights_of(&b), "a later stage: n + resume + n differs from 2n");
+    // The two files load as a cascade.
+    let stage2 = out.weights.unwrap();
+    let c = Cascade::load(&[stage1.clone(), stage2.clone()]).unwrap();
+    assert_eq!((c.stages.len(), c.name().as_str()), (2, "cascade2-regression"));
+    // A stage of another network is refused, naming it.
+    let other_dir = tempfile::tempdir().unwrap();
+    let other = TrainConfig { net: NetConfig { convs: vec![5, 7], ..tiny().net }, val_every: 0, ..tiny() };
+    let mut o = Trainer::new(other, imgs, None, other_dir.path(), false).unwrap();
+    let other_w = o.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap().weights.unwrap();
+    let e = match Cascade::load(&[stage1, other_w]) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("a cascade of two different networks loaded"),
+    };
+    assert!(e.contains("cascade stage 2") && e.contains("differs from stage 1"), "{e}");
+}

@@ -125,6 +125,14 @@ struct TrainArgs {
     /// Start from another run's weights or checkpoint (matching tensors only).
     #[arg(long)]
     init_from: Option<PathBuf>,
+    /// Train a later cascade stage after these earlier stages (weights files, in order;
+    /// repeatable): A is warped by their estimate with an error drawn from their errors
+    /// measured at start-up, and the label is the residual (docs/training.md, "Cascades").
+    #[arg(long)]
+    stage_of: Vec<PathBuf>,
+    /// Training pairs on which the earlier stages' errors are measured (with --stage-of).
+    #[arg(long, default_value_t = 2048)]
+    residual_pairs: usize,
     #[command(flatten)]
     augment: AugmentArgs,
 }
@@ -152,6 +160,10 @@ enum Command {
         /// Draw the paper's bar chart (MACE per method, beside the paper's figures) as a PNG.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// A cascade: stage files in order, comma-separated (stage 1 first); repeatable, one
+        /// row each. Each stage file alone is a one-stage model.
+        #[arg(long)]
+        cascade: Vec<String>,
         /// Also score each model with this many refinement passes (beyond the paper).
         #[arg(long, default_value_t = 0)]
         refine: usize,
@@ -453,6 +465,10 @@ fn train(a: TrainArgs) -> Result<(), String> {
         val_every: a.val_every,
         val_pairs: a.val_pairs,
         init_from: a.init_from.clone(),
+        stage_of: a.stage_of.clone(),
+        residual_pairs: a.residual_pairs,
+        stage_source: None,
+        init_source: None,
     };
     cfg.validate().map_err(|e| e.to_string())?;
     let (imgs, report) = load_images(&a.images, &cfg.data)?;
@@ -509,6 +525,7 @@ fn train(a: TrainArgs) -> Result<(), String> {
 
 fn eval(
     models: &[PathBuf],
+    cascades: &[Vec<PathBuf>],
     test: &std::path::Path,
     baselines: &[String],
     json: Option<&std::path::Path>,
@@ -521,8 +538,8 @@ fn eval(
             return Err(format!("unknown baseline '{b}' (identity, orb)"));
         }
     }
-    if models.is_empty() && baselines.is_empty() {
-        return Err("nothing to evaluate: give --model and/or --baselines".into());
+    if models.is_empty() && cascades.is_empty() && baselines.is_empty() {
+        return Err("nothing to evaluate: give --model, --cascade and/or --baselines".into());
     }
     let ds = dataset::read_dataset(test).map_err(|e| e.to_string())?;
     let mut loaded = Vec::new();
@@ -549,6 +566,15 @@ fn eval(
         if refine > 0 {
             let b = bar("network + refinement");
             let s = eval::network(m, &ds, refine, &|n| b.set_position(n as u64)).map_err(|e| e.to_string())?;
+            b.finish_and_clear();
+            methods.push(s);
+        }
+    }
+    for paths in cascades {
+        let mut c = homnet_train::cascade::Cascade::load(paths).map_err(|e| e.to_string())?;
+        for extra in if refine > 0 { vec![0, refine] } else { vec![0] } {
+            let b = bar("cascade");
+            let s = eval::cascade(&mut c, &ds, extra, &|n| b.set_position(n as u64)).map_err(|e| e.to_string())?;
             b.finish_and_clear();
             methods.push(s);
         }
@@ -775,8 +801,11 @@ fn eval_pairs(
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Train(a) => train(*a),
-        Command::Eval { model, test, baselines, json, plot, refine, threads } => {
-            thread_pool(threads)?.install(|| eval(&model, &test, &baselines, json.as_deref(), plot.as_deref(), refine))
+        Command::Eval { model, test, baselines, json, plot, cascade, refine, threads } => {
+            let cascades: Vec<Vec<PathBuf>> =
+                cascade.iter().map(|c| c.split(',').filter(|s| !s.is_empty()).map(PathBuf::from).collect()).collect();
+            thread_pool(threads)?
+                .install(|| eval(&model, &cascades, &test, &baselines, json.as_deref(), plot.as_deref(), refine))
         }
         Command::Plot { run, out } => {
             let out = out.unwrap_or_else(|| run.join("training.png"));

@@ -5,11 +5,13 @@
 //! - [`pairs`]: the paper's pair generator, a pure function of (seed, index).
 //! - [`augment`]: optional photometric augmentations (off by default).
 //! - [`dataset`]: fixed data sets on disk (safetensors) and their reader.
+//! - [`residuals`]: pairs for a later cascade stage (A warped by a sampled earlier estimate).
 
 pub mod augment;
 pub mod dataset;
 pub mod image_io;
 pub mod pairs;
+pub mod residuals;
 
 pub use image_io::{decode_image, load_dir, load_image, scan_dir, GrayImage, LoadReport};
 pub use pairs::{Pair, PairGenerator, Preset};

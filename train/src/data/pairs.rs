@@ -14,6 +14,7 @@
 
 use super::augment::Augment;
 use super::image_io::GrayImage;
+use super::residuals::Residuals;
 use crate::error::{Error, Result};
 use homnet_core::geometry::{b_to_a_from_offsets, patch_corners, Homography};
 use homnet_core::Rng;
@@ -104,6 +105,8 @@ pub struct PairGenerator {
     preset: Preset,
     seed: u64,
     augment: Augment,
+    /// For a later cascade stage: the earlier stages' measured errors ([`Residuals`]).
+    residuals: Option<Arc<Residuals>>,
 }
 
 impl std::fmt::Debug for PairGenerator {
@@ -113,6 +116,7 @@ impl std::fmt::Debug for PairGenerator {
             .field("preset", &self.preset)
             .field("seed", &self.seed)
             .field("augment", &self.augment)
+            .field("residuals", &self.residuals.as_ref().map(|r| (r.rows.len(), &r.source)))
             .finish()
     }
 }
@@ -134,7 +138,15 @@ impl PairGenerator {
                 g.width, g.height, preset.name, preset.width, preset.height
             )));
         }
-        Ok(PairGenerator { images, preset, seed, augment })
+        Ok(PairGenerator { images, preset, seed, augment, residuals: None })
+    }
+
+    /// The same generator making pairs for a later cascade stage: each pair's A is warped by an
+    /// estimate with one of `residuals`' measured errors, and its label is the residual
+    /// (`data::residuals`). Pair i stays a function of (seed, i).
+    pub fn with_residuals(mut self, residuals: Arc<Residuals>) -> PairGenerator {
+        self.residuals = Some(residuals);
+        self
     }
 
     pub fn preset(&self) -> &Preset {
@@ -171,6 +183,10 @@ impl PairGenerator {
         }
         let mut b = vec![0.0f32; size * size];
         warp_window(img, &b_to_a, x, y, size, &mut b);
+        let label = match &self.residuals {
+            Some(r) => r.apply(&mut a, size, &d, &mut rng.split(3))?,
+            None => d,
+        };
         let mut ra = rng.split(1);
         let mut rb = rng.split(2);
         self.augment.apply(&mut a, size, &mut ra);
@@ -178,7 +194,7 @@ impl PairGenerator {
         Ok(Pair {
             a,
             b,
-            offsets: d.map(|v| v as f32),
+            offsets: label.map(|v| v as f32),
             corners: corners.map(|c| [c[0] as f32, c[1] as f32]),
             image: img_i as u32,
         })

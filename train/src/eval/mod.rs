@@ -9,6 +9,7 @@
 pub mod orb;
 pub mod real_pairs;
 
+use crate::cascade::{predict_stages, Cascade};
 use crate::checkpoint;
 use crate::data::dataset::Dataset;
 use crate::data::GrayImage;
@@ -16,7 +17,7 @@ use crate::error::{Error, Result};
 use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
 use homnet_core::geometry::mean_corner_error;
-use homnet_core::model::heads::{decode_classification, normalize_input, regression_offset, Bins, Decoded};
+use homnet_core::model::heads::{decode_classification, regression_offset, Bins, Decoded};
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::{Rng, Tensor};
 use std::path::Path;
@@ -223,53 +224,40 @@ pub fn identity(ds: &Dataset) -> Result<Score> {
 /// `refine` > 0 (beyond the paper): A is warped by the current estimate and the network's
 /// residual estimate composed on, that many times (`estimate` module docs).
 pub fn network(model: &mut Model, ds: &Dataset, refine: usize, progress: &dyn Fn(usize)) -> Result<Score> {
-    use homnet_core::geometry::{a_to_b_from_offsets, offsets_from_b_to_a, patch_corners};
-    let side = model.config.input;
-    let scale = ds.patch as f32 / side as f32;
     let name = if refine > 0 { format!("{}+refine{refine}", model.name()) } else { model.name() };
-    let corners = patch_corners(0.0, 0.0, side as f64);
-    let rho = model.rho as f64;
+    let passes: Vec<usize> = vec![0; 1 + refine];
+    stages_score(std::slice::from_mut(model), &passes, &name, ds, progress)
+}
+
+/// A cascade on every test pair of `ds` (stages in order, then `refine` more passes of the last).
+pub fn cascade(c: &mut Cascade, ds: &Dataset, refine: usize, progress: &dyn Fn(usize)) -> Result<Score> {
+    let passes = c.passes(refine);
+    let name = if refine > 0 { format!("{}+refine{refine}", c.name()) } else { c.name() };
+    stages_score(&mut c.stages, &passes, &name, ds, progress)
+}
+
+fn stages_score(
+    stages: &mut [Model],
+    passes: &[usize],
+    name: &str,
+    ds: &Dataset,
+    progress: &dyn Fn(usize),
+) -> Result<Score> {
+    let side = stages[0].config.input;
+    let scale = ds.patch as f32 / side as f32;
     let mut errors = Vec::with_capacity(ds.pairs);
     let start = Instant::now();
     for first in (0..ds.pairs).step_by(64) {
         let idx: Vec<usize> = (first..(first + 64).min(ds.pairs)).collect();
-        let mut data = Vec::with_capacity(idx.len() * 2 * side * side);
+        let (mut a, mut b) = (Vec::with_capacity(idx.len() * side * side), Vec::with_capacity(idx.len() * side * side));
         for &i in &idx {
-            let (a, b) = ds.patches_of(i);
-            for patch in [a, b] {
+            let (pa, pb) = ds.patches_of(i);
+            for (patch, out) in [(pa, &mut a), (pb, &mut b)] {
                 let g = GrayImage::new(ds.patch, ds.patch, patch.iter().map(|&v| v as f32 / 255.0).collect())?;
-                data.extend(g.resized(side, side)?.data.iter().map(|&v| normalize_input(v)));
+                out.extend_from_slice(&g.resized(side, side)?.data);
             }
         }
-        let mut pred = model.predict(Tensor::new(&[idx.len(), 2, side, side], data.clone())?)?;
-        if refine > 0 {
-            let pp = side * side;
-            let mut h: Vec<homnet_core::geometry::Homography> = pred
-                .iter()
-                .map(|p| a_to_b_from_offsets(&corners, &p.map(|v| v as f64)))
-                .collect::<homnet_core::Result<_>>()?;
-            for _ in 0..refine {
-                let mut warped = data.clone();
-                for (j, hj) in h.iter().enumerate() {
-                    // A' = A warped into B's frame (un-normalised first; outside A is black).
-                    let a: Vec<f32> = data[j * 2 * pp..j * 2 * pp + pp].iter().map(|&v| v * 0.5 + 0.5).collect();
-                    let mut out = vec![0.0f32; pp];
-                    crate::estimate::warp_a_by_estimate(&a, side, hj, &mut out)?;
-                    for (d, v) in warped[j * 2 * pp..j * 2 * pp + pp].iter_mut().zip(&out) {
-                        *d = normalize_input(*v);
-                    }
-                }
-                let res = model.predict(Tensor::new(&[idx.len(), 2, side, side], warped)?)?;
-                for (hj, r) in h.iter_mut().zip(&res) {
-                    *hj =
-                        crate::estimate::compose_refinement(&a_to_b_from_offsets(&corners, &r.map(|v| v as f64))?, hj)?;
-                }
-            }
-            for (p, hj) in pred.iter_mut().zip(&h) {
-                let d = offsets_from_b_to_a(&hj.inverse()?, &corners)?;
-                *p = d.map(|v| if v.is_finite() { v.clamp(-rho, rho) as f32 } else { 0.0 });
-            }
-        }
+        let pred = predict_stages(stages, &a, &b, idx.len(), passes)?;
         for (&i, p) in idx.iter().zip(&pred) {
             let est = p.map(|v| (v * scale) as f64);
             errors.push(mean_corner_error(&ds.offsets_of(i).map(|v| v as f64), &est)?);
@@ -277,7 +265,7 @@ pub fn network(model: &mut Model, ds: &Dataset, refine: usize, progress: &dyn Fn
         progress(first + idx.len());
     }
     let ms = start.elapsed().as_secs_f64() * 1e3 / ds.pairs.max(1) as f64;
-    Ok(score(&name, errors, ms))
+    Ok(score(name, errors, ms))
 }
 
 /// The paper's ORB + RANSAC baseline on every test pair (patch A -> patch B at full test
