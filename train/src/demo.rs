@@ -9,16 +9,10 @@ use crate::eval::{self, Score};
 use crate::viz::{Canvas, BLUE, GREEN};
 use homnet_core::geometry::{a_to_b_from_offsets, patch_corners};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 
-/// Where the demo finds its inputs by default: the repository's own `data/cc0` and `models/`.
-pub fn repo_dir() -> PathBuf {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    dir.canonicalize().unwrap_or(dir)
-}
-
-pub const DEFAULT_MODEL: &str = "models/compact-regression.safetensors";
+pub const DEFAULT_MODEL: &str = crate::bundled::MODEL;
 
 pub struct DemoOptions {
     pub images: PathBuf,
@@ -29,16 +23,18 @@ pub struct DemoOptions {
     pub pictures: usize,
 }
 
-impl Default for DemoOptions {
-    fn default() -> DemoOptions {
-        DemoOptions {
-            images: repo_dir().join("data/cc0"),
-            model: repo_dir().join(DEFAULT_MODEL),
+impl DemoOptions {
+    /// The bundled photographs and model (`crate::bundled`: found from the current directory
+    /// or HOMNET_HOME; an error naming the missing one otherwise), 200 pairs into `homnet-demo`.
+    pub fn bundled() -> Result<DemoOptions> {
+        Ok(DemoOptions {
+            images: crate::bundled::find(crate::bundled::IMAGES)?,
+            model: crate::bundled::find(crate::bundled::MODEL)?,
             out: PathBuf::from("homnet-demo"),
             pairs: 200,
             seed: 0,
             pictures: 4,
-        }
+        })
     }
 }
 

@@ -6,6 +6,7 @@
 
 pub mod atomic;
 pub mod bench;
+pub mod bundled;
 pub mod cascade;
 pub mod checkpoint;
 pub mod data;

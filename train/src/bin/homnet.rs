@@ -8,7 +8,6 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 /// The bundled CC0 photographs (see data/ATTRIBUTION.md).
-const BUNDLED_IMAGES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cc0");
 
 #[derive(Parser)]
 #[command(
@@ -227,10 +226,11 @@ enum Command {
     /// The whole pipeline on the bundled CC0 images and the bundled model: a small test set with
     /// the paper's protocol, the model vs identity vs ORB + RANSAC, and a report in --out.
     Demo {
-        /// Images to cut test pairs from (default: the repository's data/cc0).
+        /// Images to cut test pairs from (default: the bundled data/cc0, found from the current
+        /// directory or HOMNET_HOME).
         #[arg(long)]
         images: Option<PathBuf>,
-        /// Weights file (default: the repository's models/compact-regression.safetensors).
+        /// Weights file (default: the bundled models/compact-regression.safetensors, found likewise).
         #[arg(long)]
         model: Option<PathBuf>,
         #[arg(long, default_value = "homnet-demo")]
@@ -821,14 +821,17 @@ fn run(cli: Cli) -> Result<(), String> {
             thread_pool(threads)?.install(|| eval_pairs(model.as_deref(), &dir, &baselines, json.as_deref()))
         }
         Command::Demo { images, model, out, pairs, seed, threads } => {
-            let d = homnet_train::demo::DemoOptions::default();
+            let find = |given: Option<PathBuf>, rel: &str| match given {
+                Some(p) => Ok(p),
+                None => homnet_train::bundled::find(rel).map_err(|e| e.to_string()),
+            };
             let opts = homnet_train::demo::DemoOptions {
-                images: images.unwrap_or(d.images),
-                model: model.unwrap_or(d.model),
+                images: find(images, homnet_train::bundled::IMAGES)?,
+                model: find(model, homnet_train::bundled::MODEL)?,
                 out,
                 pairs,
                 seed,
-                ..d
+                pictures: 4,
             };
             let start = std::time::Instant::now();
             let scores = thread_pool(threads)?
@@ -920,7 +923,11 @@ fn run(cli: Cli) -> Result<(), String> {
                 Ok(())
             }
             BenchWhat::Data { threads, images, pairs, reps, augment } => {
-                let images = if images.is_empty() { vec![PathBuf::from(BUNDLED_IMAGES)] } else { images };
+                let images = if images.is_empty() {
+                    vec![homnet_train::bundled::find(homnet_train::bundled::IMAGES).map_err(|e| e.to_string())?]
+                } else {
+                    images
+                };
                 let (imgs, _) = load_images(&images, &Preset::PAPER_TRAIN)?;
                 let gen =
                     PairGenerator::new(imgs, Preset::PAPER_TRAIN, 0, augment.build()).map_err(|e| e.to_string())?;

@@ -184,7 +184,7 @@ impl PairGenerator {
         let mut b = vec![0.0f32; size * size];
         warp_window(img, &b_to_a, x, y, size, &mut b);
         let label = match &self.residuals {
-            Some(r) => r.apply(&mut a, size, &d, &mut rng.split(3))?,
+            Some(r) => r.apply(&mut a, size, &d, p.rho as f64, &mut rng.split(3))?,
             None => d,
         };
         let mut ra = rng.split(1);

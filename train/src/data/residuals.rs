@@ -11,7 +11,7 @@
 //! ([`crate::cascade::measure_residuals`]); each training pair then draws one of those measured
 //! error vectors `e` (all 8 values of one pair together, so their correlations stay), forms the
 //! estimate `d̂ = d + e` of its true offsets `d`, warps A by `Ĥ = a_to_b(d̂)` and takes as label
-//! `r_i = Ĥ(c_i + d_i) - c_i` (the content at A-pixel `c_i + d_i` appears at B-pixel `c_i`,
+//! `r_i = Ĥ(c_i + d_i) - c_i`, with `d̂` clamped to [-rho, rho] as stage outputs are (the content at A-pixel `c_i + d_i` appears at B-pixel `c_i`,
 //! and Ĥ carries it to A'-pixel `Ĥ(c_i + d_i)`). With `e = 0`, `r = 0`. The error is drawn
 //! independently of the image content: an approximation (an earlier stage errs more on some
 //! textures than on others), stated in docs/training.md.
@@ -56,11 +56,14 @@ impl Residuals {
         per / self.rows.len() as f64
     }
 
-    /// Turns a pair (patch `a`, `size` x `size`, true offsets `d`) into the later stage's pair:
-    /// `a` is replaced by A warped by the simulated estimate, and the residual label returned.
-    pub fn apply(&self, a: &mut [f32], size: usize, d: &[f64; 8], rng: &mut Rng) -> Result<[f64; 8]> {
+    /// Turns a pair (patch `a`, `size` x `size`, true offsets `d` in [-rho, rho]) into the later
+    /// stage's pair: `a` is replaced by A warped by the simulated estimate, and the residual
+    /// label returned. The estimate is clamped to [-rho, rho] as the earlier stages' outputs
+    /// are at test time (an error drawn from another pair can otherwise push a corner past the
+    /// range, even fold the quadrilateral, which no earlier stage's estimate does).
+    pub fn apply(&self, a: &mut [f32], size: usize, d: &[f64; 8], rho: f64, rng: &mut Rng) -> Result<[f64; 8]> {
         let e = &self.rows[rng.below(self.rows.len() as u64) as usize];
-        let estimate: [f64; 8] = std::array::from_fn(|k| d[k] + e[k] as f64);
+        let estimate: [f64; 8] = std::array::from_fn(|k| (d[k] + e[k] as f64).clamp(-rho, rho));
         let corners = patch_corners(0.0, 0.0, size as f64);
         let h = a_to_b_from_offsets(&corners, &estimate)?;
         let original = a.to_vec();
@@ -110,7 +113,7 @@ mod tests {
         let mut b = vec![0.0f32; size * size];
         homnet_core::geometry::warp::warp_inverse_f32(&big, size, size, &h_ba, &mut b, size, size).unwrap();
         let mut a = big.clone();
-        let r = res.apply(&mut a, size, &d, &mut Rng::new(1)).unwrap();
+        let r = res.apply(&mut a, size, &d, 16.0, &mut Rng::new(1)).unwrap();
         // The estimate the stage saw, then the residual composed after it: exactly the truth.
         let est = a_to_b_from_offsets(&corners, &std::array::from_fn(|k| d[k] + e[k] as f64)).unwrap();
         let fin = compose_refinement(&a_to_b_from_offsets(&corners, &r).unwrap(), &est).unwrap();
@@ -139,7 +142,15 @@ mod tests {
         // No error, no residual.
         let zero = Residuals::new(vec![[0.0; 8]], "zero".into()).unwrap();
         let mut a0 = big.clone();
-        let r0 = zero.apply(&mut a0, size, &d, &mut Rng::new(2)).unwrap();
+        let r0 = zero.apply(&mut a0, size, &d, 16.0, &mut Rng::new(2)).unwrap();
+        // The estimate stays in range: an error that would push corners past rho is clipped, so
+        // the label is the residual of the clipped estimate and stays bounded.
+        let far = Residuals::new(vec![[40.0; 8]], "far".into()).unwrap();
+        let mut a1 = big.clone();
+        let r1 = far.apply(&mut a1, size, &d, 8.0, &mut Rng::new(3)).unwrap();
+        let clipped = a_to_b_from_offsets(&corners, &std::array::from_fn(|k| (d[k] + 40.0).clamp(-8.0, 8.0))).unwrap();
+        assert_eq!(r1, residual_label(&clipped, &d, size).unwrap());
+        assert!(r1.iter().all(|v| v.abs() < 20.0), "{r1:?}");
         assert!(r0.iter().all(|v| v.abs() < 1e-9), "{r0:?}");
     }
 
