@@ -100,14 +100,27 @@ pub fn compose_refinement(residual: &Homography, h: &Homography) -> Result<Homog
 
 /// Estimates the homography from A to B (images of any size, each mapped by `fit`).
 pub fn estimate_pair(model: &mut Model, a: &GrayImage, b: &GrayImage, fit: Fit, refine: usize) -> Result<Estimate> {
-    let side = model.config.input;
+    estimate_stages(std::slice::from_mut(model), &vec![0; 1 + refine], a, b, fit)
+}
+
+/// [`estimate_pair`] with a cascade: `passes` index into `stages` (stage 1 first; then each
+/// later stage estimates the residual of A warped by the estimate so far).
+pub fn estimate_stages(
+    stages: &mut [Model],
+    passes: &[usize],
+    a: &GrayImage,
+    b: &GrayImage,
+    fit: Fit,
+) -> Result<Estimate> {
+    let side = stages[0].config.input;
     let (ia, na) = to_network_input(a, side, fit).map_err(|e| Error::Config(format!("image A: {e}")))?;
     let (ib, nb) = to_network_input(b, side, fit).map_err(|e| Error::Config(format!("image B: {e}")))?;
-    let (mut h, extra) = pass(model, &ia.data, &ib.data, side)?;
+    let (first, later) = passes.split_first().ok_or_else(|| Error::Config("no stage to run".into()))?;
+    let (mut h, extra) = pass(&mut stages[*first], &ia.data, &ib.data, side)?;
     let mut warped = vec![0.0f32; side * side];
-    for _ in 0..refine {
+    for &k in later {
         warp_a_by_estimate(&ia.data, side, &h, &mut warped)?;
-        let (residual, _) = pass(model, &warped, &ib.data, side)?;
+        let (residual, _) = pass(&mut stages[k], &warped, &ib.data, side)?;
         h = compose_refinement(&residual, &h)?;
     }
     let a_to_b = nb.inverse()?.then_after(&h.then_after(&na)).normalized_h33()?;

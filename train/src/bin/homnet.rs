@@ -182,8 +182,13 @@ enum Command {
     /// mapping A's pixels to B's and the 4-point offsets at A's corners (the data set's label
     /// convention: d_i = H_ba(c_i) - c_i).
     Estimate {
+        /// Weights file (stage 1 of a cascade).
         #[arg(long)]
         model: PathBuf,
+        /// A later cascade stage after --model (repeatable, in order; trained with
+        /// `homnet train --stage-of`).
+        #[arg(long)]
+        stage: Vec<PathBuf>,
         a: PathBuf,
         b: PathBuf,
         /// Print JSON ({"h": [9 numbers], "offsets": [8], "confidence": [4] for classification}).
@@ -665,6 +670,7 @@ fn draw_pair(
 #[allow(clippy::too_many_arguments)]
 fn estimate(
     model: &std::path::Path,
+    stages: &[PathBuf],
     a: &std::path::Path,
     b: &std::path::Path,
     json: bool,
@@ -690,8 +696,10 @@ fn estimate(
         ));
     }
     let truth = gt.map(est::read_homography).transpose().map_err(|e| e.to_string())?;
-    let mut m = homnet_train::eval::load_model(model).map_err(|e| e.to_string())?;
-    let e = est::estimate_pair(&mut m, &ia, &ib, fit, refine).map_err(|e| e.to_string())?;
+    let paths: Vec<PathBuf> = std::iter::once(model.to_path_buf()).chain(stages.iter().cloned()).collect();
+    let mut c = homnet_train::cascade::Cascade::load(&paths).map_err(|e| e.to_string())?;
+    let passes = c.passes(refine);
+    let e = est::estimate_stages(&mut c.stages, &passes, &ia, &ib, fit).map_err(|e| e.to_string())?;
     let gt_error = truth
         .as_ref()
         .map(|t| est::corner_error(&e.a_to_b, t, ia.width, ia.height))
@@ -731,7 +739,7 @@ fn estimate(
         if let Some(t) = truth.as_ref() {
             quads.push((t, homnet_train::viz::BLUE));
         }
-        let probs = e.probabilities.as_deref().zip(m.bins.map(|b| b.count));
+        let probs = e.probabilities.as_deref().zip(c.stages[0].bins.map(|b| b.count));
         draw_pair(&ia, &ib, &quads, probs, path)?;
         eprintln!("homnet: wrote {}", path.display());
     }
@@ -814,8 +822,8 @@ fn run(cli: Cli) -> Result<(), String> {
             eprintln!("homnet: wrote {}", out.display());
             Ok(())
         }
-        Command::Estimate { model, a, b, json, viz, gt, fit, refine, allow_different_sizes } => {
-            estimate(&model, &a, &b, json, viz.as_deref(), gt.as_deref(), &fit, refine, allow_different_sizes)
+        Command::Estimate { model, stage, a, b, json, viz, gt, fit, refine, allow_different_sizes } => {
+            estimate(&model, &stage, &a, &b, json, viz.as_deref(), gt.as_deref(), &fit, refine, allow_different_sizes)
         }
         Command::EvalPairs { model, dir, baselines, json, threads } => {
             thread_pool(threads)?.install(|| eval_pairs(model.as_deref(), &dir, &baselines, json.as_deref()))
