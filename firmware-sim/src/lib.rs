@@ -68,7 +68,7 @@ unsafe impl<const N: usize> core::alloc::GlobalAlloc for BumpHeap<N> {
 
 /// The network input for u8 pixels: 2 (p / 255 - 0.5), as the training input.
 pub fn pixel_to_input(p: u8) -> f32 {
-    2.0 * (p as f32 / 255.0 - 0.5)
+    homnet_core::model::heads::normalize_input(homnet_core::model::heads::u8_to_unit(p))
 }
 
 /// Arena bytes the embedded model needs (for sizing the static arena; the build checks it).

@@ -13,7 +13,7 @@ use crate::data::PairGenerator;
 use crate::error::{Error, Result};
 use crate::eval::{load_model, Engine, Model};
 use homnet_core::geometry::{a_to_b_from_offsets, offsets_from_b_to_a, patch_corners, Homography};
-use homnet_core::model::heads::normalize_input;
+use homnet_core::model::heads::push_pair_input;
 use homnet_core::Tensor;
 use std::path::PathBuf;
 
@@ -116,8 +116,7 @@ pub fn predict_stages(stages: &mut [Model], a: &[f32], b: &[f32], n: usize, pass
                         &warped
                     }
                 };
-                data.extend(src.iter().map(|&v| normalize_input(v)));
-                data.extend(b[j * pp..(j + 1) * pp].iter().map(|&v| normalize_input(v)));
+                push_pair_input(src, &b[j * pp..(j + 1) * pp], &mut data);
             }
             let pred = stages[stage].predict(Tensor::new(&[n, 2, side, side], data)?)?;
             for (h, p) in estimates.iter_mut().zip(&pred) {

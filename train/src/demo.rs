@@ -76,16 +76,12 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     for k in 0..opts.pictures.min(ds.pairs) {
         let i = k * ds.pairs / opts.pictures.max(1);
         let (a, b) = ds.patches_of(i);
-        let to_img = |v: &[u8]| crate::data::GrayImage::new(p, p, v.iter().map(|&x| x as f32 / 255.0).collect());
+        let to_img = |v: &[u8]| {
+            crate::data::GrayImage::new(p, p, v.iter().map(|&x| homnet_core::model::heads::u8_to_unit(x)).collect())
+        };
         let (ga, gb) = (to_img(a)?, to_img(b)?);
-        let input: Vec<f32> = [&ga, &gb]
-            .iter()
-            .map(|g| g.resized(side, side))
-            .collect::<Result<Vec<_>>>()?
-            .iter()
-            .flat_map(|g| g.data.iter().map(|&v| homnet_core::model::heads::normalize_input(v)).collect::<Vec<_>>())
-            .collect();
-        let pred = model.predict(homnet_core::Tensor::new(&[1, 2, side, side], input)?)?;
+        let (ra, rb) = (ga.resized(side, side)?, gb.resized(side, side)?);
+        let pred = crate::cascade::predict_stages(std::slice::from_mut(&mut model), &ra.data, &rb.data, 1, &[0])?;
         let scale = p as f64 / side as f64;
         let est = a_to_b_from_offsets(&corners, &pred[0].map(|v| v as f64 * scale))?;
         let truth = a_to_b_from_offsets(&corners, &ds.offsets_of(i).map(|v| v as f64))?;

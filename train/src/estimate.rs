@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::eval::Model;
 use homnet_core::geometry::warp::warp_inverse_f32;
 use homnet_core::geometry::{a_to_b_from_offsets, patch_corners, Homography};
-use homnet_core::model::heads::normalize_input;
+use homnet_core::model::heads::push_pair_input;
 use homnet_core::Tensor;
 
 /// How an image becomes the network's square input.
@@ -79,7 +79,8 @@ pub struct Estimate {
 
 /// The network's A -> B estimate on two input-sized images (values in [0, 1]).
 fn pass(model: &mut Model, a: &[f32], b: &[f32], side: usize) -> Result<(Homography, Option<([f32; 4], Vec<f32>)>)> {
-    let data: Vec<f32> = a.iter().chain(b).map(|&v| normalize_input(v)).collect();
+    let mut data = Vec::with_capacity(2 * side * side);
+    push_pair_input(a, b, &mut data);
     let (offsets, decoded) = model.predict_detailed(Tensor::new(&[1, 2, side, side], data)?)?;
     let c = patch_corners(0.0, 0.0, side as f64);
     let h = a_to_b_from_offsets(&c, &offsets[0].map(|v| v as f64))?;

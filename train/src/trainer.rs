@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
 use homnet_core::geometry::mean_corner_error;
-use homnet_core::model::heads::{decode_classification, normalize_input, regression_offset, regression_target, Bins};
+use homnet_core::model::heads::{decode_classification, push_pair_input, regression_offset, regression_target, Bins};
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::nn::{Adam, Optimizer, Sgd, StepLr};
 use homnet_core::{Rng, Tensor};
@@ -235,7 +235,7 @@ pub fn input_tensor(pairs: &[Pair], patch: usize) -> Result<Tensor> {
     let pp = patch * patch;
     let mut data = Vec::with_capacity(pairs.len() * 2 * pp);
     for p in pairs {
-        data.extend(p.a.iter().chain(&p.b).map(|&v| normalize_input(v)));
+        push_pair_input(&p.a, &p.b, &mut data);
     }
     Ok(Tensor::new(&[pairs.len(), 2, patch, patch], data)?)
 }

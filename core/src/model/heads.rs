@@ -23,6 +23,20 @@ pub fn normalize_input(v: f32) -> f32 {
     2.0 * (v - 0.5)
 }
 
+/// A u8 pixel as a patch value in [0, 1].
+#[inline]
+pub fn u8_to_unit(p: u8) -> f32 {
+    p as f32 / 255.0
+}
+
+/// The network input of one pair, appended to `out`: [2][S][S], channel 0 = patch A, channel 1
+/// = patch B, every value (in [0, 1]) through [`normalize_input`]. The one place the input is
+/// built: the trainer, evaluation, `estimate`, the demo and the firmware all call it (or
+/// [`normalize_input`] per pixel on a board that streams its input).
+pub fn push_pair_input(a: &[f32], b: &[f32], out: &mut Vec<f32>) {
+    out.extend(a.iter().chain(b).map(|&v| normalize_input(v)));
+}
+
 /// The regression target for an offset in pixels (`scale`: pixels per output unit).
 #[inline]
 pub fn regression_target(offset: f32, scale: f32) -> f32 {

@@ -169,6 +169,12 @@ enum Command {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// Prints the results table (markdown) of a JSON file from `homnet eval --json`, with the
+    /// paper's figures beside ours: the README's and models/README.md's tables come from it.
+    Table {
+        /// The JSON written by `homnet eval ... --json`.
+        eval: PathBuf,
+    },
     /// Draws a run's training curve (loss, validation MACE) from its metrics.jsonl as a PNG.
     Plot {
         /// The run's output directory (as given to `homnet train --out`).
@@ -606,8 +612,18 @@ fn eval(
         println!("{:<16} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
     }
     if let Some(path) = json {
+        let prov = |paths: &[PathBuf]| homnet_train::provenance::describe(paths).map_err(|e| e.to_string());
+        let mut files = Vec::new();
+        for m in models {
+            files.push(prov(std::slice::from_ref(m))?);
+        }
+        for c in cascades {
+            files.push(prov(c)?);
+        }
         let v = serde_json::json!({
-            "test": test.display().to_string(),
+            "command": std::env::args().skip(1).collect::<Vec<_>>().join(" "),
+            "test": homnet_train::provenance::file_name(test),
+            "models": files,
             "pairs": ds.pairs,
             "methods": methods.iter().map(|s| serde_json::json!({"name": s.name, "mace": s.mace, "median": s.median, "p90": s.p90, "ms_per_pair": s.ms_per_pair})).collect::<Vec<_>>(),
         });
@@ -814,6 +830,11 @@ fn run(cli: Cli) -> Result<(), String> {
                 cascade.iter().map(|c| c.split(',').filter(|s| !s.is_empty()).map(PathBuf::from).collect()).collect();
             thread_pool(threads)?
                 .install(|| eval(&model, &cascades, &test, &baselines, json.as_deref(), plot.as_deref(), refine))
+        }
+        Command::Table { eval } => {
+            let text = homnet_train::eval::results_table(&eval).map_err(|e| e.to_string())?;
+            print!("{text}");
+            Ok(())
         }
         Command::Plot { run, out } => {
             let out = out.unwrap_or_else(|| run.join("training.png"));

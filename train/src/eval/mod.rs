@@ -17,7 +17,7 @@ use crate::error::{Error, Result};
 use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
 use homnet_core::geometry::mean_corner_error;
-use homnet_core::model::heads::{decode_classification, regression_offset, Bins, Decoded};
+use homnet_core::model::heads::{decode_classification, regression_offset, u8_to_unit, Bins, Decoded};
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::{Rng, Tensor};
 use std::path::Path;
@@ -253,7 +253,7 @@ fn stages_score(
         for &i in &idx {
             let (pa, pb) = ds.patches_of(i);
             for (patch, out) in [(pa, &mut a), (pb, &mut b)] {
-                let g = GrayImage::new(ds.patch, ds.patch, patch.iter().map(|&v| v as f32 / 255.0).collect())?;
+                let g = GrayImage::new(ds.patch, ds.patch, patch.iter().map(|&v| u8_to_unit(v)).collect())?;
                 out.extend_from_slice(&g.resized(side, side)?.data);
             }
         }
@@ -305,4 +305,54 @@ pub fn orb_baseline(ds: &Dataset, progress: &(dyn Fn(usize) + Sync)) -> Result<(
         fallbacks += f as usize;
     }
     Ok((score("orb", errors, ms), fallbacks))
+}
+
+/// The paper's figure for a method of `homnet eval`'s JSON (by its name), if it reports one.
+fn paper_figure(name: &str) -> Option<f64> {
+    let base = name.trim_end_matches("-int8");
+    match base {
+        "regression" => Some(9.2),
+        "classification" => Some(24.1),
+        "orb" => Some(11.7),
+        "identity" => Some(49.1),
+        _ => None,
+    }
+}
+
+/// A markdown table of the methods in a JSON file written by `homnet eval --json`: MACE,
+/// median, p90 and time per pair, with the paper's figure where it has one, followed by the
+/// command, the test set and the model files (name and CRC-32) the numbers came from.
+pub fn results_table(path: &Path) -> Result<String> {
+    let bytes = crate::limits::read_limited(path, 1 << 24)?;
+    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let v: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| bad(format!("not JSON: {e}")))?;
+    let methods = v.get("methods").and_then(|m| m.as_array()).ok_or_else(|| bad("no 'methods' list".into()))?;
+    let mut out = String::from(
+        "| method | MACE (px) | median | p90 | ms / pair | the paper (MS-COCO) |\n|---|---:|---:|---:|---:|---:|\n",
+    );
+    for m in methods {
+        let name = m.get("name").and_then(|x| x.as_str()).ok_or_else(|| bad("a method without a name".into()))?;
+        let num = |k: &str| m.get(k).and_then(|x| x.as_f64()).ok_or_else(|| bad(format!("{name}: no '{k}'")));
+        let paper = paper_figure(name).map_or(String::new(), |p| format!("{p}"));
+        out.push_str(&format!(
+            "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {paper} |\n",
+            num("mace")?,
+            num("median")?,
+            num("p90")?,
+            num("ms_per_pair")?
+        ));
+    }
+    let field = |k: &str| v.get(k).map(|x| x.to_string()).unwrap_or_else(|| "(not recorded)".into());
+    out.push_str(&format!(
+        "\n{} pairs of {}; `homnet {}`",
+        field("pairs"),
+        field("test"),
+        v.get("command").and_then(|c| c.as_str()).unwrap_or("(command not recorded)")
+    ));
+    if let Some(files) = v.get("models").and_then(|m| m.as_array()) {
+        let names: Vec<&str> = files.iter().filter_map(|f| f.as_str()).collect();
+        out.push_str(&format!("; models: {}", names.join("; ")));
+    }
+    out.push('\n');
+    Ok(out)
 }
