@@ -11,6 +11,8 @@ use std::path::{Path, PathBuf};
 pub const IMAGES: &str = "data/cc0";
 /// The bundled regression model, relative to the root.
 pub const MODEL: &str = "models/compact-regression.safetensors";
+/// The bundled cascade's second stage (after [`MODEL`]), relative to the root.
+pub const STAGE2: &str = "models/compact-regression-stage2.safetensors";
 
 /// The directory holding `rel` (a path relative to a homnet checkout).
 pub fn find(rel: &str) -> Result<PathBuf> {

@@ -17,6 +17,8 @@ pub const DEFAULT_MODEL: &str = crate::bundled::MODEL;
 pub struct DemoOptions {
     pub images: PathBuf,
     pub model: PathBuf,
+    /// Later cascade stages after `model` (none: the model alone); scored beside it.
+    pub stages: Vec<PathBuf>,
     pub out: PathBuf,
     pub pairs: usize,
     pub seed: u64,
@@ -30,6 +32,7 @@ impl DemoOptions {
         Ok(DemoOptions {
             images: crate::bundled::find(crate::bundled::IMAGES)?,
             model: crate::bundled::find(crate::bundled::MODEL)?,
+            stages: crate::bundled::find(crate::bundled::STAGE2).into_iter().collect(),
             out: PathBuf::from("homnet-demo"),
             pairs: 200,
             seed: 0,
@@ -60,7 +63,13 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     let net = eval::network(&mut model, &ds, 0, &|_| {})?;
     let id = eval::identity(&ds)?;
     let (orb, fallbacks) = eval::orb_baseline(&ds, &|_| {})?;
-    let scores = vec![net, orb, id];
+    let mut scores = vec![net];
+    if !opts.stages.is_empty() {
+        let paths: Vec<PathBuf> = std::iter::once(opts.model.clone()).chain(opts.stages.iter().cloned()).collect();
+        let mut c = crate::cascade::Cascade::load(&paths)?;
+        scores.push(eval::cascade(&mut c, &ds, 0, &|_| {})?);
+    }
+    scores.extend([orb, id]);
     let bars: Vec<(String, f64)> = scores.iter().map(|s| (s.name.clone(), s.mace)).collect();
     crate::plot::plot_mace_bars(
         &bars,
@@ -98,10 +107,18 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     let mut md = String::new();
     md.push_str("# homnet demo\n\n");
     md.push_str(&format!(
-        "Model `{}`; {} test pairs from the {} images in `{}` (paper protocol: images resized to 640x480, \
+        "Model `{}`{}; {} test pairs from the {} images in `{}` (paper protocol: images resized to 640x480, \
          256 px patches, corners perturbed by up to 64 px, seed {}); the network sees each pair resized to \
          {side}x{side} and its offsets are scaled by {}.\n\n",
         opts.model.display(),
+        if opts.stages.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " (and the cascade with `{}` after it)",
+                opts.stages.iter().map(|s| s.display().to_string()).collect::<Vec<_>>().join("`, `")
+            )
+        },
         ds.pairs,
         gen_sources(&ds),
         opts.images.display(),

@@ -244,6 +244,10 @@ enum Command {
         /// Weights file (default: the bundled models/compact-regression.safetensors, found likewise).
         #[arg(long)]
         model: Option<PathBuf>,
+        /// A later cascade stage after the model (repeatable; default with the bundled model:
+        /// the bundled models/compact-regression-stage2.safetensors, when present).
+        #[arg(long)]
+        stage: Vec<PathBuf>,
         #[arg(long, default_value = "homnet-demo")]
         out: PathBuf,
         #[arg(long, default_value_t = 200)]
@@ -607,9 +611,9 @@ fn eval(
         }
     }
     println!("{} pairs from {}", ds.pairs, test.display());
-    println!("{:<16} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
+    println!("{:<24} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
     for s in &methods {
-        println!("{:<16} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
+        println!("{:<24} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
     }
     if let Some(path) = json {
         let prov = |paths: &[PathBuf]| homnet_train::provenance::describe(paths).map_err(|e| e.to_string());
@@ -849,14 +853,20 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::EvalPairs { model, dir, baselines, json, threads } => {
             thread_pool(threads)?.install(|| eval_pairs(model.as_deref(), &dir, &baselines, json.as_deref()))
         }
-        Command::Demo { images, model, out, pairs, seed, threads } => {
+        Command::Demo { images, model, stage, out, pairs, seed, threads } => {
             let find = |given: Option<PathBuf>, rel: &str| match given {
                 Some(p) => Ok(p),
                 None => homnet_train::bundled::find(rel).map_err(|e| e.to_string()),
             };
+            // The bundled cascade's stage 2 goes with the bundled model only.
+            let stages = match (&model, stage.is_empty()) {
+                (None, true) => homnet_train::bundled::find(homnet_train::bundled::STAGE2).into_iter().collect(),
+                _ => stage,
+            };
             let opts = homnet_train::demo::DemoOptions {
                 images: find(images, homnet_train::bundled::IMAGES)?,
                 model: find(model, homnet_train::bundled::MODEL)?,
+                stages,
                 out,
                 pairs,
                 seed,
@@ -866,9 +876,9 @@ fn run(cli: Cli) -> Result<(), String> {
             let scores = thread_pool(threads)?
                 .install(|| homnet_train::demo::run(&opts, &|m| eprintln!("homnet demo: {m}")))
                 .map_err(|e| e.to_string())?;
-            println!("{:<16} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
+            println!("{:<24} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
             for s in &scores {
-                println!("{:<16} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
+                println!("{:<24} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
             }
             eprintln!(
                 "homnet demo: wrote {}/report.md, mace.png and pictures in {:.1} s",
