@@ -234,3 +234,95 @@ fn readers_and_engines_refuse_bad_input() {
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
+
+/// The engine's cascade (no_std, `infer::cascade`) gives homnet-train's cascade's answer: bit for
+/// bit on int8 stages (both run the int8 engine), within float rounding on f32 stages (the
+/// training graph against the engine); a stage of another network is refused, naming it.
+#[test]
+fn the_engine_cascade_equals_the_training_side_cascade() {
+    use homnet_core::infer::cascade::{self, Stage, StageNet};
+    use homnet_train::cascade::Cascade;
+    let cfg = small();
+    let dir = tempfile::tempdir().unwrap();
+    let regression = [("head", "regression"), ("rho", "8"), ("target_scale", "1")];
+    let (mut f32_paths, mut int8_paths) = (Vec::new(), Vec::new());
+    for seed in [3u64, 4] {
+        let (net, store, _) = random_model(&cfg, seed);
+        let mut meta = BTreeMap::new();
+        meta.insert("format".to_string(), homnet_core::format::WEIGHTS.to_string());
+        meta.insert("config".to_string(), homnet_train::checkpoint::config_json(&cfg));
+        for (k, v) in regression {
+            meta.insert(k.to_string(), v.to_string());
+        }
+        let path = dir.path().join(format!("stage-{seed}.safetensors"));
+        homnet_train::checkpoint::write_tensors(&path, &homnet_train::checkpoint::model_tensors(&net, &store), &meta)
+            .unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+        let maxima = calibrate(&fm, &inputs(&cfg, 8, seed)).unwrap();
+        let extra: Vec<(String, String)> = regression.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
+        let q = quantize(&fm, &maxima, &extra).unwrap();
+        let qpath = dir.path().join(format!("stage-{seed}.int8.safetensors"));
+        std::fs::write(&qpath, &q).unwrap();
+        f32_paths.push(path);
+        int8_paths.push(qpath);
+    }
+    let p = cfg.input;
+    let pairs: Vec<(Vec<f32>, Vec<f32>)> = inputs(&cfg, 6, 31)
+        .into_iter()
+        .map(|x| {
+            let un: Vec<f32> = x.iter().map(|&v| v * 0.5 + 0.5).collect();
+            (un[..p * p].to_vec(), un[p * p..].to_vec())
+        })
+        .collect();
+    let a: Vec<f32> = pairs.iter().flat_map(|(a, _)| a.clone()).collect();
+    let b: Vec<f32> = pairs.iter().flat_map(|(_, b)| b.clone()).collect();
+    for (paths, precision) in [(&int8_paths, Precision::Int8), (&f32_paths, Precision::F32)] {
+        let mut train_side = Cascade::load(paths).unwrap();
+        let passes = train_side.passes(0);
+        let want = train_side.predict(&a, &b, pairs.len(), &passes).unwrap();
+        let files: Vec<Vec<u8>> = paths.iter().map(|p| std::fs::read(p).unwrap()).collect();
+        let parsed: Vec<SafeTensors> = files.iter().map(|f| SafeTensors::parse(f).unwrap()).collect();
+        let plan = Plan::new(&cfg, precision).unwrap();
+        let mut arena = vec![0u8; plan.arena_bytes];
+        let mut scratch = vec![f32::NAN; cascade::scratch_floats(p)];
+        let (i8m, f32m): (Vec<_>, Vec<_>) = match precision {
+            Precision::Int8 => (parsed.iter().map(|f| Int8Model::from_file(f).unwrap()).collect(), Vec::new()),
+            Precision::F32 => {
+                (Vec::new(), parsed.iter().map(|f| engine_f32::F32Model::from_weights_file(f).unwrap()).collect())
+            }
+        };
+        let stages: Vec<Stage> = (0..paths.len())
+            .map(|k| {
+                let net = match precision {
+                    Precision::Int8 => StageNet::Int8(&i8m[k]),
+                    Precision::F32 => StageNet::F32(&f32m[k]),
+                };
+                Stage::from_metadata(net, &|key| parsed[k].meta(key)).unwrap()
+            })
+            .collect();
+        for (j, (pa, pb)) in pairs.iter().enumerate() {
+            let (got, _) = cascade::forward(&stages, &plan, pa, pb, &mut scratch, &mut arena, Kernels::Fast).unwrap();
+            match precision {
+                Precision::Int8 => assert_eq!(bits(&got), bits(&want[j]), "pair {j}: int8 cascade"),
+                Precision::F32 => {
+                    for (g, w) in got.iter().zip(&want[j]) {
+                        assert!((g - w).abs() < 1e-3, "pair {j}: f32 cascade {got:?} vs {:?}", want[j]);
+                    }
+                }
+            }
+        }
+        // The later stage changes the answer (the cascade is not stage 1 alone).
+        let first = Cascade::load(&paths[..1]).unwrap().predict(&a, &b, pairs.len(), &[0]).unwrap();
+        assert_ne!(first, want, "{precision:?}: stage 2 changed nothing");
+        // A stage for another network is refused, naming it.
+        let other = NetConfig { fc: 16, ..cfg.clone() };
+        let (_, _, other_bytes) = random_model(&other, 9);
+        let other_file = SafeTensors::parse(&other_bytes).unwrap();
+        let other_model = engine_f32::F32Model::from_weights_file(&other_file).unwrap();
+        let f32_plan = Plan::new(&cfg, Precision::F32).unwrap();
+        let bad = [Stage { net: StageNet::F32(&other_model), target_scale: 1.0, rho: 8.0 }; 2];
+        let e = cascade::check_stages(&bad, &f32_plan).unwrap_err().to_string();
+        assert!(e.contains("stage 1"), "{e}");
+    }
+}

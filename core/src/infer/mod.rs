@@ -7,6 +7,7 @@
 //! int8::forward(&model, &plan, &input, &mut arena, &mut out, Kernels::Fast)?;  // or f32::forward
 //! ```
 
+pub mod cascade;
 pub mod f32;
 pub mod fold;
 pub mod int8;

@@ -37,6 +37,13 @@ pub fn push_pair_input(a: &[f32], b: &[f32], out: &mut Vec<f32>) {
     out.extend(a.iter().chain(b).map(|&v| normalize_input(v)));
 }
 
+/// [`push_pair_input`] into a caller's buffer of `a.len() + b.len()` values (no allocation).
+pub fn pair_input_into(a: &[f32], b: &[f32], out: &mut [f32]) {
+    for (o, &v) in out.iter_mut().zip(a.iter().chain(b)) {
+        *o = normalize_input(v);
+    }
+}
+
 /// The regression target for an offset in pixels (`scale`: pixels per output unit).
 #[inline]
 pub fn regression_target(offset: f32, scale: f32) -> f32 {
