@@ -17,12 +17,15 @@ pub struct QuantizeReport {
     pub bytes: usize,
 }
 
-/// Quantises `model` (a `homnet-weights/2` file) into `out`.
+/// Quantises `model` (a `homnet-weights/2` file) into `out`. A later cascade stage is
+/// calibrated on the pairs it sees (`stage_of`: the earlier stages' files, whose errors are
+/// measured on 2,048 pairs as in training; empty for a first stage).
 pub fn quantize_file(
     model: &Path,
     calib_images: &[PathBuf],
     pairs: usize,
     seed: u64,
+    stage_of: &[PathBuf],
     out: &Path,
 ) -> Result<QuantizeReport> {
     let bytes = crate::limits::read_limited(model, crate::limits::MAX_WEIGHTS_BYTES)?;
@@ -37,7 +40,14 @@ pub fn quantize_file(
     if images.is_empty() {
         return Err(Error::Config(format!("no calibration images could be read ({} skipped)", report.skipped.len())));
     }
-    let gen = PairGenerator::new(Arc::new(images), preset, seed, Default::default())?;
+    let images = Arc::new(images);
+    let mut gen = PairGenerator::new(images.clone(), preset, seed, Default::default())?;
+    if !stage_of.is_empty() {
+        let mut earlier = crate::cascade::Cascade::load(stage_of)?;
+        let plain = PairGenerator::new(images, preset, seed ^ 0x5E51, Default::default())?;
+        let r = crate::cascade::measure_residuals(&mut earlier, &plain, 0, 2048)?;
+        gen = gen.with_residuals(Arc::new(r));
+    }
     let batch = gen.batch(0, pairs)?;
     let p = fm.config.input;
     let x = input_tensor(&batch, p)?;
@@ -50,7 +60,12 @@ pub fn quantize_file(
         }
     }
     meta.push(("source_model".into(), crate::provenance::describe(&[model.to_path_buf()])?));
-    meta.push(("calibration_pairs".into(), format!("{pairs} pairs, seed {seed}, paper-train geometry")));
+    let kind = if stage_of.is_empty() {
+        String::new()
+    } else {
+        format!(", residual pairs after {}", crate::provenance::describe(stage_of)?)
+    };
+    meta.push(("calibration_pairs".into(), format!("{pairs} pairs, seed {seed}, paper-train geometry{kind}")));
     meta.push(("program".into(), format!("homnet {}", env!("CARGO_PKG_VERSION"))));
     let q = quantize(&fm, &maxima, &meta)?;
     crate::atomic::write_atomically(out, |w, path| {

@@ -270,6 +270,10 @@ enum Command {
         calib_pairs: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// For a later cascade stage: the earlier stages' f32 files (in order), so calibration
+        /// uses the residual pairs the stage sees.
+        #[arg(long)]
+        stage_of: Vec<PathBuf>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -887,8 +891,8 @@ fn run(cli: Cli) -> Result<(), String> {
             );
             Ok(())
         }
-        Command::Quantize { model, calib_images, calib_pairs, seed, out } => {
-            let r = homnet_train::quantize::quantize_file(&model, &calib_images, calib_pairs, seed, &out)
+        Command::Quantize { model, calib_images, calib_pairs, seed, stage_of, out } => {
+            let r = homnet_train::quantize::quantize_file(&model, &calib_images, calib_pairs, seed, &stage_of, &out)
                 .map_err(|e| e.to_string())?;
             eprintln!(
                 "homnet: calibrated on {} pairs; activation maxima per layer {:?}",
