@@ -18,6 +18,7 @@ use crate::error::{Error, Result};
 use crate::limits;
 use homnet_core::autodiff::ParamStore;
 use homnet_core::format::checksum;
+use homnet_core::format::safetensors::{Dtype, SafeTensors};
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::nn::Optimizer;
 use homnet_core::Tensor;
@@ -74,25 +75,23 @@ pub fn read_tensors(path: &Path, format: &str) -> Result<TensorFile> {
         return Err(bad(format!("file is {len} bytes: not a weights file")));
     }
     let buf = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let hlen = u64::from_le_bytes(buf[..8].try_into().expect("8 bytes"));
-    if hlen > limits::MAX_HEADER_BYTES || hlen > len - 8 {
-        return Err(bad(format!("header length {hlen} is impossible for a {len}-byte file")));
-    }
-    let checked = checksum::verify(&buf).map_err(|e| bad(e.to_string()))?;
-    let st = safetensors::SafeTensors::deserialize(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
-    let (_, md) = safetensors::SafeTensors::read_metadata(&buf).map_err(|e| bad(format!("safetensors: {e}")))?;
-    let metadata: BTreeMap<String, String> = md.metadata().clone().unwrap_or_default().into_iter().collect();
-    homnet_core::format::check_format(metadata.get("format").map(String::as_str), format, checked)
-        .map_err(|e| bad(e.to_string()))?;
+    let file = SafeTensors::parse(&buf).map_err(|e| bad(e.to_string()))?;
+    tensor_file(&file, format).map_err(bad)
+}
+
+/// The F32 tensors and metadata of a file parsed by homnet-core's reader (the one reader of
+/// homnet files: checksum, offsets, overlaps and sizes checked there), for a `format` tag.
+pub fn tensor_file(file: &SafeTensors, format: &str) -> std::result::Result<TensorFile, String> {
+    homnet_core::format::check_format(file.meta("format"), format, file.checked).map_err(|e| e.to_string())?;
+    let metadata: BTreeMap<String, String> = file.metadata.iter().cloned().collect();
     let mut tensors = BTreeMap::new();
-    for (name, view) in st.tensors() {
-        if view.dtype() != safetensors::Dtype::F32 {
-            return Err(bad(format!("tensor '{name}' has dtype {:?}, expected F32", view.dtype())));
+    for t in &file.tensors {
+        if t.dtype != Dtype::F32 {
+            return Err(format!("tensor '{}' has dtype {:?}, expected F32", t.name, t.dtype));
         }
-        let data: Vec<f32> =
-            view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-        let t = Tensor::new(view.shape(), data).map_err(|e| bad(format!("tensor '{name}': {e}")))?;
-        tensors.insert(name, t);
+        let data: Vec<f32> = t.bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let v = Tensor::new(&t.shape, data).map_err(|e| format!("tensor '{}': {e}", t.name))?;
+        tensors.insert(t.name.clone(), v);
     }
     Ok(TensorFile { tensors, metadata })
 }
@@ -104,32 +103,10 @@ pub fn config_json(cfg: &NetConfig) -> String {
     .to_string()
 }
 
-/// Parses `config_json`'s output.
+/// Parses `config_json`'s output (homnet-core's parser, the one the engine uses).
 pub fn parse_config(path: &Path, json: &str) -> Result<NetConfig> {
-    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
-    let v: serde_json::Value =
-        serde_json::from_str(json).map_err(|e| bad(format!("metadata 'config' is not JSON: {e}")))?;
-    let uint = |k: &str| {
-        v[k].as_u64().map(|x| x as usize).ok_or_else(|| bad(format!("config field '{k}' missing or not an integer")))
-    };
-    let list = |k: &str| -> Result<Vec<usize>> {
-        v[k].as_array()
-            .ok_or_else(|| bad(format!("config field '{k}' missing or not a list")))?
-            .iter()
-            .map(|x| {
-                x.as_u64().map(|x| x as usize).ok_or_else(|| bad(format!("config field '{k}' holds a non-integer")))
-            })
-            .collect()
-    };
-    let dropout = v["dropout"].as_f64().ok_or_else(|| bad("config field 'dropout' missing".into()))? as f32;
-    Ok(NetConfig {
-        input: uint("input")?,
-        convs: list("convs")?,
-        pool_after: list("pool_after")?,
-        fc: uint("fc")?,
-        outputs: uint("outputs")?,
-        dropout,
-    })
+    homnet_core::model::config::parse_net_config(json)
+        .map_err(|e| Error::Dataset { path: path.into(), detail: format!("metadata 'config': {e}") })
 }
 
 /// The model's tensors under their names: parameters, then running statistics.

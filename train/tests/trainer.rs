@@ -353,3 +353,27 @@ fn a_later_stage_trains_on_residual_pairs_and_cascades_refuse_mismatched_stages(
     };
     assert!(e.contains("cascade stage 2") && e.contains("differs from stage 1"), "{e}");
 }
+
+/// homnet's weights and checkpoints are plain safetensors: the reference reader (the
+/// `safetensors` crate, as PyTorch users load them) reads every tensor and the metadata.
+#[test]
+fn the_reference_safetensors_reader_reads_homnets_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut t = Trainer::new(TrainConfig { val_every: 0, ..tiny() }, images(), None, dir.path(), false).unwrap();
+    let out = t.run(&AtomicBool::new(false), &BTreeMap::new(), &mut |_, _, _, _| {}).unwrap();
+    for path in [out.weights.unwrap(), homnet_train::checkpoint::list_checkpoints(dir.path()).unwrap().pop().unwrap()] {
+        let bytes = std::fs::read(&path).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        let ours =
+            homnet_train::checkpoint::read_tensors(&path, md.metadata().as_ref().unwrap()["format"].as_str()).unwrap();
+        assert_eq!(st.len(), ours.tensors.len(), "{}", path.display());
+        for (name, view) in st.tensors() {
+            let t = &ours.tensors[&name];
+            assert_eq!(view.shape(), t.shape(), "{name}");
+            let data: Vec<f32> =
+                view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+            assert_eq!(data, t.data(), "{name}");
+        }
+    }
+}

@@ -18,6 +18,7 @@ use super::pairs::{Pair, PairGenerator};
 use crate::error::{Error, Result};
 use crate::limits;
 use homnet_core::format::checksum;
+use homnet_core::format::safetensors::Dtype;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -173,32 +174,29 @@ pub fn parse_dataset(buf: &[u8], path: &Path) -> Result<Dataset> {
             limits::MAX_HEADER_BYTES
         )));
     }
-    let checked = checksum::verify(buf).map_err(|e| bad(e.to_string()))?;
-    let st = safetensors::SafeTensors::deserialize(buf).map_err(|e| bad(format!("safetensors: {e}")))?;
-    let (_, md) = safetensors::SafeTensors::read_metadata(buf).map_err(|e| bad(format!("safetensors: {e}")))?;
-    let metadata: BTreeMap<String, String> = md.metadata().clone().unwrap_or_default().into_iter().collect();
-    homnet_core::format::check_format(metadata.get("format").map(String::as_str), FORMAT, checked)
-        .map_err(|e| bad(e.to_string()))?;
-    let get = |name: &str, dtype: safetensors::Dtype| {
-        let t = st.tensor(name).map_err(|e| bad(format!("tensor '{name}': {e}")))?;
-        if t.dtype() != dtype {
-            return Err(bad(format!("tensor '{name}' has dtype {:?}, expected {dtype:?}", t.dtype())));
+    // homnet-core's reader, the one reader of homnet files: checksum, offsets, overlaps and
+    // sizes are checked there.
+    let file = homnet_core::format::safetensors::SafeTensors::parse(buf).map_err(|e| bad(e.to_string()))?;
+    let metadata: BTreeMap<String, String> = file.metadata.iter().cloned().collect();
+    homnet_core::format::check_format(file.meta("format"), FORMAT, file.checked).map_err(|e| bad(e.to_string()))?;
+    let get = |name: &str, dtype: Dtype| {
+        let t = file.tensor(name).map_err(|e| bad(e.to_string()))?;
+        if t.dtype != dtype {
+            return Err(bad(format!("tensor '{name}' has dtype {:?}, expected {dtype:?}", t.dtype)));
         }
         Ok(t)
     };
-    let patches = get("patches", safetensors::Dtype::U8)?;
-    let offsets = get("offsets", safetensors::Dtype::F32)?;
-    let corners = get("corners", safetensors::Dtype::F32)?;
-    let (n, p) = match *patches.shape() {
+    let patches = get("patches", Dtype::U8)?;
+    let offsets = get("offsets", Dtype::F32)?;
+    let corners = get("corners", Dtype::F32)?;
+    let (n, p) = match *patches.shape.as_slice() {
         [n, 2, p, q] if p == q && n > 0 && p > 0 => (n, p),
         ref s => return Err(bad(format!("tensor 'patches' has shape {s:?}, expected [N, 2, P, P]"))),
     };
-    if offsets.shape() != [n, 8] || corners.shape() != [n, 4, 2] {
+    if offsets.shape != [n, 8] || corners.shape != [n, 4, 2] {
         return Err(bad(format!(
             "shapes disagree: patches {:?}, offsets {:?}, corners {:?}",
-            patches.shape(),
-            offsets.shape(),
-            corners.shape()
+            patches.shape, offsets.shape, corners.shape
         )));
     }
     for (key, want) in [("pairs", n), ("patch", p)] {
@@ -209,9 +207,9 @@ pub fn parse_dataset(buf: &[u8], path: &Path) -> Result<Dataset> {
     let ds = Dataset {
         pairs: n,
         patch: p,
-        patches: patches.data().to_vec(),
-        offsets: f32s(offsets.data()),
-        corners: f32s(corners.data()),
+        patches: patches.bytes.to_vec(),
+        offsets: f32s(offsets.bytes),
+        corners: f32s(corners.bytes),
         metadata,
     };
     if let Some(i) = ds.offsets.iter().chain(&ds.corners).position(|v| !v.is_finite()) {

@@ -82,23 +82,20 @@ fn head_meta(path: &Path, meta: &dyn Fn(&str) -> Option<String>) -> Result<(Opti
 pub fn load_model(path: &Path) -> Result<Model> {
     let bytes = crate::limits::read_limited(path, crate::limits::MAX_WEIGHTS_BYTES)?;
     let bad = |detail: String| Error::Dataset { path: path.into(), detail };
-    // The core reader checks the checksum of either kind of file; a mismatch is reported as
-    // such, not as "not an int8 model".
-    let int8 = match homnet_core::format::safetensors::SafeTensors::parse(&bytes) {
-        Ok(f) => f.meta("format").is_some_and(|t| t.starts_with("homnet-int8/")),
-        Err(e @ homnet_core::Error::InvalidArgument { op: "checksum", .. }) => return Err(bad(e.to_string())),
-        Err(_) => false,
-    };
+    // Parsed once, by homnet-core's reader (checksum, offsets, sizes); the format tag decides
+    // which engine runs it.
+    let parsed = homnet_core::format::safetensors::SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
+    let int8 = parsed.meta("format").is_some_and(|t| t.starts_with("homnet-int8/"));
     let model = if int8 {
-        let file = homnet_core::format::safetensors::SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
-        let q = homnet_core::infer::int8::Int8Model::from_file(&file).map_err(|e| bad(e.to_string()))?;
-        let (bins, rho, target_scale) = head_meta(path, &|k| file.meta(k).map(str::to_string))?;
+        let q = homnet_core::infer::int8::Int8Model::from_file(&parsed).map_err(|e| bad(e.to_string()))?;
+        let (bins, rho, target_scale) = head_meta(path, &|k| parsed.meta(k).map(str::to_string))?;
         let config = q.config.clone();
         drop(q);
-        drop(file);
+        drop(parsed);
         Model { config, engine: Engine::Int8 { bytes }, bins, rho, target_scale }
     } else {
-        let file = checkpoint::read_tensors(path, checkpoint::WEIGHTS_FORMAT)?;
+        let file = checkpoint::tensor_file(&parsed, checkpoint::WEIGHTS_FORMAT).map_err(bad)?;
+        drop(parsed);
         let cfg = checkpoint::parse_config(path, file.metadata.get("config").map(String::as_str).unwrap_or(""))?;
         let (bins, rho, target_scale) = head_meta(path, &|k| file.metadata.get(k).cloned())?;
         let mut store = ParamStore::new();
