@@ -48,6 +48,37 @@ fn emit(v: serde_json::Value) {
     println!("{v}");
 }
 
+/// The first line of every `homnet bench` command: the CPU model, the features its flags
+/// report and the kernels homnet selects on it, the thread count and the date, so that a figure
+/// measured on another machine can be explained.
+pub fn machine(threads: usize) {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |key: &str| {
+        cpuinfo.lines().find(|l| l.starts_with(key)).and_then(|l| l.split_once(':')).map(|(_, v)| v.trim().to_string())
+    };
+    let model = field("model name").or_else(|| field("CPU part")).unwrap_or_else(|| "unknown".into());
+    let flags: Vec<String> =
+        field("flags").or_else(|| field("Features")).unwrap_or_default().split_whitespace().map(String::from).collect();
+    let has = |f: &str| flags.iter().any(|x| x == f);
+    let features: Vec<&str> =
+        ["avx2", "fma", "avx512f", "avx512bw", "avx512_vnni", "avx_vnni", "amx_tile", "amx_int8", "neon", "asimd"]
+            .into_iter()
+            .filter(|f| has(f))
+            .collect();
+    use homnet_core::kernels::simd::{available, vnni_available, Isa};
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    emit(json!({
+        "bench": "machine",
+        "cpu": model,
+        "cpu_flags": features,
+        "homnet_kernels": {"f32_gemm": format!("{:?}", homnet_core::kernels::nchw::gemm::backend()), "avx2": available(Isa::Avx2), "avx512": available(Isa::Avx512), "int8_vnni": vnni_available()},
+        "portable_only": std::env::var_os("HOMNET_NO_SIMD").is_some(),
+        "threads": threads,
+        "unix_time": secs,
+        "homnet": env!("CARGO_PKG_VERSION"),
+    }));
+}
+
 /// `homnet bench peak`.
 pub fn peak(threads: usize) {
     emit(

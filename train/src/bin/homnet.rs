@@ -936,49 +936,60 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Generate { images, preset, pairs, seed, out, augment } => {
             generate(&images, &preset, pairs, seed, &out, augment.build())
         }
-        Command::Bench { what } => match what {
-            BenchWhat::Engine { threads, batch, reps, preset } => {
-                if batch == 0 || reps == 0 {
-                    return Err("--batch and --reps must be at least 1".into());
-                }
-                let cfg = homnet_core::model::NetConfig::by_name(&preset).map_err(|e| e.to_string())?;
-                thread_pool(threads)?
-                    .install(|| homnet_train::bench::engine(cfg, batch, reps))
-                    .map_err(|e| e.to_string())
+        Command::Bench { what } => {
+            let threads = match &what {
+                BenchWhat::Engine { threads, .. }
+                | BenchWhat::Infer { threads, .. }
+                | BenchWhat::Gemm { threads, .. }
+                | BenchWhat::Peak { threads }
+                | BenchWhat::Data { threads, .. } => *threads,
+            };
+            homnet_train::bench::machine(thread_pool(threads)?.current_num_threads());
+            bench(what)
+        }
+    }
+}
+
+fn bench(what: BenchWhat) -> Result<(), String> {
+    match what {
+        BenchWhat::Engine { threads, batch, reps, preset } => {
+            if batch == 0 || reps == 0 {
+                return Err("--batch and --reps must be at least 1".into());
             }
-            BenchWhat::Infer { model, presets, reps, threads } => {
-                let cfgs = presets
-                    .iter()
-                    .map(|p| homnet_core::model::NetConfig::by_name(p))
-                    .collect::<homnet_core::Result<Vec<_>>>()
-                    .map_err(|e| e.to_string())?;
-                thread_pool(threads)?
-                    .install(|| homnet_train::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)))
-                    .map_err(|e| e.to_string())
-            }
-            BenchWhat::Gemm { threads, reps } => {
-                thread_pool(threads)?.install(|| homnet_train::bench::gemm_bench(reps.max(1)));
-                Ok(())
-            }
-            BenchWhat::Peak { threads } => {
-                let p = thread_pool(threads)?;
-                homnet_train::bench::peak(p.current_num_threads());
-                Ok(())
-            }
-            BenchWhat::Data { threads, images, pairs, reps, augment } => {
-                let images = if images.is_empty() {
-                    vec![homnet_train::bundled::find(homnet_train::bundled::IMAGES).map_err(|e| e.to_string())?]
-                } else {
-                    images
-                };
-                let (imgs, _) = load_images(&images, &Preset::PAPER_TRAIN)?;
-                let gen =
-                    PairGenerator::new(imgs, Preset::PAPER_TRAIN, 0, augment.build()).map_err(|e| e.to_string())?;
-                thread_pool(threads)?
-                    .install(|| homnet_train::bench::data(&gen, pairs.max(1), reps.max(1)))
-                    .map_err(|e| e.to_string())
-            }
-        },
+            let cfg = homnet_core::model::NetConfig::by_name(&preset).map_err(|e| e.to_string())?;
+            thread_pool(threads)?.install(|| homnet_train::bench::engine(cfg, batch, reps)).map_err(|e| e.to_string())
+        }
+        BenchWhat::Infer { model, presets, reps, threads } => {
+            let cfgs = presets
+                .iter()
+                .map(|p| homnet_core::model::NetConfig::by_name(p))
+                .collect::<homnet_core::Result<Vec<_>>>()
+                .map_err(|e| e.to_string())?;
+            thread_pool(threads)?
+                .install(|| homnet_train::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)))
+                .map_err(|e| e.to_string())
+        }
+        BenchWhat::Gemm { threads, reps } => {
+            thread_pool(threads)?.install(|| homnet_train::bench::gemm_bench(reps.max(1)));
+            Ok(())
+        }
+        BenchWhat::Peak { threads } => {
+            let p = thread_pool(threads)?;
+            homnet_train::bench::peak(p.current_num_threads());
+            Ok(())
+        }
+        BenchWhat::Data { threads, images, pairs, reps, augment } => {
+            let images = if images.is_empty() {
+                vec![homnet_train::bundled::find(homnet_train::bundled::IMAGES).map_err(|e| e.to_string())?]
+            } else {
+                images
+            };
+            let (imgs, _) = load_images(&images, &Preset::PAPER_TRAIN)?;
+            let gen = PairGenerator::new(imgs, Preset::PAPER_TRAIN, 0, augment.build()).map_err(|e| e.to_string())?;
+            thread_pool(threads)?
+                .install(|| homnet_train::bench::data(&gen, pairs.max(1), reps.max(1)))
+                .map_err(|e| e.to_string())
+        }
     }
 }
 
