@@ -67,11 +67,23 @@ impl Cascade {
         self.stages[0].config.input
     }
 
-    /// "regression", or "cascade(N)-regression" for N > 1 stages ("-int8" for int8 stages).
+    /// "regression" for one stage; for N > 1 "cascadeN-regression" ("-int8" for int8 stages)
+    /// followed by the stage files' names without extension, so two cascades in one report
+    /// are told apart: `cascade2-regression(a+b)`.
     pub fn name(&self) -> String {
         match self.stages.len() {
             1 => self.stages[0].name(),
-            n => format!("cascade{n}-{}", self.stages[0].name()),
+            n => {
+                let stems: Vec<String> = self
+                    .paths
+                    .iter()
+                    .map(|p| {
+                        let name = crate::provenance::file_name(p);
+                        name.strip_suffix(".safetensors").unwrap_or(&name).to_string()
+                    })
+                    .collect();
+                format!("cascade{n}-{}({})", self.stages[0].name(), stems.join("+"))
+            }
         }
     }
 

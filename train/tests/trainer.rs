@@ -341,7 +341,7 @@ fn a_later_stage_trains_on_residual_pairs_and_cascades_refuse_mismatched_stages(
     // The two files load as a cascade.
     let stage2 = out.weights.unwrap();
     let c = Cascade::load(&[stage1.clone(), stage2.clone()]).unwrap();
-    assert_eq!((c.stages.len(), c.name().as_str()), (2, "cascade2-regression"));
+    assert_eq!((c.stages.len(), c.name().as_str()), (2, "cascade2-regression(model+model)"));
     // A stage of another network is refused, naming it.
     let other_dir = tempfile::tempdir().unwrap();
     let other = TrainConfig { net: NetConfig { convs: vec![5, 7], ..tiny().net }, val_every: 0, ..tiny() };

@@ -615,9 +615,9 @@ fn eval(
         }
     }
     println!("{} pairs from {}", ds.pairs, test.display());
-    println!("{:<24} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
+    println!("{:<40} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
     for s in &methods {
-        println!("{:<24} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
+        println!("{:<40} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
     }
     if let Some(path) = json {
         let prov = |paths: &[PathBuf]| homnet_train::provenance::describe(paths).map_err(|e| e.to_string());
@@ -880,9 +880,9 @@ fn run(cli: Cli) -> Result<(), String> {
             let scores = thread_pool(threads)?
                 .install(|| homnet_train::demo::run(&opts, &|m| eprintln!("homnet demo: {m}")))
                 .map_err(|e| e.to_string())?;
-            println!("{:<24} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
+            println!("{:<40} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
             for s in &scores {
-                println!("{:<24} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
+                println!("{:<40} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
             }
             eprintln!(
                 "homnet demo: wrote {}/report.md, mace.png and pictures in {:.1} s",
