@@ -52,6 +52,26 @@ fn bundled_regression_models_beat_the_identity_and_int8_tracks_f32() {
     assert!(per_pair < 0.04, "per pair, int8 and f32 errors differ by {:.2}% of the MACE", 100.0 * per_pair);
 }
 
+/// The bundled cascade (the regression model, then its stage 2), f32 and int8: its later stage
+/// improves on its first by a wide margin (37% on the 5,000-pair paper-test set).
+#[test]
+fn the_bundled_cascade_improves_on_its_first_stage() {
+    use homnet_train::cascade::Cascade;
+    let dir = tempfile::tempdir().unwrap();
+    let ds = small_test_set(dir.path());
+    for (first, second) in [
+        ("models/compact-regression.safetensors", "models/compact-regression-stage2.safetensors"),
+        ("models/compact-regression.int8.safetensors", "models/compact-regression-stage2.int8.safetensors"),
+    ] {
+        let mut one = Cascade::load(&[repo().join(first)]).unwrap();
+        let mut two = Cascade::load(&[repo().join(first), repo().join(second)]).unwrap();
+        let a = eval::cascade(&mut one, &ds, 0, &|_| {}).unwrap();
+        let b = eval::cascade(&mut two, &ds, 0, &|_| {}).unwrap();
+        println!("{first}: stage 1 {:.2} px, with stage 2 {:.2} px", a.mace, b.mace);
+        assert!(b.mace < 0.8 * a.mace, "{second} after {first}: {:.2} px against stage 1's {:.2}", b.mace, a.mace);
+    }
+}
+
 /// `estimate` (one pass, and with refinement passes through the cascade code) reports the
 /// homography that maps A's pixels to B's, and offsets in the label convention: on pairs with a
 /// known homography its answer is far closer to the truth than to the inverse.
