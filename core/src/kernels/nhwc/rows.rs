@@ -123,7 +123,7 @@ fn pool_rows<T: Copy + PartialOrd>(rows: &[T], s: usize, c: usize, out: &mut [T]
     }
 }
 
-/// The largest of a 2x2 window, the first one met on ties (the order both drivers use).
+/// The largest of a 2x2 window, the first one met on ties.
 #[inline]
 fn max4<T: Copy + PartialOrd>(a: T, b: T, c: T, d: T) -> T {
     let mut m = a;
@@ -139,13 +139,9 @@ fn max4<T: Copy + PartialOrd>(a: T, b: T, c: T, d: T) -> T {
 /// stores the tile row covering output rows `y0` and `y0 + 1`. `tile(t)` holds tile t's four
 /// pixels, (0, 0), (0, 1), (1, 0), (1, 1), each `cout` channels; with the layer's pool each
 /// tile is exactly one pooling window.
+/// int8 only (the one tile kernel is), so the pool is `Ord::max`, which vectorises (NEON `smax`).
 #[inline]
-pub(crate) fn store_tile_row<'c, T: Copy + PartialOrd + 'c>(
-    g: &ConvGeom,
-    y0: usize,
-    dst: &mut [T],
-    tile: impl Fn(usize) -> &'c [T],
-) {
+pub(crate) fn store_tile_row<'c>(g: &ConvGeom, y0: usize, dst: &mut [i8], tile: impl Fn(usize) -> &'c [i8]) {
     let (s, co) = (g.side, g.cout);
     for t in 0..s / 2 {
         let y = tile(t);
@@ -153,7 +149,7 @@ pub(crate) fn store_tile_row<'c, T: Copy + PartialOrd + 'c>(
         if g.pool {
             let out = &mut dst[((y0 / 2) * (s / 2) + t) * co..][..co];
             for (c, o) in out.iter_mut().enumerate() {
-                *o = max4(px(0)[c], px(1)[c], px(2)[c], px(3)[c]);
+                *o = px(0)[c].max(px(1)[c]).max(px(2)[c]).max(px(3)[c]);
             }
         } else {
             for o in 0..4 {
