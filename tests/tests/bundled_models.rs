@@ -53,7 +53,7 @@ fn bundled_regression_models_beat_the_identity_and_int8_tracks_f32() {
 }
 
 /// The bundled cascade (the regression model, then its stage 2), f32 and int8: its later stage
-/// improves on its first by a wide margin (37% on the 5,000-pair paper-test set).
+/// improves on its first by a wide margin (45% on the 5,000-pair paper-test set).
 #[test]
 fn the_bundled_cascade_improves_on_its_first_stage() {
     use homnet_train::cascade::Cascade;
