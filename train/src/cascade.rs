@@ -103,56 +103,54 @@ impl Cascade {
 
 /// [`Cascade::predict`] over stages held elsewhere (`passes` index into `stages`).
 pub fn predict_stages(stages: &mut [Model], a: &[f32], b: &[f32], n: usize, passes: &[usize]) -> Result<Vec<[f32; 8]>> {
-    {
-        let side = stages[0].config.input;
-        let pp = side * side;
-        if a.len() != n * pp || b.len() != n * pp {
-            return Err(Error::Config(format!(
-                "cascade: {} and {} input values for {n} pairs of {side}x{side}",
-                a.len(),
-                b.len()
-            )));
-        }
-        let corners = patch_corners(0.0, 0.0, side as f64);
-        let mut estimates: Vec<Option<Homography>> = vec![None; n];
-        let mut warped = vec![0.0f32; pp];
-        let mut last = vec![[0.0f32; 8]; n];
-        for &stage in passes {
-            let mut data = Vec::with_capacity(n * 2 * pp);
-            for (j, h) in estimates.iter().enumerate() {
-                let aj = &a[j * pp..(j + 1) * pp];
-                let src: &[f32] = match h {
-                    None => aj,
-                    Some(h) => {
-                        crate::estimate::warp_a_by_estimate(aj, side, h, &mut warped)?;
-                        &warped
-                    }
-                };
-                push_pair_input(src, &b[j * pp..(j + 1) * pp], &mut data);
-            }
-            let pred = stages[stage].predict(Tensor::new(&[n, 2, side, side], data)?)?;
-            for (h, p) in estimates.iter_mut().zip(&pred) {
-                let step = a_to_b_from_offsets(&corners, &p.map(|v| v as f64))?;
-                *h = Some(match h {
-                    None => step,
-                    Some(prev) => crate::estimate::compose_refinement(&step, prev)?,
-                });
-            }
-            last = pred;
-        }
-        if passes.len() <= 1 {
-            return Ok(last);
-        }
-        let rho = stages[0].rho as f64;
-        estimates
-            .iter()
-            .map(|h| {
-                let h = h.as_ref().expect("at least one pass ran");
-                let d = offsets_from_b_to_a(&h.inverse()?, &corners)?;
-                Ok(d.map(|v| if v.is_finite() { v.clamp(-rho, rho) as f32 } else { 0.0 }))
-            })
-            .collect()
+    let side = stages[0].config.input;
+    let pp = side * side;
+    if a.len() != n * pp || b.len() != n * pp {
+        return Err(Error::Config(format!(
+            "cascade: {} and {} input values for {n} pairs of {side}x{side}",
+            a.len(),
+            b.len()
+        )));
     }
+    let corners = patch_corners(0.0, 0.0, side as f64);
+    let mut estimates: Vec<Option<Homography>> = vec![None; n];
+    let mut warped = vec![0.0f32; pp];
+    let mut last = vec![[0.0f32; 8]; n];
+    for &stage in passes {
+        let mut data = Vec::with_capacity(n * 2 * pp);
+        for (j, h) in estimates.iter().enumerate() {
+            let aj = &a[j * pp..(j + 1) * pp];
+            let src: &[f32] = match h {
+                None => aj,
+                Some(h) => {
+                    crate::estimate::warp_a_by_estimate(aj, side, h, &mut warped)?;
+                    &warped
+                }
+            };
+            push_pair_input(src, &b[j * pp..(j + 1) * pp], &mut data);
+        }
+        let pred = stages[stage].predict(Tensor::new(&[n, 2, side, side], data)?)?;
+        for (h, p) in estimates.iter_mut().zip(&pred) {
+            let step = a_to_b_from_offsets(&corners, &p.map(|v| v as f64))?;
+            *h = Some(match h {
+                None => step,
+                Some(prev) => crate::estimate::compose_refinement(&step, prev)?,
+            });
+        }
+        last = pred;
+    }
+    if passes.len() <= 1 {
+        return Ok(last);
+    }
+    let rho = stages[0].rho as f64;
+    estimates
+        .iter()
+        .map(|h| {
+            let h = h.as_ref().expect("at least one pass ran");
+            let d = offsets_from_b_to_a(&h.inverse()?, &corners)?;
+            Ok(d.map(|v| if v.is_finite() { v.clamp(-rho, rho) as f32 } else { 0.0 }))
+        })
+        .collect()
 }
 
 /// The cascade's errors (estimate minus truth, network input pixels) on pairs `start ..
@@ -177,4 +175,19 @@ pub fn measure_residuals(cascade: &mut Cascade, gen: &PairGenerator, start: u64,
         rows.extend(pred.iter().zip(&pairs).map(|(p, q)| std::array::from_fn(|k| p[k] - q.offsets[k])));
     }
     Residuals::new(rows, crate::provenance::describe(&cascade.paths)?)
+}
+
+/// The earlier stages' errors for a later stage's pairs: `stage_of` loaded as a cascade and run
+/// on `count` plain pairs of `images` with the `preset`'s geometry and `seed` (shared by the
+/// trainer and by calibration, so both make the same pairs).
+pub fn residuals_after(
+    stage_of: &[PathBuf],
+    images: std::sync::Arc<Vec<crate::data::GrayImage>>,
+    preset: crate::data::Preset,
+    seed: u64,
+    count: usize,
+) -> Result<Residuals> {
+    let mut earlier = Cascade::load(stage_of)?;
+    let plain = PairGenerator::new(images, preset, seed, Default::default())?;
+    measure_residuals(&mut earlier, &plain, 0, count)
 }

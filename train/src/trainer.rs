@@ -273,9 +273,13 @@ impl Trainer {
         let residuals = if cfg.stage_of.is_empty() {
             None
         } else {
-            let mut earlier = crate::cascade::Cascade::load(&cfg.stage_of)?;
-            let plain = PairGenerator::new(images, cfg.data, cfg.seed ^ RESIDUAL_STREAM, Augment::default())?;
-            let r = Arc::new(crate::cascade::measure_residuals(&mut earlier, &plain, 0, cfg.residual_pairs)?);
+            let r = Arc::new(crate::cascade::residuals_after(
+                &cfg.stage_of,
+                images,
+                cfg.data,
+                cfg.seed ^ RESIDUAL_STREAM,
+                cfg.residual_pairs,
+            )?);
             eprintln!(
                 "homnet: a later stage after {}: their error on {} training pairs: MACE {:.2} px, rms {:.2} px per coordinate",
                 r.source,
