@@ -2,6 +2,7 @@
 
 use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
+use homnet_core::kernels::nchw::{ElemGrad, GradOut};
 use homnet_core::nn::Sgd;
 use homnet_core::ops;
 use homnet_core::{Error, Tensor};
@@ -58,9 +59,21 @@ fn empty_and_invalid_arguments() {
     let stats = ops::batchnorm::Stats { mean: vec![0.0; 2], var: vec![1.0; 2] };
     let (x, g) = (t(&[1, 3, 4, 4]), t(&[3]));
     let (mut dx, mut dg, mut db) = (t(&[1, 3, 4, 4]), t(&[3]), t(&[3]));
-    let e = ops::batchnorm::backward(&x, &g, &stats, 1e-5, true, &x, &mut dx, &mut dg, &mut db).unwrap_err();
+    let apart = ElemGrad::Apart { dy: &x, dx: GradOut::Accumulate(&mut dx) };
+    let e = ops::batchnorm::backward(&x, &g, &stats, 1e-5, true, apart, &mut dg, &mut db).unwrap_err();
     assert!(e.to_string().contains("statistics for 3 channels"), "{e}");
-    assert!(ops::batchnorm::backward_inplace(&x, &g, &stats, 1e-5, false, &mut dx, &mut dg, &mut db).is_err());
+    let mut dy = t(&[1, 3, 4, 4]);
+    assert!(
+        ops::batchnorm::backward(&x, &g, &stats, 1e-5, false, ElemGrad::InPlace(&mut dy), &mut dg, &mut db).is_err()
+    );
+    // Element-wise backward passes name a gradient of the wrong shape.
+    let (y, mut wrong) = (t(&[1, 3, 4, 4]), t(&[1, 3, 4, 5]));
+    let e = ops::relu::backward(&y, ElemGrad::InPlace(&mut wrong)).unwrap_err();
+    assert!(e.to_string().contains("output gradient"), "{e}");
+    let e = ops::relu::backward(&y, ElemGrad::Apart { dy: &y, dx: GradOut::Overwrite(&mut wrong) }).unwrap_err();
+    assert!(e.to_string().contains("input gradient"), "{e}");
+    let e = ops::dropout::backward(&[1.0; 3], ElemGrad::InPlace(&mut wrong)).unwrap_err();
+    assert!(e.to_string().contains("mask of 60 elements"), "{e}");
     assert!(matches!(ops::loss::mse(&t(&[0, 8]), &t(&[0, 8])), Err(Error::Empty { .. })));
     let e = ops::loss::softmax_cross_entropy(&t(&[1, 6]), &[0, 3], 2, 3).unwrap_err();
     assert!(matches!(e, Error::Label { index: 1, label: 3, classes: 3, .. }), "{e}");
@@ -147,8 +160,8 @@ proptest! {
         if let Ok(y) = ops::conv2d::forward(&x, &w, None, stride, pad) {
             let mut dw = Tensor::zeros(w.shape()).unwrap();
             let mut dx = Tensor::zeros(x.shape()).unwrap();
-            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &y, Some(homnet_core::kernels::nchw::GradOut::Accumulate(&mut dx)), &mut dw, None).is_ok());
-            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &x, Some(homnet_core::kernels::nchw::GradOut::Accumulate(&mut dx)), &mut dw, None).is_err() || x.shape() == y.shape());
+            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &y, Some(GradOut::Accumulate(&mut dx)), &mut dw, None).is_ok());
+            prop_assert!(ops::conv2d::backward(&x, &w, stride, pad, &x, Some(GradOut::Accumulate(&mut dx)), &mut dw, None).is_err() || x.shape() == y.shape());
         }
     }
 }

@@ -3,7 +3,7 @@
 //! kernel overwrites, so an element it forgets to write fails the test.
 
 use homnet_core::kernels::nchw::gemm::{sgemm_par_cols, sgemm_with, Backend};
-use homnet_core::kernels::nchw::{conv, im2col, maxpool, norm, pointwise, ConvShape, GradOut};
+use homnet_core::kernels::nchw::{conv, im2col, maxpool, norm, pointwise, ConvShape, ElemGrad, GradOut};
 use homnet_core::kernels::reference as r;
 use homnet_core::Rng;
 use homnet_tests::{assert_close, rand_vec};
@@ -138,13 +138,27 @@ proptest! {
             let dx0 = rand_vec(&mut rng, x.len());
             let (mut dxr, mut dgr, mut dbr) = (dx0.clone(), vec![0.5; c], vec![-0.5; c]);
             let (mut dxf, mut dgf, mut dbf) = (dx0.clone(), vec![0.5; c], vec![-0.5; c]);
+            let bn = |grad: ElemGrad<'_, [f32]>, dg: &mut [f32], db: &mut [f32]| {
+                norm::batchnorm_backward(training, n, c, hw, &x, &mr, &vr, &gamma, eps, grad, dg, db)
+            };
             if training {
                 r::batchnorm_train_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxr, &mut dgr, &mut dbr);
-                norm::batchnorm_backward(true, n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxf, &mut dgf, &mut dbf);
             } else {
                 r::batchnorm_eval_backward(n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxr, &mut dgr, &mut dbr);
-                norm::batchnorm_backward(false, n, c, hw, &x, &mr, &vr, &gamma, eps, &dy, &mut dxf, &mut dgf, &mut dbf);
             }
+            bn(ElemGrad::Apart { dy: &dy, dx: GradOut::Accumulate(&mut dxf) }, &mut dgf, &mut dbf);
+            // The other two modes store the same values as a `+=` into zeros.
+            let mut zeros = vec![0.0; x.len()];
+            bn(ElemGrad::Apart { dy: &dy, dx: GradOut::Accumulate(&mut zeros) }, &mut vec![0.0; c], &mut vec![0.0; c]);
+            let mut over = vec![f32::NAN; x.len()];
+            bn(ElemGrad::Apart { dy: &dy, dx: GradOut::Overwrite(&mut over) }, &mut vec![0.0; c], &mut vec![0.0; c]);
+            let mut inplace = dy.clone();
+            let (mut dg_in, mut db_in) = (vec![0.5; c], vec![-0.5; c]);
+            bn(ElemGrad::InPlace(&mut inplace), &mut dg_in, &mut db_in);
+            assert_same_values("bn dx overwrite", &over, &zeros);
+            assert_same_values("bn dx in place", &inplace, &zeros);
+            homnet_tests::assert_bits_eq("bn dgamma in place", &dg_in, &dgf);
+            homnet_tests::assert_bits_eq("bn dbeta in place", &db_in, &dbf);
             // With a single element per channel the variance is 0 and 1/sqrt(eps) amplifies
             // rounding; tolerances scale with that gain.
             let gain = vr.iter().map(|v| 1.0 / (v + eps).sqrt()).fold(1.0f32, f32::max);
@@ -218,8 +232,16 @@ proptest! {
         let dy = rand_vec(&mut rng, len);
         let (mut dr, mut df) = (vec![0.5; len], vec![0.5; len]);
         r::relu_backward(&yr, &dy, &mut dr);
-        pointwise::relu_backward(&yf, &dy, &mut df);
+        pointwise::relu_backward(&yf, ElemGrad::Apart { dy: &dy, dx: GradOut::Accumulate(&mut df) });
         homnet_tests::assert_bits_eq("relu dx", &df, &dr);
+        let mut zeros = vec![0.0; len];
+        r::relu_backward(&yr, &dy, &mut zeros);
+        let mut over = vec![f32::NAN; len];
+        pointwise::relu_backward(&yf, ElemGrad::Apart { dy: &dy, dx: GradOut::Overwrite(&mut over) });
+        assert_same_values("relu dx overwrite", &over, &zeros);
+        let mut inplace = dy.clone();
+        pointwise::relu_backward(&yf, ElemGrad::InPlace(&mut inplace));
+        assert_same_values("relu dx in place", &inplace, &zeros);
 
         let mut mask = vec![f32::NAN; len];
         pointwise::dropout_mask(p, &rng, &mut mask);
@@ -227,8 +249,17 @@ proptest! {
         prop_assert!(mask.iter().all(|&m| m == 0.0 || m == scale));
         let (mut dr_, mut df_) = (vec![0.0; len], vec![f32::NAN; len]);
         r::dropout_apply(&x, &mask, &mut dr_);
-        pointwise::mul_mask(&x, &mask, &mut df_, false);
+        pointwise::mul_mask(&x, &mask, &mut df_);
         homnet_tests::assert_bits_eq("dropout y", &df_, &dr_);
+        // Backward: dx = dy * mask in each mode (the reference's forward is the same product).
+        let mut want = vec![0.0; len];
+        r::dropout_apply(&dy, &mask, &mut want);
+        let mut acc = vec![0.0; len];
+        pointwise::mask_backward(&mask, ElemGrad::Apart { dy: &dy, dx: GradOut::Accumulate(&mut acc) });
+        assert_same_values("dropout dx accumulate", &acc, &want);
+        let mut inplace = dy.clone();
+        pointwise::mask_backward(&mask, ElemGrad::InPlace(&mut inplace));
+        assert_same_values("dropout dx in place", &inplace, &want);
     }
 }
 
@@ -269,5 +300,14 @@ fn conv_on_homographynet_shapes() {
         conv::conv2d_forward(&s, &x, &w, Some(&b), &mut got);
         let tol = 2e-5 * (s.k() as f32).sqrt();
         assert_close("conv paper shape", &got, &want, tol, tol);
+    }
+}
+
+/// Equal as numbers (so 0.0 and -0.0 agree: a `+=` into +0.0 turns a -0.0 into +0.0, a store
+/// keeps it), no NaN anywhere.
+fn assert_same_values(what: &str, got: &[f32], want: &[f32]) {
+    assert_eq!(got.len(), want.len(), "{what}: lengths");
+    for (i, (a, b)) in got.iter().zip(want).enumerate() {
+        assert!(a == b, "{what}: element {i}: {a} against {b}");
     }
 }

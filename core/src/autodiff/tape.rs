@@ -8,7 +8,7 @@
 use super::grads::Gradients;
 use super::{ParamId, ParamStore};
 use crate::error::{Error, Result};
-use crate::kernels::nchw::GradOut;
+use crate::kernels::nchw::{ElemGrad, GradOut};
 use crate::ops::{self, batchnorm::Stats};
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -460,11 +460,23 @@ impl<'p> Tape<'p> {
                 let xv = self.value(*x)?;
                 let gm = self.value(*gamma)?;
                 if self.fresh(grads, *x) {
-                    ops::batchnorm::backward_inplace(xv, gm, stats, *eps, *training, &mut g, &mut dg, &mut dbt)?;
+                    ops::batchnorm::backward(
+                        xv,
+                        gm,
+                        stats,
+                        *eps,
+                        *training,
+                        ElemGrad::InPlace(&mut g),
+                        &mut dg,
+                        &mut dbt,
+                    )?;
                     grads[x.0] = Some(g);
                 } else {
+                    // x needs no gradient (the input image) or has one started: accumulate, into
+                    // a scratch buffer in the first case (d_gamma and d_beta are still needed).
                     let mut dx = self.slot(grads, *x)?.map_or_else(|| Tensor::zeros(&shape_of(x)), Ok)?;
-                    ops::batchnorm::backward(xv, gm, stats, *eps, *training, g_ref, &mut dx, &mut dg, &mut dbt)?;
+                    let grad = ElemGrad::Apart { dy: g_ref, dx: GradOut::Accumulate(&mut dx) };
+                    ops::batchnorm::backward(xv, gm, stats, *eps, *training, grad, &mut dg, &mut dbt)?;
                     if self.nodes[x.0].requires_grad {
                         grads[x.0] = Some(dx);
                     }
@@ -481,10 +493,10 @@ impl<'p> Tape<'p> {
                     _ => return Err(Error::UnknownVar { op: "relu backward", index: i }),
                 };
                 if self.fresh(grads, *x) {
-                    ops::relu::backward_inplace(y, &mut g)?;
+                    ops::relu::backward(y, ElemGrad::InPlace(&mut g))?;
                     grads[x.0] = Some(g);
                 } else if let Some(mut dx) = self.slot(grads, *x)? {
-                    ops::relu::backward(y, g_ref, &mut dx)?;
+                    ops::relu::backward(y, ElemGrad::Apart { dy: g_ref, dx: GradOut::Accumulate(&mut dx) })?;
                     grads[x.0] = Some(dx);
                 }
             }
@@ -516,10 +528,10 @@ impl<'p> Tape<'p> {
             }
             Op::Dropout { x, mask } => {
                 if self.fresh(grads, *x) {
-                    ops::dropout::backward_inplace(mask, &mut g)?;
+                    ops::dropout::backward(mask, ElemGrad::InPlace(&mut g))?;
                     grads[x.0] = Some(g);
                 } else if let Some(mut dx) = self.slot(grads, *x)? {
-                    ops::dropout::backward(mask, g_ref, &mut dx)?;
+                    ops::dropout::backward(mask, ElemGrad::Apart { dy: g_ref, dx: GradOut::Accumulate(&mut dx) })?;
                     grads[x.0] = Some(dx);
                 }
             }

@@ -5,9 +5,9 @@
 //! *unbiased* variance (times count / (count - 1)), as PyTorch does. Eval mode: the running
 //! statistics are used as constants. y = gamma (x - mean) / sqrt(var + eps) + beta.
 
-use super::expect;
+use super::{check_grad, expect};
 use crate::error::{Error, Result};
-use crate::kernels::nchw::norm;
+use crate::kernels::nchw::{norm, ElemGrad};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
@@ -64,18 +64,23 @@ pub fn forward_eval(x: &Tensor, gamma: &Tensor, beta: &Tensor, stats: &Stats, ep
     Ok(y)
 }
 
-/// The shape checks shared by both backward functions; returns (N, C, H*W).
-fn check_backward(
+/// d_x = dL/dx stored as `grad`'s mode says (accumulated, overwritten, or over d_y in place);
+/// accumulates d_gamma and d_beta. `training` selects whether the statistics depend on x
+/// (training mode) or are constants (eval mode).
+#[allow(clippy::too_many_arguments)]
+pub fn backward(
     x: &Tensor,
     gamma: &Tensor,
     stats: &Stats,
-    d_y: &Tensor,
-    d_gamma: &Tensor,
-    d_beta: &Tensor,
-) -> Result<(usize, usize, usize)> {
+    eps: f32,
+    training: bool,
+    grad: ElemGrad<'_, Tensor>,
+    d_gamma: &mut Tensor,
+    d_beta: &mut Tensor,
+) -> Result<()> {
     let (n, c, h, w) = x.dims4(OP)?;
     expect(OP, "gamma", gamma, &[c])?;
-    expect(OP, "output gradient", d_y, x.shape())?;
+    check_grad(OP, x.shape(), &grad)?;
     expect(OP, "gamma gradient", d_gamma, &[c])?;
     expect(OP, "beta gradient", d_beta, &[c])?;
     if stats.mean.len() != c || stats.var.len() != c {
@@ -85,68 +90,17 @@ fn check_backward(
             got: format!("{} means and {} variances", stats.mean.len(), stats.var.len()),
         });
     }
-    Ok((n, c, h * w))
-}
-
-/// Accumulates d_x, d_gamma and d_beta. `training` selects whether the statistics depend on x
-/// (training mode) or are constants (eval mode).
-#[allow(clippy::too_many_arguments)]
-pub fn backward(
-    x: &Tensor,
-    gamma: &Tensor,
-    stats: &Stats,
-    eps: f32,
-    training: bool,
-    d_y: &Tensor,
-    d_x: &mut Tensor,
-    d_gamma: &mut Tensor,
-    d_beta: &mut Tensor,
-) -> Result<()> {
-    let (n, c, hw) = check_backward(x, gamma, stats, d_y, d_gamma, d_beta)?;
-    expect(OP, "input gradient", d_x, x.shape())?;
     norm::batchnorm_backward(
         training,
         n,
         c,
-        hw,
+        h * w,
         x.data(),
         &stats.mean,
         &stats.var,
         gamma.data(),
         eps,
-        d_y.data(),
-        d_x.data_mut(),
-        d_gamma.data_mut(),
-        d_beta.data_mut(),
-    );
-    Ok(())
-}
-
-/// Backward into a fresh input gradient: d_y is overwritten with d_x in place (the same values
-/// `backward` would add to zeros). Accumulates d_gamma and d_beta.
-#[allow(clippy::too_many_arguments)]
-pub fn backward_inplace(
-    x: &Tensor,
-    gamma: &Tensor,
-    stats: &Stats,
-    eps: f32,
-    training: bool,
-    d_y_to_d_x: &mut Tensor,
-    d_gamma: &mut Tensor,
-    d_beta: &mut Tensor,
-) -> Result<()> {
-    let (n, c, hw) = check_backward(x, gamma, stats, d_y_to_d_x, d_gamma, d_beta)?;
-    norm::batchnorm_backward_inplace(
-        training,
-        n,
-        c,
-        hw,
-        x.data(),
-        &stats.mean,
-        &stats.var,
-        gamma.data(),
-        eps,
-        d_y_to_d_x.data_mut(),
+        grad.into_slices(),
         d_gamma.data_mut(),
         d_beta.data_mut(),
     );

@@ -17,10 +17,22 @@ pub mod maxpool;
 pub mod relu;
 
 use crate::error::{shape_str, Error, Result};
+use crate::kernels::nchw::ElemGrad;
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
 /// Fails with a shape error unless `t` has exactly `shape`.
+/// Checks an element-wise backward's gradient buffers against the forward's shape.
+pub(crate) fn check_grad(op: &'static str, shape: &[usize], grad: &ElemGrad<'_, Tensor>) -> Result<()> {
+    match grad {
+        ElemGrad::Apart { dy, dx } => {
+            expect(op, "output gradient", dy, shape)?;
+            expect(op, "input gradient", dx.get(), shape)
+        }
+        ElemGrad::InPlace(g) => expect(op, "output gradient", g, shape),
+    }
+}
+
 pub(crate) fn expect(op: &'static str, what: &str, t: &Tensor, shape: &[usize]) -> Result<()> {
     if t.shape() == shape {
         Ok(())

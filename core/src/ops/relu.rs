@@ -1,8 +1,8 @@
 //! ReLU: y = max(x, 0); backward passes the gradient where y > 0 (subgradient 0 at 0).
 
-use super::expect;
+use super::check_grad;
 use crate::error::Result;
-use crate::kernels::nchw::pointwise;
+use crate::kernels::nchw::{pointwise, ElemGrad};
 use crate::tensor::Tensor;
 
 const OP: &str = "relu";
@@ -13,17 +13,9 @@ pub fn forward(x: &Tensor) -> Result<Tensor> {
     Ok(y)
 }
 
-/// d_x += d_y * [y > 0], from the forward *output* y.
-pub fn backward(y: &Tensor, d_y: &Tensor, d_x: &mut Tensor) -> Result<()> {
-    expect(OP, "output gradient", d_y, y.shape())?;
-    expect(OP, "input gradient", d_x, y.shape())?;
-    pointwise::relu_backward(y.data(), d_y.data(), d_x.data_mut());
-    Ok(())
-}
-
-/// Backward into a fresh input gradient: d_y becomes d_x in place.
-pub fn backward_inplace(y: &Tensor, d_y_to_d_x: &mut Tensor) -> Result<()> {
-    expect(OP, "output gradient", d_y_to_d_x, y.shape())?;
-    pointwise::relu_backward_inplace(y.data(), d_y_to_d_x.data_mut());
+/// d_x = d_y * [y > 0], from the forward *output* y, stored as `grad`'s mode says.
+pub fn backward(y: &Tensor, grad: ElemGrad<'_, Tensor>) -> Result<()> {
+    check_grad(OP, y.shape(), &grad)?;
+    pointwise::relu_backward(y.data(), grad.into_slices());
     Ok(())
 }

@@ -53,6 +53,37 @@ impl<T> GradOut<T> {
     }
 }
 
+/// The gradient buffers of a shape-preserving (element-wise) backward pass: the output gradient
+/// and the input gradient apart, dx written as its [`GradOut`] says; or the output gradient's own
+/// buffer turned into the input gradient in place, for an input whose gradient nobody has started
+/// (the tape hands its buffer over and saves an allocation and a pass). One mechanism for every
+/// element-wise op: each has one kernel, and the three modes differ only in how a value is stored.
+#[derive(Debug)]
+pub enum ElemGrad<'a, T: ?Sized> {
+    /// dy read, dx accumulated or overwritten.
+    Apart { dy: &'a T, dx: GradOut<&'a mut T> },
+    /// The buffer holds dy on entry and dx on return.
+    InPlace(&'a mut T),
+}
+
+impl<'a> ElemGrad<'a, crate::tensor::Tensor> {
+    /// The same buffers as slices.
+    pub fn into_slices(self) -> ElemGrad<'a, [f32]> {
+        match self {
+            ElemGrad::Apart { dy, dx } => ElemGrad::Apart { dy: dy.data(), dx: dx.map(|t| t.data_mut()) },
+            ElemGrad::InPlace(g) => ElemGrad::InPlace(g.data_mut()),
+        }
+    }
+
+    /// Shape of the output gradient and, apart, of the input gradient.
+    pub fn shapes(&self) -> (&[usize], &[usize]) {
+        match self {
+            ElemGrad::Apart { dy, dx } => (dy.shape(), dx.get().shape()),
+            ElemGrad::InPlace(g) => (g.shape(), g.shape()),
+        }
+    }
+}
+
 /// The geometry of a 2-d convolution over NCHW input with an [M, C, KH, KW] weight.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConvShape {

@@ -2,6 +2,7 @@
 //! planes (element-wise parts). Same contract as the `reference::batchnorm_*` functions.
 //! Reductions use 8 f64 lanes in a fixed order, so they are both accurate and deterministic.
 
+use super::{pointwise, ElemGrad};
 use crate::kernels::par;
 use std::prelude::v1::*;
 
@@ -99,10 +100,11 @@ fn affine(c: usize, mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps:
     (scale, shift)
 }
 
-/// Backward of batch norm, accumulating: dx += k1 dy + k2 x + k3 per channel (see
-/// `backward_coefficients`), dgamma += sum dy xhat, dbeta += sum dy. `training`: the statistics
-/// were the batch's and depend on x (`reference::batchnorm_train_backward`); otherwise they are
-/// constants (`reference::batchnorm_eval_backward`).
+/// Backward of batch norm: dx = k1 dy + k2 x + k3 per channel (see `backward_coefficients`),
+/// stored as `grad`'s mode says (accumulated, overwritten or over dy in place); dgamma += sum dy
+/// xhat, dbeta += sum dy. `training`: the statistics were the batch's and depend on x
+/// (`reference::batchnorm_train_backward`); otherwise they are constants
+/// (`reference::batchnorm_eval_backward`).
 #[allow(clippy::too_many_arguments)]
 pub fn batchnorm_backward(
     training: bool,
@@ -114,45 +116,18 @@ pub fn batchnorm_backward(
     var: &[f32],
     gamma: &[f32],
     eps: f32,
-    dy: &[f32],
-    dx: &mut [f32],
+    grad: ElemGrad<'_, [f32]>,
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
+    let dy: &[f32] = match &grad {
+        ElemGrad::Apart { dy, .. } => dy,
+        ElemGrad::InPlace(g) => g,
+    };
     let coef = backward_coefficients(training, n, c, hw, x, mean, var, gamma, eps, dy, dgamma, dbeta);
-    par::for_each_chunk_mut(dx, hw, |plane, dxp| {
+    pointwise::map_with(grad, x, hw, |plane, g, v| {
         let (k1, k2, k3) = coef[plane % c];
-        let o = plane * hw;
-        for ((d, &g), &v) in dxp.iter_mut().zip(&dy[o..o + hw]).zip(&x[o..o + hw]) {
-            *d += k1 * g + k2 * v + k3;
-        }
-    });
-}
-
-/// `batchnorm_train_backward` (or the eval variant) writing dx over dy in place, for a fresh
-/// input gradient: the same per-element formula, without the `+=` into zeros.
-#[allow(clippy::too_many_arguments)]
-pub fn batchnorm_backward_inplace(
-    training: bool,
-    n: usize,
-    c: usize,
-    hw: usize,
-    x: &[f32],
-    mean: &[f32],
-    var: &[f32],
-    gamma: &[f32],
-    eps: f32,
-    dy_dx: &mut [f32],
-    dgamma: &mut [f32],
-    dbeta: &mut [f32],
-) {
-    let coef = backward_coefficients(training, n, c, hw, x, mean, var, gamma, eps, dy_dx, dgamma, dbeta);
-    par::for_each_chunk_mut(dy_dx, hw, |plane, gp| {
-        let (k1, k2, k3) = coef[plane % c];
-        let o = plane * hw;
-        for (g, &v) in gp.iter_mut().zip(&x[o..o + hw]) {
-            *g = k1 * *g + k2 * v + k3;
-        }
+        k1 * g + k2 * v + k3
     });
 }
 
