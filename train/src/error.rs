@@ -14,6 +14,11 @@ pub enum Error {
     NoImages { path: PathBuf, detail: String },
     #[error("{0}")]
     Config(String),
+    /// A command-line value that is unknown or out of range; the message names the flag.
+    #[error("{0}")]
+    Usage(String),
+    #[error("cannot start {threads} threads: {detail}")]
+    Threads { threads: usize, detail: String },
     #[error("{path}: not a valid homnet data set: {detail}")]
     Dataset { path: PathBuf, detail: String },
     #[error(transparent)]

@@ -1,14 +1,16 @@
 //! # homnet-train
 //!
 //! The std side of homnet: image loading and the paper's pair generator ([`data`]), fixed data
-//! sets, the benchmarks ([`bench`]) and the `homnet` command-line program. The trainer and the
-//! evaluation land here next.
+//! sets, the trainer ([`trainer`]), evaluation and baselines ([`eval`]), cascades ([`cascade`]),
+//! the benchmarks ([`bench`]) and the `homnet` command line ([`cli`]; the binary only parses and
+//! reports).
 
 pub mod atomic;
 pub mod bench;
 pub mod bundled;
 pub mod cascade;
 pub mod checkpoint;
+pub mod cli;
 pub mod data;
 pub mod demo;
 pub mod error;

@@ -1,0 +1,48 @@
+//! `homnet bench ...`: each prints JSON lines, the first describing the machine.
+
+use super::{load_images, thread_pool, BenchWhat};
+use crate::data::{PairGenerator, Preset};
+use crate::error::{Error, Result};
+
+/// `homnet bench ...`: first the machine line, then the benchmark's own lines.
+pub fn bench(what: BenchWhat) -> Result<()> {
+    let threads = match &what {
+        BenchWhat::Engine { threads, .. }
+        | BenchWhat::Infer { threads, .. }
+        | BenchWhat::Gemm { threads, .. }
+        | BenchWhat::Peak { threads }
+        | BenchWhat::Data { threads, .. } => *threads,
+    };
+    crate::bench::machine(thread_pool(threads)?.current_num_threads());
+    match what {
+        BenchWhat::Engine { threads, batch, reps, preset } => {
+            if batch == 0 || reps == 0 {
+                return Err(Error::Usage("--batch and --reps must be at least 1".into()));
+            }
+            let cfg = homnet_core::model::NetConfig::by_name(&preset)?;
+            Ok(thread_pool(threads)?.install(|| crate::bench::engine(cfg, batch, reps))?)
+        }
+        BenchWhat::Infer { model, presets, reps, threads } => {
+            let cfgs = presets
+                .iter()
+                .map(|p| homnet_core::model::NetConfig::by_name(p))
+                .collect::<homnet_core::Result<Vec<_>>>()?;
+            thread_pool(threads)?.install(|| crate::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)))
+        }
+        BenchWhat::Gemm { threads, reps } => {
+            thread_pool(threads)?.install(|| crate::bench::gemm_bench(reps.max(1)));
+            Ok(())
+        }
+        BenchWhat::Peak { threads } => {
+            let p = thread_pool(threads)?;
+            crate::bench::peak(p.current_num_threads());
+            Ok(())
+        }
+        BenchWhat::Data { threads, images, pairs, reps, augment } => {
+            let images = if images.is_empty() { vec![crate::bundled::find(crate::bundled::IMAGES)?] } else { images };
+            let (imgs, _) = load_images(&images, &Preset::PAPER_TRAIN)?;
+            let gen = PairGenerator::new(imgs, Preset::PAPER_TRAIN, 0, augment.build())?;
+            thread_pool(threads)?.install(|| crate::bench::data(&gen, pairs.max(1), reps.max(1)))
+        }
+    }
+}

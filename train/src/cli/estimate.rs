@@ -1,0 +1,126 @@
+//! `homnet estimate`: one pair of images, printed as a matrix and offsets or as JSON, optionally
+//! drawn.
+
+use crate::data;
+use crate::error::{Error, Result};
+use std::path::{Path, PathBuf};
+
+/// The `--fit` names.
+pub fn parse_fit(fit: &str) -> Result<crate::estimate::Fit> {
+    match fit {
+        "resize" => Ok(crate::estimate::Fit::Resize),
+        "center-crop" => Ok(crate::estimate::Fit::CenterCrop),
+        other => Err(Error::Usage(format!("unknown --fit '{other}' (resize, center-crop)"))),
+    }
+}
+
+/// A and B side by side, A's outline mapped into B by each homography (A -> B).
+pub fn draw_pair(
+    a: &data::GrayImage,
+    b: &data::GrayImage,
+    quads: &[(&homnet_core::geometry::Homography, [u8; 3])],
+    probabilities: Option<(&[f32], usize)>,
+    path: &Path,
+) -> Result<()> {
+    use crate::viz::{corner_distribution, Canvas};
+    let gap = 12;
+    let mut c = Canvas::side_by_side(&[a, b], gap);
+    let (w, h) = (a.width as f64, a.height as f64);
+    let outline = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]];
+    for (hm, color) in quads {
+        let mapped: Vec<[f64; 2]> = outline.iter().filter_map(|p| hm.apply(*p).ok()).collect();
+        if let Ok(q) = <[[f64; 2]; 4]>::try_from(mapped) {
+            c.quad(&q, (a.width + gap) as f64, *color);
+        }
+    }
+    if let Some((probs, bins)) = probabilities {
+        let cell = 4;
+        let side = bins * cell;
+        let top = c.height + 10;
+        c.extend_down(side + 20);
+        for k in 0..4 {
+            c.heat_map(&corner_distribution(probs, bins, k), bins, 10 + k * (side + 16), top, cell);
+        }
+    }
+    c.save_png(path)
+}
+
+/// `homnet estimate`'s options beyond the model and the two images.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// Print JSON instead of the table.
+    pub json: bool,
+    /// Draw the pair with the estimated (and true) outline here.
+    pub viz: Option<PathBuf>,
+    /// Ground-truth homography file (9 numbers, row-major).
+    pub gt: Option<PathBuf>,
+    /// "resize" or "center-crop".
+    pub fit: String,
+    /// Extra passes of the last stage.
+    pub refine: usize,
+    pub allow_different_sizes: bool,
+}
+
+/// `homnet estimate`: the homography from A to B by a model or a cascade.
+pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Options) -> Result<()> {
+    use crate::estimate as est;
+    let fit = parse_fit(&opts.fit)?;
+    let ia = data::load_image(a)?;
+    let ib = data::load_image(b)?;
+    if (ia.width, ia.height) != (ib.width, ib.height) && !opts.allow_different_sizes {
+        return Err(Error::Usage(format!(
+            "{} is {}x{} but {} is {}x{}: give two images of the same size, or --allow-different-sizes",
+            a.display(),
+            ia.width,
+            ia.height,
+            b.display(),
+            ib.width,
+            ib.height
+        )));
+    }
+    let truth = opts.gt.as_deref().map(est::read_homography).transpose()?;
+    let paths: Vec<PathBuf> = std::iter::once(model.to_path_buf()).chain(stages.iter().cloned()).collect();
+    let mut c = crate::cascade::Cascade::load(&paths)?;
+    let passes = c.passes(opts.refine);
+    let e = est::estimate_stages(&mut c.stages, &passes, &ia, &ib, fit)?;
+    let gt_error = truth.as_ref().map(|t| est::corner_error(&e.a_to_b, t, ia.width, ia.height)).transpose()?;
+    if opts.json {
+        let mut v = serde_json::json!({"h": e.a_to_b.0, "offsets": e.offsets});
+        if let Some(c) = e.confidence {
+            v["confidence"] = serde_json::json!(c);
+        }
+        if let Some(g) = gt_error {
+            v["gt_corner_error"] = serde_json::json!(g);
+        }
+        println!("{v}");
+    } else {
+        println!("H (A -> B, row-major, h33 = 1):");
+        for r in 0..3 {
+            println!(
+                "  {:>14.6e} {:>14.6e} {:>14.6e}",
+                e.a_to_b.0[3 * r],
+                e.a_to_b.0[3 * r + 1],
+                e.a_to_b.0[3 * r + 2]
+            );
+        }
+        let names = ["top-left", "top-right", "bottom-right", "bottom-left"];
+        println!("offsets at A's corners (label convention, px):");
+        for (k, n) in names.iter().enumerate() {
+            let conf = e.confidence.map(|c| format!("  confidence {:.3}", c[k])).unwrap_or_default();
+            println!("  {n:<13} du {:>8.2}  dv {:>8.2}{conf}", e.offsets[2 * k], e.offsets[2 * k + 1]);
+        }
+        if let Some(g) = gt_error {
+            println!("corner error against the ground truth: {g:.2} px");
+        }
+    }
+    if let Some(path) = opts.viz.as_deref() {
+        let mut quads = vec![(&e.a_to_b, crate::viz::GREEN)];
+        if let Some(t) = truth.as_ref() {
+            quads.push((t, crate::viz::BLUE));
+        }
+        let probs = e.probabilities.as_deref().zip(c.stages[0].bins.map(|b| b.count));
+        draw_pair(&ia, &ib, &quads, probs, path)?;
+        eprintln!("homnet: wrote {}", path.display());
+    }
+    Ok(())
+}

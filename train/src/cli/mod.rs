@@ -1,0 +1,472 @@
+//! `homnet`'s command line: the argument types (clap) and one function per subcommand, each
+//! returning the crate's typed [`Error`]. `src/bin/homnet.rs` only parses and reports.
+//!
+//! - [`train`]: `train`, `plot`; [`eval`]: `eval`, `eval-pairs`, `table`; [`estimate`]:
+//!   `estimate`; [`data`]: `generate`, `export-pairs`; [`models`]: `quantize`, `random-model`,
+//!   `demo`; [`bench`]: `bench ...`.
+
+pub mod bench;
+pub mod data;
+pub mod estimate;
+pub mod eval;
+pub mod models;
+pub mod train;
+
+use crate::data::{self as pairs_data, augment::Augment, Preset};
+use crate::error::{Error, Result};
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+#[derive(Parser)]
+#[command(
+    name = "homnet",
+    version,
+    about = "Deep image homography estimation (HomographyNet) on a from-scratch CPU engine"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct AugmentArgs {
+    /// Motion blur of up to this many pixels, on half the patches (0: off).
+    #[arg(long, default_value_t = 0)]
+    pub motion_blur: u32,
+    /// Gaussian noise with sigma up to this (0..1 scale; 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f32,
+    /// Brightness shift up to +-this (0..1 scale; 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub brightness: f32,
+    /// Contrast factor in 1 +- this (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub contrast: f32,
+    /// Up to this many occluding rectangles per patch (0: off).
+    #[arg(long, default_value_t = 0)]
+    pub occlusions: u32,
+}
+
+impl AugmentArgs {
+    pub fn build(&self) -> Augment {
+        Augment {
+            motion_blur: self.motion_blur,
+            noise: self.noise,
+            brightness: self.brightness,
+            contrast: self.contrast,
+            occlusions: self.occlusions,
+        }
+    }
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// Training image directory or file (repeatable); pairs are generated on the fly.
+    #[arg(long, required = true)]
+    pub images: Vec<PathBuf>,
+    /// Validation image directory or file (repeatable): a fixed set of pairs scored by MACE.
+    #[arg(long)]
+    pub val_images: Vec<PathBuf>,
+    /// Output directory: config.json, metrics.jsonl, checkpoints, model.safetensors.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue from the newest checkpoint in --out (same configuration; --iterations may grow).
+    #[arg(long)]
+    pub resume: bool,
+    /// Network: paper (34.2 M parameters) or compact (1.41 M).
+    #[arg(long, default_value = "paper")]
+    pub preset: String,
+    /// regression (8 outputs, L2) or classification (8 x bins, cross-entropy).
+    #[arg(long, default_value = "regression")]
+    pub head: String,
+    #[arg(long, default_value_t = 21)]
+    pub bins: usize,
+    /// Corner perturbation of the training pairs, pixels (the paper's: 32); the regression
+    /// target is offset / rho.
+    #[arg(long, default_value_t = 32.0)]
+    pub rho: f32,
+    /// Regression head: pixels per output unit (1: regress pixels, as the paper's Caffe setup).
+    #[arg(long, default_value_t = 1.0)]
+    pub target_scale: f32,
+    /// Dropout probability after the last conv block and after FC1 (default: the preset's, 0.5).
+    #[arg(long)]
+    pub dropout: Option<f32>,
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
+    /// sgd (the paper's, with --momentum) or adam (PyTorch's rule; --beta1, --beta2, --eps).
+    #[arg(long, default_value = "sgd")]
+    pub optimizer: String,
+    #[arg(long, default_value_t = 0.005)]
+    pub lr: f32,
+    /// SGD momentum.
+    #[arg(long, default_value_t = 0.9)]
+    pub momentum: f32,
+    #[arg(long, default_value_t = 0.9)]
+    beta1: f32,
+    #[arg(long, default_value_t = 0.999)]
+    beta2: f32,
+    #[arg(long, default_value_t = 1e-8)]
+    pub eps: f32,
+    #[arg(long, default_value_t = 0.0)]
+    pub weight_decay: f32,
+    /// Divide the learning rate by 1/gamma every this many iterations.
+    #[arg(long, default_value_t = 30_000)]
+    pub lr_step: u64,
+    #[arg(long, default_value_t = 0.1)]
+    pub lr_gamma: f32,
+    #[arg(long, default_value_t = 90_000)]
+    pub iterations: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 1000)]
+    pub checkpoint_every: u64,
+    /// Checkpoints kept (oldest deleted first).
+    #[arg(long, default_value_t = 3)]
+    pub keep: usize,
+    #[arg(long, default_value_t = 1000)]
+    pub val_every: u64,
+    #[arg(long, default_value_t = 1000)]
+    pub val_pairs: usize,
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Start from another run's weights or checkpoint (matching tensors only).
+    #[arg(long)]
+    pub init_from: Option<PathBuf>,
+    /// Train a later cascade stage after these earlier stages (weights files, in order;
+    /// repeatable): A is warped by their estimate with an error drawn from their errors
+    /// measured at start-up, and the label is the residual (docs/training.md, "Cascades").
+    #[arg(long)]
+    pub stage_of: Vec<PathBuf>,
+    /// Training pairs on which the earlier stages' errors are measured (with --stage-of).
+    #[arg(long, default_value_t = 2048)]
+    pub residual_pairs: usize,
+    #[command(flatten)]
+    pub augment: AugmentArgs,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Trains HomographyNet (the paper's recipe by default), with checkpoints and resume.
+    Train(Box<TrainArgs>),
+    /// Scores a model on a fixed test set with the paper's protocol (resize to the network's
+    /// input, offsets scaled back), against the identity baseline.
+    Eval {
+        /// Weights file (model.safetensors from `homnet train`); repeatable; none scores only
+        /// the baselines.
+        #[arg(long)]
+        model: Vec<PathBuf>,
+        /// Test set from `homnet generate --preset paper-test`.
+        #[arg(long)]
+        test: PathBuf,
+        /// Baselines, comma-separated: identity, orb (ORB + RANSAC, pure Rust).
+        #[arg(long, default_value = "identity", value_delimiter = ',')]
+        baselines: Vec<String>,
+        /// Also write the results as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Draw the paper's bar chart (MACE per method, beside the paper's figures) as a PNG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// A cascade: stage files in order, comma-separated (stage 1 first); repeatable, one
+        /// row each. Each stage file alone is a one-stage model.
+        #[arg(long)]
+        cascade: Vec<String>,
+        /// Also score each model with this many refinement passes (beyond the paper).
+        #[arg(long, default_value_t = 0)]
+        refine: usize,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Prints the results table (markdown) of a JSON file from `homnet eval --json`, with the
+    /// paper's figures beside ours: the README's and models/README.md's tables come from it.
+    Table {
+        /// The JSON written by `homnet eval ... --json`.
+        eval: PathBuf,
+    },
+    /// Draws a run's training curve (loss, validation MACE) from its metrics.jsonl as a PNG.
+    Plot {
+        /// The run's output directory (as given to `homnet train --out`).
+        #[arg(long)]
+        run: PathBuf,
+        /// The PNG to write (default: RUN/training.png).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Estimates the homography between two images with a trained model: prints the 3x3 matrix
+    /// mapping A's pixels to B's and the 4-point offsets at A's corners (the data set's label
+    /// convention: d_i = H_ba(c_i) - c_i).
+    Estimate {
+        /// Weights file (stage 1 of a cascade).
+        #[arg(long)]
+        model: PathBuf,
+        /// A later cascade stage after --model (repeatable, in order; trained with
+        /// `homnet train --stage-of`).
+        #[arg(long)]
+        stage: Vec<PathBuf>,
+        a: PathBuf,
+        b: PathBuf,
+        /// Print JSON ({"h": [9 numbers], "offsets": [8], "confidence": [4] for classification}).
+        #[arg(long)]
+        json: bool,
+        /// Draw A and B side by side with A's outline mapped into B (green: estimate, blue:
+        /// ground truth) and, for the classification head, the 4 corner distributions.
+        #[arg(long)]
+        viz: Option<PathBuf>,
+        /// Ground-truth homography A -> B: 9 numbers, row-major (the Oxford H1toNp layout).
+        #[arg(long)]
+        gt: Option<PathBuf>,
+        /// resize (the whole image, default) or center-crop (the largest centred square).
+        #[arg(long, default_value = "resize")]
+        fit: String,
+        /// Re-estimate on A warped by the estimate this many times (beyond the paper).
+        #[arg(long, default_value_t = 0)]
+        refine: usize,
+        /// Accept images of different sizes (each is mapped to the input on its own).
+        #[arg(long)]
+        allow_different_sizes: bool,
+    },
+    /// Scores real image pairs with ground truth (Oxford layout: img1..imgN, H1to2p..H1toNp):
+    /// corner error of image 1's corners per pair, and the share correct at 1, 3 and 5 px.
+    EvalPairs {
+        /// Weights file; without it only the baselines are scored.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// A scene folder, or a folder of scene folders.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Extra baselines, comma-separated: orb. (The identity is always scored.)
+        #[arg(long, value_delimiter = ',')]
+        baselines: Vec<String>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// The whole pipeline on the bundled CC0 images and the bundled model: a small test set with
+    /// the paper's protocol, the model vs identity vs ORB + RANSAC, and a report in --out.
+    Demo {
+        /// Images to cut test pairs from (default: the bundled data/cc0, found from the current
+        /// directory or HOMNET_HOME).
+        #[arg(long)]
+        images: Option<PathBuf>,
+        /// Weights file (default: the bundled models/compact-regression.safetensors, found likewise).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// A later cascade stage after the model (repeatable; default with the bundled model:
+        /// the bundled models/compact-regression-stage2.safetensors, when present).
+        #[arg(long)]
+        stage: Vec<PathBuf>,
+        #[arg(long, default_value = "homnet-demo")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 200)]
+        pairs: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Post-training int8 quantisation: BatchNorm folded, per-channel int8 weights, activation
+    /// scales from the largest activations over calibration pairs; writes a homnet-int8/2 file.
+    Quantize {
+        /// The f32 weights file (model.safetensors from `homnet train`).
+        #[arg(long)]
+        model: PathBuf,
+        /// Images to cut calibration pairs from (repeatable).
+        #[arg(long, required = true)]
+        calib_images: Vec<PathBuf>,
+        #[arg(long, default_value_t = 256)]
+        calib_pairs: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// For a later cascade stage: the earlier stages' f32 files (in order), so calibration
+        /// uses the residual pairs the stage sees.
+        #[arg(long)]
+        stage_of: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Writes an untrained (randomly initialised, He init, varied BatchNorm statistics) f32
+    /// weights file: for benchmarks and the firmware profiles where no trained model exists.
+    RandomModel {
+        #[arg(long, default_value = "paper")]
+        preset: String,
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Writes pairs for the firmware (u32 LE count, then per pair A and B as P x P u8 pixels),
+    /// cut with the training geometry (paper-train: 128 px patches, rho 32).
+    ExportPairs {
+        #[arg(long, required = true)]
+        images: Vec<PathBuf>,
+        #[arg(long, default_value_t = 3)]
+        pairs: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Writes a fixed data set of pairs (safetensors: u8 patches [N,2,P,P], f32 offsets [N,8],
+    /// f32 corners [N,4,2], with metadata).
+    Generate {
+        /// Image directory or file (repeatable); directories are scanned recursively.
+        #[arg(long, required = true)]
+        images: Vec<PathBuf>,
+        /// paper-train (320x240, 128 px patches, rho 32) or paper-test (640x480, 256, rho 64).
+        #[arg(long, default_value = "paper-test")]
+        preset: String,
+        /// Number of pairs (default: the preset's, 5000 for paper-test).
+        #[arg(long)]
+        pairs: Option<usize>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output file (.safetensors); written atomically.
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        augment: AugmentArgs,
+    },
+    /// Benchmarks; each prints one JSON object per line.
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+#[derive(Subcommand)]
+pub enum BenchWhat {
+    /// The full HomographyNet stack: per-layer forward/backward, a training step, batch-1 inference.
+    Engine {
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Batch size of the training-step and per-layer figures.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Timed repetitions (after one warm-up); medians are reported.
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        /// Network preset: paper or compact.
+        #[arg(long, default_value = "paper")]
+        preset: String,
+    },
+    /// Batch-1 latency of the planned (no-allocation) engine, f32 and int8, as JSON lines.
+    Infer {
+        /// An f32 weights file to time (default: random weights for both presets).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Presets to time with random weights (comma-separated).
+        #[arg(long, default_value = "compact,paper", value_delimiter = ',')]
+        presets: Vec<String>,
+        #[arg(long, default_value_t = 9)]
+        reps: usize,
+        /// Threads for the fast kernels (default: all cores); the portable kernels use one.
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// GEMM GFLOP/s on HomographyNet's im2col shapes, per backend.
+    Gemm {
+        #[arg(long)]
+        threads: Option<usize>,
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+    },
+    /// The machine's f32 FMA peak, 1 thread and N threads.
+    Peak {
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Pair-generator throughput (pairs/s) for paper-train.
+    Data {
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Image directories or files (default: the bundled CC0 images).
+        #[arg(long)]
+        images: Vec<PathBuf>,
+        /// Pairs per timed repetition.
+        #[arg(long, default_value_t = 20_000)]
+        pairs: usize,
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[command(flatten)]
+        augment: AugmentArgs,
+    },
+}
+
+/// Loads and resizes the images under `paths`, warning about unreadable files.
+pub fn load_images(
+    paths: &[PathBuf],
+    preset: &Preset,
+) -> Result<(Arc<Vec<pairs_data::GrayImage>>, pairs_data::LoadReport)> {
+    let (images, report) = pairs_data::load_dir(paths, preset.width, preset.height)?;
+    if !report.skipped.is_empty() {
+        eprintln!("homnet: warning: skipped {} unreadable image file(s):", report.skipped.len());
+        for (f, why) in report.skipped.iter().take(10) {
+            eprintln!("  {}: {why}", f.display());
+        }
+    }
+    eprintln!("homnet: {} images loaded and resized to {}x{}", images.len(), preset.width, preset.height);
+    Ok((Arc::new(images), report))
+}
+
+pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let n = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    if n == 0 {
+        return Err(Error::Usage("--threads must be at least 1".into()));
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .map_err(|e| Error::Threads { threads: n, detail: e.to_string() })
+}
+
+/// A progress bar with homnet's style; `template` is indicatif's, `len` the total.
+pub fn progress_bar(len: u64, template: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(indicatif::ProgressStyle::with_template(template).expect("template").progress_chars("=> "));
+    bar
+}
+
+/// Writes `bytes` to `path` atomically (a temporary file renamed into place).
+pub fn write_file(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    crate::atomic::write_atomically(path, |w, p| {
+        use std::io::Write;
+        w.write_all(bytes).map_err(|e| Error::io(p, e))
+    })
+}
+
+/// Runs one parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Train(a) => train::train(&a),
+        Command::Eval { model, test, baselines, json, plot, cascade, refine, threads } => {
+            let cascades: Vec<Vec<PathBuf>> =
+                cascade.iter().map(|c| c.split(',').filter(|s| !s.is_empty()).map(PathBuf::from).collect()).collect();
+            thread_pool(threads)?
+                .install(|| eval::eval(&model, &cascades, &test, &baselines, json.as_deref(), plot.as_deref(), refine))
+        }
+        Command::Table { eval } => eval::table(&eval),
+        Command::Plot { run, out } => train::plot(&run, out),
+        Command::Estimate { model, stage, a, b, json, viz, gt, fit, refine, allow_different_sizes } => {
+            let opts = estimate::Options { json, viz, gt, fit, refine, allow_different_sizes };
+            estimate::estimate(&model, &stage, &a, &b, &opts)
+        }
+        Command::EvalPairs { model, dir, baselines, json, threads } => {
+            thread_pool(threads)?.install(|| eval::eval_pairs(model.as_deref(), &dir, &baselines, json.as_deref()))
+        }
+        Command::Demo { images, model, stage, out, pairs, seed, threads } => {
+            models::demo(images, model, stage, out, pairs, seed, threads)
+        }
+        Command::Quantize { model, calib_images, calib_pairs, seed, stage_of, out } => {
+            models::quantize(&model, &calib_images, calib_pairs, seed, &stage_of, &out)
+        }
+        Command::RandomModel { preset, seed, out } => models::random_model(&preset, seed, &out),
+        Command::ExportPairs { images, pairs, seed, out } => data::export_pairs(&images, pairs, seed, &out),
+        Command::Generate { images, preset, pairs, seed, out, augment } => {
+            data::generate(&images, &preset, pairs, seed, &out, augment.build())
+        }
+        Command::Bench { what } => bench::bench(what),
+    }
+}
