@@ -5,7 +5,7 @@
 use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
 use homnet_core::format::safetensors::SafeTensors;
-use homnet_core::infer::int8::{FastConv, Int8Model, Kernels};
+use homnet_core::infer::int8::{ConvKernel, Int8Model, Kernels};
 use homnet_core::infer::{f32 as engine_f32, int8, Plan, Precision};
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::quant::quantize::{calibrate, quantize};
@@ -134,35 +134,80 @@ fn int8_engine_is_exact_across_kernels_and_close_to_f32() {
     assert!(err / mag < 0.1, "int8 deviates from f32 by {:.1}% on average", 100.0 * err / mag);
 }
 
-/// The compact preset runs conv1 tap by tap and convs 2-8 as Winograd F(2x2, 3x3) on the fast
-/// path (x86_64 + AVX2):
-/// its outputs must still be the portable direct kernels' bits, on 1 and 2 threads.
+/// Every fast int8 conv kernel this CPU runs, forced on every layer it suits (the rest as
+/// chosen), gives the portable direct kernels' bits, on 1 and 2 threads; so does the choice
+/// itself.
 #[test]
-fn int8_winograd_layers_give_the_reference_bits() {
-    let cfg = NetConfig::compact();
-    let (_, _, bytes) = random_model(&cfg, 8);
-    let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
-    let qbytes = quantize(&fm, &calibrate(&fm, &inputs(&cfg, 4, 2)).unwrap(), &[]).unwrap();
-    let file = SafeTensors::parse(&qbytes).unwrap();
-    let qm = Int8Model::from_file(&file).unwrap();
-    let wino = qm.fast_convs.iter().filter(|w| matches!(w, FastConv::Winograd(_))).count();
-    if homnet_core::kernels::nhwc::winograd::available() && !homnet_core::kernels::simd::vnni_available() {
-        assert_eq!(wino, 7, "convs 2-8 of compact are Winograd-eligible");
-        assert!(matches!(qm.fast_convs[0], FastConv::Taps(_)), "conv1 (2 input channels) runs tap by tap");
-    } else {
-        assert_eq!(wino, 0);
-    }
-    let pq = Plan::new(&cfg, Precision::Int8).unwrap();
-    let mut aq = vec![0xA5u8; pq.arena_bytes];
-    for x in inputs(&cfg, 2, 13) {
-        let (mut yr, mut yk) = (vec![f32::NAN; 8], vec![f32::NAN; 8]);
-        int8::forward(&qm, &pq, &x, &mut aq, &mut yr, Kernels::Reference).unwrap();
-        for threads in [1, 2] {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            pool.install(|| int8::forward(&qm, &pq, &x, &mut aq, &mut yk, Kernels::Fast)).unwrap();
-            assert_eq!(bits(&yr), bits(&yk), "compact int8, fast kernels, {threads} threads");
+fn every_int8_conv_kernel_gives_the_reference_bits() {
+    for cfg in [NetConfig::compact(), small()] {
+        let (_, _, bytes) = random_model(&cfg, 8);
+        let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+        let qbytes = quantize(&fm, &calibrate(&fm, &inputs(&cfg, 4, 2)).unwrap(), &[]).unwrap();
+        let file = SafeTensors::parse(&qbytes).unwrap();
+        let chosen = Int8Model::from_file(&file).unwrap();
+        let mut variants = vec![("chosen".to_string(), chosen.clone())];
+        for kind in ConvKernel::ALL {
+            let mut m = chosen.clone();
+            let mut forced = 0;
+            for i in 0..m.convs.len() {
+                forced += m.force_conv(i, kind).is_ok() as usize;
+            }
+            if forced > 0 {
+                variants.push((format!("{} on {forced} layers", kind.name()), m));
+            }
+        }
+        let pq = Plan::new(&cfg, Precision::Int8).unwrap();
+        let mut aq = vec![0xA5u8; pq.arena_bytes];
+        for x in inputs(&cfg, 2, 13) {
+            let (mut yr, mut yk) = (vec![f32::NAN; 8], vec![f32::NAN; 8]);
+            int8::forward(&chosen, &pq, &x, &mut aq, &mut yr, Kernels::Reference).unwrap();
+            for (name, m) in &variants {
+                for threads in [1, 2] {
+                    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                    pool.install(|| int8::forward(m, &pq, &x, &mut aq, &mut yk, Kernels::Fast)).unwrap();
+                    assert_eq!(bits(&yr), bits(&yk), "{name}: {:?}, {threads} threads", m.conv_kernels());
+                }
+            }
         }
     }
+}
+
+/// The cost model's choices for the two presets on each kind of CPU: on AVX-512 VNNI the
+/// channel kernel for every conv; on AVX2 alone taps for conv1 and Winograd for convs 2-8 (the
+/// choice measured on Zen 1); on NEON Winograd for convs 2-8; without SIMD the dot kernel.
+/// Forcing a kernel a CPU cannot run is an error naming it.
+#[test]
+fn the_cost_model_picks_the_measured_kernels() {
+    use homnet_core::infer::int8::{choose_kernel, estimated_cost, CpuKernels};
+    use homnet_core::infer::plan::conv_geometry;
+    let vnni = CpuKernels { avx2: true, vnni: true, neon: false };
+    let avx2 = CpuKernels { avx2: true, vnni: false, neon: false };
+    let neon = CpuKernels { avx2: false, vnni: false, neon: true };
+    for cfg in [NetConfig::paper(), NetConfig::compact()] {
+        let geo = conv_geometry(&cfg);
+        for (i, g) in geo.iter().enumerate() {
+            let first = i == 0;
+            assert_eq!(choose_kernel(g, vnni), ConvKernel::Channels, "conv{} on VNNI", i + 1);
+            let want = if first { ConvKernel::Taps } else { ConvKernel::Winograd };
+            assert_eq!(choose_kernel(g, avx2), want, "conv{} on AVX2", i + 1);
+            let want = if first { ConvKernel::Dots } else { ConvKernel::Winograd };
+            assert_eq!(choose_kernel(g, neon), want, "conv{} on NEON", i + 1);
+            assert_eq!(choose_kernel(g, CpuKernels::default()), ConvKernel::Dots);
+            assert!(estimated_cost(ConvKernel::Channels, g, avx2).is_none());
+        }
+    }
+    let cfg = NetConfig::compact();
+    let (_, _, bytes) = random_model(&cfg, 3);
+    let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+    let qbytes = quantize(&fm, &calibrate(&fm, &inputs(&cfg, 2, 2)).unwrap(), &[]).unwrap();
+    let file = SafeTensors::parse(&qbytes).unwrap();
+    let mut m = Int8Model::from_file(&file).unwrap();
+    // Winograd needs an even number of input channels >= 16: never conv1's 2.
+    let e = m.force_conv(0, ConvKernel::Winograd).unwrap_err();
+    assert!(e.to_string().contains("winograd kernel cannot run"), "{e}");
+    assert!(m.force_conv(8, ConvKernel::Dots).unwrap_err().to_string().contains("out of range"));
+    let detected = CpuKernels::detect();
+    assert_eq!(m.conv_kernels()[1], choose_kernel(&conv_geometry(&cfg)[1], detected), "from_file uses the model");
 }
 
 #[test]

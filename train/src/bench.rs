@@ -468,6 +468,8 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         });
         let pq = Plan::new(&cfg, Precision::Int8)?;
         let mut arena = vec![0u8; pq.arena_bytes];
+        emit(json!({"bench": "int8_kernels", "preset": preset,
+                    "convs": qm.conv_kernels().iter().map(|k| k.name()).collect::<Vec<_>>()}));
         let t_int8 = time_median(reps, &mut || {
             forward_int8(&qm, &pq, &inputs[0], &mut arena, &mut out, Kernels::Fast).expect("int8 forward")
         });
@@ -489,6 +491,104 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         emit(
             json!({"bench": "infer_ratio", "preset": preset, "threads": threads, "f32_over_int8": round(t_f32 / t_int8)}),
         );
+    }
+    Ok(())
+}
+
+/// `homnet bench int8-convs`: for every conv layer and every fast int8 kernel this CPU can run
+/// on it, the batch-1 int8 latency with that one layer switched to that kernel (the others as
+/// chosen at load), and with every layer on one kernel where it can. Each variant's outputs are
+/// checked against the chosen kernels' bits. The data behind [`FastConv::choose`]'s rule.
+///
+/// [`FastConv::choose`]: homnet_core::infer::int8::FastConv::choose
+pub fn int8_convs_bench(
+    presets: &[NetConfig],
+    model: Option<&std::path::Path>,
+    reps: usize,
+) -> crate::error::Result<()> {
+    use homnet_core::format::safetensors::SafeTensors;
+    use homnet_core::infer::f32::F32Model;
+    use homnet_core::infer::int8::{forward as forward_int8, ConvKernel, Int8Model, Kernels};
+    use homnet_core::infer::plan::conv_geometry;
+    use homnet_core::infer::{Plan, Precision};
+    use homnet_core::quant::quantize::{calibrate, quantize};
+    let threads = par::threads();
+    let files: Vec<(String, Vec<u8>)> = match model {
+        Some(p) => vec![(p.display().to_string(), std::fs::read(p).map_err(|e| crate::error::Error::io(p, e))?)],
+        None => presets
+            .iter()
+            .map(|c| {
+                Ok((
+                    if c.convs.len() == 8 && c.fc == 1024 { "paper" } else { "compact" }.to_string(),
+                    random_weights(c, 7)?,
+                ))
+            })
+            .collect::<crate::error::Result<_>>()?,
+    };
+    for (preset, bytes) in files {
+        let fm = F32Model::from_weights_file(&SafeTensors::parse(&bytes)?)?;
+        let cfg = fm.config.clone();
+        let inputs = synthetic_inputs(cfg.input, 4, 3);
+        let q = quantize(&fm, &calibrate(&fm, &inputs)?, &[])?;
+        let qf = SafeTensors::parse(&q)?;
+        let chosen = Int8Model::from_file(&qf)?;
+        let pq = Plan::new(&cfg, Precision::Int8)?;
+        let mut arena = vec![0u8; pq.arena_bytes];
+        let mut want = vec![0.0f32; cfg.outputs];
+        forward_int8(&chosen, &pq, &inputs[0], &mut arena, &mut want, Kernels::Fast)?;
+        // Every variant: its name, the layer and kernel it switches (None: a whole-model
+        // variant), the model.
+        let mut variants: Vec<(String, Option<(usize, ConvKernel)>, Int8Model)> =
+            vec![("chosen".into(), None, chosen.clone())];
+        for kind in ConvKernel::ALL {
+            let mut m = chosen.clone();
+            for i in 0..m.convs.len() {
+                let _ = m.force_conv(i, kind);
+            }
+            variants.push((format!("all {} where usable", kind.name()), None, m));
+        }
+        let geo = conv_geometry(&cfg);
+        for (i, g) in geo.iter().enumerate() {
+            for kind in ConvKernel::ALL.into_iter().filter(|k| k.usable(g)) {
+                let mut m = chosen.clone();
+                m.force_conv(i, kind)?;
+                variants.push((format!("conv{} {}", i + 1, kind.name()), Some((i, kind)), m));
+            }
+        }
+        // Check every variant's bits, warm each up, then time them interleaved (one run of each
+        // per round, `reps` rounds) so that drifts of the machine hit every variant alike.
+        let mut out = vec![0.0f32; cfg.outputs];
+        for (name, _, m) in &variants {
+            forward_int8(m, &pq, &inputs[0], &mut arena, &mut out, Kernels::Fast)?;
+            if out.iter().zip(&want).any(|(a, b)| a.to_bits() != b.to_bits()) {
+                return Err(crate::error::Error::Config(format!(
+                    "{preset}: variant '{name}' changes the int8 outputs' bits"
+                )));
+            }
+        }
+        let mut times = vec![Vec::with_capacity(reps); variants.len()];
+        for _ in 0..reps {
+            for ((_, _, m), t) in variants.iter().zip(&mut times) {
+                let start = Instant::now();
+                forward_int8(m, &pq, &inputs[0], &mut arena, &mut out, Kernels::Fast)?;
+                t.push(start.elapsed().as_secs_f64());
+            }
+        }
+        let ms: Vec<f64> = times.into_iter().map(median).collect();
+        let names = |m: &Int8Model| m.conv_kernels().iter().map(|k| k.name()).collect::<Vec<_>>();
+        for ((name, switched, m), &t) in variants.iter().zip(&ms) {
+            match switched {
+                None => emit(json!({"bench": "int8_convs", "preset": preset, "variant": name, "convs": names(m),
+                                    "threads": threads, "reps": reps, "ms": round(t * 1e3)})),
+                Some((i, kind)) => {
+                    let g = &geo[*i];
+                    emit(json!({"bench": "int8_conv_layer", "preset": preset, "layer": i + 1, "side": g.side,
+                                "cin": g.cin, "cout": g.cout, "kernel": kind.name(),
+                                "chosen": chosen.conv_kernels()[*i].name(), "threads": threads, "reps": reps,
+                                "ms": round(t * 1e3), "delta_ms": round((t - ms[0]) * 1e3)}))
+                }
+            }
+        }
     }
     Ok(())
 }

@@ -12,7 +12,7 @@ use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
 use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
 use crate::kernels::nhwc::requant::{quantize_value, Requant};
 use crate::kernels::nhwc::rows::{chunk_pairs, chunks, conv_layer, conv_layer_by_rows, PAR_PIXELS, PAR_ROWS};
-use crate::kernels::nhwc::{padded, taps, winograd, ConvGeom};
+use crate::kernels::nhwc::{channels_int8, padded, taps, winograd, ConvGeom};
 use crate::model::config::parse_net_config;
 use crate::model::NetConfig;
 use std::prelude::v1::*;
@@ -58,20 +58,170 @@ pub enum FastConv {
     Winograd(winograd::Weights),
     /// Tap by tap on channel pairs, for narrow inputs ([`taps`]; x86_64 with AVX2).
     Taps(taps::Weights),
+    /// im2col rows and the products vectorised over output channels ([`channels_int8`]; x86_64
+    /// with AVX-512 VNNI, output channels in multiples of 16).
+    Channels(channels_int8::Weights),
+}
+
+/// The fast int8 conv kernels by name: what [`FastConv::choose`] picks from, and what a test or
+/// a benchmark can force ([`Int8Model::force_conv`]) to cover each one on any CPU that runs it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConvKernel {
+    Dots,
+    Winograd,
+    Taps,
+    Channels,
+}
+
+impl ConvKernel {
+    pub const ALL: [ConvKernel; 4] = [ConvKernel::Dots, ConvKernel::Winograd, ConvKernel::Taps, ConvKernel::Channels];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ConvKernel::Dots => "dots",
+            ConvKernel::Winograd => "winograd",
+            ConvKernel::Taps => "taps",
+            ConvKernel::Channels => "channels",
+        }
+    }
+
+    /// The kernel named `s` ("dots", "winograd", "taps").
+    pub fn parse(s: &str) -> Option<ConvKernel> {
+        ConvKernel::ALL.into_iter().find(|k| k.name() == s)
+    }
+
+    /// True if this CPU runs the kernel and the layer's shape suits it.
+    pub fn usable(self, g: &ConvGeom) -> bool {
+        match self {
+            ConvKernel::Dots => true,
+            ConvKernel::Winograd => winograd::available() && winograd::eligible(g),
+            ConvKernel::Taps => taps::available() && taps::eligible(g),
+            ConvKernel::Channels => channels_int8::available() && channels_int8::eligible(g.cout, g.k_pad),
+        }
+    }
+}
+
+/// What the kernel choice knows about the CPU: which vector extensions the fast kernels use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CpuKernels {
+    /// x86_64 AVX2 (Winograd, taps and the AVX2 dot kernel).
+    pub avx2: bool,
+    /// x86_64 AVX-512 F/BW/VL/VNNI (`vpdpbusd`: the channel kernel and the VNNI dot kernel).
+    pub vnni: bool,
+    /// AArch64 NEON (Winograd and the NEON dot kernel).
+    pub neon: bool,
+}
+
+impl CpuKernels {
+    /// This machine (on std builds, `HOMNET_NO_SIMD` turns every extension off).
+    pub fn detect() -> CpuKernels {
+        CpuKernels {
+            avx2: cfg!(target_arch = "x86_64") && crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2),
+            vnni: crate::kernels::simd::vnni_available(),
+            neon: cfg!(all(target_arch = "aarch64", target_feature = "neon")),
+        }
+    }
+}
+
+/// The cost model behind [`FastConv::choose`]: the vector instructions one inference spends on a
+/// layer with kernel `kind` on a CPU with `cpu`'s extensions, estimated from the layer's shape
+/// (P pixels, C in, M out, K padded inner dimension), or None where the kernel cannot run. It
+/// counts the inner loops' multiply-accumulate instructions and the per-output overheads:
+///
+/// | kernel | instructions |
+/// |---|---|
+/// | channels (VNNI) | P M K / 64 per `vpdpbusd` plus one broadcast per 2 of them (1 per 1 for M = 16), + im2col P K / 32 |
+/// | dots, VNNI | P M (K / 64 + 10): one `vpdpbusd` per 64 bytes, then a 16-lane horizontal sum |
+/// | dots, AVX2 | P M (3 K / 32 + 8): `vpmaddubsw`, `vpmaddwd`, `vpaddd` per 32 bytes, then the sum |
+/// | dots, NEON | P M (K / 4 + 4) |
+/// | Winograd F(2x2, 3x3) | P C M / 4 on AVX2 (16 products per `vpmaddwd`, 16 per 2x2 tile), P C M / 2 on NEON, + transforms P (C + M) / 2 |
+/// | taps | P 9 (C / 2) (M / 8) x 2 (`vpmaddwd` and its add) |
+/// | portable dots | P M K |
+///
+/// Checked against the measured per-layer times of `homnet bench int8-convs` (docs/engine.md):
+/// on the AVX-512 VNNI Xeon the channel kernel beats Winograd and the dot kernel on convs 2-8 of
+/// both presets, and on AVX2-only CPUs the model keeps the earlier measured choice (Winograd for
+/// convs 2-8, taps for conv 1).
+pub fn estimated_cost(kind: ConvKernel, g: &ConvGeom, cpu: CpuKernels) -> Option<f64> {
+    let (p, c, m, k) = ((g.side * g.side) as f64, g.cin as f64, g.cout as f64, g.k_pad as f64);
+    let im2col = p * k / 32.0;
+    match kind {
+        ConvKernel::Channels if cpu.vnni && channels_int8::eligible(g.cout, g.k_pad) => {
+            let per_broadcast = if g.cout % 32 == 0 { 2.0 } else { 1.0 };
+            Some(p * m * k / 64.0 * (1.0 + 1.0 / per_broadcast) + im2col)
+        }
+        ConvKernel::Dots => Some(
+            im2col
+                + if cpu.vnni {
+                    p * m * (k / 64.0 + 10.0)
+                } else if cpu.avx2 {
+                    p * m * (3.0 * k / 32.0 + 8.0)
+                } else if cpu.neon {
+                    p * m * (k / 4.0 + 4.0)
+                } else {
+                    p * m * k
+                },
+        ),
+        ConvKernel::Winograd if (cpu.avx2 || cpu.neon) && winograd::eligible(g) => {
+            let lanes = if cpu.avx2 { 4.0 } else { 2.0 };
+            Some(p * c * m / lanes + p * (c + m) / 2.0)
+        }
+        ConvKernel::Taps if cpu.avx2 && taps::eligible(g) => Some(p * 9.0 * (c / 2.0) * (m / 8.0) * 2.0),
+        _ => None,
+    }
+}
+
+/// The kernel of least [`estimated_cost`] for a layer on a CPU with `cpu`'s extensions (the
+/// dot kernel, which runs everywhere, on ties).
+pub fn choose_kernel(g: &ConvGeom, cpu: CpuKernels) -> ConvKernel {
+    let mut best = (ConvKernel::Dots, estimated_cost(ConvKernel::Dots, g, cpu).unwrap_or(f64::INFINITY));
+    for kind in ConvKernel::ALL {
+        if let Some(c) = estimated_cost(kind, g, cpu) {
+            if c < best.1 {
+                best = (kind, c);
+            }
+        }
+    }
+    best.0
 }
 
 impl FastConv {
-    /// The fastest way this CPU has for a layer. With AVX-512 VNNI the dot kernel's `vpdpbusd`
-    /// (64 products per instruction) outruns Winograd on 256-bit `vpmaddwd` (16 products, 2.25x
-    /// fewer needed) on paper, so eligible layers stay on [`FastConv::Dots`] there; that choice
-    /// is from instruction counts, not measured (no VNNI machine here).
+    /// The cheapest kernel for a layer on this CPU by [`estimated_cost`].
     pub fn choose(w: &[i8], g: &ConvGeom) -> FastConv {
-        if winograd::available() && winograd::eligible(g) && !crate::kernels::simd::vnni_available() {
-            FastConv::Winograd(winograd::Weights::new(w, g))
-        } else if taps::available() && taps::eligible(g) {
-            FastConv::Taps(taps::Weights::new(w, g))
-        } else {
-            FastConv::Dots
+        let kind = choose_kernel(g, CpuKernels::detect());
+        FastConv::with(kind, w, g).unwrap_or(FastConv::Dots)
+    }
+
+    /// `kind` for this layer, with its weights re-laid; an error naming the kernel when this CPU
+    /// cannot run it or the shape does not suit it.
+    pub fn with(kind: ConvKernel, w: &[i8], g: &ConvGeom) -> Result<FastConv> {
+        if !kind.usable(g) {
+            return Err(Error::InvalidArgument {
+                op: "FastConv::with",
+                detail: format!(
+                    "the {} kernel cannot run a {}x{} conv from {} to {} channels on this CPU",
+                    kind.name(),
+                    g.side,
+                    g.side,
+                    g.cin,
+                    g.cout
+                ),
+            });
+        }
+        Ok(match kind {
+            ConvKernel::Dots => FastConv::Dots,
+            ConvKernel::Winograd => FastConv::Winograd(winograd::Weights::new(w, g)),
+            ConvKernel::Taps => FastConv::Taps(taps::Weights::new(w, g)),
+            ConvKernel::Channels => FastConv::Channels(channels_int8::Weights::new(w, g.cout, g.k_pad)),
+        })
+    }
+
+    pub fn kind(&self) -> ConvKernel {
+        match self {
+            FastConv::Dots => ConvKernel::Dots,
+            FastConv::Winograd(_) => ConvKernel::Winograd,
+            FastConv::Taps(_) => ConvKernel::Taps,
+            FastConv::Channels(_) => ConvKernel::Channels,
         }
     }
 }
@@ -129,6 +279,23 @@ impl<'a> Int8Model<'a> {
         let fc2 = layer(f, "fc2", config.outputs, padded(config.fc), true)?;
         let fast_convs = geo.iter().zip(&convs).map(|(g, l)| FastConv::choose(l.weights, g)).collect();
         Ok(Int8Model { config, input_scale, convs, fc1, fc2, metadata: f.metadata.clone(), fast_convs })
+    }
+
+    /// Runs conv layer `layer` (0-based) with `kind` on the fast path from now on (every kernel
+    /// gives the portable kernels' bits, so this changes speed only).
+    pub fn force_conv(&mut self, layer: usize, kind: ConvKernel) -> Result<()> {
+        let geo = conv_geometry(&self.config);
+        let (g, l) = geo.get(layer).zip(self.convs.get(layer)).ok_or_else(|| Error::InvalidArgument {
+            op: "Int8Model::force_conv",
+            detail: format!("layer {layer} out of range ({} convs)", self.convs.len()),
+        })?;
+        self.fast_convs[layer] = FastConv::with(kind, l.weights, g)?;
+        Ok(())
+    }
+
+    /// The kernel each conv layer runs on the fast path.
+    pub fn conv_kernels(&self) -> Vec<ConvKernel> {
+        self.fast_convs.iter().map(FastConv::kind).collect()
     }
 }
 
@@ -200,6 +367,13 @@ pub fn forward(
                     })
                 });
             }
+            (Kernels::Fast, FastConv::Channels(wl)) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
+                chunk_pairs(&mut acc[..n * co], PAR_PIXELS * co, y, PAR_PIXELS * co, |i, a, o| {
+                    let n = a.len() / co;
+                    channels_int8::dots(wl, &cols[i * PAR_PIXELS * kp..][..n * kp], n, a);
+                    requantize_pixels(a, co, bias, rq, true, o);
+                })
+            }),
             (Kernels::Fast, FastConv::Dots) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
                 chunk_pairs(&mut acc[..n * co], PAR_PIXELS * co, y, PAR_PIXELS * co, |i, a, o| {
                     let n = a.len() / co;

@@ -7,6 +7,9 @@ SECTIONS
     .rodata : { *(.rodata .rodata.*) }
     .data : { *(.data .data.*) *(.got .got.*) }
     __image_end = .;
+    /* Above the legacy hole (0xA0000-0xFFFFF: VGA memory and ROMs, where writes are lost and reads
+       give 0xff): .bss starts at 1 MiB, so the heap and the arena never straddle it. */
+    . = 0x100000;
     .bss (NOLOAD) : ALIGN(64) { __bss_start = .; *(.bss .bss.*) *(COMMON) __bss_end = .; }
     /DISCARD/ : { *(.eh_frame*) *(.note*) *(.comment) *(.interp) *(.dynamic) }
 }

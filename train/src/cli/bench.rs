@@ -9,6 +9,7 @@ pub fn bench(what: BenchWhat) -> Result<()> {
     let threads = match &what {
         BenchWhat::Engine { threads, .. }
         | BenchWhat::Infer { threads, .. }
+        | BenchWhat::Int8Convs { threads, .. }
         | BenchWhat::Gemm { threads, .. }
         | BenchWhat::Peak { threads }
         | BenchWhat::Data { threads, .. } => *threads,
@@ -28,6 +29,13 @@ pub fn bench(what: BenchWhat) -> Result<()> {
                 .map(|p| homnet_core::model::NetConfig::by_name(p))
                 .collect::<homnet_core::Result<Vec<_>>>()?;
             thread_pool(threads)?.install(|| crate::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)))
+        }
+        BenchWhat::Int8Convs { model, presets, reps, threads } => {
+            let cfgs = presets
+                .iter()
+                .map(|p| homnet_core::model::NetConfig::by_name(p))
+                .collect::<homnet_core::Result<Vec<_>>>()?;
+            thread_pool(threads)?.install(|| crate::bench::int8_convs_bench(&cfgs, model.as_deref(), reps.max(1)))
         }
         BenchWhat::Gemm { threads, reps } => {
             thread_pool(threads)?.install(|| crate::bench::gemm_bench(reps.max(1)));

@@ -366,6 +366,19 @@ pub enum BenchWhat {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// int8 latency with each conv layer on each fast kernel this CPU can run there (outputs
+    /// checked bit for bit): the data behind the per-layer kernel choice.
+    Int8Convs {
+        /// An f32 weights file to time (default: random weights for both presets).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long, default_value = "compact,paper", value_delimiter = ',')]
+        presets: Vec<String>,
+        #[arg(long, default_value_t = 9)]
+        reps: usize,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// GEMM GFLOP/s on HomographyNet's im2col shapes, per backend.
     Gemm {
         #[arg(long)]

@@ -8,8 +8,10 @@
 //!   summation order; int8 in int32, exact in any order), with their plain-loop references.
 //! - [`requant`]: the int8 fixed-point requantisation ([`requant::Requant`]) and the rounding
 //!   of f32 inputs to int8, the arithmetic that [`dots_int8::requantize`] fuses after the sums.
+//! - [`channels_int8`]: the same int8 sums vectorised over output channels (AVX-512 VNNI, no
+//!   horizontal sums).
 //! - [`winograd`]: exact integer Winograd F(2x2, 3x3); [`taps`]: tap-by-tap conv for narrow
-//!   inputs. Both give the direct convolution's bits.
+//!   inputs. All give the direct convolution's bits.
 //!
 //! Why the training side (`kernels::nchw`) has a conv of its own: training runs NCHW batches
 //! through im2col + GEMM and needs the backward pass and the whole batch's activations; the
@@ -17,6 +19,7 @@
 //! The two are held equal by tests (`tests/tests/infer.rs`: the engine against the training
 //! graph in eval mode).
 
+pub mod channels_int8;
 pub mod dots_f32;
 pub mod dots_int8;
 pub mod requant;
