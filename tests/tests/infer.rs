@@ -210,6 +210,38 @@ fn the_cost_model_picks_the_measured_kernels() {
     assert_eq!(m.conv_kernels()[1], choose_kernel(&conv_geometry(&cfg)[1], detected), "from_file uses the model");
 }
 
+/// The f32 fast mode (FMA, another summation order, where AVX-512F exists) stays within rounding
+/// of the exact mode: 1e-4 of the outputs' scale on whole networks, and gives the same bits on
+/// 1 and 2 threads; where the CPU lacks the kernel it is the exact mode.
+#[test]
+fn f32_fast_mode_is_close_to_the_exact_mode_and_thread_independent() {
+    for cfg in [NetConfig::compact(), small()] {
+        let (_, _, bytes) = random_model(&cfg, 21);
+        let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+        let plan = Plan::new(&cfg, Precision::F32).unwrap();
+        let mut arena = vec![0u8; plan.arena_bytes];
+        let has_kernel = fm.fast_convs.iter().any(Option::is_some);
+        for x in inputs(&cfg, 3, 5) {
+            let (mut exact, mut fast) = (vec![f32::NAN; cfg.outputs], vec![f32::NAN; cfg.outputs]);
+            engine_f32::forward(&fm, &plan, &x, &mut arena, &mut exact, None, Kernels::Reference).unwrap();
+            let mut per_threads = Vec::new();
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                pool.install(|| engine_f32::forward(&fm, &plan, &x, &mut arena, &mut fast, None, Kernels::FastFma))
+                    .unwrap();
+                per_threads.push(bits(&fast));
+            }
+            assert_eq!(per_threads[0], per_threads[1], "fast mode, 1 against 2 threads");
+            let scale = exact.iter().fold(0.0f32, |a, v| a.max(v.abs())).max(1.0);
+            let worst = exact.iter().zip(&fast).fold(0.0f32, |a, (e, f)| a.max((e - f).abs()));
+            assert!(worst <= 1e-4 * scale, "{cfg:?}: fast mode off by {worst} (scale {scale})");
+            if !has_kernel {
+                assert_eq!(bits(&exact), bits(&fast), "without the kernel the fast mode is the exact mode");
+            }
+        }
+    }
+}
+
 #[test]
 fn plans_keep_live_buffers_apart_and_fit_the_boards() {
     let compact = NetConfig::compact();

@@ -89,6 +89,18 @@ pub fn peak(threads: usize) {
             json!({"bench": "peak", "isa": crate::peak::Isa::detect().name(), "threads": threads, "gflops": round(crate::peak::fma_peak(threads))}),
         );
     }
+    for t in if threads > 1 { vec![1, threads] } else { vec![1] } {
+        if let Some(g) = crate::peak::vnni_peak(t) {
+            emit(json!({"bench": "peak_int8", "isa": "avx512vnni", "threads": t, "int8_gops": round(g)}));
+        }
+    }
+    let amx = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default().split_whitespace().any(|f| f == "amx_int8");
+    if amx {
+        // AMX tiles are not used by homnet (their intrinsics are not stable, and Linux needs a
+        // permission request per process); their peak is the physical limit, not measured here.
+        emit(json!({"bench": "peak_int8", "isa": "amx_int8", "measured": false,
+                    "note": "AMX-INT8 tiles (Intel: 1,024 int8 multiply-adds per cycle per core on Sapphire Rapids) are the physical limit; homnet does not use them"}));
+    }
 }
 
 fn round(x: f64) -> f64 {
@@ -463,6 +475,9 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         let t_f32 = time_median(reps, &mut || {
             forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::Fast).expect("f32 forward")
         });
+        let t_f32_fma = time_median(reps, &mut || {
+            forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::FastFma).expect("f32 forward")
+        });
         let t_f32_ref = time_median(1.max(reps / 4), &mut || {
             forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::Reference).expect("f32 forward")
         });
@@ -479,6 +494,7 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         // The portable kernels always run on the calling thread.
         for (prec, kernels, ms, arena_bytes, threads) in [
             ("f32", "fast", t_f32, pf.arena_bytes, threads),
+            ("f32", "fast-fma", t_f32_fma, pf.arena_bytes, threads),
             ("f32", "portable", t_f32_ref, pf.arena_bytes, 1),
             ("int8", "fast", t_int8, pq.arena_bytes, threads),
             ("int8", "portable", t_int8_ref, pq.arena_bytes, 1),

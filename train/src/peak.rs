@@ -115,3 +115,59 @@ pub fn fma_peak(threads: usize) -> f64 {
     }
     best
 }
+
+/// AVX-512 VNNI: 16 independent `vpdpbusd` chains (64 multiply-adds each, counted as 128 int8
+/// operations), one copy per thread.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn vnni_loop(iters: u64) -> i32 {
+    use std::arch::x86_64::*;
+    let mut acc = [_mm512_setzero_si512(); 16];
+    let a = _mm512_set1_epi8(3);
+    let b = _mm512_set1_epi8(-2);
+    for _ in 0..iters {
+        for r in acc.iter_mut() {
+            *r = _mm512_dpbusd_epi32(*r, a, b);
+        }
+    }
+    acc.iter().fold(0i32, |s, r| s.wrapping_add(_mm512_reduce_add_epi32(*r)))
+}
+
+/// Giga int8 operations per second (a multiply-add counts 2) of `threads` threads running
+/// `vpdpbusd` chains at once, best of 3; None without AVX-512 VNNI.
+pub fn vnni_peak(threads: usize) -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if !(std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512vnni"))
+        {
+            return None;
+        }
+        let iters = 50_000_000u64;
+        let mut best = 0.0f64;
+        for _ in 0..3 {
+            let total: f64 = std::thread::scope(|s| {
+                let hs: Vec<_> = (0..threads)
+                    .map(|_| {
+                        s.spawn(|| {
+                            let t = Instant::now();
+                            // SAFETY: the features were detected above.
+                            let sink = unsafe { vnni_loop(iters) };
+                            std::hint::black_box(sink);
+                            iters as f64 * 16.0 * 128.0 / t.elapsed().as_secs_f64() / 1e9
+                        })
+                    })
+                    .collect();
+                hs.into_iter().map(|h| h.join().expect("peak thread")).sum()
+            });
+            best = best.max(total);
+        }
+        Some(best)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = threads;
+        None
+    }
+}

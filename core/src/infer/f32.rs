@@ -8,8 +8,8 @@ use super::Kernels;
 use crate::error::{Error, Result};
 use crate::format::safetensors::{Dtype, SafeTensors};
 use crate::kernels::nhwc::dots_f32::{dots, dots_reference};
-use crate::kernels::nhwc::padded;
 use crate::kernels::nhwc::rows::{chunks, conv_layer, PAR_PIXELS, PAR_ROWS};
+use crate::kernels::nhwc::{channels_f32, padded};
 use crate::model::config::parse_net_config;
 use crate::model::NetConfig;
 use std::prelude::v1::*;
@@ -33,6 +33,9 @@ pub struct F32Model {
     pub convs: Vec<FLayer>,
     pub fc1: FLayer,
     pub fc2: FLayer,
+    /// Per conv layer, its weights re-laid for the fast mode ([`Kernels::FastFma`]) where this
+    /// CPU has the kernel (made once at load).
+    pub fast_convs: Vec<Option<channels_f32::Weights>>,
 }
 
 fn floats(f: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
@@ -99,7 +102,14 @@ impl F32Model {
             weights: fc2w,
             bias: floats(f, "fc2.bias", &[config.outputs])?,
         };
-        Ok(F32Model { config, convs, fc1, fc2 })
+        let fast_convs = convs
+            .iter()
+            .map(|l| {
+                (channels_f32::available() && channels_f32::eligible(l.rows))
+                    .then(|| channels_f32::Weights::new(&l.weights, &l.bias, l.rows, l.k_pad))
+            })
+            .collect();
+        Ok(F32Model { config, convs, fc1, fc2, fast_convs })
     }
 }
 
@@ -144,10 +154,19 @@ pub fn forward(
             }
             y.iter_mut().for_each(|v| *v = v.max(0.0));
         };
+        let fma = match (kernels, &m.fast_convs[li]) {
+            (Kernels::FastFma, Some(wl)) => Some(wl),
+            _ => None,
+        };
         conv_layer(g, src, dst, cols, rows, |cols, n, y| {
-            match kernels {
-                Kernels::Reference => pixels(cols, n, y, false),
-                Kernels::Fast => chunks(y, PAR_PIXELS * co, |i, o| {
+            match (kernels, fma) {
+                (Kernels::Reference, _) => pixels(cols, n, y, false),
+                (_, Some(wl)) => chunks(y, PAR_PIXELS * co, |i, o| {
+                    let n = o.len() / co;
+                    channels_f32::dots(wl, &cols[i * PAR_PIXELS * kp..][..n * kp], n, o);
+                    o.iter_mut().for_each(|v| *v = v.max(0.0));
+                }),
+                (Kernels::Fast | Kernels::FastFma, None) => chunks(y, PAR_PIXELS * co, |i, o| {
                     let n = o.len() / co;
                     pixels(&cols[i * PAR_PIXELS * kp..][..n * kp], n, o, true)
                 }),
@@ -172,7 +191,7 @@ fn linear(l: &FLayer, x: &[f32], y: &mut [f32], kernels: Kernels) {
     let kp = l.k_pad;
     match kernels {
         Kernels::Reference => dots_reference(&l.weights, l.rows, x, 1, kp, &l.bias, y),
-        Kernels::Fast => chunks(y, PAR_ROWS, |i, o| {
+        Kernels::Fast | Kernels::FastFma => chunks(y, PAR_ROWS, |i, o| {
             let r0 = i * PAR_ROWS;
             dots(&l.weights[r0 * kp..][..o.len() * kp], o.len(), &x[..kp], 1, kp, &l.bias[r0..][..o.len()], o)
         }),

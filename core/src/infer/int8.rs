@@ -315,6 +315,7 @@ fn decode(l: &QLayer, p: &mut Params) {
 
 /// The int8 forward pass: `input` is [2][P][P] (A then B), normalised as the training input
 /// (`model::heads::normalize_input`); `out` receives the head's outputs, dequantised.
+/// `Kernels::FastFma` is `Kernels::Fast` here (integer sums are exact in any order).
 pub fn forward(
     m: &Int8Model,
     plan: &Plan,
@@ -357,8 +358,10 @@ pub fn forward(
         let (co, kp) = (g.cout, g.k_pad);
         let (bias, rq) = (&tab.bias[..co], &tab.rq[..co]);
         match (kernels, &m.fast_convs[i]) {
-            (Kernels::Fast, FastConv::Winograd(wl)) => winograd::layer(g, wl, src, dst, cols, acc, bias, rq),
-            (Kernels::Fast, FastConv::Taps(wl)) => {
+            (Kernels::Fast | Kernels::FastFma, FastConv::Winograd(wl)) => {
+                winograd::layer(g, wl, src, dst, cols, acc, bias, rq)
+            }
+            (Kernels::Fast | Kernels::FastFma, FastConv::Taps(wl)) => {
                 let s = g.side;
                 conv_layer_by_rows(g, dst, rows, |y0, n, out| {
                     chunk_pairs(&mut acc[..n * s * co], PAR_PIXELS * co, out, PAR_PIXELS * co, |j, a, o| {
@@ -367,14 +370,16 @@ pub fn forward(
                     })
                 });
             }
-            (Kernels::Fast, FastConv::Channels(wl)) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
-                chunk_pairs(&mut acc[..n * co], PAR_PIXELS * co, y, PAR_PIXELS * co, |i, a, o| {
-                    let n = a.len() / co;
-                    channels_int8::dots(wl, &cols[i * PAR_PIXELS * kp..][..n * kp], n, a);
-                    requantize_pixels(a, co, bias, rq, true, o);
+            (Kernels::Fast | Kernels::FastFma, FastConv::Channels(wl)) => {
+                conv_layer(g, src, dst, cols, rows, |cols, n, y| {
+                    chunk_pairs(&mut acc[..n * co], PAR_PIXELS * co, y, PAR_PIXELS * co, |i, a, o| {
+                        let n = a.len() / co;
+                        channels_int8::dots(wl, &cols[i * PAR_PIXELS * kp..][..n * kp], n, a);
+                        requantize_pixels(a, co, bias, rq, true, o);
+                    })
                 })
-            }),
-            (Kernels::Fast, FastConv::Dots) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
+            }
+            (Kernels::Fast | Kernels::FastFma, FastConv::Dots) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
                 chunk_pairs(&mut acc[..n * co], PAR_PIXELS * co, y, PAR_PIXELS * co, |i, a, o| {
                     let n = a.len() / co;
                     dots(l.weights, co, &cols[i * PAR_PIXELS * kp..][..n * kp], n, kp, a);
@@ -412,7 +417,7 @@ fn linear(l: &QLayer, x: &[i8], acc: &mut [i32], kernels: Kernels) {
     let kp = l.k_pad;
     match kernels {
         Kernels::Reference => dots_reference(l.weights, l.rows, x, 1, kp, acc),
-        Kernels::Fast => chunks(acc, PAR_ROWS, |i, a| {
+        Kernels::Fast | Kernels::FastFma => chunks(acc, PAR_ROWS, |i, a| {
             dots(&l.weights[i * PAR_ROWS * kp..][..a.len() * kp], a.len(), &x[..kp], 1, kp, a)
         }),
     }

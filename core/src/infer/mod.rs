@@ -15,13 +15,23 @@ pub mod plan;
 
 pub use plan::{Plan, Precision};
 
-/// Which kernels to run: the plain loops on the calling thread (the specification), or the
-/// fastest this CPU has. With the `rayon` feature, the fast kernels spread over the threads of
-/// the rayon pool the forward pass is called from (`pool.install(|| forward(..))`); called from
-/// outside any pool they run on the calling thread. Both kinds, on any number of threads, give
-/// the same bits.
+/// Which kernels to run: the plain loops on the calling thread (the specification), the fastest
+/// this CPU has that give the same bits (the exact mode), or, for f32, a fast mode that trades
+/// the bits for speed. With the `rayon` feature, the fast kernels spread over the threads of the
+/// rayon pool the forward pass is called from (`pool.install(|| forward(..))`); called from
+/// outside any pool they run on the calling thread.
+///
+/// | | f32 | int8 |
+/// |---|---|---|
+/// | `Reference` | the specification | the specification |
+/// | `Fast` (exact mode) | the reference's bits, on any CPU and thread count: what a board computes | the reference's bits |
+/// | `FastFma` (fast mode) | FMA and another summation order where AVX-512F exists (`kernels::nhwc::channels_f32`), else `Fast`; within rounding of the reference (tests: 1e-4 of the output scale), the same bits on 1 or N threads of one CPU | as `Fast` (integer sums are exact in any order) |
+///
+/// `homnet eval`, `estimate`, `demo`, `quantize` (calibration) and the firmware profiles use the
+/// exact mode; `homnet bench infer` times all three.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernels {
     Reference,
     Fast,
+    FastFma,
 }

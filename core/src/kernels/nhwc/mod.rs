@@ -9,7 +9,8 @@
 //! - [`requant`]: the int8 fixed-point requantisation ([`requant::Requant`]) and the rounding
 //!   of f32 inputs to int8, the arithmetic that [`dots_int8::requantize`] fuses after the sums.
 //! - [`channels_int8`]: the same int8 sums vectorised over output channels (AVX-512 VNNI, no
-//!   horizontal sums).
+//!   horizontal sums); [`channels_f32`]: the f32 fast mode's FMA kernel in that layout
+//!   (AVX-512F; not the exact mode's bits).
 //! - [`winograd`]: exact integer Winograd F(2x2, 3x3); [`taps`]: tap-by-tap conv for narrow
 //!   inputs. All give the direct convolution's bits.
 //!
@@ -19,6 +20,7 @@
 //! The two are held equal by tests (`tests/tests/infer.rs`: the engine against the training
 //! graph in eval mode).
 
+pub mod channels_f32;
 pub mod channels_int8;
 pub mod dots_f32;
 pub mod dots_int8;
