@@ -22,6 +22,25 @@ use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
 /// Fails with a shape error unless `t` has exactly `shape`.
+/// The ops take tensors; the kernels take slices.
+impl<'a> ElemGrad<'a, Tensor> {
+    /// The same buffers as slices.
+    pub fn into_slices(self) -> ElemGrad<'a, [f32]> {
+        match self {
+            ElemGrad::Apart { dy, dx } => ElemGrad::Apart { dy: dy.data(), dx: dx.map(|t| t.data_mut()) },
+            ElemGrad::InPlace(g) => ElemGrad::InPlace(g.data_mut()),
+        }
+    }
+
+    /// Shape of the output gradient and, apart, of the input gradient.
+    pub fn shapes(&self) -> (&[usize], &[usize]) {
+        match self {
+            ElemGrad::Apart { dy, dx } => (dy.shape(), dx.get().shape()),
+            ElemGrad::InPlace(g) => (g.shape(), g.shape()),
+        }
+    }
+}
+
 /// Checks an element-wise backward's gradient buffers against the forward's shape.
 pub(crate) fn check_grad(op: &'static str, shape: &[usize], grad: &ElemGrad<'_, Tensor>) -> Result<()> {
     match grad {

@@ -66,24 +66,6 @@ pub enum ElemGrad<'a, T: ?Sized> {
     InPlace(&'a mut T),
 }
 
-impl<'a> ElemGrad<'a, crate::tensor::Tensor> {
-    /// The same buffers as slices.
-    pub fn into_slices(self) -> ElemGrad<'a, [f32]> {
-        match self {
-            ElemGrad::Apart { dy, dx } => ElemGrad::Apart { dy: dy.data(), dx: dx.map(|t| t.data_mut()) },
-            ElemGrad::InPlace(g) => ElemGrad::InPlace(g.data_mut()),
-        }
-    }
-
-    /// Shape of the output gradient and, apart, of the input gradient.
-    pub fn shapes(&self) -> (&[usize], &[usize]) {
-        match self {
-            ElemGrad::Apart { dy, dx } => (dy.shape(), dx.get().shape()),
-            ElemGrad::InPlace(g) => (g.shape(), g.shape()),
-        }
-    }
-}
-
 /// The geometry of a 2-d convolution over NCHW input with an [M, C, KH, KW] weight.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConvShape {
