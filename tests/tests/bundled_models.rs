@@ -72,6 +72,32 @@ fn the_bundled_cascade_improves_on_its_first_stage() {
     }
 }
 
+/// The bundled three-stage cascade (f32 and int8): stage 3 improves on the two-stage cascade
+/// (7.26 -> 3.86 px on the 5,000-pair paper-test set), and the bundled classification head
+/// (f32 and int8) beats the identity by a wide margin, its int8 file within 1% of f32.
+#[test]
+fn the_third_stage_and_the_classification_head() {
+    use homnet_train::cascade::Cascade;
+    let dir = tempfile::tempdir().unwrap();
+    let ds = small_test_set(dir.path());
+    for suffix in ["", ".int8"] {
+        let file = |stage: &str| repo().join(format!("models/compact-regression{stage}{suffix}.safetensors"));
+        let mut two = Cascade::load(&[file(""), file("-stage2")]).unwrap();
+        let mut three = Cascade::load(&[file(""), file("-stage2"), file("-stage3")]).unwrap();
+        let a = eval::cascade(&mut two, &ds, 0, &|_| {}).unwrap();
+        let b = eval::cascade(&mut three, &ds, 0, &|_| {}).unwrap();
+        println!("compact-regression{suffix}: two stages {:.2} px, three {:.2} px", a.mace, b.mace);
+        assert!(b.mace < 0.85 * a.mace, "stage 3{suffix}: {:.2} px against two stages' {:.2}", b.mace, a.mace);
+    }
+    let identity = eval::identity(&ds).unwrap().mace;
+    let mut f = eval::load_model(&repo().join("models/compact-classification.safetensors")).unwrap();
+    let mut q = eval::load_model(&repo().join("models/compact-classification.int8.safetensors")).unwrap();
+    let (f, q) = (eval::network(&mut f, &ds, 0, &|_| {}).unwrap(), eval::network(&mut q, &ds, 0, &|_| {}).unwrap());
+    println!("classification: identity {identity:.2} px, f32 {:.2} px, int8 {:.2} px", f.mace, q.mace);
+    assert!(f.mace < identity / 1.5 && q.mace < identity / 1.5, "classification {:.2} / {:.2} px", f.mace, q.mace);
+    assert!((q.mace - f.mace).abs() < 0.01 * f.mace, "classification int8 {:.2} against f32 {:.2}", q.mace, f.mace);
+}
+
 /// `estimate` (one pass, and with refinement passes through the cascade code) reports the
 /// homography that maps A's pixels to B's, and offsets in the label convention: on pairs with a
 /// known homography its answer is far closer to the truth than to the inverse.

@@ -13,6 +13,21 @@ pub const IMAGES: &str = "data/cc0";
 pub const MODEL: &str = "models/compact-regression.safetensors";
 /// The bundled cascade's second stage (after [`MODEL`]), relative to the root.
 pub const STAGE2: &str = "models/compact-regression-stage2.safetensors";
+/// The bundled cascade's third stage (after [`STAGE2`]), relative to the root.
+pub const STAGE3: &str = "models/compact-regression-stage3.safetensors";
+
+/// The bundled cascade's later stages, in order, as far as they are found (stage 3 only with
+/// stage 2).
+pub fn later_stages() -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for rel in [STAGE2, STAGE3] {
+        match find(rel) {
+            Ok(p) => out.push(p),
+            Err(_) => break,
+        }
+    }
+    out
+}
 
 /// The directory holding `rel` (a path relative to a homnet checkout).
 pub fn find(rel: &str) -> Result<PathBuf> {

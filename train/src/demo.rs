@@ -32,7 +32,7 @@ impl DemoOptions {
         Ok(DemoOptions {
             images: crate::bundled::find(crate::bundled::IMAGES)?,
             model: crate::bundled::find(crate::bundled::MODEL)?,
-            stages: crate::bundled::find(crate::bundled::STAGE2).into_iter().collect(),
+            stages: crate::bundled::later_stages(),
             out: PathBuf::from("homnet-demo"),
             pairs: 200,
             seed: 0,

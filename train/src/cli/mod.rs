@@ -254,7 +254,7 @@ pub enum Command {
         #[arg(long)]
         model: Option<PathBuf>,
         /// A later cascade stage after the model (repeatable; default with the bundled model:
-        /// the bundled models/compact-regression-stage2.safetensors, when present).
+        /// the bundled models/compact-regression-stage2.safetensors and -stage3, when present).
         #[arg(long)]
         stage: Vec<PathBuf>,
         #[arg(long, default_value = "homnet-demo")]

@@ -19,9 +19,9 @@ pub fn demo(
         Some(p) => Ok(p),
         None => bundled::find(rel),
     };
-    // The bundled cascade's stage 2 goes with the bundled model only.
+    // The bundled cascade's later stages go with the bundled model only.
     let stages = match (&model, stage.is_empty()) {
-        (None, true) => bundled::find(bundled::STAGE2).into_iter().collect(),
+        (None, true) => bundled::later_stages(),
         _ => stage,
     };
     let opts = crate::demo::DemoOptions {
