@@ -42,7 +42,7 @@ fuzz_target!(|data: &[u8]| {
     let convs = conv_geometry(&cfg).iter().map(|g| layer(g.cout, g.k)).collect();
     let fc1 = layer(cfg.fc, cfg.flat_features());
     let fc2 = layer(8, cfg.fc);
-    let fm = F32Model { config: cfg.clone(), convs, fc1, fc2 };
+    let fm = F32Model::new(cfg.clone(), convs, fc1, fc2);
     let x: Vec<f32> = (0..2 * input * input).map(|i| (b(i + 9) as f32 / 127.5) - 1.0).collect();
     let Ok(maxima) = calibrate(&fm, std::slice::from_ref(&x)) else { return };
     let Ok(bytes) = quantize(&fm, &maxima, &[]) else { return };

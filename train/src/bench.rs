@@ -439,6 +439,26 @@ pub fn synthetic_inputs(side: usize, n: usize, seed: u64) -> Vec<Vec<f32>> {
         .collect()
 }
 
+/// The f32 weights files a benchmark runs: the file given, or random weights for each preset,
+/// named by preset.
+fn bench_models(
+    presets: &[NetConfig],
+    model: Option<&std::path::Path>,
+) -> crate::error::Result<Vec<(String, Vec<u8>)>> {
+    match model {
+        Some(p) => Ok(vec![(p.display().to_string(), std::fs::read(p).map_err(|e| crate::error::Error::io(p, e))?)]),
+        None => presets
+            .iter()
+            .map(|c| {
+                Ok((
+                    if c.convs.len() == 8 && c.fc == 1024 { "paper" } else { "compact" }.to_string(),
+                    random_weights(c, 7)?,
+                ))
+            })
+            .collect(),
+    }
+}
+
 /// `homnet bench infer`: batch-1 latency of the planned engine, f32 and int8, per preset (or for
 /// the f32 model file given), as JSON lines: the fast kernels on the current rayon pool's
 /// threads, and the portable reference kernels on one thread.
@@ -449,18 +469,7 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
     use homnet_core::infer::int8::{forward as forward_int8, Int8Model, Kernels};
     use homnet_core::infer::{Plan, Precision};
     use homnet_core::quant::quantize::{calibrate, quantize};
-    let files: Vec<(String, Vec<u8>)> = match model {
-        Some(p) => vec![(p.display().to_string(), std::fs::read(p).map_err(|e| crate::error::Error::io(p, e))?)],
-        None => presets
-            .iter()
-            .map(|c| {
-                Ok((
-                    if c.convs.len() == 8 && c.fc == 1024 { "paper" } else { "compact" }.to_string(),
-                    random_weights(c, 7)?,
-                ))
-            })
-            .collect::<crate::error::Result<_>>()?,
-    };
+    let files = bench_models(presets, model)?;
     for (name, bytes) in files {
         let fm = F32Model::from_weights_file(&SafeTensors::parse(&bytes)?)?;
         let cfg = fm.config.clone();
@@ -529,18 +538,7 @@ pub fn int8_convs_bench(
     use homnet_core::infer::{Plan, Precision};
     use homnet_core::quant::quantize::{calibrate, quantize};
     let threads = par::threads();
-    let files: Vec<(String, Vec<u8>)> = match model {
-        Some(p) => vec![(p.display().to_string(), std::fs::read(p).map_err(|e| crate::error::Error::io(p, e))?)],
-        None => presets
-            .iter()
-            .map(|c| {
-                Ok((
-                    if c.convs.len() == 8 && c.fc == 1024 { "paper" } else { "compact" }.to_string(),
-                    random_weights(c, 7)?,
-                ))
-            })
-            .collect::<crate::error::Result<_>>()?,
-    };
+    let files = bench_models(presets, model)?;
     for (preset, bytes) in files {
         let fm = F32Model::from_weights_file(&SafeTensors::parse(&bytes)?)?;
         let cfg = fm.config.clone();

@@ -34,7 +34,10 @@ const RESIDUAL_STREAM: u64 = 0x5E51_D0A1;
 /// Which head the network has.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Head {
-    /// 8 outputs, MSE on offsets / rho.
+    /// 8 outputs, MSE on offsets / `target_scale` (pixels by default). homnet's MSE is the mean
+    /// over the N x 8 values, whose gradient (p - t) / (4N) is a quarter of Caffe's EuclideanLoss
+    /// (1/(2N) sum ||p - t||^2, gradient (p - t) / N, the paper's): the paper's learning rate
+    /// acts 4x smaller here (docs/training.md, "The loss scale").
     Regression,
     /// 8 x `bins` logits over [-rho, rho], softmax cross-entropy.
     Classification { bins: usize },

@@ -102,6 +102,12 @@ impl F32Model {
             weights: fc2w,
             bias: floats(f, "fc2.bias", &[config.outputs])?,
         };
+        Ok(F32Model::new(config, convs, fc1, fc2))
+    }
+
+    /// A model from its folded layers (engine layout), with the fast mode's re-laid weights made
+    /// where this CPU has the kernel.
+    pub fn new(config: NetConfig, convs: Vec<FLayer>, fc1: FLayer, fc2: FLayer) -> F32Model {
         let fast_convs = convs
             .iter()
             .map(|l| {
@@ -109,7 +115,7 @@ impl F32Model {
                     .then(|| channels_f32::Weights::new(&l.weights, &l.bias, l.rows, l.k_pad))
             })
             .collect();
-        Ok(F32Model { config, convs, fc1, fc2, fast_convs })
+        F32Model { config, convs, fc1, fc2, fast_convs }
     }
 }
 
@@ -154,8 +160,11 @@ pub fn forward(
             }
             y.iter_mut().for_each(|v| *v = v.max(0.0));
         };
-        let fma = match (kernels, &m.fast_convs[li]) {
-            (Kernels::FastFma, Some(wl)) => Some(wl),
+        // A model built without re-laid weights (or for another CPU) runs the exact kernels.
+        let fma = match (kernels, m.fast_convs.get(li)) {
+            (Kernels::FastFma, Some(Some(wl))) if channels_f32::available() && wl.rows == co && wl.k_pad == kp => {
+                Some(wl)
+            }
             _ => None,
         };
         conv_layer(g, src, dst, cols, rows, |cols, n, y| {

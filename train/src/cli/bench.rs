@@ -24,17 +24,11 @@ pub fn bench(what: BenchWhat) -> Result<()> {
             Ok(thread_pool(threads)?.install(|| crate::bench::engine(cfg, batch, reps))?)
         }
         BenchWhat::Infer { model, presets, reps, threads } => {
-            let cfgs = presets
-                .iter()
-                .map(|p| homnet_core::model::NetConfig::by_name(p))
-                .collect::<homnet_core::Result<Vec<_>>>()?;
+            let cfgs = presets_by_name(&presets)?;
             thread_pool(threads)?.install(|| crate::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)))
         }
         BenchWhat::Int8Convs { model, presets, reps, threads } => {
-            let cfgs = presets
-                .iter()
-                .map(|p| homnet_core::model::NetConfig::by_name(p))
-                .collect::<homnet_core::Result<Vec<_>>>()?;
+            let cfgs = presets_by_name(&presets)?;
             thread_pool(threads)?.install(|| crate::bench::int8_convs_bench(&cfgs, model.as_deref(), reps.max(1)))
         }
         BenchWhat::Gemm { threads, reps } => {
@@ -53,4 +47,9 @@ pub fn bench(what: BenchWhat) -> Result<()> {
             thread_pool(threads)?.install(|| crate::bench::data(&gen, pairs.max(1), reps.max(1)))
         }
     }
+}
+
+/// The `--presets` names as configurations (an error names an unknown one).
+fn presets_by_name(names: &[String]) -> Result<Vec<homnet_core::model::NetConfig>> {
+    Ok(names.iter().map(|p| homnet_core::model::NetConfig::by_name(p)).collect::<homnet_core::Result<Vec<_>>>()?)
 }

@@ -83,7 +83,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 21)]
     pub bins: usize,
     /// Corner perturbation of the training pairs, pixels (the paper's: 32); the regression
-    /// target is offset / rho.
+    /// target is the offset in pixels divided by --target-scale.
     #[arg(long, default_value_t = 32.0)]
     pub rho: f32,
     /// Regression head: pixels per output unit (1: regress pixels, as the paper's Caffe setup).
