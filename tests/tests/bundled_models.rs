@@ -133,3 +133,53 @@ fn estimate_points_from_a_to_b_on_pairs_with_a_known_homography() {
         assert!(off_right < 0.6 * off_flipped, "refine {refine}: offsets {off_right:.1} vs flipped {off_flipped:.1}");
     }
 }
+
+/// The library entry point (`Estimator`) gives what the CLI's code path gives, from files, from
+/// images and from u8 slices with a row stride; a short buffer or a stride below the width is an
+/// error naming the size.
+#[test]
+fn the_estimator_api_matches_the_cli_path() {
+    use homnet_train::cascade::Cascade;
+    use homnet_train::estimate::{estimate_stages, Fit};
+    use homnet_train::estimator::{Estimator, GraySlice};
+    let stages: Vec<PathBuf> = ["", "-stage2", "-stage3"]
+        .iter()
+        .map(|s| repo().join(format!("models/compact-regression{s}.int8.safetensors")))
+        .collect();
+    let (pa, pb) = (repo().join("data/cc0/astronaut.png"), repo().join("data/cc0/camera.png"));
+    let (a, b) = (homnet_train::data::load_image(&pa).unwrap(), homnet_train::data::load_image(&pb).unwrap());
+    let mut c = Cascade::load(&stages).unwrap();
+    let passes = c.passes(0);
+    let want = estimate_stages(&mut c.stages, &passes, &a, &b, Fit::Resize).unwrap();
+    let mut est = Estimator::load(&stages).unwrap();
+    assert_eq!(est.estimate(&a, &b).unwrap(), want);
+    assert_eq!(est.estimate_files(&pa, &pb).unwrap(), want);
+    // The same pixels as u8 with padding at the end of every row.
+    let to_u8 = |img: &homnet_train::data::GrayImage, stride: usize| {
+        let mut v = vec![7u8; stride * img.height];
+        for y in 0..img.height {
+            for x in 0..img.width {
+                v[y * stride + x] = homnet_train::data::image_io::to_u8(img.data[y * img.width + x]);
+            }
+        }
+        v
+    };
+    let (ua, ub) = (to_u8(&a, a.width + 5), to_u8(&b, b.width + 3));
+    let sa = GraySlice { pixels: &ua, width: a.width, height: a.height, stride: a.width + 5 };
+    let sb = GraySlice { pixels: &ub, width: b.width, height: b.height, stride: b.width + 3 };
+    // The PNGs' grey values are not all multiples of 1/255 (colour converted to luma): compare
+    // with the images rounded to u8 the same way.
+    let rounded = |v: &[u8], img: &homnet_train::data::GrayImage, stride: usize| {
+        let data = (0..img.height)
+            .flat_map(|y| v[y * stride..y * stride + img.width].iter().map(|&p| p as f32 / 255.0))
+            .collect();
+        homnet_train::data::GrayImage::new(img.width, img.height, data).unwrap()
+    };
+    let want_u8 = est.estimate(&rounded(&ua, &a, a.width + 5), &rounded(&ub, &b, b.width + 3)).unwrap();
+    assert_eq!(est.estimate_u8(sa, sb).unwrap(), want_u8, "u8 slices with a stride");
+    let short = GraySlice { pixels: &ua[..100], ..sa };
+    assert!(est.estimate_u8(short, sb).unwrap_err().to_string().contains("image A"));
+    let narrow = GraySlice { stride: a.width - 1, ..sa };
+    assert!(est.estimate_u8(narrow, sb).unwrap_err().to_string().contains("stride"));
+    assert!(Estimator::load::<&str>(&[]).is_err());
+}

@@ -3,7 +3,7 @@
 //! The std side of homnet: image loading and the paper's pair generator ([`data`]), fixed data
 //! sets, the trainer ([`trainer`]), evaluation and baselines ([`eval`]), cascades ([`cascade`]),
 //! the benchmarks ([`bench`]) and the `homnet` command line ([`cli`]; the binary only parses and
-//! reports).
+//! reports). [`estimator::Estimator`] is the entry point for estimating pairs from Rust.
 
 pub mod atomic;
 pub mod bench;
@@ -15,6 +15,7 @@ pub mod data;
 pub mod demo;
 pub mod error;
 pub mod estimate;
+pub mod estimator;
 pub mod eval;
 pub mod limits;
 pub mod peak;

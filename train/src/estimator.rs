@@ -1,0 +1,114 @@
+//! The Rust entry point for estimation: load a model once (one stage or a cascade, f32 or int8),
+//! then estimate as many pairs as you like, from files, from [`GrayImage`]s or from u8 slices
+//! with a width, a height and a row stride.
+//!
+//! ```no_run
+//! use homnet_train::estimator::Estimator;
+//! let mut est = Estimator::load(&[
+//!     "models/compact-regression.int8.safetensors",
+//!     "models/compact-regression-stage2.int8.safetensors",
+//!     "models/compact-regression-stage3.int8.safetensors",
+//! ])?;
+//! let e = est.estimate_files("a.png".as_ref(), "b.png".as_ref())?;
+//! println!("H (A -> B) = {:?}, offsets at A's corners = {:?}", e.a_to_b.0, e.offsets);
+//! # Ok::<(), homnet_train::Error>(())
+//! ```
+
+use crate::cascade::Cascade;
+use crate::data::{load_image, GrayImage};
+use crate::error::{Error, Result};
+use crate::estimate::{estimate_stages, Estimate, Fit};
+use std::path::{Path, PathBuf};
+
+/// A loaded model or cascade, ready to estimate pairs.
+pub struct Estimator {
+    cascade: Cascade,
+    passes: Vec<usize>,
+    fit: Fit,
+}
+
+impl Estimator {
+    /// Loads the stage files in order (stage 1 first); one file is a one-stage model. The files'
+    /// checksums, formats and configurations are checked; stages that disagree on the network or
+    /// the precision are refused naming the stage.
+    pub fn load<P: AsRef<Path>>(stages: &[P]) -> Result<Estimator> {
+        let paths: Vec<PathBuf> = stages.iter().map(|p| p.as_ref().to_path_buf()).collect();
+        let cascade = Cascade::load(&paths)?;
+        let passes = cascade.passes(0);
+        Ok(Estimator { cascade, passes, fit: Fit::Resize })
+    }
+
+    /// How images become the network's square input (default: the whole image resized).
+    pub fn with_fit(mut self, fit: Fit) -> Estimator {
+        self.fit = fit;
+        self
+    }
+
+    /// Runs the last stage this many extra times on what is left (beyond the paper).
+    pub fn with_extra_passes(mut self, extra: usize) -> Estimator {
+        self.passes = self.cascade.passes(extra);
+        self
+    }
+
+    /// The stages' names (file stems), stage 1 first.
+    pub fn name(&self) -> String {
+        self.cascade.name()
+    }
+
+    /// The homography from A to B and the offsets at A's corners (the label convention).
+    pub fn estimate(&mut self, a: &GrayImage, b: &GrayImage) -> Result<Estimate> {
+        estimate_stages(&mut self.cascade.stages, &self.passes, a, b, self.fit)
+    }
+
+    /// [`Estimator::estimate`] on two image files (any format `image` reads; colour is
+    /// converted to grey).
+    pub fn estimate_files(&mut self, a: &Path, b: &Path) -> Result<Estimate> {
+        let (ia, ib) = (load_image(a)?, load_image(b)?);
+        self.estimate(&ia, &ib)
+    }
+
+    /// [`Estimator::estimate`] on two 8-bit grey images given as slices: `width` x `height`
+    /// pixels, rows `stride` bytes apart (stride >= width).
+    pub fn estimate_u8(&mut self, a: GraySlice<'_>, b: GraySlice<'_>) -> Result<Estimate> {
+        let (ia, ib) = (a.to_image().map_err(|e| named("A", e))?, b.to_image().map_err(|e| named("B", e))?);
+        self.estimate(&ia, &ib)
+    }
+}
+
+fn named(which: &str, e: Error) -> Error {
+    Error::Config(format!("image {which}: {e}"))
+}
+
+/// An 8-bit grey image in a caller's buffer.
+#[derive(Debug, Clone, Copy)]
+pub struct GraySlice<'a> {
+    pub pixels: &'a [u8],
+    pub width: usize,
+    pub height: usize,
+    /// Bytes from one row's start to the next's.
+    pub stride: usize,
+}
+
+impl GraySlice<'_> {
+    /// A copy as a [`GrayImage`] (values / 255); an error naming the size when the buffer is too
+    /// short or the stride below the width.
+    pub fn to_image(&self) -> Result<GrayImage> {
+        let (w, h, s) = (self.width, self.height, self.stride);
+        if w == 0 || h == 0 || s < w {
+            return Err(Error::Config(format!("a {w}x{h} image with a row stride of {s} bytes")));
+        }
+        let need = (h - 1).checked_mul(s).and_then(|v| v.checked_add(w));
+        if need.is_none_or(|n| n > self.pixels.len()) {
+            return Err(Error::Config(format!(
+                "a {w}x{h} image at stride {s} needs {} bytes, the buffer has {}",
+                need.map_or("too many".to_string(), |n| n.to_string()),
+                self.pixels.len()
+            )));
+        }
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            data.extend(self.pixels[y * s..y * s + w].iter().map(|&v| v as f32 / 255.0));
+        }
+        GrayImage::new(w, h, data)
+    }
+}
