@@ -1,6 +1,6 @@
 //! `homnet bench ...`: each prints JSON lines, the first describing the machine.
 
-use super::{load_images, thread_pool, BenchWhat};
+use super::{load_images, thread_pool, BenchWhat, EngineBench};
 use crate::data::{PairGenerator, Preset};
 use crate::error::{Error, Result};
 
@@ -8,8 +8,8 @@ use crate::error::{Error, Result};
 pub fn bench(what: BenchWhat) -> Result<()> {
     let threads = match &what {
         BenchWhat::Engine { threads, .. }
-        | BenchWhat::Infer { threads, .. }
-        | BenchWhat::Int8Convs { threads, .. }
+        | BenchWhat::Infer(EngineBench { threads, .. })
+        | BenchWhat::Int8Convs(EngineBench { threads, .. })
         | BenchWhat::Gemm { threads, .. }
         | BenchWhat::Peak { threads }
         | BenchWhat::Data { threads, .. } => *threads,
@@ -23,11 +23,11 @@ pub fn bench(what: BenchWhat) -> Result<()> {
             let cfg = homnet_core::model::NetConfig::by_name(&preset)?;
             Ok(thread_pool(threads)?.install(|| crate::bench::engine(cfg, batch, reps))?)
         }
-        BenchWhat::Infer { model, presets, reps, threads } => {
+        BenchWhat::Infer(EngineBench { model, presets, reps, threads }) => {
             let cfgs = presets_by_name(&presets)?;
             thread_pool(threads)?.install(|| crate::bench::infer_bench(&cfgs, model.as_deref(), reps.max(1)))
         }
-        BenchWhat::Int8Convs { model, presets, reps, threads } => {
+        BenchWhat::Int8Convs(EngineBench { model, presets, reps, threads }) => {
             let cfgs = presets_by_name(&presets)?;
             thread_pool(threads)?.install(|| crate::bench::int8_convs_bench(&cfgs, model.as_deref(), reps.max(1)))
         }

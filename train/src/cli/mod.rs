@@ -335,6 +335,22 @@ pub enum Command {
     },
 }
 
+/// What the engine benchmarks run on.
+#[derive(Args, Debug, Clone)]
+pub struct EngineBench {
+    /// An f32 weights file to time (default: random weights for each preset).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Presets to time with random weights (comma-separated).
+    #[arg(long, default_value = "compact,paper", value_delimiter = ',')]
+    pub presets: Vec<String>,
+    #[arg(long, default_value_t = 9)]
+    pub reps: usize,
+    /// Threads for the fast kernels (default: all cores); the portable kernels use one.
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
 #[derive(Subcommand)]
 pub enum BenchWhat {
     /// The full HomographyNet stack: per-layer forward/backward, a training step, batch-1 inference.
@@ -353,32 +369,10 @@ pub enum BenchWhat {
         preset: String,
     },
     /// Batch-1 latency of the planned (no-allocation) engine, f32 and int8, as JSON lines.
-    Infer {
-        /// An f32 weights file to time (default: random weights for both presets).
-        #[arg(long)]
-        model: Option<PathBuf>,
-        /// Presets to time with random weights (comma-separated).
-        #[arg(long, default_value = "compact,paper", value_delimiter = ',')]
-        presets: Vec<String>,
-        #[arg(long, default_value_t = 9)]
-        reps: usize,
-        /// Threads for the fast kernels (default: all cores); the portable kernels use one.
-        #[arg(long)]
-        threads: Option<usize>,
-    },
+    Infer(EngineBench),
     /// int8 latency with each conv layer on each fast kernel this CPU can run there (outputs
     /// checked bit for bit): the data behind the per-layer kernel choice.
-    Int8Convs {
-        /// An f32 weights file to time (default: random weights for both presets).
-        #[arg(long)]
-        model: Option<PathBuf>,
-        #[arg(long, default_value = "compact,paper", value_delimiter = ',')]
-        presets: Vec<String>,
-        #[arg(long, default_value_t = 9)]
-        reps: usize,
-        #[arg(long)]
-        threads: Option<usize>,
-    },
+    Int8Convs(EngineBench),
     /// GEMM GFLOP/s on HomographyNet's im2col shapes, per backend.
     Gemm {
         #[arg(long)]
