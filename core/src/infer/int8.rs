@@ -48,7 +48,7 @@ pub struct Int8Model<'a> {
     pub fast_convs: Vec<FastConv>,
 }
 
-/// How the fast kernels run one conv layer. All three give the portable kernels' bits.
+/// How the fast kernels run one conv layer. Every one gives the portable kernels' bits.
 #[derive(Debug, Clone)]
 pub enum FastConv {
     /// im2col rows and the int8 dot-product kernel ([`dots`]): any shape, any CPU.
@@ -83,11 +83,6 @@ impl ConvKernel {
             ConvKernel::Taps => "taps",
             ConvKernel::Channels => "channels",
         }
-    }
-
-    /// The kernel named `s` ("dots", "winograd", "taps").
-    pub fn parse(s: &str) -> Option<ConvKernel> {
-        ConvKernel::ALL.into_iter().find(|k| k.name() == s)
     }
 
     /// True if this CPU runs the kernel and the layer's shape suits it.
