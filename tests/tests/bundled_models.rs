@@ -177,6 +177,31 @@ fn the_estimator_api_matches_the_cli_path() {
     };
     let want_u8 = est.estimate(&rounded(&ua, &a, a.width + 5), &rounded(&ub, &b, b.width + 3)).unwrap();
     assert_eq!(est.estimate_u8(sa, sb).unwrap(), want_u8, "u8 slices with a stride");
+    // The same buffers as ndarray views with a row stride, and as `image` grey buffers.
+    fn view<'v>(v: &'v [u8], img: &homnet_train::data::GrayImage, stride: usize) -> ndarray::ArrayView2<'v, u8> {
+        use ndarray::ShapeBuilder;
+        ndarray::ArrayView2::from_shape((img.height, img.width).strides((stride, 1)), v).unwrap()
+    }
+    fn flip(v: ndarray::ArrayView2<'_, u8>) -> ndarray::ArrayView2<'_, u8> {
+        v.slice_move(ndarray::s![.., ..;-1])
+    }
+    let (va, vb) = (view(&ua, &a, a.width + 5), view(&ub, &b, b.width + 3));
+    assert_eq!(est.estimate_arrays(va, vb).unwrap(), want_u8, "ndarray views with a row stride");
+    let luma = |v: &[u8], img: &homnet_train::data::GrayImage, stride: usize| {
+        let packed: Vec<u8> = (0..img.height).flat_map(|y| v[y * stride..y * stride + img.width].to_vec()).collect();
+        image::GrayImage::from_raw(img.width as u32, img.height as u32, packed).unwrap()
+    };
+    let (ia, ib) = (luma(&ua, &a, a.width + 5), luma(&ub, &b, b.width + 3));
+    assert_eq!(est.estimate_luma(&ia, &ib).unwrap(), want_u8, "image crate grey buffers");
+    // A flipped view is a flipped image: both inputs flipped left-right equal the flipped copies.
+    let flipped = |im: &image::GrayImage| image::imageops::flip_horizontal(im);
+    assert_eq!(
+        est.estimate_arrays(flip(va), flip(vb)).unwrap(),
+        est.estimate_luma(&flipped(&ia), &flipped(&ib)).unwrap(),
+        "negative strides"
+    );
+    let empty = ndarray::Array2::<u8>::zeros((0, 4));
+    assert!(est.estimate_arrays(empty.view(), vb).unwrap_err().to_string().contains("image A"));
     let short = GraySlice { pixels: &ua[..100], ..sa };
     assert!(est.estimate_u8(short, sb).unwrap_err().to_string().contains("image A"));
     let narrow = GraySlice { stride: a.width - 1, ..sa };

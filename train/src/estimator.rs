@@ -1,6 +1,8 @@
 //! The Rust entry point for estimation: load a model once (one stage or a cascade, f32 or int8),
-//! then estimate as many pairs as you like, from files, from [`GrayImage`]s or from u8 slices
-//! with a width, a height and a row stride.
+//! then estimate as many pairs as you like, from files, from [`GrayImage`]s, from the `image`
+//! crate's 8-bit grey buffers, from `ndarray` views (`[row][column]` u8 arrays of any strides) or
+//! from u8 slices with a width, a height and a row stride. Every input is copied once into the
+//! network's f32 input (values / 255), so its layout costs nothing extra.
 //!
 //! ```no_run
 //! use homnet_train::estimator::Estimator;
@@ -18,6 +20,7 @@ use crate::cascade::Cascade;
 use crate::data::{load_image, GrayImage};
 use crate::error::{Error, Result};
 use crate::estimate::{estimate_stages, Estimate, Fit};
+use ndarray::ArrayView2;
 use std::path::{Path, PathBuf};
 
 /// A loaded model or cascade, ready to estimate pairs.
@@ -73,6 +76,32 @@ impl Estimator {
         let (ia, ib) = (a.to_image().map_err(|e| named("A", e))?, b.to_image().map_err(|e| named("B", e))?);
         self.estimate(&ia, &ib)
     }
+
+    /// [`Estimator::estimate`] on two `image` crate grey buffers (8 bits per pixel).
+    pub fn estimate_luma(&mut self, a: &image::GrayImage, b: &image::GrayImage) -> Result<Estimate> {
+        fn slice(im: &image::GrayImage) -> GraySlice<'_> {
+            let width = im.width() as usize;
+            GraySlice { pixels: im.as_raw(), width, height: im.height() as usize, stride: width }
+        }
+        self.estimate_u8(slice(a), slice(b))
+    }
+
+    /// [`Estimator::estimate`] on two 8-bit grey images as `ndarray` views of shape
+    /// `[height, width]` (row `y`, column `x`); any strides, negative ones included (a flipped
+    /// view is a flipped image).
+    pub fn estimate_arrays(&mut self, a: ArrayView2<'_, u8>, b: ArrayView2<'_, u8>) -> Result<Estimate> {
+        let (ia, ib) = (array_image(a).map_err(|e| named("A", e))?, array_image(b).map_err(|e| named("B", e))?);
+        self.estimate(&ia, &ib)
+    }
+}
+
+/// A copy of a `[height, width]` u8 view as a [`GrayImage`] (values / 255, logical order).
+pub fn array_image(a: ArrayView2<'_, u8>) -> Result<GrayImage> {
+    let (h, w) = a.dim();
+    if w == 0 || h == 0 {
+        return Err(Error::Config(format!("a {w}x{h} image (array of shape [{h}, {w}])")));
+    }
+    GrayImage::new(w, h, a.iter().map(|&v| v as f32 / 255.0).collect())
 }
 
 fn named(which: &str, e: Error) -> Error {

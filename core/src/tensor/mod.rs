@@ -4,6 +4,9 @@
 use crate::error::{shape_str, Error, Result};
 use std::prelude::v1::*;
 
+#[cfg(feature = "ndarray")]
+pub mod ndarray;
+
 /// Largest number of elements a tensor may hold (2^32 - 1): indices fit in u32 everywhere, and a
 /// hostile shape cannot ask for unbounded memory.
 pub const MAX_ELEMENTS: usize = u32::MAX as usize;
