@@ -22,6 +22,7 @@ pub mod peak;
 pub mod plot;
 pub mod provenance;
 pub mod quantize;
+pub mod trace;
 pub mod trainer;
 pub mod viz;
 

@@ -4,6 +4,7 @@
 
 use super::fold::fold_batchnorm;
 use super::plan::{as_words, check_call, conv_geometry, Carved, Plan, Precision};
+use super::trace::{Point, Tap, Values};
 use super::Kernels;
 use crate::error::{Error, Result};
 use crate::format::safetensors::{Dtype, SafeTensors};
@@ -127,8 +128,36 @@ pub fn forward(
     input: &[f32],
     arena: &mut [u8],
     out: &mut [f32],
+    observe: Option<&mut [f32]>,
+    kernels: Kernels,
+) -> Result<()> {
+    run(m, plan, input, arena, out, observe, kernels, None)
+}
+
+/// [`forward`], showing `tap` the input and every layer's output as it leaves the layer
+/// ([`super::trace`]).
+pub fn forward_traced(
+    m: &F32Model,
+    plan: &Plan,
+    input: &[f32],
+    arena: &mut [u8],
+    out: &mut [f32],
+    kernels: Kernels,
+    tap: &mut dyn FnMut(Tap<'_>),
+) -> Result<()> {
+    run(m, plan, input, arena, out, None, kernels, Some(tap))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run(
+    m: &F32Model,
+    plan: &Plan,
+    input: &[f32],
+    arena: &mut [u8],
+    out: &mut [f32],
     mut observe: Option<&mut [f32]>,
     kernels: Kernels,
+    mut tap: Option<&mut dyn FnMut(Tap<'_>)>,
 ) -> Result<()> {
     let cfg = &m.config;
     let p = cfg.input;
@@ -145,6 +174,12 @@ pub fn forward(
             }
         }
     }
+    let mut show = |point: Point, shape: [usize; 3], v: &[f32]| {
+        if let Some(t) = tap.as_deref_mut() {
+            t(Tap { point, shape, values: Values::F32(&v[..shape.iter().product::<usize>()]) });
+        }
+    };
+    show(Point::Input, [p, p, 2], src);
     let mut record = |layer: usize, v: &[f32]| {
         if let Some(o) = observe.as_deref_mut() {
             o[layer] = v.iter().fold(o[layer], |a, &b| a.max(b));
@@ -182,6 +217,7 @@ pub fn forward(
             }
             record(li, y);
         });
+        show(Point::Conv(li), [g.out_side(), g.out_side(), co], dst);
         core::mem::swap(&mut src, &mut dst);
     }
     let flat = cfg.flat_features();
@@ -190,8 +226,10 @@ pub fn forward(
     linear(&m.fc1, cols, &mut dst[..cfg.fc], kernels);
     dst[..cfg.fc].iter_mut().for_each(|v| *v = v.max(0.0));
     record(m.convs.len(), &dst[..cfg.fc]);
+    show(Point::Fc1, [1, 1, cfg.fc], dst);
     dst[cfg.fc..m.fc2.k_pad].fill(0.0);
     linear(&m.fc2, dst, out, kernels);
+    show(Point::Fc2, [1, 1, cfg.outputs], out);
     Ok(())
 }
 

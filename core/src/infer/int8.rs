@@ -7,6 +7,7 @@
 //! load.
 
 use super::plan::{as_i8, as_words, check_call, conv_geometry, Carved, Plan, Precision};
+use super::trace::{Point, Tap, Values};
 use crate::error::{Error, Result};
 use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
 use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
@@ -33,6 +34,9 @@ pub struct QLayer<'a> {
     pub shift: Option<TensorView<'a>>,
     /// Output layer: y = acc * dequant[c].
     pub dequant: Option<TensorView<'a>>,
+    /// Hidden layers: the real value of one output code (`<name>.output_scale`; what the trace
+    /// dequantises with; files without it are read, and traced without dequantised values).
+    pub output_scale: Option<f32>,
 }
 
 #[derive(Debug, Clone)]
@@ -233,7 +237,16 @@ fn layer<'a>(f: &SafeTensors<'a>, name: &str, rows: usize, k: usize, output: boo
         if (0..rows).any(|c| !dequant.f32_at(c).is_finite()) {
             return Err(Error::InvalidArgument { op: "Int8Model", detail: format!("{name}.dequant is not finite") });
         }
-        return Ok(QLayer { rows, k_pad, weights, bias, multiplier: None, shift: None, dequant: Some(dequant) });
+        return Ok(QLayer {
+            rows,
+            k_pad,
+            weights,
+            bias,
+            multiplier: None,
+            shift: None,
+            dequant: Some(dequant),
+            output_scale: None,
+        });
     }
     let multiplier = f.expect(&format!("{name}.multiplier"), Dtype::I32, &[rows])?.clone();
     let shift = f.expect(&format!("{name}.shift"), Dtype::U8, &[rows])?.clone();
@@ -250,7 +263,26 @@ fn layer<'a>(f: &SafeTensors<'a>, name: &str, rows: usize, k: usize, output: boo
     if k_pad > k && (0..rows).any(|r| weights[r * k_pad + k..(r + 1) * k_pad].iter().any(|&v| v != 0)) {
         return Err(Error::InvalidArgument { op: "Int8Model", detail: format!("{name}: non-zero padding weights") });
     }
-    Ok(QLayer { rows, k_pad, weights, bias, multiplier: Some(multiplier), shift: Some(shift), dequant: None })
+    let output_scale = match f.tensor(&format!("{name}.output_scale")) {
+        Err(_) => None,
+        Ok(_) => {
+            let s = f.expect(&format!("{name}.output_scale"), Dtype::F32, &[1])?.f32_at(0);
+            if !(s > 0.0 && s.is_finite()) {
+                return Err(Error::InvalidArgument { op: "Int8Model", detail: format!("{name}.output_scale is {s}") });
+            }
+            Some(s)
+        }
+    };
+    Ok(QLayer {
+        rows,
+        k_pad,
+        weights,
+        bias,
+        multiplier: Some(multiplier),
+        shift: Some(shift),
+        dequant: None,
+        output_scale,
+    })
 }
 
 impl<'a> Int8Model<'a> {
@@ -319,6 +351,32 @@ pub fn forward(
     out: &mut [f32],
     kernels: Kernels,
 ) -> Result<()> {
+    run(m, plan, input, arena, out, kernels, None)
+}
+
+/// [`forward`], showing `tap` the quantised input and every layer's output codes with their
+/// scales as they leave the layer ([`super::trace`]; a scale is NaN where the file has none).
+pub fn forward_traced(
+    m: &Int8Model,
+    plan: &Plan,
+    input: &[f32],
+    arena: &mut [u8],
+    out: &mut [f32],
+    kernels: Kernels,
+    tap: &mut dyn FnMut(Tap<'_>),
+) -> Result<()> {
+    run(m, plan, input, arena, out, kernels, Some(tap))
+}
+
+fn run(
+    m: &Int8Model,
+    plan: &Plan,
+    input: &[f32],
+    arena: &mut [u8],
+    out: &mut [f32],
+    kernels: Kernels,
+    mut tap: Option<&mut dyn FnMut(Tap<'_>)>,
+) -> Result<()> {
     let cfg = &m.config;
     let p = cfg.input;
     check_call("infer::int8", plan, cfg, Precision::Int8, input, out)?;
@@ -348,6 +406,13 @@ pub fn forward(
             }
         }
     }
+    let mut show = |point: Point, shape: [usize; 3], codes: &[i8], scale: Option<f32>| {
+        if let Some(t) = tap.as_deref_mut() {
+            let codes = &codes[..shape.iter().product::<usize>()];
+            t(Tap { point, shape, values: Values::Int8 { codes, scale: scale.unwrap_or(f32::NAN) } });
+        }
+    };
+    show(Point::Input, [p, p, 2], src, Some(m.input_scale));
     for (i, (g, l)) in plan.geometry.iter().zip(&m.convs).enumerate() {
         decode(l, &mut tab);
         let (co, kp) = (g.cout, g.k_pad);
@@ -389,6 +454,7 @@ pub fn forward(
                 }
             }),
         }
+        show(Point::Conv(i), [g.out_side(), g.out_side(), co], dst, l.output_scale);
         core::mem::swap(&mut src, &mut dst);
     }
     // FC1 on the NHWC-flattened features (its columns were permuted to this order).
@@ -398,11 +464,15 @@ pub fn forward(
     decode(&m.fc1, &mut tab);
     linear(&m.fc1, cols, &mut acc[..cfg.fc], kernels);
     requantize(&acc[..cfg.fc], &tab.bias[..cfg.fc], &tab.rq[..cfg.fc], true, &mut dst[..cfg.fc]);
+    show(Point::Fc1, [1, 1, cfg.fc], dst, m.fc1.output_scale);
     dst[cfg.fc..m.fc2.k_pad].fill(0);
     linear(&m.fc2, dst, &mut acc[..cfg.outputs], kernels);
     let dq = m.fc2.dequant.as_ref().expect("output layer");
     for (c, o) in out.iter_mut().enumerate() {
         *o = (acc[c] as i64 + m.fc2.bias.i32_at(c) as i64) as f32 * dq.f32_at(c);
+    }
+    if let Some(t) = tap.as_deref_mut() {
+        t(Tap { point: Point::Fc2, shape: [1, 1, cfg.outputs], values: Values::F32(out) });
     }
     Ok(())
 }

@@ -57,6 +57,20 @@ impl HomographyNet {
     /// training mode BatchNorm uses (and updates) batch statistics and dropout draws its masks
     /// from `rng.split(0)` and `rng.split(1)`.
     pub fn forward(&mut self, tape: &mut Tape, x: Var, training: bool, rng: &Rng) -> Result<Var> {
+        self.forward_observed(tape, x, training, rng, &mut |_, _| {})
+    }
+
+    /// [`HomographyNet::forward`], naming every node it adds as it adds it: `conv<i>`, `bn<i>`,
+    /// `relu<i>`, `pool<i>` (blocks that pool), `dropout` (after the last block), `flatten`,
+    /// `fc1`, `fc1_relu`, `fc1_dropout`, `fc2`; an audit reads their values from the tape.
+    pub fn forward_observed(
+        &mut self,
+        tape: &mut Tape,
+        x: Var,
+        training: bool,
+        rng: &Rng,
+        seen: &mut dyn FnMut(String, Var),
+    ) -> Result<Var> {
         let side = self.config.input;
         let shape = tape.value(x)?.shape().to_vec();
         if shape.len() != 4 || shape[1] != 2 || shape[2] != side || shape[3] != side {
@@ -67,19 +81,24 @@ impl HomographyNet {
             });
         }
         let mut h = x;
-        for block in &mut self.blocks {
-            h = block.conv.forward(tape, h)?;
-            h = block.bn.forward(tape, h, training)?;
-            h = tape.relu(h)?;
+        let mut named = |name: String, v: Var| {
+            seen(name, v);
+            v
+        };
+        for (i, block) in self.blocks.iter_mut().enumerate() {
+            let n = i + 1;
+            h = named(format!("conv{n}"), block.conv.forward(tape, h)?);
+            h = named(format!("bn{n}"), block.bn.forward(tape, h, training)?);
+            h = named(format!("relu{n}"), tape.relu(h)?);
             if block.pool {
-                h = tape.maxpool2(h)?;
+                h = named(format!("pool{n}"), tape.maxpool2(h)?);
             }
         }
-        h = self.dropout.forward(tape, h, training, &rng.split(0))?;
-        h = tape.flatten(h)?;
-        h = self.fc1.forward(tape, h)?;
-        h = tape.relu(h)?;
-        h = self.dropout.forward(tape, h, training, &rng.split(1))?;
-        self.fc2.forward(tape, h)
+        h = named("dropout".into(), self.dropout.forward(tape, h, training, &rng.split(0))?);
+        h = named("flatten".into(), tape.flatten(h)?);
+        h = named("fc1".into(), self.fc1.forward(tape, h)?);
+        h = named("fc1_relu".into(), tape.relu(h)?);
+        h = named("fc1_dropout".into(), self.dropout.forward(tape, h, training, &rng.split(1))?);
+        Ok(named("fc2".into(), self.fc2.forward(tape, h)?))
     }
 }

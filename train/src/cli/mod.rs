@@ -226,6 +226,26 @@ pub enum Command {
         #[arg(long)]
         allow_different_sizes: bool,
     },
+    /// Audit trace: one pair through the training graph (eval mode), the f32 engine and the
+    /// int8 engine, every layer's output written to a safetensors file, and a per-layer table
+    /// of the differences (crate docs of `homnet_train::trace`; replay it in PyTorch with
+    /// tests/fixtures/replay_trace.py).
+    Trace {
+        /// f32 weights file (traces the graph and the f32 engine) or int8 file (the int8 engine).
+        #[arg(long)]
+        model: PathBuf,
+        /// The int8 file of the same network, traced beside an f32 --model and compared with it.
+        #[arg(long)]
+        int8: Option<PathBuf>,
+        a: PathBuf,
+        b: PathBuf,
+        /// Where to write the trace (safetensors).
+        #[arg(long)]
+        out: PathBuf,
+        /// resize (the whole image, default) or center-crop, as `homnet estimate`.
+        #[arg(long, default_value = "resize")]
+        fit: String,
+    },
     /// Scores real image pairs with ground truth (Oxford layout: img1..imgN, H1to2p..H1toNp):
     /// corner error of image 1's corners per pair, and the share correct at 1, 3 and 5 px.
     EvalPairs {
@@ -459,6 +479,17 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Estimate { model, stage, a, b, json, viz, gt, fit, refine, allow_different_sizes } => {
             let opts = estimate::Options { json, viz, gt, fit, refine, allow_different_sizes };
             estimate::estimate(&model, &stage, &a, &b, &opts)
+        }
+        Command::Trace { model, int8, a, b, out, fit } => {
+            let req = crate::trace::TraceRequest { model, int8, a, b, fit: estimate::parse_fit(&fit)? };
+            let t = crate::trace::trace(&req)?;
+            crate::trace::write_trace(&t, &out)?;
+            for (k, v) in t.metadata.iter().filter(|(k, _)| k.ends_with("_input")) {
+                println!("{k}: {v}");
+            }
+            println!("{} tensors written to {}\n", t.tensors.len(), out.display());
+            print!("{}", crate::trace::summary_table(&t.rows));
+            Ok(())
         }
         Command::EvalPairs { model, dir, baselines, json, threads } => {
             thread_pool(threads)?.install(|| eval::eval_pairs(model.as_deref(), &dir, &baselines, json.as_deref()))
