@@ -22,7 +22,7 @@
 //!
 //! | layer | modules | what |
 //! |---|---|---|
-//! | 0 | [`error`], [`rng`], [`buffers`] | the error type, the seeded generator, the buffer cache |
+//! | 0 | [`error`], [`rng`], [`buffers`], [`list`] | the error type, the seeded generator, the buffer cache, inline lists (loading without allocation) |
 //! | 1 | [`kernels`], [`tensor`], [`format`], [`geometry`] | every computed number (`kernels::reference`, `kernels::nchw` for training, `kernels::nhwc` for the engine, `kernels::simd`); the tensor type; file formats (no_std reader, checksum); 4-point, DLT, RANSAC, warps |
 //! | 2 | [`ops`] | tensor-level ops with shape checks, forward and backward |
 //! | 3 | `autodiff` | the tape and the parameter store it reads |
@@ -54,6 +54,7 @@ pub mod format;
 pub mod geometry;
 pub mod infer;
 pub mod kernels;
+pub mod list;
 pub mod model;
 pub mod ops;
 pub mod quant;

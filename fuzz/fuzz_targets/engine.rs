@@ -3,6 +3,7 @@
 //! out-of-bounds; the int8 kernels agree exactly; outputs are finite.
 #![no_main]
 
+use homnet_core::model::config::Widths;
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::f32::{forward as f32_forward, F32Model, FLayer};
 use homnet_core::infer::int8::{forward, Int8Model, Kernels};
@@ -23,7 +24,8 @@ fuzz_target!(|data: &[u8]| {
     let convs: Vec<usize> = (0..layers).map(|i| 1 + b(1 + i) % 12).collect();
     let pools: Vec<usize> = (1..=layers).filter(|i| b(5 + i) % 2 == 1).collect();
     let input = 8 << (b(6) % 2);
-    let cfg = NetConfig { input, convs, pool_after: pools, fc: 1 + b(7) % 20, outputs: 8, dropout: 0.0 };
+    let (convs, pool_after) = (Widths::of(&convs), Widths::of(&pools));
+    let cfg = NetConfig { input, convs, pool_after, fc: 1 + b(7) % 20, outputs: 8, dropout: 0.0 };
     if cfg.validate().is_err() {
         return;
     }

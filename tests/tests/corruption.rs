@@ -6,6 +6,7 @@
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::f32::F32Model;
 use homnet_core::infer::int8::Int8Model;
+use homnet_core::model::config::Widths;
 use homnet_core::model::NetConfig;
 use homnet_core::quant::quantize::{calibrate, quantize};
 use homnet_core::Rng;
@@ -14,7 +15,7 @@ use homnet_train::data::dataset::{read_dataset, write_dataset};
 use std::path::{Path, PathBuf};
 
 fn small() -> NetConfig {
-    NetConfig { input: 16, convs: vec![4, 4], pool_after: vec![1], fc: 8, outputs: 8, dropout: 0.5 }
+    NetConfig { input: 16, convs: Widths::of(&[4, 4]), pool_after: Widths::of(&[1]), fc: 8, outputs: 8, dropout: 0.5 }
 }
 
 /// Positions to flip: every byte of the first 600 (the header and the start of the data) and
@@ -77,10 +78,26 @@ fn flipped_bits_in_int8_models_are_refused() {
         let b = flipped(&q, f);
         let r = SafeTensors::parse(&b).and_then(|s| Int8Model::from_file(&s).map(|_| ()));
         assert!(r.is_err(), "int8 reader accepted a flip at {f:?}");
+        assert!(Int8Model::from_bytes(&b).is_err(), "the allocation-free reader accepted a flip at {f:?}");
+        // Resealed, the flip reaches the parsers behind the checksum: both readers agree.
+        let mut resealed = b.clone();
+        if homnet_core::format::checksum::reseal(&mut resealed).is_ok() {
+            let full = SafeTensors::parse(&resealed).and_then(|s| Int8Model::from_file(&s).map(|m| m.config));
+            let light = Int8Model::from_bytes(&resealed).map(|m| m.config);
+            assert_eq!(
+                full.is_ok(),
+                light.is_ok(),
+                "readers disagree on a resealed flip at {f:?}: {full:?} / {light:?}"
+            );
+            if let (Ok(a), Ok(b)) = (full, light) {
+                assert_eq!(a, b);
+            }
+        }
     }
     // Every truncation.
     for n in (0..q.len()).step_by(7) {
         assert!(SafeTensors::parse(&q[..n]).and_then(|s| Int8Model::from_file(&s).map(|_| ())).is_err(), "cut at {n}");
+        assert!(Int8Model::from_bytes(&q[..n]).is_err(), "cut at {n}");
     }
 }
 
@@ -122,8 +139,13 @@ fn version_1_files_are_still_read_unchecked() {
     let unchecked_v2 = edit(header.replacen("\"checksum\"", "\"checksux\"", 1));
     let e = SafeTensors::parse(&unchecked_v2).and_then(|s| Int8Model::from_file(&s).map(|_| ())).unwrap_err();
     assert!(e.to_string().contains("requires a checksum"), "{e}");
+    assert_eq!(
+        Int8Model::from_bytes(&unchecked_v2).unwrap_err().kind,
+        homnet_core::infer::int8::LoadErrorKind::Checksum
+    );
     let v1 = edit(header.replacen("\"checksum\"", "\"checksux\"", 1).replacen("homnet-int8/2", "homnet-int8/1", 1));
     let f = SafeTensors::parse(&v1).unwrap();
     assert!(!f.checked);
     assert!(Int8Model::from_file(&f).is_ok(), "a version-1 file is read");
+    assert!(Int8Model::from_bytes(&v1).is_ok(), "a version-1 file is read without allocating too");
 }

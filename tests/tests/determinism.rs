@@ -5,13 +5,21 @@
 
 use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
+use homnet_core::model::config::Widths;
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::nn::Sgd;
 use homnet_core::{Rng, Tensor};
 use homnet_tests::assert_bits_eq;
 
 fn small_config() -> NetConfig {
-    NetConfig { input: 16, convs: vec![8, 8, 16, 16], pool_after: vec![2, 4], fc: 32, outputs: 8, dropout: 0.5 }
+    NetConfig {
+        input: 16,
+        convs: Widths::of(&[8, 8, 16, 16]),
+        pool_after: Widths::of(&[2, 4]),
+        fc: 32,
+        outputs: 8,
+        dropout: 0.5,
+    }
 }
 
 /// Returns the weights, running statistics and the losses after `steps` steps at `batch`.

@@ -7,13 +7,21 @@ use homnet_core::autodiff::Tape;
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::int8::{ConvKernel, Int8Model, Kernels};
 use homnet_core::infer::{f32 as engine_f32, int8, Plan, Precision};
+use homnet_core::model::config::Widths;
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::quant::quantize::{calibrate, quantize};
 use homnet_core::{Rng, Tensor};
 use std::collections::BTreeMap;
 
 fn small() -> NetConfig {
-    NetConfig { input: 32, convs: vec![8, 8, 16, 16], pool_after: vec![1, 3], fc: 24, outputs: 8, dropout: 0.5 }
+    NetConfig {
+        input: 32,
+        convs: Widths::of(&[8, 8, 16, 16]),
+        pool_after: Widths::of(&[1, 3]),
+        fc: 24,
+        outputs: 8,
+        dropout: 0.5,
+    }
 }
 
 /// A random network with non-trivial BatchNorm statistics, and its weights file bytes.

@@ -9,6 +9,7 @@
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::int8::{Int8Model, Kernels};
 use homnet_core::infer::{f32 as engine_f32, int8, Plan, Precision};
+use homnet_core::model::config::Widths;
 use homnet_core::model::NetConfig;
 use homnet_core::quant::quantize::{calibrate, quantize};
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -45,8 +46,14 @@ fn watched<R>(f: impl FnOnce() -> R) -> (R, usize) {
 
 #[test]
 fn forward_passes_allocate_nothing() {
-    let cfg =
-        NetConfig { input: 32, convs: vec![8, 8, 16, 16], pool_after: vec![1, 3], fc: 24, outputs: 8, dropout: 0.5 };
+    let cfg = NetConfig {
+        input: 32,
+        convs: Widths::of(&[8, 8, 16, 16]),
+        pool_after: Widths::of(&[1, 3]),
+        fc: 24,
+        outputs: 8,
+        dropout: 0.5,
+    };
     let bytes = homnet_train::bench::random_weights(&cfg, 1).unwrap();
     let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
     let inputs = homnet_train::bench::synthetic_inputs(32, 4, 2);
@@ -66,6 +73,39 @@ fn forward_passes_allocate_nothing() {
         let (r, n) = watched(|| int8::forward(&qm, &pq, &inputs[1], &mut aq, &mut out, k));
         r.unwrap();
         assert_eq!(n, 0, "the int8 forward pass ({k:?}) allocated {n} times");
+    }
+    // Loading without allocating: the bundled model and the random one, read in place and
+    // planned; the same outputs, bit for bit, as the model loaded by the full reader.
+    let bundled =
+        std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../models/compact-regression.int8.safetensors")).unwrap();
+    for bytes in [&q, &bundled] {
+        let full = Int8Model::from_file(&SafeTensors::parse(bytes).unwrap()).unwrap();
+        let ((m, plan), n) = watched(|| {
+            let m = Int8Model::from_bytes(bytes).unwrap();
+            let plan = Plan::new(&m.config, Precision::Int8).unwrap();
+            (m, plan)
+        });
+        assert_eq!(n, 0, "loading and planning without the full reader allocated {n} times");
+        assert_eq!(m.config, full.config);
+        let x = homnet_train::bench::synthetic_inputs(m.config.input, 1, 9).remove(0);
+        let mut arena = vec![0u8; plan.arena_bytes];
+        let (mut a, mut b) = (vec![0.0f32; m.config.outputs], vec![0.0f32; m.config.outputs]);
+        let (r, n) = watched(|| int8::forward(&m, &plan, &x, &mut arena, &mut a, Kernels::Fast));
+        r.unwrap();
+        assert_eq!(n, 0);
+        int8::forward(&full, &Plan::new(&full.config, Precision::Int8).unwrap(), &x, &mut arena, &mut b, Kernels::Fast)
+            .unwrap();
+        assert_eq!(
+            a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+        // A corrupt copy is refused, also without allocating.
+        let mut bad = bytes.clone();
+        let at = bad.len() - 3;
+        bad[at] ^= 1;
+        let (e, n) = watched(|| Int8Model::from_bytes(&bad).err());
+        assert_eq!(n, 0);
+        assert_eq!(e.unwrap().kind, homnet_core::infer::int8::LoadErrorKind::Checksum);
     }
     // The counter works: a Vec counts.
     let (_, n) = watched(|| vec![1u8; 10]);

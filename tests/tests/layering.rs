@@ -11,6 +11,7 @@ const LAYERS: &[(&str, usize)] = &[
     ("error", 0),
     ("rng", 0),
     ("buffers", 0),
+    ("list", 0),
     ("kernels", 1),
     ("tensor", 1),
     ("format", 1),

@@ -7,6 +7,7 @@ use homnet_core::format::safetensors::{Dtype, SafeTensors};
 use homnet_core::infer::int8::Int8Model;
 use homnet_core::infer::trace::{Point, Tap, Values};
 use homnet_core::infer::{f32 as engine_f32, int8, Kernels, Plan, Precision};
+use homnet_core::model::config::Widths;
 use homnet_core::model::NetConfig;
 use homnet_core::quant::quantize::{calibrate, quantize};
 use homnet_train::estimate::Fit;
@@ -32,8 +33,14 @@ fn bits(taps: &mut Taps) -> impl FnMut(Tap<'_>) + '_ {
 
 #[test]
 fn taps_change_nothing_and_each_layer_matches_the_reference() {
-    let cfg =
-        NetConfig { input: 32, convs: vec![8, 16, 16, 32], pool_after: vec![1, 3], fc: 24, outputs: 8, dropout: 0.0 };
+    let cfg = NetConfig {
+        input: 32,
+        convs: Widths::of(&[8, 16, 16, 32]),
+        pool_after: Widths::of(&[1, 3]),
+        fc: 24,
+        outputs: 8,
+        dropout: 0.0,
+    };
     let bytes = homnet_train::bench::random_weights(&cfg, 3).unwrap();
     let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
     let inputs = homnet_train::bench::synthetic_inputs(32, 4, 5);

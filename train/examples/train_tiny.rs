@@ -8,6 +8,7 @@
 //! ```
 
 use homnet_core::geometry::mean_corner_error;
+use homnet_core::model::config::Widths;
 use homnet_core::model::NetConfig;
 use homnet_train::data::augment::Augment;
 use homnet_train::data::{load_dir, PairGenerator, Preset};
@@ -32,8 +33,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // A 32 px network: four 3x3 convs (16, 16, 32, 32 filters), a 2x2 pool after the second and
     // the fourth, FC 64.
-    let net =
-        NetConfig { input: 32, convs: vec![16, 16, 32, 32], pool_after: vec![2, 4], fc: 64, outputs: 8, dropout: 0.0 };
+    let net = NetConfig {
+        input: 32,
+        convs: Widths::of(&[16, 16, 32, 32]),
+        pool_after: Widths::of(&[2, 4]),
+        fc: 64,
+        outputs: 8,
+        dropout: 0.0,
+    };
     // Pairs cut as the paper cuts them, scaled down: 80x60 images, 32 px patches, rho 8.
     let data = Preset { name: "tiny", width: 80, height: 60, patch: 32, rho: 8.0, pairs: 0 };
     let cfg = TrainConfig {

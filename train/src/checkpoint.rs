@@ -98,7 +98,7 @@ pub fn tensor_file(file: &SafeTensors, format: &str) -> std::result::Result<Tens
 
 /// The network description as JSON (for metadata).
 pub fn config_json(cfg: &NetConfig) -> String {
-    serde_json::json!({"input": cfg.input, "convs": cfg.convs, "pool_after": cfg.pool_after, "fc": cfg.fc,
+    serde_json::json!({"input": cfg.input, "convs": &*cfg.convs, "pool_after": &*cfg.pool_after, "fc": cfg.fc,
                        "outputs": cfg.outputs, "dropout": cfg.dropout})
     .to_string()
 }

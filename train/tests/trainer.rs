@@ -2,6 +2,7 @@
 //! to the configured number; a NaN loss stops with an error naming the iteration and leaves the
 //! last checkpoint intact; a changed configuration refuses to resume.
 
+use homnet_core::model::config::Widths;
 use homnet_core::model::NetConfig;
 use homnet_train::checkpoint;
 use homnet_train::data::{load_dir, Preset};
@@ -13,7 +14,14 @@ use std::sync::Arc;
 
 fn tiny() -> TrainConfig {
     TrainConfig {
-        net: NetConfig { input: 32, convs: vec![4, 8], pool_after: vec![1], fc: 16, outputs: 8, dropout: 0.5 },
+        net: NetConfig {
+            input: 32,
+            convs: Widths::of(&[4, 8]),
+            pool_after: Widths::of(&[1]),
+            fc: 16,
+            outputs: 8,
+            dropout: 0.5,
+        },
         head: Head::Regression,
         data: Preset { name: "tiny", width: 64, height: 56, patch: 32, rho: 6.0, pairs: 0 },
         batch: 6,
@@ -294,7 +302,7 @@ fn init_from_copies_matching_tensors() {
         }
     }
     let other = TrainConfig {
-        net: NetConfig { convs: vec![5, 7], ..tiny().net },
+        net: NetConfig { convs: Widths::of(&[5, 7]), ..tiny().net },
         init_from: Some(weights),
         val_every: 0,
         ..tiny()
@@ -344,7 +352,7 @@ fn a_later_stage_trains_on_residual_pairs_and_cascades_refuse_mismatched_stages(
     assert_eq!((c.stages.len(), c.name().as_str()), (2, "cascade2-regression(model+model)"));
     // A stage of another network is refused, naming it.
     let other_dir = tempfile::tempdir().unwrap();
-    let other = TrainConfig { net: NetConfig { convs: vec![5, 7], ..tiny().net }, val_every: 0, ..tiny() };
+    let other = TrainConfig { net: NetConfig { convs: Widths::of(&[5, 7]), ..tiny().net }, val_every: 0, ..tiny() };
     let mut o = Trainer::new(other, imgs, None, other_dir.path(), false).unwrap();
     let other_w = o.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap().weights.unwrap();
     let e = match Cascade::load(&[stage1, other_w]) {

@@ -79,12 +79,17 @@ fn bad(detail: String) -> Error {
 /// Where the eight digits of the checksum value sit in `file` (a safetensors file), if the
 /// header has a `crc32:` value. More than one is an error (the sum would be ambiguous).
 fn digits_at(file: &[u8]) -> Result<Option<usize>> {
+    find_digits(file).map_err(|f| bad(f.into()))
+}
+
+/// [`digits_at`] with a fixed description as the error (allocates nothing).
+fn find_digits(file: &[u8]) -> core::result::Result<Option<usize>, &'static str> {
     if file.len() < 8 {
-        return Err(bad(format!("{} bytes: too short for a safetensors header", file.len())));
+        return Err("too short for a safetensors header");
     }
     let n = u64::from_le_bytes(file[..8].try_into().expect("8 bytes"));
     if n as usize > file.len() - 8 || n > super::safetensors::MAX_HEADER as u64 {
-        return Err(bad(format!("header length {n} exceeds the file ({} bytes) or the limit", file.len())));
+        return Err("the header length exceeds the file or the limit");
     }
     let header = &file[8..8 + n as usize];
     let key = b"\"checksum\":\"crc32:";
@@ -93,7 +98,7 @@ fn digits_at(file: &[u8]) -> Result<Option<usize>> {
     while i + key.len() <= header.len() {
         if &header[i..i + key.len()] == key {
             if found.is_some() {
-                return Err(bad("the header holds more than one checksum".into()));
+                return Err("the header holds more than one checksum");
             }
             found = Some(8 + i + key.len());
             i += key.len();
@@ -156,26 +161,54 @@ pub fn placeholder_offset(header_json: &[u8]) -> Option<usize> {
     header_json.windows(key.len()).position(|w| w == key).map(|p| p + key.len() - 9)
 }
 
+/// What [`check`] found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Check {
+    /// The file carries a checksum and its bytes sum to it.
+    Matched,
+    /// The file carries no checksum.
+    Absent,
+    /// The file's bytes sum to `computed`, not to the `stored` value (the file is corrupt).
+    Mismatch { stored: [u8; 8], computed: [u8; 8] },
+    /// The checksum value or the header around it is malformed.
+    Malformed(&'static str),
+}
+
+/// Checks a whole safetensors file against its checksum, allocating nothing.
+pub fn check(file: &[u8]) -> Check {
+    let at = match find_digits(file) {
+        Ok(Some(at)) => at,
+        Ok(None) => return Check::Absent,
+        Err(detail) => return Check::Malformed(detail),
+    };
+    if at + 8 > file.len() {
+        return Check::Malformed("the checksum value is cut off");
+    }
+    let mut stored = [0u8; 8];
+    stored.copy_from_slice(&file[at..at + 8]);
+    if !stored.iter().all(|c| c.is_ascii_digit() || (b'a'..=b'f').contains(c)) {
+        return Check::Malformed("the checksum value is not 8 lower-case hex digits");
+    }
+    let computed = hex8(sum_with_zeroed_digits(file, at));
+    if computed != stored {
+        return Check::Mismatch { stored, computed };
+    }
+    Check::Matched
+}
+
 /// Checks a whole safetensors file: Ok(true) when it carries a checksum and the sum matches,
 /// Ok(false) when it carries none, an error naming both sums when they differ.
 pub fn verify(file: &[u8]) -> Result<bool> {
-    let Some(at) = digits_at(file)? else { return Ok(false) };
-    if at + 8 > file.len() {
-        return Err(bad("the checksum value is cut off".into()));
-    }
-    let stored = &file[at..at + 8];
-    if !stored.iter().all(|c| c.is_ascii_digit() || (b'a'..=b'f').contains(c)) {
-        return Err(bad(format!("the checksum value '{}' is not 8 hex digits", String::from_utf8_lossy(stored))));
-    }
-    let sum = sum_with_zeroed_digits(file, at);
-    if hex8(sum) != stored {
-        return Err(bad(format!(
+    match check(file) {
+        Check::Matched => Ok(true),
+        Check::Absent => Ok(false),
+        Check::Malformed(detail) => Err(bad(detail.into())),
+        Check::Mismatch { stored, computed } => Err(bad(format!(
             "checksum mismatch: the file says crc32:{} but its bytes sum to crc32:{} (the file is corrupt)",
-            String::from_utf8_lossy(stored),
-            String::from_utf8_lossy(&hex8(sum))
-        )));
+            String::from_utf8_lossy(&stored),
+            String::from_utf8_lossy(&computed)
+        ))),
     }
-    Ok(true)
 }
 
 #[cfg(test)]

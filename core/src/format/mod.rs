@@ -6,6 +6,7 @@
 pub mod checksum;
 pub mod json;
 pub mod safetensors;
+pub mod scan;
 
 use crate::error::{Error, Result};
 use std::prelude::v1::*;
@@ -28,18 +29,40 @@ fn tag_error(detail: String) -> Error {
 /// true), or the family's version 1 (read unchecked).
 pub fn check_format(found: Option<&str>, current: &str, checked: bool) -> Result<()> {
     let family = current.rsplit_once('/').map(|(f, _)| f).unwrap_or(current);
+    match format_status(found, current, checked) {
+        FormatStatus::Accepted => Ok(()),
+        FormatStatus::NeedsChecksum => Err(tag_error(format!(
+            "format '{current}' requires a checksum in the metadata and the file has none (corrupt?)"
+        ))),
+        FormatStatus::Other => {
+            Err(tag_error(format!("metadata 'format' is {found:?}, expected '{current}' (or '{family}/1')")))
+        }
+    }
+}
+
+/// [`check_format`]'s verdict, allocating nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FormatStatus {
+    Accepted,
+    /// The current version without a checksum.
+    NeedsChecksum,
+    /// Another format or version.
+    Other,
+}
+
+/// The rule of [`check_format`] as a value.
+pub fn format_status(found: Option<&str>, current: &str, checked: bool) -> FormatStatus {
+    let family = current.rsplit_once('/').map(|(f, _)| f).unwrap_or(current);
     match found {
         Some(f) if f == current => {
             if checked {
-                Ok(())
+                FormatStatus::Accepted
             } else {
-                Err(tag_error(format!(
-                    "format '{f}' requires a checksum in the metadata and the file has none (corrupt?)"
-                )))
+                FormatStatus::NeedsChecksum
             }
         }
-        Some(f) if f.strip_prefix(family) == Some("/1") => Ok(()),
-        other => Err(tag_error(format!("metadata 'format' is {other:?}, expected '{current}' (or '{family}/1')"))),
+        Some(f) if f.strip_prefix(family) == Some("/1") => FormatStatus::Accepted,
+        _ => FormatStatus::Other,
     }
 }
 

@@ -39,6 +39,29 @@ impl Dtype {
     }
 }
 
+/// A tensor's bytes as little-endian 4-byte words (F32 or I32), borrowed from the file: what
+/// the engines keep of a tensor (no name, no shape: they were checked at load).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Words<'a>(pub &'a [u8]);
+
+impl Words<'_> {
+    /// Number of words.
+    pub fn len(&self) -> usize {
+        self.0.len() / 4
+    }
+    pub fn is_empty(&self) -> bool {
+        self.0.len() < 4
+    }
+    /// Word i as f32.
+    pub fn f32_at(&self, i: usize) -> f32 {
+        f32::from_le_bytes(self.0[4 * i..4 * i + 4].try_into().expect("4 bytes"))
+    }
+    /// Word i as i32.
+    pub fn i32_at(&self, i: usize) -> i32 {
+        i32::from_le_bytes(self.0[4 * i..4 * i + 4].try_into().expect("4 bytes"))
+    }
+}
+
 /// One tensor, borrowed from the file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TensorView<'a> {
@@ -68,6 +91,10 @@ impl<'a> TensorView<'a> {
     }
     pub fn i32_at(&self, i: usize) -> i32 {
         i32::from_le_bytes(self.bytes[4 * i..4 * i + 4].try_into().expect("4 bytes"))
+    }
+    /// The bytes as little-endian words.
+    pub fn words(&self) -> Words<'a> {
+        Words(self.bytes)
     }
 }
 

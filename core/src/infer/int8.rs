@@ -9,31 +9,38 @@
 use super::plan::{as_i8, as_words, check_call, conv_geometry, Carved, Plan, Precision};
 use super::trace::{Point, Tap, Values};
 use crate::error::{Error, Result};
-use crate::format::safetensors::{Dtype, SafeTensors, TensorView};
+use crate::format::checksum::Check;
+use crate::format::safetensors::{Dtype, SafeTensors, Words};
+use crate::format::scan::Header;
+use crate::format::FormatStatus;
 use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
 use crate::kernels::nhwc::requant::{quantize_value, Requant};
 use crate::kernels::nhwc::rows::{chunk_pairs, chunks, conv_layer, conv_layer_by_rows, PAR_PIXELS, PAR_ROWS};
 use crate::kernels::nhwc::{channels_int8, padded, taps, winograd, ConvGeom};
+use crate::list::List;
 use crate::model::config::parse_net_config;
+use crate::model::config::MAX_CONVS;
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
 pub const FORMAT: &str = crate::format::INT8;
 
 /// One quantised layer, borrowed from the file.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Copy, Default)]
 pub struct QLayer<'a> {
     /// Output channels.
     pub rows: usize,
     pub k_pad: usize,
     /// [rows][k_pad]; conv columns ordered (ky, kx, cin), FC1 columns in NHWC flatten order.
     pub weights: &'a [i8],
-    pub bias: TensorView<'a>,
-    /// Hidden layers: requantisation per channel. Output layer: empty.
-    pub multiplier: Option<TensorView<'a>>,
-    pub shift: Option<TensorView<'a>>,
-    /// Output layer: y = acc * dequant[c].
-    pub dequant: Option<TensorView<'a>>,
+    /// [rows] i32.
+    pub bias: Words<'a>,
+    /// Hidden layers: requantisation per channel ([rows] i32 multipliers, [rows] u8 shifts).
+    /// Output layer: none.
+    pub multiplier: Option<Words<'a>>,
+    pub shift: Option<&'a [u8]>,
+    /// Output layer: y = acc * dequant[c] ([rows] f32).
+    pub dequant: Option<Words<'a>>,
     /// Hidden layers: the real value of one output code (`<name>.output_scale`; what the trace
     /// dequantises with; files without it are read, and traced without dequantised values).
     pub output_scale: Option<f32>,
@@ -43,12 +50,12 @@ pub struct QLayer<'a> {
 pub struct Int8Model<'a> {
     pub config: NetConfig,
     pub input_scale: f32,
-    pub convs: Vec<QLayer<'a>>,
+    pub convs: List<QLayer<'a>, MAX_CONVS>,
     pub fc1: QLayer<'a>,
     pub fc2: QLayer<'a>,
-    pub metadata: Vec<(String, String)>,
     /// Per conv layer, how the fast kernels run it on this CPU (chosen, and any re-laid
-    /// weights made, once at load).
+    /// weights made, once at load). Empty (a model loaded without allocating): every conv on
+    /// the dot-product kernel.
     pub fast_convs: Vec<FastConv>,
 }
 
@@ -227,51 +234,162 @@ impl FastConv {
 
 pub use super::Kernels;
 
-fn layer<'a>(f: &SafeTensors<'a>, name: &str, rows: usize, k: usize, output: bool) -> Result<QLayer<'a>> {
+/// Why a file is not a loadable int8 model, without allocating ([`Int8Model::from_bytes`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LoadError {
+    pub kind: LoadErrorKind,
+    /// What is wrong, as a fixed sentence.
+    pub detail: &'static str,
+    /// The tensor or metadata key concerned ("" when none), e.g. `conv3.weight_q`.
+    pub name: Name,
+}
+
+/// The classes of [`LoadError`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoadErrorKind {
+    /// Not a safetensors file, or its header is malformed.
+    Layout,
+    /// The checksum does not match, or a version-2 file carries none.
+    Checksum,
+    /// Not a `homnet-int8` file.
+    Format,
+    /// The network configuration is missing, malformed or out of range.
+    Config,
+    /// A tensor is missing, of the wrong dtype or shape, or holds values out of range.
+    Tensor,
+}
+
+/// A short tensor or key name held inline (at most 31 bytes; longer names are cut).
+#[derive(Clone, Copy, PartialEq, Eq, Default)]
+pub struct Name {
+    len: u8,
+    bytes: [u8; 31],
+}
+
+impl Name {
+    fn of(parts: core::fmt::Arguments<'_>) -> Name {
+        struct W<'n>(&'n mut Name);
+        impl core::fmt::Write for W<'_> {
+            fn write_str(&mut self, s: &str) -> core::fmt::Result {
+                for &b in s.as_bytes() {
+                    if (self.0.len as usize) < self.0.bytes.len() {
+                        self.0.bytes[self.0.len as usize] = b;
+                        self.0.len += 1;
+                    }
+                }
+                Ok(())
+            }
+        }
+        let mut n = Name::default();
+        let _ = core::fmt::write(&mut W(&mut n), parts);
+        n
+    }
+    pub fn as_str(&self) -> &str {
+        // Names are built from ASCII parts only.
+        core::str::from_utf8(&self.bytes[..self.len as usize]).unwrap_or("")
+    }
+}
+
+impl core::fmt::Debug for Name {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl core::fmt::Display for LoadError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if self.name.as_str().is_empty() {
+            write!(f, "{:?}: {}", self.kind, self.detail)
+        } else {
+            write!(f, "{:?}: {}: {}", self.kind, self.name.as_str(), self.detail)
+        }
+    }
+}
+
+fn load_error(kind: LoadErrorKind, detail: &'static str) -> LoadError {
+    LoadError { kind, detail, name: Name::default() }
+}
+
+/// Where a layer's tensors come from: the full reader or the allocation-free one.
+trait Source<'a> {
+    /// The tensor `name`, which must have this dtype and shape.
+    fn get(&self, name: Name, dtype: Dtype, shape: &[usize]) -> core::result::Result<&'a [u8], LoadError>;
+    /// Whether the file has a tensor of this name.
+    fn has(&self, name: Name) -> bool;
+}
+
+impl<'a> Source<'a> for SafeTensors<'a> {
+    fn get(&self, name: Name, dtype: Dtype, shape: &[usize]) -> core::result::Result<&'a [u8], LoadError> {
+        match self.tensor(name.as_str()) {
+            Err(_) => Err(LoadError { kind: LoadErrorKind::Tensor, detail: "missing", name }),
+            Ok(t) if t.dtype != dtype || t.shape != shape => {
+                Err(LoadError { kind: LoadErrorKind::Tensor, detail: "wrong dtype or shape for this network", name })
+            }
+            Ok(t) => Ok(t.bytes),
+        }
+    }
+    fn has(&self, name: Name) -> bool {
+        self.tensor(name.as_str()).is_ok()
+    }
+}
+
+impl<'a> Source<'a> for Header<'a> {
+    fn get(&self, name: Name, dtype: Dtype, shape: &[usize]) -> core::result::Result<&'a [u8], LoadError> {
+        match self.tensor(name.as_str()) {
+            Err(f) => Err(LoadError { kind: LoadErrorKind::Layout, detail: f.0, name }),
+            Ok(None) => Err(LoadError { kind: LoadErrorKind::Tensor, detail: "missing", name }),
+            Ok(Some(t)) if t.dtype != dtype || *t.shape != *shape => {
+                Err(LoadError { kind: LoadErrorKind::Tensor, detail: "wrong dtype or shape for this network", name })
+            }
+            Ok(Some(t)) => Ok(t.bytes),
+        }
+    }
+    fn has(&self, name: Name) -> bool {
+        matches!(self.tensor(name.as_str()), Ok(Some(_)))
+    }
+}
+
+/// One layer's tensors, found and checked: dtypes and shapes for `rows` outputs over `k`
+/// inputs, requantisation parameters in range, zero padding columns, finite dequantisation.
+fn layer<'a>(
+    f: &dyn Source<'a>,
+    name: &str,
+    rows: usize,
+    k: usize,
+    output: bool,
+) -> core::result::Result<QLayer<'a>, LoadError> {
     let k_pad = padded(k);
-    let w = f.expect(&format!("{name}.weight_q"), Dtype::I8, &[rows, k_pad])?;
-    let weights = w.as_i8().expect("I8 checked");
-    let bias = f.expect(&format!("{name}.bias_q"), Dtype::I32, &[rows])?.clone();
-    if output {
-        let dequant = f.expect(&format!("{name}.dequant"), Dtype::F32, &[rows])?.clone();
-        if (0..rows).any(|c| !dequant.f32_at(c).is_finite()) {
-            return Err(Error::InvalidArgument { op: "Int8Model", detail: format!("{name}.dequant is not finite") });
-        }
-        return Ok(QLayer {
-            rows,
-            k_pad,
-            weights,
-            bias,
-            multiplier: None,
-            shift: None,
-            dequant: Some(dequant),
-            output_scale: None,
-        });
-    }
-    let multiplier = f.expect(&format!("{name}.multiplier"), Dtype::I32, &[rows])?.clone();
-    let shift = f.expect(&format!("{name}.shift"), Dtype::U8, &[rows])?.clone();
-    for c in 0..rows {
-        let (m, s) = (multiplier.i32_at(c), shift.bytes[c]);
-        if m < 0 || !(1..=62).contains(&s) {
-            return Err(Error::InvalidArgument {
-                op: "Int8Model",
-                detail: format!("{name}: channel {c} has multiplier {m} and shift {s} (need m >= 0, 1 <= shift <= 62)"),
-            });
-        }
-    }
+    let at = |what: &str| Name::of(format_args!("{name}.{what}"));
+    let fault = |what: &str, detail: &'static str| LoadError { kind: LoadErrorKind::Tensor, detail, name: at(what) };
+    let w = f.get(at("weight_q"), Dtype::I8, &[rows, k_pad])?;
+    // SAFETY: i8 and u8 have the same size, alignment and validity.
+    let weights: &'a [i8] = unsafe { core::slice::from_raw_parts(w.as_ptr() as *const i8, w.len()) };
+    let bias = Words(f.get(at("bias_q"), Dtype::I32, &[rows])?);
     // The padding columns must be zero (the kernels sum them).
     if k_pad > k && (0..rows).any(|r| weights[r * k_pad + k..(r + 1) * k_pad].iter().any(|&v| v != 0)) {
-        return Err(Error::InvalidArgument { op: "Int8Model", detail: format!("{name}: non-zero padding weights") });
+        return Err(fault("weight_q", "non-zero padding weights"));
     }
-    let output_scale = match f.tensor(&format!("{name}.output_scale")) {
-        Err(_) => None,
-        Ok(_) => {
-            let s = f.expect(&format!("{name}.output_scale"), Dtype::F32, &[1])?.f32_at(0);
-            if !(s > 0.0 && s.is_finite()) {
-                return Err(Error::InvalidArgument { op: "Int8Model", detail: format!("{name}.output_scale is {s}") });
-            }
-            Some(s)
+    if output {
+        let dequant = Words(f.get(at("dequant"), Dtype::F32, &[rows])?);
+        if (0..rows).any(|c| !dequant.f32_at(c).is_finite()) {
+            return Err(fault("dequant", "not finite"));
         }
+        let l = QLayer { rows, k_pad, weights, bias, dequant: Some(dequant), ..QLayer::default() };
+        return Ok(l);
+    }
+    let multiplier = Words(f.get(at("multiplier"), Dtype::I32, &[rows])?);
+    let shift = f.get(at("shift"), Dtype::U8, &[rows])?;
+    if (0..rows).any(|c| multiplier.i32_at(c) < 0 || !(1..=62).contains(&shift[c])) {
+        return Err(fault("multiplier", "a channel's multiplier is negative or its shift outside 1..=62"));
+    }
+    let output_scale = if f.has(at("output_scale")) {
+        let s = Words(f.get(at("output_scale"), Dtype::F32, &[1])?).f32_at(0);
+        if !(s > 0.0 && s.is_finite()) {
+            return Err(fault("output_scale", "not a positive finite number"));
+        }
+        Some(s)
+    } else {
+        None
     };
     Ok(QLayer {
         rows,
@@ -285,27 +403,81 @@ fn layer<'a>(f: &SafeTensors<'a>, name: &str, rows: usize, k: usize, output: boo
     })
 }
 
+/// Every layer of `config` from `f`, and the input scale.
+fn layers<'a>(f: &dyn Source<'a>, config: NetConfig) -> core::result::Result<Int8Model<'a>, LoadError> {
+    let scale = Words(f.get(Name::of(format_args!("input_scale")), Dtype::F32, &[1])?).f32_at(0);
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Err(LoadError {
+            kind: LoadErrorKind::Tensor,
+            detail: "not a positive finite number",
+            name: Name::of(format_args!("input_scale")),
+        });
+    }
+    let mut convs = List::new();
+    for (i, g) in conv_geometry(&config).iter().enumerate() {
+        let name = Name::of(format_args!("conv{}", i + 1));
+        let fits = convs.push(layer(f, name.as_str(), g.cout, g.k, false)?);
+        debug_assert!(fits, "a config has at most MAX_CONVS convs");
+    }
+    let fc1 = layer(f, "fc1", config.fc, config.flat_features(), false)?;
+    let fc2 = layer(f, "fc2", config.outputs, padded(config.fc), true)?;
+    Ok(Int8Model { config, input_scale: scale, convs, fc1, fc2, fast_convs: Vec::new() })
+}
+
 impl<'a> Int8Model<'a> {
     /// Reads and validates a `homnet-int8` file (version 2, or 1 unchecked): format, checksum, config, every tensor's dtype and
-    /// shape against the config, requantisation parameters in range.
+    /// shape against the config, requantisation parameters in range; chooses each conv's fast
+    /// kernel for this CPU (re-laying its weights where the kernel needs it).
     pub fn from_file(f: &SafeTensors<'a>) -> Result<Int8Model<'a>> {
         let bad = |detail: String| Error::InvalidArgument { op: "Int8Model", detail };
         crate::format::check_format(f.meta("format"), FORMAT, f.checked)?;
         let config = parse_net_config(f.meta("config").ok_or_else(|| bad("metadata 'config' is missing".into()))?)?;
-        let input_scale = f.expect("input_scale", Dtype::F32, &[1])?.f32_at(0);
-        if !(input_scale > 0.0 && input_scale.is_finite()) {
-            return Err(bad(format!("input_scale is {input_scale}")));
+        let mut m = layers(f, config).map_err(|e| bad(format!("{e}")))?;
+        let geo = conv_geometry(&m.config);
+        m.fast_convs = geo.iter().zip(m.convs.iter()).map(|(g, l)| FastConv::choose(l.weights, g)).collect();
+        Ok(m)
+    }
+
+    /// [`Int8Model::from_file`] on the file's bytes, allocating nothing (for boards and the C
+    /// ABI): the header is read in place ([`crate::format::scan`]), and every conv runs on the
+    /// dot-product kernel (the kernels that need re-laid weights are not used). The same checks
+    /// as `from_file`, with [`LoadError`]s.
+    pub fn from_bytes(bytes: &'a [u8]) -> core::result::Result<Int8Model<'a>, LoadError> {
+        let h = Header::parse(bytes).map_err(|f| load_error(LoadErrorKind::Layout, f.0))?;
+        let checked = match crate::format::checksum::check(bytes) {
+            Check::Matched => true,
+            Check::Absent => false,
+            Check::Mismatch { .. } => {
+                return Err(load_error(LoadErrorKind::Checksum, "the checksum does not match: the file is corrupt"))
+            }
+            Check::Malformed(detail) => return Err(load_error(LoadErrorKind::Checksum, detail)),
+        };
+        let mut buf = [0u8; 512];
+        let key = |k: &str| Name::of(format_args!("{k}"));
+        let format = h.meta("format", &mut buf).map_err(|f| LoadError {
+            kind: LoadErrorKind::Layout,
+            detail: f.0,
+            name: key("format"),
+        })?;
+        match crate::format::format_status(format, FORMAT, checked) {
+            FormatStatus::Accepted => {}
+            FormatStatus::NeedsChecksum => {
+                return Err(load_error(LoadErrorKind::Checksum, "a version-2 file must carry a checksum"))
+            }
+            FormatStatus::Other => {
+                return Err(load_error(LoadErrorKind::Format, "metadata 'format' is not homnet-int8/2 (or /1)"))
+            }
         }
-        let geo = conv_geometry(&config);
-        let convs = geo
-            .iter()
-            .enumerate()
-            .map(|(i, g)| layer(f, &format!("conv{}", i + 1), g.cout, g.k, false))
-            .collect::<Result<Vec<_>>>()?;
-        let fc1 = layer(f, "fc1", config.fc, config.flat_features(), false)?;
-        let fc2 = layer(f, "fc2", config.outputs, padded(config.fc), true)?;
-        let fast_convs = geo.iter().zip(&convs).map(|(g, l)| FastConv::choose(l.weights, g)).collect();
-        Ok(Int8Model { config, input_scale, convs, fc1, fc2, metadata: f.metadata.clone(), fast_convs })
+        let text = h
+            .meta("config", &mut buf)
+            .map_err(|f| LoadError { kind: LoadErrorKind::Config, detail: f.0, name: key("config") })?
+            .ok_or(LoadError { kind: LoadErrorKind::Config, detail: "missing", name: key("config") })?;
+        let config = crate::model::config::parse_net_config_bytes(text.as_bytes()).map_err(|f| LoadError {
+            kind: LoadErrorKind::Config,
+            detail: f.0,
+            name: key("config"),
+        })?;
+        layers(&h, config)
     }
 
     /// Runs conv layer `layer` (0-based) with `kind` on the fast path from now on (every kernel
@@ -335,7 +507,7 @@ fn decode(l: &QLayer, p: &mut Params) {
     for c in 0..l.rows {
         p.bias[c] = l.bias.i32_at(c);
         if let (Some(m), Some(s)) = (&l.multiplier, &l.shift) {
-            p.rq[c] = Requant { multiplier: m.i32_at(c), shift: s.bytes[c] as u32 };
+            p.rq[c] = Requant { multiplier: m.i32_at(c), shift: s[c] as u32 };
         }
     }
 }
@@ -417,7 +589,7 @@ fn run(
         decode(l, &mut tab);
         let (co, kp) = (g.cout, g.k_pad);
         let (bias, rq) = (&tab.bias[..co], &tab.rq[..co]);
-        match (kernels, &m.fast_convs[i]) {
+        match (kernels, m.fast_convs.get(i).unwrap_or(&FastConv::Dots)) {
             (Kernels::Fast | Kernels::FastFma, FastConv::Winograd(wl)) => {
                 winograd::layer(g, wl, src, dst, cols, acc, bias, rq)
             }

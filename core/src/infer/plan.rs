@@ -10,6 +10,8 @@
 
 use crate::error::{Error, Result};
 use crate::kernels::nhwc::{padded, ConvGeom};
+use crate::list::List;
+use crate::model::config::MAX_CONVS;
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
@@ -21,7 +23,7 @@ pub enum Precision {
 }
 
 /// One buffer of the plan.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Region {
     pub name: &'static str,
     /// Byte offset from the (64-byte aligned) arena start.
@@ -32,14 +34,18 @@ pub struct Region {
     pub last_layer: usize,
 }
 
+/// The conv layers' geometry, one per conv (held inline, like the config's widths).
+pub type Geometry = List<ConvGeom, MAX_CONVS>;
+
 /// The layer geometry of a network.
-pub fn conv_geometry(cfg: &NetConfig) -> Vec<ConvGeom> {
+pub fn conv_geometry(cfg: &NetConfig) -> Geometry {
     let mut side = cfg.input;
     let mut cin = 2;
-    let mut out = Vec::with_capacity(cfg.convs.len());
+    let mut out = Geometry::new();
     for (i, &cout) in cfg.convs.iter().enumerate() {
         let pool = cfg.pool_after.contains(&(i + 1));
-        out.push(ConvGeom { side, cin, cout, pool, k: 9 * cin, k_pad: padded(9 * cin) });
+        let fits = out.push(ConvGeom { side, cin, cout, pool, k: 9 * cin, k_pad: padded(9 * cin) });
+        debug_assert!(fits, "a config holds at most MAX_CONVS widths");
         if pool {
             side /= 2;
         }
@@ -54,8 +60,8 @@ pub struct Plan {
     /// The network planned for, and its conv geometry (so the forward pass computes nothing
     /// that allocates).
     pub config: NetConfig,
-    pub geometry: Vec<ConvGeom>,
-    pub regions: Vec<Region>,
+    pub geometry: Geometry,
+    pub regions: List<Region, MAX_REGIONS>,
     /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
     pub arena_bytes: usize,
 }
@@ -74,12 +80,13 @@ impl Plan {
         let flat = cfg.flat_features();
         let layers = geo.len() + 2;
         // Tensor sizes in elements: input of layer i is tensors[i]; layer i writes tensors[i + 1].
-        let mut tensors = vec![2 * cfg.input * cfg.input];
+        let mut tensors: List<usize, { MAX_CONVS + 3 }> = List::new();
+        let mut all_fit = tensors.push(2 * cfg.input * cfg.input);
         for g in &geo {
-            tensors.push(g.out_side() * g.out_side() * g.cout);
+            all_fit &= tensors.push(g.out_side() * g.out_side() * g.cout);
         }
-        tensors.push(padded(cfg.fc));
-        tensors.push(padded(cfg.outputs));
+        all_fit &= tensors.push(padded(cfg.fc)) & tensors.push(padded(cfg.outputs));
+        debug_assert!(all_fit, "MAX_CONVS + 3 tensors at most");
         if tensors[geo.len()] != flat {
             return Err(Error::InvalidArgument { op: "Plan::new", detail: format!("flat features {flat} mismatch") });
         }
@@ -87,23 +94,23 @@ impl Plan {
         let cols = geo.iter().map(|g| 2 * g.side * g.k_pad).max().unwrap_or(0).max(padded(flat));
         let rows = geo.iter().map(|g| 2 * g.side * g.cout).max().unwrap_or(0);
         let widest = geo.iter().map(|g| g.cout).chain([cfg.fc, cfg.outputs]).max().unwrap_or(0);
-        let mut spec: Vec<(&'static str, usize, usize, usize)> = vec![
+        let spec: [(&'static str, usize, usize, usize); 6] = [
             ("act0", slot(0).unwrap_or(0) * es, 0, layers - 1),
             ("act1", slot(1).unwrap_or(0) * es, 0, layers - 1),
             ("cols", cols * es, 0, layers - 1),
             ("rows", rows * es, 0, geo.len().saturating_sub(1)),
+            ("acc", rows.max(widest) * 4, 0, layers - 1),
+            ("params", widest * 12, 0, layers - 1),
         ];
-        if precision == Precision::Int8 {
-            spec.push(("acc", rows.max(widest) * 4, 0, layers - 1));
-            spec.push(("params", widest * 12, 0, layers - 1));
-        }
-        let mut regions = Vec::new();
+        let used = if precision == Precision::Int8 { 6 } else { 4 };
+        let mut regions = List::new();
         let mut off = 0usize;
-        for (name, bytes, first_layer, last_layer) in spec {
-            regions.push(Region { name, offset: off, bytes, first_layer, last_layer });
+        for &(name, bytes, first_layer, last_layer) in &spec[..used] {
+            let fits = regions.push(Region { name, offset: off, bytes, first_layer, last_layer });
+            debug_assert!(fits, "MAX_REGIONS >= 6");
             off += bytes.div_ceil(ALIGN) * ALIGN;
         }
-        Ok(Plan { precision, config: cfg.clone(), geometry: geo, regions, arena_bytes: off + ALIGN - 1 })
+        Ok(Plan { precision, config: *cfg, geometry: geo, regions, arena_bytes: off + ALIGN - 1 })
     }
 
     pub fn region(&self, name: &str) -> &Region {

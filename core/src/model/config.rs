@@ -2,17 +2,25 @@
 //! autodiff feature) and the forward-only engine (`infer`, without it).
 
 use crate::error::{Error, Result};
+use crate::format::scan::{Cursor, Fault};
+use crate::list::List;
 use std::prelude::v1::*;
 
+/// Most conv layers a network may have.
+pub const MAX_CONVS: usize = 16;
+
+/// A list of at most [`MAX_CONVS`] numbers (held inline: a config is built without allocating).
+pub type Widths = List<usize, MAX_CONVS>;
+
 /// The architecture's free parameters.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NetConfig {
     /// Input side (square), 128 in the paper.
     pub input: usize,
     /// Filters of each conv layer.
-    pub convs: Vec<usize>,
+    pub convs: Widths,
     /// Conv layers (1-based) followed by a 2x2 max pool.
-    pub pool_after: Vec<usize>,
+    pub pool_after: Widths,
     /// Width of the hidden fully connected layer.
     pub fc: usize,
     /// Outputs of the head: 8 (regression) or 8 * 21 (classification).
@@ -25,8 +33,8 @@ impl NetConfig {
     pub fn paper() -> NetConfig {
         NetConfig {
             input: 128,
-            convs: vec![64, 64, 64, 64, 128, 128, 128, 128],
-            pool_after: vec![2, 4, 6],
+            convs: Widths::of(&[64, 64, 64, 64, 128, 128, 128, 128]),
+            pool_after: Widths::of(&[2, 4, 6]),
             fc: 1024,
             outputs: 8,
             dropout: 0.5,
@@ -49,8 +57,8 @@ impl NetConfig {
     pub fn compact() -> NetConfig {
         NetConfig {
             input: 128,
-            convs: vec![32, 32, 64, 64, 64, 64, 128, 128],
-            pool_after: vec![1, 2, 4, 6],
+            convs: Widths::of(&[32, 32, 64, 64, 64, 64, 128, 128]),
+            pool_after: Widths::of(&[1, 2, 4, 6]),
             fc: 128,
             outputs: 8,
             dropout: 0.5,
@@ -115,46 +123,76 @@ impl NetConfig {
 
     /// Fails naming the first inconsistent field.
     pub fn validate(&self) -> Result<()> {
-        let bad = |detail: String| Err(Error::InvalidArgument { op: "NetConfig", detail });
+        self.check().map_err(|f| Error::InvalidArgument { op: "NetConfig", detail: format!("{} (in {self:?})", f.0) })
+    }
+
+    /// [`NetConfig::validate`] allocating nothing: conv widths, FC width and outputs non-empty
+    /// and positive, pool positions distinct and naming conv layers, the input side divisible
+    /// by 2 per pool, dropout in [0, 1), no size beyond the plausible (a hostile file cannot
+    /// ask for unbounded memory).
+    pub fn check(&self) -> core::result::Result<(), Fault> {
         if self.convs.is_empty() || self.convs.contains(&0) || self.fc == 0 || self.outputs == 0 {
-            return bad("conv widths, fc width and outputs must be non-empty and positive".into());
+            return Err(Fault("conv widths, fc width and outputs must be non-empty and positive"));
         }
         if self.pool_after.iter().any(|&p| p == 0 || p > self.convs.len()) {
-            return bad(format!("pool positions {:?} must name conv layers 1..={}", self.pool_after, self.convs.len()));
+            return Err(Fault("pool positions must name conv layers 1..=N"));
+        }
+        if self.pool_after.iter().enumerate().any(|(i, p)| self.pool_after[..i].contains(p)) {
+            return Err(Fault("a pool position is listed twice"));
         }
         if self.input == 0 || self.input % (1 << self.pool_after.len()) != 0 {
-            return bad(format!("input side {} must be divisible by 2^{}", self.input, self.pool_after.len()));
+            return Err(Fault("the input side must be divisible by 2 per pool"));
         }
-        crate::ops::dropout::check_p(self.dropout)
+        if self.input > 4096 || self.convs.iter().chain([&self.fc, &self.outputs]).any(|&c| c > 1 << 16) {
+            return Err(Fault("implausible sizes (input above 4096 or a width above 65536)"));
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return Err(Fault("the drop probability must be in [0, 1)"));
+        }
+        Ok(())
     }
 }
+
 /// Parses the `config` metadata written by homnet (`{"input", "convs", "pool_after", "fc",
 /// "outputs", "dropout"}`) and validates it.
 pub fn parse_net_config(text: &str) -> Result<NetConfig> {
-    let v = crate::format::json::parse(text.as_bytes())?;
-    let bad =
-        |f: &str| Error::InvalidArgument { op: "parse_net_config", detail: format!("field '{f}' missing or invalid") };
-    let uint = |f: &str| v.get(f).and_then(|x| x.as_usize()).ok_or_else(|| bad(f));
-    let list = |f: &str| -> Result<Vec<usize>> {
-        v.get(f)
-            .and_then(|x| x.as_array())
-            .ok_or_else(|| bad(f))?
-            .iter()
-            .map(|x| x.as_usize().ok_or_else(|| bad(f)))
-            .collect()
-    };
+    parse_net_config_bytes(text.as_bytes())
+        .map_err(|f| Error::InvalidArgument { op: "parse_net_config", detail: format!("{} in {text:?}", f.0) })
+}
+
+/// [`parse_net_config`] allocating nothing (its one parser): every field present once, no
+/// other field, then [`NetConfig::check`].
+pub fn parse_net_config_bytes(text: &[u8]) -> core::result::Result<NetConfig, Fault> {
+    let mut c = Cursor::new(text);
+    let (mut input, mut convs, mut pools, mut fc, mut outputs, mut dropout) = (None, None, None, None, None, None);
+    let once = |seen: bool| if seen { Err(Fault("a config field is given twice")) } else { Ok(()) };
+    c.members(0, |c, key| {
+        let list = |c: &mut Cursor<'_>| {
+            let mut l = Widths::new();
+            c.items(|c| if l.push(c.uint()?) { Ok(()) } else { Err(Fault("a config lists more than 16 layers")) })?;
+            Ok(l)
+        };
+        match key {
+            b"input" => (once(input.is_some())?, input = Some(c.uint()?)).1,
+            b"convs" => (once(convs.is_some())?, convs = Some(list(c)?)).1,
+            b"pool_after" => (once(pools.is_some())?, pools = Some(list(c)?)).1,
+            b"fc" => (once(fc.is_some())?, fc = Some(c.uint()?)).1,
+            b"outputs" => (once(outputs.is_some())?, outputs = Some(c.uint()?)).1,
+            b"dropout" => (once(dropout.is_some())?, dropout = Some(c.float()? as f32)).1,
+            _ => return Err(Fault("a config field other than input, convs, pool_after, fc, outputs, dropout")),
+        }
+        Ok(())
+    })?;
+    c.end()?;
+    let missing = Fault("a config field is missing (input, convs, pool_after, fc, outputs, dropout)");
     let cfg = NetConfig {
-        input: uint("input")?,
-        convs: list("convs")?,
-        pool_after: list("pool_after")?,
-        fc: uint("fc")?,
-        outputs: uint("outputs")?,
-        dropout: v.get("dropout").and_then(|x| x.as_f64()).ok_or_else(|| bad("dropout"))? as f32,
+        input: input.ok_or(missing)?,
+        convs: convs.ok_or(missing)?,
+        pool_after: pools.ok_or(missing)?,
+        fc: fc.ok_or(missing)?,
+        outputs: outputs.ok_or(missing)?,
+        dropout: dropout.ok_or(missing)?,
     };
-    if cfg.convs.len() > 64 || cfg.input > 4096 || cfg.convs.iter().chain([&cfg.fc, &cfg.outputs]).any(|&c| c > 1 << 16)
-    {
-        return Err(Error::InvalidArgument { op: "parse_net_config", detail: format!("implausible sizes in {cfg:?}") });
-    }
-    cfg.validate()?;
+    cfg.check()?;
     Ok(cfg)
 }

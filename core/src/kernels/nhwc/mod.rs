@@ -45,7 +45,7 @@ pub fn padded(k: usize) -> usize {
 /// One 3x3 same conv layer as the engine runs it: `side` x `side` NHWC input of `cin`
 /// channels, `cout` outputs, an optional 2x2 max pool after, `k = 9 cin` im2col columns padded
 /// to `k_pad`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ConvGeom {
     pub side: usize,
     pub cin: usize,
