@@ -1,0 +1,291 @@
+//! The C ABI from Rust: the bundled int8 models (one network and the three-stage cascade) give
+//! the core engine's bits on the firmware's test pairs; loading and estimating allocate
+//! nothing; every bad input is its own status.
+
+use homnet_core::format::safetensors::SafeTensors;
+use homnet_core::infer::cascade::{self, Stage, StageNet};
+use homnet_core::infer::int8::Int8Model;
+use homnet_core::infer::{Kernels, Plan, Precision};
+use homnet_core::model::heads::u8_to_unit;
+use homnet_ffi::*;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+struct Counting;
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+static WATCH: Mutex<()> = Mutex::new(());
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: forwarded unchanged.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: forwarded unchanged.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations made by `f` (tests that count hold WATCH, so no other test runs meanwhile).
+fn counted<R>(f: impl FnOnce() -> R) -> (R, usize) {
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    let r = f();
+    (r, ALLOCATIONS.load(Ordering::SeqCst) - before)
+}
+
+fn repo(rel: &str) -> Vec<u8> {
+    std::fs::read(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)).unwrap()
+}
+
+fn stage_files() -> Vec<Vec<u8>> {
+    ["", "-stage2", "-stage3"].iter().map(|s| repo(&format!("models/compact-regression{s}.int8.safetensors"))).collect()
+}
+
+fn empty_handle() -> Box<homnet_model> {
+    Box::new(homnet_model { opaque: [0; HOMNET_MODEL_WORDS] })
+}
+
+fn load(bytes: &[u8]) -> (homnet_status, Box<homnet_model>) {
+    let mut h = empty_handle();
+    // SAFETY: valid buffers; the bytes outlive the handle in every test.
+    let s = unsafe { homnet_model_load(bytes.as_ptr(), bytes.len(), &mut *h) };
+    (s, h)
+}
+
+fn detail(bytes: &[u8]) -> (homnet_status, String) {
+    let mut buf = [0 as core::ffi::c_char; 128];
+    // SAFETY: valid buffers.
+    let s = unsafe { homnet_model_load_detail(bytes.as_ptr(), bytes.len(), buf.as_mut_ptr(), buf.len()) };
+    // SAFETY: always NUL-terminated.
+    (s, unsafe { core::ffi::CStr::from_ptr(buf.as_ptr()) }.to_string_lossy().into_owned())
+}
+
+fn estimate(
+    handles: &[&homnet_model],
+    a: &[u8],
+    b: &[u8],
+    stride: usize,
+    arena: &mut [u8],
+) -> Result<homnet_estimate, homnet_status> {
+    estimate_counted(handles, a, b, stride, arena).0
+}
+
+/// The estimate and the allocations made inside the C call.
+fn estimate_counted(
+    handles: &[&homnet_model],
+    a: &[u8],
+    b: &[u8],
+    stride: usize,
+    arena: &mut [u8],
+) -> (Result<homnet_estimate, homnet_status>, usize) {
+    let ptrs: Vec<*const homnet_model> = handles.iter().map(|h| *h as *const homnet_model).collect();
+    let mut out = homnet_estimate { offsets: [f32::NAN; 8], a_to_b: [f64::NAN; 9] };
+    // SAFETY: valid buffers of the sizes given.
+    let (s, n) = counted(|| unsafe {
+        homnet_estimate(
+            ptrs.as_ptr(),
+            ptrs.len(),
+            a.as_ptr(),
+            b.as_ptr(),
+            stride,
+            arena.as_mut_ptr(),
+            arena.len(),
+            &mut out,
+        )
+    });
+    (if s == homnet_status::Ok { Ok(out) } else { Err(s) }, n)
+}
+
+/// The firmware's test pairs: (A, B) of 128 x 128 bytes each.
+fn pairs() -> Vec<(Vec<u8>, Vec<u8>)> {
+    let raw = repo("firmware-sim/assets/pairs.bin");
+    let n = u32::from_le_bytes(raw[..4].try_into().unwrap()) as usize;
+    let per = 128 * 128;
+    (0..n)
+        .map(|i| {
+            let p = &raw[4 + i * 2 * per..];
+            (p[..per].to_vec(), p[per..2 * per].to_vec())
+        })
+        .collect()
+}
+
+#[test]
+fn bundled_models_give_the_core_engines_bits_and_allocate_nothing() {
+    let _one = WATCH.lock().unwrap_or_else(|e| e.into_inner());
+    let files = stage_files();
+    // The core engine with every kernel it would choose on this CPU (from_file), as the reference.
+    let parsed: Vec<SafeTensors> = files.iter().map(|f| SafeTensors::parse(f).unwrap()).collect();
+    let models: Vec<Int8Model> = parsed.iter().map(|f| Int8Model::from_file(f).unwrap()).collect();
+    let stages: Vec<Stage> = models
+        .iter()
+        .zip(&parsed)
+        .map(|(m, f)| Stage::from_metadata(StageNet::Int8(m), &|k| f.meta(k)).unwrap())
+        .collect();
+    let plan = Plan::new(&models[0].config, Precision::Int8).unwrap();
+    let mut core_arena = vec![0u8; plan.arena_bytes];
+    let mut scratch = vec![0.0f32; cascade::scratch_floats(128)];
+
+    let mut handles: Vec<Box<homnet_model>> = Vec::new();
+    for f in &files {
+        let ((s, h), n) = counted(|| {
+            let mut h = empty_handle();
+            let s = counted(|| unsafe { homnet_model_load(f.as_ptr(), f.len(), &mut *h) });
+            (s, h)
+        });
+        let (s, inner) = s;
+        assert_eq!((s, inner), (homnet_status::Ok, 0), "loading allocated {inner} times");
+        assert!(n <= 1, "only the test's own Box");
+        handles.push(h);
+    }
+    let mut side = 0;
+    let mut bytes = 0;
+    // SAFETY: valid handles and outputs.
+    unsafe {
+        assert_eq!(homnet_input_side(&*handles[0], &mut side), homnet_status::Ok);
+        assert_eq!(homnet_arena_bytes(&*handles[0], &mut bytes), homnet_status::Ok);
+    }
+    assert_eq!(side, 128);
+    let mut arena = vec![0xA5u8; bytes + 1];
+    for (i, (a, b)) in pairs().iter().enumerate() {
+        let ua: Vec<f32> = a.iter().map(|&v| u8_to_unit(v)).collect();
+        let ub: Vec<f32> = b.iter().map(|&v| u8_to_unit(v)).collect();
+        for n in [1, 2, 3] {
+            let refs: Vec<&homnet_model> = handles[..n].iter().map(|h| &**h).collect();
+            // Any alignment of the caller's arena: start it one byte in on odd pairs.
+            let off = i % 2;
+            let (got, allocs) = estimate_counted(&refs, a, b, 128, &mut arena[off..off + bytes]);
+            assert_eq!(allocs, 0, "homnet_estimate allocated {allocs} times");
+            let got = got.unwrap();
+            let (d, h) =
+                cascade::forward(&stages[..n], &plan, &ua, &ub, &mut scratch, &mut core_arena, Kernels::Fast).unwrap();
+            assert_eq!(got.offsets.map(f32::to_bits), d.map(f32::to_bits), "pair {i}, {n} stages: offsets");
+            assert_eq!(got.a_to_b.map(f64::to_bits), h.0.map(f64::to_bits), "pair {i}, {n} stages: matrix");
+        }
+    }
+    // A row stride: the same pixels with 7 bytes of padding per row.
+    let (a, b) = &pairs()[0];
+    let pad = |img: &[u8]| -> Vec<u8> { img.chunks(128).flat_map(|r| r.iter().copied().chain([0xEE; 7])).collect() };
+    let refs = [&*handles[0]];
+    assert_eq!(
+        estimate(&refs, &pad(a), &pad(b), 135, &mut arena[..bytes]).unwrap(),
+        estimate(&refs, a, b, 128, &mut arena[..bytes]).unwrap()
+    );
+}
+
+#[test]
+fn every_bad_input_is_its_own_status() {
+    let _one = WATCH.lock().unwrap_or_else(|e| e.into_inner());
+    let files = stage_files();
+    let (s, good) = load(&files[0]);
+    assert_eq!(s, homnet_status::Ok);
+    let (a, b) = &pairs()[0];
+    let mut bytes = 0;
+    unsafe { homnet_arena_bytes(&*good, &mut bytes) };
+    let mut arena = vec![0u8; bytes];
+
+    // Files.
+    let mut flipped = files[0].clone();
+    let at = flipped.len() - 100;
+    flipped[at] ^= 4;
+    assert_eq!(load(&flipped).0, homnet_status::Checksum);
+    assert_eq!(detail(&flipped), (homnet_status::Checksum, "the checksum does not match: the file is corrupt".into()));
+    assert_eq!(load(&files[0][..5000]).0, homnet_status::Layout);
+    assert_eq!(load(&[]).0, homnet_status::Layout);
+    assert_eq!(load(&repo("models/compact-regression.safetensors")).0, homnet_status::Format, "an f32 weights file");
+    let (s, text) = detail(&repo("models/compact-classification.int8.safetensors"));
+    assert_eq!((s, text.as_str()), (homnet_status::NotRegression, "metadata 'head' is not 'regression'"));
+    assert_eq!(detail(&files[0]), (homnet_status::Ok, String::new()));
+    // A tensor of the wrong shape, resealed so only that is wrong.
+    let hl = u64::from_le_bytes(files[0][..8].try_into().unwrap()) as usize;
+    let header = std::str::from_utf8(&files[0][8..8 + hl]).unwrap();
+    let key = "\"conv2.bias_q\":{\"dtype\":\"I32\",\"shape\":[32]";
+    assert!(header.contains(key), "{}", &header[..300]);
+    let mut odd = files[0].clone();
+    odd[8..8 + hl]
+        .copy_from_slice(header.replacen(key, "\"conv2.bias_q\":{\"dtype\":\"U8\",\"shape\":[128]", 1).as_bytes());
+    homnet_core::format::checksum::reseal(&mut odd).unwrap();
+    assert_eq!(detail(&odd), (homnet_status::Tensor, "conv2.bias_q: wrong dtype or shape for this network".into()));
+
+    // Handles, pointers, images, arenas, stages.
+    let unfilled = empty_handle();
+    assert_eq!(estimate(&[&*unfilled], a, b, 128, &mut arena), Err(homnet_status::BadHandle));
+    let (_, failed) = load(&flipped);
+    assert_eq!(
+        estimate(&[&*failed], a, b, 128, &mut arena),
+        Err(homnet_status::BadHandle),
+        "a failed load leaves no handle"
+    );
+    let mut side = 0;
+    unsafe {
+        assert_eq!(homnet_input_side(core::ptr::null(), &mut side), homnet_status::NullPointer);
+        assert_eq!(homnet_input_side(&*good, core::ptr::null_mut()), homnet_status::NullPointer);
+        assert_eq!(homnet_model_load(core::ptr::null(), 0, &mut *empty_handle()), homnet_status::NullPointer);
+        let mut out = homnet_estimate { offsets: [0.0; 8], a_to_b: [0.0; 9] };
+        let p: *const homnet_model = &*good;
+        assert_eq!(
+            homnet_estimate(&p, 1, core::ptr::null(), b.as_ptr(), 128, arena.as_mut_ptr(), arena.len(), &mut out),
+            homnet_status::NullPointer
+        );
+    }
+    assert_eq!(estimate(&[&*good], a, b, 127, &mut arena), Err(homnet_status::Image));
+    assert_eq!(estimate(&[&*good], a, b, 128, &mut arena[..bytes - 1]), Err(homnet_status::ArenaTooSmall));
+    assert_eq!(estimate(&[], a, b, 128, &mut arena), Err(homnet_status::Stages));
+    let nine: Vec<&homnet_model> = (0..9).map(|_| &*good).collect();
+    assert_eq!(estimate(&nine, a, b, 128, &mut arena), Err(homnet_status::Stages));
+    // Another network as stage 2: a random int8 model of a smaller config.
+    let cfg = homnet_core::model::NetConfig {
+        input: 128,
+        convs: homnet_core::model::config::Widths::of(&[8, 8]),
+        pool_after: homnet_core::model::config::Widths::of(&[1, 2]),
+        fc: 16,
+        outputs: 8,
+        dropout: 0.0,
+    };
+    let small = small_int8(&cfg);
+    let (s, h2) = load(&small);
+    assert_eq!(s, homnet_status::Ok);
+    assert_eq!(estimate(&[&*good, &*h2], a, b, 128, &mut arena), Err(homnet_status::Stages));
+
+    for v in 0..=12u32 {
+        // SAFETY: every value 0..=12 is a status.
+        let s: homnet_status = unsafe { core::mem::transmute(v) };
+        let name = unsafe { core::ffi::CStr::from_ptr(homnet_status_name(s)) }.to_str().unwrap();
+        assert!(name.starts_with("HOMNET_STATUS_"), "{v}: {name}");
+    }
+}
+
+/// A quantised random model of `cfg` with a regression head's metadata.
+fn small_int8(cfg: &homnet_core::model::NetConfig) -> Vec<u8> {
+    use homnet_core::infer::f32::{F32Model, FLayer};
+    use homnet_core::infer::plan::conv_geometry;
+    use homnet_core::kernels::nhwc::padded;
+    use homnet_core::quant::quantize::{calibrate, quantize};
+    let mut rng = homnet_core::Rng::new(3);
+    let mut layer = |rows: usize, k: usize| {
+        let kp = padded(k);
+        let mut w = vec![0.0; rows * kp];
+        for r in 0..rows {
+            for c in 0..k {
+                w[r * kp + c] = rng.uniform() * 0.6 - 0.3;
+            }
+        }
+        FLayer { rows, k, k_pad: kp, weights: w, bias: (0..rows).map(|_| rng.uniform() * 0.2 - 0.1).collect() }
+    };
+    let convs = conv_geometry(cfg).iter().map(|g| layer(g.cout, g.k)).collect();
+    let fc1 = layer(cfg.fc, cfg.flat_features());
+    let fc2 = layer(cfg.outputs, cfg.fc);
+    let m = F32Model::new(*cfg, convs, fc1, fc2);
+    let inputs: Vec<Vec<f32>> =
+        (0..2).map(|i| (0..2 * 128 * 128).map(|j| ((i * 7 + j) % 13) as f32 / 6.5 - 1.0).collect()).collect();
+    let meta = [
+        ("head".to_string(), "regression".to_string()),
+        ("rho".into(), "32".into()),
+        ("target_scale".into(), "1".into()),
+    ];
+    quantize(&m, &calibrate(&m, &inputs).unwrap(), &meta).unwrap()
+}
