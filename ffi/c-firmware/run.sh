@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# The C example (main.c) against homnet's static library, twice: on the host (gcc) and as
+# bare-metal firmware for a Cortex-M7 (Debian's gcc-arm-none-eabi) under QEMU mps2-an500.
+# The two outputs must agree bit for bit. Prints the firmware's flash and RAM use.
+#
+#   ffi/c-firmware/run.sh
+#
+# Needs: gcc, gcc-arm-none-eabi, qemu-system-arm, the thumbv7em-none-eabihf Rust target. Model
+# and pairs: HOMNET_FW_MODEL / HOMNET_FW_PAIRS (default: the bundled int8 stage 1 and
+# firmware-sim/assets/pairs.bin).
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+model="${HOMNET_FW_MODEL:-$root/models/compact-regression.int8.safetensors}"
+pairs="${HOMNET_FW_PAIRS:-$root/firmware-sim/assets/pairs.bin}"
+out="$(mktemp -d)"; trap 'rm -rf "$out"' EXIT
+cd "$root"
+cargo build --release --quiet -p homnet-ffi
+cargo build --release --quiet -p homnet-ffi --no-default-features --features bare-metal,arm-dsp --target thumbv7em-none-eabihf
+defs=(-I "$root/ffi/include" "-DHOMNET_MODEL_PATH=\"$model\"" "-DHOMNET_PAIRS_PATH=\"$pairs\"")
+warn=(-std=c11 -O2 -Wall -Wextra -Werror)
+gcc "${warn[@]}" "${defs[@]}" "$here/main.c" "$here/host.c" "$here/assets.S" \
+    "$root/target/release/libhomnet_ffi.a" -lpthread -ldl -lm -o "$out/host"
+arm-none-eabi-gcc "${warn[@]}" "${defs[@]}" -mcpu=cortex-m7 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 \
+    -ffreestanding -nostdlib -Wl,--gc-sections -Wl,-z,noexecstack -ffunction-sections -fdata-sections -T "$here/link.ld" \
+    -fno-builtin "$here/main.c" "$here/board_m7.c" "$here/assets.S" \
+    "$root/target/thumbv7em-none-eabihf/release/libhomnet_ffi.a" -lgcc -o "$out/board.elf"
+"$out/host" > "$out/host.txt"
+timeout 900 qemu-system-arm -cpu cortex-m7 -machine mps2-an500 -nographic \
+    -semihosting-config enable=on,target=native -kernel "$out/board.elf" 2>&1 | tr -d '\r' > "$out/board.txt"
+if ! diff "$out/board.txt" "$out/host.txt"; then
+    echo "c-firmware: the Cortex-M7 and the host disagree (above: < board, > host)" >&2
+    exit 1
+fi
+grep -q '^done$' "$out/host.txt" || { echo "c-firmware: the example did not finish" >&2; cat "$out/host.txt" >&2; exit 1; }
+cat "$out/host.txt"
+read -r text data bss _ < <(arm-none-eabi-size "$out/board.elf" | tail -1)
+echo "c-firmware: host and Cortex-M7 agree bit for bit ($(grep -c '^pair' "$out/host.txt") estimates)"
+echo "c-firmware: flash $((text + data)) bytes, static RAM $((data + bss)) bytes (profile: 2 MB flash, 1 MB RAM)"
