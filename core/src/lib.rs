@@ -36,7 +36,7 @@
 //! |---|---|---|
 //! | `std` | yes | `std::error::Error`, run-time CPU detection (AVX-512 GEMM, matrixmultiply's AVX-512 kernel), thread-local packing buffers |
 //! | `rayon` | yes (implies `std`) | parallel kernels |
-//! | `ndarray` | no (homnet-train turns it on) | zero-copy views between [`Tensor`] and `ndarray` arrays ([`tensor::ndarray`]); no_std-compatible |
+//! | `ndarray` | no (homnet-train turns it on) | zero-copy views between [`Tensor`] and `ndarray` arrays (`tensor::ndarray`); no_std-compatible |
 //! | `autodiff` | yes | the tape ([`autodiff`]), layers with gradients ([`nn`]), SGD |
 //!
 //! Without default features the crate is `#![no_std]` + `alloc` and builds for bare-metal

@@ -2,7 +2,7 @@
 //!
 //! The std side of homnet: image loading and the paper's pair generator ([`data`]), fixed data
 //! sets, the trainer ([`trainer`]), evaluation and baselines ([`eval`]), cascades ([`cascade`]),
-//! the benchmarks ([`bench`]) and the `homnet` command line ([`cli`]; the binary only parses and
+//! the benchmarks ([`bench`](mod@bench)) and the `homnet` command line ([`cli`]; the binary only parses and
 //! reports). [`estimator::Estimator`] is the entry point for estimating pairs from Rust.
 
 pub mod atomic;

@@ -10,7 +10,7 @@
 //! | `graph.<node>` | F32, NCHW / [1, F] | the training graph in eval mode, every node (`conv1`, `bn1`, `relu1`, `pool1`, ..., `fc1`, `fc1_relu`, `fc2`) |
 //! | `f32.<layer>` | F32 [H, W, C] | the f32 engine (exact mode): `input`, each fused conv block `conv<i>` (conv, folded BatchNorm, ReLU, pool), `fc1` (after ReLU), `fc2` |
 //! | `int8.<layer>.codes` | I8 [H, W, C] | the int8 engine's codes at the same points (`input`, `conv<i>`, `fc1`) |
-//! | `int8.<layer>.scale` | F32 [1] | the real value of one code |
+//! | `int8.<layer>.scale` | F32 \[1\] | the real value of one code |
 //! | `int8.fc2` | F32 [1, 1, outputs] | the int8 engine's dequantised outputs |
 //!
 //! A layer's input is the previous layer's output (the first layer's is `input`). The metadata

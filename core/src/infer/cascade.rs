@@ -100,7 +100,7 @@ pub fn check_stages(stages: &[Stage], plan: &Plan) -> Result<()> {
 }
 
 /// The cascade's A-to-B estimate for one pair: `a` and `b` are the input-sized patches with
-/// values in [0, 1] ([side][side] each); returns the offsets (label convention, input pixels,
+/// values in [0, 1] (\[side\]\[side\] each); returns the offsets (label convention, input pixels,
 /// each clamped to stage 1's rho) and the homography. `scratch` holds at least
 /// [`scratch_floats`] values; `arena` is the plan's.
 pub fn forward(

@@ -18,7 +18,7 @@ use std::prelude::v1::*;
 /// BatchNorm's epsilon in homnet's training graph.
 pub const BN_EPS: f32 = 1e-5;
 
-/// One layer: weights [rows][k_pad] (zero padding), bias [rows].
+/// One layer: weights \[rows\]\[k_pad\] (zero padding), bias \[rows\].
 #[derive(Debug, Clone, PartialEq)]
 pub struct FLayer {
     pub rows: usize,
@@ -120,7 +120,7 @@ impl F32Model {
     }
 }
 
-/// The f32 forward pass (`input` [2][P][P] normalised, `out` the head's outputs). With
+/// The f32 forward pass (`input` \[2\]\[P\]\[P\] normalised, `out` the head's outputs). With
 /// `observe`, records per layer (convs, then FC1) the largest output value, for calibration.
 pub fn forward(
     m: &F32Model,

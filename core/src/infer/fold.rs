@@ -2,7 +2,7 @@
 
 use std::prelude::v1::*;
 
-/// For conv weights [cout][k] (no bias) followed by BatchNorm(gamma, beta, running mean and
+/// For conv weights \[cout\]\[k\] (no bias) followed by BatchNorm(gamma, beta, running mean and
 /// var, eps): the weights and bias of the single conv computing the same function.
 pub fn fold_batchnorm(
     w: &[f32],

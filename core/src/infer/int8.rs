@@ -31,15 +31,15 @@ pub struct QLayer<'a> {
     /// Output channels.
     pub rows: usize,
     pub k_pad: usize,
-    /// [rows][k_pad]; conv columns ordered (ky, kx, cin), FC1 columns in NHWC flatten order.
+    /// \[rows\]\[k_pad\]; conv columns ordered (ky, kx, cin), FC1 columns in NHWC flatten order.
     pub weights: &'a [i8],
-    /// [rows] i32.
+    /// \[rows\] i32.
     pub bias: Words<'a>,
-    /// Hidden layers: requantisation per channel ([rows] i32 multipliers, [rows] u8 shifts).
+    /// Hidden layers: requantisation per channel (\[rows\] i32 multipliers, \[rows\] u8 shifts).
     /// Output layer: none.
     pub multiplier: Option<Words<'a>>,
     pub shift: Option<&'a [u8]>,
-    /// Output layer: y = acc * dequant[c] ([rows] f32).
+    /// Output layer: y = acc * dequant\[c\] (\[rows\] f32).
     pub dequant: Option<Words<'a>>,
     /// Hidden layers: the real value of one output code (`<name>.output_scale`; what the trace
     /// dequantises with; files without it are read, and traced without dequantised values).
@@ -512,7 +512,7 @@ fn decode(l: &QLayer, p: &mut Params) {
     }
 }
 
-/// The int8 forward pass: `input` is [2][P][P] (A then B), normalised as the training input
+/// The int8 forward pass: `input` is \[2\]\[P\]\[P\] (A then B), normalised as the training input
 /// (`model::heads::normalize_input`); `out` receives the head's outputs, dequantised.
 /// `Kernels::FastFma` is `Kernels::Fast` here (integer sums are exact in any order).
 pub fn forward(

@@ -10,13 +10,13 @@ use std::prelude::v1::*;
 /// Where in the network a traced tensor was taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Point {
-    /// The network input as the engine holds it: [P][P][2] (A, B per pixel).
+    /// The network input as the engine holds it: \[P\]\[P\]\[2\] (A, B per pixel).
     Input,
-    /// Conv block `i` (0-based) after BatchNorm, ReLU and its pool, if any: [side][side][cout].
+    /// Conv block `i` (0-based) after BatchNorm, ReLU and its pool, if any: \[side\]\[side\]\[cout\].
     Conv(usize),
-    /// FC1 after its ReLU: [1][1][fc].
+    /// FC1 after its ReLU: \[1\]\[1\]\[fc\].
     Fc1,
-    /// The head's outputs: [1][1][outputs] (f32 in both engines).
+    /// The head's outputs: \[1\]\[1\]\[outputs\] (f32 in both engines).
     Fc2,
 }
 

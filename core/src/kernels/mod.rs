@@ -2,7 +2,7 @@
 //! the forward engine (`infer/`, which adds the memory plan) call these kernels and compute
 //! nothing themselves.
 //!
-//! - [`reference`]: plain loops, the specification and the auditor's copy of every training op.
+//! - [`reference`](mod@reference): plain loops, the specification and the auditor's copy of every training op.
 //! - [`nchw`]: the training side: NCHW f32 batches, forward and backward (im2col + GEMM
 //!   convolution, BatchNorm, max pool, ReLU, dropout, the GEMM behind them).
 //! - [`nhwc`]: the engine side: batch 1, NHWC, forward only, f32 and int8 (the row-streaming

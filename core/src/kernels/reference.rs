@@ -34,7 +34,7 @@ impl Real for f64 {
     }
 }
 
-/// C[m,n] (+)= A[m,k] * B[k,n] with explicit row and column strides for A and B; C is row-major
+/// C\[m,n\] (+)= A\[m,k\] * B\[k,n\] with explicit row and column strides for A and B; C is row-major
 /// with row stride `rsc`. If `accumulate` is false C is overwritten.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm<T: Real>(
@@ -76,7 +76,7 @@ fn tap(s: &ConvShape, oy: usize, ox: usize, ky: usize, kx: usize) -> Option<(usi
     }
 }
 
-/// y[n,m,oy,ox] = b[m] + sum_{c,ky,kx} w[m,c,ky,kx] * x[n,c,oy*s+ky-p, ox*s+kx-p] (zero outside).
+/// y\[n,m,oy,ox\] = b\[m\] + sum_{c,ky,kx} w\[m,c,ky,kx\] * x[n,c,oy*s+ky-p, ox*s+kx-p] (zero outside).
 pub fn conv2d_forward<T: Real>(s: &ConvShape, x: &[T], w: &[T], b: Option<&[T]>, y: &mut [T]) {
     for n in 0..s.n {
         for m in 0..s.m {
@@ -348,7 +348,7 @@ pub fn maxpool2_forward<T: Real>(planes: usize, h: usize, w: usize, x: &[T], y: 
     }
 }
 
-/// dx[chosen input of window o] += dy[o].
+/// dx[chosen input of window o] += dy\[o\].
 pub fn maxpool2_backward<T: Real>(planes: usize, h: usize, w: usize, argmax: &[u8], dy: &[T], dx: &mut [T]) {
     let (oh, ow) = (h / 2, w / 2);
     for pl in 0..planes {
@@ -363,7 +363,7 @@ pub fn maxpool2_backward<T: Real>(planes: usize, h: usize, w: usize, argmax: &[u
     }
 }
 
-/// y[n,o] = b[o] + sum_i x[n,i] * w[o,i]  (w is [out, in], as in PyTorch).
+/// y\[n,o\] = b\[o\] + sum_i x\[n,i\] * w\[o,i\]  (w is [out, in], as in PyTorch).
 pub fn linear_forward<T: Real>(n: usize, i_dim: usize, o_dim: usize, x: &[T], w: &[T], b: Option<&[T]>, y: &mut [T]) {
     for s in 0..n {
         for o in 0..o_dim {
@@ -447,7 +447,7 @@ pub fn mse_loss_backward<T: Real>(pred: &[T], target: &[T], g: f32, dp: &mut [T]
 }
 
 /// Softmax cross-entropy over `rows` independent groups of `classes` logits each (a row of the
-/// classification head is one corner coordinate): L = (1/rows) * sum_r -log softmax(z_r)[label_r].
+/// classification head is one corner coordinate): L = (1/rows) * sum_r -log softmax(z_r)\[label_r\].
 /// Writes the softmax probabilities to `probs`.
 pub fn softmax_ce<T: Real>(rows: usize, classes: usize, logits: &[T], labels: &[u32], probs: &mut [T]) -> f64 {
     let mut total = 0.0f64;

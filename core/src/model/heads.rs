@@ -29,7 +29,7 @@ pub fn u8_to_unit(p: u8) -> f32 {
     p as f32 / 255.0
 }
 
-/// The network input of one pair, appended to `out`: [2][S][S], channel 0 = patch A, channel 1
+/// The network input of one pair, appended to `out`: \[2\]\[S\]\[S\], channel 0 = patch A, channel 1
 /// = patch B, every value (in [0, 1]) through [`normalize_input`]. The one place the input is
 /// built: the trainer, evaluation, `estimate`, the demo and the firmware all call it (or
 /// [`normalize_input`] per pixel on a board that streams its input).

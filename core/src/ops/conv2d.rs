@@ -1,4 +1,4 @@
-//! 2-d convolution. x [N, C, H, W], w [M, C, KH, KW], b [M] -> y [N, M, OH, OW] with
+//! 2-d convolution. x [N, C, H, W], w [M, C, KH, KW], b \[M\] -> y [N, M, OH, OW] with
 //! OH = (H + 2 pad - KH) / stride + 1 (floor), zero padding. See `kernels::reference` for the
 //! formula.
 

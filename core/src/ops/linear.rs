@@ -1,4 +1,4 @@
-//! Fully connected layer: x [N, I], w [O, I] (PyTorch layout), b [O] -> y [N, O] = x w^T + b.
+//! Fully connected layer: x [N, I], w [O, I] (PyTorch layout), b \[O\] -> y [N, O] = x w^T + b.
 //! The GEMMs split the large dimension (O or I) across threads in fixed blocks.
 
 use super::expect;

@@ -4,7 +4,7 @@
 //!   the mean over every element (PyTorch's `MSELoss(reduction="mean")`). For the 8 corner
 //!   offsets (D = 8) this is the mean squared coordinate error.
 //! - **Softmax cross-entropy (classification head)**: logits [N, G*K] hold G groups of K classes
-//!   (G = 8 coordinates, K = 21 bins); labels [N*G] are class indices.
+//!   (G = 8 coordinates, K = 21 bins); labels \[N*G\] are class indices.
 //!   `L = (1 / (N*G)) * sum_{n,g} -log softmax(z_{n,g})[label_{n,g}]`, the mean over every group
 //!   (PyTorch's `CrossEntropyLoss` on logits reshaped to [N*G, K]).
 //!

@@ -1,5 +1,5 @@
 //! The training ops at tensor level: shape-checked forward and backward functions over
-//! [`Tensor`](crate::Tensor)s, one file per op. They validate and then call the fast kernels in
+//! [`Tensor`]s, one file per op. They validate and then call the fast kernels in
 //! [`crate::kernels`]; the tape (`autodiff`) records them. Backward functions *accumulate* into
 //! the gradient tensors they are given (`+=`), and `d_` names a gradient.
 //!

@@ -13,7 +13,7 @@ pub fn forward(x: &Tensor) -> Result<Tensor> {
     Ok(y)
 }
 
-/// d_x = d_y * [y > 0], from the forward *output* y, stored as `grad`'s mode says.
+/// d_x = d_y * \[y > 0\], from the forward *output* y, stored as `grad`'s mode says.
 pub fn backward(y: &Tensor, grad: ElemGrad<'_, Tensor>) -> Result<()> {
     check_grad(OP, y.shape(), &grad)?;
     pointwise::relu_backward(y.data(), grad.into_slices());

@@ -3,7 +3,7 @@
 //!
 //! - [`train`]: `train`, `plot`; [`eval`]: `eval`, `eval-pairs`, `table`; [`estimate`]:
 //!   `estimate`; [`data`]: `generate`, `export-pairs`; [`models`]: `quantize`, `random-model`,
-//!   `demo`; [`bench`]: `bench ...`.
+//!   `demo`; [`bench`](mod@bench): `bench ...`.
 
 pub mod bench;
 pub mod data;
@@ -206,7 +206,7 @@ pub enum Command {
         stage: Vec<PathBuf>,
         a: PathBuf,
         b: PathBuf,
-        /// Print JSON ({"h": [9 numbers], "offsets": [8], "confidence": [4] for classification}).
+        /// Print JSON ({"h": [9 numbers], "offsets": \[8\], "confidence": \[4\] for classification}).
         #[arg(long)]
         json: bool,
         /// Draw A and B side by side with A's outline mapped into B (green: estimate, blue:
@@ -328,8 +328,8 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Writes a fixed data set of pairs (safetensors: u8 patches [N,2,P,P], f32 offsets [N,8],
-    /// f32 corners [N,4,2], with metadata).
+    /// Writes a fixed data set of pairs (safetensors: u8 patches \[N,2,P,P\], f32 offsets \[N,8\],
+    /// f32 corners \[N,4,2\], with metadata).
     Generate {
         /// Image directory or file (repeatable); directories are scanned recursively.
         #[arg(long, required = true)]

@@ -1,4 +1,4 @@
-//! Single-precision GEMM: C[m,n] (+)= A[m,k] * B[k,n], A and B with arbitrary row/column
+//! Single-precision GEMM: C\[m,n\] (+)= A\[m,k\] * B\[k,n\], A and B with arbitrary row/column
 //! strides (so transposes are free), C row-major with row stride `rsc`.
 //!
 //! Backends, chosen by [`backend`]:
@@ -309,7 +309,7 @@ impl packed::PackB for ShiftedB<'_> {
     }
 }
 
-/// y[o] (+)= sum_i W[o, i] * x[i] for a row-major W [rows, cols]: the matrix-vector product
+/// y\[o\] (+)= sum_i W[o, i] * x\[i\] for a row-major W [rows, cols]: the matrix-vector product
 /// (a GEMM with one column would pad its register tile with zeros). Rows run in parallel in
 /// fixed blocks; each dot product uses 16 f32 lanes summed in a fixed order, so the bits do not
 /// depend on the thread count.

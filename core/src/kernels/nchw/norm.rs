@@ -63,7 +63,7 @@ pub fn batch_stats(n: usize, c: usize, hw: usize, x: &[f32], mean: &mut [f32], v
     }
 }
 
-/// y = x * scale[c] + shift[c] with scale = gamma / sqrt(var + eps), shift = beta - mean * scale.
+/// y = x * scale\[c\] + shift\[c\] with scale = gamma / sqrt(var + eps), shift = beta - mean * scale.
 #[allow(clippy::too_many_arguments)]
 pub fn batchnorm_apply(
     n: usize,

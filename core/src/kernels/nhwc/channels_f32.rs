@@ -56,7 +56,7 @@ impl Weights {
     }
 }
 
-/// y[c * rows + r] = bias[r] + sum_k w[r][k] x[c][k] for `cols` im2col rows of `k_pad` values.
+/// y[c * rows + r] = bias\[r\] + sum_k w\[r\]\[k\] x\[c\]\[k\] for `cols` im2col rows of `k_pad` values.
 ///
 /// # Panics
 /// If the kernel is not [`available`] or the slices are short.

@@ -1,5 +1,5 @@
 //! int8 dot products vectorised over output channels, on x86_64 with AVX-512 VNNI: the same
-//! sums as [`super::dots_int8::dots`] (out[c * rows + r] = sum_k w[r][k] x[c][k] over im2col
+//! sums as [`super::dots_int8::dots`] (out[c * rows + r] = sum_k w\[r\]\[k\] x\[c\]\[k\] over im2col
 //! rows), without its horizontal reductions.
 //!
 //! [`super::dots_int8`] vectorises along k, so every output ends with a 16-lane horizontal sum,
@@ -9,7 +9,7 @@
 //! one output channel and a 12-pixel x 32-channel tile stays in 24 registers until it is stored.
 //!
 //! `vpdpbusd` multiplies unsigned by signed bytes. Activations after a ReLU are >= 0 and go in
-//! as they are; any other input is offset by 128 (`x ^ 0x80`, exact) and 128 * sum_k w[r][k] is
+//! as they are; any other input is offset by 128 (`x ^ 0x80`, exact) and 128 * sum_k w\[r\]\[k\] is
 //! subtracted at the end. Integer sums are exact in any order (int32 wrapping, as the reference),
 //! so the outputs are [`super::dots_int8::dots_reference`]'s bit for bit (tests/tests/infer.rs).
 
@@ -38,7 +38,7 @@ pub struct Weights {
     pub k_pad: usize,
     /// `[k_pad / 4][rows][4]`.
     pub values: Vec<i8>,
-    /// 128 * sum_k w[r][k] per row (wrapping).
+    /// 128 * sum_k w\[r\]\[k\] per row (wrapping).
     pub offset_sums: Vec<i32>,
 }
 
@@ -65,7 +65,7 @@ impl Weights {
     }
 }
 
-/// out[c * rows + r] = sum_k w[r][k] x[c][k] for `cols` im2col rows of `k_pad` bytes.
+/// out[c * rows + r] = sum_k w\[r\]\[k\] x\[c\]\[k\] for `cols` im2col rows of `k_pad` bytes.
 ///
 /// # Panics
 /// If the kernel is not [`available`] or the slices are short.

@@ -1,11 +1,11 @@
 //! Dot products of f32 rows for the planned forward engine (`infer::f32`), with the bias added.
 //!
-//! Layout as in [`super::dots_int8`]: weights [rows][k_pad], activations [cols][k_pad], the
+//! Layout as in [`super::dots_int8`]: weights \[rows\]\[k_pad\], activations \[cols\]\[k_pad\], the
 //! same `k_pad` (a multiple of [`LANES`], zero-padded); out[c * rows + r].
 //!
 //! The order of every floating-point operation is part of the specification, so the result is
 //! the same bits on every CPU and with any number of threads: lane i (0..8) accumulates
-//! s[i] += w[k] * x[k] for k = i, i + 8, ... (product rounded, then sum rounded: no fused
+//! s\[i\] += w\[k\] * x\[k\] for k = i, i + 8, ... (product rounded, then sum rounded: no fused
 //! multiply-add), then out = ((s0 + s4) + (s1 + s5)) + ((s2 + s6) + (s3 + s7)) + bias.
 //! [`dots_reference`] writes that order as plain loops; the AVX2 kernel performs the same
 //! operations on 4 x 2 tiles of (row, column) pairs with the eight lanes in one register, which
@@ -15,7 +15,7 @@
 /// Lanes of partial sums per dot product; `k_pad` must be a multiple of it.
 pub const LANES: usize = 8;
 
-/// The specification: out[c * rows + r] = dot(w[r], x[c]) + bias[r] in the order above.
+/// The specification: out[c * rows + r] = dot(w\[r\], x\[c\]) + bias\[r\] in the order above.
 pub fn dots_reference(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
     for c in 0..cols {
         let xc = &x[c * k_pad..][..k_pad];

@@ -1,8 +1,8 @@
 //! Integer kernels of the int8 forward engine: dot products of int8 rows accumulated in int32,
 //! and the fused epilogue (bias, fixed-point requantisation, ReLU, clamp to int8).
 //!
-//! Layout: a weight matrix is [rows][k_pad] and an activation matrix [cols][k_pad], both int8
-//! row-major with the same `k_pad` (a multiple of [`K_ALIGN`](super::K_ALIGN), zero-padded), so every dot
+//! Layout: a weight matrix is \[rows\]\[k_pad\] and an activation matrix \[cols\]\[k_pad\], both int8
+//! row-major with the same `k_pad` (a multiple of [`K_ALIGN`], zero-padded), so every dot
 //! product runs over contiguous memory. Sums are exact in int32 for k <= 2^17 (|w|, |x| <= 127),
 //! so every kernel gives the same bits as the plain loop whatever its order of summation.
 //!
@@ -16,7 +16,7 @@ use super::requant::Requant;
 use super::{K_ALIGN, MAX_K};
 use std::prelude::v1::*;
 
-/// out[c * rows + r] = sum_k w[r][k] x[c][k] for r < rows, c < cols (plain loops).
+/// out[c * rows + r] = sum_k w\[r\]\[k\] x\[c\]\[k\] for r < rows, c < cols (plain loops).
 pub fn dots_reference(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
     for c in 0..cols {
         let xc = &x[c * k_pad..(c + 1) * k_pad];
@@ -59,7 +59,7 @@ pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mu
     dots_reference(w, rows, x, cols, k_pad, out)
 }
 
-/// The epilogue for one output vector: y[r] = clamp(requant[r](acc[r] + bias[r]), lo, 127),
+/// The epilogue for one output vector: y\[r\] = clamp(requant\[r\](acc\[r\] + bias\[r\]), lo, 127),
 /// lo = 0 with ReLU, -127 without. Symmetric int8: -128 is never produced.
 ///
 /// Written without data-dependent branches (half the pre-activations are negative, and a

@@ -3,8 +3,8 @@
 //! of pixels and pooling happens as soon as its two input rows exist (the plan sizes `cols` and
 //! `rows` for that). The precision-specific part, dot products plus epilogue for a batch of
 //! pixels, is the caller's closure; the engines split it over threads in chunks of
-//! [`PAR_PIXELS`] pixels. Kernels that read the input themselves use [`conv_layer_by_rows`];
-//! Winograd, whose outputs come as 2x2 tiles, ends each tile row with [`store_tile_row`].
+//! `PAR_PIXELS` pixels. Kernels that read the input themselves use `conv_layer_by_rows`;
+//! Winograd, whose outputs come as 2x2 tiles, ends each tile row with `store_tile_row`.
 
 use super::ConvGeom;
 #[cfg(feature = "rayon")]

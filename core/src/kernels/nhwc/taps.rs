@@ -38,7 +38,7 @@ pub enum TapsLayout {}
 pub type Weights = Relaid<TapsLayout>;
 
 impl Relaid<TapsLayout> {
-    /// From an int8 conv layer's weights ([cout][k_pad], columns (ky, kx, cin)).
+    /// From an int8 conv layer's weights (\[cout\]\[k_pad\], columns (ky, kx, cin)).
     pub fn new(w: &[i8], g: &ConvGeom) -> Weights {
         assert!(eligible(g) && w.len() >= g.cout * g.k_pad);
         let (cin, cout) = (g.cin, g.cout);
@@ -56,7 +56,7 @@ impl Relaid<TapsLayout> {
 }
 
 /// The direct sums (bias not added) of output pixels `p0 .. p0 + n` (row-major over the whole
-/// side x side output) into `acc` ([n][cout]).
+/// side x side output) into `acc` (\[n\]\[cout\]).
 ///
 /// # Panics
 /// If the geometry is not [`eligible`], the buffers are short, or this CPU lacks AVX2.

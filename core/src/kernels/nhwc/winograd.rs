@@ -88,7 +88,7 @@ fn u_index(cin: usize, cout: usize, xi: usize, co: usize, ci: usize) -> usize {
 }
 
 impl Relaid<WinogradLayout> {
-    /// Transforms an int8 conv layer's weights ([cout][k_pad], columns (ky, kx, cin)).
+    /// Transforms an int8 conv layer's weights (\[cout\]\[k_pad\], columns (ky, kx, cin)).
     pub fn new(w: &[i8], g: &ConvGeom) -> Weights {
         assert!(eligible(g) && w.len() >= g.cout * g.k_pad);
         let (cin, cout) = (g.cin, g.cout);
@@ -143,7 +143,7 @@ const FEEDS: [Feeds; 16] = {
 };
 
 /// One work item of one tile row: tiles `t0 .. t0 + nt` of output rows `y0, y0 + 1` of a 3x3
-/// same conv on NHWC int8 `src` (side x side x cin). On return `acc` ([nt][4][cout], output
+/// same conv on NHWC int8 `src` (side x side x cin). On return `acc` (\[nt\]\[4\]\[cout\], output
 /// o = 2 dy + dx of each tile) holds the direct convolution's int32 sums, bias not added.
 /// `v` is scratch of 16 * nt * cin values.
 ///
@@ -517,7 +517,7 @@ mod neon {
 /// rows) at a time, split over threads in items of [`chunk_tiles`] tiles. Each item
 /// uses its own part of `cols` for the transformed inputs and then for its int8 outputs (tile
 /// by tile), and of `acc` for the sums; pooling or the copy into `dst` follows in order
-/// ([`store_tile_row`]).
+/// (`store_tile_row`).
 #[allow(clippy::too_many_arguments)]
 pub fn layer(
     g: &ConvGeom,

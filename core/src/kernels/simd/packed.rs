@@ -1,4 +1,4 @@
-//! The packed GEMM driver: C[m,n] (+)= A[m,k] * B[k,n], A dense with strides, B from any
+//! The packed GEMM driver: C\[m,n\] (+)= A\[m,k\] * B\[k,n\], A dense with strides, B from any
 //! [`PackB`] source, C row-major at row stride `rsc`.
 //!
 //! Loops, outermost first: N in blocks of `NC`, K in blocks of `KC` (the B block is packed into
