@@ -98,6 +98,7 @@ pub fn give(v: Vec<f32>) {
 pub struct Scratch(Vec<f32>);
 
 impl Scratch {
+    /// A buffer of `len` floats from the cache (contents unspecified but initialised).
     pub fn new(len: usize) -> Scratch {
         Scratch(take_scratch(len))
     }

@@ -7,23 +7,77 @@ use std::prelude::v1::*;
 /// Everything that can go wrong inside the core. Plain enum (no `thiserror`: the crate is no_std).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Error {
-    /// Shapes that do not fit together. `expected`/`got` are human-readable shape descriptions.
-    Shape { op: &'static str, expected: String, got: String },
+    /// Shapes that do not fit together.
+    Shape {
+        /// The operation that found them.
+        op: &'static str,
+        /// What it needed, as a human-readable shape description.
+        expected: String,
+        /// What it was given.
+        got: String,
+    },
     /// A tensor with no elements where the op needs at least one.
-    Empty { op: &'static str, what: &'static str },
+    Empty {
+        /// The operation.
+        op: &'static str,
+        /// Which of its inputs was empty.
+        what: &'static str,
+    },
     /// A NaN or infinite value where only finite values make sense.
-    NonFinite { op: &'static str, what: &'static str, index: usize, value: f32 },
+    NonFinite {
+        /// The operation.
+        op: &'static str,
+        /// Which of its inputs or outputs.
+        what: &'static str,
+        /// The first such value's flat index.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
     /// A parameter outside its valid range (stride 0, dropout p = 1, ...).
-    InvalidArgument { op: &'static str, detail: String },
+    InvalidArgument {
+        /// The operation (or the reader, the format, the config).
+        op: &'static str,
+        /// What is wrong, naming the values.
+        detail: String,
+    },
     /// A class label outside `0..classes`.
-    Label { op: &'static str, index: usize, label: u32, classes: usize },
+    Label {
+        /// The operation.
+        op: &'static str,
+        /// The label's position.
+        index: usize,
+        /// The label.
+        label: u32,
+        /// Number of classes.
+        classes: usize,
+    },
     /// A `Var` or parameter id that does not belong to this tape / store.
-    UnknownVar { op: &'static str, index: usize },
+    UnknownVar {
+        /// The operation.
+        op: &'static str,
+        /// The index that was not found.
+        index: usize,
+    },
     /// Geometry that has no well-defined answer: collinear or coincident corners, a singular or
     /// non-finite matrix, a point mapped to infinity.
-    Degenerate { op: &'static str, detail: String },
+    Degenerate {
+        /// The operation.
+        op: &'static str,
+        /// The points or matrix concerned.
+        detail: String,
+    },
     /// A gradient (or parameter) that turned NaN/Inf, named by the parameter.
-    NonFiniteParam { op: &'static str, param: String, index: usize, value: f32 },
+    NonFiniteParam {
+        /// The operation (the optimiser step).
+        op: &'static str,
+        /// The parameter's name.
+        param: String,
+        /// The first such value's flat index.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
 }
 
 impl fmt::Display for Error {
@@ -54,6 +108,7 @@ impl fmt::Display for Error {
 #[cfg(feature = "std")]
 impl std::error::Error for Error {}
 
+/// The core's result type.
 pub type Result<T> = core::result::Result<T, Error>;
 
 /// Formats a shape as `[a, b, c]` for error messages.

@@ -16,6 +16,7 @@ impl<T: Copy + Default, const N: usize> List<T, N> {
     /// Room for `N` values.
     pub const CAPACITY: usize = N;
 
+    /// An empty list.
     pub fn new() -> Self {
         List { len: 0, items: [T::default(); N] }
     }

@@ -49,6 +49,7 @@ enum homnet_status {
 // A loaded model: fill it with `homnet_model_load`; the caller owns its memory (a local, a
 // static, a struct member). Its contents are private.
 struct homnet_model {
+  // Private: written by `homnet_model_load`, read by the other functions.
   uint64_t opaque[HOMNET_MODEL_WORDS];
 };
 

@@ -29,6 +29,7 @@
 
 #![cfg_attr(not(feature = "std"), no_std)]
 #![allow(non_camel_case_types)]
+#![warn(missing_docs)]
 
 use core::ffi::c_char;
 use core::mem::{align_of, size_of};
@@ -81,6 +82,7 @@ pub const HOMNET_MAX_STAGES: usize = 8;
 /// static, a struct member). Its contents are private.
 #[repr(C)]
 pub struct homnet_model {
+    /// Private: written by `homnet_model_load`, read by the other functions.
     pub opaque: [u64; HOMNET_MODEL_WORDS],
 }
 

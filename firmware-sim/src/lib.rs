@@ -13,6 +13,7 @@
 //! Pairs file: `u32` little-endian count, then per pair 2 x P x P bytes (A then B, u8 pixels).
 
 #![no_std]
+#![warn(missing_docs)]
 
 extern crate alloc;
 
@@ -36,6 +37,7 @@ pub struct BumpHeap<const N: usize> {
 unsafe impl<const N: usize> Sync for BumpHeap<N> {}
 
 impl<const N: usize> BumpHeap<N> {
+    /// An empty heap of N bytes.
     pub const fn new() -> BumpHeap<N> {
         BumpHeap { heap: core::cell::UnsafeCell::new([0; N]), next: core::sync::atomic::AtomicUsize::new(0) }
     }

@@ -7,6 +7,7 @@ use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
+/// The gradients a backward sweep produced: per parameter and per input that asked for one.
 #[derive(Debug, Default)]
 pub struct Gradients {
     /// Indexed by `ParamId`; None for parameters the loss does not depend on.

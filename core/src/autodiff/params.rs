@@ -10,6 +10,7 @@ use std::prelude::v1::*;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct ParamId(pub usize);
 
+/// Every trainable parameter and buffer by name, in registration (forward) order.
 #[derive(Debug, Default)]
 pub struct ParamStore {
     names: Vec<String>,
@@ -36,6 +37,7 @@ impl PartialEq for ParamStore {
 }
 
 impl ParamStore {
+    /// An empty store.
     pub fn new() -> ParamStore {
         ParamStore::default()
     }
@@ -54,10 +56,12 @@ impl ParamStore {
         Ok(ParamId(self.values.len() - 1))
     }
 
+    /// Number of parameters.
     pub fn len(&self) -> usize {
         self.values.len()
     }
 
+    /// True if there are none.
     pub fn is_empty(&self) -> bool {
         self.values.is_empty()
     }
@@ -92,10 +96,12 @@ impl ParamStore {
         Ok(())
     }
 
+    /// The name parameter `id` was registered under.
     pub fn name(&self, id: ParamId) -> &str {
         &self.names[id.0]
     }
 
+    /// The parameter registered as `name`, if any.
     pub fn find(&self, name: &str) -> Option<ParamId> {
         self.names.iter().position(|n| n == name).map(ParamId)
     }

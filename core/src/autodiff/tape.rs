@@ -31,53 +31,90 @@ impl Var {
 pub enum Op {
     /// A leaf: network input or target-free constant; `requires_grad` for gradient checks.
     Input {
+        /// Whether gradients flow into this input (gradient checks).
         requires_grad: bool,
     },
     /// A parameter leaf from the borrowed `ParamStore`.
     Param(ParamId),
+    /// y = conv(x, w) + b, NCHW, square stride and zero padding.
     Conv2d {
+        /// The input [N, C, H, W].
         x: Var,
+        /// The weight [M, C, KH, KW].
         w: Var,
+        /// The bias [M], if any.
         b: Option<Var>,
+        /// Stride in both directions.
         stride: usize,
+        /// Zero padding on every side.
         pad: usize,
     },
+    /// BatchNorm over the channels of x [N, C, H, W].
     BatchNorm {
+        /// The input.
         x: Var,
+        /// The scale [C].
         gamma: Var,
+        /// The shift [C].
         beta: Var,
+        /// The statistics the forward pass normalised with (the batch's in training, the running ones in eval).
         stats: Stats,
+        /// Added to the variance.
         eps: f32,
+        /// True: batch statistics (their gradient flows); false: fixed running statistics.
         training: bool,
     },
+    /// y = max(x, 0).
     Relu {
+        /// The input.
         x: Var,
     },
+    /// 2x2 max pool, stride 2.
     MaxPool2 {
+        /// The input.
         x: Var,
+        /// Per output, which of its 4 inputs was the maximum (0..4).
         argmax: Vec<u8>,
     },
+    /// y = x w^T + b.
     Linear {
+        /// The input [N, I].
         x: Var,
+        /// The weight [O, I].
         w: Var,
+        /// The bias [O], if any.
         b: Option<Var>,
     },
+    /// y = x * mask (inverted dropout).
     Dropout {
+        /// The input.
         x: Var,
+        /// 0 or 1 / (1 - p) per element.
         mask: Vec<f32>,
     },
+    /// [N, ...] -> [N, prod(...)], no copy of meaning.
     Flatten {
+        /// The input.
         x: Var,
     },
+    /// Mean squared error over every element.
     Mse {
+        /// The prediction.
         pred: Var,
+        /// The target, same shape.
         target: Tensor,
     },
+    /// Softmax cross-entropy over `groups` groups of `classes` logits per row, averaged.
     SoftmaxCe {
+        /// The logits [N, groups * classes].
         logits: Var,
+        /// The class of each group [N * groups].
         labels: Vec<u32>,
+        /// Groups per row (8 coordinates for the classification head).
         groups: usize,
+        /// Classes per group (bins).
         classes: usize,
+        /// The softmax the forward pass computed (the backward needs it).
         probs: Tensor,
     },
 }
@@ -104,8 +141,11 @@ impl Op {
 /// Wall time of one node's backward, from `Tape::backward_profiled`.
 #[derive(Debug, Clone, Copy)]
 pub struct NodeTime {
+    /// The node.
     pub var: Var,
+    /// Its op's name.
     pub op: &'static str,
+    /// Seconds its backward took.
     pub seconds: f64,
 }
 
@@ -122,6 +162,7 @@ struct Node {
     requires_grad: bool,
 }
 
+/// The record of a forward pass: every node's op and value, in order, over a borrowed parameter store; [`Tape::backward`] sweeps it in reverse (no recursion).
 pub struct Tape<'p> {
     params: &'p ParamStore,
     nodes: Vec<Node>,
@@ -129,6 +170,7 @@ pub struct Tape<'p> {
 }
 
 impl<'p> Tape<'p> {
+    /// An empty tape over `params`.
     pub fn new(params: &'p ParamStore) -> Tape<'p> {
         Tape { params, nodes: Vec::new(), param_vars: vec![None; params.len()] }
     }
@@ -156,10 +198,12 @@ impl<'p> Tape<'p> {
         Ok(t.data()[0])
     }
 
+    /// Number of nodes recorded.
     pub fn len(&self) -> usize {
         self.nodes.len()
     }
 
+    /// True if nothing was recorded.
     pub fn is_empty(&self) -> bool {
         self.nodes.is_empty()
     }
@@ -222,6 +266,7 @@ impl<'p> Tape<'p> {
         Ok(v)
     }
 
+    /// Records a convolution of x [N, C, H, W] with w [M, C, KH, KW] and an optional bias [M].
     pub fn conv2d(&mut self, x: Var, w: Var, b: Option<Var>, stride: usize, pad: usize) -> Result<Var> {
         self.check("conv2d", &[x, w])?;
         self.check("conv2d", b.as_slice())?;
@@ -252,18 +297,21 @@ impl<'p> Tape<'p> {
         Ok(self.push(op, y, &[x, gamma, beta]))
     }
 
+    /// Records y = max(x, 0).
     pub fn relu(&mut self, x: Var) -> Result<Var> {
         self.check("relu", &[x])?;
         let y = ops::relu::forward(self.value(x)?)?;
         Ok(self.push(Op::Relu { x }, y, &[x]))
     }
 
+    /// Records a 2x2 max pool (stride 2; H and W must be even).
     pub fn maxpool2(&mut self, x: Var) -> Result<Var> {
         self.check("maxpool2", &[x])?;
         let (y, argmax) = ops::maxpool::forward(self.value(x)?)?;
         Ok(self.push(Op::MaxPool2 { x, argmax }, y, &[x]))
     }
 
+    /// Records y = x w^T + b for x [N, I], w [O, I], b [O].
     pub fn linear(&mut self, x: Var, w: Var, b: Option<Var>) -> Result<Var> {
         self.check("linear", &[x, w])?;
         self.check("linear", b.as_slice())?;

@@ -48,10 +48,12 @@ impl Default for Crc32 {
 }
 
 impl Crc32 {
+    /// A sum not yet fed anything.
     pub fn new() -> Crc32 {
         Crc32::default()
     }
 
+    /// Feeds `bytes`.
     pub fn update(&mut self, bytes: &[u8]) {
         let mut c = self.0;
         for &b in bytes {
@@ -60,6 +62,7 @@ impl Crc32 {
         self.0 = c;
     }
 
+    /// The CRC-32 of everything fed.
     pub fn finish(self) -> u32 {
         self.0 ^ 0xFFFF_FFFF
     }
@@ -169,7 +172,12 @@ pub enum Check {
     /// The file carries no checksum.
     Absent,
     /// The file's bytes sum to `computed`, not to the `stored` value (the file is corrupt).
-    Mismatch { stored: [u8; 8], computed: [u8; 8] },
+    Mismatch {
+        /// The eight hex digits the file carries.
+        stored: [u8; 8],
+        /// The eight hex digits its bytes sum to.
+        computed: [u8; 8],
+    },
     /// The checksum value or the header around it is malformed.
     Malformed(&'static str),
 }

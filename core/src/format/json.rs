@@ -5,26 +5,35 @@
 use crate::error::{Error, Result};
 use std::prelude::v1::*;
 
+/// Deepest nesting the parser accepts.
 pub const MAX_DEPTH: usize = 16;
 
+/// A parsed JSON value (the header reader's tree; objects keep their order).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Json {
+    /// `null`.
     Null,
+    /// `true` or `false`.
     Bool(bool),
+    /// Any number, as f64.
     Number(f64),
+    /// A string, unescaped.
     String(String),
+    /// An array.
     Array(Vec<Json>),
     /// Keys in file order (duplicates refused).
     Object(Vec<(String, Json)>),
 }
 
 impl Json {
+    /// The value of `key`, if this is an object that has it.
     pub fn get(&self, key: &str) -> Option<&Json> {
         match self {
             Json::Object(kv) => kv.iter().find(|(k, _)| k == key).map(|(_, v)| v),
             _ => None,
         }
     }
+    /// The string, if this is one.
     pub fn as_str(&self) -> Option<&str> {
         match self {
             Json::String(s) => Some(s),
@@ -40,12 +49,14 @@ impl Json {
             _ => None,
         }
     }
+    /// The number, if this is one.
     pub fn as_f64(&self) -> Option<f64> {
         match self {
             Json::Number(n) => Some(*n),
             _ => None,
         }
     }
+    /// The items, if this is an array.
     pub fn as_array(&self) -> Option<&[Json]> {
         match self {
             Json::Array(a) => Some(a),

@@ -16,8 +16,11 @@ use std::prelude::v1::*;
 /// carry, so a flip that breaks the checksum's own key is caught too; version-1 files, written
 /// before the checksum existed, are still read, unchecked.
 pub const WEIGHTS: &str = "homnet-weights/2";
+/// Format tag of training checkpoints (weights, optimiser state, progress).
 pub const CHECKPOINT: &str = "homnet-checkpoint/2";
+/// Format tag of quantised int8 models.
 pub const INT8: &str = "homnet-int8/2";
+/// Format tag of fixed pair data sets (`homnet generate`).
 pub const PAIRS: &str = "homnet-pairs/2";
 
 fn tag_error(detail: String) -> Error {
@@ -43,6 +46,7 @@ pub fn check_format(found: Option<&str>, current: &str, checked: bool) -> Result
 /// [`check_format`]'s verdict, allocating nothing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FormatStatus {
+    /// The file may be read.
     Accepted,
     /// The current version without a checksum.
     NeedsChecksum,

@@ -13,15 +13,21 @@ pub const MAX_HEADER: usize = 1 << 20;
 /// Most tensors accepted in one file.
 pub const MAX_TENSORS: usize = 4096;
 
+/// Element types homnet's files use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Dtype {
+    /// 32-bit IEEE float.
     F32,
+    /// 32-bit signed integer.
     I32,
+    /// 8-bit signed integer.
     I8,
+    /// 8-bit unsigned integer.
     U8,
 }
 
 impl Dtype {
+    /// Bytes per element.
     pub fn size(self) -> usize {
         match self {
             Dtype::F32 | Dtype::I32 => 4,
@@ -49,6 +55,7 @@ impl Words<'_> {
     pub fn len(&self) -> usize {
         self.0.len() / 4
     }
+    /// True if there is not one whole word.
     pub fn is_empty(&self) -> bool {
         self.0.len() < 4
     }
@@ -65,16 +72,22 @@ impl Words<'_> {
 /// One tensor, borrowed from the file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TensorView<'a> {
+    /// The tensor's name in the file.
     pub name: String,
+    /// Its element type.
     pub dtype: Dtype,
+    /// Its shape.
     pub shape: Vec<usize>,
+    /// Its data, little-endian, borrowed from the file.
     pub bytes: &'a [u8],
 }
 
 impl<'a> TensorView<'a> {
+    /// Number of elements.
     pub fn len(&self) -> usize {
         self.bytes.len() / self.dtype.size()
     }
+    /// True if the tensor has no elements.
     pub fn is_empty(&self) -> bool {
         self.bytes.is_empty()
     }
@@ -89,6 +102,7 @@ impl<'a> TensorView<'a> {
     pub fn f32_at(&self, i: usize) -> f32 {
         f32::from_le_bytes(self.bytes[4 * i..4 * i + 4].try_into().expect("4 bytes"))
     }
+    /// Element i as i32 (I32), read little-endian.
     pub fn i32_at(&self, i: usize) -> i32 {
         i32::from_le_bytes(self.bytes[4 * i..4 * i + 4].try_into().expect("4 bytes"))
     }
@@ -101,7 +115,9 @@ impl<'a> TensorView<'a> {
 /// A parsed file: tensors in file order (sorted by offset) and the metadata.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SafeTensors<'a> {
+    /// Every tensor, sorted by offset.
     pub tensors: Vec<TensorView<'a>>,
+    /// The `__metadata__` entries, in file order.
     pub metadata: Vec<(String, String)>,
     /// The file carried a checksum and it matched ([`super::checksum`]); false: it had none.
     pub checked: bool,
@@ -112,6 +128,7 @@ fn bad(detail: String) -> Error {
 }
 
 impl<'a> SafeTensors<'a> {
+    /// Reads and checks a whole file (see the module docs); the tensors borrow from `bytes`.
     pub fn parse(bytes: &'a [u8]) -> Result<SafeTensors<'a>> {
         if bytes.len() < 8 {
             return Err(bad(format!("{} bytes: too short for the 8-byte header length", bytes.len())));
@@ -195,6 +212,7 @@ impl<'a> SafeTensors<'a> {
         Ok(SafeTensors { tensors, metadata, checked })
     }
 
+    /// The tensor `name`, or an error naming it.
     pub fn tensor(&self, name: &str) -> Result<&TensorView<'a>> {
         self.tensors.iter().find(|t| t.name == name).ok_or_else(|| bad(format!("tensor '{name}' is missing")))
     }
@@ -208,6 +226,7 @@ impl<'a> SafeTensors<'a> {
         Ok(t)
     }
 
+    /// The metadata value of `key`, if present.
     pub fn meta(&self, key: &str) -> Option<&str> {
         self.metadata.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str())
     }

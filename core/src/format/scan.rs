@@ -306,8 +306,11 @@ fn unescape<'b>(raw: &[u8], buf: &'b mut [u8]) -> R<&'b str> {
 /// One tensor entry, its data borrowed from the file.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RawTensor<'a> {
+    /// Its element type.
     pub dtype: Dtype,
+    /// Its shape.
     pub shape: List<usize, MAX_DIMS>,
+    /// Its data, borrowed from the file.
     pub bytes: &'a [u8],
 }
 

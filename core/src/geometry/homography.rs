@@ -12,6 +12,7 @@ pub struct Homography(pub [f64; 9]);
 const W_EPS: f64 = 1e-12;
 
 impl Homography {
+    /// The identity map.
     pub const IDENTITY: Homography = Homography([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
 
     /// From a row-major array; fails on NaN/Inf or an all-zero matrix.

@@ -20,12 +20,16 @@ use crate::error::{Error, Result};
 use crate::Rng;
 use std::prelude::v1::*;
 
+/// RANSAC's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RansacParams {
     /// Reprojection threshold in pixels of `dst`.
     pub threshold: f64,
+    /// Most hypotheses drawn (fewer when `confidence` is reached).
     pub max_iterations: usize,
+    /// Stop once the chance of having drawn an all-inlier sample reaches this.
     pub confidence: f64,
+    /// Seed of the sampling (results are reproducible).
     pub seed: u64,
 }
 
@@ -39,11 +43,14 @@ impl Default for RansacParams {
 /// The homography and which correspondences are its inliers.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RansacFit {
+    /// The homography refit on the inliers.
     pub h: Homography,
+    /// Per correspondence, whether it is an inlier.
     pub inliers: Vec<bool>,
 }
 
 impl RansacFit {
+    /// Number of inliers.
     pub fn inlier_count(&self) -> usize {
         self.inliers.iter().filter(|&&b| b).count()
     }

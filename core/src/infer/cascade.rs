@@ -19,13 +19,16 @@ use std::prelude::v1::*;
 /// One stage's network.
 #[derive(Debug, Clone, Copy)]
 pub enum StageNet<'m, 'a> {
+    /// An f32 engine model.
     F32(&'m F32Model),
+    /// An int8 engine model.
     Int8(&'m Int8Model<'a>),
 }
 
 /// One regression stage: its network and how its outputs become offsets.
 #[derive(Debug, Clone, Copy)]
 pub struct Stage<'m, 'a> {
+    /// The stage's network.
     pub net: StageNet<'m, 'a>,
     /// Pixels per output unit (metadata `target_scale`).
     pub target_scale: f32,

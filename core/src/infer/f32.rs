@@ -21,18 +21,28 @@ pub const BN_EPS: f32 = 1e-5;
 /// One layer: weights \[rows\]\[k_pad\] (zero padding), bias \[rows\].
 #[derive(Debug, Clone, PartialEq)]
 pub struct FLayer {
+    /// Output channels (rows of the weights).
     pub rows: usize,
+    /// Inputs per output.
     pub k: usize,
+    /// `k` rounded up to the kernels' multiple (the extra columns are zero).
     pub k_pad: usize,
+    /// [rows][k_pad], conv columns ordered (ky, kx, cin).
     pub weights: Vec<f32>,
+    /// [rows], BatchNorm folded in.
     pub bias: Vec<f32>,
 }
 
+/// A network for the f32 engine: BatchNorm folded into the convs, weights in engine order.
 #[derive(Debug, Clone, PartialEq)]
 pub struct F32Model {
+    /// The architecture.
     pub config: NetConfig,
+    /// One layer per conv, in order.
     pub convs: Vec<FLayer>,
+    /// FC1 (columns in NHWC flatten order).
     pub fc1: FLayer,
+    /// The head.
     pub fc2: FLayer,
     /// Per conv layer, its weights re-laid for the fast mode ([`Kernels::FastFma`]) where this
     /// CPU has the kernel (made once at load).

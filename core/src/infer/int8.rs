@@ -23,6 +23,7 @@ use crate::model::config::MAX_CONVS;
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
+/// The format tag of the files this engine reads.
 pub const FORMAT: &str = crate::format::INT8;
 
 /// One quantised layer, borrowed from the file.
@@ -30,6 +31,7 @@ pub const FORMAT: &str = crate::format::INT8;
 pub struct QLayer<'a> {
     /// Output channels.
     pub rows: usize,
+    /// Inputs per output, rounded up to the kernels' multiple.
     pub k_pad: usize,
     /// \[rows\]\[k_pad\]; conv columns ordered (ky, kx, cin), FC1 columns in NHWC flatten order.
     pub weights: &'a [i8],
@@ -38,6 +40,7 @@ pub struct QLayer<'a> {
     /// Hidden layers: requantisation per channel (\[rows\] i32 multipliers, \[rows\] u8 shifts).
     /// Output layer: none.
     pub multiplier: Option<Words<'a>>,
+    /// Hidden layers: the right shift per channel (\[rows\] u8, 1..=62).
     pub shift: Option<&'a [u8]>,
     /// Output layer: y = acc * dequant\[c\] (\[rows\] f32).
     pub dequant: Option<Words<'a>>,
@@ -46,12 +49,18 @@ pub struct QLayer<'a> {
     pub output_scale: Option<f32>,
 }
 
+/// A quantised network borrowed from an int8 file's bytes.
 #[derive(Debug, Clone)]
 pub struct Int8Model<'a> {
+    /// The architecture.
     pub config: NetConfig,
+    /// The real value of one input code (inputs are quantised to q = round(x / scale)).
     pub input_scale: f32,
+    /// One layer per conv, in order.
     pub convs: List<QLayer<'a>, MAX_CONVS>,
+    /// FC1 (columns in NHWC flatten order).
     pub fc1: QLayer<'a>,
+    /// The head (dequantised to f32).
     pub fc2: QLayer<'a>,
     /// Per conv layer, how the fast kernels run it on this CPU (chosen, and any re-laid
     /// weights made, once at load). Empty (a model loaded without allocating): every conv on
@@ -78,15 +87,21 @@ pub enum FastConv {
 /// a benchmark can force ([`Int8Model::force_conv`]) to cover each one on any CPU that runs it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ConvKernel {
+    /// im2col rows and the int8 dot-product kernel.
     Dots,
+    /// Exact integer Winograd F(2x2, 3x3).
     Winograd,
+    /// Tap by tap on channel pairs.
     Taps,
+    /// Products vectorised over output channels (AVX-512 VNNI).
     Channels,
 }
 
 impl ConvKernel {
+    /// Every kernel, the portable one first.
     pub const ALL: [ConvKernel; 4] = [ConvKernel::Dots, ConvKernel::Winograd, ConvKernel::Taps, ConvKernel::Channels];
 
+    /// The kernel's name in benchmarks and errors.
     pub fn name(self) -> &'static str {
         match self {
             ConvKernel::Dots => "dots",
@@ -222,6 +237,7 @@ impl FastConv {
         })
     }
 
+    /// Which kernel this is.
     pub fn kind(&self) -> ConvKernel {
         match self {
             FastConv::Dots => ConvKernel::Dots,
@@ -237,6 +253,7 @@ pub use super::Kernels;
 /// Why a file is not a loadable int8 model, without allocating ([`Int8Model::from_bytes`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LoadError {
+    /// The class of the problem.
     pub kind: LoadErrorKind,
     /// What is wrong, as a fixed sentence.
     pub detail: &'static str,
@@ -284,6 +301,7 @@ impl Name {
         let _ = core::fmt::write(&mut W(&mut n), parts);
         n
     }
+    /// The name as text.
     pub fn as_str(&self) -> &str {
         // Names are built from ASCII parts only.
         core::str::from_utf8(&self.bytes[..self.len as usize]).unwrap_or("")

@@ -32,7 +32,10 @@ pub use plan::{Plan, Precision};
 /// exact mode; `homnet bench infer` times all three.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernels {
+    /// The plain loops: the specification.
     Reference,
+    /// The exact mode: the reference's bits, fast.
     Fast,
+    /// The f32 fast mode: FMA and another summation order where AVX-512F exists.
     FastFma,
 }

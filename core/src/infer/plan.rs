@@ -18,19 +18,24 @@ use std::prelude::v1::*;
 /// Element type of an engine.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Precision {
+    /// 32-bit floats.
     F32,
+    /// 8-bit integer codes.
     Int8,
 }
 
 /// One buffer of the plan.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Region {
+    /// The region's name (`act0`, `act1`, `cols`, `rows`, `acc`, `params`).
     pub name: &'static str,
     /// Byte offset from the (64-byte aligned) arena start.
     pub offset: usize,
+    /// Its size in bytes.
     pub bytes: usize,
     /// Layers (inclusive) during which the region holds data that is still needed.
     pub first_layer: usize,
+    /// Last layer (inclusive) during which it holds live data.
     pub last_layer: usize,
 }
 
@@ -54,13 +59,17 @@ pub fn conv_geometry(cfg: &NetConfig) -> Geometry {
     out
 }
 
+/// Where every buffer of a forward pass lives in the caller's arena.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
+    /// The engine planned for.
     pub precision: Precision,
     /// The network planned for, and its conv geometry (so the forward pass computes nothing
     /// that allocates).
     pub config: NetConfig,
+    /// Per conv layer, its geometry.
     pub geometry: Geometry,
+    /// The arena's regions, disjoint while live.
     pub regions: List<Region, MAX_REGIONS>,
     /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
     pub arena_bytes: usize,
@@ -70,6 +79,7 @@ pub struct Plan {
 pub const ALIGN: usize = 64;
 
 impl Plan {
+    /// The plan of `cfg` for `precision`; an error if the config is inconsistent.
     pub fn new(cfg: &NetConfig, precision: Precision) -> Result<Plan> {
         cfg.validate()?;
         let geo = conv_geometry(cfg);
@@ -113,6 +123,7 @@ impl Plan {
         Ok(Plan { precision, config: *cfg, geometry: geo, regions, arena_bytes: off + ALIGN - 1 })
     }
 
+    /// The region named `name` (one of the planned names).
     pub fn region(&self, name: &str) -> &Region {
         self.regions.iter().find(|r| r.name == name).expect("planned region")
     }

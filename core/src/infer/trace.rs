@@ -35,10 +35,13 @@ impl Point {
 /// The values at a [`Point`].
 #[derive(Debug, Clone, Copy)]
 pub enum Values<'a> {
+    /// f32 values.
     F32(&'a [f32]),
     /// Integer codes; the real value of a code q is `q * scale`.
     Int8 {
+        /// The codes.
         codes: &'a [i8],
+        /// The real value of one code (NaN when the file has no output scale).
         scale: f32,
     },
 }
@@ -46,7 +49,10 @@ pub enum Values<'a> {
 /// One traced tensor: NHWC with `shape` = [height, width, channels].
 #[derive(Debug, Clone, Copy)]
 pub struct Tap<'a> {
+    /// Where it was taken.
     pub point: Point,
+    /// [height, width, channels].
     pub shape: [usize; 3],
+    /// The values, borrowed for the callback's duration.
     pub values: Values<'a>,
 }

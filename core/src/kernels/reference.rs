@@ -8,7 +8,9 @@ use super::nchw::ConvShape;
 /// The element types the references run on: f32 (to check the fast kernels) and f64 (for finite
 /// differences in the gradient tests). All arithmetic happens in f64 either way.
 pub trait Real: Copy + PartialOrd + Send + Sync + 'static {
+    /// The value as f64.
     fn to_f64(self) -> f64;
+    /// The f64 value rounded to this type.
     fn from_f64(v: f64) -> Self;
 }
 

@@ -25,6 +25,7 @@ pub struct NetConfig {
     pub fc: usize,
     /// Outputs of the head: 8 (regression) or 8 * 21 (classification).
     pub outputs: usize,
+    /// Drop probability of the dropout layers (training only).
     pub dropout: f32,
 }
 

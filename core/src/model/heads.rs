@@ -59,7 +59,9 @@ pub fn regression_offset(output: f32, scale: f32) -> f32 {
 /// Bin layout of the classification head.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Bins {
+    /// Bins per coordinate.
     pub count: usize,
+    /// The bins cover [-rho, rho], centres evenly spaced.
     pub rho: f32,
 }
 

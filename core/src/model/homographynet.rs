@@ -21,17 +21,26 @@ use std::prelude::v1::*;
 /// One conv block: conv, batch norm, ReLU, optional pool.
 #[derive(Debug, Clone)]
 pub struct ConvBlock {
+    /// 3x3 convolution, no bias.
     pub conv: Conv2d,
+    /// BatchNorm over its channels.
     pub bn: BatchNorm2d,
+    /// Whether a 2x2 max pool follows the ReLU.
     pub pool: bool,
 }
 
+/// HomographyNet's training graph: conv blocks, FC1, the head, their parameters in a `ParamStore`.
 #[derive(Debug, Clone)]
 pub struct HomographyNet {
+    /// The architecture.
     pub config: NetConfig,
+    /// One block per conv, in order.
     pub blocks: Vec<ConvBlock>,
+    /// FC1 (flattened NCHW features to `config.fc`).
     pub fc1: Linear,
+    /// The head (`config.fc` to `config.outputs`).
     pub fc2: Linear,
+    /// Dropout after the last block and after FC1.
     pub dropout: Dropout,
 }
 

@@ -18,20 +18,27 @@ use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
+/// Adam with PyTorch's update rule (module docs), its state part of a checkpoint.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Adam {
+    /// Decay of the first moment.
     pub beta1: f32,
+    /// Decay of the second moment.
     pub beta2: f32,
+    /// Added to the second moment's root.
     pub eps: f32,
+    /// L2 weight decay added to each gradient (0: off).
     pub weight_decay: f32,
     /// Steps taken so far (for the bias corrections); part of a checkpoint.
     pub steps: u64,
     /// First and second moment per parameter (same order as the store); part of a checkpoint.
     pub m: Vec<Tensor>,
+    /// Second moments, same order as `m`.
     pub v: Vec<Tensor>,
 }
 
 impl Adam {
+    /// Adam over every parameter of `store`, moments zero; an error if a setting is out of range.
     pub fn new(store: &ParamStore, beta1: f32, beta2: f32, eps: f32, weight_decay: f32) -> Result<Adam> {
         let ok_beta = |b: f32| (0.0..1.0).contains(&b);
         if !ok_beta(beta1)

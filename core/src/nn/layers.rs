@@ -18,11 +18,16 @@ fn he_normal(shape: &[usize], fan_in: usize, rng: &mut Rng) -> Result<Tensor> {
     Tensor::from_fn(shape, |_| rng.normal() * std)
 }
 
+/// A 2-d convolution layer: its parameters' ids and geometry.
 #[derive(Debug, Clone)]
 pub struct Conv2d {
+    /// The weight [M, C, KH, KW].
     pub weight: ParamId,
+    /// The bias [M], if any.
     pub bias: Option<ParamId>,
+    /// Stride in both directions.
     pub stride: usize,
+    /// Zero padding on every side.
     pub pad: usize,
 }
 
@@ -45,6 +50,7 @@ impl Conv2d {
         Ok(Conv2d { weight, bias, stride, pad })
     }
 
+    /// Records the convolution of x on the tape.
     pub fn forward(&self, tape: &mut Tape, x: Var) -> Result<Var> {
         let w = tape.param(self.weight)?;
         let b = match self.bias {
@@ -55,14 +61,18 @@ impl Conv2d {
     }
 }
 
+/// BatchNorm over the channels of NCHW input.
 #[derive(Debug, Clone)]
 pub struct BatchNorm2d {
+    /// The scale per channel (`{name}.weight`).
     pub gamma: ParamId,
+    /// The shift per channel (`{name}.bias`).
     pub beta: ParamId,
     /// Running mean and (unbiased) variance, updated by training-mode forwards.
     pub running: Stats,
     /// PyTorch's convention: running = (1 - momentum) running + momentum batch.
     pub momentum: f32,
+    /// Added to the variance.
     pub eps: f32,
 }
 
@@ -95,9 +105,12 @@ impl BatchNorm2d {
     }
 }
 
+/// A fully connected layer.
 #[derive(Debug, Clone)]
 pub struct Linear {
+    /// The weight [O, I].
     pub weight: ParamId,
+    /// The bias [O], if any.
     pub bias: Option<ParamId>,
 }
 
@@ -116,6 +129,7 @@ impl Linear {
         Ok(Linear { weight, bias })
     }
 
+    /// Records y = x w^T + b on the tape.
     pub fn forward(&self, tape: &mut Tape, x: Var) -> Result<Var> {
         let w = tape.param(self.weight)?;
         let b = match self.bias {
@@ -126,12 +140,15 @@ impl Linear {
     }
 }
 
+/// Inverted dropout: in training each element is zeroed with probability `p` and the rest scaled by 1 / (1 - p); the identity in eval mode.
 #[derive(Debug, Clone, Copy)]
 pub struct Dropout {
+    /// Drop probability, in [0, 1).
     pub p: f32,
 }
 
 impl Dropout {
+    /// Dropout with probability `p`; an error outside [0, 1).
     pub fn new(p: f32) -> Result<Dropout> {
         crate::ops::dropout::check_p(p)?;
         Ok(Dropout { p })

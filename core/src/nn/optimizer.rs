@@ -8,13 +8,17 @@ use crate::nn::{Adam, Sgd};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
+/// The optimiser a run uses.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Optimizer {
+    /// SGD with momentum.
     Sgd(Sgd),
+    /// Adam.
     Adam(Adam),
 }
 
 impl Optimizer {
+    /// One update of every parameter of `store` from `grads` at learning rate `lr`.
     pub fn step(&mut self, store: &mut ParamStore, grads: &Gradients, lr: f32) -> Result<()> {
         match self {
             Optimizer::Sgd(o) => o.step(store, grads, lr),
@@ -55,6 +59,7 @@ impl Optimizer {
         }
     }
 
+    /// Sets the step count (Adam's bias corrections) when a checkpoint is restored.
     pub fn set_steps(&mut self, steps: u64) {
         if let Optimizer::Adam(o) = self {
             o.steps = steps;

@@ -13,15 +13,19 @@ use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
+/// SGD with momentum (PyTorch's form: v = mu v + g; p -= lr v) and optional L2 weight decay.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sgd {
+    /// Momentum mu.
     pub momentum: f32,
+    /// L2 weight decay added to each gradient (0: off).
     pub weight_decay: f32,
     /// One velocity per parameter (same order as the store); part of a checkpoint.
     pub velocity: Vec<Tensor>,
 }
 
 impl Sgd {
+    /// SGD over every parameter of `store`, velocities zero; an error if a setting is out of range.
     pub fn new(store: &ParamStore, momentum: f32, weight_decay: f32) -> Result<Sgd> {
         if !(0.0..1.0).contains(&momentum) || !(weight_decay >= 0.0 && weight_decay.is_finite()) {
             return Err(Error::InvalidArgument {

@@ -16,6 +16,7 @@ const OP: &str = "batchnorm2d";
 /// Per-channel statistics used by a forward pass (and needed by its backward).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Stats {
+    /// Mean per channel.
     pub mean: Vec<f32>,
     /// Biased variance in training mode; the running variance in eval mode.
     pub var: Vec<f32>,

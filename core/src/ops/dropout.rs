@@ -11,6 +11,7 @@ use std::prelude::v1::*;
 
 const OP: &str = "dropout";
 
+/// Accepts a drop probability in [0, 1).
 pub fn check_p(p: f32) -> Result<()> {
     if (0.0..1.0).contains(&p) {
         Ok(())

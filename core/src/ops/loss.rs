@@ -17,6 +17,7 @@ use crate::kernels::reference;
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
 
+/// Mean squared error over every element of `pred` against `target` (same shape, finite).
 pub fn mse(pred: &Tensor, target: &Tensor) -> Result<f32> {
     expect("mse_loss", "target", target, pred.shape())?;
     pred.check_nonempty("mse_loss", "prediction")?;

@@ -10,6 +10,7 @@ use std::prelude::v1::*;
 
 const OP: &str = "maxpool2";
 
+/// 2x2 max pool, stride 2, of x [N, C, H, W] (H, W even): y and the argmax per output.
 pub fn forward(x: &Tensor) -> Result<(Tensor, Vec<u8>)> {
     let (n, c, h, w) = x.dims4(OP)?;
     if h < 2 || w < 2 {

@@ -7,6 +7,7 @@ use crate::tensor::Tensor;
 
 const OP: &str = "relu";
 
+/// y = max(x, 0), element-wise; x must be finite.
 pub fn forward(x: &Tensor) -> Result<Tensor> {
     let mut y = Tensor::for_overwrite(x.shape())?;
     pointwise::relu_forward(x.data(), y.data_mut());

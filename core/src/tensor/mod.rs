@@ -11,6 +11,7 @@ pub mod ndarray;
 /// hostile shape cannot ask for unbounded memory.
 pub const MAX_ELEMENTS: usize = u32::MAX as usize;
 
+/// A shape and a contiguous row-major f32 buffer (see the module docs).
 #[derive(Debug, PartialEq)]
 pub struct Tensor {
     shape: Vec<usize>,
@@ -64,6 +65,7 @@ impl Tensor {
         Ok(Tensor { shape: shape.to_vec(), data })
     }
 
+    /// A tensor of `shape` filled with zeros.
     pub fn zeros(shape: &[usize]) -> Result<Tensor> {
         let n = numel_checked("Tensor::zeros", shape)?;
         Ok(Tensor { shape: shape.to_vec(), data: crate::buffers::take_zeroed(n) })
@@ -76,6 +78,7 @@ impl Tensor {
         Ok(Tensor { shape: shape.to_vec(), data: crate::buffers::take_scratch(n) })
     }
 
+    /// A tensor of `shape` filled with `value`.
     pub fn full(shape: &[usize], value: f32) -> Result<Tensor> {
         let mut t = Tensor::zeros(shape)?;
         t.data.fill(value);
@@ -88,26 +91,32 @@ impl Tensor {
         Ok(Tensor { shape: shape.to_vec(), data: (0..n).map(f).collect() })
     }
 
+    /// The shape.
     pub fn shape(&self) -> &[usize] {
         &self.shape
     }
 
+    /// Number of dimensions.
     pub fn rank(&self) -> usize {
         self.shape.len()
     }
 
+    /// Number of elements.
     pub fn numel(&self) -> usize {
         self.data.len()
     }
 
+    /// The elements, row-major.
     pub fn data(&self) -> &[f32] {
         &self.data
     }
 
+    /// The elements, row-major, writable.
     pub fn data_mut(&mut self) -> &mut [f32] {
         &mut self.data
     }
 
+    /// The buffer, moved out.
     pub fn into_data(mut self) -> Vec<f32> {
         core::mem::take(&mut self.data)
     }

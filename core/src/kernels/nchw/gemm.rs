@@ -19,8 +19,11 @@ use crate::kernels::simd::{self, packed, Isa};
 /// Which GEMM implementation runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
+    /// matrixmultiply's kernels (any CPU).
     Portable,
+    /// homnet's AVX2 + FMA micro-kernel.
     Avx2,
+    /// homnet's AVX-512F micro-kernel.
     Avx512,
 }
 

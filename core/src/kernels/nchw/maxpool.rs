@@ -8,6 +8,7 @@ use crate::kernels::par;
 /// Planes per parallel task.
 const PLANES_PER_TASK: usize = 8;
 
+/// 2x2 max pool, stride 2, over `planes` planes of h x w (even): y gets the maxima, `argmax` which of the 4 inputs (0..4, row-major) won; ties go to the first.
 pub fn maxpool2_forward(planes: usize, h: usize, w: usize, x: &[f32], y: &mut [f32], argmax: &mut [u8]) {
     let (oh, ow) = (h / 2, w / 2);
     assert!(x.len() == planes * h * w && y.len() == planes * oh * ow && argmax.len() == y.len());

@@ -29,22 +29,26 @@ pub enum GradOut<T> {
 }
 
 impl<T> GradOut<T> {
+    /// True for `Overwrite`.
     pub fn is_overwrite(&self) -> bool {
         matches!(self, GradOut::Overwrite(_))
     }
 
+    /// The buffer, whichever the mode.
     pub fn get(&self) -> &T {
         match self {
             GradOut::Accumulate(t) | GradOut::Overwrite(t) => t,
         }
     }
 
+    /// The buffer, the mode dropped.
     pub fn into_inner(self) -> T {
         match self {
             GradOut::Accumulate(t) | GradOut::Overwrite(t) => t,
         }
     }
 
+    /// The same mode over `f` of the buffer.
     pub fn map<U>(self, f: impl FnOnce(T) -> U) -> GradOut<U> {
         match self {
             GradOut::Accumulate(t) => GradOut::Accumulate(f(t)),
@@ -61,7 +65,12 @@ impl<T> GradOut<T> {
 #[derive(Debug)]
 pub enum ElemGrad<'a, T: ?Sized> {
     /// dy read, dx accumulated or overwritten.
-    Apart { dy: &'a T, dx: GradOut<&'a mut T> },
+    Apart {
+        /// The output gradient.
+        dy: &'a T,
+        /// The input gradient, accumulated or overwritten.
+        dx: GradOut<&'a mut T>,
+    },
     /// The buffer holds dy on entry and dx on return.
     InPlace(&'a mut T),
 }
@@ -69,16 +78,27 @@ pub enum ElemGrad<'a, T: ?Sized> {
 /// The geometry of a 2-d convolution over NCHW input with an [M, C, KH, KW] weight.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConvShape {
+    /// Batch.
     pub n: usize,
+    /// Input channels.
     pub c: usize,
+    /// Input height.
     pub h: usize,
+    /// Input width.
     pub w: usize,
+    /// Output channels.
     pub m: usize,
+    /// Kernel height.
     pub kh: usize,
+    /// Kernel width.
     pub kw: usize,
+    /// Stride in both directions.
     pub stride: usize,
+    /// Zero padding on every side.
     pub pad: usize,
+    /// Output height.
     pub oh: usize,
+    /// Output width.
     pub ow: usize,
 }
 

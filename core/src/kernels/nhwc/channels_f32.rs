@@ -30,9 +30,13 @@ pub fn available() -> bool {
 /// A layer's weights as `[k_pad][rows]`, and its bias.
 #[derive(Clone, PartialEq)]
 pub struct Weights {
+    /// Output channels.
     pub rows: usize,
+    /// Inputs per output, padded.
     pub k_pad: usize,
+    /// The weights in the kernel's layout.
     pub values: Vec<f32>,
+    /// The bias per output channel.
     pub bias: Vec<f32>,
 }
 

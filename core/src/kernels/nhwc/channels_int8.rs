@@ -34,7 +34,9 @@ pub fn available() -> bool {
 /// A layer's weights in this kernel's layout, with the per-row sums for the offset path.
 #[derive(Clone, PartialEq, Eq)]
 pub struct Weights {
+    /// Output channels.
     pub rows: usize,
+    /// Inputs per output, padded.
     pub k_pad: usize,
     /// `[k_pad / 4][rows][4]`.
     pub values: Vec<i8>,

@@ -47,15 +47,22 @@ pub fn padded(k: usize) -> usize {
 /// to `k_pad`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ConvGeom {
+    /// Input side (square).
     pub side: usize,
+    /// Input channels.
     pub cin: usize,
+    /// Output channels.
     pub cout: usize,
+    /// Whether a 2x2 max pool follows.
     pub pool: bool,
+    /// Inputs per output pixel: 9 * cin.
     pub k: usize,
+    /// `k` rounded up to the kernels' multiple.
     pub k_pad: usize,
 }
 
 impl ConvGeom {
+    /// Output side: the input side, halved when the layer pools.
     pub fn out_side(&self) -> usize {
         if self.pool {
             self.side / 2
@@ -70,8 +77,11 @@ impl ConvGeom {
 /// cannot be handed to the other.
 #[derive(Clone, PartialEq, Eq)]
 pub struct Relaid<L> {
+    /// Input channels.
     pub cin: usize,
+    /// Output channels.
     pub cout: usize,
+    /// The re-laid values, in the layout `L` names.
     pub values: Vec<i16>,
     layout: core::marker::PhantomData<L>,
 }

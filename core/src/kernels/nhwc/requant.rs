@@ -16,7 +16,9 @@
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(C)]
 pub struct Requant {
+    /// Fixed-point multiplier (Q31).
     pub multiplier: i32,
+    /// Right shift after the multiply (1..=62).
     pub shift: u32,
 }
 

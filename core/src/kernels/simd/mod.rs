@@ -23,7 +23,9 @@ mod avx512;
 /// An instruction set with a micro-kernel here.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Isa {
+    /// AVX2 with FMA (256-bit).
     Avx2,
+    /// AVX-512F (512-bit).
     Avx512,
 }
 

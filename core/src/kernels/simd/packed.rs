@@ -22,13 +22,17 @@ pub const MC: usize = 128;
 /// `dst` laid out as `dst[p * nr + jj]` (p relative to p0, jj relative to j0), for `cols <= nr`,
 /// and zeros in the columns `cols..nr`.
 pub trait PackB: Sync {
+    /// Writes the block described above into `dst`.
     fn pack(&self, p0: usize, kc: usize, j0: usize, cols: usize, nr: usize, dst: &mut [f32]);
 }
 
 /// A dense B with row stride `rs` and column stride `cs`.
 pub struct DenseB<'a> {
+    /// The elements.
     pub data: &'a [f32],
+    /// Distance between rows.
     pub rs: usize,
+    /// Distance between columns.
     pub cs: usize,
 }
 
