@@ -42,7 +42,7 @@ pub enum Op {
         x: Var,
         /// The weight [M, C, KH, KW].
         w: Var,
-        /// The bias [M], if any.
+        /// The bias \[M\], if any.
         b: Option<Var>,
         /// Stride in both directions.
         stride: usize,
@@ -53,9 +53,9 @@ pub enum Op {
     BatchNorm {
         /// The input.
         x: Var,
-        /// The scale [C].
+        /// The scale \[C\].
         gamma: Var,
-        /// The shift [C].
+        /// The shift \[C\].
         beta: Var,
         /// The statistics the forward pass normalised with (the batch's in training, the running ones in eval).
         stats: Stats,
@@ -82,7 +82,7 @@ pub enum Op {
         x: Var,
         /// The weight [O, I].
         w: Var,
-        /// The bias [O], if any.
+        /// The bias \[O\], if any.
         b: Option<Var>,
     },
     /// y = x * mask (inverted dropout).
@@ -266,7 +266,7 @@ impl<'p> Tape<'p> {
         Ok(v)
     }
 
-    /// Records a convolution of x [N, C, H, W] with w [M, C, KH, KW] and an optional bias [M].
+    /// Records a convolution of x [N, C, H, W] with w [M, C, KH, KW] and an optional bias \[M\].
     pub fn conv2d(&mut self, x: Var, w: Var, b: Option<Var>, stride: usize, pad: usize) -> Result<Var> {
         self.check("conv2d", &[x, w])?;
         self.check("conv2d", b.as_slice())?;
@@ -311,7 +311,7 @@ impl<'p> Tape<'p> {
         Ok(self.push(Op::MaxPool2 { x, argmax }, y, &[x]))
     }
 
-    /// Records y = x w^T + b for x [N, I], w [O, I], b [O].
+    /// Records y = x w^T + b for x [N, I], w [O, I], b \[O\].
     pub fn linear(&mut self, x: Var, w: Var, b: Option<Var>) -> Result<Var> {
         self.check("linear", &[x, w])?;
         self.check("linear", b.as_slice())?;

@@ -27,9 +27,9 @@ pub struct FLayer {
     pub k: usize,
     /// `k` rounded up to the kernels' multiple (the extra columns are zero).
     pub k_pad: usize,
-    /// [rows][k_pad], conv columns ordered (ky, kx, cin).
+    /// \[rows\]\[k_pad\], conv columns ordered (ky, kx, cin).
     pub weights: Vec<f32>,
-    /// [rows], BatchNorm folded in.
+    /// \[rows\], BatchNorm folded in.
     pub bias: Vec<f32>,
 }
 

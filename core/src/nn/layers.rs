@@ -23,7 +23,7 @@ fn he_normal(shape: &[usize], fan_in: usize, rng: &mut Rng) -> Result<Tensor> {
 pub struct Conv2d {
     /// The weight [M, C, KH, KW].
     pub weight: ParamId,
-    /// The bias [M], if any.
+    /// The bias \[M\], if any.
     pub bias: Option<ParamId>,
     /// Stride in both directions.
     pub stride: usize,
@@ -110,7 +110,7 @@ impl BatchNorm2d {
 pub struct Linear {
     /// The weight [O, I].
     pub weight: ParamId,
-    /// The bias [O], if any.
+    /// The bias \[O\], if any.
     pub bias: Option<ParamId>,
 }
 

@@ -27,7 +27,7 @@ pub fn shape(x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: usize, pad: usi
     ConvShape::new(n, c, h, wd, m, kh, kw, stride, pad)
 }
 
-/// y = conv(x, w) + b for x [N, C, H, W], w [M, C, KH, KW], b [M]; shapes checked, then the im2col + GEMM kernel.
+/// y = conv(x, w) + b for x [N, C, H, W], w [M, C, KH, KW], b \[M\]; shapes checked, then the im2col + GEMM kernel.
 pub fn forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: usize, pad: usize) -> Result<Tensor> {
     let s = shape(x, w, b, stride, pad)?;
     let mut y = Tensor::for_overwrite(&[s.n, s.m, s.oh, s.ow])?;

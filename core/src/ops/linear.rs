@@ -27,7 +27,7 @@ fn dims(x: &Tensor, w: &Tensor) -> Result<(usize, usize, usize)> {
     Ok((n, i, o))
 }
 
-/// y = x w^T + b for x [N, I], w [O, I], b [O]; shapes checked.
+/// y = x w^T + b for x [N, I], w [O, I], b \[O\]; shapes checked.
 pub fn forward(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     let (n, i, o) = dims(x, w)?;
     if let Some(b) = b {
