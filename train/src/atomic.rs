@@ -40,6 +40,7 @@ pub struct Sealer<'a> {
 }
 
 impl Sealer<'_> {
+    /// Writes `bytes` and adds them to the sum.
     pub fn put(&mut self, bytes: &[u8]) -> Result<()> {
         self.sum.update(bytes);
         self.w.write_all(bytes).map_err(|e| Error::io(self.tmp, e))

@@ -17,6 +17,7 @@ use homnet_core::{Rng, Tensor};
 use serde_json::json;
 use std::time::Instant;
 
+/// The median of `v` (the mean of the middle two for an even count; NaN for none).
 pub fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).expect("finite timings"));
     let n = v.len();

@@ -19,7 +19,9 @@ use std::path::PathBuf;
 
 /// The stages of a cascade, in order, each loaded from its file.
 pub struct Cascade {
+    /// The stages' models, stage 1 first.
     pub stages: Vec<Model>,
+    /// The files they were loaded from.
     pub paths: Vec<PathBuf>,
 }
 

@@ -25,7 +25,9 @@ use homnet_core::Tensor;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// Format tag of weights files.
 pub const WEIGHTS_FORMAT: &str = homnet_core::format::WEIGHTS;
+/// Format tag of checkpoints.
 pub const CHECKPOINT_FORMAT: &str = homnet_core::format::CHECKPOINT;
 
 /// Writes named F32 tensors and metadata as a safetensors file, atomically, sealed with the
@@ -63,7 +65,9 @@ pub fn write_tensors(
 
 /// A safetensors file read back: F32 tensors by name and the metadata.
 pub struct TensorFile {
+    /// The tensors by name.
     pub tensors: BTreeMap<String, Tensor>,
+    /// The metadata by key.
     pub metadata: BTreeMap<String, String>,
 }
 

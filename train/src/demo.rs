@@ -12,16 +12,24 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+/// The bundled model the demo runs by default.
 pub const DEFAULT_MODEL: &str = crate::bundled::MODEL;
 
+/// What `homnet demo` runs on and where it writes.
 pub struct DemoOptions {
+    /// Images to cut test pairs from.
     pub images: PathBuf,
+    /// Stage 1's weights file.
     pub model: PathBuf,
     /// Later cascade stages after `model` (none: the model alone); scored beside it.
     pub stages: Vec<PathBuf>,
+    /// Output directory.
     pub out: PathBuf,
+    /// Test pairs.
     pub pairs: usize,
+    /// Seed of the test pairs.
     pub seed: u64,
+    /// Pictures of estimates drawn.
     pub pictures: usize,
 }
 

@@ -111,8 +111,11 @@ fn named(which: &str, e: Error) -> Error {
 /// An 8-bit grey image in a caller's buffer.
 #[derive(Debug, Clone, Copy)]
 pub struct GraySlice<'a> {
+    /// The pixels, row after row.
     pub pixels: &'a [u8],
+    /// Width in pixels.
     pub width: usize,
+    /// Height in pixels.
     pub height: usize,
     /// Bytes from one row's start to the next's.
     pub stride: usize,

@@ -5,6 +5,8 @@
 //! the benchmarks ([`bench`](mod@bench)) and the `homnet` command line ([`cli`]; the binary only parses and
 //! reports). [`estimator::Estimator`] is the entry point for estimating pairs from Rust.
 
+#![warn(missing_docs)]
+
 pub mod atomic;
 pub mod bench;
 pub mod bundled;

@@ -7,12 +7,16 @@ use std::time::Instant;
 /// Which vector width the peak was measured with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Isa {
+    /// AVX-512F FMA (512-bit).
     Avx512,
+    /// AVX2 FMA (256-bit).
     Avx2Fma,
+    /// Scalar multiply-add.
     Scalar,
 }
 
 impl Isa {
+    /// The widest this CPU has.
     pub fn detect() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
@@ -26,6 +30,7 @@ impl Isa {
         Isa::Scalar
     }
 
+    /// The name in the JSON output.
     pub fn name(self) -> &'static str {
         match self {
             Isa::Avx512 => "avx512",

@@ -12,8 +12,11 @@ use std::sync::Arc;
 
 /// What a quantisation run did.
 pub struct QuantizeReport {
+    /// Calibration pairs run.
     pub calibration_pairs: usize,
+    /// Largest activation per layer (convs, then FC1).
     pub maxima: Vec<f32>,
+    /// Size of the int8 file written.
     pub bytes: usize,
 }
 

@@ -44,14 +44,18 @@ pub struct TraceRequest {
     pub model: PathBuf,
     /// The int8 file of the same network, compared with the f32 one (with an f32 `model`).
     pub int8: Option<PathBuf>,
+    /// Image A.
     pub a: PathBuf,
+    /// Image B.
     pub b: PathBuf,
+    /// How the images become the network input.
     pub fit: Fit,
 }
 
 /// One engine layer of the summary.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LayerRow {
+    /// The layer's name (`input`, `conv1`, ..., `fc1`, `fc2`).
     pub name: String,
     /// [H, W, C].
     pub shape: [usize; 3],
@@ -67,8 +71,11 @@ pub struct LayerRow {
 
 /// A finished trace: the tensors written and the summary.
 pub struct Trace {
+    /// Name, dtype, shape and little-endian bytes of each traced tensor.
     pub tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)>,
+    /// The trace file's metadata.
     pub metadata: Vec<(String, String)>,
+    /// The summary, per engine layer.
     pub rows: Vec<LayerRow>,
 }
 

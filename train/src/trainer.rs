@@ -40,7 +40,10 @@ pub enum Head {
     /// acts 4x smaller here (docs/training.md, "The loss scale").
     Regression,
     /// 8 x `bins` logits over [-rho, rho], softmax cross-entropy.
-    Classification { bins: usize },
+    Classification {
+        /// Bins per coordinate.
+        bins: usize,
+    },
 }
 
 /// Which optimiser a run uses.
@@ -49,10 +52,18 @@ pub enum OptimizerKind {
     /// The paper's: SGD with momentum `TrainConfig::momentum`.
     Sgd,
     /// Adam with PyTorch's defaults for betas and eps unless set.
-    Adam { beta1: f32, beta2: f32, eps: f32 },
+    Adam {
+        /// Decay of the first moment.
+        beta1: f32,
+        /// Decay of the second moment.
+        beta2: f32,
+        /// Added to the second moment's root.
+        eps: f32,
+    },
 }
 
 impl OptimizerKind {
+    /// Adam with PyTorch's default betas and epsilon.
     pub const ADAM_DEFAULT: OptimizerKind = OptimizerKind::Adam { beta1: 0.9, beta2: 0.999, eps: 1e-8 };
 }
 
@@ -61,24 +72,39 @@ impl OptimizerKind {
 pub struct TrainConfig {
     /// The network; `outputs` must match the head.
     pub net: NetConfig,
+    /// Regression or classification.
     pub head: Head,
     /// Pair geometry (patch size must equal the network's input).
     pub data: Preset,
+    /// Augmentations of the training pairs.
     pub augment: Augment,
+    /// Pairs per iteration.
     pub batch: usize,
+    /// SGD or Adam.
     pub optimizer: OptimizerKind,
     /// Regression head: pixels per output unit (1: regress pixels, the paper's setup).
     pub target_scale: f32,
+    /// Learning rate at iteration 0.
     pub lr: f32,
+    /// SGD momentum.
     pub momentum: f32,
+    /// L2 weight decay added to the gradients.
     pub weight_decay: f32,
+    /// Iterations between learning-rate steps.
     pub lr_step: u64,
+    /// Factor of each learning-rate step.
     pub lr_gamma: f32,
+    /// Iterations in all.
     pub iterations: u64,
+    /// Seed of initialisation, pairs and dropout.
     pub seed: u64,
+    /// Iterations between checkpoints.
     pub checkpoint_every: u64,
+    /// Checkpoints kept.
     pub keep_checkpoints: usize,
+    /// Iterations between validations (0: never).
     pub val_every: u64,
+    /// Validation pairs.
     pub val_pairs: usize,
     /// Start from another run's weights (tensors whose name and shape match; e.g. a run at a
     /// smaller rho, or the regression trunk for the classification head).
@@ -125,6 +151,7 @@ impl TrainConfig {
         }
     }
 
+    /// The learning-rate schedule.
     pub fn schedule(&self) -> StepLr {
         StepLr { base: self.lr, gamma: self.lr_gamma, step: self.lr_step }
     }
@@ -215,7 +242,9 @@ pub struct Outcome {
     pub iteration: u64,
     /// True if stopped on request before the last iteration (a checkpoint was saved).
     pub interrupted: bool,
+    /// The loss of the last iteration.
     pub last_loss: f32,
+    /// The last validation MACE, if any.
     pub last_val_mace: Option<f64>,
     /// The final weights file (only when the run completed).
     pub weights: Option<PathBuf>,
@@ -324,14 +353,17 @@ impl Trainer {
         Ok(Trainer { cfg, net, store, opt, gen, val, out_dir: out_dir.to_path_buf(), iteration })
     }
 
+    /// Iterations done.
     pub fn iteration(&self) -> u64 {
         self.iteration
     }
 
+    /// The parameters.
     pub fn store(&self) -> &ParamStore {
         &self.store
     }
 
+    /// The network.
     pub fn net(&self) -> &HomographyNet {
         &self.net
     }

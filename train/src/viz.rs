@@ -6,14 +6,20 @@ use crate::data::GrayImage;
 use crate::error::{Error, Result};
 use std::path::Path;
 
+/// Colour of estimates.
 pub const GREEN: [u8; 3] = [40, 220, 60];
+/// Colour of ground truth.
 pub const BLUE: [u8; 3] = [40, 110, 255];
+/// Red, for marks that must stand out.
 pub const RED: [u8; 3] = [235, 50, 40];
 
 /// An RGB picture under construction.
 pub struct Canvas {
+    /// Width in pixels.
     pub width: usize,
+    /// Height in pixels.
     pub height: usize,
+    /// Row-major RGB bytes.
     pub rgb: Vec<u8>,
 }
 
@@ -95,6 +101,7 @@ impl Canvas {
         self.height += rows;
     }
 
+    /// Writes the canvas as a PNG (atomically).
     pub fn save_png(&self, path: &Path) -> Result<()> {
         let img = image::RgbImage::from_raw(self.width as u32, self.height as u32, self.rgb.clone())
             .ok_or_else(|| Error::Config(format!("{}: canvas size mismatch", path.display())))?;

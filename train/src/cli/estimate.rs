@@ -58,6 +58,7 @@ pub struct Options {
     pub fit: String,
     /// Extra passes of the last stage.
     pub refine: usize,
+    /// Accept A and B of different sizes.
     pub allow_different_sizes: bool,
 }
 

@@ -24,11 +24,14 @@ use std::sync::Arc;
     version,
     about = "Deep image homography estimation (HomographyNet) on a from-scratch CPU engine"
 )]
+/// The `homnet` command line.
 pub struct Cli {
+    /// The subcommand to run.
     #[command(subcommand)]
     pub command: Command,
 }
 
+/// Photometric and occlusion augmentations of training pairs (all off by default).
 #[derive(Args, Debug, Clone)]
 pub struct AugmentArgs {
     /// Motion blur of up to this many pixels, on half the patches (0: off).
@@ -49,6 +52,7 @@ pub struct AugmentArgs {
 }
 
 impl AugmentArgs {
+    /// The augmentations these flags ask for.
     pub fn build(&self) -> Augment {
         Augment {
             motion_blur: self.motion_blur,
@@ -60,6 +64,7 @@ impl AugmentArgs {
     }
 }
 
+/// The flags of `homnet train`.
 #[derive(Args, Debug, Clone)]
 pub struct TrainArgs {
     /// Training image directory or file (repeatable); pairs are generated on the fly.
@@ -80,6 +85,7 @@ pub struct TrainArgs {
     /// regression (8 outputs, L2) or classification (8 x bins, cross-entropy).
     #[arg(long, default_value = "regression")]
     pub head: String,
+    /// Bins per coordinate of the classification head (spread over [-rho, rho]).
     #[arg(long, default_value_t = 21)]
     pub bins: usize,
     /// Corner perturbation of the training pairs, pixels (the paper's: 32); the regression
@@ -92,11 +98,13 @@ pub struct TrainArgs {
     /// Dropout probability after the last conv block and after FC1 (default: the preset's, 0.5).
     #[arg(long)]
     pub dropout: Option<f32>,
+    /// Pairs per iteration.
     #[arg(long, default_value_t = 64)]
     pub batch: usize,
     /// sgd (the paper's, with --momentum) or adam (PyTorch's rule; --beta1, --beta2, --eps).
     #[arg(long, default_value = "sgd")]
     pub optimizer: String,
+    /// Learning rate at iteration 0 (homnet's MSE gradient is a quarter of Caffe's: docs/training.md).
     #[arg(long, default_value_t = 0.005)]
     pub lr: f32,
     /// SGD momentum.
@@ -106,28 +114,37 @@ pub struct TrainArgs {
     beta1: f32,
     #[arg(long, default_value_t = 0.999)]
     beta2: f32,
+    /// Adam's epsilon.
     #[arg(long, default_value_t = 1e-8)]
     pub eps: f32,
+    /// L2 weight decay added to the gradients (0: off).
     #[arg(long, default_value_t = 0.0)]
     pub weight_decay: f32,
     /// Divide the learning rate by 1/gamma every this many iterations.
     #[arg(long, default_value_t = 30_000)]
     pub lr_step: u64,
+    /// Factor applied to the learning rate every --lr-step iterations.
     #[arg(long, default_value_t = 0.1)]
     pub lr_gamma: f32,
+    /// Iterations to train in all (a resumed run may raise it).
     #[arg(long, default_value_t = 90_000)]
     pub iterations: u64,
+    /// Seed of the initialisation, the pairs and dropout (same seed, same bits).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Write a checkpoint every this many iterations.
     #[arg(long, default_value_t = 1000)]
     pub checkpoint_every: u64,
     /// Checkpoints kept (oldest deleted first).
     #[arg(long, default_value_t = 3)]
     pub keep: usize,
+    /// Score the validation pairs every this many iterations (0: never).
     #[arg(long, default_value_t = 1000)]
     pub val_every: u64,
+    /// Validation pairs (fixed for the run, cut from --val-images).
     #[arg(long, default_value_t = 1000)]
     pub val_pairs: usize,
+    /// Worker threads (default: all cores; results do not depend on it).
     #[arg(long)]
     pub threads: Option<usize>,
     /// Start from another run's weights or checkpoint (matching tensors only).
@@ -141,10 +158,12 @@ pub struct TrainArgs {
     /// Training pairs on which the earlier stages' errors are measured (with --stage-of).
     #[arg(long, default_value_t = 2048)]
     pub residual_pairs: usize,
+    /// Augmentations of the training pairs.
     #[command(flatten)]
     pub augment: AugmentArgs,
 }
 
+/// The subcommands.
 #[derive(Subcommand)]
 pub enum Command {
     /// Trains HomographyNet (the paper's recipe by default), with checkpoints and resume.
@@ -175,6 +194,7 @@ pub enum Command {
         /// Also score each model with this many refinement passes (beyond the paper).
         #[arg(long, default_value_t = 0)]
         refine: usize,
+        /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
     },
@@ -204,7 +224,9 @@ pub enum Command {
         /// `homnet train --stage-of`).
         #[arg(long)]
         stage: Vec<PathBuf>,
+        /// Image A (any format `image` reads; colour becomes grey).
         a: PathBuf,
+        /// Image B.
         b: PathBuf,
         /// Print JSON ({"h": [9 numbers], "offsets": \[8\], "confidence": \[4\] for classification}).
         #[arg(long)]
@@ -237,7 +259,9 @@ pub enum Command {
         /// The int8 file of the same network, traced beside an f32 --model and compared with it.
         #[arg(long)]
         int8: Option<PathBuf>,
+        /// Image A.
         a: PathBuf,
+        /// Image B.
         b: PathBuf,
         /// Where to write the trace (safetensors).
         #[arg(long)]
@@ -258,8 +282,10 @@ pub enum Command {
         /// Extra baselines, comma-separated: orb. (The identity is always scored.)
         #[arg(long, value_delimiter = ',')]
         baselines: Vec<String>,
+        /// Also write the results as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
     },
@@ -277,12 +303,16 @@ pub enum Command {
         /// the bundled models/compact-regression-stage2.safetensors and -stage3, when present).
         #[arg(long)]
         stage: Vec<PathBuf>,
+        /// Output directory of the report, chart and pictures.
         #[arg(long, default_value = "homnet-demo")]
         out: PathBuf,
+        /// Test pairs cut from the images.
         #[arg(long, default_value_t = 200)]
         pairs: usize,
+        /// Seed of the test pairs.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
     },
@@ -295,36 +325,46 @@ pub enum Command {
         /// Images to cut calibration pairs from (repeatable).
         #[arg(long, required = true)]
         calib_images: Vec<PathBuf>,
+        /// Calibration pairs.
         #[arg(long, default_value_t = 256)]
         calib_pairs: usize,
+        /// Seed of the calibration pairs.
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// For a later cascade stage: the earlier stages' f32 files (in order), so calibration
         /// uses the residual pairs the stage sees.
         #[arg(long)]
         stage_of: Vec<PathBuf>,
+        /// Where to write the int8 file.
         #[arg(long)]
         out: PathBuf,
     },
     /// Writes an untrained (randomly initialised, He init, varied BatchNorm statistics) f32
     /// weights file: for benchmarks and the firmware profiles where no trained model exists.
     RandomModel {
+        /// Network preset: paper or compact.
         #[arg(long, default_value = "paper")]
         preset: String,
+        /// Seed of the initialisation.
         #[arg(long, default_value_t = 7)]
         seed: u64,
+        /// Where to write the weights file.
         #[arg(long)]
         out: PathBuf,
     },
     /// Writes pairs for the firmware (u32 LE count, then per pair A and B as P x P u8 pixels),
     /// cut with the training geometry (paper-train: 128 px patches, rho 32).
     ExportPairs {
+        /// Image directory or file (repeatable).
         #[arg(long, required = true)]
         images: Vec<PathBuf>,
+        /// Number of pairs.
         #[arg(long, default_value_t = 3)]
         pairs: usize,
+        /// Seed of the pairs.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Output file (u32 count, then the pairs' pixels).
         #[arg(long)]
         out: PathBuf,
     },
@@ -340,16 +380,19 @@ pub enum Command {
         /// Number of pairs (default: the preset's, 5000 for paper-test).
         #[arg(long)]
         pairs: Option<usize>,
+        /// Seed of the pairs.
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Output file (.safetensors); written atomically.
         #[arg(long)]
         out: PathBuf,
+        /// Augmentations applied to the pairs.
         #[command(flatten)]
         augment: AugmentArgs,
     },
     /// Benchmarks; each prints one JSON object per line.
     Bench {
+        /// Which benchmark.
         #[command(subcommand)]
         what: BenchWhat,
     },
@@ -364,6 +407,7 @@ pub struct EngineBench {
     /// Presets to time with random weights (comma-separated).
     #[arg(long, default_value = "compact,paper", value_delimiter = ',')]
     pub presets: Vec<String>,
+    /// Timed repetitions per figure (medians are reported).
     #[arg(long, default_value_t = 9)]
     pub reps: usize,
     /// Threads for the fast kernels (default: all cores); the portable kernels use one.
@@ -371,6 +415,7 @@ pub struct EngineBench {
     pub threads: Option<usize>,
 }
 
+/// The benchmarks.
 #[derive(Subcommand)]
 pub enum BenchWhat {
     /// The full HomographyNet stack: per-layer forward/backward, a training step, batch-1 inference.
@@ -395,18 +440,22 @@ pub enum BenchWhat {
     Int8Convs(EngineBench),
     /// GEMM GFLOP/s on HomographyNet's im2col shapes, per backend.
     Gemm {
+        /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Timed repetitions (medians are reported).
         #[arg(long, default_value_t = 5)]
         reps: usize,
     },
     /// The machine's f32 FMA peak, 1 thread and N threads.
     Peak {
+        /// Threads for the N-thread figure (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
     },
     /// Pair-generator throughput (pairs/s) for paper-train.
     Data {
+        /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
         /// Image directories or files (default: the bundled CC0 images).
@@ -415,8 +464,10 @@ pub enum BenchWhat {
         /// Pairs per timed repetition.
         #[arg(long, default_value_t = 20_000)]
         pairs: usize,
+        /// Timed repetitions (medians are reported).
         #[arg(long, default_value_t = 3)]
         reps: usize,
+        /// Augmentations applied while generating.
         #[command(flatten)]
         augment: AugmentArgs,
     },
@@ -438,6 +489,7 @@ pub fn load_images(
     Ok((Arc::new(images), report))
 }
 
+/// A rayon pool of `threads` workers (default: all cores); 0 is a usage error.
 pub fn thread_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     let n = threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     if n == 0 {

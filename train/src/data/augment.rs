@@ -7,6 +7,7 @@
 
 use homnet_core::Rng;
 
+/// Augmentations of a pair's patch B (and occlusions of both), drawn per pair from its stream.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Augment {
     /// Motion blur with probability 1/2: a box filter of length 2..=`motion_blur` pixels along
@@ -24,6 +25,7 @@ pub struct Augment {
 }
 
 impl Augment {
+    /// True if every augmentation is off.
     pub fn is_off(&self) -> bool {
         *self == Augment::default()
     }

@@ -22,6 +22,7 @@ use homnet_core::format::safetensors::Dtype;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// Format tag of pair data sets.
 pub const FORMAT: &str = homnet_core::format::PAIRS;
 /// Pairs generated (in parallel) per write.
 const CHUNK: usize = 256;
@@ -116,7 +117,9 @@ pub fn write_dataset(
 /// A data set read back into memory.
 #[derive(Debug, Clone)]
 pub struct Dataset {
+    /// Number of pairs.
     pub pairs: usize,
+    /// Patch side in pixels.
     pub patch: usize,
     /// [N, 2, P, P]
     pub patches: Vec<u8>,
@@ -124,6 +127,7 @@ pub struct Dataset {
     pub offsets: Vec<f32>,
     /// [N, 4, 2]
     pub corners: Vec<f32>,
+    /// The file's metadata (preset, seed, source hash, ...).
     pub metadata: BTreeMap<String, String>,
 }
 

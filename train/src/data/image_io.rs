@@ -16,8 +16,11 @@ use std::path::{Path, PathBuf};
 /// A grayscale image, row-major, values in [0, 1].
 #[derive(Clone, PartialEq)]
 pub struct GrayImage {
+    /// Width in pixels.
     pub width: usize,
+    /// Height in pixels.
     pub height: usize,
+    /// Row-major grey values in [0, 1].
     pub data: Vec<f32>,
 }
 
@@ -29,6 +32,7 @@ impl std::fmt::Debug for GrayImage {
 }
 
 impl GrayImage {
+    /// An image of `width` x `height` values; an error if the lengths disagree or a side is 0.
     pub fn new(width: usize, height: usize, data: Vec<f32>) -> Result<GrayImage> {
         if width == 0 || height == 0 || width.checked_mul(height) != Some(data.len()) {
             return Err(Error::Config(format!(
@@ -161,6 +165,7 @@ pub fn scan_dir(dir: &Path) -> Result<Vec<PathBuf>> {
 /// What `load_dir` loaded and skipped.
 #[derive(Debug, Default)]
 pub struct LoadReport {
+    /// The files loaded, in order.
     pub loaded: Vec<PathBuf>,
     /// Files that could not be read or decoded, with the reason.
     pub skipped: Vec<(PathBuf, String)>,

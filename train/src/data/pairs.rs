@@ -23,11 +23,15 @@ use std::sync::Arc;
 /// Image size, patch size and perturbation range of a data set.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Preset {
+    /// The preset's name (`paper-train`, `paper-test`).
     pub name: &'static str,
     /// Images are resized to width x height before pairs are cut.
     pub width: usize,
+    /// Images are resized to this height.
     pub height: usize,
+    /// Patch side in pixels.
     pub patch: usize,
+    /// Corner perturbation in pixels: offsets uniform in [-rho, rho].
     pub rho: f32,
     /// Default number of pairs for a fixed data set (0: streamed, no fixed size).
     pub pairs: usize,
@@ -41,6 +45,7 @@ impl Preset {
     pub const PAPER_TEST: Preset =
         Preset { name: "paper-test", width: 640, height: 480, patch: 256, rho: 64.0, pairs: 5000 };
 
+    /// The preset called `name`; an error naming the known ones otherwise.
     pub fn by_name(name: &str) -> Result<Preset> {
         match name {
             "paper-train" => Ok(Preset::PAPER_TRAIN),
@@ -87,7 +92,9 @@ impl Preset {
 /// One training pair. Patches are `patch` x `patch`, row-major, values in [0, 1].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pair {
+    /// Patch A, row-major, values in [0, 1].
     pub a: Vec<f32>,
+    /// Patch B (the warped image cropped at the same square).
     pub b: Vec<f32>,
     /// The label: (du1, dv1, ..., du4, dv4), corners top-left, top-right, bottom-right,
     /// bottom-left.
@@ -149,14 +156,17 @@ impl PairGenerator {
         self
     }
 
+    /// The pair geometry.
     pub fn preset(&self) -> &Preset {
         &self.preset
     }
 
+    /// The seed pairs are drawn from.
     pub fn seed(&self) -> u64 {
         self.seed
     }
 
+    /// The augmentations applied.
     pub fn augment(&self) -> &Augment {
         &self.augment
     }

@@ -30,6 +30,7 @@ pub struct Residuals {
 }
 
 impl Residuals {
+    /// Residual rows (estimate minus truth) measured after `source`; an error if there are none or one is not finite.
     pub fn new(rows: Vec<[f32; 8]>, source: String) -> Result<Residuals> {
         if rows.is_empty() {
             return Err(Error::Config("no measured residuals for the later stage's pairs".into()));

@@ -25,20 +25,26 @@ use std::time::Instant;
 
 /// What runs a model: the training graph on f32 weights, or the int8 engine on a quantised file.
 pub enum Engine {
+    /// The training graph in eval mode.
     Graph {
+        /// The network.
         net: Box<HomographyNet>,
+        /// Its weights and BatchNorm statistics.
         store: ParamStore,
     },
     /// The file's bytes (the engine borrows its weights from them; re-validated per call, which
     /// costs little next to a batch).
     Int8 {
+        /// The int8 file's bytes.
         bytes: Vec<u8>,
     },
 }
 
 /// A trained network read from a weights file (f32 `homnet-weights/2` or int8 `homnet-int8/2`).
 pub struct Model {
+    /// The architecture.
     pub config: NetConfig,
+    /// What runs it.
     pub engine: Engine,
     /// None: regression head; Some: classification bins.
     pub bins: Option<Bins>,
@@ -190,11 +196,17 @@ impl Model {
 /// Corner-error statistics of one method.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Score {
+    /// The method's name (model file or baseline).
     pub name: String,
+    /// Mean average corner error, pixels.
     pub mace: f64,
+    /// Median corner error.
     pub median: f64,
+    /// 90th percentile.
     pub p90: f64,
+    /// Milliseconds per pair.
     pub ms_per_pair: f64,
+    /// Every pair's corner error, in test-set order.
     pub errors: Vec<f64>,
 }
 

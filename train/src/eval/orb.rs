@@ -26,12 +26,19 @@ pub const PATTERN_SEED: u64 = 0x0_2B_2011;
 /// OpenCV's `ORB_create()` defaults.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OrbParams {
+    /// Keypoints kept per image (best Harris response first).
     pub features: usize,
+    /// Scale between pyramid levels.
     pub scale_factor: f32,
+    /// Pyramid levels.
     pub levels: usize,
+    /// FAST threshold (grey levels).
     pub fast_threshold: u8,
+    /// Border without keypoints, pixels.
     pub edge_threshold: usize,
+    /// Side of the descriptor's patch.
     pub patch_size: usize,
+    /// Harris detector's k.
     pub harris_k: f32,
 }
 
@@ -52,8 +59,11 @@ impl Default for OrbParams {
 /// An 8-bit grayscale image, row-major.
 #[derive(Clone, PartialEq)]
 pub struct Gray8 {
+    /// Width in pixels.
     pub width: usize,
+    /// Height in pixels.
     pub height: usize,
+    /// Row-major grey values.
     pub data: Vec<u8>,
 }
 
@@ -74,11 +84,14 @@ impl Gray8 {
     }
 }
 
+/// A detected keypoint, in level-0 pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Keypoint {
     /// Level-0 pixel coordinates.
     pub x: f32,
+    /// Vertical position.
     pub y: f32,
+    /// Pyramid level it was found on.
     pub level: usize,
     /// Harris response (ranking only).
     pub response: f32,
@@ -89,6 +102,7 @@ pub struct Keypoint {
 /// A 256-bit binary descriptor.
 pub type Descriptor = [u64; 4];
 
+/// Hamming distance between two descriptors.
 pub fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
     a.iter().zip(b).map(|(x, y)| (x ^ y).count_ones()).sum()
 }
@@ -411,8 +425,11 @@ pub fn detect_and_describe(img: &Gray8, params: &OrbParams) -> (Vec<Keypoint>, V
 /// A match from descriptor `a` (first image) to `b` (second image).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Match {
+    /// Index of the keypoint in A.
     pub a: usize,
+    /// Index in B.
     pub b: usize,
+    /// Hamming distance.
     pub distance: u32,
 }
 
@@ -448,7 +465,14 @@ pub fn match_cross_checked(a: &[Descriptor], b: &[Descriptor]) -> Vec<Match> {
 pub enum OrbFailure {
     /// Fewer than 4 cross-checked matches (too little texture, or images too small for the
     /// 31 px border).
-    TooFewMatches { keypoints_a: usize, keypoints_b: usize, matches: usize },
+    TooFewMatches {
+        /// Keypoints found in A.
+        keypoints_a: usize,
+        /// Keypoints found in B.
+        keypoints_b: usize,
+        /// Cross-checked matches.
+        matches: usize,
+    },
     /// RANSAC found no usable model.
     Ransac(String),
 }

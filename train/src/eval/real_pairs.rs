@@ -14,10 +14,15 @@ use std::path::{Path, PathBuf};
 /// One scene's pair (1, n).
 #[derive(Debug, Clone)]
 pub struct RealPair {
+    /// Scene folder name.
     pub scene: String,
+    /// The image number N of the pair (img1, imgN).
     pub n: usize,
+    /// Image 1.
     pub a: PathBuf,
+    /// Image N.
     pub b: PathBuf,
+    /// Ground truth: image 1's pixels to image N's.
     pub truth: Homography,
 }
 
@@ -73,20 +78,28 @@ pub fn find_pairs(dir: &Path) -> Result<Vec<RealPair>> {
 /// A method's result on one pair.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PairResult {
+    /// Scene.
     pub scene: String,
+    /// Image number.
     pub n: usize,
+    /// Mean corner error of image 1's corners, pixels.
     pub error: f64,
 }
 
 /// A method over all pairs: per pair errors, the mean, and correctness at 1, 3, 5 px.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RealScore {
+    /// The method.
     pub name: String,
+    /// Per pair.
     pub pairs: Vec<PairResult>,
+    /// Mean corner error over the pairs.
     pub mean: f64,
+    /// Share of pairs within each of `THRESHOLDS`.
     pub correct: [f64; 3],
 }
 
+/// Corner-error thresholds (pixels) of the 'correct' shares.
 pub const THRESHOLDS: [f64; 3] = [1.0, 3.0, 5.0];
 
 fn summarise(name: &str, pairs: Vec<PairResult>) -> RealScore {
