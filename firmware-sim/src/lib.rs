@@ -86,9 +86,47 @@ pub fn model_input_side(model: &[u8]) -> Result<usize, String> {
     Int8Model::from_file(&f).map(|m| m.config.input).map_err(|e| format!("{e}"))
 }
 
+/// How [`run`] loads the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Load {
+    /// The full reader: the model's small tables on the heap, each conv on the fastest kernel
+    /// this target has (re-laid weights where that kernel needs them).
+    Full,
+    /// In place, allocating nothing (`Int8Model::from_bytes`): every conv on the dot-product
+    /// kernel (on Cortex-M7 the one the full reader picks anyway). With it `run` allocates
+    /// nothing at all, so a board can link an allocator that refuses every request.
+    InPlace,
+}
+
+/// A line built without allocating (longer lines are cut).
+struct Line {
+    buf: [u8; 256],
+    len: usize,
+}
+
+impl Line {
+    fn new() -> Line {
+        Line { buf: [0; 256], len: 0 }
+    }
+    fn as_str(&self) -> &str {
+        core::str::from_utf8(&self.buf[..self.len]).unwrap_or("")
+    }
+}
+
+impl core::fmt::Write for Line {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        let n = s.len().min(self.buf.len() - self.len);
+        self.buf[self.len..self.len + n].copy_from_slice(&s.as_bytes()[..n]);
+        self.len += n;
+        Ok(())
+    }
+}
+
 /// Runs every pair through the int8 engine; `emit` receives one line per pair
 /// (`pair <i> <8 offsets as f32 bit patterns, hex> | <the same in decimal>`), then
 /// `arena_bytes <n>`. `input` is scratch for one pair's normalised input (2 x P x P floats).
+/// Formatting allocates nothing; with [`Load::InPlace`] neither does anything else (errors
+/// are the exception: their messages are formatted).
 pub fn run(
     model: &[u8],
     pairs: &[u8],
@@ -96,13 +134,30 @@ pub fn run(
     input: &mut [f32],
     emit: &mut dyn FnMut(&str),
     mut between: impl FnMut(bool),
+    load: Load,
 ) -> Result<(), String> {
+    use core::fmt::Write;
     // The fast int8 kernel against the portable one, on this target.
     homnet_core::kernels::nhwc::dots_int8::self_check()
         .map_err(|(r, c, k)| format!("kernel_check: fast and portable int8 kernels differ on {r}x{c}x{k}"))?;
     emit("kernel_check ok");
-    let f = SafeTensors::parse(model).map_err(|e| format!("model: {e}"))?;
-    let m = Int8Model::from_file(&f).map_err(|e| format!("model: {e}"))?;
+    let (m, scale) = match load {
+        Load::Full => {
+            let f = SafeTensors::parse(model).map_err(|e| format!("model: {e}"))?;
+            let scale: f32 = f.meta("target_scale").and_then(|s| s.parse().ok()).unwrap_or(1.0);
+            (Int8Model::from_file(&f).map_err(|e| format!("model: {e}"))?, scale)
+        }
+        Load::InPlace => {
+            let m = Int8Model::from_bytes(model).map_err(|e| format!("model: {e}"))?;
+            let h = homnet_core::format::scan::Header::parse(model).map_err(|f| format!("model: {}", f.0))?;
+            let mut buf = [0u8; 32];
+            let scale = match h.meta("target_scale", &mut buf) {
+                Ok(Some(v)) => v.parse().unwrap_or(1.0),
+                _ => 1.0,
+            };
+            (m, scale)
+        }
+    };
     let plan = Plan::new(&m.config, Precision::Int8).map_err(|e| format!("{e}"))?;
     let p = m.config.input;
     let per = 2 * p * p;
@@ -121,7 +176,6 @@ pub fn run(
     if m.config.outputs != 8 {
         return Err(format!("the firmware prints regression offsets; this model has {} outputs", m.config.outputs));
     }
-    let scale: f32 = f.meta("target_scale").and_then(|s| s.parse().ok()).unwrap_or(1.0);
     for i in 0..n {
         for (d, &s) in input[..per].iter_mut().zip(&pairs[4 + i * per..4 + (i + 1) * per]) {
             *d = pixel_to_input(s);
@@ -129,16 +183,19 @@ pub fn run(
         between(true);
         forward(&m, &plan, &input[..per], arena, &mut out, Kernels::Fast).map_err(|e| format!("pair {i}: {e}"))?;
         between(false);
-        let mut line = format!("pair {i}");
+        let mut line = Line::new();
+        let _ = write!(line, "pair {i}");
         for v in out {
-            line.push_str(&format!(" {:08x}", (v * scale).to_bits()));
+            let _ = write!(line, " {:08x}", (v * scale).to_bits());
         }
-        line.push_str(" |");
+        let _ = write!(line, " |");
         for v in out {
-            line.push_str(&format!(" {:.3}", v * scale));
+            let _ = write!(line, " {:.3}", v * scale);
         }
-        emit(&line);
+        emit(line.as_str());
     }
-    emit(&format!("arena_bytes {}", plan.arena_bytes));
+    let mut line = Line::new();
+    let _ = write!(line, "arena_bytes {}", plan.arena_bytes);
+    emit(line.as_str());
     Ok(())
 }

@@ -6,16 +6,18 @@ use std::path::PathBuf;
 
 const FLASH: usize = 2048 * 1024;
 const RAM: usize = 1024 * 1024;
-/// Room kept for code and constants in flash, and for the heap (the model's tables, parsed
-/// once) and the stack in RAM.
+/// Room kept for code and constants in flash, and for the stack in RAM (the profile has no
+/// heap: the model is read in place).
 const CODE: usize = 128 * 1024;
-const HEAP: usize = 96 * 1024;
+const HEAP: usize = 0;
 const STACK: usize = 32 * 1024;
 
 fn main() {
     let dir = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap());
     let assets = dir.join("../../assets");
-    let model = std::env::var("HOMNET_FW_MODEL").map(PathBuf::from).unwrap_or(dir.join("../../../models/compact-regression.int8.safetensors"));
+    let model = std::env::var("HOMNET_FW_MODEL")
+        .map(PathBuf::from)
+        .unwrap_or(dir.join("../../../models/compact-regression.int8.safetensors"));
     let pairs = std::env::var("HOMNET_FW_PAIRS").map(PathBuf::from).unwrap_or(assets.join("pairs.bin"));
     for p in [&model, &pairs] {
         println!("cargo:rerun-if-changed={}", p.display());

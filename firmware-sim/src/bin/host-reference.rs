@@ -22,7 +22,15 @@ fn main() {
     });
     let mut arena = vec![0u8; bytes];
     let mut input = vec![0.0f32; 2 * 256 * 256];
-    let r = homnet_firmware_sim::run(&model, &pairs, &mut arena, &mut input, &mut |l| println!("{l}"), |_| {});
+    let r = homnet_firmware_sim::run(
+        &model,
+        &pairs,
+        &mut arena,
+        &mut input,
+        &mut |l| println!("{l}"),
+        |_| {},
+        homnet_firmware_sim::Load::Full,
+    );
     if let Err(e) = r {
         eprintln!("host-reference: {e}");
         std::process::exit(1);

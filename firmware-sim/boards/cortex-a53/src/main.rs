@@ -111,13 +111,21 @@ extern "C" fn rust_main() -> ! {
     let (arena, input) =
         unsafe { (&mut *ARENA.0.get(), core::slice::from_raw_parts_mut(INPUT.0.get() as *mut f32, INPUT_FLOATS)) };
     let mut t0 = 0;
-    let r = homnet_firmware_sim::run(MODEL, PAIRS, arena, input, &mut |l| println(l), |start| {
-        if start {
-            t0 = ticks();
-        } else {
-            say(format_args!("timer_ticks {}", ticks() - t0));
-        }
-    });
+    let r = homnet_firmware_sim::run(
+        MODEL,
+        PAIRS,
+        arena,
+        input,
+        &mut |l| println(l),
+        |start| {
+            if start {
+                t0 = ticks();
+            } else {
+                say(format_args!("timer_ticks {}", ticks() - t0));
+            }
+        },
+        homnet_firmware_sim::Load::Full,
+    );
     say(format_args!("heap_used {}", HEAP.used()));
     match r {
         Ok(()) => exit(0),

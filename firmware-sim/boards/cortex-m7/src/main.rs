@@ -1,5 +1,7 @@
 //! HomographyNet (compact preset, int8) on a Cortex-M7: the model and pairs in flash, the
-//! engine's arena a static array, the model's small tables on a bump heap filled once at start.
+//! engine's arena a static array, and no heap at all: the model is read in place
+//! (`Load::InPlace`) and the global allocator refuses every request, counting them (a run that
+//! asked for memory would fail, and print how often it asked).
 //! Prints each pair's offsets over semihosting, the arena size, and the SysTick ticks per
 //! inference (under `qemu -icount shift=0` one instruction is 1 ns of virtual time and SysTick
 //! runs at the MPS2 board's 25 MHz, so instructions = ticks x 40).
@@ -30,8 +32,21 @@ struct Input(UnsafeCell<[f32; INPUT_FLOATS]>);
 unsafe impl Sync for Input {}
 static INPUT: Input = Input(UnsafeCell::new([0.0; INPUT_FLOATS]));
 
+/// The allocator of a program that must not allocate: every request is refused and counted.
+struct Refuse;
+static REFUSED: AtomicU32 = AtomicU32::new(0);
+
+// SAFETY: returning null is the documented way to refuse a request; dealloc is never reached.
+unsafe impl core::alloc::GlobalAlloc for Refuse {
+    unsafe fn alloc(&self, _: core::alloc::Layout) -> *mut u8 {
+        REFUSED.fetch_add(1, Ordering::Relaxed);
+        core::ptr::null_mut()
+    }
+    unsafe fn dealloc(&self, _: *mut u8, _: core::alloc::Layout) {}
+}
+
 #[global_allocator]
-static HEAP: homnet_firmware_sim::BumpHeap<HEAP_BYTES> = homnet_firmware_sim::BumpHeap::new();
+static HEAP: Refuse = Refuse;
 
 static WRAPS: AtomicU32 = AtomicU32::new(0);
 const RELOAD: u32 = 0x00FF_FFFF;
@@ -70,14 +85,22 @@ fn main() -> ! {
     let (arena, input) = unsafe { (&mut *ARENA.0.get(), &mut *INPUT.0.get()) };
     let mut t0 = 0u64;
     let syst = &cp.SYST;
-    let r = homnet_firmware_sim::run(MODEL, PAIRS, arena, input, &mut |l| hprintln!("{}", l), |start| {
-        if start {
-            t0 = ticks(syst);
-        } else {
-            hprintln!("systick_ticks {}", ticks(syst) - t0);
-        }
-    });
-    hprintln!("heap_used {}", HEAP.used());
+    let r = homnet_firmware_sim::run(
+        MODEL,
+        PAIRS,
+        arena,
+        input,
+        &mut |l| hprintln!("{}", l),
+        |start| {
+            if start {
+                t0 = ticks(syst);
+            } else {
+                hprintln!("systick_ticks {}", ticks(syst) - t0);
+            }
+        },
+        homnet_firmware_sim::Load::InPlace,
+    );
+    hprintln!("heap_used 0 (no heap; allocation requests refused: {})", REFUSED.load(Ordering::Relaxed));
     match r {
         Ok(()) => debug::exit(debug::EXIT_SUCCESS),
         Err(e) => {
@@ -90,7 +113,7 @@ fn main() -> ! {
 
 #[panic_handler]
 fn panic(info: &core::panic::PanicInfo) -> ! {
-    hprintln!("panic: {}", info);
+    hprintln!("panic: {} (allocation requests refused: {})", info, REFUSED.load(Ordering::Relaxed));
     debug::exit(debug::EXIT_FAILURE);
     loop {}
 }

@@ -282,6 +282,7 @@ extern "C" fn board_main() -> ! {
                 let _ = writeln!(Console, "tsc_ticks {}", t - t0);
             }
         },
+        homnet_firmware_sim::Load::Full,
     );
     let _ = writeln!(con, "heap_used {}", HEAP.used());
     // SAFETY: rdtsc has no side effects.
