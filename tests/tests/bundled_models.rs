@@ -98,27 +98,33 @@ fn the_third_stage_and_the_classification_head() {
     assert!((q.mace - f.mace).abs() < 0.01 * f.mace, "classification int8 {:.2} against f32 {:.2}", q.mace, f.mace);
 }
 
-/// `estimate` (one pass, and with refinement passes through the cascade code) reports the
-/// homography that maps A's pixels to B's, and offsets in the label convention: on pairs with a
-/// known homography its answer is far closer to the truth than to the inverse.
+/// `estimate` (one network, and the bundled two-stage cascade through the cascade code) reports
+/// the homography that maps A's pixels to B's, and offsets in the label convention: on pairs with
+/// a known homography its answer is far closer to the truth than to the inverse. (`--refine`, the
+/// same network run again on A warped by its estimate, is not used here: a first stage never saw
+/// warped inputs with black borders, and its second pass makes the estimate worse, 18.9 -> 108 px
+/// on these pairs with the bundled stage 1; the cascade's stage 2 was trained for them.)
 #[test]
 fn estimate_points_from_a_to_b_on_pairs_with_a_known_homography() {
     use homnet_core::geometry::{a_to_b_from_offsets, patch_corners};
     use homnet_train::data::GrayImage;
-    use homnet_train::estimate::{corner_error, estimate_pair, Fit};
+    use homnet_train::estimate::{corner_error, estimate_stages, Fit};
     let p = Preset::PAPER_TRAIN;
     let imgs = Arc::new(load_dir(&[repo().join("data/cc0")], p.width, p.height).unwrap().0);
     let gen = PairGenerator::new(imgs, p, 23, Augment::default()).unwrap();
-    let mut model = eval::load_model(&repo().join("models/compact-regression.safetensors")).unwrap();
+    let mut stages = [
+        eval::load_model(&repo().join("models/compact-regression.safetensors")).unwrap(),
+        eval::load_model(&repo().join("models/compact-regression-stage2.safetensors")).unwrap(),
+    ];
     let corners = patch_corners(0.0, 0.0, p.patch as f64);
-    for refine in [0, 1] {
+    for passes in [vec![0], vec![0, 1]] {
         let (mut to_truth, mut to_inverse, mut off_right, mut off_flipped) = (0.0, 0.0, 0.0, 0.0);
         let n = 24;
         for i in 0..n {
             let pair = gen.sample(i).unwrap();
             let a = GrayImage::new(p.patch, p.patch, pair.a.clone()).unwrap();
             let b = GrayImage::new(p.patch, p.patch, pair.b.clone()).unwrap();
-            let e = estimate_pair(&mut model, &a, &b, Fit::Resize, refine).unwrap();
+            let e = estimate_stages(&mut stages, &passes, &a, &b, Fit::Resize).unwrap();
             let truth = a_to_b_from_offsets(&corners, &pair.offsets.map(|v| v as f64)).unwrap();
             to_truth += corner_error(&e.a_to_b, &truth, p.patch, p.patch).unwrap();
             to_inverse += corner_error(&e.a_to_b, &truth.inverse().unwrap(), p.patch, p.patch).unwrap();
@@ -128,9 +134,10 @@ fn estimate_points_from_a_to_b_on_pairs_with_a_known_homography() {
             }
         }
         let (t, inv) = (to_truth / n as f64, to_inverse / n as f64);
-        println!("refine {refine}: corner error to the truth {t:.2} px, to its inverse {inv:.2} px");
-        assert!(t < 0.6 * inv, "refine {refine}: {t:.2} px from the truth, {inv:.2} px from its inverse");
-        assert!(off_right < 0.6 * off_flipped, "refine {refine}: offsets {off_right:.1} vs flipped {off_flipped:.1}");
+        let k = passes.len();
+        println!("{k} stage(s): corner error to the truth {t:.2} px, to its inverse {inv:.2} px");
+        assert!(t < 0.6 * inv, "{k} stage(s): {t:.2} px from the truth, {inv:.2} px from its inverse");
+        assert!(off_right < 0.6 * off_flipped, "{k} stage(s): offsets {off_right:.1} vs flipped {off_flipped:.1}");
     }
 }
 
