@@ -73,7 +73,8 @@ pub struct TensorFile {
 
 /// Reads a safetensors file of F32 tensors, validating sizes, dtypes and the `format` tag.
 pub fn read_tensors(path: &Path, format: &str) -> Result<TensorFile> {
-    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let bad =
+        |detail: String| Error::Dataset { path: path.into(), detail: format!("not a valid {format} file: {detail}") };
     let len = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
     if len > limits::MAX_DATASET_BYTES || len < 8 {
         return Err(bad(format!("file is {len} bytes: not a weights file")));

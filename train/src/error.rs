@@ -55,8 +55,9 @@ pub enum Error {
         /// The reason.
         detail: String,
     },
-    #[error("{path}: not a valid homnet data set: {detail}")]
-    /// A data set, model or checkpoint file that is not what it should be.
+    #[error("{path}: {detail}")]
+    /// A file homnet reads (data set, model, checkpoint, metrics, ground truth) that is not what
+    /// it should be; the message is the file and what is wrong with it.
     Dataset {
         /// The file.
         path: PathBuf,

@@ -152,7 +152,8 @@ fn f32s(bytes: &[u8]) -> Vec<f32> {
 /// Reads and validates a data set written by `write_dataset`: size limits, format tag, tensor
 /// names, dtypes, shapes against each other and against the metadata, finite labels.
 pub fn read_dataset(path: &Path) -> Result<Dataset> {
-    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let bad =
+        |detail: String| Error::Dataset { path: path.into(), detail: format!("not a valid homnet data set: {detail}") };
     let len = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
     if len > limits::MAX_DATASET_BYTES {
         return Err(bad(format!("file is {len} bytes, above the limit of {}", limits::MAX_DATASET_BYTES)));
@@ -166,7 +167,8 @@ pub fn read_dataset(path: &Path) -> Result<Dataset> {
 
 /// Parses and validates a data set held in memory (`path` only names it in errors).
 pub fn parse_dataset(buf: &[u8], path: &Path) -> Result<Dataset> {
-    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let bad =
+        |detail: String| Error::Dataset { path: path.into(), detail: format!("not a valid homnet data set: {detail}") };
     let len = buf.len() as u64;
     if len < 8 {
         return Err(bad(format!("file is {len} bytes, too short for a header")));

@@ -87,7 +87,8 @@ fn head_meta(path: &Path, meta: &dyn Fn(&str) -> Option<String>) -> Result<(Opti
 /// int8 engine), checking its head against its outputs.
 pub fn load_model(path: &Path) -> Result<Model> {
     let bytes = crate::limits::read_limited(path, crate::limits::MAX_WEIGHTS_BYTES)?;
-    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
+    let bad =
+        |detail: String| Error::Dataset { path: path.into(), detail: format!("not a valid homnet model: {detail}") };
     // Parsed once, by homnet-core's reader (checksum, offsets, sizes); the format tag decides
     // which engine runs it.
     let parsed = homnet_core::format::safetensors::SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
