@@ -337,14 +337,14 @@ pub unsafe extern "C" fn homnet_estimate(
         Ok(l) => l,
         Err(s) => return s,
     };
-    let stage = |l: &'static Loaded| Stage { net: StageNet::Int8(&l.model), target_scale: l.target_scale, rho: l.rho };
-    // SAFETY: the handles outlive the call; 'static only inside it.
-    let first: &'static Loaded = unsafe { &*(first as *const Loaded) };
+    fn stage(l: &Loaded) -> Stage<'_, 'static> {
+        Stage { net: StageNet::Int8(&l.model), target_scale: l.target_scale, rho: l.rho }
+    }
     let mut list = [stage(first); HOMNET_MAX_STAGES];
     for (k, &h) in handles.iter().enumerate().skip(1) {
         // SAFETY: as above.
-        let l: &'static Loaded = match unsafe { loaded(h) } {
-            Ok(l) => unsafe { &*(l as *const Loaded) },
+        let l = match unsafe { loaded(h) } {
+            Ok(l) => l,
             Err(s) => return s,
         };
         if l.model.config != first.model.config {

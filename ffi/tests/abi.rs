@@ -132,14 +132,10 @@ fn bundled_models_give_the_core_engines_bits_and_allocate_nothing() {
 
     let mut handles: Vec<Box<homnet_model>> = Vec::new();
     for f in &files {
-        let ((s, h), n) = counted(|| {
-            let mut h = empty_handle();
-            let s = counted(|| unsafe { homnet_model_load(f.as_ptr(), f.len(), &mut *h) });
-            (s, h)
-        });
-        let (s, inner) = s;
-        assert_eq!((s, inner), (homnet_status::Ok, 0), "loading allocated {inner} times");
-        assert!(n <= 1, "only the test's own Box");
+        let mut h = empty_handle();
+        // SAFETY: valid buffers; the files outlive the handles.
+        let (s, n) = counted(|| unsafe { homnet_model_load(f.as_ptr(), f.len(), &mut *h) });
+        assert_eq!((s, n), (homnet_status::Ok, 0), "loading allocated {n} times");
         handles.push(h);
     }
     let mut side = 0;
@@ -261,27 +257,11 @@ fn every_bad_input_is_its_own_status() {
 
 /// A quantised random model of `cfg` with a regression head's metadata.
 fn small_int8(cfg: &homnet_core::model::NetConfig) -> Vec<u8> {
-    use homnet_core::infer::f32::{F32Model, FLayer};
-    use homnet_core::infer::plan::conv_geometry;
-    use homnet_core::kernels::nhwc::padded;
+    use homnet_core::infer::f32::F32Model;
     use homnet_core::quant::quantize::{calibrate, quantize};
-    let mut rng = homnet_core::Rng::new(3);
-    let mut layer = |rows: usize, k: usize| {
-        let kp = padded(k);
-        let mut w = vec![0.0; rows * kp];
-        for r in 0..rows {
-            for c in 0..k {
-                w[r * kp + c] = rng.uniform() * 0.6 - 0.3;
-            }
-        }
-        FLayer { rows, k, k_pad: kp, weights: w, bias: (0..rows).map(|_| rng.uniform() * 0.2 - 0.1).collect() }
-    };
-    let convs = conv_geometry(cfg).iter().map(|g| layer(g.cout, g.k)).collect();
-    let fc1 = layer(cfg.fc, cfg.flat_features());
-    let fc2 = layer(cfg.outputs, cfg.fc);
-    let m = F32Model::new(*cfg, convs, fc1, fc2);
-    let inputs: Vec<Vec<f32>> =
-        (0..2).map(|i| (0..2 * 128 * 128).map(|j| ((i * 7 + j) % 13) as f32 / 6.5 - 1.0).collect()).collect();
+    let bytes = homnet_train::bench::random_weights(cfg, 3).unwrap();
+    let m = F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+    let inputs = homnet_train::bench::synthetic_inputs(cfg.input, 2, 1);
     let meta = [
         ("head".to_string(), "regression".to_string()),
         ("rho".into(), "32".into()),

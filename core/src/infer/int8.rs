@@ -541,7 +541,7 @@ pub fn forward(
     out: &mut [f32],
     kernels: Kernels,
 ) -> Result<()> {
-    run(m, plan, input, arena, out, kernels, None)
+    forward_traced(m, plan, input, arena, out, kernels, &mut |_| {})
 }
 
 /// [`forward`], showing `tap` the quantised input and every layer's output codes with their
@@ -554,18 +554,6 @@ pub fn forward_traced(
     out: &mut [f32],
     kernels: Kernels,
     tap: &mut dyn FnMut(Tap<'_>),
-) -> Result<()> {
-    run(m, plan, input, arena, out, kernels, Some(tap))
-}
-
-fn run(
-    m: &Int8Model,
-    plan: &Plan,
-    input: &[f32],
-    arena: &mut [u8],
-    out: &mut [f32],
-    kernels: Kernels,
-    mut tap: Option<&mut dyn FnMut(Tap<'_>)>,
 ) -> Result<()> {
     let cfg = &m.config;
     let p = cfg.input;
@@ -597,10 +585,8 @@ fn run(
         }
     }
     let mut show = |point: Point, shape: [usize; 3], codes: &[i8], scale: Option<f32>| {
-        if let Some(t) = tap.as_deref_mut() {
-            let codes = &codes[..shape.iter().product::<usize>()];
-            t(Tap { point, shape, values: Values::Int8 { codes, scale: scale.unwrap_or(f32::NAN) } });
-        }
+        let codes = &codes[..shape.iter().product::<usize>()];
+        tap(Tap { point, shape, values: Values::Int8 { codes, scale: scale.unwrap_or(f32::NAN) } });
     };
     show(Point::Input, [p, p, 2], src, Some(m.input_scale));
     for (i, (g, l)) in plan.geometry.iter().zip(&m.convs).enumerate() {
@@ -661,9 +647,7 @@ fn run(
     for (c, o) in out.iter_mut().enumerate() {
         *o = (acc[c] as i64 + m.fc2.bias.i32_at(c) as i64) as f32 * dq.f32_at(c);
     }
-    if let Some(t) = tap.as_deref_mut() {
-        t(Tap { point: Point::Fc2, shape: [1, 1, cfg.outputs], values: Values::F32(out) });
-    }
+    tap(Tap { point: Point::Fc2, shape: [1, 1, cfg.outputs], values: Values::F32(out) });
     Ok(())
 }
 
