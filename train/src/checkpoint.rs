@@ -246,9 +246,10 @@ pub fn list_checkpoints(dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 /// Initialises a model from another run's weights or checkpoint file: every parameter and
-/// BatchNorm statistic is copied; only the output layer (`fc2.*`) may differ (a new head), and
-/// is then left fresh. Returns the names left fresh; fails naming the first other tensor that is
-/// missing or has another shape.
+/// BatchNorm statistic is copied. A network wider than the file (`--convs`, `--fc`) takes it
+/// function-preservingly ([`crate::widen`]: same outputs, new units fresh). Only the output layer
+/// (`fc2.*`) may otherwise differ (a new head), and is then left fresh. Returns the names left
+/// fresh; fails naming the first other tensor that is missing or has a shape that cannot hold it.
 pub fn init_from(path: &Path, net: &mut HomographyNet, store: &mut ParamStore) -> Result<Vec<String>> {
     let file = read_tensors(path, WEIGHTS_FORMAT).or_else(|e| read_tensors(path, CHECKPOINT_FORMAT).map_err(|_| e))?;
     let mut skipped = Vec::new();
@@ -256,16 +257,20 @@ pub fn init_from(path: &Path, net: &mut HomographyNet, store: &mut ParamStore) -
     let ids: Vec<_> = store.iter().map(|(id, name, t)| (id, name.to_string(), t.shape().to_vec())).collect();
     for (id, name, shape) in ids {
         match file.tensors.get(&name) {
-            Some(t) if t.shape() == shape.as_slice() => {
-                *store.get_mut(id) = t.clone();
-                copied += 1;
+            // The head's outputs mean something per index: another head count is a new head.
+            Some(t)
+                if !(name.starts_with("fc2.") && t.shape().first() != shape.first())
+                    && crate::widen::embed(store.get_mut(id), t).is_ok() =>
+            {
+                copied += 1
             }
             _ if name.starts_with("fc2.") => skipped.push(name),
             other => {
                 return Err(Error::Dataset {
                     path: path.into(),
                     detail: format!(
-                        "cannot initialise '{name}' {shape:?} from {}: only the output layer may differ",
+                        "cannot initialise '{name}' {shape:?} from {}: only the output layer may differ, \
+                         or a wider network take a narrower one's tensors",
                         other.map_or("a missing tensor".to_string(), |t| format!("a tensor of shape {:?}", t.shape()))
                     ),
                 })
@@ -277,14 +282,14 @@ pub fn init_from(path: &Path, net: &mut HomographyNet, store: &mut ParamStore) -
         for (key, dst) in [("running_mean", &mut b.bn.running.mean), ("running_var", &mut b.bn.running.var)] {
             let name = format!("bn{}.{key}", i + 1);
             match file.tensors.get(&name) {
-                Some(t) if t.shape() == [c] => {
-                    *dst = t.data().to_vec();
+                Some(t) if t.shape().len() == 1 && t.shape()[0] <= c => {
+                    dst[..t.shape()[0]].copy_from_slice(t.data());
                     copied += 1;
                 }
                 _ => {
                     return Err(Error::Dataset {
                         path: path.into(),
-                        detail: format!("cannot initialise '{name}': missing or of another shape"),
+                        detail: format!("cannot initialise '{name}': missing or longer than this network's {c}"),
                     })
                 }
             }

@@ -27,5 +27,6 @@ pub mod quantize;
 pub mod trace;
 pub mod trainer;
 pub mod viz;
+pub mod widen;
 
 pub use error::{Error, Result};

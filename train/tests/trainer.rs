@@ -302,13 +302,64 @@ fn init_from_copies_matching_tensors() {
         }
     }
     let other = TrainConfig {
-        net: NetConfig { convs: Widths::of(&[5, 7]), ..tiny().net },
+        net: NetConfig { convs: Widths::of(&[3, 8]), ..tiny().net },
         init_from: Some(weights),
         val_every: 0,
         ..tiny()
     };
     let r = Trainer::new(other, imgs, None, tempfile::tempdir().unwrap().path(), false);
     assert!(r.is_err_and(|e| e.to_string().contains("cannot initialise 'conv1.weight'")));
+}
+
+/// The forward pass in eval mode on a fixed input.
+fn eval_outputs(t: &Trainer, x: &homnet_core::Tensor) -> Vec<f32> {
+    let mut tape = homnet_core::autodiff::Tape::new(t.store());
+    let xv = tape.input(x.clone()).unwrap();
+    let mut net = t.net().clone();
+    let out = net.forward(&mut tape, xv, false, &homnet_core::rng::Rng::new(0)).unwrap();
+    tape.value(out).unwrap().data().to_vec()
+}
+
+/// `init_from` into a wider network (`--convs`, `--fc`): the wider network computes what the
+/// file's computes (old units see zeros from the new ones), its new units are not all alike, and
+/// it trains; a narrower network is refused naming the first tensor that does not fit.
+#[test]
+fn init_from_a_narrower_network_keeps_its_outputs() {
+    let imgs = images();
+    let stop = AtomicBool::new(false);
+    let meta = BTreeMap::new();
+    let first_dir = tempfile::tempdir().unwrap();
+    let mut first =
+        Trainer::new(TrainConfig { val_every: 0, ..tiny() }, imgs.clone(), None, first_dir.path(), false).unwrap();
+    let weights = first.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap().weights.unwrap();
+    let wide_net = NetConfig { convs: Widths::of(&[6, 12]), fc: 40, ..tiny().net };
+    let wide = || TrainConfig { net: wide_net, init_from: Some(weights.clone()), val_every: 0, ..tiny() };
+    let dir = tempfile::tempdir().unwrap();
+    let mut second = Trainer::new(wide(), imgs.clone(), None, dir.path(), false).unwrap();
+    let mut rng = homnet_core::rng::Rng::new(3);
+    let x =
+        homnet_core::Tensor::new(&[3, 2, 32, 32], (0..3 * 2 * 32 * 32).map(|_| rng.uniform() * 2.0 - 1.0).collect())
+            .unwrap();
+    let (a, b) = (eval_outputs(&first, &x), eval_outputs(&second, &x));
+    assert_eq!(a.len(), b.len());
+    for (p, q) in a.iter().zip(&b) {
+        assert!((p - q).abs() <= 1e-5 * (1.0 + p.abs()), "wider network: {p} against {q}");
+    }
+    // The new FC1 rows are fresh (not zero, not copies of each other); FC2's new columns start at 0.
+    let get = |t: &Trainer, name: &str| t.store().iter().find(|(_, n, _)| *n == name).unwrap().2.clone();
+    let fc1 = get(&second, "fc1.weight");
+    let row = |r: usize| &fc1.data()[r * fc1.shape()[1]..(r + 1) * fc1.shape()[1]];
+    assert!(row(20).iter().any(|&v| v != 0.0) && row(20) != row(21));
+    let fc2 = get(&second, "fc2.weight");
+    assert!(fc2.data().chunks(40).all(|r| r[16..].iter().all(|&v| v == 0.0)));
+    // It trains, and the new units move.
+    second.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    let fc2 = get(&second, "fc2.weight");
+    assert!(fc2.data().chunks(40).any(|r| r[16..].iter().any(|&v| v != 0.0)), "the new units never learnt");
+    let narrow =
+        TrainConfig { net: NetConfig { fc: 8, ..tiny().net }, init_from: Some(weights), val_every: 0, ..tiny() };
+    let r = Trainer::new(narrow, imgs, None, tempfile::tempdir().unwrap().path(), false);
+    assert!(r.is_err_and(|e| e.to_string().contains("cannot initialise 'fc1.weight'")));
 }
 
 /// A later cascade stage: trained after an earlier stage's file (its errors measured at start,

@@ -98,6 +98,13 @@ pub struct TrainArgs {
     /// Dropout probability after the last conv block and after FC1 (default: the preset's, 0.5).
     #[arg(long)]
     pub dropout: Option<f32>,
+    /// Filters of each conv layer, comma-separated, instead of the preset's (as many layers as
+    /// the preset; with --init-from, wider than the file's keeps what the file computes).
+    #[arg(long, value_delimiter = ',')]
+    pub convs: Vec<usize>,
+    /// Width of FC1 instead of the preset's (with --init-from, wider keeps what the file computes).
+    #[arg(long)]
+    pub fc: Option<usize>,
     /// Pairs per iteration.
     #[arg(long, default_value_t = 64)]
     pub batch: usize,

@@ -25,6 +25,22 @@ pub fn train(a: &TrainArgs) -> Result<()> {
     if let Head::Classification { bins } = head {
         net = net.with_classification_head(bins);
     }
+    if !a.convs.is_empty() {
+        if a.convs.len() != net.convs.len() {
+            return Err(Error::Usage(format!(
+                "--convs names {} layers; preset '{}' has {} (its pools follow layers {:?})",
+                a.convs.len(),
+                a.preset,
+                net.convs.len(),
+                &net.pool_after[..]
+            )));
+        }
+        net.convs = homnet_core::model::config::Widths::of(&a.convs);
+    }
+    if let Some(fc) = a.fc {
+        net.fc = fc;
+    }
+    net.validate()?;
     if let Some(p) = a.dropout {
         homnet_core::ops::dropout::check_p(p)?;
         net.dropout = p;
