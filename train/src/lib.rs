@@ -13,6 +13,7 @@ pub mod bundled;
 pub mod cascade;
 pub mod checkpoint;
 pub mod cli;
+pub mod collective;
 pub mod data;
 pub mod demo;
 pub mod error;

@@ -9,11 +9,12 @@
 //! statistics, iteration) gives the same bits as never stopping.
 
 use crate::checkpoint;
+use crate::collective::{self, Collective};
 use crate::data::augment::Augment;
 use crate::data::{Pair, PairGenerator, Preset};
 use crate::error::{Error, Result};
-use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
+use homnet_core::autodiff::{Gradients, ParamStore};
 use homnet_core::geometry::mean_corner_error;
 use homnet_core::model::heads::{decode_classification, push_pair_input, regression_offset, regression_target, Bins};
 use homnet_core::model::{HomographyNet, NetConfig};
@@ -119,6 +120,13 @@ pub struct TrainConfig {
     pub stage_source: Option<String>,
     /// Set by [`Trainer::new`]: `init_from`'s file name and checksum (no machine's path).
     pub init_source: Option<String>,
+    /// Processes sharing each batch (data-parallel, [`Trainer::new_parallel`]); 1: one process.
+    pub ranks: usize,
+    /// With several ranks: each rank's batch norm uses its own share's statistics (and the
+    /// running statistics are averaged over the ranks after each step) instead of the whole
+    /// batch's (the default, which makes N ranks compute what one process at the same batch
+    /// computes, up to the order of the sums).
+    pub local_bn: bool,
 }
 
 impl TrainConfig {
@@ -148,6 +156,8 @@ impl TrainConfig {
             residual_pairs: 2048,
             stage_source: None,
             init_source: None,
+            ranks: 1,
+            local_bn: false,
         }
     }
 
@@ -198,6 +208,9 @@ impl TrainConfig {
         if !self.stage_of.is_empty() && self.residual_pairs == 0 {
             return bad("a later stage needs --residual-pairs of at least 1".into());
         }
+        if self.ranks == 0 || self.batch % self.ranks != 0 {
+            return bad(format!("the batch {} does not split evenly over {} ranks", self.batch, self.ranks));
+        }
         if self.checkpoint_every == 0 || self.keep_checkpoints == 0 {
             return bad("checkpoint interval and the number kept must be at least 1".into());
         }
@@ -216,7 +229,7 @@ impl TrainConfig {
                 serde_json::json!({"kind": "adam", "beta1": beta1, "beta2": beta2, "eps": eps})
             }
         };
-        serde_json::json!({
+        let mut v = serde_json::json!({
             "optimizer": optimizer,
             "target_scale": self.target_scale,
             "net": serde_json::from_str::<serde_json::Value>(&checkpoint::config_json(&self.net)).expect("valid JSON"),
@@ -230,8 +243,12 @@ impl TrainConfig {
             "init_from": self.init_source.clone().or_else(|| self.init_from.as_ref().map(|p| crate::provenance::file_name(p))),
             "stage_of": self.stage_source,
             "residual_pairs": if self.stage_of.is_empty() { None } else { Some(self.residual_pairs) },
-        })
-        .to_string()
+        });
+        if self.ranks > 1 {
+            v["ranks"] = self.ranks.into();
+            v["batch_norm"] = (if self.local_bn { "per rank" } else { "whole batch" }).into();
+        }
+        v.to_string()
     }
 }
 
@@ -260,6 +277,19 @@ pub struct Trainer {
     val: Vec<Pair>,
     out_dir: PathBuf,
     iteration: u64,
+    peers: Option<Arc<dyn Collective>>,
+    exchange: Exchange,
+}
+
+/// Time and bytes a data-parallel run spent exchanging with the other ranks.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Exchange {
+    /// Seconds inside the collective sums (gradients, batch-norm sums, the stop flag).
+    pub seconds: f64,
+    /// Bytes this rank contributed to them (each vector counted once).
+    pub bytes: u64,
+    /// Steps counted.
+    pub steps: u64,
 }
 
 /// The network input for pairs: [N, 2, P, P], channel 0 = A, 1 = B, normalised.
@@ -282,13 +312,70 @@ impl Trainer {
         out_dir: &Path,
         resume: bool,
     ) -> Result<Trainer> {
+        if cfg.ranks != 1 {
+            return Err(Error::Config(format!("a run over {} ranks is built with Trainer::new_parallel", cfg.ranks)));
+        }
+        Trainer::build(cfg, images, val_images, out_dir, resume, None)
+    }
+
+    /// One rank of a data-parallel run over `peers` (`cfg.ranks` of them): every rank trains on
+    /// its share of each batch (pairs `i*B + r*B/N ..`: pair k of the run is the same pair for any
+    /// N), the gradients are summed over the ranks in rank order, and every rank applies the same
+    /// update. Only rank 0 reads `init_from` or the checkpoint to resume, and only rank 0 writes
+    /// (configuration, metrics, checkpoints, the model); it sends its starting state to the
+    /// others. Every rank must be started with the same configuration and images: a rank that
+    /// differs from rank 0 fails naming the setting, and the others fail naming that rank.
+    pub fn new_parallel(
+        cfg: TrainConfig,
+        images: Arc<Vec<crate::data::GrayImage>>,
+        val_images: Option<Arc<Vec<crate::data::GrayImage>>>,
+        out_dir: &Path,
+        resume: bool,
+        peers: Arc<dyn Collective>,
+    ) -> Result<Trainer> {
+        let (rank, size) = (peers.rank(), peers.size());
+        if cfg.ranks != size {
+            return Err(Error::Config(format!("the configuration says {} ranks, the job has {size}", cfg.ranks)));
+        }
+        let mine = agreement_text(&cfg, &images);
+        let (theirs, differs) = collective::agree(&*peers, &mine);
+        let odd = collective::ranks_where(&*peers, differs);
+        if !odd.is_empty() {
+            return Err(Error::Config(if differs {
+                format!("rank {rank} was started differently from rank 0: {}", first_difference(&mine, &theirs))
+            } else {
+                let list: Vec<String> = odd.iter().map(|r| r.to_string()).collect();
+                format!("rank {} started differently from rank 0 (its message names the setting)", list.join(", "))
+            }));
+        }
+        let mut t = Trainer::build(cfg, images, val_images, out_dir, resume && rank == 0, Some(peers.clone()))?;
+        let mut bytes = if rank == 0 { t.state_bytes() } else { Vec::new() };
+        peers.broadcast(&mut bytes);
+        if rank != 0 {
+            t.set_state_bytes(&bytes)?;
+        }
+        Ok(t)
+    }
+
+    fn build(
+        cfg: TrainConfig,
+        images: Arc<Vec<crate::data::GrayImage>>,
+        val_images: Option<Arc<Vec<crate::data::GrayImage>>>,
+        out_dir: &Path,
+        resume: bool,
+        peers: Option<Arc<dyn Collective>>,
+    ) -> Result<Trainer> {
         cfg.validate()?;
-        std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+        // Rank 0 (or the one process) reads and writes files; the other ranks get its state.
+        let lead = peers.as_ref().is_none_or(|p| p.rank() == 0);
+        if lead {
+            std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+        }
         let mut store = ParamStore::new();
         let mut init = Rng::new(cfg.seed).split(INIT_STREAM);
         let mut net = HomographyNet::new(cfg.net.clone(), &mut store, &mut init)?;
         let mut cfg = cfg;
-        if let Some(src) = &cfg.init_from {
+        if let Some(src) = cfg.init_from.as_ref().filter(|_| lead) {
             cfg.init_source = Some(crate::provenance::describe(std::slice::from_ref(src))?);
             let skipped = checkpoint::init_from(src, &mut net, &mut store)?;
             if !skipped.is_empty() {
@@ -312,19 +399,21 @@ impl Trainer {
                 cfg.seed ^ RESIDUAL_STREAM,
                 cfg.residual_pairs,
             )?);
-            eprintln!(
-                "homnet: a later stage after {}: their error on {} training pairs: MACE {:.2} px, rms {:.2} px per coordinate",
-                r.source,
-                r.rows.len(),
-                r.mace(),
-                r.rms()
-            );
+            if lead {
+                eprintln!(
+                    "homnet: a later stage after {}: their error on {} training pairs: MACE {:.2} px, rms {:.2} px per coordinate",
+                    r.source,
+                    r.rows.len(),
+                    r.mace(),
+                    r.rms()
+                );
+            }
             cfg.stage_source = Some(r.source.clone());
             gen = gen.with_residuals(r.clone());
             Some(r)
         };
         let val = match (&val_images, cfg.val_every) {
-            (Some(v), n) if n > 0 && cfg.val_pairs > 0 => {
+            (Some(v), n) if n > 0 && cfg.val_pairs > 0 && lead => {
                 let g = PairGenerator::new(v.clone(), cfg.data, VAL_SEED, Augment::default())?;
                 let g = match &residuals {
                     Some(r) => g.with_residuals(r.clone()),
@@ -348,9 +437,130 @@ impl Trainer {
                 }
             }
         }
-        std::fs::write(out_dir.join("config.json"), cfg.to_json())
-            .map_err(|e| Error::io(out_dir.join("config.json"), e))?;
-        Ok(Trainer { cfg, net, store, opt, gen, val, out_dir: out_dir.to_path_buf(), iteration })
+        if lead {
+            std::fs::write(out_dir.join("config.json"), cfg.to_json())
+                .map_err(|e| Error::io(out_dir.join("config.json"), e))?;
+        }
+        Ok(Trainer {
+            cfg,
+            net,
+            store,
+            opt,
+            gen,
+            val,
+            out_dir: out_dir.to_path_buf(),
+            iteration,
+            peers,
+            exchange: Exchange::default(),
+        })
+    }
+
+    /// This process's rank (0 without peers).
+    pub fn rank(&self) -> usize {
+        self.peers.as_ref().map_or(0, |p| p.rank())
+    }
+
+    /// What the run spent exchanging with the other ranks so far.
+    pub fn exchange(&self) -> Exchange {
+        self.exchange
+    }
+
+    /// Everything a rank needs to continue rank 0's run: iteration, optimiser steps, then the
+    /// parameters, the optimiser's slots and the running statistics, as little-endian f32.
+    fn state_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        out.extend(self.iteration.to_le_bytes());
+        out.extend(self.opt.steps().to_le_bytes());
+        let mut put = |d: &[f32]| out.extend(d.iter().flat_map(|v| v.to_le_bytes()));
+        for (_, _, t) in self.store.iter() {
+            put(t.data());
+        }
+        for (_, slot) in self.opt.slots() {
+            for t in slot {
+                put(t.data());
+            }
+        }
+        for b in &self.net.blocks {
+            put(&b.bn.running.mean);
+            put(&b.bn.running.var);
+        }
+        out
+    }
+
+    /// Restores [`Trainer::state_bytes`] of a trainer of the same configuration.
+    fn set_state_bytes(&mut self, bytes: &[u8]) -> Result<()> {
+        let want = self.state_bytes().len();
+        if bytes.len() != want {
+            return Err(Error::Config(format!(
+                "rank 0's training state is {} bytes, this rank's network needs {want}",
+                bytes.len()
+            )));
+        }
+        let u64_at = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().expect("8 bytes"));
+        self.iteration = u64_at(0);
+        self.opt.set_steps(u64_at(8));
+        let mut floats = bytes[16..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]));
+        let mut fill = |dst: &mut [f32]| dst.iter_mut().for_each(|v| *v = floats.next().unwrap_or(f32::NAN));
+        let ids: Vec<_> = self.store.iter().map(|(id, _, _)| id).collect();
+        for &id in &ids {
+            fill(self.store.get_mut(id).data_mut());
+        }
+        let slots: Vec<(&'static str, Vec<Tensor>)> =
+            self.opt.slots().into_iter().map(|(name, ts)| (name, ts.to_vec())).collect();
+        for (name, mut ts) in slots {
+            for (i, t) in ts.iter_mut().enumerate() {
+                fill(t.data_mut());
+                self.opt.set_slot(name, i, t.clone())?;
+            }
+        }
+        for b in &mut self.net.blocks {
+            fill(&mut b.bn.running.mean);
+            fill(&mut b.bn.running.var);
+        }
+        Ok(())
+    }
+
+    /// Sums the gradients (and, with per-rank batch norm, the running statistics) over the
+    /// ranks in rank order and divides by their number; returns the mean loss.
+    fn share_gradients(&mut self, loss: f32, grads: Gradients) -> Result<(f32, Gradients)> {
+        let Some(peers) = self.peers.clone() else { return Ok((loss, grads)) };
+        let mut flat = Vec::new();
+        let ids: Vec<_> = self.store.iter().map(|(id, _, t)| (id, t.data().len())).collect();
+        for &(id, len) in &ids {
+            match grads.param(id) {
+                Some(g) => flat.extend_from_slice(g.data()),
+                None => flat.extend(std::iter::repeat_n(0.0, len)),
+            }
+        }
+        if self.cfg.local_bn {
+            for b in &self.net.blocks {
+                flat.extend_from_slice(&b.bn.running.mean);
+                flat.extend_from_slice(&b.bn.running.var);
+            }
+        }
+        flat.push(loss);
+        let t = Instant::now();
+        peers.sum_f32(&mut flat);
+        self.exchange.seconds += t.elapsed().as_secs_f64();
+        self.exchange.bytes += flat.len() as u64 * 4;
+        let scale = 1.0 / peers.size() as f32;
+        flat.iter_mut().for_each(|v| *v *= scale);
+        let mut at = 0;
+        let mut params = Vec::with_capacity(ids.len());
+        for (id, len) in ids {
+            let shape = self.store.get(id).shape().to_vec();
+            params.push(grads.param(id).map(|_| Tensor::new(&shape, flat[at..at + len].to_vec())).transpose()?);
+            at += len;
+        }
+        if self.cfg.local_bn {
+            for b in &mut self.net.blocks {
+                let c = b.bn.running.mean.len();
+                b.bn.running.mean.copy_from_slice(&flat[at..at + c]);
+                b.bn.running.var.copy_from_slice(&flat[at + c..at + 2 * c]);
+                at += 2 * c;
+            }
+        }
+        Ok((flat[at], Gradients::from_params(params)))
     }
 
     /// Iterations done.
@@ -372,9 +582,15 @@ impl Trainer {
     /// the iteration (nothing is written, so the last checkpoint stays the last good state).
     pub fn step(&mut self) -> Result<f32> {
         let (b, p) = (self.cfg.batch, self.cfg.data.patch);
-        let pairs = self.gen.batch(self.iteration * b as u64, b)?;
+        let (rank, size) = self.peers.as_ref().map_or((0, 1), |w| (w.rank(), w.size()));
+        let share = b / size;
+        let pairs = self.gen.batch(self.iteration * b as u64 + (rank * share) as u64, share)?;
         let x = input_tensor(&pairs, p)?;
-        let dropout = Rng::new(self.cfg.seed ^ DROPOUT_STREAM).split(self.iteration);
+        let mut dropout = Rng::new(self.cfg.seed ^ DROPOUT_STREAM).split(self.iteration);
+        if size > 1 {
+            dropout = dropout.split(rank as u64);
+        }
+        let shares = self.peers.as_deref().filter(|_| !self.cfg.local_bn).map(collective::RankShares::new);
         let it = self.iteration;
         let nan = |e: homnet_core::Error| match e {
             homnet_core::Error::NonFinite { what: "loss", value, .. } => {
@@ -383,7 +599,10 @@ impl Trainer {
             other => Error::Config(format!("iteration {it}: {other}")),
         };
         let (loss, grads) = {
-            let mut tape = Tape::new(&self.store);
+            let mut tape = match &shares {
+                Some(s) => Tape::with_batch_shares(&self.store, s),
+                None => Tape::new(&self.store),
+            };
             let xv = tape.input(x)?;
             let out = self.net.forward(&mut tape, xv, true, &dropout)?;
             let loss = match self.cfg.bins() {
@@ -392,7 +611,7 @@ impl Trainer {
                         .iter()
                         .flat_map(|q| q.offsets.map(|o| regression_target(o, self.cfg.target_scale)))
                         .collect();
-                    tape.mse(out, Tensor::new(&[b, 8], t)?)?
+                    tape.mse(out, Tensor::new(&[share, 8], t)?)?
                 }
                 Some(bins) => {
                     let labels = pairs
@@ -406,6 +625,12 @@ impl Trainer {
             let l = tape.scalar(loss)?;
             (l, tape.backward(loss).map_err(nan)?)
         };
+        if let Some(s) = &shares {
+            self.exchange.seconds += s.seconds.get();
+            self.exchange.bytes += s.bytes.get();
+        }
+        let (loss, grads) = self.share_gradients(loss, grads)?;
+        self.exchange.steps += u64::from(self.peers.is_some());
         self.opt.step(&mut self.store, &grads, self.cfg.schedule().lr(self.iteration)).map_err(nan)?;
         self.iteration += 1;
         Ok(loss)
@@ -489,18 +714,37 @@ impl Trainer {
         provenance: &BTreeMap<String, String>,
         on_step: &mut dyn FnMut(u64, f32, f32, Option<f64>),
     ) -> Result<Outcome> {
+        let lead = self.rank() == 0;
         let log_path = self.out_dir.join("metrics.jsonl");
-        let mut log = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&log_path)
-            .map_err(|e| Error::io(&log_path, e))?;
+        let mut log = match lead {
+            true => Some(
+                std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(&log_path)
+                    .map_err(|e| Error::io(&log_path, e))?,
+            ),
+            false => None,
+        };
         let start = Instant::now();
         let first = self.iteration;
         let (mut last_loss, mut last_val) = (f32::NAN, None);
         while self.iteration < self.cfg.iterations {
-            if stop.load(Ordering::Relaxed) {
-                self.checkpoint()?;
+            // With peers, any rank's stop request stops every rank at the same iteration.
+            let stopping = match self.peers.clone() {
+                Some(w) => {
+                    let t = Instant::now();
+                    let any = !collective::ranks_where(&*w, stop.load(Ordering::Relaxed)).is_empty();
+                    self.exchange.seconds += t.elapsed().as_secs_f64();
+                    self.exchange.bytes += 8 * w.size() as u64;
+                    any
+                }
+                None => stop.load(Ordering::Relaxed),
+            };
+            if stopping {
+                if lead {
+                    self.checkpoint()?;
+                }
                 return Ok(Outcome {
                     iteration: self.iteration,
                     interrupted: true,
@@ -524,11 +768,25 @@ impl Trainer {
             if let Some(v) = val {
                 rec["val_mace"] = serde_json::json!(v);
             }
-            writeln!(log, "{rec}").map_err(|e| Error::io(&log_path, e))?;
+            if self.peers.is_some() {
+                rec["exchange_s"] = serde_json::json!((self.exchange.seconds * 1000.0).round() / 1000.0);
+            }
+            if let Some(log) = &mut log {
+                writeln!(log, "{rec}").map_err(|e| Error::io(&log_path, e))?;
+            }
             on_step(it, last_loss, lr, val);
-            if it % self.cfg.checkpoint_every == 0 && it < self.cfg.iterations {
+            if lead && it % self.cfg.checkpoint_every == 0 && it < self.cfg.iterations {
                 self.checkpoint()?;
             }
+        }
+        if !lead {
+            return Ok(Outcome {
+                iteration: self.iteration,
+                interrupted: false,
+                last_loss,
+                last_val_mace: None,
+                weights: None,
+            });
         }
         self.checkpoint()?;
         let weights = self.out_dir.join("model.safetensors");
@@ -542,6 +800,49 @@ impl Trainer {
             weights: Some(weights),
         })
     }
+}
+
+/// What every rank of a data-parallel run must agree on: the configuration and the images
+/// (their count, sizes and a checksum of their pixels).
+fn agreement_text(cfg: &TrainConfig, images: &[crate::data::GrayImage]) -> String {
+    let mut sum = homnet_core::format::checksum::Crc32::new();
+    for im in images {
+        sum.update(&(im.width as u64).to_le_bytes());
+        sum.update(&(im.height as u64).to_le_bytes());
+        im.data.iter().for_each(|v| sum.update(&v.to_le_bytes()));
+    }
+    let crc = sum.finish();
+    let mut v: serde_json::Value = serde_json::from_str(&cfg.to_json()).expect("to_json is JSON");
+    v["train_images"] = format!("{} images, crc32:{crc:08x}", images.len()).into();
+    v.to_string()
+}
+
+/// The first setting in which two `agreement_text`s differ, with both values.
+fn first_difference(mine: &str, theirs: &str) -> String {
+    let parse = |s: &str| serde_json::from_str::<serde_json::Value>(s).unwrap_or(serde_json::Value::Null);
+    let (a, b) = (parse(mine), parse(theirs));
+    fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value) -> Option<String> {
+        match (a.as_object(), b.as_object()) {
+            (Some(x), Some(y)) => {
+                let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+                keys.into_iter().find_map(|k| {
+                    let null = serde_json::Value::Null;
+                    let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                    walk(&p, x.get(k).unwrap_or(&null), y.get(k).unwrap_or(&null))
+                })
+            }
+            _ if a != b => {
+                // f32 settings as written on the command line (0.02, not 0.019999999552965164).
+                let show = |v: &serde_json::Value| match v.as_f64().filter(|_| v.is_f64()) {
+                    Some(x) => (x as f32).to_string(),
+                    None => v.to_string(),
+                };
+                Some(format!("setting '{path}' is {} here and {} on rank 0", show(a), show(b)))
+            }
+            _ => None,
+        }
+    }
+    walk("", &a, &b).unwrap_or_else(|| "the configurations differ".into())
 }
 
 /// True if two `to_json` configurations differ at most in `iterations`.

@@ -9,7 +9,10 @@ use super::grads::Gradients;
 use super::{ParamId, ParamStore};
 use crate::error::{Error, Result};
 use crate::kernels::nchw::{ElemGrad, GradOut};
-use crate::ops::{self, batchnorm::Stats};
+use crate::ops::{
+    self,
+    batchnorm::{BatchShares, Stats},
+};
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
@@ -63,6 +66,8 @@ pub enum Op {
         eps: f32,
         /// True: batch statistics (their gradient flows); false: fixed running statistics.
         training: bool,
+        /// Values per channel the training statistics came from (the whole batch's, with shares).
+        count: usize,
     },
     /// y = max(x, 0).
     Relu {
@@ -167,12 +172,19 @@ pub struct Tape<'p> {
     params: &'p ParamStore,
     nodes: Vec<Node>,
     param_vars: Vec<Option<Var>>,
+    shares: Option<&'p dyn BatchShares>,
 }
 
 impl<'p> Tape<'p> {
     /// An empty tape over `params`.
     pub fn new(params: &'p ParamStore) -> Tape<'p> {
-        Tape { params, nodes: Vec::new(), param_vars: vec![None; params.len()] }
+        Tape { params, nodes: Vec::new(), param_vars: vec![None; params.len()], shares: None }
+    }
+
+    /// A tape whose training-mode batch norms normalise over a batch split across processes
+    /// (synchronised statistics, `ops::batchnorm::forward_train_shared`).
+    pub fn with_batch_shares(params: &'p ParamStore, shares: &'p dyn BatchShares) -> Tape<'p> {
+        Tape { shares: Some(shares), ..Tape::new(params) }
     }
 
     /// The forward value of `v`.
@@ -280,20 +292,29 @@ impl<'p> Tape<'p> {
         Ok(self.push(Op::Conv2d { x, w, b, stride, pad }, y, &inputs))
     }
 
-    /// Training-mode batch norm; returns the output and the batch statistics (for the layer's
-    /// running averages).
-    pub fn batchnorm_train(&mut self, x: Var, gamma: Var, beta: Var, eps: f32) -> Result<(Var, Stats)> {
+    /// Training-mode batch norm; returns the output, the batch statistics and the values per
+    /// channel they came from (for the layer's running averages). On a tape with batch shares
+    /// the statistics and the count are the whole batch's.
+    pub fn batchnorm_train(&mut self, x: Var, gamma: Var, beta: Var, eps: f32) -> Result<(Var, Stats, usize)> {
         self.check("batchnorm2d", &[x, gamma, beta])?;
-        let (y, stats) = ops::batchnorm::forward_train(self.value(x)?, self.value(gamma)?, self.value(beta)?, eps)?;
-        let op = Op::BatchNorm { x, gamma, beta, stats: stats.clone(), eps, training: true };
-        Ok((self.push(op, y, &[x, gamma, beta]), stats))
+        let (xv, gv, bv) = (self.value(x)?, self.value(gamma)?, self.value(beta)?);
+        let (y, stats, count) = match self.shares {
+            Some(shares) => ops::batchnorm::forward_train_shared(xv, gv, bv, eps, shares)?,
+            None => {
+                let (y, stats) = ops::batchnorm::forward_train(xv, gv, bv, eps)?;
+                let count = xv.shape().iter().enumerate().filter(|(i, _)| *i != 1).map(|(_, d)| *d).product();
+                (y, stats, count)
+            }
+        };
+        let op = Op::BatchNorm { x, gamma, beta, stats: stats.clone(), eps, training: true, count };
+        Ok((self.push(op, y, &[x, gamma, beta]), stats, count))
     }
 
     /// Eval-mode batch norm with fixed statistics.
     pub fn batchnorm_eval(&mut self, x: Var, gamma: Var, beta: Var, stats: &Stats, eps: f32) -> Result<Var> {
         self.check("batchnorm2d", &[x, gamma, beta])?;
         let y = ops::batchnorm::forward_eval(self.value(x)?, self.value(gamma)?, self.value(beta)?, stats, eps)?;
-        let op = Op::BatchNorm { x, gamma, beta, stats: stats.clone(), eps, training: false };
+        let op = Op::BatchNorm { x, gamma, beta, stats: stats.clone(), eps, training: false, count: 0 };
         Ok(self.push(op, y, &[x, gamma, beta]))
     }
 
@@ -501,7 +522,8 @@ impl<'p> Tape<'p> {
                     Self::put(grads, *b, db);
                 }
             }
-            Op::BatchNorm { x, gamma, beta, stats, eps, training } => {
+            Op::BatchNorm { x, gamma, beta, stats, eps, training, count } => {
+                let shares = self.shares.filter(|_| *training).map(|s| (s, *count));
                 let shape_of = |v: &Var| self.nodes[v.0].shape.clone();
                 let mut dg = self.slot(grads, *gamma)?.map_or_else(|| Tensor::zeros(&shape_of(gamma)), Ok)?;
                 let mut dbt = self.slot(grads, *beta)?.map_or_else(|| Tensor::zeros(&shape_of(beta)), Ok)?;
@@ -514,6 +536,7 @@ impl<'p> Tape<'p> {
                         stats,
                         *eps,
                         *training,
+                        shares,
                         ElemGrad::InPlace(&mut g),
                         &mut dg,
                         &mut dbt,
@@ -524,7 +547,7 @@ impl<'p> Tape<'p> {
                     // a scratch buffer in the first case (d_gamma and d_beta are still needed).
                     let mut dx = self.slot(grads, *x)?.map_or_else(|| Tensor::zeros(&shape_of(x)), Ok)?;
                     let grad = ElemGrad::Apart { dy: g_ref, dx: GradOut::Accumulate(&mut dx) };
-                    ops::batchnorm::backward(xv, gm, stats, *eps, *training, grad, &mut dg, &mut dbt)?;
+                    ops::batchnorm::backward(xv, gm, stats, *eps, *training, shares, grad, &mut dg, &mut dbt)?;
                     if self.nodes[x.0].requires_grad {
                         grads[x.0] = Some(dx);
                     }

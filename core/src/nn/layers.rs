@@ -94,9 +94,7 @@ impl BatchNorm2d {
         let g = tape.param(self.gamma)?;
         let b = tape.param(self.beta)?;
         if training {
-            let shape = tape.value(x)?.shape().to_vec();
-            let count = shape.iter().enumerate().filter(|(i, _)| *i != 1).map(|(_, d)| *d).product();
-            let (y, stats) = tape.batchnorm_train(x, g, b, self.eps)?;
+            let (y, stats, count) = tape.batchnorm_train(x, g, b, self.eps)?;
             update_running(&mut self.running, &stats, self.momentum, count)?;
             Ok(y)
         } else {

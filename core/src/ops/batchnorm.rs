@@ -38,6 +38,34 @@ fn check_eps(eps: f32) -> Result<()> {
     }
 }
 
+pub use crate::kernels::nchw::norm::BatchShares;
+
+/// Training-mode forward over a batch split across processes: normalises with the whole batch's
+/// statistics (this share's sums added over `shares`); returns y, those statistics and the
+/// number of values per channel in the whole batch (for the running variance's unbiasing).
+pub fn forward_train_shared(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    eps: f32,
+    shares: &dyn BatchShares,
+) -> Result<(Tensor, Stats, usize)> {
+    let (n, c, hw) = dims(x, gamma, beta)?;
+    check_eps(eps)?;
+    let mut sums = norm::batch_sums(n, c, hw, x.data());
+    sums.push((n * hw) as f64);
+    shares.sum(&mut sums);
+    let count = sums.pop().unwrap_or(0.0);
+    if !(count >= 1.0 && count < 9.0e15) {
+        return Err(Error::InvalidArgument { op: OP, detail: format!("the shares hold {count} values per channel") });
+    }
+    let mut stats = Stats { mean: vec![0.0; c], var: vec![0.0; c] };
+    norm::stats_from_sums(&sums, count, &mut stats.mean, &mut stats.var);
+    let mut y = Tensor::for_overwrite(x.shape())?;
+    norm::batchnorm_apply(n, c, hw, x.data(), &stats.mean, &stats.var, gamma.data(), beta.data(), eps, y.data_mut());
+    Ok((y, stats, count as usize))
+}
+
 /// Training-mode forward: returns y and the batch statistics.
 pub fn forward_train(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<(Tensor, Stats)> {
     let (n, c, hw) = dims(x, gamma, beta)?;
@@ -67,7 +95,9 @@ pub fn forward_eval(x: &Tensor, gamma: &Tensor, beta: &Tensor, stats: &Stats, ep
 
 /// d_x = dL/dx stored as `grad`'s mode says (accumulated, overwritten, or over d_y in place);
 /// accumulates d_gamma and d_beta. `training` selects whether the statistics depend on x
-/// (training mode) or are constants (eval mode).
+/// (training mode) or are constants (eval mode). `shares`: the forward was
+/// [`forward_train_shared`] over `count` values per channel (d_gamma and d_beta then hold this
+/// share's part).
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
     x: &Tensor,
@@ -75,6 +105,7 @@ pub fn backward(
     stats: &Stats,
     eps: f32,
     training: bool,
+    shares: Option<(&dyn BatchShares, usize)>,
     grad: ElemGrad<'_, Tensor>,
     d_gamma: &mut Tensor,
     d_beta: &mut Tensor,
@@ -91,20 +122,26 @@ pub fn backward(
             got: format!("{} means and {} variances", stats.mean.len(), stats.var.len()),
         });
     }
-    norm::batchnorm_backward(
-        training,
-        n,
-        c,
-        h * w,
-        x.data(),
-        &stats.mean,
-        &stats.var,
-        gamma.data(),
-        eps,
-        grad.into_slices(),
-        d_gamma.data_mut(),
-        d_beta.data_mut(),
-    );
+    let (x, g, grad, dg, db) = (x.data(), gamma.data(), grad.into_slices(), d_gamma.data_mut(), d_beta.data_mut());
+    match shares {
+        None => norm::batchnorm_backward(training, n, c, h * w, x, &stats.mean, &stats.var, g, eps, grad, dg, db),
+        Some((shares, count)) if training => norm::batchnorm_backward_shared(
+            shares,
+            count,
+            n,
+            c,
+            h * w,
+            x,
+            &stats.mean,
+            &stats.var,
+            g,
+            eps,
+            grad,
+            dg,
+            db,
+        ),
+        Some(_) => return Err(Error::InvalidArgument { op: OP, detail: "shares in eval mode".into() }),
+    }
     Ok(())
 }
 

@@ -10,6 +10,7 @@ pub mod data;
 pub mod estimate;
 pub mod eval;
 pub mod models;
+pub mod ranks;
 pub mod train;
 
 use crate::data::{self as pairs_data, augment::Augment, Preset};
@@ -105,9 +106,13 @@ pub struct TrainArgs {
     /// Width of FC1 instead of the preset's (with --init-from, wider keeps what the file computes).
     #[arg(long)]
     pub fc: Option<usize>,
-    /// Pairs per iteration.
+    /// Pairs per iteration (with mpirun: the whole batch, split evenly over the ranks).
     #[arg(long, default_value_t = 64)]
     pub batch: usize,
+    /// With mpirun: each rank's batch norm uses the statistics of its own share of the batch
+    /// (default: the whole batch's, summed across ranks, as one process would compute them).
+    #[arg(long)]
+    pub local_bn: bool,
     /// sgd (the paper's, with --momentum) or adam (PyTorch's rule; --beta1, --beta2, --eps).
     #[arg(long, default_value = "sgd")]
     pub optimizer: String,
@@ -480,19 +485,29 @@ pub enum BenchWhat {
     },
 }
 
+/// Set on the ranks of an MPI job other than rank 0: they print errors only.
+pub static QUIET: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// True on a rank that prints errors only.
+pub fn quiet() -> bool {
+    QUIET.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 /// Loads and resizes the images under `paths`, warning about unreadable files.
 pub fn load_images(
     paths: &[PathBuf],
     preset: &Preset,
 ) -> Result<(Arc<Vec<pairs_data::GrayImage>>, pairs_data::LoadReport)> {
     let (images, report) = pairs_data::load_dir(paths, preset.width, preset.height)?;
-    if !report.skipped.is_empty() {
+    if !report.skipped.is_empty() && !quiet() {
         eprintln!("homnet: warning: skipped {} unreadable image file(s):", report.skipped.len());
         for (f, why) in report.skipped.iter().take(10) {
             eprintln!("  {}: {why}", f.display());
         }
     }
-    eprintln!("homnet: {} images loaded and resized to {}x{}", images.len(), preset.width, preset.height);
+    if !quiet() {
+        eprintln!("homnet: {} images loaded and resized to {}x{}", images.len(), preset.width, preset.height);
+    }
     Ok((Arc::new(images), report))
 }
 

@@ -10,7 +10,19 @@ use std::sync::Arc;
 /// `homnet train`: builds the configuration from the flags, then runs (or resumes) the trainer
 /// with a progress bar; Ctrl-C saves a checkpoint after the current iteration.
 pub fn train(a: &TrainArgs) -> Result<()> {
+    let job = super::ranks::join()?;
+    if job.as_ref().is_some_and(|j| j.world.rank() != 0) {
+        super::QUIET.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+    match (train_on(a, job.as_ref()), &job) {
+        (Err(e), Some(job)) => job.fail(&e),
+        (r, _) => r,
+    }
+}
+
+fn train_on(a: &TrainArgs, job: Option<&super::ranks::Job>) -> Result<()> {
     use crate::trainer::{Head, OptimizerKind, TrainConfig, Trainer};
+    let quiet = super::quiet();
     let optimizer = match a.optimizer.as_str() {
         "sgd" => OptimizerKind::Sgd,
         "adam" => OptimizerKind::Adam { beta1: a.beta1, beta2: a.beta2, eps: a.eps },
@@ -69,7 +81,12 @@ pub fn train(a: &TrainArgs) -> Result<()> {
         residual_pairs: a.residual_pairs,
         stage_source: None,
         init_source: None,
+        ranks: job.map_or(1, |j| j.world.size()),
+        local_bn: a.local_bn,
     };
+    if a.local_bn && job.is_none() {
+        return Err(Error::Usage("--local-bn applies to runs under mpirun with 2 or more ranks".into()));
+    }
     cfg.validate()?;
     let (imgs, report) = load_images(&a.images, &cfg.data)?;
     let val = if a.val_images.is_empty() { None } else { Some(load_images(&a.val_images, &cfg.data)?.0) };
@@ -86,11 +103,17 @@ pub fn train(a: &TrainArgs) -> Result<()> {
         .map_err(|e| Error::Config(format!("cannot install the Ctrl-C handler: {e}")))?;
     }
     thread_pool(a.threads)?.install(|| {
-        let mut trainer = Trainer::new(cfg.clone(), imgs, val, &a.out, a.resume)?;
-        if trainer.iteration() > 0 {
+        let mut trainer = match job {
+            Some(j) => Trainer::new_parallel(cfg.clone(), imgs, val, &a.out, a.resume, j.world.clone())?,
+            None => Trainer::new(cfg.clone(), imgs, val, &a.out, a.resume)?,
+        };
+        if trainer.iteration() > 0 && !quiet {
             eprintln!("homnet: resuming at iteration {}", trainer.iteration());
         }
-        let bar = progress_bar(cfg.iterations, "{spinner} [{bar:30}] {pos}/{len} it  {msg}  ETA {eta}");
+        let bar = match quiet {
+            false => progress_bar(cfg.iterations, "{spinner} [{bar:30}] {pos}/{len} it  {msg}  ETA {eta}"),
+            true => indicatif::ProgressBar::hidden(),
+        };
         bar.set_position(trainer.iteration());
         let start = std::time::Instant::now();
         let first = trainer.iteration();
@@ -104,7 +127,18 @@ pub fn train(a: &TrainArgs) -> Result<()> {
             bar.set_message(format!("loss {loss:.4}  lr {lr:.2e}  {sps:.1} samples/s{val_text}"));
         })?;
         bar.finish_and_clear();
+        if let Some(j) = job.filter(|_| !quiet) {
+            let x = trainer.exchange();
+            eprintln!(
+                "homnet: {} ranks; exchanged {:.1} MB per step per rank, {:.1} ms per step ({:.1}% of the run)",
+                j.world.size(),
+                x.bytes as f64 / x.steps.max(1) as f64 / 1e6,
+                x.seconds / x.steps.max(1) as f64 * 1e3,
+                100.0 * x.seconds / start.elapsed().as_secs_f64()
+            );
+        }
         match outcome.weights {
+            _ if quiet => {}
             Some(w) => eprintln!("homnet: trained {} iterations; weights in {}", outcome.iteration, w.display()),
             None => eprintln!(
                 "homnet: stopped at iteration {}; checkpoint saved in {} (continue with --resume)",

@@ -44,23 +44,41 @@ fn sum_dot(dy: &[f32], x: &[f32]) -> (f64, f64) {
     (ts + s.iter().sum::<f64>(), td + d.iter().sum::<f64>())
 }
 
-/// Per-channel mean and biased variance over (N, H, W).
-pub fn batch_stats(n: usize, c: usize, hw: usize, x: &[f32], mean: &mut [f32], var: &mut [f32]) {
-    let count = (n * hw) as f64;
-    let stats = par::map_range(c, |ch| {
+/// A batch split across processes (data-parallel training): each process holds a share, and
+/// `sum` adds a vector over all the shares, leaving every process with the same bits (the
+/// implementation fixes the order of the additions). Batch norm with shares normalises with the
+/// statistics of the whole batch.
+pub trait BatchShares {
+    /// Replaces `values` by their sum over every share, elementwise.
+    fn sum(&self, values: &mut [f64]);
+}
+
+/// Per-channel (sum x, sum x^2) over (N, H, W) in f64, laid out `[s0, q0, s1, q1, ...]`.
+pub fn batch_sums(n: usize, c: usize, hw: usize, x: &[f32]) -> Vec<f64> {
+    let sums = par::map_range(c, |ch| {
         let (mut s, mut q) = (0.0f64, 0.0f64);
         for smp in 0..n {
             let (a, b) = sum_sumsq(&x[(smp * c + ch) * hw..][..hw]);
             s += a;
             q += b;
         }
-        let mu = s / count;
-        (mu, (q / count - mu * mu).max(0.0))
+        (s, q)
     });
-    for (ch, (mu, v)) in stats.into_iter().enumerate() {
+    sums.into_iter().flat_map(|(s, q)| [s, q]).collect()
+}
+
+/// Mean and biased variance per channel from [`batch_sums`] over `count` values per channel.
+pub fn stats_from_sums(sums: &[f64], count: f64, mean: &mut [f32], var: &mut [f32]) {
+    for (ch, sq) in sums.chunks_exact(2).enumerate() {
+        let mu = sq[0] / count;
         mean[ch] = mu as f32;
-        var[ch] = v as f32;
+        var[ch] = (sq[1] / count - mu * mu).max(0.0) as f32;
     }
+}
+
+/// Per-channel mean and biased variance over (N, H, W).
+pub fn batch_stats(n: usize, c: usize, hw: usize, x: &[f32], mean: &mut [f32], var: &mut [f32]) {
+    stats_from_sums(&batch_sums(n, c, hw, x), (n * hw) as f64, mean, var);
 }
 
 /// y = x * scale\[c\] + shift\[c\] with scale = gamma / sqrt(var + eps), shift = beta - mean * scale.
@@ -124,7 +142,39 @@ pub fn batchnorm_backward(
         ElemGrad::Apart { dy, .. } => dy,
         ElemGrad::InPlace(g) => g,
     };
-    let coef = backward_coefficients(training, n, c, hw, x, mean, var, gamma, eps, dy, dgamma, dbeta);
+    let coef = backward_coefficients(training, n, c, hw, None, x, mean, var, gamma, eps, dy, dgamma, dbeta);
+    pointwise::map_with(grad, x, hw, |plane, g, v| {
+        let (k1, k2, k3) = coef[plane % c];
+        k1 * g + k2 * v + k3
+    });
+}
+
+/// [`batchnorm_backward`] for a training-mode forward over a batch split in `shares`: `mean` and
+/// `var` are the whole batch's statistics over `count` values per channel; dgamma and dbeta
+/// accumulate this share's part only (summed with the other gradients afterwards), while dx
+/// uses the sums of dy and dy x over every share.
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm_backward_shared(
+    shares: &dyn BatchShares,
+    count: usize,
+    n: usize,
+    c: usize,
+    hw: usize,
+    x: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    gamma: &[f32],
+    eps: f32,
+    grad: ElemGrad<'_, [f32]>,
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
+    let dy: &[f32] = match &grad {
+        ElemGrad::Apart { dy, .. } => dy,
+        ElemGrad::InPlace(g) => g,
+    };
+    let coef =
+        backward_coefficients(true, n, c, hw, Some((shares, count)), x, mean, var, gamma, eps, dy, dgamma, dbeta);
     pointwise::map_with(grad, x, hw, |plane, g, v| {
         let (k1, k2, k3) = coef[plane % c];
         k1 * g + k2 * v + k3
@@ -140,6 +190,7 @@ fn backward_coefficients(
     n: usize,
     c: usize,
     hw: usize,
+    shares: Option<(&dyn BatchShares, usize)>,
     x: &[f32],
     mean: &[f32],
     var: &[f32],
@@ -149,7 +200,7 @@ fn backward_coefficients(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) -> Vec<(f32, f32, f32)> {
-    let count = (n * hw) as f64;
+    let count = shares.map_or(n * hw, |(_, total)| total) as f64;
     let sums = par::map_range(c, |ch| {
         let (mut sdy, mut sdydx) = (0.0f64, 0.0f64);
         for smp in 0..n {
@@ -161,10 +212,19 @@ fn backward_coefficients(
         let inv = 1.0 / libm::sqrt(var[ch] as f64 + eps as f64);
         (sdy, inv * (sdydx - mean[ch] as f64 * sdy), inv)
     });
+    // With shares: this share's sums go to dgamma and dbeta; the whole batch's to dx.
+    let whole: Vec<(f64, f64)> = match shares {
+        None => sums.iter().map(|&(sdy, sdyx, _)| (sdy, sdyx)).collect(),
+        Some((shares, _)) => {
+            let mut v: Vec<f64> = sums.iter().flat_map(|&(sdy, sdyx, _)| [sdy, sdyx]).collect();
+            shares.sum(&mut v);
+            v.chunks_exact(2).map(|p| (p[0], p[1])).collect()
+        }
+    };
     let mut coef = vec![(0.0f32, 0.0f32, 0.0f32); c];
-    for (ch, &(sdy, sdyx, inv)) in sums.iter().enumerate() {
-        dbeta[ch] += sdy as f32;
-        dgamma[ch] += sdyx as f32;
+    for (ch, (&(sdy_here, sdyx_here, inv), &(sdy, sdyx))) in sums.iter().zip(&whole).enumerate() {
+        dbeta[ch] += sdy_here as f32;
+        dgamma[ch] += sdyx_here as f32;
         let k1 = gamma[ch] as f64 * inv;
         if training {
             let k2 = -k1 * inv * sdyx / count;
