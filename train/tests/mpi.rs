@@ -49,8 +49,7 @@ fn mpirun() -> Command {
 }
 
 fn run(mut c: Command) -> Output {
-    let out = c.output().expect("mpirun (Open MPI's openmpi-bin) must be installed for the mpi feature's tests");
-    out
+    c.output().expect("mpirun (Open MPI's openmpi-bin) must be installed for the mpi feature's tests")
 }
 
 fn train2(out: &Path, iterations: u64, extra: &[&str]) -> Output {

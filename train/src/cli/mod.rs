@@ -178,7 +178,8 @@ pub struct TrainArgs {
 /// The subcommands.
 #[derive(Subcommand)]
 pub enum Command {
-    /// Trains HomographyNet (the paper's recipe by default), with checkpoints and resume.
+    /// Trains HomographyNet (the paper's recipe by default), with checkpoints and resume; under
+    /// `mpirun -np N` (built with the `mpi` feature), data-parallel over N ranks (docs/distributed.md).
     Train(Box<TrainArgs>),
     /// Scores a model on a fixed test set with the paper's protocol (resize to the network's
     /// input, offsets scaled back), against the identity baseline.
