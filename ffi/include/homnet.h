@@ -25,7 +25,9 @@ enum homnet_status {
   HOMNET_STATUS_LAYOUT = 2,
   // The model's checksum does not match (the file is corrupt), or a version-2 file has none.
   HOMNET_STATUS_CHECKSUM = 3,
-  // The file is not a homnet int8 model (`homnet quantize` writes them).
+  // The file is not the kind the call loads: a homnet int8 model (`homnet quantize` writes
+  // them) for `homnet_model_load`, a homnet weights file (`homnet train`) for
+  // `homnet_f32_model_load`.
   HOMNET_STATUS_FORMAT = 4,
   // The network configuration is missing, malformed or out of range.
   HOMNET_STATUS_CONFIG = 5,
@@ -44,6 +46,8 @@ enum homnet_status {
   HOMNET_STATUS_ARENA_TOO_SMALL = 11,
   // The engine refused a call the checks above let through (a bug: please report it).
   HOMNET_STATUS_INTERNAL = 12,
+  // The memory for an f32 model is smaller than `homnet_f32_storage_bytes` says.
+  HOMNET_STATUS_STORAGE_TOO_SMALL = 13,
 };
 
 // A loaded model: fill it with `homnet_model_load`; the caller owns its memory (a local, a
@@ -87,6 +91,42 @@ enum homnet_status homnet_model_load_detail(const uint8_t *file,
                                             size_t file_len,
                                             char *buf,
                                             size_t buf_len);
+
+// Bytes of memory `homnet_f32_model_load` needs for the f32 network of a `homnet-weights`
+// file (the folded weights, in any alignment): about the file's tensor bytes. The file's
+// layout, checksum, format and configuration are checked; its tensors when it is loaded.
+//
+// # Safety
+// `file` points to `file_len` readable bytes; `bytes` is NULL or writable.
+enum homnet_status homnet_f32_storage_bytes(const uint8_t *file, size_t file_len, size_t *bytes);
+
+// Loads the f32 network of a `homnet-weights` file (`homnet train` writes them; regression
+// head) into `model`: every tensor is checked, and the weights, with BatchNorm folded in, are
+// written into `storage` (`storage_len` bytes, at least `homnet_f32_storage_bytes`; any
+// alignment). Nothing is allocated. `file` and `storage` must stay valid and unchanged while
+// `model` is used. The f32 engine runs in its exact mode: the same bits as homnet's f32
+// engine on any machine. On failure `model` is left marked unfilled.
+//
+// # Safety
+// `file` points to `file_len` readable bytes; `storage` to `storage_len` writable bytes that
+// nothing else uses; `model` to a writable `homnet_model`.
+enum homnet_status homnet_f32_model_load(const uint8_t *file,
+                                         size_t file_len,
+                                         uint8_t *storage,
+                                         size_t storage_len,
+                                         struct homnet_model *model);
+
+// Writes why `homnet_f32_model_load` refuses these bytes into `buf` (as
+// `homnet_model_load_detail` does); `storage` is overwritten as a load would.
+//
+// # Safety
+// As `homnet_f32_model_load`, with `buf` pointing to `buf_len` writable bytes.
+enum homnet_status homnet_f32_model_load_detail(const uint8_t *file,
+                                                size_t file_len,
+                                                uint8_t *storage,
+                                                size_t storage_len,
+                                                char *buf,
+                                                size_t buf_len);
 
 // The model's input side in pixels (images are side x side).
 //

@@ -173,6 +173,116 @@ fn bundled_models_give_the_core_engines_bits_and_allocate_nothing() {
     );
 }
 
+/// Loads an f32 weights file into fresh storage (`off` bytes into it: any alignment).
+fn load_f32(bytes: &[u8], off: usize) -> (homnet_status, Box<homnet_model>, Vec<u8>) {
+    let mut need = 0;
+    // SAFETY: valid buffers.
+    assert_eq!(unsafe { homnet_f32_storage_bytes(bytes.as_ptr(), bytes.len(), &mut need) }, homnet_status::Ok);
+    let mut storage = vec![0u8; need + off];
+    let mut h = empty_handle();
+    // SAFETY: valid buffers; the bytes and the storage outlive the handle in every test.
+    let s = unsafe { homnet_f32_model_load(bytes.as_ptr(), bytes.len(), storage[off..].as_mut_ptr(), need, &mut *h) };
+    (s, h, storage)
+}
+
+/// The bundled f32 stages (one network and the cascades) through the C ABI give the f32
+/// engine's exact-mode bits (its weights folded at load by F32Model, the reference) on the
+/// firmware's pairs, loading into storage of any alignment and estimating allocate nothing, and
+/// f32 and int8 stages do not mix.
+#[test]
+fn bundled_f32_models_give_the_f32_engines_bits_and_allocate_nothing() {
+    let _one = WATCH.lock().unwrap_or_else(|e| e.into_inner());
+    let files: Vec<Vec<u8>> =
+        ["", "-stage2", "-stage3"].iter().map(|s| repo(&format!("models/compact-regression{s}.safetensors"))).collect();
+    let parsed: Vec<SafeTensors> = files.iter().map(|f| SafeTensors::parse(f).unwrap()).collect();
+    let models: Vec<homnet_core::infer::f32::F32Model> =
+        parsed.iter().map(|f| homnet_core::infer::f32::F32Model::from_weights_file(f).unwrap()).collect();
+    let stages: Vec<Stage> = models
+        .iter()
+        .zip(&parsed)
+        .map(|(m, f)| Stage::from_metadata(StageNet::F32(m), &|k| f.meta(k)).unwrap())
+        .collect();
+    let plan = Plan::new(&models[0].config, Precision::F32).unwrap();
+    let mut core_arena = vec![0u8; plan.arena_bytes];
+    let mut scratch = vec![0.0f32; cascade::scratch_floats(128)];
+    let mut loaded = Vec::new();
+    for (i, f) in files.iter().enumerate() {
+        let ((s, h, storage), n) = counted(|| load_f32(f, i));
+        // The only allocations are the test's own (the handle's box and the storage vector).
+        assert_eq!((s, n), (homnet_status::Ok, 2), "loading allocated {} times", n.saturating_sub(2));
+        loaded.push((h, storage));
+    }
+    let mut bytes = 0;
+    // SAFETY: a valid handle and output.
+    assert_eq!(unsafe { homnet_arena_bytes(&*loaded[0].0, &mut bytes) }, homnet_status::Ok);
+    let mut arena = vec![0u8; bytes + 1];
+    for (i, (a, b)) in pairs().iter().enumerate() {
+        let ua: Vec<f32> = a.iter().map(|&v| u8_to_unit(v)).collect();
+        let ub: Vec<f32> = b.iter().map(|&v| u8_to_unit(v)).collect();
+        for n in [1, 2, 3] {
+            let refs: Vec<&homnet_model> = loaded[..n].iter().map(|(h, _)| &**h).collect();
+            let off = i % 2;
+            let (got, allocs) = estimate_counted(&refs, a, b, 128, &mut arena[off..off + bytes]);
+            assert_eq!(allocs, 0, "homnet_estimate allocated {allocs} times");
+            let got = got.unwrap();
+            let (d, h) =
+                cascade::forward(&stages[..n], &plan, &ua, &ub, &mut scratch, &mut core_arena, Kernels::Fast).unwrap();
+            assert_eq!(got.offsets.map(f32::to_bits), d.map(f32::to_bits), "pair {i}, {n} f32 stages: offsets");
+            assert_eq!(got.a_to_b.map(f64::to_bits), h.0.map(f64::to_bits), "pair {i}, {n} f32 stages: matrix");
+        }
+    }
+    // f32 and int8 stages of the same network do not make one cascade.
+    let int8 = stage_files();
+    let (s, h8) = load(&int8[1]);
+    assert_eq!(s, homnet_status::Ok);
+    let (a, b) = &pairs()[0];
+    assert_eq!(estimate(&[&*loaded[0].0, &*h8], a, b, 128, &mut arena[..bytes]), Err(homnet_status::Stages));
+    // Storage one byte short; a corrupt file; an int8 file; a weights file given to the int8 loader.
+    let f = &files[0];
+    let mut need = 0;
+    // SAFETY: valid buffers.
+    unsafe { homnet_f32_storage_bytes(f.as_ptr(), f.len(), &mut need) };
+    let mut small = vec![0u8; need];
+    let mut hs = empty_handle();
+    // SAFETY: valid buffers (one byte fewer than asked: aligned storage still misses 1 byte
+    // at the worst alignment, so the 4-byte-aligned start of a shorter buffer is short).
+    let s = unsafe { homnet_f32_model_load(f.as_ptr(), f.len(), small.as_mut_ptr().add(1), need - 4, &mut *hs) };
+    assert_eq!(s, homnet_status::StorageTooSmall);
+    let mut corrupt = f.clone();
+    let last = corrupt.len() - 1;
+    corrupt[last] ^= 1;
+    assert_eq!(load_f32_status(&corrupt, need), homnet_status::Checksum);
+    assert_eq!(load_f32_status(&int8[0], need), homnet_status::Format);
+    let (s, text) = detail(f);
+    assert_eq!(s, homnet_status::Format);
+    assert!(text.contains("homnet_f32_model_load"), "{text}");
+    let mut buf = [0 as core::ffi::c_char; 128];
+    let mut storage = vec![0u8; need];
+    // SAFETY: valid buffers.
+    let s = unsafe {
+        homnet_f32_model_load_detail(
+            int8[0].as_ptr(),
+            int8[0].len(),
+            storage.as_mut_ptr(),
+            storage.len(),
+            buf.as_mut_ptr(),
+            buf.len(),
+        )
+    };
+    // SAFETY: always NUL-terminated.
+    let text = unsafe { core::ffi::CStr::from_ptr(buf.as_ptr()) }.to_string_lossy().into_owned();
+    assert_eq!(s, homnet_status::Format);
+    assert!(text.contains("homnet-weights"), "{text}");
+}
+
+/// The status of an f32 load into `need` bytes of storage.
+fn load_f32_status(bytes: &[u8], need: usize) -> homnet_status {
+    let mut storage = vec![0u8; need];
+    let mut h = empty_handle();
+    // SAFETY: valid buffers.
+    unsafe { homnet_f32_model_load(bytes.as_ptr(), bytes.len(), storage.as_mut_ptr(), storage.len(), &mut *h) }
+}
+
 #[test]
 fn every_bad_input_is_its_own_status() {
     let _one = WATCH.lock().unwrap_or_else(|e| e.into_inner());
@@ -247,8 +357,8 @@ fn every_bad_input_is_its_own_status() {
     assert_eq!(s, homnet_status::Ok);
     assert_eq!(estimate(&[&*good, &*h2], a, b, 128, &mut arena), Err(homnet_status::Stages));
 
-    for v in 0..=12u32 {
-        // SAFETY: every value 0..=12 is a status.
+    for v in 0..=13u32 {
+        // SAFETY: every value 0..=13 is a status.
         let s: homnet_status = unsafe { core::mem::transmute(v) };
         let name = unsafe { core::ffi::CStr::from_ptr(homnet_status_name(s)) }.to_str().unwrap();
         assert!(name.starts_with("HOMNET_STATUS_"), "{v}: {name}");

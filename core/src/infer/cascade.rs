@@ -8,7 +8,7 @@
 //! Every stage must have the plan's network and precision. Offsets follow the label
 //! convention of every pair (`d_i = H_ba(c_i) - c_i`), in pixels of the network input.
 
-use super::f32::{self as ef32, F32Model};
+use super::f32::{self as ef32, F32Layers, F32Model};
 use super::int8::{self as ei8, Int8Model};
 use super::{Kernels, Plan, Precision};
 use crate::error::{Error, Result};
@@ -21,6 +21,8 @@ use std::prelude::v1::*;
 pub enum StageNet<'m, 'a> {
     /// An f32 engine model.
     F32(&'m F32Model),
+    /// An f32 network over borrowed layers (read into caller memory).
+    F32Layers(&'m F32Layers<'a>),
     /// An int8 engine model.
     Int8(&'m Int8Model<'a>),
 }
@@ -61,13 +63,14 @@ impl<'m, 'a> Stage<'m, 'a> {
     fn config(&self) -> &crate::model::NetConfig {
         match self.net {
             StageNet::F32(m) => &m.config,
+            StageNet::F32Layers(m) => &m.config,
             StageNet::Int8(m) => &m.config,
         }
     }
 
     fn precision(&self) -> Precision {
         match self.net {
-            StageNet::F32(_) => Precision::F32,
+            StageNet::F32(_) | StageNet::F32Layers(_) => Precision::F32,
             StageNet::Int8(_) => Precision::Int8,
         }
     }
@@ -142,6 +145,7 @@ pub fn forward(
         pair_input_into(src, b, input);
         match s.net {
             StageNet::F32(m) => ef32::forward(m, plan, input, arena, out, None, kernels)?,
+            StageNet::F32Layers(m) => ef32::forward_layers(m, plan, input, arena, out, kernels)?,
             StageNet::Int8(m) => ei8::forward(m, plan, input, arena, out, kernels)?,
         }
         let d: [f64; 8] =

@@ -6,13 +6,11 @@
 //! board the weights stay in flash; only the small per-layer tables are allocated, once, at
 //! load.
 
+use super::load::{open_in_place, Source};
 use super::plan::{as_i8, as_words, check_call, conv_geometry, Carved, Plan, Precision};
 use super::trace::{Point, Tap, Values};
 use crate::error::{Error, Result};
-use crate::format::checksum::Check;
 use crate::format::safetensors::{Dtype, SafeTensors, Words};
-use crate::format::scan::Header;
-use crate::format::FormatStatus;
 use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
 use crate::kernels::nhwc::requant::{quantize_value, Requant};
 use crate::kernels::nhwc::rows::{chunk_pairs, chunks, conv_layer, conv_layer_by_rows, PAR_PIXELS, PAR_ROWS};
@@ -248,124 +246,8 @@ impl FastConv {
     }
 }
 
+pub use super::load::{LoadError, LoadErrorKind, Name};
 pub use super::Kernels;
-
-/// Why a file is not a loadable int8 model, without allocating ([`Int8Model::from_bytes`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct LoadError {
-    /// The class of the problem.
-    pub kind: LoadErrorKind,
-    /// What is wrong, as a fixed sentence.
-    pub detail: &'static str,
-    /// The tensor or metadata key concerned ("" when none), e.g. `conv3.weight_q`.
-    pub name: Name,
-}
-
-/// The classes of [`LoadError`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LoadErrorKind {
-    /// Not a safetensors file, or its header is malformed.
-    Layout,
-    /// The checksum does not match, or a version-2 file carries none.
-    Checksum,
-    /// Not a `homnet-int8` file.
-    Format,
-    /// The network configuration is missing, malformed or out of range.
-    Config,
-    /// A tensor is missing, of the wrong dtype or shape, or holds values out of range.
-    Tensor,
-}
-
-/// A short tensor or key name held inline (at most 31 bytes; longer names are cut).
-#[derive(Clone, Copy, PartialEq, Eq, Default)]
-pub struct Name {
-    len: u8,
-    bytes: [u8; 31],
-}
-
-impl Name {
-    fn of(parts: core::fmt::Arguments<'_>) -> Name {
-        struct W<'n>(&'n mut Name);
-        impl core::fmt::Write for W<'_> {
-            fn write_str(&mut self, s: &str) -> core::fmt::Result {
-                for &b in s.as_bytes() {
-                    if (self.0.len as usize) < self.0.bytes.len() {
-                        self.0.bytes[self.0.len as usize] = b;
-                        self.0.len += 1;
-                    }
-                }
-                Ok(())
-            }
-        }
-        let mut n = Name::default();
-        let _ = core::fmt::write(&mut W(&mut n), parts);
-        n
-    }
-    /// The name as text.
-    pub fn as_str(&self) -> &str {
-        // Names are built from ASCII parts only.
-        core::str::from_utf8(&self.bytes[..self.len as usize]).unwrap_or("")
-    }
-}
-
-impl core::fmt::Debug for Name {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(f, "{:?}", self.as_str())
-    }
-}
-
-impl core::fmt::Display for LoadError {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        if self.name.as_str().is_empty() {
-            write!(f, "{:?}: {}", self.kind, self.detail)
-        } else {
-            write!(f, "{:?}: {}: {}", self.kind, self.name.as_str(), self.detail)
-        }
-    }
-}
-
-fn load_error(kind: LoadErrorKind, detail: &'static str) -> LoadError {
-    LoadError { kind, detail, name: Name::default() }
-}
-
-/// Where a layer's tensors come from: the full reader or the allocation-free one.
-trait Source<'a> {
-    /// The tensor `name`, which must have this dtype and shape.
-    fn get(&self, name: Name, dtype: Dtype, shape: &[usize]) -> core::result::Result<&'a [u8], LoadError>;
-    /// Whether the file has a tensor of this name.
-    fn has(&self, name: Name) -> bool;
-}
-
-impl<'a> Source<'a> for SafeTensors<'a> {
-    fn get(&self, name: Name, dtype: Dtype, shape: &[usize]) -> core::result::Result<&'a [u8], LoadError> {
-        match self.tensor(name.as_str()) {
-            Err(_) => Err(LoadError { kind: LoadErrorKind::Tensor, detail: "missing", name }),
-            Ok(t) if t.dtype != dtype || t.shape != shape => {
-                Err(LoadError { kind: LoadErrorKind::Tensor, detail: "wrong dtype or shape for this network", name })
-            }
-            Ok(t) => Ok(t.bytes),
-        }
-    }
-    fn has(&self, name: Name) -> bool {
-        self.tensor(name.as_str()).is_ok()
-    }
-}
-
-impl<'a> Source<'a> for Header<'a> {
-    fn get(&self, name: Name, dtype: Dtype, shape: &[usize]) -> core::result::Result<&'a [u8], LoadError> {
-        match self.tensor(name.as_str()) {
-            Err(f) => Err(LoadError { kind: LoadErrorKind::Layout, detail: f.0, name }),
-            Ok(None) => Err(LoadError { kind: LoadErrorKind::Tensor, detail: "missing", name }),
-            Ok(Some(t)) if t.dtype != dtype || *t.shape != *shape => {
-                Err(LoadError { kind: LoadErrorKind::Tensor, detail: "wrong dtype or shape for this network", name })
-            }
-            Ok(Some(t)) => Ok(t.bytes),
-        }
-    }
-    fn has(&self, name: Name) -> bool {
-        matches!(self.tensor(name.as_str()), Ok(Some(_)))
-    }
-}
 
 /// One layer's tensors, found and checked: dtypes and shapes for `rows` outputs over `k`
 /// inputs, requantisation parameters in range, zero padding columns, finite dequantisation.
@@ -461,40 +343,7 @@ impl<'a> Int8Model<'a> {
     /// dot-product kernel (the kernels that need re-laid weights are not used). The same checks
     /// as `from_file`, with [`LoadError`]s.
     pub fn from_bytes(bytes: &'a [u8]) -> core::result::Result<Int8Model<'a>, LoadError> {
-        let h = Header::parse(bytes).map_err(|f| load_error(LoadErrorKind::Layout, f.0))?;
-        let checked = match crate::format::checksum::check(bytes) {
-            Check::Matched => true,
-            Check::Absent => false,
-            Check::Mismatch { .. } => {
-                return Err(load_error(LoadErrorKind::Checksum, "the checksum does not match: the file is corrupt"))
-            }
-            Check::Malformed(detail) => return Err(load_error(LoadErrorKind::Checksum, detail)),
-        };
-        let mut buf = [0u8; 512];
-        let key = |k: &str| Name::of(format_args!("{k}"));
-        let format = h.meta("format", &mut buf).map_err(|f| LoadError {
-            kind: LoadErrorKind::Layout,
-            detail: f.0,
-            name: key("format"),
-        })?;
-        match crate::format::format_status(format, FORMAT, checked) {
-            FormatStatus::Accepted => {}
-            FormatStatus::NeedsChecksum => {
-                return Err(load_error(LoadErrorKind::Checksum, "a version-2 file must carry a checksum"))
-            }
-            FormatStatus::Other => {
-                return Err(load_error(LoadErrorKind::Format, "metadata 'format' is not homnet-int8/2 (or /1)"))
-            }
-        }
-        let text = h
-            .meta("config", &mut buf)
-            .map_err(|f| LoadError { kind: LoadErrorKind::Config, detail: f.0, name: key("config") })?
-            .ok_or(LoadError { kind: LoadErrorKind::Config, detail: "missing", name: key("config") })?;
-        let config = crate::model::config::parse_net_config_bytes(text.as_bytes()).map_err(|f| LoadError {
-            kind: LoadErrorKind::Config,
-            detail: f.0,
-            name: key("config"),
-        })?;
+        let (h, config) = open_in_place(bytes, FORMAT, "metadata 'format' is not homnet-int8/2 (or /1)")?;
         layers(&h, config)
     }
 

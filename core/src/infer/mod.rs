@@ -11,6 +11,7 @@ pub mod cascade;
 pub mod f32;
 pub mod fold;
 pub mod int8;
+pub mod load;
 pub mod plan;
 pub mod trace;
 
