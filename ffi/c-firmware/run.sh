@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The C example (main.c) against homnet's static library, twice: on the host (gcc) and as
 # bare-metal firmware for a Cortex-M7 (Debian's gcc-arm-none-eabi) under QEMU mps2-an500.
-# The two outputs must agree bit for bit. Prints the firmware's flash and RAM use.
+# The two outputs must agree bit for bit. Then f32_host.c (the f32 engine from C, host only)
+# against homnet-core's f32 engine. Prints the firmware's flash and RAM use.
 #
 #   ffi/c-firmware/run.sh
 #
@@ -34,6 +35,19 @@ if ! diff "$out/board.txt" "$out/host.txt"; then
 fi
 grep -q '^done$' "$out/host.txt" || { echo "c-firmware: the example did not finish" >&2; cat "$out/host.txt" >&2; exit 1; }
 cat "$out/host.txt"
+# The f32 engine from C (host only: the f32 model does not fit the board's flash) against
+# homnet-core's f32 engine, bit for bit.
+f32s=("$root/models/compact-regression.safetensors" "$root/models/compact-regression-stage2.safetensors"
+      "$root/models/compact-regression-stage3.safetensors")
+gcc "${warn[@]}" -I "$root/ffi/include" "$here/f32_host.c" "$root/target/release/libhomnet_ffi.a" -lpthread -ldl -lm -o "$out/f32_host"
+"$out/f32_host" "${f32s[@]}" "$pairs" > "$out/f32_host.txt"
+cargo run --release --quiet -p homnet-ffi --example f32_reference -- "${f32s[@]}" "$pairs" > "$out/f32_reference.txt"
+if ! diff "$out/f32_host.txt" "$out/f32_reference.txt"; then
+    echo "c-firmware: the C program's f32 estimates differ from homnet-core's f32 engine (< C, > Rust)" >&2
+    exit 1
+fi
+cat "$out/f32_host.txt"
+echo "c-firmware: f32 from C equals homnet-core's f32 engine bit for bit ($(grep -c '^pair' "$out/f32_host.txt") estimates, 1 to 3 stages)"
 read -r text data bss _ < <(arm-none-eabi-size "$out/board.elf" | tail -1)
 echo "c-firmware: host and Cortex-M7 agree bit for bit ($(grep -c '^pair' "$out/host.txt") estimates)"
 echo "c-firmware: flash $((text + data)) bytes, static RAM $((data + bss)) bytes (profile: 2 MB flash, 1 MB RAM)"
