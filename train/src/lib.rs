@@ -25,6 +25,7 @@ pub mod peak;
 pub mod plot;
 pub mod provenance;
 pub mod quantize;
+pub mod symmetry;
 pub mod trace;
 pub mod trainer;
 pub mod viz;

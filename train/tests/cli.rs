@@ -206,3 +206,40 @@ fn demo_writes_its_report() {
     let run = homnet().args(["demo", "--model"]).arg(dir.path().join("nope.safetensors")).output().unwrap();
     assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("nope.safetensors"));
 }
+
+/// `eval --symmetries`: the bundled int8 model averaged over the 8 symmetries of the square
+/// gets its own row, close to the single pass on a small set (on 500 pairs it is 6.6% better
+/// with 16), and a count the group does not offer is refused naming the flag.
+#[test]
+fn eval_symmetries_adds_an_averaged_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let test = dir.path().join("test.safetensors");
+    let run = homnet()
+        .args(["generate", "--images", &bundled(), "--preset", "paper-test", "--pairs", "32", "--out"])
+        .arg(&test)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/compact-regression.int8.safetensors");
+    let json = dir.path().join("eval.json");
+    let run = homnet()
+        .args(["eval", "--symmetries", "8", "--baselines", "identity", "--model"])
+        .arg(&model)
+        .arg("--test")
+        .arg(&test)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let methods = v["methods"].as_array().unwrap();
+    let mace = |name: &str| methods.iter().find(|m| m["name"] == name).unwrap()["mace"].as_f64().unwrap();
+    let (one, sym, id) = (mace("regression-int8"), mace("regression-int8+sym8"), mace("identity"));
+    assert!(sym < 0.5 * id && sym < 1.1 * one, "averaged {sym} px, one pass {one}, identity {id}");
+    let run =
+        homnet().args(["eval", "--symmetries", "3", "--baselines", "identity", "--test"]).arg(&test).output().unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("--symmetries") && err.contains("1, 2, 4, 8 or 16"), "{err}");
+}

@@ -17,8 +17,10 @@ pub fn eval(
     json: Option<&std::path::Path>,
     plot: Option<&std::path::Path>,
     refine: usize,
+    symmetries: usize,
 ) -> Result<()> {
     use crate::eval;
+    crate::symmetry::Variant::first(symmetries).map_err(|e| Error::Usage(format!("--symmetries: {e}")))?;
     for b in baselines {
         if !["identity", "orb"].contains(&b.as_str()) {
             return Err(Error::Usage(format!("unknown baseline '{b}' (identity, orb)")));
@@ -47,12 +49,27 @@ pub fn eval(
             b.finish_and_clear();
             methods.push(s);
         }
+        if symmetries > 1 {
+            let b = bar("network, symmetry variants");
+            let name = m.name();
+            let s =
+                eval::averaged(std::slice::from_mut(m), &[0], &name, &ds, symmetries, &|n| b.set_position(n as u64))?;
+            b.finish_and_clear();
+            methods.push(s);
+        }
     }
     for paths in cascades {
         let mut c = crate::cascade::Cascade::load(paths)?;
         for extra in if refine > 0 { vec![0, refine] } else { vec![0] } {
             let b = bar("cascade");
             let s = eval::cascade(&mut c, &ds, extra, &|n| b.set_position(n as u64))?;
+            b.finish_and_clear();
+            methods.push(s);
+        }
+        if symmetries > 1 {
+            let b = bar("cascade, symmetry variants");
+            let (name, passes) = (c.name(), c.passes(0));
+            let s = eval::averaged(&mut c.stages, &passes, &name, &ds, symmetries, &|n| b.set_position(n as u64))?;
             b.finish_and_clear();
             methods.push(s);
         }

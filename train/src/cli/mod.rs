@@ -207,6 +207,11 @@ pub enum Command {
         /// Also score each model with this many refinement passes (beyond the paper).
         #[arg(long, default_value_t = 0)]
         refine: usize,
+        /// Also score each model and cascade averaged over this many symmetry variants of each
+        /// pair (flips, transposes, A and B swapped: 2, 4, 8 or 16; k network passes per pair;
+        /// beyond the paper).
+        #[arg(long, default_value_t = 1)]
+        symmetries: usize,
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
@@ -543,11 +548,12 @@ pub fn write_file(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Train(a) => train::train(&a),
-        Command::Eval { model, test, baselines, json, plot, cascade, refine, threads } => {
+        Command::Eval { model, test, baselines, json, plot, cascade, refine, symmetries, threads } => {
             let cascades: Vec<Vec<PathBuf>> =
                 cascade.iter().map(|c| c.split(',').filter(|s| !s.is_empty()).map(PathBuf::from).collect()).collect();
-            thread_pool(threads)?
-                .install(|| eval::eval(&model, &cascades, &test, &baselines, json.as_deref(), plot.as_deref(), refine))
+            thread_pool(threads)?.install(|| {
+                eval::eval(&model, &cascades, &test, &baselines, json.as_deref(), plot.as_deref(), refine, symmetries)
+            })
         }
         Command::Table { eval } => eval::table(&eval),
         Command::Plot { run, out } => train::plot(&run, out),

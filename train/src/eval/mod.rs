@@ -14,6 +14,7 @@ use crate::checkpoint;
 use crate::data::dataset::Dataset;
 use crate::data::GrayImage;
 use crate::error::{Error, Result};
+use crate::symmetry::{mean_offsets, Variant};
 use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
 use homnet_core::geometry::mean_corner_error;
@@ -236,14 +237,28 @@ pub fn identity(ds: &Dataset) -> Result<Score> {
 pub fn network(model: &mut Model, ds: &Dataset, refine: usize, progress: &dyn Fn(usize)) -> Result<Score> {
     let name = if refine > 0 { format!("{}+refine{refine}", model.name()) } else { model.name() };
     let passes: Vec<usize> = vec![0; 1 + refine];
-    stages_score(std::slice::from_mut(model), &passes, &name, ds, progress)
+    stages_score(std::slice::from_mut(model), &passes, &name, ds, &[Variant::IDENTITY], progress)
+}
+
+/// [`network`] or, with `cascade`, [`cascade`], averaged over the first `k` symmetry variants
+/// of each pair (`symmetry` module; beyond the paper): named `NAME+symK`, costs k passes.
+pub fn averaged(
+    stages: &mut [Model],
+    passes: &[usize],
+    name: &str,
+    ds: &Dataset,
+    k: usize,
+    progress: &dyn Fn(usize),
+) -> Result<Score> {
+    let variants = Variant::first(k)?;
+    stages_score(stages, passes, &format!("{name}+sym{k}"), ds, &variants, progress)
 }
 
 /// A cascade on every test pair of `ds` (stages in order, then `refine` more passes of the last).
 pub fn cascade(c: &mut Cascade, ds: &Dataset, refine: usize, progress: &dyn Fn(usize)) -> Result<Score> {
     let passes = c.passes(refine);
     let name = if refine > 0 { format!("{}+refine{refine}", c.name()) } else { c.name() };
-    stages_score(&mut c.stages, &passes, &name, ds, progress)
+    stages_score(&mut c.stages, &passes, &name, ds, &[Variant::IDENTITY], progress)
 }
 
 fn stages_score(
@@ -251,6 +266,7 @@ fn stages_score(
     passes: &[usize],
     name: &str,
     ds: &Dataset,
+    variants: &[Variant],
     progress: &dyn Fn(usize),
 ) -> Result<Score> {
     let side = stages[0].config.input;
@@ -267,7 +283,24 @@ fn stages_score(
                 out.extend_from_slice(&g.resized(side, side)?.data);
             }
         }
-        let pred = predict_stages(stages, &a, &b, idx.len(), passes)?;
+        let pred = if variants == [Variant::IDENTITY] {
+            predict_stages(stages, &a, &b, idx.len(), passes)?
+        } else {
+            let pp = side * side;
+            let mut each = Vec::with_capacity(variants.len());
+            for v in variants {
+                let (mut va, mut vb) = (Vec::with_capacity(a.len()), Vec::with_capacity(b.len()));
+                for j in 0..idx.len() {
+                    let (sa, sb) = v.transform_pair(&a[j * pp..(j + 1) * pp], &b[j * pp..(j + 1) * pp]);
+                    v.transform_patch(sa, side, &mut va);
+                    v.transform_patch(sb, side, &mut vb);
+                }
+                each.push(predict_stages(stages, &va, &vb, idx.len(), passes)?);
+            }
+            (0..idx.len())
+                .map(|j| mean_offsets(variants, &each.iter().map(|e| e[j]).collect::<Vec<_>>(), side))
+                .collect::<Result<Vec<_>>>()?
+        };
         for (&i, p) in idx.iter().zip(&pred) {
             let est = p.map(|v| (v * scale) as f64);
             errors.push(mean_corner_error(&ds.offsets_of(i).map(|v| v as f64), &est)?);
