@@ -59,18 +59,24 @@ fn bad_arguments_fail_clearly() {
     }
 }
 
+/// A test set of `pairs` pairs with the paper's test protocol from the bundled images, in `dir`.
+fn paper_test_set(dir: &Path, pairs: usize) -> std::path::PathBuf {
+    let test = dir.join("test.safetensors");
+    let run = homnet()
+        .args(["generate", "--images", &bundled(), "--preset", "paper-test", "--pairs", &pairs.to_string(), "--out"])
+        .arg(&test)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    test
+}
+
 /// `eval` with the baselines only: the JSON contract, the bar chart, and ORB + RANSAC far better
 /// than the identity on the paper's test protocol.
 #[test]
 fn eval_scores_the_baselines_and_draws_the_chart() {
     let dir = tempfile::tempdir().unwrap();
-    let test = dir.path().join("test.safetensors");
-    let run = homnet()
-        .args(["generate", "--images", &bundled(), "--preset", "paper-test", "--pairs", "24", "--out"])
-        .arg(&test)
-        .output()
-        .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let test = paper_test_set(dir.path(), 24);
     let (json, png) = (dir.path().join("eval.json"), dir.path().join("eval.png"));
     let run = homnet()
         .args(["eval", "--baselines", "identity,orb", "--test"])
@@ -213,13 +219,7 @@ fn demo_writes_its_report() {
 #[test]
 fn eval_symmetries_adds_an_averaged_row() {
     let dir = tempfile::tempdir().unwrap();
-    let test = dir.path().join("test.safetensors");
-    let run = homnet()
-        .args(["generate", "--images", &bundled(), "--preset", "paper-test", "--pairs", "32", "--out"])
-        .arg(&test)
-        .output()
-        .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let test = paper_test_set(dir.path(), 32);
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/compact-regression.int8.safetensors");
     let json = dir.path().join("eval.json");
     let run = homnet()
