@@ -208,8 +208,8 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         refine: usize,
         /// Also score each model and cascade averaged over this many symmetry variants of each
-        /// pair (flips, transposes, A and B swapped: 2, 4, 8 or 16; k network passes per pair;
-        /// beyond the paper).
+        /// pair (2, 4 or 8 flips and transposes; 16 adds A and B swapped, measured worse; K
+        /// network passes per pair; beyond the paper; docs/eval.md).
         #[arg(long, default_value_t = 1)]
         symmetries: usize,
         /// Worker threads (default: all cores).
