@@ -215,3 +215,42 @@ fn the_estimator_api_matches_the_cli_path() {
     assert!(est.estimate_u8(narrow, sb).unwrap_err().to_string().contains("stride"));
     assert!(Estimator::load::<&str>(&[]).is_err());
 }
+
+/// `Estimator::with_symmetries(8)` (the mean over the flips and transposes of each pair): on
+/// pairs with a known homography it stays far closer to the truth than to its inverse and is no
+/// worse than one pass by more than the noise of 24 pairs (on the 5,000-pair test set it is 17%
+/// better, docs/eval.md); `with_symmetries(1)` is the plain estimate bit for bit, and a count the
+/// group does not offer is an error.
+#[test]
+fn the_estimator_averaged_over_symmetries_points_from_a_to_b() {
+    use homnet_core::geometry::{a_to_b_from_offsets, patch_corners};
+    use homnet_train::data::GrayImage;
+    use homnet_train::estimate::corner_error;
+    use homnet_train::estimator::Estimator;
+    let p = Preset::PAPER_TRAIN;
+    let imgs = Arc::new(load_dir(&[repo().join("data/cc0")], p.width, p.height).unwrap().0);
+    let gen = PairGenerator::new(imgs, p, 29, Augment::default()).unwrap();
+    let model = [repo().join("models/compact-regression.int8.safetensors")];
+    let mut plain = Estimator::load(&model).unwrap();
+    let mut one = Estimator::load(&model).unwrap().with_symmetries(1).unwrap();
+    let mut avg = Estimator::load(&model).unwrap().with_symmetries(8).unwrap();
+    assert!(Estimator::load(&model).unwrap().with_symmetries(5).is_err());
+    let corners = patch_corners(0.0, 0.0, p.patch as f64);
+    let (mut e_plain, mut e_avg, mut e_inv) = (0.0, 0.0, 0.0);
+    let n = 24;
+    for i in 0..n {
+        let pair = gen.sample(i).unwrap();
+        let a = GrayImage::new(p.patch, p.patch, pair.a.clone()).unwrap();
+        let b = GrayImage::new(p.patch, p.patch, pair.b.clone()).unwrap();
+        let truth = a_to_b_from_offsets(&corners, &pair.offsets.map(|v| v as f64)).unwrap();
+        let ep = plain.estimate(&a, &b).unwrap();
+        assert_eq!(one.estimate(&a, &b).unwrap(), ep);
+        let ea = avg.estimate(&a, &b).unwrap();
+        e_plain += corner_error(&ep.a_to_b, &truth, p.patch, p.patch).unwrap() / n as f64;
+        e_avg += corner_error(&ea.a_to_b, &truth, p.patch, p.patch).unwrap() / n as f64;
+        e_inv += corner_error(&ea.a_to_b, &truth.inverse().unwrap(), p.patch, p.patch).unwrap() / n as f64;
+    }
+    println!("one pass {e_plain:.2} px, mean of 8 {e_avg:.2} px (to the inverse {e_inv:.2})");
+    assert!(e_avg < 0.6 * e_inv, "mean of 8: {e_avg:.2} px from the truth, {e_inv:.2} from its inverse");
+    assert!(e_avg < 1.15 * e_plain, "mean of 8 {e_avg:.2} px against one pass {e_plain:.2}");
+}

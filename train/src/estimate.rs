@@ -13,8 +13,9 @@
 use crate::data::GrayImage;
 use crate::error::{Error, Result};
 use crate::eval::Model;
+use crate::symmetry::{mean_offsets, Variant};
 use homnet_core::geometry::warp::warp_inverse_f32;
-use homnet_core::geometry::{a_to_b_from_offsets, patch_corners, Homography};
+use homnet_core::geometry::{a_to_b_from_offsets, offsets_from_b_to_a, patch_corners, Homography};
 use homnet_core::model::heads::push_pair_input;
 use homnet_core::Tensor;
 
@@ -78,7 +79,7 @@ pub struct Estimate {
 }
 
 /// The network's A -> B estimate on two input-sized images (values in [0, 1]).
-fn pass(model: &mut Model, a: &[f32], b: &[f32], side: usize) -> Result<(Homography, Option<([f32; 4], Vec<f32>)>)> {
+fn pass(model: &mut Model, a: &[f32], b: &[f32], side: usize) -> Result<InputEstimate> {
     let mut data = Vec::with_capacity(2 * side * side);
     push_pair_input(a, b, &mut data);
     let (offsets, decoded) = model.predict_detailed(Tensor::new(&[1, 2, side, side], data)?)?;
@@ -113,16 +114,59 @@ pub fn estimate_stages(
     b: &GrayImage,
     fit: Fit,
 ) -> Result<Estimate> {
+    estimate_stages_averaged(stages, passes, a, b, fit, &[Variant::IDENTITY])
+}
+
+/// The A -> B estimate of the network's input pair (stages as in [`estimate_stages`]), and the
+/// first pass's classification outputs.
+type InputEstimate = (Homography, Option<([f32; 4], Vec<f32>)>);
+
+fn input_estimate(stages: &mut [Model], passes: &[usize], a: &[f32], b: &[f32], side: usize) -> Result<InputEstimate> {
+    let (first, later) = passes.split_first().ok_or_else(|| Error::Config("no stage to run".into()))?;
+    let (mut h, extra) = pass(&mut stages[*first], a, b, side)?;
+    let mut warped = vec![0.0f32; side * side];
+    for &k in later {
+        warp_a_by_estimate(a, side, &h, &mut warped)?;
+        let (residual, _) = pass(&mut stages[k], &warped, b, side)?;
+        h = compose_refinement(&residual, &h)?;
+    }
+    Ok((h, extra))
+}
+
+/// [`estimate_stages`] averaged over symmetry variants of the pair (`symmetry` module; beyond
+/// the paper): the model runs once per variant and the estimates' offsets are averaged. The
+/// classification outputs are those of the pair as given (the first variant must be the
+/// identity, as [`Variant::first`] gives).
+pub fn estimate_stages_averaged(
+    stages: &mut [Model],
+    passes: &[usize],
+    a: &GrayImage,
+    b: &GrayImage,
+    fit: Fit,
+    variants: &[Variant],
+) -> Result<Estimate> {
     let side = stages[0].config.input;
     let (ia, na) = to_network_input(a, side, fit).map_err(|e| Error::Config(format!("image A: {e}")))?;
     let (ib, nb) = to_network_input(b, side, fit).map_err(|e| Error::Config(format!("image B: {e}")))?;
-    let (first, later) = passes.split_first().ok_or_else(|| Error::Config("no stage to run".into()))?;
-    let (mut h, extra) = pass(&mut stages[*first], &ia.data, &ib.data, side)?;
-    let mut warped = vec![0.0f32; side * side];
-    for &k in later {
-        warp_a_by_estimate(&ia.data, side, &h, &mut warped)?;
-        let (residual, _) = pass(&mut stages[k], &warped, &ib.data, side)?;
-        h = compose_refinement(&residual, &h)?;
+    if variants.first() != Some(&Variant::IDENTITY) {
+        return Err(Error::Config("symmetries: the first variant must be the pair as given".into()));
+    }
+    let (mut h, extra) = input_estimate(stages, passes, &ia.data, &ib.data, side)?;
+    if variants.len() > 1 {
+        let corners = patch_corners(0.0, 0.0, side as f64);
+        let to_offsets = |h: &Homography| -> Result<[f32; 8]> {
+            Ok(offsets_from_b_to_a(&h.inverse()?, &corners)?.map(|v| v as f32))
+        };
+        let mut each = vec![to_offsets(&h)?];
+        for v in &variants[1..] {
+            let (sa, sb) = v.transform_pair(&ia.data, &ib.data);
+            let (mut va, mut vb) = (Vec::with_capacity(side * side), Vec::with_capacity(side * side));
+            v.transform_patch(sa, side, &mut va);
+            v.transform_patch(sb, side, &mut vb);
+            each.push(to_offsets(&input_estimate(stages, passes, &va, &vb, side)?.0)?);
+        }
+        let mean = mean_offsets(variants, &each, side)?;
+        h = a_to_b_from_offsets(&corners, &mean.map(|v| v as f64))?;
     }
     let a_to_b = nb.inverse()?.then_after(&h.then_after(&na)).normalized_h33()?;
     let b_to_a = a_to_b.inverse()?;

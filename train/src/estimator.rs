@@ -19,7 +19,8 @@
 use crate::cascade::Cascade;
 use crate::data::{load_image, GrayImage};
 use crate::error::{Error, Result};
-use crate::estimate::{estimate_stages, Estimate, Fit};
+use crate::estimate::{estimate_stages_averaged, Estimate, Fit};
+use crate::symmetry::Variant;
 use ndarray::ArrayView2;
 use std::path::{Path, PathBuf};
 
@@ -28,6 +29,7 @@ pub struct Estimator {
     cascade: Cascade,
     passes: Vec<usize>,
     fit: Fit,
+    variants: Vec<Variant>,
 }
 
 impl Estimator {
@@ -38,7 +40,7 @@ impl Estimator {
         let paths: Vec<PathBuf> = stages.iter().map(|p| p.as_ref().to_path_buf()).collect();
         let cascade = Cascade::load(&paths)?;
         let passes = cascade.passes(0);
-        Ok(Estimator { cascade, passes, fit: Fit::Resize })
+        Ok(Estimator { cascade, passes, fit: Fit::Resize, variants: vec![Variant::IDENTITY] })
     }
 
     /// How images become the network's square input (default: the whole image resized).
@@ -53,6 +55,13 @@ impl Estimator {
         self
     }
 
+    /// Averages every estimate over the first `k` symmetry variants of the pair (1, 2, 4, 8 or
+    /// 16; `k` passes per pair; 8, the flips and transposes, measured best: docs/eval.md).
+    pub fn with_symmetries(mut self, k: usize) -> Result<Estimator> {
+        self.variants = Variant::first(k)?;
+        Ok(self)
+    }
+
     /// The stages' names (file stems), stage 1 first.
     pub fn name(&self) -> String {
         self.cascade.name()
@@ -60,7 +69,7 @@ impl Estimator {
 
     /// The homography from A to B and the offsets at A's corners (the label convention).
     pub fn estimate(&mut self, a: &GrayImage, b: &GrayImage) -> Result<Estimate> {
-        estimate_stages(&mut self.cascade.stages, &self.passes, a, b, self.fit)
+        estimate_stages_averaged(&mut self.cascade.stages, &self.passes, a, b, self.fit, &self.variants)
     }
 
     /// [`Estimator::estimate`] on two image files (any format `image` reads; colour is

@@ -164,6 +164,10 @@ fn estimate_reports_h_offsets_and_draws_the_pair() {
         let run = homnet().args(["estimate", "--refine", "2", "--model"]).arg(&model).arg(&a).arg(&b).output().unwrap();
         let text = String::from_utf8_lossy(&run.stdout);
         assert!(run.status.success() && text.contains("H (A -> B") && text.contains("bottom-left"), "{text}");
+        let run =
+            homnet().args(["estimate", "--symmetries", "8", "--model"]).arg(&model).arg(&a).arg(&b).output().unwrap();
+        let text = String::from_utf8_lossy(&run.stdout);
+        assert!(run.status.success() && text.contains("H (A -> B"), "{text}");
     }
     let model = dir.path().join("run-regression/model.safetensors");
     let other = Path::new(&bundled()).join("chelsea.png");
@@ -174,6 +178,7 @@ fn estimate_reports_h_offsets_and_draws_the_pair() {
         (vec![a.clone().into(), b.clone().into(), "--gt".into(), bad_gt.clone().into()], "expected 9 numbers"),
         (vec![a.clone().into(), b.clone().into(), "--fit".into(), "stretch".into()], "unknown --fit"),
         (vec![a.clone().into(), dir.path().join("missing.png").into()], "missing.png"),
+        (vec![a.clone().into(), b.clone().into(), "--symmetries".into(), "6".into()], "1, 2, 4, 8 or 16"),
     ];
     for (args, want) in cases {
         let run = homnet().args(["estimate", "--model"]).arg(&model).args(&args).output().unwrap();

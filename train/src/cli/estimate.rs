@@ -58,6 +58,8 @@ pub struct Options {
     pub fit: String,
     /// Extra passes of the last stage.
     pub refine: usize,
+    /// Symmetry variants averaged (1: the pair as given).
+    pub symmetries: usize,
     /// Accept A and B of different sizes.
     pub allow_different_sizes: bool,
 }
@@ -66,6 +68,8 @@ pub struct Options {
 pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Options) -> Result<()> {
     use crate::estimate as est;
     let fit = parse_fit(&opts.fit)?;
+    let variants =
+        crate::symmetry::Variant::first(opts.symmetries).map_err(|e| Error::Usage(format!("--symmetries: {e}")))?;
     let ia = data::load_image(a)?;
     let ib = data::load_image(b)?;
     if (ia.width, ia.height) != (ib.width, ib.height) && !opts.allow_different_sizes {
@@ -83,7 +87,7 @@ pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Opt
     let paths: Vec<PathBuf> = std::iter::once(model.to_path_buf()).chain(stages.iter().cloned()).collect();
     let mut c = crate::cascade::Cascade::load(&paths)?;
     let passes = c.passes(opts.refine);
-    let e = est::estimate_stages(&mut c.stages, &passes, &ia, &ib, fit)?;
+    let e = est::estimate_stages_averaged(&mut c.stages, &passes, &ia, &ib, fit, &variants)?;
     let gt_error = truth.as_ref().map(|t| est::corner_error(&e.a_to_b, t, ia.width, ia.height)).transpose()?;
     if opts.json {
         let mut v = serde_json::json!({"h": e.a_to_b.0, "offsets": e.offsets});

@@ -262,6 +262,10 @@ pub enum Command {
         /// Re-estimate on A warped by the estimate this many times (beyond the paper).
         #[arg(long, default_value_t = 0)]
         refine: usize,
+        /// Average the estimate over this many flipped and transposed copies of the pair (2, 4
+        /// or 8; 16 adds A and B swapped, measured worse; K passes; beyond the paper).
+        #[arg(long, default_value_t = 1)]
+        symmetries: usize,
         /// Accept images of different sizes (each is mapped to the input on its own).
         #[arg(long)]
         allow_different_sizes: bool,
@@ -557,8 +561,8 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Table { eval } => eval::table(&eval),
         Command::Plot { run, out } => train::plot(&run, out),
-        Command::Estimate { model, stage, a, b, json, viz, gt, fit, refine, allow_different_sizes } => {
-            let opts = estimate::Options { json, viz, gt, fit, refine, allow_different_sizes };
+        Command::Estimate { model, stage, a, b, json, viz, gt, fit, refine, symmetries, allow_different_sizes } => {
+            let opts = estimate::Options { json, viz, gt, fit, refine, symmetries, allow_different_sizes };
             estimate::estimate(&model, &stage, &a, &b, &opts)
         }
         Command::Trace { model, int8, a, b, out, fit } => {
