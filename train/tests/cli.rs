@@ -248,3 +248,40 @@ fn eval_symmetries_adds_an_averaged_row() {
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(err.contains("--symmetries") && err.contains("1, 2, 4, 8 or 16"), "{err}");
 }
+
+/// `eval` reads a training checkpoint as the model it holds (the optimiser's state ignored): a
+/// run's last checkpoint scores exactly what its final weights file scores; a checkpoint whose
+/// `train_config` is damaged is refused naming the file (the checksum catches it first).
+#[test]
+fn eval_reads_a_checkpoint_as_its_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let run = homnet()
+        .args(["train", "--preset", "compact", "--iterations", "2", "--batch", "2", "--val-every", "0"])
+        .args(["--checkpoint-every", "2", "--images", &bundled(), "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let test = paper_test_set(dir.path(), 8);
+    let ckpt = out.join("checkpoint-000000002.safetensors");
+    let mut scores = Vec::new();
+    for model in [out.join("model.safetensors"), ckpt.clone()] {
+        let json = dir.path().join("eval.json");
+        let run =
+            homnet().args(["eval", "--model"]).arg(&model).arg("--test").arg(&test).arg("--json").arg(&json).output();
+        let run = run.unwrap();
+        assert!(run.status.success(), "{}: {}", model.display(), String::from_utf8_lossy(&run.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        scores.push(v["methods"][0]["mace"].as_f64().unwrap());
+    }
+    assert_eq!(scores[0], scores[1], "weights file against checkpoint");
+    let mut bytes = std::fs::read(&ckpt).unwrap();
+    let at = bytes.windows(4).position(|w| w == b"kind").expect("the head in train_config");
+    bytes[at + 1] = b'y';
+    let bad = dir.path().join("bad.safetensors");
+    std::fs::write(&bad, &bytes).unwrap();
+    let run = homnet().args(["eval", "--model"]).arg(&bad).arg("--test").arg(&test).output().unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && err.contains("bad.safetensors"), "{err}");
+}

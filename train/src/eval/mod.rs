@@ -84,7 +84,31 @@ fn head_meta(path: &Path, meta: &dyn Fn(&str) -> Option<String>) -> Result<(Opti
     Ok((bins, rho, target_scale))
 }
 
-/// Reads a weights file: `homnet-weights/2` (f32, the training graph) or `homnet-int8/2` (the
+/// A checkpoint's head, rho and target scale, as a weights file names them, from its
+/// `train_config` (the run's settings).
+fn checkpoint_head_meta(
+    meta: &std::collections::BTreeMap<String, String>,
+) -> std::result::Result<std::collections::BTreeMap<String, String>, String> {
+    let text = meta.get("train_config").ok_or("the checkpoint has no metadata 'train_config'")?;
+    let v: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| format!("metadata 'train_config' is not JSON: {e}"))?;
+    let num = |x: &serde_json::Value, what: &str| {
+        x.as_f64().map(|f| f.to_string()).ok_or(format!("metadata 'train_config' has no number {what}"))
+    };
+    let head = match (v["head"]["kind"].as_str(), v["head"]["bins"].as_u64()) {
+        (Some("regression"), _) => "regression".to_string(),
+        (Some("classification"), Some(b)) => format!("classification/{b}"),
+        other => return Err(format!("metadata 'train_config' names the head {other:?}")),
+    };
+    let mut out = std::collections::BTreeMap::new();
+    out.insert("head".to_string(), head);
+    out.insert("rho".to_string(), num(&v["data"]["rho"], "data.rho")?);
+    out.insert("target_scale".to_string(), num(&v["target_scale"], "target_scale")?);
+    Ok(out)
+}
+
+/// Reads a weights file: `homnet-weights/2` (f32, the training graph), a training checkpoint
+/// (`homnet-checkpoint/2`: its weights, the optimiser's state ignored) or `homnet-int8/2` (the
 /// int8 engine), checking its head against its outputs.
 pub fn load_model(path: &Path) -> Result<Model> {
     let bytes = crate::limits::read_limited(path, crate::limits::MAX_WEIGHTS_BYTES)?;
@@ -97,17 +121,24 @@ pub fn load_model(path: &Path) -> Result<Model> {
     let model = if int8 {
         let q = homnet_core::infer::int8::Int8Model::from_file(&parsed).map_err(|e| bad(e.to_string()))?;
         let (bins, rho, target_scale) = head_meta(path, &|k| parsed.meta(k).map(str::to_string))?;
-        let config = q.config.clone();
+        let config = q.config;
         drop(q);
         drop(parsed);
         Model { config, engine: Engine::Int8 { bytes }, bins, rho, target_scale }
     } else {
-        let file = checkpoint::tensor_file(&parsed, checkpoint::WEIGHTS_FORMAT).map_err(bad)?;
+        let is_checkpoint = parsed.meta("format") == Some(checkpoint::CHECKPOINT_FORMAT);
+        let format = if is_checkpoint { checkpoint::CHECKPOINT_FORMAT } else { checkpoint::WEIGHTS_FORMAT };
+        let file = checkpoint::tensor_file(&parsed, format).map_err(bad)?;
         drop(parsed);
         let cfg = checkpoint::parse_config(path, file.metadata.get("config").map(String::as_str).unwrap_or(""))?;
-        let (bins, rho, target_scale) = head_meta(path, &|k| file.metadata.get(k).cloned())?;
+        let (bins, rho, target_scale) = if is_checkpoint {
+            let train = checkpoint_head_meta(&file.metadata).map_err(bad)?;
+            head_meta(path, &|k| train.get(k).cloned())?
+        } else {
+            head_meta(path, &|k| file.metadata.get(k).cloned())?
+        };
         let mut store = ParamStore::new();
-        let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut Rng::new(0))?;
+        let mut net = HomographyNet::new(cfg, &mut store, &mut Rng::new(0))?;
         checkpoint::load_model_tensors(path, &file, &mut net, &mut store)?;
         Model { config: cfg, engine: Engine::Graph { net: Box::new(net), store }, bins, rho, target_scale }
     };
@@ -398,4 +429,36 @@ pub fn results_table(path: &Path) -> Result<String> {
     }
     out.push('\n');
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::checkpoint_head_meta;
+    use std::collections::BTreeMap;
+
+    fn meta(train_config: &str) -> BTreeMap<String, String> {
+        BTreeMap::from([("train_config".to_string(), train_config.to_string())])
+    }
+
+    #[test]
+    fn a_checkpoints_head_comes_from_its_train_config() {
+        let m = checkpoint_head_meta(&meta(
+            r#"{"head":{"kind":"classification","bins":21},"data":{"rho":32.0},"target_scale":1.0}"#,
+        ))
+        .unwrap();
+        assert_eq!(m["head"], "classification/21");
+        assert_eq!(m["rho"].parse::<f32>().unwrap(), 32.0);
+        assert_eq!(m["target_scale"].parse::<f32>().unwrap(), 1.0);
+        let m = checkpoint_head_meta(&meta(r#"{"head":{"kind":"regression"},"data":{"rho":16},"target_scale":16}"#));
+        assert_eq!(m.unwrap()["head"], "regression");
+        for (text, want) in [
+            ("{", "not JSON"),
+            (r#"{"head":{"kind":"ranking"},"data":{"rho":32},"target_scale":1}"#, "names the head"),
+            (r#"{"head":{"kind":"regression"},"data":{},"target_scale":1}"#, "data.rho"),
+        ] {
+            let e = checkpoint_head_meta(&meta(text)).unwrap_err();
+            assert!(e.contains(want), "{text}: {e}");
+        }
+        assert!(checkpoint_head_meta(&BTreeMap::new()).unwrap_err().contains("train_config"));
+    }
 }
