@@ -23,33 +23,43 @@ fn small_test_set(dir: &Path) -> homnet_train::data::dataset::Dataset {
     read_dataset(&path).unwrap()
 }
 
-#[test]
-fn bundled_regression_models_beat_the_identity_and_int8_tracks_f32() {
+/// One bundled regression network, f32 and int8, on the small set: far better than the
+/// identity, and int8 within `mace_gap` of f32 in MACE and `pair_gap` per pair.
+fn regression_pair_beats_the_identity(stem: &str, mace_gap: f64, pair_gap: f64) {
     let dir = tempfile::tempdir().unwrap();
     let ds = small_test_set(dir.path());
     let identity = eval::identity(&ds).unwrap().mace;
-    let mut f32_model = eval::load_model(&repo().join("models/compact-regression.safetensors")).unwrap();
-    let mut int8_model = eval::load_model(&repo().join("models/compact-regression.int8.safetensors")).unwrap();
+    let mut f32_model = eval::load_model(&repo().join(format!("models/{stem}.safetensors"))).unwrap();
+    let mut int8_model = eval::load_model(&repo().join(format!("models/{stem}.int8.safetensors"))).unwrap();
     let f = eval::network(&mut f32_model, &ds, 0, &|_| {}).unwrap();
     let q = eval::network(&mut int8_model, &ds, 0, &|_| {}).unwrap();
-    println!("identity {identity:.2} px, f32 {:.2} px, int8 {:.2} px", f.mace, q.mace);
+    println!("{stem}: identity {identity:.2} px, f32 {:.2} px, int8 {:.2} px", f.mace, q.mace);
     // 3.3x better than the identity on the 5,000-pair paper-test set (BSDS500); the CC0 images
     // are harder (2.4x measured here when this test was written).
-    assert!(f.mace < identity / 2.0, "f32 {:.2} px against the identity's {identity:.2}", f.mace);
-    assert!(q.mace < identity / 2.0, "int8 {:.2} px against the identity's {identity:.2}", q.mace);
-    // Per pair, int8 and f32 estimates: their mean corner distance relative to the f32 error
-    // (0.34% apart in MACE on the full set, 0.06% here; per pair they differ by about 2% of
-    // the MACE here when this test was written).
+    assert!(f.mace < identity / 2.0, "{stem}: f32 {:.2} px against the identity's {identity:.2}", f.mace);
+    assert!(q.mace < identity / 2.0, "{stem}: int8 {:.2} px against the identity's {identity:.2}", q.mace);
     let gap = (q.mace - f.mace).abs() / f.mace;
-    assert!(gap < 0.005, "int8 and f32 MACE {:.3} and {:.3} are {:.2}% apart", q.mace, f.mace, 100.0 * gap);
+    assert!(gap < mace_gap, "{stem}: int8 and f32 MACE {:.3} and {:.3} are {:.2}% apart", q.mace, f.mace, 100.0 * gap);
     let per_pair: f64 =
         f.errors.iter().zip(&q.errors).map(|(a, b)| (a - b).abs()).sum::<f64>() / (f.errors.len() as f64 * f.mace);
     println!(
-        "int8 vs f32: MACE {:.3}% apart, per-pair error difference {:.2}% of the MACE",
+        "{stem}: int8 vs f32: MACE {:.3}% apart, per-pair error difference {:.2}% of the MACE",
         100.0 * gap,
         100.0 * per_pair
     );
-    assert!(per_pair < 0.04, "per pair, int8 and f32 errors differ by {:.2}% of the MACE", 100.0 * per_pair);
+    assert!(
+        per_pair < pair_gap,
+        "{stem}: per pair, int8 and f32 errors differ by {:.2}% of the MACE",
+        100.0 * per_pair
+    );
+}
+
+#[test]
+fn bundled_regression_models_beat_the_identity_and_int8_tracks_f32() {
+    // Per pair, int8 and f32 estimates: their mean corner distance relative to the f32 error
+    // (0.34% apart in MACE on the full set, 0.06% here; per pair they differ by about 2% of
+    // the MACE here when this test was written).
+    regression_pair_beats_the_identity("compact-regression", 0.005, 0.04);
 }
 
 /// The bundled cascade (the regression model, then its stage 2), f32 and int8: its later stage
