@@ -60,6 +60,8 @@ fn bundled_regression_models_beat_the_identity_and_int8_tracks_f32() {
     // (0.34% apart in MACE on the full set, 0.06% here; per pair they differ by about 2% of
     // the MACE here when this test was written).
     regression_pair_beats_the_identity("compact-regression", 0.005, 0.04);
+    // The wide network (w-s8): 0.3% apart in MACE on the full set.
+    regression_pair_beats_the_identity("wide-regression", 0.01, 0.05);
 }
 
 /// The bundled cascade (the regression model, then its stage 2), f32 and int8: its later stage
