@@ -91,11 +91,15 @@ impl Cache {
     pub fn give(&mut self, v: Vec<f32>) {
         self.clock += 1;
         let now = self.clock;
-        let before = self.bufs.len();
-        self.bufs.retain(|(_, at)| now - at <= MAX_IDLE_OPS);
-        if self.bufs.len() != before {
-            self.bytes = self.bufs.iter().map(|(b, _)| b.capacity() * 4).sum();
-        }
+        let mut freed = 0;
+        self.bufs.retain(|(b, at)| {
+            let keep = now - at <= MAX_IDLE_OPS;
+            if !keep {
+                freed += b.capacity() * 4;
+            }
+            keep
+        });
+        self.bytes -= freed;
         let cap = v.capacity();
         if self.bytes + cap * 4 <= self.limit {
             self.bytes += cap * 4;
