@@ -25,13 +25,13 @@ fn train_images() -> Arc<Vec<GrayImage>> {
 /// least one pixel inside A. Both sides are the same bilinear interpolation of the same source
 /// pixels (A's pixels are the image's pixels), so they agree to f32 rounding: the bound 1e-5
 /// (in [0, 1] units, 1/400 of a gray level) leaves room only for rounding.
-#[test]
-fn generator_is_self_consistent_and_label_direction_is_b_to_a() {
-    let gen = PairGenerator::new(train_images(), Preset::PAPER_TRAIN, 7, Augment::default()).unwrap();
+/// Mean |A warped by the label's homography - B| over the pixels whose sample lands at least
+/// one pixel inside A, and their count, over pairs 0..n.
+fn label_consistency(gen: &PairGenerator, n: u64) -> (f64, usize) {
     let p = 128usize;
     let local = patch_corners(0.0, 0.0, p as f64);
     let (mut total, mut count) = (0.0f64, 0usize);
-    for i in 0..40 {
+    for i in 0..n {
         let pair = gen.sample(i).unwrap();
         let d = pair.offsets.map(|v| v as f64);
         let h = b_to_a_from_offsets(&local, &d).unwrap();
@@ -46,13 +46,57 @@ fn generator_is_self_consistent_and_label_direction_is_b_to_a() {
                 count += 1;
             }
         }
+    }
+    (total / count as f64, count)
+}
+
+/// Warping patch A by the label's homography reproduces patch B wherever the sample lands at
+/// least one pixel inside A. Both sides are the same bilinear interpolation of the same source
+/// pixels (A's pixels are the image's pixels), so they agree to f32 rounding: the bound 1e-5
+/// (in [0, 1] units, 1/400 of a gray level) leaves room only for rounding.
+#[test]
+fn generator_is_self_consistent_and_label_direction_is_b_to_a() {
+    let gen = PairGenerator::new(train_images(), Preset::PAPER_TRAIN, 7, Augment::default()).unwrap();
+    for i in 0..40 {
+        let pair = gen.sample(i).unwrap();
         // Patch A is the source image cropped at its corners.
         assert!(pair.offsets.iter().all(|o| o.abs() <= 32.0));
         let [x, y] = pair.corners[0];
         assert!(x >= 33.0 && y >= 33.0 && x + 128.0 + 33.0 <= 320.0 && y + 128.0 + 33.0 <= 240.0, "{:?}", pair.corners);
     }
-    let mad = total / count as f64;
+    let (mad, count) = label_consistency(&gen, 40);
     println!("self-consistency: mean |A warped - B| = {mad:e} over {count} pixels");
+    assert!(count > 40 * 128 * 128 / 3 && mad < 1e-5, "mean abs diff {mad}");
+}
+
+/// With the symmetry augmentation each pair is one of the eight flips/transposes of the plain
+/// pair (both patches alike), all eight occur, and the conjugated label still maps A onto B as
+/// exactly as the plain one does.
+#[test]
+fn symmetry_augmented_pairs_keep_their_labels_true() {
+    use homnet_train::symmetry::Variant;
+    let imgs = train_images();
+    let plain = PairGenerator::new(imgs.clone(), Preset::PAPER_TRAIN, 7, Augment::default()).unwrap();
+    let aug = plain.clone().with_symmetry_augment(true);
+    let variants = Variant::first(8).unwrap();
+    let mut seen = [0usize; 8];
+    for i in 0..64 {
+        let (p0, p1) = (plain.sample(i).unwrap(), aug.sample(i).unwrap());
+        let hits: Vec<usize> = (0..8)
+            .filter(|&k| {
+                let (mut ta, mut tb) = (Vec::new(), Vec::new());
+                variants[k].transform_patch(&p0.a, 128, &mut ta);
+                variants[k].transform_patch(&p0.b, 128, &mut tb);
+                ta == p1.a && tb == p1.b
+            })
+            .collect();
+        assert_eq!(hits.len(), 1, "pair {i}: matches variants {hits:?}");
+        seen[hits[0]] += 1;
+        assert_eq!(p1, aug.sample(i).unwrap(), "a pure function of (seed, index)");
+    }
+    assert!(seen.iter().all(|&n| n > 0), "variants drawn: {seen:?}");
+    let (mad, count) = label_consistency(&aug, 40);
+    println!("symmetry-augmented self-consistency: mean |A warped - B| = {mad:e} over {count} pixels");
     assert!(count > 40 * 128 * 128 / 3 && mad < 1e-5, "mean abs diff {mad}");
 }
 

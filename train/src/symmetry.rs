@@ -109,6 +109,24 @@ impl Variant {
     }
 }
 
+impl Variant {
+    /// The label of this variant's pair, from the original pair's label `d` (offsets of the
+    /// B -> A homography H at the corners of the side x side patch): the offsets of T H T⁻¹,
+    /// or of its inverse when swapped. The inverse of [`Variant::offsets_back`]; training on a
+    /// random variant of each pair (`homnet train --symmetry-augment`) uses it.
+    pub fn offsets_forward(&self, d: &[f64; 8], side: usize) -> Result<[f64; 8]> {
+        if *self == Variant::IDENTITY {
+            return Ok(*d);
+        }
+        let corners = patch_corners(0.0, 0.0, side as f64);
+        let h = b_to_a_from_offsets(&corners, d)?;
+        let t = self.grid_map(side);
+        let seen = t.then_after(&h.then_after(&t.inverse()?));
+        let seen = if self.swap { seen.inverse()? } else { seen };
+        Ok(offsets_from_b_to_a(&seen, &corners)?)
+    }
+}
+
 /// The mean of the variants' offsets, each brought back with [`Variant::offsets_back`].
 pub fn mean_offsets(variants: &[Variant], estimates: &[[f32; 8]], side: usize) -> Result<[f32; 8]> {
     if variants.len() != estimates.len() || variants.is_empty() {
@@ -184,6 +202,37 @@ mod tests {
             for k in 0..8 {
                 assert!((back[k] - d[k]).abs() < 1e-5, "{v:?}: {back:?} against {d:?}");
             }
+        }
+    }
+
+    /// The forward label map is the inverse of `offsets_back`. The label's corners are the
+    /// patch's outer corners (0 and S) while the grid map flips about pixel centres (S - 1), so
+    /// a flip moves the corners by a pixel: the forward label is close to, not exactly, the
+    /// original offsets permuted and negated.
+    #[test]
+    fn offsets_forward_is_undone_by_offsets_back() {
+        let side = 128;
+        let d = [11.5, -20.0, 0.25, 31.0, -1.0, -17.5, 2.0, 9.0];
+        for v in Variant::first(16).unwrap() {
+            let f = v.offsets_forward(&d, side).unwrap();
+            let back = v.offsets_back(&f.map(|x| x as f32), side).unwrap();
+            for k in 0..8 {
+                assert!((back[k] - d[k]).abs() < 1e-4, "{v:?}: {back:?} against {d:?}");
+            }
+        }
+        // A horizontal flip: top-left <-> top-right, bottom-right <-> bottom-left, dx negated.
+        let v = Variant { transpose: false, flip_x: true, flip_y: false, swap: false };
+        let f = v.offsets_forward(&d, side).unwrap();
+        let near = [-0.25, 31.0, -11.5, -20.0, -2.0, 9.0, 1.0, -17.5];
+        for k in 0..8 {
+            assert!((f[k] - near[k]).abs() < 1.0, "{f:?} against {near:?}");
+        }
+        // A transpose: x and y exchanged at each corner, top-right <-> bottom-left.
+        let v = Variant { transpose: true, flip_x: false, flip_y: false, swap: false };
+        let f = v.offsets_forward(&d, side).unwrap();
+        let near = [-20.0, 11.5, 9.0, 2.0, -17.5, -1.0, 31.0, 0.25];
+        for k in 0..8 {
+            assert!((f[k] - near[k]).abs() < 1.0, "{f:?} against {near:?}");
         }
     }
 

@@ -18,7 +18,7 @@ use homnet_core::autodiff::{Gradients, ParamStore};
 use homnet_core::geometry::mean_corner_error;
 use homnet_core::model::heads::{decode_classification, push_pair_input, regression_offset, regression_target, Bins};
 use homnet_core::model::{HomographyNet, NetConfig};
-use homnet_core::nn::{Adam, Optimizer, Sgd, StepLr};
+use homnet_core::nn::{Adam, CosineLr, Optimizer, Schedule, Sgd, StepLr};
 use homnet_core::{Rng, Tensor};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -95,6 +95,16 @@ pub struct TrainConfig {
     pub lr_step: u64,
     /// Factor of each learning-rate step.
     pub lr_gamma: f32,
+    /// Iterations of a cosine decay after the warm-up, replacing the step schedule (0: the
+    /// step schedule).
+    pub cosine: u64,
+    /// Iterations of linear warm-up before the cosine.
+    pub warmup: u64,
+    /// The cosine's final rate as a fraction of `lr`.
+    pub lr_floor: f32,
+    /// Train on a random one of the square's eight symmetries of each pair (flips and
+    /// transposes of both patches, the label conjugated to match: `symmetry::Variant`).
+    pub symmetry_augment: bool,
     /// Iterations in all.
     pub iterations: u64,
     /// Seed of initialisation, pairs and dropout.
@@ -145,6 +155,10 @@ impl TrainConfig {
             weight_decay: 0.0,
             lr_step: 30_000,
             lr_gamma: 0.1,
+            cosine: 0,
+            warmup: 0,
+            lr_floor: 0.0,
+            symmetry_augment: false,
             iterations: 90_000,
             seed: 0,
             checkpoint_every: 1000,
@@ -162,8 +176,11 @@ impl TrainConfig {
     }
 
     /// The learning-rate schedule.
-    pub fn schedule(&self) -> StepLr {
-        StepLr { base: self.lr, gamma: self.lr_gamma, step: self.lr_step }
+    pub fn schedule(&self) -> Schedule {
+        match self.cosine {
+            0 => Schedule::Step(StepLr { base: self.lr, gamma: self.lr_gamma, step: self.lr_step }),
+            length => Schedule::Cosine(CosineLr { base: self.lr, warmup: self.warmup, length, floor: self.lr_floor }),
+        }
     }
 
     fn bins(&self) -> Option<Bins> {
@@ -201,6 +218,12 @@ impl TrainConfig {
                 "learning rate must be positive and gamma in (0, 1], got {} and {}",
                 self.lr, self.lr_gamma
             ));
+        }
+        if self.cosine == 0 && (self.warmup > 0 || self.lr_floor != 0.0) {
+            return bad("--warmup and --lr-floor shape the cosine schedule: give --cosine too".into());
+        }
+        if !(self.lr_floor.is_finite() && (0.0..=1.0).contains(&self.lr_floor)) {
+            return bad(format!("the cosine's floor is a fraction of --lr in [0, 1], got {}", self.lr_floor));
         }
         if !(self.target_scale > 0.0 && self.target_scale.is_finite()) {
             return bad(format!("the target scale must be positive, got {}", self.target_scale));
@@ -244,6 +267,12 @@ impl TrainConfig {
             "stage_of": self.stage_source,
             "residual_pairs": if self.stage_of.is_empty() { None } else { Some(self.residual_pairs) },
         });
+        if self.cosine > 0 {
+            v["schedule"] = serde_json::json!({"kind": "cosine", "length": self.cosine, "warmup": self.warmup, "floor": self.lr_floor});
+        }
+        if self.symmetry_augment {
+            v["symmetry_augment"] = true.into();
+        }
         if self.ranks > 1 {
             v["ranks"] = self.ranks.into();
             v["batch_norm"] = (if self.local_bn { "per rank" } else { "whole batch" }).into();
@@ -388,7 +417,8 @@ impl Trainer {
                 Optimizer::Adam(Adam::new(&store, beta1, beta2, eps, cfg.weight_decay)?)
             }
         };
-        let mut gen = PairGenerator::new(images.clone(), cfg.data, cfg.seed, cfg.augment.clone())?;
+        let mut gen = PairGenerator::new(images.clone(), cfg.data, cfg.seed, cfg.augment.clone())?
+            .with_symmetry_augment(cfg.symmetry_augment);
         let residuals = if cfg.stage_of.is_empty() {
             None
         } else {

@@ -15,5 +15,5 @@ pub mod sgd;
 pub use adam::Adam;
 pub use layers::{BatchNorm2d, Conv2d, Dropout, Linear};
 pub use optimizer::Optimizer;
-pub use schedule::StepLr;
+pub use schedule::{CosineLr, Schedule, StepLr};
 pub use sgd::Sgd;

@@ -138,6 +138,20 @@ pub struct TrainArgs {
     /// Factor applied to the learning rate every --lr-step iterations.
     #[arg(long, default_value_t = 0.1)]
     pub lr_gamma: f32,
+    /// Cosine schedule instead of the step one: after --warmup, the rate falls from --lr to
+    /// --lr-floor x --lr along half a cosine over this many iterations, then stays (0: off).
+    #[arg(long, default_value_t = 0)]
+    pub cosine: u64,
+    /// With --cosine: iterations of linear warm-up to --lr first.
+    #[arg(long, default_value_t = 0)]
+    pub warmup: u64,
+    /// With --cosine: the final rate as a fraction of --lr.
+    #[arg(long, default_value_t = 0.0)]
+    pub lr_floor: f32,
+    /// Show each training pair as a random one of the square's 8 flips and transposes (both
+    /// patches alike, the label conjugated to match).
+    #[arg(long)]
+    pub symmetry_augment: bool,
     /// Iterations to train in all (a resumed run may raise it).
     #[arg(long, default_value_t = 90_000)]
     pub iterations: u64,

@@ -114,6 +114,8 @@ pub struct PairGenerator {
     augment: Augment,
     /// For a later cascade stage: the earlier stages' measured errors ([`Residuals`]).
     residuals: Option<Arc<Residuals>>,
+    /// Each pair shown as a random one of the square's eight symmetries.
+    symmetry_augment: bool,
 }
 
 impl std::fmt::Debug for PairGenerator {
@@ -124,6 +126,7 @@ impl std::fmt::Debug for PairGenerator {
             .field("seed", &self.seed)
             .field("augment", &self.augment)
             .field("residuals", &self.residuals.as_ref().map(|r| (r.rows.len(), &r.source)))
+            .field("symmetry_augment", &self.symmetry_augment)
             .finish()
     }
 }
@@ -145,7 +148,7 @@ impl PairGenerator {
                 g.width, g.height, preset.name, preset.width, preset.height
             )));
         }
-        Ok(PairGenerator { images, preset, seed, augment, residuals: None })
+        Ok(PairGenerator { images, preset, seed, augment, residuals: None, symmetry_augment: false })
     }
 
     /// The same generator making pairs for a later cascade stage: each pair's A is warped by an
@@ -153,6 +156,17 @@ impl PairGenerator {
     /// (`data::residuals`). Pair i stays a function of (seed, i).
     pub fn with_residuals(mut self, residuals: Arc<Residuals>) -> PairGenerator {
         self.residuals = Some(residuals);
+        self
+    }
+
+    /// The same generator showing each pair as a random one of the eight symmetries of the
+    /// square (flips and transposes, drawn from the pair's own stream): both patches
+    /// transformed alike and the label conjugated to match (`symmetry::Variant::
+    /// offsets_forward`). Natural images are not symmetric under these maps (gravity, light from
+    /// above), so this is extra diversity, not a copy of the data. Pair i stays a function of
+    /// (seed, i); `corners` still name the untransformed crop.
+    pub fn with_symmetry_augment(mut self, on: bool) -> PairGenerator {
+        self.symmetry_augment = on;
         self
     }
 
@@ -201,6 +215,17 @@ impl PairGenerator {
         let mut rb = rng.split(2);
         self.augment.apply(&mut a, size, &mut ra);
         self.augment.apply(&mut b, size, &mut rb);
+        let label = if self.symmetry_augment {
+            let k = rng.split(4).below(8) as usize;
+            let v = crate::symmetry::Variant::first(8)?[k];
+            let (mut ta, mut tb) = (Vec::with_capacity(a.len()), Vec::with_capacity(b.len()));
+            v.transform_patch(&a, size, &mut ta);
+            v.transform_patch(&b, size, &mut tb);
+            (a, b) = (ta, tb);
+            v.offsets_forward(&label, size)?
+        } else {
+            label
+        };
         Ok(Pair {
             a,
             b,
