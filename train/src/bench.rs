@@ -517,6 +517,46 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         emit(
             json!({"bench": "infer_ratio", "preset": preset, "threads": threads, "f32_over_int8": round(t_f32 / t_int8)}),
         );
+        // Where the time goes: each layer's share, from the moments the traced forward shows
+        // its output (the callback only records the time; the first span includes quantising
+        // or copying the input).
+        let mut arena_f = vec![0u8; pf.arena_bytes];
+        let layer_ms = |run: &mut dyn FnMut(&mut dyn FnMut(homnet_core::infer::trace::Tap<'_>))| {
+            let mut spans: Vec<(String, Vec<f64>)> = Vec::new();
+            for _ in 0..reps {
+                let start = Instant::now();
+                let mut marks: Vec<(String, f64)> = Vec::new();
+                run(&mut |t| marks.push((t.point.name(), start.elapsed().as_secs_f64())));
+                let mut last = 0.0;
+                for (i, (name, at)) in marks.into_iter().enumerate() {
+                    if spans.len() <= i {
+                        spans.push((name, Vec::new()));
+                    }
+                    spans[i].1.push(at - last);
+                    last = at;
+                }
+            }
+            spans.into_iter().map(|(n, t)| json!({"layer": n, "ms": round(median(t) * 1e3)})).collect::<Vec<_>>()
+        };
+        for (prec, kernels) in [("f32", Kernels::Fast), ("f32", Kernels::FastFma), ("int8", Kernels::Fast)] {
+            let layers = if prec == "f32" {
+                layer_ms(&mut |tap| {
+                    homnet_core::infer::f32::forward_traced(&fm, &pf, &inputs[0], &mut arena_f, &mut out, kernels, tap)
+                        .expect("f32 forward")
+                })
+            } else {
+                layer_ms(&mut |tap| {
+                    homnet_core::infer::int8::forward_traced(&qm, &pq, &inputs[0], &mut arena, &mut out, kernels, tap)
+                        .expect("int8 forward")
+                })
+            };
+            let name = match kernels {
+                Kernels::FastFma => "fast-fma",
+                _ => "fast",
+            };
+            emit(json!({"bench": "infer_layers", "preset": preset, "precision": prec, "kernels": name,
+                        "threads": threads, "reps": reps, "layers": layers}));
+        }
     }
     Ok(())
 }

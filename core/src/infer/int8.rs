@@ -13,7 +13,9 @@ use crate::error::{Error, Result};
 use crate::format::safetensors::{Dtype, SafeTensors, Words};
 use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
 use crate::kernels::nhwc::requant::{quantize_value, Requant};
-use crate::kernels::nhwc::rows::{chunk_pairs, chunks, conv_layer, conv_layer_by_rows, PAR_PIXELS, PAR_ROWS};
+use crate::kernels::nhwc::rows::{
+    chunk_pairs, chunks, conv_layer, conv_layer_by_rows, conv_layer_pool_first, PAR_PIXELS, PAR_ROWS,
+};
 use crate::kernels::nhwc::{channels_int8, padded, taps, winograd, ConvGeom};
 use crate::list::List;
 use crate::model::config::parse_net_config;
@@ -454,6 +456,53 @@ pub fn forward_traced(
                         requantize_pixels(a, co, bias, rq, true, o);
                     })
                 });
+            }
+            // With non-negative multipliers the epilogue (bias, requantisation, ReLU, clamp) is
+            // monotone in the sum, so pooled layers pool the int32 sums first and requantise a
+            // quarter of them (`conv_layer_pool_first`; the same bits).
+            (Kernels::Fast | Kernels::FastFma, FastConv::Channels(wl)) if rq.iter().all(|r| r.multiplier >= 0) => {
+                conv_layer_pool_first(
+                    g,
+                    src,
+                    dst,
+                    cols,
+                    acc,
+                    |cols, n, a| {
+                        chunks(&mut a[..n * co], PAR_PIXELS * co, |j, a| {
+                            let (x, n) = (&cols[j * PAR_PIXELS * kp..][..a.len() / co * kp], a.len() / co);
+                            // Every conv after the first reads a ReLU's output (0..=127).
+                            if i == 0 {
+                                channels_int8::dots(wl, x, n, a)
+                            } else {
+                                channels_int8::dots_after_relu(wl, x, n, a)
+                            }
+                        })
+                    },
+                    |a, o| {
+                        chunks(o, PAR_PIXELS * co, |i, o| {
+                            requantize_pixels(&a[i * PAR_PIXELS * co..][..o.len()], co, bias, rq, true, o)
+                        })
+                    },
+                )
+            }
+            (Kernels::Fast | Kernels::FastFma, FastConv::Dots) if rq.iter().all(|r| r.multiplier >= 0) => {
+                conv_layer_pool_first(
+                    g,
+                    src,
+                    dst,
+                    cols,
+                    acc,
+                    |cols, n, a| {
+                        chunks(&mut a[..n * co], PAR_PIXELS * co, |i, a| {
+                            dots(l.weights, co, &cols[i * PAR_PIXELS * kp..][..a.len() / co * kp], a.len() / co, kp, a)
+                        })
+                    },
+                    |a, o| {
+                        chunks(o, PAR_PIXELS * co, |i, o| {
+                            requantize_pixels(&a[i * PAR_PIXELS * co..][..o.len()], co, bias, rq, true, o)
+                        })
+                    },
+                )
             }
             (Kernels::Fast | Kernels::FastFma, FastConv::Channels(wl)) => {
                 conv_layer(g, src, dst, cols, rows, |cols, n, y| {

@@ -42,6 +42,9 @@ pub struct Weights {
     pub values: Vec<i8>,
     /// 128 * sum_k w\[r\]\[k\] per row (wrapping).
     pub offset_sums: Vec<i32>,
+    /// The k the kernel runs over: `k_pad` cut after the last group of four k-values with a
+    /// non-zero weight in any row (the rest multiply zeros: conv1's 18 inputs padded to 32).
+    pub k_used: usize,
 }
 
 impl core::fmt::Debug for Weights {
@@ -63,7 +66,11 @@ impl Weights {
         let offset_sums = (0..rows)
             .map(|r| w[r * k_pad..(r + 1) * k_pad].iter().fold(0i32, |a, &v| a.wrapping_add(128 * v as i32)))
             .collect();
-        Weights { rows, k_pad, values, offset_sums }
+        let k_used = (0..k_pad / 4)
+            .rev()
+            .find(|&g| (0..rows).any(|r| w[r * k_pad + 4 * g..][..4].iter().any(|&v| v != 0)))
+            .map_or(0, |g| 4 * (g + 1));
+        Weights { rows, k_pad, values, offset_sums, k_used }
     }
 }
 
@@ -85,6 +92,23 @@ pub fn dots(wl: &Weights, x: &[i8], cols: usize, out: &mut [i32]) {
                 vnni::dots::<true>(wl, x, cols, out)
             }
         }
+    }
+}
+
+/// [`dots`] for inputs known to be in 0..=127 (the output of a ReLU layer, as every conv after
+/// the first sees): the same sums without scanning `x` for negative values first. A negative
+/// input would be read as x + 256 (wrong sums, never undefined behaviour); debug builds check.
+///
+/// # Panics
+/// As [`dots`].
+pub fn dots_after_relu(wl: &Weights, x: &[i8], cols: usize, out: &mut [i32]) {
+    assert!(available(), "channels_int8 needs AVX-512 VNNI");
+    assert!(x.len() >= cols * wl.k_pad && out.len() >= cols * wl.rows);
+    debug_assert!(x[..cols * wl.k_pad].iter().all(|&v| v >= 0), "dots_after_relu: a negative input");
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the features are available (asserted); the sizes are checked above.
+    unsafe {
+        vnni::dots::<false>(wl, x, cols, out)
     }
 }
 
@@ -113,7 +137,7 @@ mod vnni {
         unsafe {
             let wp = wl.values.as_ptr().add(r0 * 4);
             let xp = x.as_ptr().add(c0 * k_pad);
-            for k4 in 0..k_pad / 4 {
+            for k4 in 0..wl.k_used / 4 {
                 let wk = wp.add(k4 * rows * 4);
                 let mut wv = [_mm512_setzero_si512(); V];
                 for (v, r) in wv.iter_mut().enumerate() {
@@ -227,6 +251,12 @@ mod tests {
                 dots_reference(&w, rows, &x, cols, k_pad, &mut a);
                 dots(&wl, &x, cols, &mut b);
                 assert_eq!(a, b, "{rows}x{cols}x{k} nonneg {nonneg}");
+                assert_eq!(wl.k_used, k.div_ceil(4) * 4, "{rows}x{k}: the padding is skipped");
+                if nonneg {
+                    b.fill(7);
+                    dots_after_relu(&wl, &x, cols, &mut b);
+                    assert_eq!(a, b, "{rows}x{cols}x{k} after relu");
+                }
             }
         }
         // Extremes: the offset path at -128 and the largest products.

@@ -66,6 +66,61 @@ pub(crate) fn conv_layer<T: Copy + Default + PartialOrd>(
     })
 }
 
+/// The int8 driver for an epilogue that is monotone non-decreasing in the sum (bias, a
+/// non-negative requantisation multiplier, ReLU, the clamp: `finish` must be): then the max of
+/// four requantised sums is the requantised max of the four sums, so the 2x2 pool runs on the
+/// int32 sums and `finish` sees a quarter of them. Same bits as [`conv_layer`] with the
+/// epilogue inside `compute`, for a quarter of the epilogue's work on pooled layers.
+///
+/// Per pair of output rows: im2col into `cols`, `sums(cols, pixels, acc)` fills `acc`
+/// ([pixels][cout] int32), the pool folds it in place into its first quarter, and
+/// `finish(sums, out)` writes the int8 outputs straight into `dst`.
+pub(crate) fn conv_layer_pool_first(
+    g: &ConvGeom,
+    src: &[i8],
+    dst: &mut [i8],
+    cols: &mut [i8],
+    acc: &mut [i32],
+    mut sums: impl FnMut(&[i8], usize, &mut [i32]),
+    mut finish: impl FnMut(&[i32], &mut [i8]),
+) {
+    let (s, co) = (g.side, g.cout);
+    let mut y0 = 0;
+    while y0 < s {
+        let n = (s - y0).min(2);
+        im2col_rows(src, g, y0, n, cols);
+        sums(&cols[..n * s * g.k_pad], n * s, &mut acc[..n * s * co]);
+        if g.pool {
+            pool_sums_in_place(&mut acc[..2 * s * co], s, co);
+            finish(&acc[..(s / 2) * co], &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co]);
+        } else {
+            finish(&acc[..n * s * co], &mut dst[y0 * s * co..][..n * s * co]);
+        }
+        y0 += n;
+    }
+}
+
+/// 2x2 max pool of two rows of int32 sums (`acc`: [2][s][c]) into `acc[..s / 2 * c]`. Output
+/// pixel `xo` is written at `xo * c`, below every input still to be read (`2 xo * c` and on).
+fn pool_sums_in_place(acc: &mut [i32], s: usize, c: usize) {
+    for xo in 0..s / 2 {
+        // `tail` starts at the window's second pixel: (2 xo + 1) c.
+        let (head, tail) = acc.split_at_mut((2 * xo + 1) * c);
+        let (b, r0, r1) = (&tail[..c], &tail[(s - 1) * c..][..c], &tail[s * c..][..c]);
+        if xo == 0 {
+            // The output is the window's first pixel itself.
+            for (((o, &p), &q), &r) in head[..c].iter_mut().zip(b).zip(r0).zip(r1) {
+                *o = (*o).max(p).max(q).max(r);
+            }
+        } else {
+            let (h0, h1) = head.split_at_mut(2 * xo * c);
+            for ((((o, &a), &p), &q), &r) in h0[xo * c..][..c].iter_mut().zip(&h1[..c]).zip(b).zip(r0).zip(r1) {
+                *o = a.max(p).max(q).max(r);
+            }
+        }
+    }
+}
+
 /// The same driver for kernels that read the input themselves: `compute(y0, n, out)` must fill
 /// `out` ([n * side][cout]) with output rows y0 .. y0 + n; pooling or the copy into `dst`
 /// follows.
@@ -98,13 +153,22 @@ fn im2col_rows<T: Copy + Default>(x: &[T], g: &ConvGeom, y0: usize, n: usize, co
         for xo in 0..s {
             let row = &mut cols[(dy * s + xo) * g.k_pad..][..g.k_pad];
             for ky in 0..3 {
-                for kx in 0..3 {
-                    let dst = &mut row[(ky * 3 + kx) * c..][..c];
-                    let (sy, sx) = (y as isize + ky as isize - 1, xo as isize + kx as isize - 1);
-                    if sy >= 0 && sx >= 0 && (sy as usize) < s && (sx as usize) < s {
-                        dst.copy_from_slice(&x[(sy as usize * s + sx as usize) * c..][..c]);
-                    } else {
-                        dst.fill(T::default());
+                let sy = y as isize + ky as isize - 1;
+                let taps = &mut row[ky * 3 * c..][..3 * c];
+                if sy < 0 || sy as usize >= s {
+                    taps.fill(T::default());
+                } else if xo > 0 && xo + 1 < s {
+                    // Inside the row: the three taps are three neighbouring pixels, contiguous.
+                    taps.copy_from_slice(&x[(sy as usize * s + xo - 1) * c..][..3 * c]);
+                } else {
+                    for kx in 0..3 {
+                        let sx = xo as isize + kx as isize - 1;
+                        let dst = &mut taps[kx * c..][..c];
+                        if sx >= 0 && (sx as usize) < s {
+                            dst.copy_from_slice(&x[(sy as usize * s + sx as usize) * c..][..c]);
+                        } else {
+                            dst.fill(T::default());
+                        }
                     }
                 }
             }
