@@ -87,8 +87,9 @@ pub fn requantize(acc: &[i32], bias: &[i32], requant: &[Requant], relu: bool, ou
 }
 
 /// [`requantize`] for `acc.len() / c` pixels of `c` channels each, the same per-channel bias and
-/// requantisation for every pixel. With ReLU on x86_64 with AVX2 it runs 8 channels per step
-/// (64-bit products by `vpmuldq`, per-lane shifts by `vpsrlvq`); the bits are [`requantize`]'s
+/// requantisation for every pixel. With ReLU on x86_64 it runs 16 channels per step with
+/// AVX-512F (for 16 channels or more), else 8 with AVX2 (64-bit products by `vpmuldq`, per-lane
+/// shifts by `vpsrlvq`); the bits are [`requantize`]'s
 /// (a test compares them), which it falls back to for parameters outside the engine's checked
 /// range (multiplier < 0, shift outside 1..=62).
 pub fn requantize_pixels(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant], relu: bool, out: &mut [i8]) {
@@ -96,8 +97,14 @@ pub fn requantize_pixels(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant
     let (bias, requant) = (&bias[..c], &requant[..c]);
     #[cfg(target_arch = "x86_64")]
     {
+        use crate::kernels::simd::{available, Isa};
         let in_range = requant.iter().all(|r| r.multiplier >= 0 && (1..=62).contains(&r.shift));
-        if relu && in_range && crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+        if relu && in_range && c >= 16 && available(Isa::Avx512) {
+            // SAFETY: AVX-512F is available; lengths asserted above; parameters checked in range.
+            unsafe { avx512::requantize_relu(acc, c, bias, requant, out) };
+            return;
+        }
+        if relu && in_range && available(Isa::Avx2) {
             // SAFETY: AVX2 is available; lengths asserted above; parameters checked in range.
             unsafe { avx2::requantize_relu(acc, c, bias, requant, out) };
             return;
@@ -263,6 +270,65 @@ mod avx2 {
                 dots_with::<true>(w, rows, x, cols, k_pad, out)
             } else {
                 dots_with::<false>(w, rows, x, cols, k_pad, out)
+            }
+        }
+    }
+}
+
+/// The ReLU epilogue 16 channels at a time (AVX-512F): the AVX2 one's arithmetic on 8 even and
+/// 8 odd channels per 512-bit step, the saturating narrowing `vpmovusdb` storing 16 bytes.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use core::arch::x86_64::*;
+
+    /// # Safety
+    /// AVX-512F present; `acc.len()` a multiple of `c` and at most `out.len()`; `bias` and
+    /// `rq` hold `c` entries, every multiplier >= 0 and shift in 1..=62.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn requantize_relu(acc: &[i32], c: usize, bias: &[i32], rq: &[super::Requant], out: &mut [i8]) {
+        let body = c / 16 * 16;
+        let pixels = acc.len() / c;
+        let (one, cap, zero) = (_mm512_set1_epi64(1), _mm512_set1_epi64(127), _mm512_setzero_si512());
+        let mut i = 0;
+        while i < body {
+            let lanes = |k: usize, f: fn(&super::Requant) -> i64| {
+                let v: [i64; 8] = core::array::from_fn(|j| f(&rq[i + 2 * j + k]));
+                // SAFETY: v is 8 i64, 64 bytes.
+                unsafe { _mm512_loadu_si512(v.as_ptr() as *const _) }
+            };
+            let (m_even, m_odd) = (lanes(0, |r| r.multiplier as i64), lanes(1, |r| r.multiplier as i64));
+            let (s_even, s_odd) = (lanes(0, |r| r.shift as i64), lanes(1, |r| r.shift as i64));
+            let h_even = _mm512_sllv_epi64(one, _mm512_sub_epi64(s_even, one));
+            let h_odd = _mm512_sllv_epi64(one, _mm512_sub_epi64(s_odd, one));
+            // SAFETY: i + 16 <= body <= c = bias.len().
+            let vb = unsafe { _mm512_loadu_si512(bias.as_ptr().add(i) as *const _) };
+            for p in 0..pixels {
+                // SAFETY: p * c + i + 16 <= pixels * c = acc.len() <= out.len().
+                unsafe {
+                    let va = _mm512_loadu_si512(acc.as_ptr().add(p * c + i) as *const _);
+                    let sum = _mm512_add_epi32(va, vb);
+                    // Saturating add: on overflow the sign of a tells which end (ReLU zeroes the low one).
+                    let overflow = _mm512_cmplt_epi32_mask(
+                        _mm512_and_si512(_mm512_xor_si512(va, sum), _mm512_xor_si512(vb, sum)),
+                        zero,
+                    );
+                    let high = _mm512_andnot_si512(_mm512_srai_epi32(va, 31), _mm512_set1_epi32(i32::MAX));
+                    let x = _mm512_mask_blend_epi32(overflow, _mm512_max_epi32(sum, zero), high);
+                    // x >= 0 and the multipliers >= 0: the signed products and logical shifts are exact.
+                    let ye = _mm512_srlv_epi64(_mm512_add_epi64(_mm512_mul_epi32(x, m_even), h_even), s_even);
+                    let xo = _mm512_srli_epi64(x, 32);
+                    let yo = _mm512_srlv_epi64(_mm512_add_epi64(_mm512_mul_epi32(xo, m_odd), h_odd), s_odd);
+                    let (ye, yo) = (_mm512_min_epu64(ye, cap), _mm512_min_epu64(yo, cap));
+                    // Both are <= 127: odd channels into the high halves gives the 16 in order.
+                    let y = _mm512_or_si512(ye, _mm512_slli_epi64(yo, 32));
+                    _mm_storeu_si128(out.as_mut_ptr().add(p * c + i) as *mut __m128i, _mm512_cvtusepi32_epi8(y));
+                }
+            }
+            i += 16;
+        }
+        if body < c {
+            for (a, o) in acc.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
+                super::requantize(&a[body..], &bias[body..], &rq[body..], true, &mut o[body..]);
             }
         }
     }
@@ -611,7 +677,7 @@ mod tests {
     fn vector_epilogue_equals_the_scalar_one() {
         let mut rng = Rng::new(23);
         let edge = [0, 1, -1, i32::MAX, i32::MIN, i32::MAX - 3, i32::MIN + 5, 1 << 30, -(1 << 30)];
-        for c in [1, 7, 8, 9, 16, 23, 64] {
+        for c in [1, 7, 8, 9, 16, 23, 24, 40, 64] {
             let pixels = 37;
             let rq: Vec<Requant> = (0..c)
                 .map(|i| match i % 4 {

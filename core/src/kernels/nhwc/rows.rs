@@ -147,6 +147,11 @@ pub(crate) fn conv_layer_by_rows<T: Copy + PartialOrd>(
 /// im2col of output rows y0 .. y0 + n of a 3x3 same conv on NHWC `x`: one k_pad row per pixel,
 /// columns (ky, kx, cin), zero outside the image and in the padding.
 fn im2col_rows<T: Copy + Default>(x: &[T], g: &ConvGeom, y0: usize, n: usize, cols: &mut [T]) {
+    // HomographyNet's first layer (2 channels, k 18 padded to 32) with every size known at
+    // compile time: its copies are a few moves instead of calls (the same values).
+    if g.cin == 2 && g.k_pad == 32 {
+        return im2col_rows_fixed::<T, 2, 32>(x, g.side, y0, n, cols);
+    }
     let (s, c) = (g.side, g.cin);
     for dy in 0..n {
         let y = y0 + dy;
@@ -173,6 +178,39 @@ fn im2col_rows<T: Copy + Default>(x: &[T], g: &ConvGeom, y0: usize, n: usize, co
                 }
             }
             row[g.k..].fill(T::default());
+        }
+    }
+}
+
+/// [`im2col_rows`] for `C` input channels and rows of `KP` (= `padded(9 C)`).
+fn im2col_rows_fixed<T: Copy + Default, const C: usize, const KP: usize>(
+    x: &[T],
+    s: usize,
+    y0: usize,
+    n: usize,
+    cols: &mut [T],
+) {
+    let zero = [T::default(); KP];
+    for dy in 0..n {
+        let y = y0 + dy;
+        for (xo, row) in cols[dy * s * KP..][..s * KP].chunks_exact_mut(KP).enumerate() {
+            let row: &mut [T; KP] = row.try_into().expect("KP elements");
+            *row = zero;
+            for ky in 0..3 {
+                let sy = y as isize + ky as isize - 1;
+                if sy < 0 || sy as usize >= s {
+                    continue;
+                }
+                let src = &x[sy as usize * s * C..][..s * C];
+                for kx in 0..3 {
+                    let sx = xo as isize + kx as isize - 1;
+                    if sx >= 0 && (sx as usize) < s {
+                        let from: &[T; C] = src[sx as usize * C..][..C].try_into().expect("C elements");
+                        let to: &mut [T; C] = (&mut row[(ky * 3 + kx) * C..][..C]).try_into().expect("C elements");
+                        *to = *from;
+                    }
+                }
+            }
         }
     }
 }
