@@ -61,7 +61,7 @@ RC
 echo c > "$work/cmds"
 timeout 600 script -qec "bochs -q -f $work/bochsrc -rc $work/cmds" /dev/null < /dev/null > "$work/out.raw" 2>&1 || true
 tr -d '\r' < "$work/out.raw" | sed 's/\x1b\[[0-9;?]*[a-zA-Z]//g' \
-    | grep -aE '^(vnni_selected|vnni_dots|kernel_check|pair|arena_bytes|heap_used|tsc_ticks|tsc_end|error|panic)' > "$work/out" || true
+    | grep -aE '^(vnni_selected|vnni_dots|kernel_check|pair|arena_bytes|heap_used|tsc_ticks|layer_tsc_ticks|tsc_end|error|panic)' > "$work/out" || true
 (cd "$root" && cargo run --release --quiet -p homnet-firmware-sim --bin host-reference -- "$model" "$pairs") > "$work/ref"
 fail() {
     echo "run-bochs.sh: $1 (Bochs log kept in ${work}.log)" >&2
@@ -77,3 +77,4 @@ fi
 count="$(grep -a 'Shutdown port' -A3 "$work/out.raw" | grep -aoE '^\(0\)\.\[[0-9]+\]' | tr -dc '0-9' | sed 's/^0//')"
 echo "board x86-vnni: $(grep '^vnni_dots' "$work/out"); outputs equal the host int8 engine bit for bit ($(grep -c '^pair' "$work/ref") pairs, model $ms bytes, $(grep '^heap_used' "$work/out"))"
 echo "board x86-vnni: $(grep -m1 '^tsc_ticks' "$work/out" | awk '{print $2}') instructions per inference (time-stamp counter; Bochs counts one per instruction: $(grep '^tsc_end' "$work/out" | awk '{print $2}') at power-off against Bochs' own count ${count:-?})"
+echo "board x86-vnni: per layer (first pair, instructions): $(grep '^layer_tsc_ticks' "$work/out" | awk '{printf "%s %d, ", $2, $3}' | sed 's/, $//')"

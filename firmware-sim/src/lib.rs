@@ -20,7 +20,8 @@ extern crate alloc;
 use alloc::format;
 use alloc::string::String;
 use homnet_core::format::safetensors::SafeTensors;
-use homnet_core::infer::int8::{forward, Int8Model, Kernels};
+use homnet_core::infer::int8::{forward_traced, Int8Model, Kernels};
+use homnet_core::infer::trace::Point;
 use homnet_core::infer::{Plan, Precision};
 
 /// A bump allocator over a static buffer, for the boards' `#[global_allocator]`: the model's
@@ -122,9 +123,22 @@ impl core::fmt::Write for Line {
     }
 }
 
+/// A board's clock for [`run`]: its name in the output lines and a function reading it (ticks
+/// that only go up; the board handles wrapping).
+pub struct Clock<'a> {
+    /// `tsc_ticks`, `systick_ticks`, ...: the lines are `<name> <ticks of one inference>` per
+    /// pair and, for the first pair, `layer_<name> <layer> <ticks>` per layer.
+    pub name: &'a str,
+    /// Reads the clock.
+    pub read: &'a mut dyn FnMut() -> u64,
+}
+
 /// Runs every pair through the int8 engine; `emit` receives one line per pair
 /// (`pair <i> <8 offsets as f32 bit patterns, hex> | <the same in decimal>`), then
 /// `arena_bytes <n>`. `input` is scratch for one pair's normalised input (2 x P x P floats).
+/// With a `clock`, each pair's inference is timed and the first pair's layers too: the clock
+/// is read as each layer's output leaves it (`infer::int8::forward_traced`; the readings are
+/// kept in a fixed table and printed after the inference, so printing is not counted).
 /// Formatting allocates nothing; with [`Load::InPlace`] neither does anything else (errors
 /// are the exception: their messages are formatted).
 pub fn run(
@@ -133,7 +147,7 @@ pub fn run(
     arena: &mut [u8],
     input: &mut [f32],
     emit: &mut dyn FnMut(&str),
-    mut between: impl FnMut(bool),
+    mut clock: Option<Clock<'_>>,
     load: Load,
 ) -> Result<(), String> {
     use core::fmt::Write;
@@ -180,9 +194,30 @@ pub fn run(
         for (d, &s) in input[..per].iter_mut().zip(&pairs[4 + i * per..4 + (i + 1) * per]) {
             *d = pixel_to_input(s);
         }
-        between(true);
-        forward(&m, &plan, &input[..per], arena, &mut out, Kernels::Fast).map_err(|e| format!("pair {i}: {e}"))?;
-        between(false);
+        // Readings as each layer's output leaves it (input, 8 convs, fc1, fc2 for HomographyNet).
+        let mut marks = [(Point::Input, 0u64); 16];
+        let mut n_marks = 0;
+        let t0 = clock.as_mut().map_or(0, |c| (c.read)());
+        forward_traced(&m, &plan, &input[..per], arena, &mut out, Kernels::Fast, &mut |t| {
+            if let Some(c) = clock.as_mut().filter(|_| i == 0 && n_marks < marks.len()) {
+                marks[n_marks] = (t.point, (c.read)());
+                n_marks += 1;
+            }
+        })
+        .map_err(|e| format!("pair {i}: {e}"))?;
+        if let Some(c) = clock.as_mut() {
+            let t1 = (c.read)();
+            let mut line = Line::new();
+            let _ = write!(line, "{} {}", c.name, t1 - t0);
+            emit(line.as_str());
+            let mut last = t0;
+            for &(point, t) in &marks[..n_marks] {
+                let mut line = Line::new();
+                let _ = write!(line, "layer_{} {} {}", c.name, point_name(point), t - last);
+                emit(line.as_str());
+                last = t;
+            }
+        }
         let mut line = Line::new();
         let _ = write!(line, "pair {i}");
         for v in out {
@@ -198,4 +233,16 @@ pub fn run(
     let _ = write!(line, "arena_bytes {}", plan.arena_bytes);
     emit(line.as_str());
     Ok(())
+}
+
+/// `input`, `conv1` .. `conv8`, `fc1`, `fc2` without allocating (`Point::name` formats).
+fn point_name(p: Point) -> &'static str {
+    const CONVS: [&str; 12] =
+        ["conv1", "conv2", "conv3", "conv4", "conv5", "conv6", "conv7", "conv8", "conv9", "conv10", "conv11", "conv12"];
+    match p {
+        Point::Input => "input",
+        Point::Conv(i) => CONVS.get(i).copied().unwrap_or("conv"),
+        Point::Fc1 => "fc1",
+        Point::Fc2 => "fc2",
+    }
 }

@@ -12,7 +12,7 @@ use super::trace::{Point, Tap, Values};
 use crate::error::{Error, Result};
 use crate::format::safetensors::{Dtype, SafeTensors, Words};
 use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
-use crate::kernels::nhwc::requant::{quantize_value, Requant};
+use crate::kernels::nhwc::requant::{quantize_pair_interleaved, Requant};
 use crate::kernels::nhwc::rows::{
     chunk_pairs, chunks, conv_layer, conv_layer_by_rows, conv_layer_pool_first, PAR_PIXELS, PAR_ROWS,
 };
@@ -428,13 +428,7 @@ pub fn forward_traced(
     };
     let mut tab = Params { bias, rq };
 
-    for y in 0..p {
-        for x in 0..p {
-            for c in 0..2 {
-                src[(y * p + x) * 2 + c] = quantize_value(input[c * p * p + y * p + x], m.input_scale, -127, 127) as i8;
-            }
-        }
-    }
+    quantize_pair_interleaved(&input[..p * p], &input[p * p..2 * p * p], m.input_scale, &mut src[..2 * p * p]);
     let mut show = |point: Point, shape: [usize; 3], codes: &[i8], scale: Option<f32>| {
         let codes = &codes[..shape.iter().product::<usize>()];
         tap(Tap { point, shape, values: Values::Int8 { codes, scale: scale.unwrap_or(f32::NAN) } });

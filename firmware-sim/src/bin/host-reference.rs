@@ -28,7 +28,7 @@ fn main() {
         &mut arena,
         &mut input,
         &mut |l| println!("{l}"),
-        |_| {},
+        None,
         homnet_firmware_sim::Load::Full,
     );
     if let Err(e) = r {

@@ -104,10 +104,131 @@ pub fn quantize_value(v: f32, scale: f32, lo: i32, hi: i32) -> i32 {
     r.clamp(lo as i64, hi as i64) as i32
 }
 
+/// The int8 engine's input: `out[2 i] = q(a[i])`, `out[2 i + 1] = q(b[i])` with
+/// `q = quantize_value(., scale, -127, 127)` (patches A and B interleaved per pixel, NHWC).
+/// With AVX-512F, 16 pixels per step with the same arithmetic in f32 lanes (the division,
+/// truncation, the fraction test, the clamp; NaN gives 0), so the same bits (a test compares
+/// them on the special values).
+pub fn quantize_pair_interleaved(a: &[f32], b: &[f32], scale: f32, out: &mut [i8]) {
+    let n = a.len();
+    assert!(b.len() == n && out.len() >= 2 * n);
+    #[cfg(target_arch = "x86_64")]
+    let done = if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx512) {
+        // SAFETY: AVX-512F is available; lengths asserted above.
+        unsafe { avx512::quantize_pair_interleaved(a, b, scale, out) }
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = 0;
+    for i in done..n {
+        out[2 * i] = quantize_value(a[i], scale, -127, 127) as i8;
+        out[2 * i + 1] = quantize_value(b[i], scale, -127, 127) as i8;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use core::arch::x86_64::*;
+
+    /// 16 values of [`super::quantize_value`] with bounds -127, 127.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn lanes(v: __m512, scale: __m512) -> __m512i {
+        let q = _mm512_div_ps(v, scale);
+        // Truncation toward zero, as `q as i32` inside the range (exact: an f32 integer).
+        let t = _mm512_roundscale_ps::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(q);
+        let frac = _mm512_sub_ps(q, t);
+        let one = _mm512_set1_ps(1.0);
+        let up = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(frac, _mm512_set1_ps(0.5));
+        let down = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(frac, _mm512_set1_ps(-0.5));
+        let r = _mm512_mask_add_ps(t, up, t, one);
+        let r = _mm512_mask_sub_ps(r, down, r, one);
+        // Beyond the bounds (and at the infinities, whose fraction is NaN) the clamp gives the
+        // bound; NaN gives 0.
+        let r = _mm512_min_ps(_mm512_max_ps(r, _mm512_set1_ps(-127.0)), _mm512_set1_ps(127.0));
+        let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(q, q);
+        let r = _mm512_mask_mov_ps(r, nan, _mm512_setzero_ps());
+        _mm512_cvttps_epi32(r)
+    }
+
+    /// The pixels it did (a multiple of 16); the caller does the rest.
+    ///
+    /// # Safety
+    /// AVX-512F present; `b.len() == a.len()`, `out.len() >= 2 * a.len()`.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn quantize_pair_interleaved(a: &[f32], b: &[f32], scale: f32, out: &mut [i8]) -> usize {
+        let n = a.len() / 16 * 16;
+        let s = _mm512_set1_ps(scale);
+        let mut i = 0;
+        while i < n {
+            // SAFETY: i + 16 <= a.len() = b.len(); 2 i + 32 <= out.len().
+            unsafe {
+                let qa = _mm512_cvtsepi32_epi8(lanes(_mm512_loadu_ps(a.as_ptr().add(i)), s));
+                let qb = _mm512_cvtsepi32_epi8(lanes(_mm512_loadu_ps(b.as_ptr().add(i)), s));
+                let o = out.as_mut_ptr().add(2 * i) as *mut __m128i;
+                _mm_storeu_si128(o, _mm_unpacklo_epi8(qa, qb));
+                _mm_storeu_si128(o.add(1), _mm_unpackhi_epi8(qa, qb));
+            }
+            i += 16;
+        }
+        n
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::prelude::v1::*;
+
+    #[test]
+    fn the_interleaved_input_equals_quantize_value() {
+        let special = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            0.49999997,
+            -0.49999997,
+            1.5,
+            -1.5,
+            2.5,
+            126.5,
+            127.0,
+            127.49,
+            127.5,
+            128.0,
+            -126.5,
+            -127.5,
+            -128.0,
+            1e9,
+            -1e9,
+            3e38,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::MIN_POSITIVE,
+            1e-40,
+            8388607.5,
+            -8388607.5,
+            2147483648.0,
+            -2147483904.0,
+        ];
+        let mut rng = crate::rng::Rng::new(5);
+        for scale in [1.0f32, 0.0123, 1.0 / 127.0, 3.7] {
+            let n = 16 * 7 + 5;
+            let a: Vec<f32> = (0..n)
+                .map(|i| if i % 3 == 0 { special[i % special.len()] * scale } else { rng.range(-200.0, 200.0) * scale })
+                .collect();
+            let b: Vec<f32> = (0..n).map(|i| special[(i * 7) % special.len()] * scale).collect();
+            let mut got = vec![0x55i8; 2 * n];
+            quantize_pair_interleaved(&a, &b, scale, &mut got);
+            for i in 0..n {
+                assert_eq!(got[2 * i] as i32, quantize_value(a[i], scale, -127, 127), "a[{i}] = {}", a[i]);
+                assert_eq!(got[2 * i + 1] as i32, quantize_value(b[i], scale, -127, 127), "b[{i}] = {}", b[i]);
+            }
+        }
+    }
 
     #[test]
     fn rounding_is_half_away_from_zero() {

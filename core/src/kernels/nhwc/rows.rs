@@ -109,15 +109,31 @@ fn pool_sums_in_place(acc: &mut [i32], s: usize, c: usize) {
         let (b, r0, r1) = (&tail[..c], &tail[(s - 1) * c..][..c], &tail[s * c..][..c]);
         if xo == 0 {
             // The output is the window's first pixel itself.
-            for (((o, &p), &q), &r) in head[..c].iter_mut().zip(b).zip(r0).zip(r1) {
-                *o = (*o).max(p).max(q).max(r);
-            }
+            max_in_place(&mut head[..c], b, r0, r1);
         } else {
             let (h0, h1) = head.split_at_mut(2 * xo * c);
-            for ((((o, &a), &p), &q), &r) in h0[xo * c..][..c].iter_mut().zip(&h1[..c]).zip(b).zip(r0).zip(r1) {
-                *o = a.max(p).max(q).max(r);
-            }
+            max4_into(&mut h0[xo * c..][..c], &h1[..c], b, r0, r1);
         }
+    }
+}
+
+/// o = max(a, b, c, d) lane by lane (equal lengths, so the loop vectorises).
+#[inline]
+fn max4_into(o: &mut [i32], a: &[i32], b: &[i32], c: &[i32], d: &[i32]) {
+    let n = o.len();
+    let (a, b, c, d) = (&a[..n], &b[..n], &c[..n], &d[..n]);
+    for i in 0..n {
+        o[i] = a[i].max(b[i]).max(c[i]).max(d[i]);
+    }
+}
+
+/// o = max(o, b, c, d) lane by lane.
+#[inline]
+fn max_in_place(o: &mut [i32], b: &[i32], c: &[i32], d: &[i32]) {
+    let n = o.len();
+    let (b, c, d) = (&b[..n], &c[..n], &d[..n]);
+    for i in 0..n {
+        o[i] = o[i].max(b[i]).max(c[i]).max(d[i]);
     }
 }
 
@@ -164,7 +180,7 @@ fn im2col_rows<T: Copy + Default>(x: &[T], g: &ConvGeom, y0: usize, n: usize, co
                     taps.fill(T::default());
                 } else if xo > 0 && xo + 1 < s {
                     // Inside the row: the three taps are three neighbouring pixels, contiguous.
-                    taps.copy_from_slice(&x[(sy as usize * s + xo - 1) * c..][..3 * c]);
+                    copy_run(taps, &x[(sy as usize * s + xo - 1) * c..][..3 * c]);
                 } else {
                     for kx in 0..3 {
                         let sx = xo as isize + kx as isize - 1;
@@ -179,6 +195,21 @@ fn im2col_rows<T: Copy + Default>(x: &[T], g: &ConvGeom, y0: usize, n: usize, co
             }
             row[g.k..].fill(T::default());
         }
+    }
+}
+
+/// `dst.copy_from_slice(src)`, in pieces of 32 elements when the length allows (every
+/// HomographyNet layer after the first: 3 x 32 or more channels), which compile to a few vector
+/// moves where a copy of unknown length calls `memcpy`.
+#[inline]
+fn copy_run<T: Copy>(dst: &mut [T], src: &[T]) {
+    if dst.len() % 32 == 0 {
+        for (d, s) in dst.chunks_exact_mut(32).zip(src.chunks_exact(32)) {
+            let d: &mut [T; 32] = d.try_into().expect("32 elements");
+            *d = *<&[T; 32]>::try_from(s).expect("32 elements");
+        }
+    } else {
+        dst.copy_from_slice(src);
     }
 }
 

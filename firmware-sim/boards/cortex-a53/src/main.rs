@@ -110,20 +110,14 @@ extern "C" fn rust_main() -> ! {
     // INPUT_FLOATS * 4 bytes long, and any bit pattern is a valid f32.
     let (arena, input) =
         unsafe { (&mut *ARENA.0.get(), core::slice::from_raw_parts_mut(INPUT.0.get() as *mut f32, INPUT_FLOATS)) };
-    let mut t0 = 0;
+    let mut read = ticks;
     let r = homnet_firmware_sim::run(
         MODEL,
         PAIRS,
         arena,
         input,
         &mut |l| println(l),
-        |start| {
-            if start {
-                t0 = ticks();
-            } else {
-                say(format_args!("timer_ticks {}", ticks() - t0));
-            }
-        },
+        Some(homnet_firmware_sim::Clock { name: "timer_ticks", read: &mut read }),
         homnet_firmware_sim::Load::Full,
     );
     say(format_args!("heap_used {}", HEAP.used()));

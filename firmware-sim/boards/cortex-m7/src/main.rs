@@ -83,21 +83,15 @@ fn main() -> ! {
     );
     // SAFETY: the only references to ARENA and INPUT, taken once.
     let (arena, input) = unsafe { (&mut *ARENA.0.get(), &mut *INPUT.0.get()) };
-    let mut t0 = 0u64;
     let syst = &cp.SYST;
+    let mut read = || ticks(syst);
     let r = homnet_firmware_sim::run(
         MODEL,
         PAIRS,
         arena,
         input,
         &mut |l| hprintln!("{}", l),
-        |start| {
-            if start {
-                t0 = ticks(syst);
-            } else {
-                hprintln!("systick_ticks {}", ticks(syst) - t0);
-            }
-        },
+        Some(homnet_firmware_sim::Clock { name: "systick_ticks", read: &mut read }),
         homnet_firmware_sim::Load::InPlace,
     );
     hprintln!("heap_used 0 (no heap; allocation requests refused: {})", REFUSED.load(Ordering::Relaxed));

@@ -148,23 +148,46 @@ unsafe impl<const N: usize> Sync for Buf<N> {}
 static ARENA: Buf<ARENA_BYTES> = Buf(core::cell::UnsafeCell::new([0; ARENA_BYTES]));
 static INPUT: Buf<{ INPUT_FLOATS * 4 }> = Buf(core::cell::UnsafeCell::new([0; INPUT_FLOATS * 4]));
 
-// The C memory functions the compiler calls (no libc here); string instructions, so the
-// compiler cannot turn them back into calls to themselves.
+// The C memory functions the compiler calls (no libc here). memcpy and memset move 64 bytes
+// per AVX-512 instruction, the tail under a byte mask (masked-out bytes are never touched, so
+// nothing past the buffers is read), as a libc's vector memcpy would; a `rep movsb` loop, which
+// this file used before, counts one instruction per byte under Bochs. Intrinsics, not plain
+// loops, so the compiler cannot turn them back into calls to themselves.
 #[unsafe(no_mangle)]
 unsafe extern "C" fn memset(dst: *mut u8, v: i32, n: usize) -> *mut u8 {
-    // SAFETY: the caller passes n writable bytes at dst.
+    use core::arch::x86_64::*;
+    // SAFETY: the caller passes n writable bytes at dst; AVX-512 F/BW are enabled for the whole
+    // image (.cargo/config.toml) and the boot sector enables their state.
     unsafe {
-        core::arch::asm!("rep stosb", inout("rdi") dst => _, inout("rcx") n => _, in("al") v as u8, options(nostack))
-    };
+        let fill = _mm512_set1_epi8(v as i8);
+        let mut i = 0;
+        while i + 64 <= n {
+            _mm512_storeu_si512(dst.add(i) as *mut _, fill);
+            i += 64;
+        }
+        if i < n {
+            _mm512_mask_storeu_epi8(dst.add(i) as *mut _, u64::MAX >> (64 - (n - i)), fill);
+        }
+    }
     dst
 }
 
 #[unsafe(no_mangle)]
 unsafe extern "C" fn memcpy(dst: *mut u8, src: *const u8, n: usize) -> *mut u8 {
-    // SAFETY: the caller passes n readable bytes at src and n writable, non-overlapping at dst.
+    use core::arch::x86_64::*;
+    // SAFETY: the caller passes n readable bytes at src and n writable, non-overlapping at dst;
+    // the features as in memset.
     unsafe {
-        core::arch::asm!("rep movsb", inout("rdi") dst => _, inout("rsi") src => _, inout("rcx") n => _, options(nostack))
-    };
+        let mut i = 0;
+        while i + 64 <= n {
+            _mm512_storeu_si512(dst.add(i) as *mut _, _mm512_loadu_si512(src.add(i) as *const _));
+            i += 64;
+        }
+        if i < n {
+            let m = u64::MAX >> (64 - (n - i));
+            _mm512_mask_storeu_epi8(dst.add(i) as *mut _, m, _mm512_maskz_loadu_epi8(m, src.add(i) as *const _));
+        }
+    }
     dst
 }
 
@@ -264,7 +287,8 @@ extern "C" fn board_main() -> ! {
     // Bochs advances the time-stamp counter by one per instruction (checked: the counter read
     // just before power-off is within a few hundred of Bochs' own instruction count), so the
     // difference is one inference's instruction count.
-    let mut t0 = 0u64;
+    // SAFETY: rdtsc has no side effects.
+    let mut read = || unsafe { core::arch::x86_64::_rdtsc() };
     let r = homnet_firmware_sim::run(
         model,
         pairs,
@@ -273,15 +297,7 @@ extern "C" fn board_main() -> ! {
         &mut |l| {
             let _ = writeln!(Console, "{l}");
         },
-        |start| {
-            // SAFETY: rdtsc has no side effects.
-            let t = unsafe { core::arch::x86_64::_rdtsc() };
-            if start {
-                t0 = t;
-            } else {
-                let _ = writeln!(Console, "tsc_ticks {}", t - t0);
-            }
-        },
+        Some(homnet_firmware_sim::Clock { name: "tsc_ticks", read: &mut read }),
         homnet_firmware_sim::Load::Full,
     );
     let _ = writeln!(con, "heap_used {}", HEAP.used());
