@@ -465,8 +465,9 @@ pub fn forward_traced(
                         chunks(&mut a[..n * co], PAR_PIXELS * co, |j, a| {
                             let (x, n) = (&cols[j * PAR_PIXELS * kp..][..a.len() / co * kp], a.len() / co);
                             // Every conv after the first reads a ReLU's output (0..=127).
+                            // The first reads the quantised image (both signs).
                             if i == 0 {
-                                channels_int8::dots(wl, x, n, a)
+                                channels_int8::dots_any_sign(wl, x, n, a)
                             } else {
                                 channels_int8::dots_after_relu(wl, x, n, a)
                             }

@@ -112,6 +112,21 @@ pub fn dots_after_relu(wl: &Weights, x: &[i8], cols: usize, out: &mut [i32]) {
     }
 }
 
+/// [`dots`] for inputs of any sign, without scanning them: every input offset by 128 (the
+/// first layer's input, the quantised image, has both signs). The same sums as [`dots`].
+///
+/// # Panics
+/// As [`dots`].
+pub fn dots_any_sign(wl: &Weights, x: &[i8], cols: usize, out: &mut [i32]) {
+    assert!(available(), "channels_int8 needs AVX-512 VNNI");
+    assert!(x.len() >= cols * wl.k_pad && out.len() >= cols * wl.rows);
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the features are available (asserted); the sizes are checked above.
+    unsafe {
+        vnni::dots::<true>(wl, x, cols, out)
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod vnni {
     use super::{Weights, LANES};
@@ -257,6 +272,9 @@ mod tests {
                     dots_after_relu(&wl, &x, cols, &mut b);
                     assert_eq!(a, b, "{rows}x{cols}x{k} after relu");
                 }
+                b.fill(9);
+                dots_any_sign(&wl, &x, cols, &mut b);
+                assert_eq!(a, b, "{rows}x{cols}x{k} any sign, nonneg {nonneg}");
             }
         }
         // Extremes: the offset path at -128 and the largest products.

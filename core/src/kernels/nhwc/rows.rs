@@ -233,6 +233,14 @@ fn im2col_rows_fixed<T: Copy + Default, const C: usize, const KP: usize>(
                     continue;
                 }
                 let src = &x[sy as usize * s * C..][..s * C];
+                if xo > 0 && xo + 1 < s {
+                    // Inside the row: the three taps are contiguous, one fixed-size copy.
+                    let to = &mut row[ky * 3 * C..][..3 * C];
+                    for (d, &v) in to.iter_mut().zip(&src[(xo - 1) * C..][..3 * C]) {
+                        *d = v;
+                    }
+                    continue;
+                }
                 for kx in 0..3 {
                     let sx = xo as isize + kx as isize - 1;
                     if sx >= 0 && (sx as usize) < s {
