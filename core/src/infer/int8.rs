@@ -455,21 +455,37 @@ pub fn forward_traced(
             // monotone in the sum, so pooled layers pool the int32 sums first and requantise a
             // quarter of them (`conv_layer_pool_first`; the same bits).
             (Kernels::Fast | Kernels::FastFma, FastConv::Channels(wl)) if rq.iter().all(|r| r.multiplier >= 0) => {
+                // After the first layer (a ReLU's output, 0..=127) the common widths read their
+                // input in place (`conv_pixels_direct`), without the im2col copy.
+                let direct = i > 0 && channels_int8::direct_eligible(g.cin, co, kp);
                 conv_layer_pool_first(
                     g,
                     src,
                     dst,
                     cols,
                     acc,
-                    |cols, n, a| {
+                    !direct,
+                    |cols, y0, n, a| {
                         chunks(&mut a[..n * co], PAR_PIXELS * co, |j, a| {
-                            let (x, n) = (&cols[j * PAR_PIXELS * kp..][..a.len() / co * kp], a.len() / co);
-                            // Every conv after the first reads a ReLU's output (0..=127).
-                            // The first reads the quantised image (both signs).
-                            if i == 0 {
-                                channels_int8::dots_any_sign(wl, x, n, a)
+                            let n = a.len() / co;
+                            if direct {
+                                channels_int8::conv_pixels_direct(
+                                    wl,
+                                    src,
+                                    g.side,
+                                    g.cin,
+                                    y0 * g.side + j * PAR_PIXELS,
+                                    n,
+                                    a,
+                                )
                             } else {
-                                channels_int8::dots_after_relu(wl, x, n, a)
+                                let x = &cols[j * PAR_PIXELS * kp..][..n * kp];
+                                // The first reads the quantised image (both signs).
+                                if i == 0 {
+                                    channels_int8::dots_any_sign(wl, x, n, a)
+                                } else {
+                                    channels_int8::dots_after_relu(wl, x, n, a)
+                                }
                             }
                         })
                     },
@@ -487,7 +503,8 @@ pub fn forward_traced(
                     dst,
                     cols,
                     acc,
-                    |cols, n, a| {
+                    true,
+                    |cols, _, n, a| {
                         chunks(&mut a[..n * co], PAR_PIXELS * co, |i, a| {
                             dots(l.weights, co, &cols[i * PAR_PIXELS * kp..][..a.len() / co * kp], a.len() / co, kp, a)
                         })

@@ -112,6 +112,90 @@ pub fn dots_after_relu(wl: &Weights, x: &[i8], cols: usize, out: &mut [i32]) {
     }
 }
 
+/// Input channels [`conv_pixels_direct`] is built for (the widths HomographyNet's presets and
+/// the bundled wide model use; each is its own compiled kernel, so a tap's 12 pixels are
+/// constant offsets from one address).
+pub const DIRECT_CIN: [usize; 5] = [32, 64, 96, 128, 192];
+
+/// Whether [`conv_pixels_direct`] runs a 3x3 conv of `cin` inputs and `rows` outputs.
+pub fn direct_eligible(cin: usize, rows: usize, k_pad: usize) -> bool {
+    eligible(rows, k_pad) && DIRECT_CIN.contains(&cin) && k_pad == 9 * cin
+}
+
+/// The sums of a 3x3 same conv read straight from its NHWC input, without an im2col copy:
+/// output pixels `first .. first + count`, numbered row by row over the `side` x `side` image,
+/// into `out[(i - first) * rows + r]`. `src` is side x side x `cin`, every value in 0..=127 (a
+/// ReLU's output: no offset path). Interior pixels run in tiles of up to 12 pixels of one row,
+/// each tap's inputs at constant offsets from one address; taps above the first row or below
+/// the last are skipped (their inputs are the zero padding); the two border columns go through
+/// a one-pixel im2col row on the stack. The same sums as [`dots_after_relu`] on im2col rows
+/// (tests/tests/infer.rs and the test below).
+///
+/// # Panics
+/// If the kernel is not [`available`], the layer not [`direct_eligible`] or the slices short.
+pub fn conv_pixels_direct(
+    wl: &Weights,
+    src: &[i8],
+    side: usize,
+    cin: usize,
+    first: usize,
+    count: usize,
+    out: &mut [i32],
+) {
+    assert!(available(), "channels_int8 needs AVX-512 VNNI");
+    assert!(direct_eligible(cin, wl.rows, wl.k_pad) && src.len() >= side * side * cin);
+    assert!(first + count <= side * side && out.len() >= count * wl.rows);
+    debug_assert!(src[..side * side * cin].iter().all(|&v| v >= 0), "conv_pixels_direct: a negative input");
+    let rows = wl.rows;
+    let mut i = first;
+    while i < first + count {
+        let (y, x) = (i / side, i % side);
+        let end = (first + count).min((y + 1) * side);
+        let o = &mut out[(i - first) * rows..(end - first) * rows];
+        // The interior of this row's part: x in lo..hi.
+        let (lo, hi) = (x.max(1), (end - y * side).min(side - 1));
+        if x == 0 {
+            border_pixel(wl, src, side, cin, y, 0, &mut o[..rows]);
+        }
+        if lo < hi {
+            let o = &mut o[(lo - x) * rows..(hi - x) * rows];
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the features are available (asserted); pixels lo..hi of row y and their taps
+            // (columns lo - 1 ..= hi, rows y - 1 ..= y + 1 where they exist) lie inside `src`;
+            // `o` holds (hi - lo) * rows values.
+            unsafe {
+                match cin {
+                    32 => vnni::direct_run::<32>(wl, src, side, y, lo, hi, o),
+                    64 => vnni::direct_run::<64>(wl, src, side, y, lo, hi, o),
+                    96 => vnni::direct_run::<96>(wl, src, side, y, lo, hi, o),
+                    128 => vnni::direct_run::<128>(wl, src, side, y, lo, hi, o),
+                    _ => vnni::direct_run::<192>(wl, src, side, y, lo, hi, o),
+                }
+            }
+        }
+        if end == (y + 1) * side && side > 1 {
+            let k = side - 1 - x;
+            border_pixel(wl, src, side, cin, y, side - 1, &mut o[k * rows..(k + 1) * rows]);
+        }
+        i = end;
+    }
+}
+
+/// One output pixel through a stack im2col row (the border columns).
+fn border_pixel(wl: &Weights, src: &[i8], side: usize, cin: usize, y: usize, x: usize, out: &mut [i32]) {
+    let mut row = [0i8; 9 * 192];
+    for ky in 0..3 {
+        for kx in 0..3 {
+            let (sy, sx) = (y as isize + ky as isize - 1, x as isize + kx as isize - 1);
+            if sy >= 0 && sx >= 0 && (sy as usize) < side && (sx as usize) < side {
+                row[(ky * 3 + kx) * cin..][..cin]
+                    .copy_from_slice(&src[(sy as usize * side + sx as usize) * cin..][..cin]);
+            }
+        }
+    }
+    dots_after_relu(wl, &row[..wl.k_pad], 1, out);
+}
+
 /// [`dots`] for inputs of any sign, without scanning them: every input offset by 128 (the
 /// first layer's input, the quantised image, has both signs). The same sums as [`dots`].
 ///
@@ -201,6 +285,124 @@ mod vnni {
         }
     }
 
+    /// The direct kernel's tile: pixels x0 .. x0 + P of output row y (all interior: x0 >= 1,
+    /// x0 + P <= side - 1) x channels r0 .. r0 + 16 V, into `out` at pixel 0 = x0.
+    ///
+    /// # Safety
+    /// AVX-512 F/BW/VNNI present; `src` holds side x side x CIN; the pixels interior as said;
+    /// `out` holds P * rows values; r0 + 16 V <= rows.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn direct_tile<const P: usize, const V: usize, const CIN: usize>(
+        wl: &Weights,
+        src: &[i8],
+        side: usize,
+        y: usize,
+        x0: usize,
+        r0: usize,
+        out: &mut [i32],
+    ) {
+        let rows = wl.rows;
+        let mut acc = [[_mm512_setzero_si512(); V]; P];
+        // SAFETY (whole body): every offset is inside the slices, as the caller guarantees.
+        unsafe {
+            for ky in 0..3 {
+                let sy = y + ky;
+                if sy == 0 || sy > side {
+                    continue; // the tap row is the zero padding
+                }
+                for kx in 0..3 {
+                    let base = src.as_ptr().add(((sy - 1) * side + x0 + kx - 1) * CIN);
+                    let wt = wl.values.as_ptr().add(((ky * 3 + kx) * (CIN / 4) * rows + r0) * 4);
+                    for j in 0..CIN / 4 {
+                        let wk = wt.add(j * rows * 4);
+                        let mut wv = [_mm512_setzero_si512(); V];
+                        for (v, r) in wv.iter_mut().enumerate() {
+                            *r = _mm512_loadu_si512(wk.add(64 * v) as *const _);
+                        }
+                        for (p, a) in acc.iter_mut().enumerate() {
+                            let b = _mm512_set1_epi32((base.add(p * CIN + 4 * j) as *const i32).read_unaligned());
+                            for (av, w) in a.iter_mut().zip(&wv) {
+                                *av = _mm512_dpbusd_epi32(*av, b, *w);
+                            }
+                        }
+                    }
+                }
+            }
+            for (p, a) in acc.iter().enumerate() {
+                for (v, &av) in a.iter().enumerate() {
+                    _mm512_storeu_si512(out.as_mut_ptr().add(p * rows + r0 + LANES * v) as *mut _, av);
+                }
+            }
+        }
+    }
+
+    /// Every channel block of the direct tile.
+    ///
+    /// # Safety
+    /// As [`direct_tile`], for all `rows` channels.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    unsafe fn direct_pixels<const P: usize, const CIN: usize>(
+        wl: &Weights,
+        src: &[i8],
+        side: usize,
+        y: usize,
+        x0: usize,
+        out: &mut [i32],
+    ) {
+        let mut r0 = 0;
+        // SAFETY: r0 + 32 (or 16) <= rows in each call; the pixels as the caller guarantees.
+        unsafe {
+            while r0 + 2 * LANES <= wl.rows {
+                direct_tile::<P, 2, CIN>(wl, src, side, y, x0, r0, out);
+                r0 += 2 * LANES;
+            }
+            if r0 < wl.rows {
+                direct_tile::<P, 1, CIN>(wl, src, side, y, x0, r0, out);
+            }
+        }
+    }
+
+    /// Interior pixels lo .. hi of output row y, into `out` (pixel lo first).
+    ///
+    /// # Safety
+    /// AVX-512 F/BW/VNNI present; 1 <= lo <= hi <= side - 1; `src` side x side x CIN; `out`
+    /// (hi - lo) * rows values.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub unsafe fn direct_run<const CIN: usize>(
+        wl: &Weights,
+        src: &[i8],
+        side: usize,
+        y: usize,
+        lo: usize,
+        hi: usize,
+        out: &mut [i32],
+    ) {
+        let rows = wl.rows;
+        let mut x = lo;
+        // SAFETY: each call covers interior pixels x .. x + P <= hi.
+        unsafe {
+            while x + 12 <= hi {
+                direct_pixels::<12, CIN>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 12;
+            }
+            if x + 8 <= hi {
+                direct_pixels::<8, CIN>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 8;
+            }
+            if x + 4 <= hi {
+                direct_pixels::<4, CIN>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 4;
+            }
+            while x < hi {
+                direct_pixels::<1, CIN>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 1;
+            }
+        }
+    }
+
     /// # Safety
     /// AVX-512 F/BW/VNNI present; `x` holds `cols` rows of `k_pad`, `out` `cols * rows` values.
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
@@ -283,6 +485,54 @@ mod tests {
         let mut o = vec![0i32; rows];
         dots(&Weights::new(&w, rows, k), &x, 1, &mut o);
         assert!(o.iter().all(|&v| v == 127 * 128 * k as i32));
+    }
+
+    /// The direct kernel against the reference on im2col rows: every pixel range (row parts,
+    /// whole rows, the border columns, single pixels), each specialised input width, one and two
+    /// channel registers.
+    #[test]
+    fn the_direct_kernel_equals_the_reference_on_im2col_rows() {
+        if !available() {
+            return;
+        }
+        let mut rng = Rng::new(3);
+        for &(side, cin, rows) in &[(5, 32, 16), (14, 64, 32), (3, 96, 48), (17, 128, 16), (4, 192, 32), (1, 32, 16)] {
+            let k = 9 * cin;
+            let src: Vec<i8> = (0..side * side * cin).map(|_| rng.below(128) as i8).collect();
+            let w: Vec<i8> = (0..rows * k).map(|_| (rng.below(255) as i32 - 127) as i8).collect();
+            let wl = Weights::new(&w, rows, k);
+            // im2col of every pixel
+            let mut cols = vec![0i8; side * side * k];
+            for y in 0..side {
+                for x in 0..side {
+                    for t in 0..9 {
+                        let (sy, sx) = (y as isize + (t / 3) as isize - 1, x as isize + (t % 3) as isize - 1);
+                        if sy >= 0 && sx >= 0 && (sy as usize) < side && (sx as usize) < side {
+                            cols[(y * side + x) * k + t * cin..][..cin]
+                                .copy_from_slice(&src[(sy as usize * side + sx as usize) * cin..][..cin]);
+                        }
+                    }
+                }
+            }
+            let mut want = vec![0i32; side * side * rows];
+            dots_reference(&w, rows, &cols, side * side, k, &mut want);
+            let n = side * side;
+            for (first, count) in
+                [(0, n), (0, side), (1, side.min(n - 1)), (side / 2, n - side / 2), (n - 1, 1), (0, 1)]
+            {
+                if count == 0 {
+                    continue;
+                }
+                let mut got = vec![i32::MIN; count * rows];
+                conv_pixels_direct(&wl, &src, side, cin, first, count, &mut got);
+                assert_eq!(
+                    got,
+                    want[first * rows..(first + count) * rows],
+                    "side {side} cin {cin} rows {rows} pixels {first}+{count}"
+                );
+            }
+        }
+        assert!(direct_eligible(64, 64, 576) && !direct_eligible(2, 64, 32) && !direct_eligible(48, 64, 448));
     }
 
     #[test]

@@ -72,24 +72,32 @@ pub(crate) fn conv_layer<T: Copy + Default + PartialOrd>(
 /// int32 sums and `finish` sees a quarter of them. Same bits as [`conv_layer`] with the
 /// epilogue inside `compute`, for a quarter of the epilogue's work on pooled layers.
 ///
-/// Per pair of output rows: im2col into `cols`, `sums(cols, pixels, acc)` fills `acc`
-/// ([pixels][cout] int32), the pool folds it in place into its first quarter, and
-/// `finish(sums, out)` writes the int8 outputs straight into `dst`.
+/// Per pair of output rows y0, y0 + 1: with `im2col`, their im2col rows go into `cols` first;
+/// `sums(cols, y0, pixels, acc)` fills `acc` ([pixels][cout] int32; `cols` is empty without
+/// `im2col`, for kernels that read `src` themselves), the pool folds it in place into its first
+/// quarter, and `finish(sums, out)` writes the int8 outputs straight into `dst`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn conv_layer_pool_first(
     g: &ConvGeom,
     src: &[i8],
     dst: &mut [i8],
     cols: &mut [i8],
     acc: &mut [i32],
-    mut sums: impl FnMut(&[i8], usize, &mut [i32]),
+    im2col: bool,
+    mut sums: impl FnMut(&[i8], usize, usize, &mut [i32]),
     mut finish: impl FnMut(&[i32], &mut [i8]),
 ) {
     let (s, co) = (g.side, g.cout);
     let mut y0 = 0;
     while y0 < s {
         let n = (s - y0).min(2);
-        im2col_rows(src, g, y0, n, cols);
-        sums(&cols[..n * s * g.k_pad], n * s, &mut acc[..n * s * co]);
+        let cols: &[i8] = if im2col {
+            im2col_rows(src, g, y0, n, cols);
+            &cols[..n * s * g.k_pad]
+        } else {
+            &[]
+        };
+        sums(cols, y0, n * s, &mut acc[..n * s * co]);
         if g.pool {
             pool_sums_in_place(&mut acc[..2 * s * co], s, co);
             finish(&acc[..(s / 2) * co], &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co]);
