@@ -285,3 +285,53 @@ fn eval_reads_a_checkpoint_as_its_model() {
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && err.contains("bad.safetensors"), "{err}");
 }
+
+/// The cosine schedule and the symmetry augmentation: a run with both writes them into its
+/// config, follows the warm-up in its metrics, resumes under the same flags (a longer
+/// --iterations keeps the curve) and refuses a resume without them; --warmup without --cosine
+/// is refused naming the flags.
+#[test]
+fn cosine_schedule_and_symmetry_augmentation_run_and_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let train = |iterations: &str, extra: &[&str]| {
+        homnet()
+            .args(["train", "--preset", "compact", "--batch", "2", "--val-every", "0", "--checkpoint-every", "2"])
+            .args(["--optimizer", "adam", "--lr", "1e-3", "--images", &bundled(), "--iterations", iterations])
+            .args(extra)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let flags = ["--cosine", "10", "--warmup", "2", "--lr-floor", "0.1", "--symmetry-augment"];
+    let run = train("2", &flags);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let config: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["schedule"]["kind"], "cosine");
+    assert_eq!(config["schedule"]["length"], 10);
+    assert_eq!(config["symmetry_augment"], true);
+    let mut with_resume: Vec<&str> = flags.to_vec();
+    with_resume.push("--resume");
+    let run = train("4", &with_resume);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let lrs: Vec<f64> = std::fs::read_to_string(out.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?["lr"].as_f64())
+        .collect();
+    assert_eq!(lrs.len(), 4, "{lrs:?}");
+    // Warm-up 5e-4, 1e-3, then the cosine from its peak (1e-3 again) down.
+    assert!((lrs[0] - 5e-4).abs() < 1e-9 && (lrs[1] - 1e-3).abs() < 1e-9, "{lrs:?}");
+    assert!((lrs[2] - 1e-3).abs() < 1e-9 && lrs[3] < lrs[2] && lrs[3] > 1e-4, "{lrs:?}");
+    let run = train("6", &["--resume"]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && err.contains("different configuration"), "{err}");
+    let run = homnet()
+        .args(["train", "--preset", "compact", "--iterations", "1", "--warmup", "5", "--images", &bundled(), "--out"])
+        .arg(dir.path().join("other"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && err.contains("--cosine"), "{err}");
+}
