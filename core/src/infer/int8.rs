@@ -465,35 +465,17 @@ pub fn forward_traced(
                     cols,
                     acc,
                     !direct,
-                    |cols, y0, n, a| {
-                        chunks(&mut a[..n * co], PAR_PIXELS * co, |j, a| {
-                            let n = a.len() / co;
-                            if direct {
-                                channels_int8::conv_pixels_direct(
-                                    wl,
-                                    src,
-                                    g.side,
-                                    g.cin,
-                                    y0 * g.side + j * PAR_PIXELS,
-                                    n,
-                                    a,
-                                )
-                            } else {
-                                let x = &cols[j * PAR_PIXELS * kp..][..n * kp];
-                                // The first reads the quantised image (both signs).
-                                if i == 0 {
-                                    channels_int8::dots_any_sign(wl, x, n, a)
-                                } else {
-                                    channels_int8::dots_after_relu(wl, x, n, a)
-                                }
-                            }
-                        })
+                    |x, first, n, a| {
+                        if direct {
+                            channels_int8::conv_pixels_direct(wl, src, g.side, g.cin, first, n, a)
+                        } else if i == 0 {
+                            // The first reads the quantised image (both signs).
+                            channels_int8::dots_any_sign(wl, x, n, a)
+                        } else {
+                            channels_int8::dots_after_relu(wl, x, n, a)
+                        }
                     },
-                    |a, o| {
-                        chunks(o, PAR_PIXELS * co, |i, o| {
-                            requantize_pixels(&a[i * PAR_PIXELS * co..][..o.len()], co, bias, rq, true, o)
-                        })
-                    },
+                    |a, o| requantize_pixels(a, co, bias, rq, true, o),
                 )
             }
             (Kernels::Fast | Kernels::FastFma, FastConv::Dots) if rq.iter().all(|r| r.multiplier >= 0) => {
@@ -504,16 +486,8 @@ pub fn forward_traced(
                     cols,
                     acc,
                     true,
-                    |cols, _, n, a| {
-                        chunks(&mut a[..n * co], PAR_PIXELS * co, |i, a| {
-                            dots(l.weights, co, &cols[i * PAR_PIXELS * kp..][..a.len() / co * kp], a.len() / co, kp, a)
-                        })
-                    },
-                    |a, o| {
-                        chunks(o, PAR_PIXELS * co, |i, o| {
-                            requantize_pixels(&a[i * PAR_PIXELS * co..][..o.len()], co, bias, rq, true, o)
-                        })
-                    },
+                    |x, _, n, a| dots(l.weights, co, x, n, kp, a),
+                    |a, o| requantize_pixels(a, co, bias, rq, true, o),
                 )
             }
             (Kernels::Fast | Kernels::FastFma, FastConv::Channels(wl)) => {

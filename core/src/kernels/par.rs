@@ -36,6 +36,31 @@ pub fn for_each_chunk_mut_init<T: Send, S>(
     }
 }
 
+/// Three slices chunked in lockstep: `f(i, a_chunk, b_chunk, c_chunk)` for chunk lengths `la`,
+/// `lb`, `lc`. All must have the same number of chunks.
+#[allow(clippy::type_complexity)]
+pub fn for_each_chunk_triple_mut<A: Send, B: Send, C: Send>(
+    a: &mut [A],
+    la: usize,
+    b: &mut [B],
+    lb: usize,
+    c: &mut [C],
+    lc: usize,
+    f: impl Fn(usize, &mut [A], &mut [B], &mut [C]) + Sync + Send,
+) {
+    let (la, lb, lc) = (la.max(1), lb.max(1), lc.max(1));
+    let n = a.len().div_ceil(la);
+    assert!(b.len().div_ceil(lb) == n && c.len().div_ceil(lc) == n, "chunk counts differ");
+    #[cfg(feature = "rayon")]
+    a.par_chunks_mut(la)
+        .zip(b.par_chunks_mut(lb))
+        .zip(c.par_chunks_mut(lc))
+        .enumerate()
+        .for_each(|(i, ((x, y), z))| f(i, x, y, z));
+    #[cfg(not(feature = "rayon"))]
+    a.chunks_mut(la).zip(b.chunks_mut(lb)).zip(c.chunks_mut(lc)).enumerate().for_each(|(i, ((x, y), z))| f(i, x, y, z));
+}
+
 /// Two slices chunked in lockstep: `f(i, a_chunk, b_chunk)` for chunk lengths `la`, `lb`.
 /// Both must have the same number of chunks.
 pub fn for_each_chunk_pair_mut<A: Send, B: Send>(

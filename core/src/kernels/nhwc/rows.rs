@@ -14,6 +14,15 @@ use crate::kernels::par;
 /// (and every output is computed the same way whichever thread runs it).
 pub(crate) const PAR_PIXELS: usize = 32;
 
+/// Multiply-adds below which a pair of rows runs in order on the calling thread: waking another
+/// thread costs microseconds, as much as about 4 M int8 multiply-adds on an AVX-512 VNNI core
+/// (compact's convs 2-8 stay below it, paper's are above). A function of the layer's shape
+/// only; the int8 sums are exact in any order anyway.
+pub(crate) const PAR_MIN_MACS: usize = 4 << 20;
+
+/// Pooling windows per parallel work item of [`conv_layer_pool_first`] on a pooled layer.
+pub(crate) const POOL_CHUNK_WINDOWS: usize = 12;
+
 /// Output rows per parallel work item of a linear layer (one column).
 pub(crate) const PAR_ROWS: usize = 64;
 
@@ -50,6 +59,31 @@ pub(crate) fn chunk_pairs<A: Send, B: Send>(
     a.chunks_mut(la.max(1)).zip(b.chunks_mut(lb.max(1))).enumerate().for_each(|(i, (x, y))| f(i, x, y));
 }
 
+/// `f(i, a_chunk, b_chunk, c_chunk)` over three slices chunked in lockstep, like [`chunks`];
+/// in order on the calling thread unless `parallel`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn chunk_triples<A: Send, B: Send, C: Send>(
+    parallel: bool,
+    a: &mut [A],
+    la: usize,
+    b: &mut [B],
+    lb: usize,
+    c: &mut [C],
+    lc: usize,
+    f: impl Fn(usize, &mut [A], &mut [B], &mut [C]) + Sync + Send,
+) {
+    #[cfg(feature = "rayon")]
+    if parallel && in_thread_pool() {
+        return par::for_each_chunk_triple_mut(a, la, b, lb, c, lc, f);
+    }
+    let _ = parallel;
+    a.chunks_mut(la.max(1))
+        .zip(b.chunks_mut(lb.max(1)))
+        .zip(c.chunks_mut(lc.max(1)))
+        .enumerate()
+        .for_each(|(i, ((x, y), z))| f(i, x, y, z));
+}
+
 /// Runs one conv layer from `src` to `dst`. `compute(cols, pixels, out)` must fill
 /// `out` ([pixels][cout]) from the im2col rows `cols` ([pixels][k_pad]).
 pub(crate) fn conv_layer<T: Copy + Default + PartialOrd>(
@@ -73,9 +107,11 @@ pub(crate) fn conv_layer<T: Copy + Default + PartialOrd>(
 /// epilogue inside `compute`, for a quarter of the epilogue's work on pooled layers.
 ///
 /// Per pair of output rows y0, y0 + 1: with `im2col`, their im2col rows go into `cols` first;
-/// `sums(cols, y0, pixels, acc)` fills `acc` ([pixels][cout] int32; `cols` is empty without
-/// `im2col`, for kernels that read `src` themselves), the pool folds it in place into its first
-/// quarter, and `finish(sums, out)` writes the int8 outputs straight into `dst`.
+/// then one parallel region (chunks of `PAR_PIXELS` pixels, or of [`POOL_CHUNK_WINDOWS`] windows) runs `sums(cols, first, count, acc)`
+/// for `count` pixels from image pixel `first` (`cols` their im2col rows, or empty without
+/// `im2col`, for kernels that read `src` themselves), pools them where the layer pools (a chunk
+/// covers the same columns of both rows, so its windows are whole) and `finish(sums, out)`
+/// writes their int8 outputs into `dst`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv_layer_pool_first(
     g: &ConvGeom,
@@ -84,44 +120,61 @@ pub(crate) fn conv_layer_pool_first(
     cols: &mut [i8],
     acc: &mut [i32],
     im2col: bool,
-    mut sums: impl FnMut(&[i8], usize, usize, &mut [i32]),
-    mut finish: impl FnMut(&[i32], &mut [i8]),
+    sums: impl Fn(&[i8], usize, usize, &mut [i32]) + Sync + Send,
+    finish: impl Fn(&[i32], &mut [i8]) + Sync + Send,
 ) {
-    let (s, co) = (g.side, g.cout);
+    let (s, co, kp) = (g.side, g.cout, g.k_pad);
     let mut y0 = 0;
     while y0 < s {
         let n = (s - y0).min(2);
-        let cols: &[i8] = if im2col {
+        if im2col {
             im2col_rows(src, g, y0, n, cols);
-            &cols[..n * s * g.k_pad]
-        } else {
-            &[]
-        };
-        sums(cols, y0, n * s, &mut acc[..n * s * co]);
+        }
+        let cols: &[i8] = cols;
+        let parallel = n * s * co * kp >= PAR_MIN_MACS;
+        // The im2col rows of `count` pixels from row-pair pixel `at`.
+        let rows_of = |at: usize, count: usize| if im2col { &cols[at * kp..][..count * kp] } else { &[][..] };
         if g.pool {
-            pool_sums_in_place(&mut acc[..2 * s * co], s, co);
-            finish(&acc[..(s / 2) * co], &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co]);
+            // Chunk j: columns 2 q j .. 2 q (j + 1) of both rows -> pooled pixels q j .. q (j + 1);
+            // 24 columns, two of the kernels' 12-pixel tiles per row.
+            let q = POOL_CHUNK_WINDOWS;
+            let (r0, r1) = acc[..2 * s * co].split_at_mut(s * co);
+            let out = &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co];
+            chunk_triples(parallel, r0, 2 * q * co, r1, 2 * q * co, out, q * co, |j, a0, a1, o| {
+                let (x0, m) = (2 * q * j, a0.len() / co);
+                sums(rows_of(x0, m), y0 * s + x0, m, a0);
+                sums(rows_of(s + x0, m), (y0 + 1) * s + x0, m, a1);
+                // In place: window w's max goes to pixel w, at or below its first input (2 w).
+                for w in 0..m / 2 {
+                    let (p10, p11) = (&a1[2 * w * co..][..co], &a1[(2 * w + 1) * co..][..co]);
+                    let (lo, hi) = a0.split_at_mut(2 * w * co);
+                    let (first, rest) = hi.split_at_mut(co);
+                    if w == 0 {
+                        max_in_place(first, &rest[..co], p10, p11);
+                    } else {
+                        max4_into(&mut lo[w * co..][..co], first, &rest[..co], p10, p11);
+                    }
+                }
+                finish(&a0[..m / 2 * co], o);
+            });
         } else {
-            finish(&acc[..n * s * co], &mut dst[y0 * s * co..][..n * s * co]);
+            let out = &mut dst[y0 * s * co..][..n * s * co];
+            let job = |j: usize, a: &mut [i32], o: &mut [i8]| {
+                let (x0, m) = (PAR_PIXELS * j, a.len() / co);
+                sums(rows_of(x0, m), y0 * s + x0, m, a);
+                finish(a, o);
+            };
+            let a = &mut acc[..n * s * co];
+            if parallel {
+                chunk_pairs(a, PAR_PIXELS * co, out, PAR_PIXELS * co, job);
+            } else {
+                a.chunks_mut(PAR_PIXELS * co)
+                    .zip(out.chunks_mut(PAR_PIXELS * co))
+                    .enumerate()
+                    .for_each(|(j, (a, o))| job(j, a, o));
+            }
         }
         y0 += n;
-    }
-}
-
-/// 2x2 max pool of two rows of int32 sums (`acc`: [2][s][c]) into `acc[..s / 2 * c]`. Output
-/// pixel `xo` is written at `xo * c`, below every input still to be read (`2 xo * c` and on).
-fn pool_sums_in_place(acc: &mut [i32], s: usize, c: usize) {
-    for xo in 0..s / 2 {
-        // `tail` starts at the window's second pixel: (2 xo + 1) c.
-        let (head, tail) = acc.split_at_mut((2 * xo + 1) * c);
-        let (b, r0, r1) = (&tail[..c], &tail[(s - 1) * c..][..c], &tail[s * c..][..c]);
-        if xo == 0 {
-            // The output is the window's first pixel itself.
-            max_in_place(&mut head[..c], b, r0, r1);
-        } else {
-            let (h0, h1) = head.split_at_mut(2 * xo * c);
-            max4_into(&mut h0[xo * c..][..c], &h1[..c], b, r0, r1);
-        }
     }
 }
 
