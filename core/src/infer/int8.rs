@@ -14,7 +14,7 @@ use crate::format::safetensors::{Dtype, SafeTensors, Words};
 use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
 use crate::kernels::nhwc::requant::{quantize_pair_interleaved, Requant};
 use crate::kernels::nhwc::rows::{
-    chunk_pairs, chunks, conv_layer, conv_layer_by_rows, conv_layer_pool_first, PAR_PIXELS, PAR_ROWS,
+    chunk_pairs, chunks, conv_layer, conv_layer_by_rows, conv_layer_pool_first, PAR_MIN_MACS, PAR_PIXELS, PAR_ROWS,
 };
 use crate::kernels::nhwc::{channels_int8, padded, taps, winograd, ConvGeom};
 use crate::list::List;
@@ -465,6 +465,7 @@ pub fn forward_traced(
                     cols,
                     acc,
                     !direct,
+                    PAR_MIN_MACS,
                     |x, first, n, a| {
                         if direct {
                             channels_int8::conv_pixels_direct(wl, src, g.side, g.cin, first, n, a)
@@ -486,6 +487,7 @@ pub fn forward_traced(
                     cols,
                     acc,
                     true,
+                    PAR_MIN_MACS,
                     |x, _, n, a| dots(l.weights, co, x, n, kp, a),
                     |a, o| requantize_pixels(a, co, bias, rq, true, o),
                 )

@@ -111,7 +111,8 @@ pub(crate) fn conv_layer<T: Copy + Default + PartialOrd>(
 /// for `count` pixels from image pixel `first` (`cols` their im2col rows, or empty without
 /// `im2col`, for kernels that read `src` themselves), pools them where the layer pools (a chunk
 /// covers the same columns of both rows, so its windows are whole) and `finish(sums, out)`
-/// writes their int8 outputs into `dst`.
+/// writes their int8 outputs into `dst`. Row pairs of fewer than `min_parallel_macs`
+/// multiply-adds run as one chunk in order ([`PAR_MIN_MACS`] in the engine).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv_layer_pool_first(
     g: &ConvGeom,
@@ -120,6 +121,7 @@ pub(crate) fn conv_layer_pool_first(
     cols: &mut [i8],
     acc: &mut [i32],
     im2col: bool,
+    min_parallel_macs: usize,
     sums: impl Fn(&[i8], usize, usize, &mut [i32]) + Sync + Send,
     finish: impl Fn(&[i32], &mut [i8]) + Sync + Send,
 ) {
@@ -131,13 +133,14 @@ pub(crate) fn conv_layer_pool_first(
             im2col_rows(src, g, y0, n, cols);
         }
         let cols: &[i8] = cols;
-        let parallel = n * s * co * kp >= PAR_MIN_MACS;
+        let parallel = n * s * co * kp >= min_parallel_macs;
         // The im2col rows of `count` pixels from row-pair pixel `at`.
         let rows_of = |at: usize, count: usize| if im2col { &cols[at * kp..][..count * kp] } else { &[][..] };
         if g.pool {
             // Chunk j: columns 2 q j .. 2 q (j + 1) of both rows -> pooled pixels q j .. q (j + 1);
             // 24 columns, two of the kernels' 12-pixel tiles per row.
-            let q = POOL_CHUNK_WINDOWS;
+            // (In order, the whole row pair is one chunk: the kernels' longest runs.)
+            let q = if parallel { POOL_CHUNK_WINDOWS } else { (s / 2).max(1) };
             let (r0, r1) = acc[..2 * s * co].split_at_mut(s * co);
             let out = &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co];
             chunk_triples(parallel, r0, 2 * q * co, r1, 2 * q * co, out, q * co, |j, a0, a1, o| {
@@ -159,19 +162,16 @@ pub(crate) fn conv_layer_pool_first(
             });
         } else {
             let out = &mut dst[y0 * s * co..][..n * s * co];
-            let job = |j: usize, a: &mut [i32], o: &mut [i8]| {
-                let (x0, m) = (PAR_PIXELS * j, a.len() / co);
-                sums(rows_of(x0, m), y0 * s + x0, m, a);
-                finish(a, o);
-            };
             let a = &mut acc[..n * s * co];
             if parallel {
-                chunk_pairs(a, PAR_PIXELS * co, out, PAR_PIXELS * co, job);
+                chunk_pairs(a, PAR_PIXELS * co, out, PAR_PIXELS * co, |j, a, o| {
+                    let (x0, m) = (PAR_PIXELS * j, a.len() / co);
+                    sums(rows_of(x0, m), y0 * s + x0, m, a);
+                    finish(a, o);
+                });
             } else {
-                a.chunks_mut(PAR_PIXELS * co)
-                    .zip(out.chunks_mut(PAR_PIXELS * co))
-                    .enumerate()
-                    .for_each(|(j, (a, o))| job(j, a, o));
+                sums(rows_of(0, n * s), y0 * s, n * s, a);
+                finish(a, out);
             }
         }
         y0 += n;
@@ -356,6 +356,71 @@ pub(crate) fn store_tile_row<'c>(g: &ConvGeom, y0: usize, dst: &mut [i8], tile: 
         } else {
             for o in 0..4 {
                 dst[((y0 + o / 2) * s + 2 * t + o % 2) * co..][..co].copy_from_slice(px(o));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::nhwc::dots_int8::{dots_reference, requantize};
+    use crate::kernels::nhwc::padded;
+    use crate::kernels::nhwc::requant::Requant;
+    use crate::rng::Rng;
+    use std::prelude::v1::*;
+
+    /// The pool-first driver, in order and in parallel chunks (forced by its threshold), against
+    /// the plain order: im2col, sums, requantise every pixel, then max-pool the int8 outputs.
+    #[test]
+    fn pool_first_equals_requantise_then_pool_in_order_and_in_chunks() {
+        let mut rng = Rng::new(9);
+        for &(side, cin, cout, pool) in &[(8, 3, 16, true), (30, 4, 32, false), (26, 2, 16, true), (7, 5, 16, false)] {
+            let k = 9 * cin;
+            let g = ConvGeom { side, cin, cout, pool, k, k_pad: padded(k) };
+            let src: Vec<i8> = (0..side * side * cin).map(|_| rng.below(128) as i8).collect();
+            let mut w = vec![0i8; cout * g.k_pad];
+            for r in 0..cout {
+                for i in 0..k {
+                    w[r * g.k_pad + i] = (rng.below(255) as i32 - 127) as i8;
+                }
+            }
+            let bias: Vec<i32> = (0..cout).map(|_| rng.below(2000) as i32 - 1000).collect();
+            let rq: Vec<Requant> =
+                (0..cout).map(|_| Requant::from_real(0.001 + rng.uniform() as f64 * 0.01).unwrap()).collect();
+            // The plain order.
+            let os = if pool { side / 2 } else { side };
+            let mut want = vec![0i8; os * os * cout];
+            let mut cols = vec![0i8; 2 * side * g.k_pad];
+            let mut rows = vec![0i8; 2 * side * cout];
+            let mut acc = vec![0i32; 2 * side * cout];
+            conv_layer(&g, &src, &mut want, &mut cols, &mut rows, |c, n, out| {
+                dots_reference(&w, cout, c, n, g.k_pad, &mut acc[..n * cout]);
+                for (a, o) in acc[..n * cout].chunks_exact(cout).zip(out.chunks_exact_mut(cout)) {
+                    requantize(a, &bias, &rq, true, o);
+                }
+            });
+            for threshold in [usize::MAX, 0] {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+                let mut got = vec![0x55i8; os * os * cout];
+                pool.install(|| {
+                    conv_layer_pool_first(
+                        &g,
+                        &src,
+                        &mut got,
+                        &mut cols,
+                        &mut acc,
+                        true,
+                        threshold,
+                        |x, _, n, a| dots_reference(&w, cout, x, n, g.k_pad, a),
+                        |a, o| {
+                            for (a, o) in a.chunks_exact(cout).zip(o.chunks_exact_mut(cout)) {
+                                requantize(a, &bias, &rq, true, o);
+                            }
+                        },
+                    )
+                });
+                assert_eq!(got, want, "side {side} cin {cin} cout {cout} pool {} threshold {threshold}", g.pool);
             }
         }
     }
