@@ -172,6 +172,8 @@ pub fn conv_pixels_direct(
                     _ => vnni::direct_run::<192>(wl, src, side, y, lo, hi, o),
                 }
             }
+            #[cfg(not(target_arch = "x86_64"))]
+            let _ = o; // unreachable: `available()` is false there (asserted above)
         }
         if end == (y + 1) * side && side > 1 {
             let k = side - 1 - x;
