@@ -216,6 +216,13 @@ fn the_cost_model_picks_the_measured_kernels() {
     assert!(m.force_conv(8, ConvKernel::Dots).unwrap_err().to_string().contains("out of range"));
     let detected = CpuKernels::detect();
     assert_eq!(m.conv_kernels()[1], choose_kernel(&conv_geometry(&cfg)[1], detected), "from_file uses the model");
+    // Where the channel kernel runs, every conv after the first reads its input in place.
+    let m = Int8Model::from_file(&file).unwrap();
+    let in_place = m.conv_reads_in_place();
+    assert!(!in_place[0]);
+    for (i, k) in m.conv_kernels().iter().enumerate().skip(1) {
+        assert_eq!(in_place[i], *k == ConvKernel::Channels, "conv{}", i + 1);
+    }
 }
 
 /// The f32 fast mode (FMA, another summation order, where AVX-512F exists) stays within rounding

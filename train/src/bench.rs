@@ -494,7 +494,8 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         let pq = Plan::new(&cfg, Precision::Int8)?;
         let mut arena = vec![0u8; pq.arena_bytes];
         emit(json!({"bench": "int8_kernels", "preset": preset,
-                    "convs": qm.conv_kernels().iter().map(|k| k.name()).collect::<Vec<_>>()}));
+                    "convs": qm.conv_kernels().iter().map(|k| k.name()).collect::<Vec<_>>(),
+                    "input": qm.conv_reads_in_place().iter().map(|&d| if d { "in place" } else { "im2col" }).collect::<Vec<_>>()}));
         let t_int8 = time_median(reps, &mut || {
             forward_int8(&qm, &pq, &inputs[0], &mut arena, &mut out, Kernels::Fast).expect("int8 forward")
         });

@@ -365,6 +365,21 @@ impl<'a> Int8Model<'a> {
     pub fn conv_kernels(&self) -> Vec<ConvKernel> {
         self.fast_convs.iter().map(FastConv::kind).collect()
     }
+
+    /// Per conv layer, whether the fast path reads its input in place (the channel kernel after
+    /// the first layer, `channels_int8::conv_pixels_direct`) rather than through im2col rows
+    /// (for files whose requantisation multipliers are non-negative, as `homnet quantize` writes).
+    pub fn conv_reads_in_place(&self) -> Vec<bool> {
+        let geo = conv_geometry(&self.config);
+        self.fast_convs
+            .iter()
+            .zip(&geo)
+            .enumerate()
+            .map(|(i, (f, g))| {
+                i > 0 && matches!(f, FastConv::Channels(_)) && channels_int8::direct_eligible(g.cin, g.cout, g.k_pad)
+            })
+            .collect()
+    }
 }
 
 struct Params<'b> {
