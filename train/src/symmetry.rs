@@ -32,6 +32,18 @@ impl Variant {
     /// The pair as it is.
     pub const IDENTITY: Variant = Variant { transpose: false, flip_x: false, flip_y: false, swap: false };
 
+    /// The eight symmetries of the square, unswapped, in [`Variant::first`]'s order: the
+    /// identity, the horizontal flip, the vertical flip, both, then the same four after a transpose.
+    pub const SQUARE: [Variant; 8] = {
+        let mut out = [Variant::IDENTITY; 8];
+        let mut i = 0;
+        while i < 8 {
+            out[i] = Variant { transpose: i >= 4, flip_x: i % 2 == 1, flip_y: i % 4 >= 2, swap: false };
+            i += 1;
+        }
+        out
+    };
+
     /// The first `k` variants in a fixed order: the identity, the horizontal flip, the vertical
     /// flip, both (k = 4: the flips), the four with a transpose (k = 8: the whole group of the
     /// square), then the same eight with A and B swapped (k = 16). `k` must be 1, 2, 4, 8 or 16.
@@ -39,16 +51,8 @@ impl Variant {
         if ![1, 2, 4, 8, 16].contains(&k) {
             return Err(Error::Config(format!("symmetries: {k} variants asked for; 1, 2, 4, 8 or 16 are offered")));
         }
-        let mut out = Vec::with_capacity(k);
-        for swap in [false, true] {
-            for transpose in [false, true] {
-                for (flip_x, flip_y) in [(false, false), (true, false), (false, true), (true, true)] {
-                    out.push(Variant { transpose, flip_x, flip_y, swap });
-                }
-            }
-        }
-        out.truncate(k);
-        Ok(out)
+        let swapped = Variant::SQUARE.map(|v| Variant { swap: true, ..v });
+        Ok(Variant::SQUARE.iter().chain(&swapped).copied().take(k).collect())
     }
 
     /// The grid map T (original pixel coordinates -> transformed ones) as a homography.

@@ -216,8 +216,7 @@ impl PairGenerator {
         self.augment.apply(&mut a, size, &mut ra);
         self.augment.apply(&mut b, size, &mut rb);
         let label = if self.symmetry_augment {
-            let k = rng.split(4).below(8) as usize;
-            let v = crate::symmetry::Variant::first(8)?[k];
+            let v = crate::symmetry::Variant::SQUARE[rng.split(4).below(8) as usize];
             let (mut ta, mut tb) = (Vec::with_capacity(a.len()), Vec::with_capacity(b.len()));
             v.transform_patch(&a, size, &mut ta);
             v.transform_patch(&b, size, &mut tb);

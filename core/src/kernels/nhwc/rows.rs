@@ -14,10 +14,10 @@ use crate::kernels::par;
 /// (and every output is computed the same way whichever thread runs it).
 pub(crate) const PAR_PIXELS: usize = 32;
 
-/// Multiply-adds below which a pair of rows runs in order on the calling thread: waking another
-/// thread costs microseconds, as much as about 4 M int8 multiply-adds on an AVX-512 VNNI core
-/// (compact's convs 2-8 stay below it, paper's are above). A function of the layer's shape
-/// only; the int8 sums are exact in any order anyway.
+/// Multiply-adds below which a pair of rows runs in order on the calling thread. Chosen so that
+/// compact's convs 2-8 run in order (its batch-1 int8 inference was slower on 2 threads than on 1
+/// with every row pair forked) and paper's in parallel; not a measured cost of waking a thread.
+/// A function of the layer's shape only; the int8 sums are exact in any order anyway.
 pub(crate) const PAR_MIN_MACS: usize = 4 << 20;
 
 /// Pooling windows per parallel work item of [`conv_layer_pool_first`] on a pooled layer.
