@@ -144,10 +144,11 @@ fn int8_engine_is_exact_across_kernels_and_close_to_f32() {
 
 /// Every fast int8 conv kernel this CPU runs, forced on every layer it suits (the rest as
 /// chosen), gives the portable direct kernels' bits, on 1 and 2 threads; so does the choice
-/// itself.
+/// itself. The plan holds scratch for 2 workers, so the paper preset's convs (large enough to
+/// run in parallel) run each layer as one region split over both threads.
 #[test]
 fn every_int8_conv_kernel_gives_the_reference_bits() {
-    for cfg in [NetConfig::compact(), small()] {
+    for cfg in [NetConfig::paper(), NetConfig::compact(), small()] {
         let (_, _, bytes) = random_model(&cfg, 8);
         let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
         let qbytes = quantize(&fm, &calibrate(&fm, &inputs(&cfg, 4, 2)).unwrap(), &[]).unwrap();
@@ -164,7 +165,7 @@ fn every_int8_conv_kernel_gives_the_reference_bits() {
                 variants.push((format!("{} on {forced} layers", kind.name()), m));
             }
         }
-        let pq = Plan::new(&cfg, Precision::Int8).unwrap();
+        let pq = Plan::for_workers(&cfg, Precision::Int8, 2).unwrap();
         let mut aq = vec![0xA5u8; pq.arena_bytes];
         for x in inputs(&cfg, 2, 13) {
             let (mut yr, mut yk) = (vec![f32::NAN; 8], vec![f32::NAN; 8]);

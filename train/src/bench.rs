@@ -491,7 +491,7 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         let t_f32_ref = time_median(1.max(reps / 4), &mut || {
             forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::Reference).expect("f32 forward")
         });
-        let pq = Plan::new(&cfg, Precision::Int8)?;
+        let pq = Plan::for_workers(&cfg, Precision::Int8, threads)?;
         let mut arena = vec![0u8; pq.arena_bytes];
         emit(json!({"bench": "int8_kernels", "preset": preset,
                     "convs": qm.conv_kernels().iter().map(|k| k.name()).collect::<Vec<_>>(),
@@ -588,7 +588,7 @@ pub fn int8_convs_bench(
         let q = quantize(&fm, &calibrate(&fm, &inputs)?, &[])?;
         let qf = SafeTensors::parse(&q)?;
         let chosen = Int8Model::from_file(&qf)?;
-        let pq = Plan::new(&cfg, Precision::Int8)?;
+        let pq = Plan::for_workers(&cfg, Precision::Int8, threads)?;
         let mut arena = vec![0u8; pq.arena_bytes];
         let mut want = vec![0.0f32; cfg.outputs];
         forward_int8(&chosen, &pq, &inputs[0], &mut arena, &mut want, Kernels::Fast)?;

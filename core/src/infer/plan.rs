@@ -6,7 +6,10 @@
 //! and writes slot (i + 1) % 2, so each slot is sized for the largest tensor it ever holds. A
 //! convolution runs two output rows at a time: their im2col rows (`cols`), their accumulators
 //! (`acc`, int8 only) and their outputs before the 2x2 pool (`rows`) are the only scratch, so
-//! scratch is bounded by two rows of the widest layer, not by a whole feature map.
+//! scratch is bounded by two rows of the widest layer, not by a whole feature map. A plan made
+//! [`Plan::for_workers`] holds that int8 scratch once per worker thread, so that a layer can run
+//! as one parallel region, each worker on its own rows with its own scratch (still nothing
+//! allocated during the pass).
 
 use crate::error::{Error, Result};
 use crate::kernels::nhwc::{padded, ConvGeom};
@@ -73,15 +76,29 @@ pub struct Plan {
     pub regions: List<Region, MAX_REGIONS>,
     /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
     pub arena_bytes: usize,
+    /// Worker threads the int8 scratch (`cols`, `acc`) is sized for: 1 from [`Plan::new`]. A
+    /// pass on more threads than this uses this many (the results are the same bits).
+    pub workers: usize,
 }
 
 /// Alignment of every region.
 pub const ALIGN: usize = 64;
 
+/// The most worker threads a plan sizes scratch for.
+pub const MAX_WORKERS: usize = 256;
+
 impl Plan {
     /// The plan of `cfg` for `precision`; an error if the config is inconsistent.
     pub fn new(cfg: &NetConfig, precision: Precision) -> Result<Plan> {
+        Plan::for_workers(cfg, precision, 1)
+    }
+
+    /// [`Plan::new`] with the int8 engine's per-layer scratch (`cols`, `acc`) held `workers`
+    /// times (at least once), for a pass that spreads each conv layer over that many threads.
+    /// The f32 plan does not depend on it.
+    pub fn for_workers(cfg: &NetConfig, precision: Precision, workers: usize) -> Result<Plan> {
         cfg.validate()?;
+        let workers = if precision == Precision::Int8 { workers.clamp(1, MAX_WORKERS) } else { 1 };
         let geo = conv_geometry(cfg);
         let es = match precision {
             Precision::F32 => 4,
@@ -101,7 +118,7 @@ impl Plan {
             return Err(Error::InvalidArgument { op: "Plan::new", detail: format!("flat features {flat} mismatch") });
         }
         let slot = |parity: usize| tensors.iter().enumerate().filter(|(i, _)| i % 2 == parity).map(|(_, &n)| n).max();
-        let cols = geo.iter().map(|g| 2 * g.side * g.k_pad).max().unwrap_or(0).max(padded(flat));
+        let cols = (workers * geo.iter().map(|g| 2 * g.side * g.k_pad).max().unwrap_or(0)).max(padded(flat));
         let rows = geo.iter().map(|g| 2 * g.side * g.cout).max().unwrap_or(0);
         let widest = geo.iter().map(|g| g.cout).chain([cfg.fc, cfg.outputs]).max().unwrap_or(0);
         let spec: [(&'static str, usize, usize, usize); 6] = [
@@ -109,7 +126,7 @@ impl Plan {
             ("act1", slot(1).unwrap_or(0) * es, 0, layers - 1),
             ("cols", cols * es, 0, layers - 1),
             ("rows", rows * es, 0, geo.len().saturating_sub(1)),
-            ("acc", rows.max(widest) * 4, 0, layers - 1),
+            ("acc", (workers * rows).max(widest) * 4, 0, layers - 1),
             ("params", widest * 12, 0, layers - 1),
         ];
         let used = if precision == Precision::Int8 { 6 } else { 4 };
@@ -120,7 +137,7 @@ impl Plan {
             debug_assert!(fits, "MAX_REGIONS >= 6");
             off += bytes.div_ceil(ALIGN) * ALIGN;
         }
-        Ok(Plan { precision, config: *cfg, geometry: geo, regions, arena_bytes: off + ALIGN - 1 })
+        Ok(Plan { precision, config: *cfg, geometry: geo, regions, arena_bytes: off + ALIGN - 1, workers })
     }
 
     /// The region named `name` (one of the planned names).

@@ -20,9 +20,6 @@ pub(crate) const PAR_PIXELS: usize = 32;
 /// A function of the layer's shape only; the int8 sums are exact in any order anyway.
 pub(crate) const PAR_MIN_MACS: usize = 4 << 20;
 
-/// Pooling windows per parallel work item of [`conv_layer_pool_first`] on a pooled layer.
-pub(crate) const POOL_CHUNK_WINDOWS: usize = 12;
-
 /// Output rows per parallel work item of a linear layer (one column).
 pub(crate) const PAR_ROWS: usize = 64;
 
@@ -106,13 +103,16 @@ pub(crate) fn conv_layer<T: Copy + Default + PartialOrd>(
 /// int32 sums and `finish` sees a quarter of them. Same bits as [`conv_layer`] with the
 /// epilogue inside `compute`, for a quarter of the epilogue's work on pooled layers.
 ///
-/// Per pair of output rows y0, y0 + 1: with `im2col`, their im2col rows go into `cols` first;
-/// then one parallel region (chunks of `PAR_PIXELS` pixels, or of [`POOL_CHUNK_WINDOWS`] windows) runs `sums(cols, first, count, acc)`
-/// for `count` pixels from image pixel `first` (`cols` their im2col rows, or empty without
-/// `im2col`, for kernels that read `src` themselves), pools them where the layer pools (a chunk
-/// covers the same columns of both rows, so its windows are whole) and `finish(sums, out)`
-/// writes their int8 outputs into `dst`. Row pairs of fewer than `min_parallel_macs`
-/// multiply-adds run as one chunk in order ([`PAR_MIN_MACS`] in the engine).
+/// A pair of output rows y0, y0 + 1 is one work item: with `im2col`, its im2col rows go into a
+/// `cols` slot (`2 side k_pad` long) first; `sums(cols, first, count, acc)` fills an `acc` slot
+/// (`2 side cout` long) with the sums of its `count` pixels from image pixel `first` (`cols`
+/// their im2col rows, or empty without `im2col`, for kernels that read `src` themselves); the
+/// sums are pooled where the layer pools and `finish(sums, out)` writes their int8 outputs
+/// into `dst`. The layer is one parallel region: its row pairs split into as many contiguous
+/// runs as there are threads (at most as many as `cols` and `acc` hold slots), each run on one
+/// worker with its own slots. Layers whose row pair has fewer than `min_parallel_macs`
+/// multiply-adds run in order on the calling thread ([`PAR_MIN_MACS`] in the engine). Which
+/// worker computes a row pair never changes its bits.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv_layer_pool_first(
     g: &ConvGeom,
@@ -126,56 +126,66 @@ pub(crate) fn conv_layer_pool_first(
     finish: impl Fn(&[i32], &mut [i8]) + Sync + Send,
 ) {
     let (s, co, kp) = (g.side, g.cout, g.k_pad);
-    let mut y0 = 0;
-    while y0 < s {
+    // Slot lengths (a kernel that reads its input in place needs no `cols`: slots of 1).
+    let (cols_slot, acc_slot) = (if im2col { 2 * s * kp } else { 1 }, 2 * s * co);
+    let slots = (cols.len() / cols_slot).min(acc.len() / acc_slot);
+    assert!(slots >= 1, "the plan holds one row pair's scratch");
+    // A pooled layer's output row is one row pair; an odd last row of an unpooled one is alone.
+    let (pairs, out_per_pair, out_len) =
+        if g.pool { (s / 2, (s / 2) * co, (s / 2) * (s / 2) * co) } else { (s.div_ceil(2), 2 * s * co, s * s * co) };
+    let parallel = 2 * s * co * kp >= min_parallel_macs;
+    let workers = if parallel { slots.min(threads_here()).min(pairs).max(1) } else { 1 };
+    let per = pairs.div_ceil(workers).max(1);
+    let runs = pairs.div_ceil(per);
+    let pair = |y0: usize, c: &mut [i8], a: &mut [i32], o: &mut [i8]| {
         let n = (s - y0).min(2);
         if im2col {
-            im2col_rows(src, g, y0, n, cols);
+            im2col_rows(src, g, y0, n, c);
         }
-        let cols: &[i8] = cols;
-        let parallel = n * s * co * kp >= min_parallel_macs;
-        // The im2col rows of `count` pixels from row-pair pixel `at`.
-        let rows_of = |at: usize, count: usize| if im2col { &cols[at * kp..][..count * kp] } else { &[][..] };
+        let rows: &[i8] = if im2col { &c[..n * s * kp] } else { &[] };
+        let a = &mut a[..n * s * co];
+        sums(rows, y0 * s, n * s, a);
         if g.pool {
-            // Chunk j: columns 2 q j .. 2 q (j + 1) of both rows -> pooled pixels q j .. q (j + 1);
-            // 24 columns, two of the kernels' 12-pixel tiles per row.
-            // (In order, the whole row pair is one chunk: the kernels' longest runs.)
-            let q = if parallel { POOL_CHUNK_WINDOWS } else { (s / 2).max(1) };
-            let (r0, r1) = acc[..2 * s * co].split_at_mut(s * co);
-            let out = &mut dst[(y0 / 2) * (s / 2) * co..][..(s / 2) * co];
-            chunk_triples(parallel, r0, 2 * q * co, r1, 2 * q * co, out, q * co, |j, a0, a1, o| {
-                let (x0, m) = (2 * q * j, a0.len() / co);
-                sums(rows_of(x0, m), y0 * s + x0, m, a0);
-                sums(rows_of(s + x0, m), (y0 + 1) * s + x0, m, a1);
-                // In place: window w's max goes to pixel w, at or below its first input (2 w).
-                for w in 0..m / 2 {
-                    let (p10, p11) = (&a1[2 * w * co..][..co], &a1[(2 * w + 1) * co..][..co]);
-                    let (lo, hi) = a0.split_at_mut(2 * w * co);
-                    let (first, rest) = hi.split_at_mut(co);
-                    if w == 0 {
-                        max_in_place(first, &rest[..co], p10, p11);
-                    } else {
-                        max4_into(&mut lo[w * co..][..co], first, &rest[..co], p10, p11);
-                    }
+            // In place: window w's max goes to pixel w, at or below its first input (2 w).
+            let (a0, a1) = a.split_at_mut(s * co);
+            for w in 0..s / 2 {
+                let (p10, p11) = (&a1[2 * w * co..][..co], &a1[(2 * w + 1) * co..][..co]);
+                let (lo, hi) = a0.split_at_mut(2 * w * co);
+                let (first, rest) = hi.split_at_mut(co);
+                if w == 0 {
+                    max_in_place(first, &rest[..co], p10, p11);
+                } else {
+                    max4_into(&mut lo[w * co..][..co], first, &rest[..co], p10, p11);
                 }
-                finish(&a0[..m / 2 * co], o);
-            });
-        } else {
-            let out = &mut dst[y0 * s * co..][..n * s * co];
-            let a = &mut acc[..n * s * co];
-            if parallel {
-                chunk_pairs(a, PAR_PIXELS * co, out, PAR_PIXELS * co, |j, a, o| {
-                    let (x0, m) = (PAR_PIXELS * j, a.len() / co);
-                    sums(rows_of(x0, m), y0 * s + x0, m, a);
-                    finish(a, o);
-                });
-            } else {
-                sums(rows_of(0, n * s), y0 * s, n * s, a);
-                finish(a, out);
             }
+            finish(&a0[..(s / 2) * co], o);
+        } else {
+            finish(a, o);
         }
-        y0 += n;
+    };
+    chunk_triples(
+        workers > 1,
+        &mut cols[..runs * cols_slot],
+        cols_slot,
+        &mut acc[..runs * acc_slot],
+        acc_slot,
+        &mut dst[..out_len],
+        per * out_per_pair,
+        |r, c, a, o| {
+            for (k, o) in o.chunks_mut(out_per_pair).enumerate() {
+                pair(2 * (r * per + k), c, a, o);
+            }
+        },
+    );
+}
+
+/// Threads a parallel loop started here may use: the rayon pool's inside one, else 1.
+fn threads_here() -> usize {
+    #[cfg(feature = "rayon")]
+    if in_thread_pool() {
+        return rayon::current_num_threads();
     }
+    1
 }
 
 /// o = max(a, b, c, d) lane by lane (equal lengths, so the loop vectorises).
@@ -370,10 +380,11 @@ mod tests {
     use crate::rng::Rng;
     use std::prelude::v1::*;
 
-    /// The pool-first driver, in order and in parallel chunks (forced by its threshold), against
-    /// the plain order: im2col, sums, requantise every pixel, then max-pool the int8 outputs.
+    /// The pool-first driver, in order and as one parallel region over 2 threads (forced by its
+    /// threshold) with scratch for 1, 2 and 3 workers, against the plain order: im2col, sums,
+    /// requantise every pixel, then max-pool the int8 outputs.
     #[test]
-    fn pool_first_equals_requantise_then_pool_in_order_and_in_chunks() {
+    fn pool_first_equals_requantise_then_pool_in_order_and_in_one_region() {
         let mut rng = Rng::new(9);
         for &(side, cin, cout, pool) in &[(8, 3, 16, true), (30, 4, 32, false), (26, 2, 16, true), (7, 5, 16, false)] {
             let k = 9 * cin;
@@ -400,9 +411,11 @@ mod tests {
                     requantize(a, &bias, &rq, true, o);
                 }
             });
-            for threshold in [usize::MAX, 0] {
+            for (threshold, slots) in [(usize::MAX, 1), (0, 1), (0, 2), (0, 3)] {
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
                 let mut got = vec![0x55i8; os * os * cout];
+                let mut cols = vec![0x33i8; slots * 2 * side * g.k_pad];
+                let mut acc = vec![7i32; slots * 2 * side * cout];
                 pool.install(|| {
                     conv_layer_pool_first(
                         &g,
@@ -420,7 +433,11 @@ mod tests {
                         },
                     )
                 });
-                assert_eq!(got, want, "side {side} cin {cin} cout {cout} pool {} threshold {threshold}", g.pool);
+                assert_eq!(
+                    got, want,
+                    "side {side} cin {cin} cout {cout} pool {} threshold {threshold} slots {slots}",
+                    g.pool
+                );
             }
         }
     }
