@@ -85,11 +85,12 @@ fn graph_forward(net: &mut HomographyNet, store: &ParamStore, x: &[f32]) -> Vec<
 
 #[test]
 fn f32_engine_equals_the_training_graph_in_eval_mode() {
-    for cfg in [small(), NetConfig { outputs: 8 * 21, ..small() }] {
+    // compact's convs are large enough to run as parallel regions (the plan holds 2 workers).
+    for cfg in [small(), NetConfig { outputs: 8 * 21, ..small() }, NetConfig::compact()] {
         let (mut net, store, bytes) = random_model(&cfg, 3);
         let file = SafeTensors::parse(&bytes).unwrap();
         let m = engine_f32::F32Model::from_weights_file(&file).unwrap();
-        let plan = Plan::new(&cfg, Precision::F32).unwrap();
+        let plan = Plan::for_workers(&cfg, Precision::F32, 2).unwrap();
         let mut arena = vec![0xAAu8; plan.arena_bytes];
         for x in inputs(&cfg, 3, 1) {
             let want = graph_forward(&mut net, &store, &x);
@@ -217,11 +218,11 @@ fn the_cost_model_picks_the_measured_kernels() {
     assert!(m.force_conv(8, ConvKernel::Dots).unwrap_err().to_string().contains("out of range"));
     let detected = CpuKernels::detect();
     assert_eq!(m.conv_kernels()[1], choose_kernel(&conv_geometry(&cfg)[1], detected), "from_file uses the model");
-    // Where the channel kernel runs, every conv after the first reads its input in place.
+    // Where the channel kernel runs, every conv reads its input in place (conv1's 2 channels
+    // through their own kernel).
     let m = Int8Model::from_file(&file).unwrap();
     let in_place = m.conv_reads_in_place();
-    assert!(!in_place[0]);
-    for (i, k) in m.conv_kernels().iter().enumerate().skip(1) {
+    for (i, k) in m.conv_kernels().iter().enumerate() {
         assert_eq!(in_place[i], *k == ConvKernel::Channels, "conv{}", i + 1);
     }
 }
@@ -234,7 +235,7 @@ fn f32_fast_mode_is_close_to_the_exact_mode_and_thread_independent() {
     for cfg in [NetConfig::compact(), small()] {
         let (_, _, bytes) = random_model(&cfg, 21);
         let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
-        let plan = Plan::new(&cfg, Precision::F32).unwrap();
+        let plan = Plan::for_workers(&cfg, Precision::F32, 2).unwrap();
         let mut arena = vec![0u8; plan.arena_bytes];
         let has_kernel = fm.fast_convs.iter().any(Option::is_some);
         for x in inputs(&cfg, 3, 5) {

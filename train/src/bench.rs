@@ -480,7 +480,7 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         let qm = Int8Model::from_file(&qf)?;
         let preset = name.clone();
         let mut out = vec![0.0f32; cfg.outputs];
-        let pf = Plan::new(&cfg, Precision::F32)?;
+        let pf = Plan::for_workers(&cfg, Precision::F32, threads)?;
         let mut arena = vec![0u8; pf.arena_bytes];
         let t_f32 = time_median(reps, &mut || {
             forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::Fast).expect("f32 forward")

@@ -9,7 +9,7 @@ use super::Kernels;
 use crate::error::{Error, Result};
 use crate::format::safetensors::{Dtype, SafeTensors, Words};
 use crate::kernels::nhwc::dots_f32::{dots, dots_reference};
-use crate::kernels::nhwc::rows::{chunks, conv_layer, PAR_PIXELS, PAR_ROWS};
+use crate::kernels::nhwc::rows::{chunks, conv_layer, conv_layer_split, PAR_MIN_MACS, PAR_ROWS};
 use crate::kernels::nhwc::{channels_f32, padded, ConvGeom};
 use crate::list::List;
 use crate::model::config::parse_net_config;
@@ -382,6 +382,7 @@ fn run(
         }
     };
     show(Point::Input, [p, p, 2], src);
+    let observing = observe.is_some();
     let mut record = |layer: usize, v: &[f32]| {
         if let Some(o) = observe.as_deref_mut() {
             o[layer] = v.iter().fold(o[layer], |a, &b| a.max(b));
@@ -404,21 +405,28 @@ fn run(
             }
             _ => None,
         };
-        conv_layer(g, src, dst, cols, rows, |cols, n, y| {
-            match (kernels, fma) {
-                (Kernels::Reference, _) => pixels(cols, n, y, false),
-                (_, Some(wl)) => chunks(y, PAR_PIXELS * co, |i, o| {
-                    let n = o.len() / co;
-                    channels_f32::dots(wl, &cols[i * PAR_PIXELS * kp..][..n * kp], n, o);
-                    o.iter_mut().for_each(|v| *v = v.max(0.0));
-                }),
-                (Kernels::Fast | Kernels::FastFma, None) => chunks(y, PAR_PIXELS * co, |i, o| {
-                    let n = o.len() / co;
-                    pixels(&cols[i * PAR_PIXELS * kp..][..n * kp], n, o, true)
-                }),
+        match (kernels, fma, observing) {
+            // The reference, and a calibration pass (it records each layer's maximum in order).
+            (Kernels::Reference, _, _) | (_, _, true) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
+                match (kernels, fma) {
+                    (Kernels::Reference, _) => pixels(cols, n, y, false),
+                    (_, Some(wl)) => {
+                        channels_f32::dots(wl, cols, n, y);
+                        y.iter_mut().for_each(|v| *v = v.max(0.0));
+                    }
+                    (_, None) => pixels(cols, n, y, true),
+                }
+                record(li, y);
+            }),
+            // The fast kernels: each layer one parallel region, a row pair per work item.
+            (_, Some(wl), false) => conv_layer_split(g, src, dst, cols, rows, PAR_MIN_MACS, |cols, n, y| {
+                channels_f32::dots(wl, cols, n, y);
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }),
+            (_, None, false) => {
+                conv_layer_split(g, src, dst, cols, rows, PAR_MIN_MACS, |cols, n, y| pixels(cols, n, y, true))
             }
-            record(li, y);
-        });
+        }
         show(Point::Conv(li), [g.out_side(), g.out_side(), co], dst);
         core::mem::swap(&mut src, &mut dst);
     }

@@ -233,7 +233,7 @@ impl FastConv {
             ConvKernel::Dots => FastConv::Dots,
             ConvKernel::Winograd => FastConv::Winograd(winograd::Weights::new(w, g)),
             ConvKernel::Taps => FastConv::Taps(taps::Weights::new(w, g)),
-            ConvKernel::Channels => FastConv::Channels(channels_int8::Weights::new(w, g.cout, g.k_pad)),
+            ConvKernel::Channels => FastConv::Channels(channels_int8::Weights::for_conv(w, g.cin, g.cout, g.k_pad)),
         })
     }
 
@@ -366,8 +366,9 @@ impl<'a> Int8Model<'a> {
         self.fast_convs.iter().map(FastConv::kind).collect()
     }
 
-    /// Per conv layer, whether the fast path reads its input in place (the channel kernel after
-    /// the first layer, `channels_int8::conv_pixels_direct`) rather than through im2col rows
+    /// Per conv layer, whether the fast path reads its input in place (the channel kernel:
+    /// `channels_int8::conv_first_direct` on the first layer's 2 channels,
+    /// `channels_int8::conv_pixels_direct` after it) rather than through im2col rows
     /// (for files whose requantisation multipliers are non-negative, as `homnet quantize` writes).
     pub fn conv_reads_in_place(&self) -> Vec<bool> {
         let geo = conv_geometry(&self.config);
@@ -376,7 +377,12 @@ impl<'a> Int8Model<'a> {
             .zip(&geo)
             .enumerate()
             .map(|(i, (f, g))| {
-                i > 0 && matches!(f, FastConv::Channels(_)) && channels_int8::direct_eligible(g.cin, g.cout, g.k_pad)
+                matches!(f, FastConv::Channels(_))
+                    && if i == 0 {
+                        channels_int8::first_direct_eligible(g.cin, g.cout, g.k_pad)
+                    } else {
+                        channels_int8::direct_eligible(g.cin, g.cout, g.k_pad)
+                    }
             })
             .collect()
     }
@@ -471,19 +477,23 @@ pub fn forward_traced(
             // quarter of them (`conv_layer_pool_first`; the same bits).
             (Kernels::Fast | Kernels::FastFma, FastConv::Channels(wl)) if rq.iter().all(|r| r.multiplier >= 0) => {
                 // After the first layer (a ReLU's output, 0..=127) the common widths read their
-                // input in place (`conv_pixels_direct`), without the im2col copy.
+                // input in place (`conv_pixels_direct`), without the im2col copy; so does the
+                // first layer's 2 channels (`conv_first_direct`).
                 let direct = i > 0 && channels_int8::direct_eligible(g.cin, co, kp);
+                let first_direct = i == 0 && !wl.first_taps.is_empty();
                 conv_layer_pool_first(
                     g,
                     src,
                     dst,
                     cols,
                     acc,
-                    !direct,
+                    !(direct || first_direct),
                     PAR_MIN_MACS,
                     |x, first, n, a| {
                         if direct {
                             channels_int8::conv_pixels_direct(wl, src, g.side, g.cin, first, n, a)
+                        } else if first_direct {
+                            channels_int8::conv_first_direct(wl, src, g.side, first, n, a)
                         } else if i == 0 {
                             // The first reads the quantised image (both signs).
                             channels_int8::dots_any_sign(wl, x, n, a)

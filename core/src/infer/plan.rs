@@ -7,8 +7,8 @@
 //! convolution runs two output rows at a time: their im2col rows (`cols`), their accumulators
 //! (`acc`, int8 only) and their outputs before the 2x2 pool (`rows`) are the only scratch, so
 //! scratch is bounded by two rows of the widest layer, not by a whole feature map. A plan made
-//! [`Plan::for_workers`] holds that int8 scratch once per worker thread, so that a layer can run
-//! as one parallel region, each worker on its own rows with its own scratch (still nothing
+//! [`Plan::for_workers`] holds that scratch once per worker thread, so that a layer can run as
+//! one parallel region, each worker on its own rows with its own scratch (still nothing
 //! allocated during the pass).
 
 use crate::error::{Error, Result};
@@ -76,8 +76,9 @@ pub struct Plan {
     pub regions: List<Region, MAX_REGIONS>,
     /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
     pub arena_bytes: usize,
-    /// Worker threads the int8 scratch (`cols`, `acc`) is sized for: 1 from [`Plan::new`]. A
-    /// pass on more threads than this uses this many (the results are the same bits).
+    /// Worker threads the per-layer scratch (`cols`, and `acc` for int8, `rows` for f32) is
+    /// sized for: 1 from [`Plan::new`]. A pass on more threads than this uses this many (the
+    /// results are the same bits).
     pub workers: usize,
 }
 
@@ -93,12 +94,12 @@ impl Plan {
         Plan::for_workers(cfg, precision, 1)
     }
 
-    /// [`Plan::new`] with the int8 engine's per-layer scratch (`cols`, `acc`) held `workers`
-    /// times (at least once), for a pass that spreads each conv layer over that many threads.
-    /// The f32 plan does not depend on it.
+    /// [`Plan::new`] with the per-layer scratch (`cols`; `acc` for int8, `rows` for f32) held
+    /// `workers` times (at least once), for a pass that spreads each conv layer over that many
+    /// threads.
     pub fn for_workers(cfg: &NetConfig, precision: Precision, workers: usize) -> Result<Plan> {
         cfg.validate()?;
-        let workers = if precision == Precision::Int8 { workers.clamp(1, MAX_WORKERS) } else { 1 };
+        let workers = workers.clamp(1, MAX_WORKERS);
         let geo = conv_geometry(cfg);
         let es = match precision {
             Precision::F32 => 4,
@@ -120,12 +121,14 @@ impl Plan {
         let slot = |parity: usize| tensors.iter().enumerate().filter(|(i, _)| i % 2 == parity).map(|(_, &n)| n).max();
         let cols = (workers * geo.iter().map(|g| 2 * g.side * g.k_pad).max().unwrap_or(0)).max(padded(flat));
         let rows = geo.iter().map(|g| 2 * g.side * g.cout).max().unwrap_or(0);
+        // The f32 engine's pooled rows are per worker too; the int8 engine's `rows` is not.
+        let rows_f32 = if precision == Precision::F32 { workers * rows } else { rows };
         let widest = geo.iter().map(|g| g.cout).chain([cfg.fc, cfg.outputs]).max().unwrap_or(0);
         let spec: [(&'static str, usize, usize, usize); 6] = [
             ("act0", slot(0).unwrap_or(0) * es, 0, layers - 1),
             ("act1", slot(1).unwrap_or(0) * es, 0, layers - 1),
             ("cols", cols * es, 0, layers - 1),
-            ("rows", rows * es, 0, geo.len().saturating_sub(1)),
+            ("rows", rows_f32 * es, 0, geo.len().saturating_sub(1)),
             ("acc", (workers * rows).max(widest) * 4, 0, layers - 1),
             ("params", widest * 12, 0, layers - 1),
         ];

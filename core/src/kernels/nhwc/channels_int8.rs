@@ -45,6 +45,11 @@ pub struct Weights {
     /// The k the kernel runs over: `k_pad` cut after the last group of four k-values with a
     /// non-zero weight in any row (the rest multiply zeros: conv1's 18 inputs padded to 32).
     pub k_used: usize,
+    /// For a 3x3 conv of 2 input channels ([`first_direct_eligible`]), the weights regrouped for
+    /// [`conv_first_direct`]: `[3 tap rows][2 groups][rows][4]`, group 0 holding the row's
+    /// k-values (kx 0, c 0), (0, 1), (1, 0), (1, 1) and group 1 two zeros then (2, 0), (2, 1);
+    /// empty for other layers.
+    pub first_taps: Vec<i8>,
 }
 
 impl core::fmt::Debug for Weights {
@@ -70,7 +75,27 @@ impl Weights {
             .rev()
             .find(|&g| (0..rows).any(|r| w[r * k_pad + 4 * g..][..4].iter().any(|&v| v != 0)))
             .map_or(0, |g| 4 * (g + 1));
-        Weights { rows, k_pad, values, offset_sums, k_used }
+        Weights { rows, k_pad, values, offset_sums, k_used, first_taps: Vec::new() }
+    }
+
+    /// [`Weights::new`] for a 3x3 conv of `cin` inputs (its `[rows][k_pad]` weights), with
+    /// [`Weights::first_taps`] filled where the layer is [`first_direct_eligible`].
+    pub fn for_conv(w: &[i8], cin: usize, rows: usize, k_pad: usize) -> Weights {
+        let mut wl = Weights::new(w, rows, k_pad);
+        if first_direct_eligible(cin, rows, k_pad) {
+            wl.first_taps = vec![0i8; 3 * 2 * rows * 4];
+            for ky in 0..3 {
+                for r in 0..rows {
+                    let tap = |kx: usize, c: usize| w[r * k_pad + (ky * 3 + kx) * 2 + c];
+                    let g0 = [tap(0, 0), tap(0, 1), tap(1, 0), tap(1, 1)];
+                    let g1 = [0, 0, tap(2, 0), tap(2, 1)];
+                    for (h, g) in [g0, g1].into_iter().enumerate() {
+                        wl.first_taps[((ky * 2 + h) * rows + r) * 4..][..4].copy_from_slice(&g);
+                    }
+                }
+            }
+        }
+        wl
     }
 }
 
@@ -196,6 +221,88 @@ fn border_pixel(wl: &Weights, src: &[i8], side: usize, cin: usize, y: usize, x: 
         }
     }
     dots_after_relu(wl, &row[..wl.k_pad], 1, out);
+}
+
+/// Whether [`conv_first_direct`] runs a 3x3 conv of `cin` inputs and `rows` outputs: the first
+/// layer's 2 channels (k 18, padded to 32).
+pub fn first_direct_eligible(cin: usize, rows: usize, k_pad: usize) -> bool {
+    eligible(rows, k_pad) && cin == 2 && k_pad == super::padded(18)
+}
+
+/// The first layer's sums (a 3x3 same conv of 2 input channels of any sign, the quantised
+/// image) read straight from its NHWC input, without an im2col copy: output pixels `first ..
+/// first + count` into `out[(i - first) * rows + r]`, as [`conv_pixels_direct`] numbers them.
+/// A tap row's three pixels are 6 contiguous bytes, read as two overlapping groups of four
+/// (bytes 0-3 and 2-5, the second's first two weights zero: [`Weights::first_taps`]), each
+/// offset by 128 like [`dots_any_sign`]. Interior pixels (not in the first or last row or
+/// column) run in tiles of up to 12 pixels; the border pixels go through a one-pixel im2col row.
+/// The same sums as [`dots_any_sign`] on im2col rows (the test below, tests/tests/infer.rs).
+///
+/// # Panics
+/// If the kernel is not [`available`], `wl` has no [`Weights::first_taps`] or the slices are
+/// short.
+pub fn conv_first_direct(wl: &Weights, src: &[i8], side: usize, first: usize, count: usize, out: &mut [i32]) {
+    assert!(available(), "channels_int8 needs AVX-512 VNNI");
+    assert!(wl.first_taps.len() == 3 * 2 * wl.rows * 4 && src.len() >= side * side * 2);
+    assert!(first + count <= side * side && out.len() >= count * wl.rows);
+    let rows = wl.rows;
+    let mut i = first;
+    while i < first + count {
+        let (y, x) = (i / side, i % side);
+        let end = (first + count).min((y + 1) * side);
+        let o = &mut out[(i - first) * rows..(end - first) * rows];
+        // Columns x..xe of row y: border pixels x..lo, interior lo..hi, border hi..xe (the first
+        // and last rows are all border).
+        let xe = end - y * side;
+        let (lo, hi) = if y > 0 && y + 1 < side {
+            let lo = x.max(1).min(xe);
+            (lo, xe.min(side - 1).max(lo))
+        } else {
+            (xe, xe)
+        };
+        for run in [x..lo, hi..xe] {
+            first_border_pixels(wl, src, side, y, run.clone(), &mut o[(run.start - x) * rows..(run.end - x) * rows]);
+        }
+        if lo < hi {
+            let o = &mut o[(lo - x) * rows..(hi - x) * rows];
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the features are available (asserted); pixels lo..hi of row y are interior
+            // (1 <= lo, hi <= side - 1, 1 <= y <= side - 2), so their taps lie inside `src`;
+            // `o` holds (hi - lo) * rows values.
+            unsafe {
+                vnni::first_run(wl, src, side, y, lo, hi, o)
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            let _ = o; // unreachable: `available()` is false there (asserted above)
+        }
+        i = end;
+    }
+}
+
+/// Pixels `xs` of row y of the first layer through im2col rows on the stack, 16 at a time (the
+/// border pixels: the first and last rows, the first and last columns).
+fn first_border_pixels(wl: &Weights, src: &[i8], side: usize, y: usize, xs: core::ops::Range<usize>, out: &mut [i32]) {
+    const PIXELS: usize = 16;
+    let mut cols = [0i8; PIXELS * 32];
+    let rows = wl.rows;
+    let mut x0 = xs.start;
+    while x0 < xs.end {
+        let n = (xs.end - x0).min(PIXELS);
+        for (p, row) in cols.chunks_exact_mut(32).take(n).enumerate() {
+            row.fill(0);
+            for ky in 0..3 {
+                for kx in 0..3 {
+                    let (sy, sx) = (y as isize + ky as isize - 1, (x0 + p) as isize + kx as isize - 1);
+                    if sy >= 0 && sx >= 0 && (sy as usize) < side && (sx as usize) < side {
+                        row[(ky * 3 + kx) * 2..][..2]
+                            .copy_from_slice(&src[(sy as usize * side + sx as usize) * 2..][..2]);
+                    }
+                }
+            }
+        }
+        dots_any_sign(wl, &cols[..n * 32], n, &mut out[(x0 - xs.start) * rows..][..n * rows]);
+        x0 += n;
+    }
 }
 
 /// [`dots`] for inputs of any sign, without scanning them: every input offset by 128 (the
@@ -405,6 +512,123 @@ mod vnni {
         }
     }
 
+    /// The first-layer tile: interior pixels x0 .. x0 + P of output row y x channels
+    /// r0 .. r0 + 16 V, into `out` at pixel 0 = x0; the input offset by 128.
+    ///
+    /// # Safety
+    /// AVX-512 F/BW/VNNI present; `src` holds side x side x 2; 1 <= y <= side - 2, x0 >= 1,
+    /// x0 + P <= side - 1; `out` holds P * rows values; r0 + 16 V <= rows.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn first_tile<const P: usize, const V: usize>(
+        wl: &Weights,
+        src: &[i8],
+        side: usize,
+        y: usize,
+        x0: usize,
+        r0: usize,
+        out: &mut [i32],
+    ) {
+        let rows = wl.rows;
+        let mut acc = [[_mm512_setzero_si512(); V]; P];
+        // SAFETY (whole body): every offset is inside the slices, as the caller guarantees.
+        unsafe {
+            for ky in 0..3 {
+                let base = src.as_ptr().add(((y + ky - 1) * side + x0 - 1) * 2);
+                for h in 0..2 {
+                    let wk = wl.first_taps.as_ptr().add(((ky * 2 + h) * rows + r0) * 4);
+                    let mut wv = [_mm512_setzero_si512(); V];
+                    for (v, r) in wv.iter_mut().enumerate() {
+                        *r = _mm512_loadu_si512(wk.add(64 * v) as *const _);
+                    }
+                    for (p, a) in acc.iter_mut().enumerate() {
+                        let four = (base.add(p * 2 + 2 * h) as *const i32).read_unaligned() ^ 0x8080_8080u32 as i32;
+                        let b = _mm512_set1_epi32(four);
+                        for (av, w) in a.iter_mut().zip(&wv) {
+                            *av = _mm512_dpbusd_epi32(*av, b, *w);
+                        }
+                    }
+                }
+            }
+            for (p, a) in acc.iter().enumerate() {
+                for (v, &av) in a.iter().enumerate() {
+                    let ch = r0 + LANES * v;
+                    let sums = _mm512_loadu_si512(wl.offset_sums.as_ptr().add(ch) as *const _);
+                    _mm512_storeu_si512(out.as_mut_ptr().add(p * rows + ch) as *mut _, _mm512_sub_epi32(av, sums));
+                }
+            }
+        }
+    }
+
+    /// Every channel block of the first-layer tile.
+    ///
+    /// # Safety
+    /// As [`first_tile`], for all `rows` channels.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    unsafe fn first_pixels<const P: usize>(
+        wl: &Weights,
+        src: &[i8],
+        side: usize,
+        y: usize,
+        x0: usize,
+        out: &mut [i32],
+    ) {
+        let mut r0 = 0;
+        // SAFETY: r0 + 32 (or 16) <= rows in each call; the pixels as the caller guarantees.
+        unsafe {
+            while r0 + 2 * LANES <= wl.rows {
+                first_tile::<P, 2>(wl, src, side, y, x0, r0, out);
+                r0 += 2 * LANES;
+            }
+            if r0 < wl.rows {
+                first_tile::<P, 1>(wl, src, side, y, x0, r0, out);
+            }
+        }
+    }
+
+    /// Interior pixels lo .. hi of output row y of the first layer, into `out` (pixel lo first).
+    ///
+    /// # Safety
+    /// AVX-512 F/BW/VNNI present; 1 <= y <= side - 2; 1 <= lo <= hi <= side - 1; `src`
+    /// side x side x 2; `out` (hi - lo) * rows values; `wl.first_taps` filled.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub unsafe fn first_run(wl: &Weights, src: &[i8], side: usize, y: usize, lo: usize, hi: usize, out: &mut [i32]) {
+        let rows = wl.rows;
+        let mut x = lo;
+        // SAFETY: each call covers interior pixels x .. x + P <= hi.
+        unsafe {
+            if rows % (4 * LANES) == 0 {
+                // 64 channels per tile: each broadcast feeds four registers.
+                while x + 6 <= hi {
+                    let mut r0 = 0;
+                    while r0 < rows {
+                        first_tile::<6, 4>(wl, src, side, y, x, r0, &mut out[(x - lo) * rows..]);
+                        r0 += 4 * LANES;
+                    }
+                    x += 6;
+                }
+            }
+            while x + 12 <= hi {
+                first_pixels::<12>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 12;
+            }
+            if x + 8 <= hi {
+                first_pixels::<8>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 8;
+            }
+            if x + 4 <= hi {
+                first_pixels::<4>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 4;
+            }
+            while x < hi {
+                first_pixels::<1>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 1;
+            }
+        }
+    }
+
     /// # Safety
     /// AVX-512 F/BW/VNNI present; `x` holds `cols` rows of `k_pad`, `out` `cols * rows` values.
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
@@ -535,6 +759,67 @@ mod tests {
             }
         }
         assert!(direct_eligible(64, 64, 576) && !direct_eligible(2, 64, 32) && !direct_eligible(48, 64, 448));
+    }
+
+    /// The first layer's direct kernel against the reference on im2col rows of inputs of both
+    /// signs (-128 included): every pixel range, the border rows and columns, tiny images, one
+    /// and two channel registers.
+    #[test]
+    fn the_first_layer_kernel_equals_the_reference_on_im2col_rows() {
+        if !available() {
+            return;
+        }
+        let mut rng = Rng::new(5);
+        for &(side, rows) in &[(16, 64), (29, 32), (3, 16), (2, 48), (1, 16), (40, 16)] {
+            let (k, kp) = (18, 32);
+            let src: Vec<i8> = (0..side * side * 2).map(|_| (rng.below(256) as i32 - 128) as i8).collect();
+            let mut w = vec![0i8; rows * kp];
+            for r in 0..rows {
+                for i in 0..k {
+                    w[r * kp + i] = (rng.below(255) as i32 - 127) as i8;
+                }
+            }
+            let wl = Weights::for_conv(&w, 2, rows, kp);
+            let mut cols = vec![0i8; side * side * kp];
+            for y in 0..side {
+                for x in 0..side {
+                    for t in 0..9 {
+                        let (sy, sx) = (y as isize + (t / 3) as isize - 1, x as isize + (t % 3) as isize - 1);
+                        if sy >= 0 && sx >= 0 && (sy as usize) < side && (sx as usize) < side {
+                            cols[(y * side + x) * kp + t * 2..][..2]
+                                .copy_from_slice(&src[(sy as usize * side + sx as usize) * 2..][..2]);
+                        }
+                    }
+                }
+            }
+            let n = side * side;
+            let mut want = vec![0i32; n * rows];
+            dots_reference(&w, rows, &cols, n, kp, &mut want);
+            for (first, count) in [
+                (0, n),
+                (0, side),
+                (side + 1, (n - side - 1).min(2 * side)),
+                (n / 2, n - n / 2),
+                (n - 1, 1),
+                (0, 1),
+                (side, side.min(n - side)),
+            ] {
+                if count == 0 || first + count > n {
+                    continue;
+                }
+                let mut got = vec![i32::MIN; count * rows];
+                conv_first_direct(&wl, &src, side, first, count, &mut got);
+                assert_eq!(
+                    got,
+                    want[first * rows..(first + count) * rows],
+                    "side {side} rows {rows} pixels {first}+{count}"
+                );
+            }
+        }
+        assert!(
+            first_direct_eligible(2, 64, 32) && !first_direct_eligible(3, 64, 32) && !first_direct_eligible(2, 8, 32)
+        );
+        assert!(Weights::for_conv(&[0; 64 * 576], 64, 64, 576).first_taps.is_empty());
     }
 
     #[test]

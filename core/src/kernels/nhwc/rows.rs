@@ -18,7 +18,7 @@ pub(crate) const PAR_PIXELS: usize = 32;
 /// compact's convs 2-8 run in order (its batch-1 int8 inference was slower on 2 threads than on 1
 /// with every row pair forked) and paper's in parallel; not a measured cost of waking a thread.
 /// A function of the layer's shape only; the int8 sums are exact in any order anyway.
-pub(crate) const PAR_MIN_MACS: usize = 4 << 20;
+pub(crate) const PAR_MIN_MACS: usize = 8 << 20;
 
 /// Output rows per parallel work item of a linear layer (one column).
 pub(crate) const PAR_ROWS: usize = 64;
@@ -133,10 +133,7 @@ pub(crate) fn conv_layer_pool_first(
     // A pooled layer's output row is one row pair; an odd last row of an unpooled one is alone.
     let (pairs, out_per_pair, out_len) =
         if g.pool { (s / 2, (s / 2) * co, (s / 2) * (s / 2) * co) } else { (s.div_ceil(2), 2 * s * co, s * s * co) };
-    let parallel = 2 * s * co * kp >= min_parallel_macs;
-    let workers = if parallel { slots.min(threads_here()).min(pairs).max(1) } else { 1 };
-    let per = pairs.div_ceil(workers).max(1);
-    let runs = pairs.div_ceil(per);
+    let (per, runs) = split_row_pairs(pairs, slots, s * s * co * kp >= min_parallel_macs);
     let pair = |y0: usize, c: &mut [i8], a: &mut [i32], o: &mut [i8]| {
         let n = (s - y0).min(2);
         if im2col {
@@ -164,7 +161,7 @@ pub(crate) fn conv_layer_pool_first(
         }
     };
     chunk_triples(
-        workers > 1,
+        runs > 1,
         &mut cols[..runs * cols_slot],
         cols_slot,
         &mut acc[..runs * acc_slot],
@@ -174,6 +171,65 @@ pub(crate) fn conv_layer_pool_first(
         |r, c, a, o| {
             for (k, o) in o.chunks_mut(out_per_pair).enumerate() {
                 pair(2 * (r * per + k), c, a, o);
+            }
+        },
+    );
+}
+
+/// How a layer's `pairs` row pairs split into runs, one per worker: (row pairs per run, runs).
+/// One run (in order on the calling thread) unless `parallel`; else as many as there are threads
+/// here, scratch `slots` and row pairs.
+fn split_row_pairs(pairs: usize, slots: usize, parallel: bool) -> (usize, usize) {
+    let workers = if parallel { slots.min(threads_here()).min(pairs).max(1) } else { 1 };
+    let per = pairs.div_ceil(workers).max(1);
+    (per, pairs.div_ceil(per))
+}
+
+/// [`conv_layer`] as one parallel region, for a `compute` that needs no state of its own: a
+/// pair of output rows is one work item (its im2col rows into a `cols` slot of `2 side k_pad`,
+/// `compute(cols, pixels, out)` into the output rows, or for a pooled layer into a `rows` slot
+/// of `2 side cout` that is then pooled into `dst`), the layer's row pairs split into one
+/// contiguous run per worker as [`conv_layer_pool_first`] does. Layers of fewer than
+/// `min_parallel_macs` multiply-adds run in order. The same bits as [`conv_layer`] when
+/// `compute`'s outputs for a pixel do not depend on which other pixels it is given.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv_layer_split<T: Copy + Default + PartialOrd + Send + Sync>(
+    g: &ConvGeom,
+    src: &[T],
+    dst: &mut [T],
+    cols: &mut [T],
+    rows: &mut [T],
+    min_parallel_macs: usize,
+    compute: impl Fn(&[T], usize, &mut [T]) + Sync + Send,
+) {
+    let (s, co, kp) = (g.side, g.cout, g.k_pad);
+    let (cols_slot, rows_slot) = (2 * s * kp, if g.pool { 2 * s * co } else { 1 });
+    let slots = (cols.len() / cols_slot).min(rows.len() / rows_slot);
+    assert!(slots >= 1, "the plan holds one row pair's scratch");
+    let (pairs, out_per_pair, out_len) =
+        if g.pool { (s / 2, (s / 2) * co, (s / 2) * (s / 2) * co) } else { (s.div_ceil(2), 2 * s * co, s * s * co) };
+    let (per, runs) = split_row_pairs(pairs, slots, s * s * co * kp >= min_parallel_macs);
+    let pair = |y0: usize, c: &mut [T], r: &mut [T], o: &mut [T]| {
+        let n = (s - y0).min(2);
+        im2col_rows(src, g, y0, n, c);
+        if g.pool {
+            compute(&c[..2 * s * kp], 2 * s, &mut r[..2 * s * co]);
+            pool_rows(&r[..2 * s * co], s, co, o);
+        } else {
+            compute(&c[..n * s * kp], n * s, &mut o[..n * s * co]);
+        }
+    };
+    chunk_triples(
+        runs > 1,
+        &mut cols[..runs * cols_slot],
+        cols_slot,
+        &mut rows[..runs * rows_slot],
+        rows_slot,
+        &mut dst[..out_len],
+        per * out_per_pair,
+        |r, c, w, o| {
+            for (k, o) in o.chunks_mut(out_per_pair).enumerate() {
+                pair(2 * (r * per + k), c, w, o);
             }
         },
     );
