@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use crate::format::safetensors::{Dtype, SafeTensors, Words};
 use crate::kernels::nhwc::dots_f32::{dots, dots_reference};
 use crate::kernels::nhwc::rows::{chunks, conv_layer, conv_layer_split, PAR_MIN_MACS, PAR_ROWS};
-use crate::kernels::nhwc::{channels_f32, padded, ConvGeom};
+use crate::kernels::nhwc::{channels_f32, gemv_f32, padded, ConvGeom};
 use crate::list::List;
 use crate::model::config::parse_net_config;
 use crate::model::config::MAX_CONVS;
@@ -443,11 +443,16 @@ fn run(
     Ok(())
 }
 
-/// y = W x + b for one column `x` (k_pad long); the fast path splits the rows over threads.
+/// y = W x + b for one column `x` (k_pad long); the fast paths split the rows over threads (the
+/// exact mode's order, or in the fast mode `gemv_f32`'s).
 fn linear(l: &LayerRef<'_>, x: &[f32], y: &mut [f32], kernels: Kernels) {
     let kp = l.k_pad;
     match kernels {
         Kernels::Reference => dots_reference(&l.weights, l.rows, x, 1, kp, &l.bias, y),
+        Kernels::FastFma if gemv_f32::available() && kp % 32 == 0 => chunks(y, PAR_ROWS, |i, o| {
+            let r0 = i * PAR_ROWS;
+            gemv_f32::gemv(&l.weights[r0 * kp..][..o.len() * kp], o.len(), kp, x, &l.bias[r0..][..o.len()], o)
+        }),
         Kernels::Fast | Kernels::FastFma => chunks(y, PAR_ROWS, |i, o| {
             let r0 = i * PAR_ROWS;
             dots(&l.weights[r0 * kp..][..o.len() * kp], o.len(), &x[..kp], 1, kp, &l.bias[r0..][..o.len()], o)

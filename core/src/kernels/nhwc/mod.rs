@@ -10,7 +10,8 @@
 //!   of f32 inputs to int8, the arithmetic that [`dots_int8::requantize`] fuses after the sums.
 //! - [`channels_int8`]: the same int8 sums vectorised over output channels (AVX-512 VNNI, no
 //!   horizontal sums); [`channels_f32`]: the f32 fast mode's FMA kernel in that layout
-//!   (AVX-512F; not the exact mode's bits).
+//!   (AVX-512F; not the exact mode's bits); [`gemv_f32`]: the fast mode's matrix-vector
+//!   product for the fully connected layers.
 //! - [`winograd`]: exact integer Winograd F(2x2, 3x3); [`taps`]: tap-by-tap conv for narrow
 //!   inputs. All give the direct convolution's bits.
 //!
@@ -24,6 +25,7 @@ pub mod channels_f32;
 pub mod channels_int8;
 pub mod dots_f32;
 pub mod dots_int8;
+pub mod gemv_f32;
 pub mod requant;
 pub mod rows;
 pub mod taps;
