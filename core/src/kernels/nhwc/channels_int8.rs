@@ -152,8 +152,8 @@ pub fn direct_eligible(cin: usize, rows: usize, k_pad: usize) -> bool {
 /// into `out[(i - first) * rows + r]`. `src` is side x side x `cin`, every value in 0..=127 (a
 /// ReLU's output: no offset path). Interior pixels run in tiles of up to 12 pixels of one row,
 /// each tap's inputs at constant offsets from one address; taps above the first row or below
-/// the last are skipped (their inputs are the zero padding); the two border columns go through
-/// a one-pixel im2col row on the stack. The same sums as [`dots_after_relu`] on im2col rows
+/// the last are skipped (their inputs are the zero padding); the two border columns' pixels are
+/// gathered as im2col rows on the stack and computed four at a time. The same sums as [`dots_after_relu`] on im2col rows
 /// (tests/tests/infer.rs and the test below).
 ///
 /// # Panics
@@ -172,18 +172,19 @@ pub fn conv_pixels_direct(
     assert!(first + count <= side * side && out.len() >= count * wl.rows);
     debug_assert!(src[..side * side * cin].iter().all(|&v| v >= 0), "conv_pixels_direct: a negative input");
     let rows = wl.rows;
+    // The border pixels met so far (at most BORDER_BATCH), computed together.
+    let mut border = BorderBatch::new();
     let mut i = first;
     while i < first + count {
         let (y, x) = (i / side, i % side);
         let end = (first + count).min((y + 1) * side);
-        let o = &mut out[(i - first) * rows..(end - first) * rows];
         // The interior of this row's part: x in lo..hi.
         let (lo, hi) = (x.max(1), (end - y * side).min(side - 1));
         if x == 0 {
-            border_pixel(wl, src, side, cin, y, 0, &mut o[..rows]);
+            border.push(wl, src, side, cin, y, 0, i - first, out);
         }
         if lo < hi {
-            let o = &mut o[(lo - x) * rows..(hi - x) * rows];
+            let o = &mut out[(y * side + lo - first) * rows..(y * side + hi - first) * rows];
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the features are available (asserted); pixels lo..hi of row y and their taps
             // (columns lo - 1 ..= hi, rows y - 1 ..= y + 1 where they exist) lie inside `src`;
@@ -201,26 +202,82 @@ pub fn conv_pixels_direct(
             let _ = o; // unreachable: `available()` is false there (asserted above)
         }
         if end == (y + 1) * side && side > 1 {
-            let k = side - 1 - x;
-            border_pixel(wl, src, side, cin, y, side - 1, &mut o[k * rows..(k + 1) * rows]);
+            border.push(wl, src, side, cin, y, side - 1, end - 1 - first, out);
         }
         i = end;
     }
+    border.flush(wl, out);
 }
 
-/// One output pixel through a stack im2col row (the border columns).
-fn border_pixel(wl: &Weights, src: &[i8], side: usize, cin: usize, y: usize, x: usize, out: &mut [i32]) {
-    let mut row = [0i8; 9 * 192];
-    for ky in 0..3 {
-        for kx in 0..3 {
-            let (sy, sx) = (y as isize + ky as isize - 1, x as isize + kx as isize - 1);
-            if sy >= 0 && sx >= 0 && (sy as usize) < side && (sx as usize) < side {
-                row[(ky * 3 + kx) * cin..][..cin]
-                    .copy_from_slice(&src[(sy as usize * side + sx as usize) * cin..][..cin]);
+/// Border pixels [`conv_pixels_direct`] computes together.
+const BORDER_BATCH: usize = 4;
+
+/// Output channels whose batched border sums fit [`BorderBatch::flush`]'s stack buffer.
+const BORDER_ROWS: usize = 256;
+
+/// Border-column pixels of [`conv_pixels_direct`], gathered as im2col rows on the stack and
+/// computed [`BORDER_BATCH`] at a time (one tile of 4 pixels instead of 4 tiles of one, which
+/// read the layer's weights once each).
+struct BorderBatch {
+    cols: [i8; BORDER_BATCH * 9 * 192],
+    /// Each gathered pixel's index in the caller's `out`.
+    at: [usize; BORDER_BATCH],
+    n: usize,
+}
+
+impl BorderBatch {
+    fn new() -> BorderBatch {
+        BorderBatch { cols: [0; BORDER_BATCH * 9 * 192], at: [0; BORDER_BATCH], n: 0 }
+    }
+
+    /// Gathers pixel (y, x) whose sums go to `out[at * rows..]`; computes the batch when full.
+    #[allow(clippy::too_many_arguments)]
+    fn push(
+        &mut self,
+        wl: &Weights,
+        src: &[i8],
+        side: usize,
+        cin: usize,
+        y: usize,
+        x: usize,
+        at: usize,
+        out: &mut [i32],
+    ) {
+        let row = &mut self.cols[self.n * wl.k_pad..][..wl.k_pad];
+        row.fill(0);
+        for ky in 0..3 {
+            for kx in 0..3 {
+                let (sy, sx) = (y as isize + ky as isize - 1, x as isize + kx as isize - 1);
+                if sy >= 0 && sx >= 0 && (sy as usize) < side && (sx as usize) < side {
+                    row[(ky * 3 + kx) * cin..][..cin]
+                        .copy_from_slice(&src[(sy as usize * side + sx as usize) * cin..][..cin]);
+                }
             }
         }
+        self.at[self.n] = at;
+        self.n += 1;
+        if self.n == BORDER_BATCH {
+            self.flush(wl, out);
+        }
     }
-    dots_after_relu(wl, &row[..wl.k_pad], 1, out);
+
+    /// Computes the gathered pixels into their places in `out`.
+    fn flush(&mut self, wl: &Weights, out: &mut [i32]) {
+        let (rows, kp, n) = (wl.rows, wl.k_pad, self.n);
+        if rows <= BORDER_ROWS {
+            let mut sums = [0i32; BORDER_BATCH * BORDER_ROWS];
+            dots_after_relu(wl, &self.cols[..n * kp], n, &mut sums[..n * rows]);
+            for p in 0..n {
+                out[self.at[p] * rows..][..rows].copy_from_slice(&sums[p * rows..][..rows]);
+            }
+        } else {
+            // Wider layers than the stack buffer: one pixel at a time, straight into `out`.
+            for p in 0..n {
+                dots_after_relu(wl, &self.cols[p * kp..][..kp], 1, &mut out[self.at[p] * rows..][..rows]);
+            }
+        }
+        self.n = 0;
+    }
 }
 
 /// Whether [`conv_first_direct`] runs a 3x3 conv of `cin` inputs and `rows` outputs: the first
