@@ -449,7 +449,7 @@ fn linear(l: &LayerRef<'_>, x: &[f32], y: &mut [f32], kernels: Kernels) {
     let kp = l.k_pad;
     match kernels {
         Kernels::Reference => dots_reference(&l.weights, l.rows, x, 1, kp, &l.bias, y),
-        Kernels::FastFma if gemv_f32::available() && kp % 32 == 0 => chunks(y, PAR_ROWS, |i, o| {
+        Kernels::FastFma if gemv_f32::available() && kp.is_multiple_of(32) => chunks(y, PAR_ROWS, |i, o| {
             let r0 = i * PAR_ROWS;
             gemv_f32::gemv(&l.weights[r0 * kp..][..o.len() * kp], o.len(), kp, x, &l.bias[r0..][..o.len()], o)
         }),

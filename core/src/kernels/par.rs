@@ -93,3 +93,56 @@ pub fn threads() -> usize {
     #[cfg(not(feature = "rayon"))]
     return 1;
 }
+
+/// `f(i, chunk, a_slot, b_slot)` over `data.chunks_mut(chunk_len)`, in parallel, each call
+/// lent one of the scratch slots `a.chunks_mut(la)` / `b.chunks_mut(lb)` (slot s of both) that
+/// no other running call holds; chunks are spread by work stealing, so a slowed thread holds up
+/// only the chunk it runs. Needs at least as many slots as the pool has threads (else some
+/// calls wait for a slot; at most 64 slots are used); the slots' contents must not influence
+/// results.
+#[cfg(feature = "rayon")]
+pub fn for_each_chunk_with_slots<T: Send, A: Send, B: Send>(
+    data: &mut [T],
+    chunk_len: usize,
+    a: &mut [A],
+    la: usize,
+    b: &mut [B],
+    lb: usize,
+    f: impl Fn(usize, &mut [T], &mut [A], &mut [B]) + Sync + Send,
+) {
+    use core::sync::atomic::{AtomicBool, Ordering};
+    let (la, lb) = (la.max(1), lb.max(1));
+    const MAX_SLOTS: usize = 64;
+    let slots = (a.len() / la).min(b.len() / lb).min(MAX_SLOTS);
+    assert!(slots >= 1, "for_each_chunk_with_slots: no scratch slot");
+    // On the stack: the forward pass asks for no memory.
+    let busy: [AtomicBool; MAX_SLOTS] = core::array::from_fn(|_| AtomicBool::new(false));
+    /// The slots' base pointers, shared by the calls (each slot used by one call at a time).
+    struct Bases<A, B>(*mut A, *mut B);
+    // SAFETY: the pointers are only dereferenced for a slot its call has claimed in `busy`.
+    unsafe impl<A: Send, B: Send> Sync for Bases<A, B> {}
+    let bases = Bases(a.as_mut_ptr(), b.as_mut_ptr());
+    let bases = &bases;
+    data.par_chunks_mut(chunk_len.max(1)).enumerate().for_each(|(i, c)| {
+        let start = rayon::current_thread_index().unwrap_or(0) % slots;
+        let s = loop {
+            if let Some(s) = (0..slots)
+                .map(|k| (start + k) % slots)
+                .find(|&s| busy[s].compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed).is_ok())
+            {
+                break s;
+            }
+            core::hint::spin_loop();
+        };
+        // SAFETY: slot s (la elements of `a` from s la, lb of `b` from s lb, inside both slices as
+        // s < slots) is claimed by this call alone until it is released below.
+        let (sa, sb) = unsafe {
+            (
+                core::slice::from_raw_parts_mut(bases.0.add(s * la), la),
+                core::slice::from_raw_parts_mut(bases.1.add(s * lb), lb),
+            )
+        };
+        f(i, c, sa, sb);
+        busy[s].store(false, Ordering::Release);
+    });
+}

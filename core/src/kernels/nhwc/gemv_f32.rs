@@ -22,7 +22,7 @@ pub fn available() -> bool {
 /// If the kernel is not [`available`], `k_pad` is not a multiple of 32 or the slices are short.
 pub fn gemv(w: &[f32], rows: usize, k_pad: usize, x: &[f32], bias: &[f32], y: &mut [f32]) {
     assert!(available(), "gemv_f32 needs AVX-512F");
-    assert!(k_pad % 32 == 0, "gemv_f32: k_pad {k_pad} is not a multiple of 32");
+    assert!(k_pad.is_multiple_of(32), "gemv_f32: k_pad {k_pad} is not a multiple of 32");
     assert!(w.len() >= rows * k_pad && x.len() >= k_pad && bias.len() >= rows && y.len() >= rows);
     #[cfg(target_arch = "x86_64")]
     // SAFETY: the features are available (asserted); the sizes are checked above.

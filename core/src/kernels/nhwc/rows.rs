@@ -108,9 +108,10 @@ pub(crate) fn conv_layer<T: Copy + Default + PartialOrd>(
 /// (`2 side cout` long) with the sums of its `count` pixels from image pixel `first` (`cols`
 /// their im2col rows, or empty without `im2col`, for kernels that read `src` themselves); the
 /// sums are pooled where the layer pools and `finish(sums, out)` writes their int8 outputs
-/// into `dst`. The layer is one parallel region: its row pairs split into as many contiguous
-/// runs as there are threads (at most as many as `cols` and `acc` hold slots), each run on one
-/// worker with its own slots. Layers whose row pair has fewer than `min_parallel_macs`
+/// into `dst`. The layer is one parallel region: where `cols` and `acc` hold a slot per thread,
+/// its row pairs are spread over the threads by work stealing, each lent a free slot
+/// ([`par::for_each_chunk_with_slots`]); with fewer slots they split into one contiguous run per
+/// slot. Layers whose row pair has fewer than `min_parallel_macs`
 /// multiply-adds run in order on the calling thread ([`PAR_MIN_MACS`] in the engine). Which
 /// worker computes a row pair never changes its bits.
 #[allow(clippy::too_many_arguments)]
@@ -160,6 +161,19 @@ pub(crate) fn conv_layer_pool_first(
             finish(a, o);
         }
     };
+    #[cfg(feature = "rayon")]
+    if runs > 1 && slots >= threads_here() {
+        // Enough slots for every thread: row pairs spread by work stealing.
+        return par::for_each_chunk_with_slots(
+            &mut dst[..out_len],
+            out_per_pair,
+            cols,
+            cols_slot,
+            acc,
+            acc_slot,
+            |i, o, c, a| pair(2 * i, c, a, o),
+        );
+    }
     chunk_triples(
         runs > 1,
         &mut cols[..runs * cols_slot],
@@ -188,8 +202,8 @@ fn split_row_pairs(pairs: usize, slots: usize, parallel: bool) -> (usize, usize)
 /// [`conv_layer`] as one parallel region, for a `compute` that needs no state of its own: a
 /// pair of output rows is one work item (its im2col rows into a `cols` slot of `2 side k_pad`,
 /// `compute(cols, pixels, out)` into the output rows, or for a pooled layer into a `rows` slot
-/// of `2 side cout` that is then pooled into `dst`), the layer's row pairs split into one
-/// contiguous run per worker as [`conv_layer_pool_first`] does. Layers of fewer than
+/// of `2 side cout` that is then pooled into `dst`), the layer's row pairs spread over the
+/// threads as [`conv_layer_pool_first`] does. Layers of fewer than
 /// `min_parallel_macs` multiply-adds run in order. The same bits as [`conv_layer`] when
 /// `compute`'s outputs for a pixel do not depend on which other pixels it is given.
 #[allow(clippy::too_many_arguments)]
@@ -219,6 +233,19 @@ pub(crate) fn conv_layer_split<T: Copy + Default + PartialOrd + Send + Sync>(
             compute(&c[..n * s * kp], n * s, &mut o[..n * s * co]);
         }
     };
+    #[cfg(feature = "rayon")]
+    if runs > 1 && slots >= threads_here() {
+        // Enough slots for every thread: row pairs spread by work stealing.
+        return par::for_each_chunk_with_slots(
+            &mut dst[..out_len],
+            out_per_pair,
+            cols,
+            cols_slot,
+            rows,
+            rows_slot,
+            |i, o, c, w| pair(2 * i, c, w, o),
+        );
+    }
     chunk_triples(
         runs > 1,
         &mut cols[..runs * cols_slot],
