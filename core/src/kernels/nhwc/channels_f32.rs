@@ -156,6 +156,10 @@ mod avx512 {
                 pixels::<4>(wl, x, c0, y);
                 c0 += 4;
             }
+            if c0 + 2 <= cols {
+                pixels::<2>(wl, x, c0, y);
+                c0 += 2;
+            }
             while c0 < cols {
                 pixels::<1>(wl, x, c0, y);
                 c0 += 1;

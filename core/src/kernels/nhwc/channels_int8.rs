@@ -562,6 +562,10 @@ mod vnni {
                 direct_pixels::<4, CIN>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
                 x += 4;
             }
+            if x + 2 <= hi {
+                direct_pixels::<2, CIN>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 2;
+            }
             while x < hi {
                 direct_pixels::<1, CIN>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
                 x += 1;
@@ -679,6 +683,10 @@ mod vnni {
                 first_pixels::<4>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
                 x += 4;
             }
+            if x + 2 <= hi {
+                first_pixels::<2>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
+                x += 2;
+            }
             while x < hi {
                 first_pixels::<1>(wl, src, side, y, x, &mut out[(x - lo) * rows..]);
                 x += 1;
@@ -704,6 +712,10 @@ mod vnni {
             if c0 + 4 <= cols {
                 pixels::<4, OFFSET>(wl, x, c0, out);
                 c0 += 4;
+            }
+            if c0 + 2 <= cols {
+                pixels::<2, OFFSET>(wl, x, c0, out);
+                c0 += 2;
             }
             while c0 < cols {
                 pixels::<1, OFFSET>(wl, x, c0, out);
