@@ -21,13 +21,16 @@ pub use plan::{Plan, Precision};
 /// this CPU has that give the same bits (the exact mode), or, for f32, a fast mode that trades
 /// the bits for speed. With the `rayon` feature, the fast kernels spread over the threads of the
 /// rayon pool the forward pass is called from (`pool.install(|| forward(..))`); called from
-/// outside any pool they run on the calling thread.
+/// outside any pool they run on the calling thread. The f32 convs and the int8 channel and dot
+/// kernels spread a layer over as many threads as the plan holds scratch slots for
+/// ([`Plan::for_workers`]; [`Plan::new`] holds one: those layers then run on the calling thread,
+/// for callers that run several passes at once); Winograd, taps and the FC layers split anyway.
 ///
 /// | | f32 | int8 |
 /// |---|---|---|
 /// | `Reference` | the specification | the specification |
 /// | `Fast` (exact mode) | the reference's bits, on any CPU and thread count: what a board computes | the reference's bits |
-/// | `FastFma` (fast mode) | FMA and another summation order where AVX-512F exists (`kernels::nhwc::channels_f32`), else `Fast`; within rounding of the reference (tests: 1e-4 of the output scale), the same bits on 1 or N threads of one CPU | as `Fast` (integer sums are exact in any order) |
+/// | `FastFma` (fast mode) | FMA and another summation order where AVX-512F exists (`kernels::nhwc::channels_f32` for the convs, `kernels::nhwc::gemv_f32` for the FC layers), else `Fast`; within rounding of the reference (tests: 1e-4 of the output scale), the same bits on 1 or N threads of one CPU | as `Fast` (integer sums are exact in any order) |
 ///
 /// `homnet eval`, `estimate`, `demo`, `quantize` (calibration) and the firmware profiles use the
 /// exact mode; `homnet bench infer` times all three.
