@@ -177,8 +177,12 @@ impl Model {
                 use rayon::prelude::*;
                 let file = homnet_core::format::safetensors::SafeTensors::parse(bytes)?;
                 let q = Int8Model::from_file(&file)?;
-                let plan = Plan::new(&q.config, Precision::Int8)?;
-                let (per, outs) = (x.data().len() / x.shape()[0].max(1), q.config.outputs);
+                // Pairs run in parallel; with fewer pairs than threads (`homnet estimate` on one
+                // pair), each pass spreads its conv layers over the threads left (the same bits).
+                let samples = x.shape()[0].max(1);
+                let workers = (rayon::current_num_threads() / samples).max(1);
+                let plan = Plan::for_workers(&q.config, Precision::Int8, workers)?;
+                let (per, outs) = (x.data().len() / samples, q.config.outputs);
                 let rows: Vec<Result<Vec<f32>>> = x
                     .data()
                     .par_chunks(per)
