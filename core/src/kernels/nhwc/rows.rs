@@ -129,12 +129,7 @@ pub(crate) fn conv_layer_pool_first(
     let (s, co, kp) = (g.side, g.cout, g.k_pad);
     // Slot lengths (a kernel that reads its input in place needs no `cols`: slots of 1).
     let (cols_slot, acc_slot) = (if im2col { 2 * s * kp } else { 1 }, 2 * s * co);
-    let slots = (cols.len() / cols_slot).min(acc.len() / acc_slot);
-    assert!(slots >= 1, "the plan holds one row pair's scratch");
-    // A pooled layer's output row is one row pair; an odd last row of an unpooled one is alone.
-    let (pairs, out_per_pair, out_len) =
-        if g.pool { (s / 2, (s / 2) * co, (s / 2) * (s / 2) * co) } else { (s.div_ceil(2), 2 * s * co, s * s * co) };
-    let (per, runs) = split_row_pairs(pairs, slots, s * s * co * kp >= min_parallel_macs);
+    let (out_per_pair, out_len) = out_rows(g);
     let pair = |y0: usize, c: &mut [i8], a: &mut [i32], o: &mut [i8]| {
         let n = (s - y0).min(2);
         if im2col {
@@ -161,42 +156,52 @@ pub(crate) fn conv_layer_pool_first(
             finish(a, o);
         }
     };
-    #[cfg(feature = "rayon")]
-    if runs > 1 && slots >= threads_here() {
-        // Enough slots for every thread: row pairs spread by work stealing.
-        return par::for_each_chunk_with_slots(
-            &mut dst[..out_len],
-            out_per_pair,
-            cols,
-            cols_slot,
-            acc,
-            acc_slot,
-            |i, o, c, a| pair(2 * i, c, a, o),
-        );
-    }
-    chunk_triples(
-        runs > 1,
-        &mut cols[..runs * cols_slot],
-        cols_slot,
-        &mut acc[..runs * acc_slot],
-        acc_slot,
-        &mut dst[..out_len],
-        per * out_per_pair,
-        |r, c, a, o| {
-            for (k, o) in o.chunks_mut(out_per_pair).enumerate() {
-                pair(2 * (r * per + k), c, a, o);
-            }
-        },
-    );
+    let parallel = s * s * co * kp >= min_parallel_macs;
+    for_each_row_pair(&mut dst[..out_len], out_per_pair, cols, cols_slot, acc, acc_slot, parallel, pair);
 }
 
-/// How a layer's `pairs` row pairs split into runs, one per worker: (row pairs per run, runs).
-/// One run (in order on the calling thread) unless `parallel`; else as many as there are threads
-/// here, scratch `slots` and row pairs.
-fn split_row_pairs(pairs: usize, slots: usize, parallel: bool) -> (usize, usize) {
+/// A conv layer's output elements per row pair (a pooled layer's output row is one row pair)
+/// and in all (an odd last row of an unpooled layer is a pair of its own, shorter).
+fn out_rows(g: &ConvGeom) -> (usize, usize) {
+    let (s, co) = (g.side, g.cout);
+    if g.pool {
+        ((s / 2) * co, (s / 2) * (s / 2) * co)
+    } else {
+        (2 * s * co, s * s * co)
+    }
+}
+
+/// `pair(y0, a_slot, b_slot, out)` for every pair of output rows of a layer, `out` its part of
+/// `dst` (chunks of `out_per_pair`), with scratch slots `a.chunks_mut(la)`, `b.chunks_mut(lb)`:
+/// in order with slot 0 unless `parallel`; in parallel, where there is a slot per thread, row
+/// pairs spread by work stealing ([`par::for_each_chunk_with_slots`]), else one contiguous run
+/// of row pairs per slot.
+#[allow(clippy::too_many_arguments)]
+fn for_each_row_pair<T: Send, A: Send, B: Send>(
+    dst: &mut [T],
+    out_per_pair: usize,
+    a: &mut [A],
+    la: usize,
+    b: &mut [B],
+    lb: usize,
+    parallel: bool,
+    pair: impl Fn(usize, &mut [A], &mut [B], &mut [T]) + Sync + Send,
+) {
+    let slots = (a.len() / la).min(b.len() / lb);
+    assert!(slots >= 1, "the plan holds one row pair's scratch");
+    let pairs = dst.len().div_ceil(out_per_pair);
     let workers = if parallel { slots.min(threads_here()).min(pairs).max(1) } else { 1 };
+    #[cfg(feature = "rayon")]
+    if workers > 1 && slots >= threads_here() {
+        return par::for_each_chunk_with_slots(dst, out_per_pair, a, la, b, lb, |i, o, x, y| pair(2 * i, x, y, o));
+    }
     let per = pairs.div_ceil(workers).max(1);
-    (per, pairs.div_ceil(per))
+    let runs = pairs.div_ceil(per);
+    chunk_triples(runs > 1, &mut a[..runs * la], la, &mut b[..runs * lb], lb, dst, per * out_per_pair, |r, x, y, o| {
+        for (k, o) in o.chunks_mut(out_per_pair).enumerate() {
+            pair(2 * (r * per + k), x, y, o);
+        }
+    });
 }
 
 /// [`conv_layer`] as one parallel region, for a `compute` that needs no state of its own: a
@@ -218,11 +223,7 @@ pub(crate) fn conv_layer_split<T: Copy + Default + PartialOrd + Send + Sync>(
 ) {
     let (s, co, kp) = (g.side, g.cout, g.k_pad);
     let (cols_slot, rows_slot) = (2 * s * kp, if g.pool { 2 * s * co } else { 1 });
-    let slots = (cols.len() / cols_slot).min(rows.len() / rows_slot);
-    assert!(slots >= 1, "the plan holds one row pair's scratch");
-    let (pairs, out_per_pair, out_len) =
-        if g.pool { (s / 2, (s / 2) * co, (s / 2) * (s / 2) * co) } else { (s.div_ceil(2), 2 * s * co, s * s * co) };
-    let (per, runs) = split_row_pairs(pairs, slots, s * s * co * kp >= min_parallel_macs);
+    let (out_per_pair, out_len) = out_rows(g);
     let pair = |y0: usize, c: &mut [T], r: &mut [T], o: &mut [T]| {
         let n = (s - y0).min(2);
         im2col_rows(src, g, y0, n, c);
@@ -233,33 +234,8 @@ pub(crate) fn conv_layer_split<T: Copy + Default + PartialOrd + Send + Sync>(
             compute(&c[..n * s * kp], n * s, &mut o[..n * s * co]);
         }
     };
-    #[cfg(feature = "rayon")]
-    if runs > 1 && slots >= threads_here() {
-        // Enough slots for every thread: row pairs spread by work stealing.
-        return par::for_each_chunk_with_slots(
-            &mut dst[..out_len],
-            out_per_pair,
-            cols,
-            cols_slot,
-            rows,
-            rows_slot,
-            |i, o, c, w| pair(2 * i, c, w, o),
-        );
-    }
-    chunk_triples(
-        runs > 1,
-        &mut cols[..runs * cols_slot],
-        cols_slot,
-        &mut rows[..runs * rows_slot],
-        rows_slot,
-        &mut dst[..out_len],
-        per * out_per_pair,
-        |r, c, w, o| {
-            for (k, o) in o.chunks_mut(out_per_pair).enumerate() {
-                pair(2 * (r * per + k), c, w, o);
-            }
-        },
-    );
+    let parallel = s * s * co * kp >= min_parallel_macs;
+    for_each_row_pair(&mut dst[..out_len], out_per_pair, cols, cols_slot, rows, rows_slot, parallel, pair);
 }
 
 /// Threads a parallel loop started here may use: the rayon pool's inside one, else 1.
