@@ -99,7 +99,8 @@ pub fn threads() -> usize {
 /// no other running call holds; chunks are spread by work stealing, so a slowed thread holds up
 /// only the chunk it runs. Needs at least as many slots as the pool has threads (else some
 /// calls wait for a slot; at most 64 slots are used); the slots' contents must not influence
-/// results.
+/// results. `f` must not start parallel work of its own: a thread waiting inside it could take
+/// another chunk and wait for a slot it holds itself (no engine kernel does).
 #[cfg(feature = "rayon")]
 pub fn for_each_chunk_with_slots<T: Send, A: Send, B: Send>(
     data: &mut [T],
