@@ -6,7 +6,9 @@ use homnet_core::autodiff::ParamStore;
 use homnet_core::autodiff::Tape;
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::int8::{ConvKernel, Int8Model, Kernels};
+use homnet_core::infer::plan::conv_geometry;
 use homnet_core::infer::{f32 as engine_f32, int8, Plan, Precision};
+use homnet_core::kernels::nhwc::winograd_f32;
 use homnet_core::model::config::Widths;
 use homnet_core::model::{HomographyNet, NetConfig};
 use homnet_core::quant::quantize::{calibrate, quantize};
@@ -189,7 +191,6 @@ fn every_int8_conv_kernel_gives_the_reference_bits() {
 #[test]
 fn the_cost_model_picks_the_measured_kernels() {
     use homnet_core::infer::int8::{choose_kernel, estimated_cost, CpuKernels};
-    use homnet_core::infer::plan::conv_geometry;
     let vnni = CpuKernels { avx2: true, vnni: true, neon: false };
     let avx2 = CpuKernels { avx2: true, vnni: false, neon: false };
     let neon = CpuKernels { avx2: false, vnni: false, neon: true };
@@ -229,31 +230,59 @@ fn the_cost_model_picks_the_measured_kernels() {
 
 /// The f32 fast mode (FMA, another summation order, where AVX-512F exists) stays within rounding
 /// of the exact mode: 1e-4 of the outputs' scale on whole networks, and gives the same bits on
-/// 1 and 2 threads; where the CPU lacks the kernel it is the exact mode.
+/// 1 and 2 threads; where the CPU lacks the kernel it is the exact mode. Both of its conv
+/// kernels are held to that: Winograd where the layer is eligible (its default), and the
+/// channel kernel on every layer (Winograd switched off).
 #[test]
 fn f32_fast_mode_is_close_to_the_exact_mode_and_thread_independent() {
     for cfg in [NetConfig::compact(), small()] {
         let (_, _, bytes) = random_model(&cfg, 21);
-        let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+        let with_winograd = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+        let mut channels_only = with_winograd.clone();
+        channels_only.winograd_convs.iter_mut().for_each(|w| *w = None);
+        let has_kernel = with_winograd.fast_convs.iter().any(Option::is_some);
+        let kinds = with_winograd.fast_kernels();
+        for (i, g) in conv_geometry(&cfg).iter().enumerate() {
+            let want = match (winograd_f32::available() && winograd_f32::eligible(g), &with_winograd.fast_convs[i]) {
+                (true, _) => "winograd_f32",
+                (false, Some(_)) => "channels_f32",
+                (false, None) => "dots_f32",
+            };
+            assert_eq!(kinds[i], want, "{cfg:?} conv{}", i + 1);
+        }
+        let winograd_here = kinds.contains(&"winograd_f32");
+        if cfg == NetConfig::compact() {
+            assert_eq!(winograd_here, has_kernel, "Winograd runs on compact's convs 2-8 where the CPU has the kernel");
+        }
+        assert!(channels_only.fast_kernels().iter().all(|&k| k != "winograd_f32"));
         let plan = Plan::for_workers(&cfg, Precision::F32, 2).unwrap();
         let mut arena = vec![0u8; plan.arena_bytes];
-        let has_kernel = fm.fast_convs.iter().any(Option::is_some);
         for x in inputs(&cfg, 3, 5) {
-            let (mut exact, mut fast) = (vec![f32::NAN; cfg.outputs], vec![f32::NAN; cfg.outputs]);
-            engine_f32::forward(&fm, &plan, &x, &mut arena, &mut exact, None, Kernels::Reference).unwrap();
-            let mut per_threads = Vec::new();
-            for threads in [1, 2] {
-                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-                pool.install(|| engine_f32::forward(&fm, &plan, &x, &mut arena, &mut fast, None, Kernels::FastFma))
-                    .unwrap();
-                per_threads.push(bits(&fast));
-            }
-            assert_eq!(per_threads[0], per_threads[1], "fast mode, 1 against 2 threads");
+            let mut exact = vec![f32::NAN; cfg.outputs];
+            engine_f32::forward(&with_winograd, &plan, &x, &mut arena, &mut exact, None, Kernels::Reference).unwrap();
             let scale = exact.iter().fold(0.0f32, |a, v| a.max(v.abs())).max(1.0);
-            let worst = exact.iter().zip(&fast).fold(0.0f32, |a, (e, f)| a.max((e - f).abs()));
-            assert!(worst <= 1e-4 * scale, "{cfg:?}: fast mode off by {worst} (scale {scale})");
-            if !has_kernel {
-                assert_eq!(bits(&exact), bits(&fast), "without the kernel the fast mode is the exact mode");
+            for (name, fm) in [("winograd", &with_winograd), ("channels", &channels_only)] {
+                let mut fast = vec![f32::NAN; cfg.outputs];
+                let mut per_threads = Vec::new();
+                for threads in [1, 2] {
+                    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                    pool.install(|| engine_f32::forward(fm, &plan, &x, &mut arena, &mut fast, None, Kernels::FastFma))
+                        .unwrap();
+                    per_threads.push(bits(&fast));
+                }
+                assert_eq!(per_threads[0], per_threads[1], "fast mode ({name}), 1 against 2 threads");
+                let worst = exact.iter().zip(&fast).fold(0.0f32, |a, (e, f)| a.max((e - f).abs()));
+                assert!(worst <= 1e-4 * scale, "{cfg:?}: fast mode ({name}) off by {worst} (scale {scale})");
+                if !has_kernel {
+                    assert_eq!(bits(&exact), bits(&fast), "without the kernel the fast mode is the exact mode");
+                }
+            }
+            if winograd_here {
+                let mut a = vec![f32::NAN; cfg.outputs];
+                let mut b = vec![f32::NAN; cfg.outputs];
+                engine_f32::forward(&with_winograd, &plan, &x, &mut arena, &mut a, None, Kernels::FastFma).unwrap();
+                engine_f32::forward(&channels_only, &plan, &x, &mut arena, &mut b, None, Kernels::FastFma).unwrap();
+                assert_ne!(bits(&a), bits(&b), "{cfg:?}: switching Winograd off changed nothing");
             }
         }
     }

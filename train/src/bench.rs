@@ -488,6 +488,16 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         let t_f32_fma = time_median(reps, &mut || {
             forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::FastFma).expect("f32 forward")
         });
+        // The fast mode with every conv on the channel kernel (Winograd off): the data behind
+        // running Winograd wherever it is eligible.
+        let mut fm_channels = fm.clone();
+        fm_channels.winograd_convs.iter_mut().for_each(|w| *w = None);
+        let t_f32_fma_channels = time_median(reps, &mut || {
+            forward_f32(&fm_channels, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::FastFma)
+                .expect("f32 forward")
+        });
+        emit(json!({"bench": "f32_kernels", "preset": preset, "fast_fma_convs": fm.fast_kernels(),
+                    "fast_fma_channels_convs": fm_channels.fast_kernels()}));
         let t_f32_ref = time_median(1.max(reps / 4), &mut || {
             forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::Reference).expect("f32 forward")
         });
@@ -506,6 +516,7 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         for (prec, kernels, ms, arena_bytes, threads) in [
             ("f32", "fast", t_f32, pf.arena_bytes, threads),
             ("f32", "fast-fma", t_f32_fma, pf.arena_bytes, threads),
+            ("f32", "fast-fma-channels", t_f32_fma_channels, pf.arena_bytes, threads),
             ("f32", "portable", t_f32_ref, pf.arena_bytes, 1),
             ("int8", "fast", t_int8, pq.arena_bytes, threads),
             ("int8", "portable", t_int8_ref, pq.arena_bytes, 1),
@@ -539,10 +550,16 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
             }
             spans.into_iter().map(|(n, t)| json!({"layer": n, "ms": round(median(t) * 1e3)})).collect::<Vec<_>>()
         };
-        for (prec, kernels) in [("f32", Kernels::Fast), ("f32", Kernels::FastFma), ("int8", Kernels::Fast)] {
+        for (prec, kernels, name) in [
+            ("f32", Kernels::Fast, "fast"),
+            ("f32", Kernels::FastFma, "fast-fma"),
+            ("f32", Kernels::FastFma, "fast-fma-channels"),
+            ("int8", Kernels::Fast, "fast"),
+        ] {
+            let f = if name == "fast-fma-channels" { &fm_channels } else { &fm };
             let layers = if prec == "f32" {
                 layer_ms(&mut |tap| {
-                    homnet_core::infer::f32::forward_traced(&fm, &pf, &inputs[0], &mut arena_f, &mut out, kernels, tap)
+                    homnet_core::infer::f32::forward_traced(f, &pf, &inputs[0], &mut arena_f, &mut out, kernels, tap)
                         .expect("f32 forward")
                 })
             } else {
@@ -550,10 +567,6 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
                     homnet_core::infer::int8::forward_traced(&qm, &pq, &inputs[0], &mut arena, &mut out, kernels, tap)
                         .expect("int8 forward")
                 })
-            };
-            let name = match kernels {
-                Kernels::FastFma => "fast-fma",
-                _ => "fast",
             };
             emit(json!({"bench": "infer_layers", "preset": preset, "precision": prec, "kernels": name,
                         "threads": threads, "reps": reps, "layers": layers}));

@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use crate::format::safetensors::{Dtype, SafeTensors, Words};
 use crate::kernels::nhwc::dots_f32::{dots, dots_reference};
 use crate::kernels::nhwc::rows::{chunks, conv_layer, conv_layer_split, PAR_MIN_MACS, PAR_ROWS};
-use crate::kernels::nhwc::{channels_f32, gemv_f32, padded, ConvGeom};
+use crate::kernels::nhwc::{channels_f32, gemv_f32, padded, winograd_f32, ConvGeom};
 use crate::list::List;
 use crate::model::config::parse_net_config;
 use crate::model::config::MAX_CONVS;
@@ -49,6 +49,10 @@ pub struct F32Model {
     /// Per conv layer, its weights re-laid for the fast mode ([`Kernels::FastFma`]) where this
     /// CPU has the kernel (made once at load).
     pub fast_convs: Vec<Option<channels_f32::Weights>>,
+    /// Per conv layer, its Winograd weights for the fast mode where the layer is eligible and
+    /// this CPU has the kernel (made once at load); the fast mode runs these before
+    /// `fast_convs`. Set an entry to `None` to run that layer on the channel kernel instead.
+    pub winograd_convs: Vec<Option<winograd_f32::Weights>>,
 }
 
 fn floats(f: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
@@ -104,12 +108,22 @@ impl F32Model {
     pub fn layers(&self) -> F32Layers<'_> {
         let mut convs = List::new();
         let mut fast_convs = List::new();
+        let mut winograd_convs = List::new();
         for (i, l) in self.convs.iter().enumerate() {
             // At most MAX_CONVS: the config was checked.
-            let fits = convs.push(l.as_ref()) && fast_convs.push(self.fast_convs.get(i).and_then(|w| w.as_ref()));
+            let fits = convs.push(l.as_ref())
+                && fast_convs.push(self.fast_convs.get(i).and_then(|w| w.as_ref()))
+                && winograd_convs.push(self.winograd_convs.get(i).and_then(|w| w.as_ref()));
             debug_assert!(fits, "a config has at most MAX_CONVS convs");
         }
-        F32Layers { config: self.config, convs, fc1: self.fc1.as_ref(), fc2: self.fc2.as_ref(), fast_convs }
+        F32Layers {
+            config: self.config,
+            convs,
+            fc1: self.fc1.as_ref(),
+            fc2: self.fc2.as_ref(),
+            fast_convs,
+            winograd_convs,
+        }
     }
 
     /// A model from its folded layers (engine layout), with the fast mode's re-laid weights made
@@ -122,7 +136,27 @@ impl F32Model {
                     .then(|| channels_f32::Weights::new(&l.weights, &l.bias, l.rows, l.k_pad))
             })
             .collect();
-        F32Model { config, convs, fc1, fc2, fast_convs }
+        let winograd_convs = conv_geometry(&config)
+            .iter()
+            .zip(&convs)
+            .map(|(g, l)| {
+                (winograd_f32::available() && winograd_f32::eligible(g) && l.rows == g.cout && l.k_pad == g.k_pad)
+                    .then(|| winograd_f32::Weights::new(&l.weights, &l.bias, g))
+            })
+            .collect();
+        F32Model { config, convs, fc1, fc2, fast_convs, winograd_convs }
+    }
+
+    /// Per conv layer, the kernel the fast mode ([`Kernels::FastFma`]) runs it on:
+    /// `"winograd_f32"`, `"channels_f32"` or `"dots_f32"` (the exact mode's, where neither fits).
+    pub fn fast_kernels(&self) -> Vec<&'static str> {
+        (0..self.convs.len())
+            .map(|i| match (self.winograd_convs.get(i), self.fast_convs.get(i)) {
+                (Some(Some(_)), _) => "winograd_f32",
+                (_, Some(Some(_))) => "channels_f32",
+                _ => "dots_f32",
+            })
+            .collect()
     }
 }
 
@@ -164,6 +198,8 @@ pub struct F32Layers<'a> {
     pub fc2: LayerRef<'a>,
     /// Per conv, the fast mode's re-laid weights where there are some.
     pub fast_convs: List<Option<&'a channels_f32::Weights>, MAX_CONVS>,
+    /// Per conv, the fast mode's Winograd weights where there are some.
+    pub winograd_convs: List<Option<&'a winograd_f32::Weights>, MAX_CONVS>,
 }
 
 /// Values of a tensor by index: decoded floats, or a file's little-endian bytes read in place.
@@ -306,6 +342,7 @@ impl<'a> F32Layers<'a> {
             fc1: LayerRef { rows: fc, k: flat, k_pad: k1, weights: fw1, bias: fb1 },
             fc2: LayerRef { rows: outputs, k: fc, k_pad: k2, weights: fw2, bias: fb2 },
             fast_convs: List::new(),
+            winograd_convs: List::new(),
         })
     }
 }
@@ -405,7 +442,18 @@ fn run(
             }
             _ => None,
         };
+        let winograd = match (kernels, m.winograd_convs.get(li)) {
+            (Kernels::FastFma, Some(Some(wl))) if winograd_f32::available() && wl.cin == g.cin && wl.cout == co => {
+                Some(wl)
+            }
+            _ => None,
+        };
         match (kernels, fma, observing) {
+            // The fast mode's Winograd layers: a tile row per work item.
+            (_, _, false) if winograd.is_some() && winograd_f32::eligible(g) => {
+                let wl = winograd.expect("checked");
+                winograd_f32::layer(g, wl, src, dst, cols, rows, PAR_MIN_MACS)
+            }
             // The reference, and a calibration pass (it records each layer's maximum in order).
             (Kernels::Reference, _, _) | (_, _, true) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
                 match (kernels, fma) {

@@ -30,7 +30,7 @@ pub use plan::{Plan, Precision};
 /// |---|---|---|
 /// | `Reference` | the specification | the specification |
 /// | `Fast` (exact mode) | the reference's bits, on any CPU and thread count: what a board computes | the reference's bits |
-/// | `FastFma` (fast mode) | FMA and another summation order where AVX-512F exists (`kernels::nhwc::channels_f32` for the convs, `kernels::nhwc::gemv_f32` for the FC layers), else `Fast`; within rounding of the reference (tests: 1e-4 of the output scale), the same bits on 1 or N threads of one CPU | as `Fast` (integer sums are exact in any order) |
+/// | `FastFma` (fast mode) | FMA and another summation order where AVX-512F exists (`kernels::nhwc::winograd_f32`, Winograd F(2x2, 3x3), for the 3x3 convs it is eligible for, `kernels::nhwc::channels_f32` for the others, `kernels::nhwc::gemv_f32` for the FC layers; `F32Model::fast_kernels` names each conv's), else `Fast`; within rounding of the reference (tests: 1e-4 of the output scale), the same bits on 1 or N threads of one CPU | as `Fast` (integer sums are exact in any order) |
 ///
 /// `homnet eval`, `estimate`, `demo`, `quantize` (calibration) and the firmware profiles use the
 /// exact mode; `homnet bench infer` times all three.

@@ -867,7 +867,7 @@ mod tests {
             for (first, count) in [
                 (0, n),
                 (0, side),
-                (side + 1, (n - side - 1).min(2 * side)),
+                (side + 1, n.saturating_sub(side + 1).min(2 * side)),
                 (n / 2, n - n / 2),
                 (n - 1, 1),
                 (0, 1),

@@ -11,7 +11,8 @@
 //! - [`channels_int8`]: the same int8 sums vectorised over output channels (AVX-512 VNNI, no
 //!   horizontal sums); [`channels_f32`]: the f32 fast mode's FMA kernel in that layout
 //!   (AVX-512F; not the exact mode's bits); [`gemv_f32`]: the fast mode's matrix-vector
-//!   product for the fully connected layers.
+//!   product for the fully connected layers; [`winograd_f32`]: the fast mode's Winograd
+//!   F(2x2, 3x3) for 3x3 layers of 16+ input channels (on the channel kernel).
 //! - [`winograd`]: exact integer Winograd F(2x2, 3x3); [`taps`]: tap-by-tap conv for narrow
 //!   inputs. All give the direct convolution's bits.
 //!
@@ -30,6 +31,7 @@ pub mod requant;
 pub mod rows;
 pub mod taps;
 pub mod winograd;
+pub mod winograd_f32;
 
 use std::prelude::v1::*;
 
