@@ -55,6 +55,31 @@ proptest! {
         homnet_tests::assert_bits_eq("par cols", &cols, &one);
     }
 
+    /// The packed driver's three loop orders (all of A packed at once for a small A; one K block
+    /// of A at a time for a long one; the general blocked order past 128 rows) against the
+    /// reference, and against each other bit for bit: a row's sums are the same KC blocks in the
+    /// same order whichever order ran (rows 0..64 of a 130-row product equal a 64-row product's).
+    #[test]
+    fn gemm_driver_orders_agree(n in 1usize..120, k in prop::sample::select(vec![7usize, 256, 300, 1100]),
+                                acc in any::<bool>(), seed in any::<u64>()) {
+        let mut rng = Rng::new(seed);
+        let (m_big, m_small) = (130, 64);
+        let a = rand_vec(&mut rng, m_big * k);
+        let b = rand_vec(&mut rng, k * n);
+        let c0: Vec<f32> = if acc { rand_vec(&mut rng, m_big * n) } else { vec![f32::NAN; m_big * n] };
+        let tol = 1e-5 * (k as f32).sqrt() * 4.0;
+        for backend in Backend::ALL.into_iter().filter(|b| b.available() && *b != Backend::Portable) {
+            let mut big = c0.clone();
+            sgemm_with(backend, m_big, n, k, &a, k, 1, &b, n, 1, &mut big, n, acc);
+            let mut small = c0[..m_small * n].to_vec();
+            sgemm_with(backend, m_small, n, k, &a, k, 1, &b, n, 1, &mut small, n, acc);
+            let mut want = c0.clone();
+            r::gemm(m_big, n, k, &a, k, 1, &b, n, 1, &mut want, n, acc);
+            assert_close(&format!("gemm {backend:?} m {m_big} k {k}"), &big, &want, tol, tol);
+            homnet_tests::assert_bits_eq(&format!("gemm {backend:?} k {k}: small-m order vs general"), &small, &big[..m_small * n]);
+        }
+    }
+
     #[test]
     fn conv_forward_and_backward(n in 1usize..4, c in 1usize..5, h in 1usize..11, w in 1usize..11, m in 1usize..7,
                                  kh in 1usize..4, kw in 1usize..4, stride in 1usize..3, pad in 0usize..3,

@@ -108,29 +108,40 @@ std::thread_local! {
     static BUFFERS: core::cell::RefCell<(Vec<f32>, Vec<f32>)> = const { core::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
 
-/// Runs `f` with packing buffers of at least the given lengths (thread-local and reused on std
-/// builds, so the hot loop never page-faults a fresh allocation).
+/// Floats of slack a packing buffer carries so that its used part can start on a 64-byte line.
+const ALIGN_SLACK: usize = 16;
+
+/// The part of `buf` (of at least `len + ALIGN_SLACK` floats) that starts on a 64-byte boundary:
+/// a 512-bit panel load that straddles two cache lines costs two loads.
+fn aligned(buf: &mut [f32], len: usize) -> &mut [f32] {
+    let skip = buf.as_ptr().align_offset(64).min(ALIGN_SLACK);
+    &mut buf[skip..skip + len]
+}
+
+/// Runs `f` with packing buffers of at least the given lengths, each starting on a 64-byte line
+/// (thread-local and reused on std builds, so the hot loop never page-faults a fresh allocation).
 fn with_buffers<R>(na: usize, nb: usize, f: impl FnOnce(&mut [f32], &mut [f32]) -> R) -> R {
+    let (ta, tb) = (na + ALIGN_SLACK, nb + ALIGN_SLACK);
     #[cfg(feature = "std")]
     {
         BUFFERS.with(|cell| match cell.try_borrow_mut() {
             Ok(mut bufs) => {
                 let (pa, pb) = &mut *bufs;
-                if pa.len() < na {
-                    pa.resize(na, 0.0);
+                if pa.len() < ta {
+                    pa.resize(ta, 0.0);
                 }
-                if pb.len() < nb {
-                    pb.resize(nb, 0.0);
+                if pb.len() < tb {
+                    pb.resize(tb, 0.0);
                 }
-                f(&mut pa[..na], &mut pb[..nb])
+                f(aligned(pa, na), aligned(pb, nb))
             }
             // Re-entered from inside `f` (cannot happen today): use fresh buffers.
-            Err(_) => f(&mut vec![0.0; na], &mut vec![0.0; nb]),
+            Err(_) => f(aligned(&mut vec![0.0; ta], na), aligned(&mut vec![0.0; tb], nb)),
         })
     }
     #[cfg(not(feature = "std"))]
     {
-        f(&mut vec![0.0; na], &mut vec![0.0; nb])
+        f(aligned(&mut vec![0.0; ta], na), aligned(&mut vec![0.0; tb], nb))
     }
 }
 
@@ -189,6 +200,11 @@ pub unsafe fn gemm(
         }
         return;
     }
+    if m <= MC {
+        // SAFETY: forwarded.
+        unsafe { gemm_small_m(isa, m, n, k, a, rsa, csa, b, c, rsc, accumulate) };
+        return;
+    }
     let kc_max = k.min(KC);
     let mc_max = m.min(MC).div_ceil(mr) * mr;
     let nb_max = n.min(nc_max).div_ceil(nr) * nr;
@@ -210,34 +226,149 @@ pub unsafe fn gemm(
                     for q in 0..panels_b {
                         let cols = (ncur - q * nr).min(nr);
                         let bp = pb[q * kc * nr..].as_ptr();
-                        for r in 0..mc.div_ceil(mr) {
-                            let rows = (mc - r * mr).min(mr);
-                            let ap = pa[r * kc * mr..].as_ptr();
-                            // SAFETY: (i0 + r*mr, j0 + q*nr) is inside C; full tiles are written
-                            // in place, edge tiles through `edge` and copied within rows x cols.
-                            unsafe {
-                                let ct = c.add((i0 + r * mr) * rsc + j0 + q * nr);
-                                if rows == mr && cols == nr {
-                                    micro(isa, kc, ap, bp, ct, rsc, load_c);
-                                } else {
-                                    micro(isa, kc, ap, bp, edge.as_mut_ptr(), nr, false);
-                                    for rr in 0..rows {
-                                        let crow = core::slice::from_raw_parts_mut(ct.add(rr * rsc), cols);
-                                        let erow = &edge[rr * nr..rr * nr + cols];
-                                        if load_c {
-                                            for (d, s) in crow.iter_mut().zip(erow) {
-                                                *d += *s;
-                                            }
-                                        } else {
-                                            crow.copy_from_slice(erow);
-                                        }
-                                    }
-                                }
-                            }
-                        }
+                        // SAFETY: the panel's columns j0 + q*nr .. + cols are inside C.
+                        unsafe {
+                            column_panel(
+                                isa,
+                                mc,
+                                kc,
+                                pa,
+                                bp,
+                                c.add(i0 * rsc + j0 + q * nr),
+                                rsc,
+                                cols,
+                                load_c,
+                                &mut edge,
+                            )
+                        };
                     }
                 }
             }
         }
     })
+}
+
+/// The packed A bytes up to which [`gemm_small_m`] keeps all of A packed at once (half of the
+/// smallest L2 the kernels are tuned for: 512 KB on Zen 1, 2 MB on Sapphire Rapids).
+const RESIDENT_A_BYTES: usize = 256 * 1024;
+
+/// The driver for m <= MC (every convolution and FC layer of HomographyNet): A packed once per K
+/// block (or once in all, if it fits in [`RESIDENT_A_BYTES`]), and each NR-wide B panel packed
+/// right before the tiles that use it, so it is still in L1; no KC x NC block of B is ever
+/// packed (at NC = 3,072 columns it is 3 MB, more than L2). Same sums in the same order as the
+/// general driver: KC blocks of increasing k, accumulated in C.
+///
+/// # Safety
+/// As [`gemm`], with 0 < m <= MC and k > 0.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_small_m(
+    isa: Isa,
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    rsa: usize,
+    csa: usize,
+    b: &dyn PackB,
+    c: *mut f32,
+    rsc: usize,
+    accumulate: bool,
+) {
+    let Tile { mr, nr } = tile(isa);
+    let kc_max = k.min(KC);
+    let m_pad = m.div_ceil(mr) * mr;
+    let blocks = k.div_ceil(KC);
+    let resident = m_pad * k * 4 <= RESIDENT_A_BYTES;
+    let a_len = if resident { m_pad * k } else { m_pad * kc_max };
+    with_buffers(a_len, nr * kc_max, |pa, pb| {
+        let mut edge = [0.0f32; 8 * 48];
+        if resident {
+            // pa holds block t at t * m_pad * KC (panels of that block, kc-long each).
+            for t in 0..blocks {
+                let (p0, kc) = (t * KC, (k - t * KC).min(KC));
+                pack_a(a, rsa, csa, 0, m, p0, kc, mr, &mut pa[t * m_pad * KC..]);
+            }
+            for j0 in (0..n).step_by(nr) {
+                let cols = (n - j0).min(nr);
+                for t in 0..blocks {
+                    let (p0, kc) = (t * KC, (k - t * KC).min(KC));
+                    b.pack(p0, kc, j0, cols, nr, &mut pb[..kc * nr]);
+                    // SAFETY: columns j0..j0+cols are inside C.
+                    unsafe {
+                        column_panel(
+                            isa,
+                            m,
+                            kc,
+                            &pa[t * m_pad * KC..],
+                            pb.as_ptr(),
+                            c.add(j0),
+                            rsc,
+                            cols,
+                            accumulate || t > 0,
+                            &mut edge,
+                        )
+                    };
+                }
+            }
+        } else {
+            for t in 0..blocks {
+                let (p0, kc) = (t * KC, (k - t * KC).min(KC));
+                pack_a(a, rsa, csa, 0, m, p0, kc, mr, pa);
+                for j0 in (0..n).step_by(nr) {
+                    let cols = (n - j0).min(nr);
+                    b.pack(p0, kc, j0, cols, nr, &mut pb[..kc * nr]);
+                    // SAFETY: columns j0..j0+cols are inside C.
+                    unsafe {
+                        column_panel(isa, m, kc, pa, pb.as_ptr(), c.add(j0), rsc, cols, accumulate || t > 0, &mut edge)
+                    };
+                }
+            }
+        }
+    })
+}
+
+/// Runs the micro-kernel down one B panel: rows 0..mc of C (A packed in MR-row panels of kc at
+/// `pa`) times the kc x NR panel at `bp`, into C at `ct` (columns 0..cols valid). Full tiles go
+/// straight to C; edge tiles through `edge`.
+///
+/// # Safety
+/// `isa` is available; `pa` holds the panels; `bp` kc*nr floats; C valid for mc rows x cols.
+#[allow(clippy::too_many_arguments)]
+unsafe fn column_panel(
+    isa: Isa,
+    mc: usize,
+    kc: usize,
+    pa: &[f32],
+    bp: *const f32,
+    ct: *mut f32,
+    rsc: usize,
+    cols: usize,
+    load_c: bool,
+    edge: &mut [f32; 8 * 48],
+) {
+    let Tile { mr, nr } = tile(isa);
+    for r in 0..mc.div_ceil(mr) {
+        let rows = (mc - r * mr).min(mr);
+        let ap = pa[r * kc * mr..].as_ptr();
+        // SAFETY: the tile's rows lie inside C (caller); edge tiles are copied within rows x cols.
+        unsafe {
+            let ct = ct.add(r * mr * rsc);
+            if rows == mr && cols == nr {
+                micro(isa, kc, ap, bp, ct, rsc, load_c);
+            } else {
+                micro(isa, kc, ap, bp, edge.as_mut_ptr(), nr, false);
+                for rr in 0..rows {
+                    let crow = core::slice::from_raw_parts_mut(ct.add(rr * rsc), cols);
+                    let erow = &edge[rr * nr..rr * nr + cols];
+                    if load_c {
+                        for (d, s) in crow.iter_mut().zip(erow) {
+                            *d += *s;
+                        }
+                    } else {
+                        crow.copy_from_slice(erow);
+                    }
+                }
+            }
+        }
+    }
 }
