@@ -80,6 +80,28 @@ proptest! {
         }
     }
 
+    /// The direct weight-gradient kernel (same convs with rows of whole registers) through
+    /// `conv2d_backward`, against the reference: borders, several row blocks, taps past the
+    /// image's top and bottom.
+    #[test]
+    fn conv_weight_grad_direct(n in 1usize..3, c in prop::sample::select(vec![2usize, 4]), h in 1usize..70,
+                               w in prop::sample::select(vec![64usize, 80, 128]), m in prop::sample::select(vec![4usize, 8]),
+                               seed in any::<u64>()) {
+        use homnet_core::kernels::nchw::weight_grad;
+        let s = ConvShape::new(n, c, h, w, m, 3, 3, 1, 1).unwrap();
+        prop_assert_eq!(weight_grad::eligible(&s), weight_grad::available());
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, n * c * h * w);
+        let wt = rand_vec(&mut rng, m * s.k());
+        let dy = rand_vec(&mut rng, n * m * s.pixels());
+        let dw0 = rand_vec(&mut rng, wt.len());
+        let (mut want, mut got) = (dw0.clone(), dw0.clone());
+        r::conv2d_backward(&s, &x, &wt, &dy, None, &mut want, None);
+        conv::conv2d_backward(&s, &x, &wt, &dy, None, &mut got, None);
+        let tol = 2e-5 * ((n * s.pixels()) as f32).sqrt();
+        assert_close("conv weight grad", &got, &want, tol, tol);
+    }
+
     #[test]
     fn conv_forward_and_backward(n in 1usize..4, c in 1usize..5, h in 1usize..11, w in 1usize..11, m in 1usize..7,
                                  kh in 1usize..4, kw in 1usize..4, stride in 1usize..3, pad in 0usize..3,

@@ -4,7 +4,9 @@
 //! - Forward: y_n[M, P] = W[M, K] * im2col(x_n)[K, P]. With a SIMD kernel the im2col operand is
 //!   packed straight from the image (`im2col::Im2colB`); otherwise it is materialised and the
 //!   portable GEMM runs.
-//! - Weight gradient: dW[M, K] += dY_n[M, P] * im2col(x_n)^T[P, K] (`im2col::Im2colTB`).
+//! - Weight gradient: dW[M, K] += dY_n[M, P] * im2col(x_n)^T[P, K]: for "same" convolutions with
+//!   rows of whole AVX-512 registers read straight from the image (`weight_grad`), otherwise as
+//!   a GEMM on `im2col::Im2colTB`.
 //! - Input gradient: for "same" convolutions (stride 1, odd kernel, pad = (k-1)/2) it is itself a
 //!   convolution of dY with the flipped, transposed kernel, run by the forward path; otherwise
 //!   dcol = W^T dY followed by `col2im`.
@@ -15,7 +17,7 @@
 
 use super::gemm::{sgemm, sgemm_packed};
 use super::im2col::{col2im, im2col, Im2colB, Im2colTB};
-use super::{ConvShape, GradOut};
+use super::{weight_grad, ConvShape, GradOut};
 use crate::buffers::Scratch;
 use crate::kernels::par;
 use std::prelude::v1::*;
@@ -74,6 +76,10 @@ fn conv_weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], accumu
     let (k, p) = (s.k(), s.pixels());
     if is_pointwise(s) {
         sgemm(s.m, k, p, dy, p, 1, x, 1, p, dw, k, accumulate);
+        return;
+    }
+    if weight_grad::eligible(s) {
+        weight_grad::weight_grad(s, x, dy, dw, accumulate);
         return;
     }
     let src = Im2colTB::new(s, x);

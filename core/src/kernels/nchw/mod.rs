@@ -4,7 +4,8 @@
 //! [`super::reference`].
 //!
 //! - [`conv`]: convolution by [`im2col`] + [`gemm`] (own AVX-512 / AVX2 micro-kernels where the
-//!   CPU has them, `matrixmultiply` otherwise), and its backward pass.
+//!   CPU has them, `matrixmultiply` otherwise), and its backward pass; [`weight_grad`]: a "same"
+//!   conv's weight gradient read straight from the image (AVX-512F).
 //! - [`norm`]: BatchNorm statistics, normalisation and backward; [`maxpool`]: 2x2 max pool;
 //!   [`pointwise`]: ReLU, dropout masks and other element-wise passes.
 
@@ -14,6 +15,7 @@ pub mod im2col;
 pub mod maxpool;
 pub mod norm;
 pub mod pointwise;
+pub mod weight_grad;
 
 use crate::error::{Error, Result};
 use std::prelude::v1::*;

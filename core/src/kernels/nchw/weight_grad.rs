@@ -1,0 +1,206 @@
+//! The weight gradient of a 3x3 "same" convolution (stride 1, pad 1) read straight from the
+//! image, on AVX-512F: dW\[m\]\[k\] (+)= sum_p dY\[m\]\[p\] col\[k\]\[p\], where im2col row
+//! k = (c, ky, kx) is channel c of the input shifted by (ky - 1, kx - 1), zero outside.
+//!
+//! The GEMM route (`conv::conv_weight_grad`) packs col^T, a strided scatter of every im2col
+//! element, and its inner dimension is the image's pixels; here both operands are read where
+//! they lie: a tile of 4 output channels x 6 taps keeps 24 accumulators of 16 pixels each, and
+//! per 16 pixels loads 4 vectors of dY and 6 of the input (shifted; a row's end columns masked,
+//! a zero row for a tap row outside the image). Pixels run in blocks of whole output rows (about
+//! [`BLOCK_PIXELS`]) so that the block's dY stays in L1 while the tap blocks pass over it; each
+//! visit's lanes are summed in a fixed tree and added to dW in block order. The order of
+//! every sum is fixed by the shape, so the bits do not depend on threads; they differ from the
+//! GEMM route's by rounding (tested against the reference in tests/tests/kernels_vs_reference.rs).
+
+use super::ConvShape;
+
+/// Output channels per tile.
+const TILE_M: usize = 4;
+/// Taps (im2col rows) per tile.
+const TILE_K: usize = 6;
+/// Pixels per block, about: whole output rows, at least one. (Paper preset, batch 8, 1 thread:
+/// 1,024 and 4,096 within 2% of each other.)
+pub const BLOCK_PIXELS: usize = 4096;
+
+/// Narrowest output row this kernel takes. Measured against the GEMM route on the paper
+/// preset's backward passes (batch 8, 1 thread, two interleaved rounds, `homnet bench engine`):
+/// faster at 128 and 64 pixels (conv1 21 -> 7 ms, conv2 219 -> 197, conv3 and conv4 60-70 -> 52),
+/// slower at 32 and 16 (conv5 26 -> 30, conv6 48 -> 56, conv7 and conv8 14-15 -> 19-21), where
+/// a row is one or two registers and the per-row setup and per-visit lane sums weigh more.
+pub const MIN_WIDTH: usize = 64;
+
+/// Whether this kernel computes `s`'s weight gradient: 3x3, stride 1, pad 1 ("same" output
+/// size), output rows of whole registers and at least [`MIN_WIDTH`] pixels, channel and tap
+/// counts of whole tiles, and a CPU with AVX-512F.
+pub fn eligible(s: &ConvShape) -> bool {
+    s.stride == 1
+        && s.kh == 3
+        && s.kw == 3
+        && s.pad == 1
+        && s.ow % 16 == 0
+        && s.ow >= MIN_WIDTH
+        && s.m % TILE_M == 0
+        && s.k() % TILE_K == 0
+        && available()
+}
+
+/// True if this machine runs the kernel.
+pub fn available() -> bool {
+    crate::kernels::simd::available(crate::kernels::simd::Isa::Avx512)
+}
+
+/// dW\[M, K\] (+)= dY\[M, P\] col(x)^T for one sample `x` ([C, H, W]); dY is [M, OH * OW].
+///
+/// # Panics
+/// If `s` is not [`eligible`] or a slice is short.
+pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], accumulate: bool) {
+    assert!(eligible(s), "weight_grad: shape not eligible or no AVX-512F");
+    assert!(x.len() >= s.c * s.h * s.w && dy.len() >= s.m * s.pixels() && dw.len() >= s.m * s.k());
+    if !accumulate {
+        dw[..s.m * s.k()].fill(0.0);
+    }
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: AVX-512F is available (eligible) and the slices hold the shape (asserted).
+    unsafe {
+        avx512::weight_grad(s, x, dy, dw)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{ConvShape, BLOCK_PIXELS, TILE_K, TILE_M};
+    use core::arch::x86_64::*;
+    use std::prelude::v1::*;
+
+    /// The 16 lanes' sum as a fixed pairwise tree.
+    #[inline]
+    fn lane_sum(l: &[f32; 16]) -> f32 {
+        let h: [f32; 8] = core::array::from_fn(|i| l[i] + l[i + 8]);
+        let q: [f32; 4] = core::array::from_fn(|i| h[i] + h[i + 4]);
+        (q[0] + q[2]) + (q[1] + q[3])
+    }
+
+    /// One tile visit's sums: 4 output channels at `dyp` (dY rows `p` apart, starting at the
+    /// block's first output row) x the 6 taps whose input rows for output row r of the block start
+    /// at `rows[r]` (already shifted by the tap's kx - 1), over all pixels of those rows; each
+    /// accumulator's lanes are summed (a fixed tree) and added to `out[i * k + t]`. A tile's taps start at a
+    /// multiple of 6, so tap t has kx = t % 3: taps 0 and 3 skip lane 0 of a row's first 16
+    /// pixels (column -1), taps 2 and 5 lane 15 of its last (column w).
+    ///
+    ///
+    /// # Safety
+    /// AVX-512F present; every row pointer valid for its row's reads (w pixels from column -1, the
+    /// masks dropping the columns outside), dY valid for 4 rows of `rows.len() * w` pixels at
+    /// stride `p`, `out` for 4 rows of 6 at stride `k`.
+    #[inline(never)]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn tile(dyp: *const f32, p: usize, w: usize, rows: &[[*const f32; TILE_K]], out: *mut f32, k: usize) {
+        let vecs = w / 16;
+        let z = _mm512_setzero_ps();
+        let (mut a00, mut a01, mut a02, mut a03, mut a04, mut a05) = (z, z, z, z, z, z);
+        let (mut a10, mut a11, mut a12, mut a13, mut a14, mut a15) = (z, z, z, z, z, z);
+        let (mut a20, mut a21, mut a22, mut a23, mut a24, mut a25) = (z, z, z, z, z, z);
+        let (mut a30, mut a31, mut a32, mut a33, mut a34, mut a35) = (z, z, z, z, z, z);
+        // SAFETY: as the caller guarantees.
+        unsafe {
+            for (r, at) in rows.iter().enumerate() {
+                let dr = dyp.add(r * w);
+                for v in 0..vecs {
+                    let ox = 16 * v;
+                    let left: __mmask16 = if v == 0 { 0xFFFE } else { 0xFFFF };
+                    let right: __mmask16 = if v + 1 == vecs { 0x7FFF } else { 0xFFFF };
+                    let d0 = _mm512_loadu_ps(dr.add(ox));
+                    let d1 = _mm512_loadu_ps(dr.add(p + ox));
+                    let d2 = _mm512_loadu_ps(dr.add(2 * p + ox));
+                    let d3 = _mm512_loadu_ps(dr.add(3 * p + ox));
+                    macro_rules! tap {
+                        ($x:expr, $c0:ident, $c1:ident, $c2:ident, $c3:ident) => {{
+                            let xv = $x;
+                            $c0 = _mm512_fmadd_ps(d0, xv, $c0);
+                            $c1 = _mm512_fmadd_ps(d1, xv, $c1);
+                            $c2 = _mm512_fmadd_ps(d2, xv, $c2);
+                            $c3 = _mm512_fmadd_ps(d3, xv, $c3);
+                        }};
+                    }
+                    tap!(_mm512_maskz_loadu_ps(left, at[0].wrapping_add(ox)), a00, a10, a20, a30);
+                    tap!(_mm512_loadu_ps(at[1].wrapping_add(ox)), a01, a11, a21, a31);
+                    tap!(_mm512_maskz_loadu_ps(right, at[2].wrapping_add(ox)), a02, a12, a22, a32);
+                    tap!(_mm512_maskz_loadu_ps(left, at[3].wrapping_add(ox)), a03, a13, a23, a33);
+                    tap!(_mm512_loadu_ps(at[4].wrapping_add(ox)), a04, a14, a24, a34);
+                    tap!(_mm512_maskz_loadu_ps(right, at[5].wrapping_add(ox)), a05, a15, a25, a35);
+                }
+            }
+            // The lanes go through memory and are summed there: `_mm512_reduce_add_ps` would
+            // use 256-bit VEX additions, which limit its inputs, and so all 24 accumulators, to
+            // the 16 registers VEX can name (the loop then spilled 150 times).
+            let sums = [
+                [a00, a01, a02, a03, a04, a05],
+                [a10, a11, a12, a13, a14, a15],
+                [a20, a21, a22, a23, a24, a25],
+                [a30, a31, a32, a33, a34, a35],
+            ];
+            let mut lanes = [[[0.0f32; 16]; TILE_K]; TILE_M];
+            for (li, si) in lanes.iter_mut().zip(&sums) {
+                for (l, &a) in li.iter_mut().zip(si) {
+                    _mm512_storeu_ps(l.as_mut_ptr(), a);
+                }
+            }
+            for (i, li) in lanes.iter().enumerate() {
+                for (t, l) in li.iter().enumerate() {
+                    *out.add(i * k + t) += lane_sum(l);
+                }
+            }
+        }
+    }
+
+    /// # Safety
+    /// AVX-512F present; `s` eligible; the slices hold the shape; dW already holds what the sums
+    /// are added to.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32]) {
+        let (k, p, w, h) = (s.k(), s.pixels(), s.w, s.h as isize);
+        // The row a tap reads outside the image (w + 2 zeros: columns -1 .. w).
+        let zero = vec![0.0f32; w + 2];
+        let rows_per_block = (BLOCK_PIXELS / w).max(1);
+        let blocks_k = k / TILE_K;
+        // rows[kb][r]: where each tap of tap block kb (channel c, row offset ky - 1, column
+        // offset kx - 1 = t % 3 - 1) reads output row r of the pixel block: its input row, or
+        // the zero row.
+        let mut rows = vec![[zero.as_ptr(); TILE_K]; blocks_k * rows_per_block];
+        for oy0 in (0..s.oh).step_by(rows_per_block) {
+            let n = (oy0 + rows_per_block).min(s.oh) - oy0;
+            for (kb, block) in rows.chunks_mut(rows_per_block).enumerate() {
+                for (r, at) in block[..n].iter_mut().enumerate() {
+                    for (t, a) in at.iter_mut().enumerate() {
+                        let (c, tap) = ((kb * TILE_K + t) / 9, (kb * TILE_K + t) % 9);
+                        let iy = (oy0 + r) as isize + (tap / 3) as isize - 1;
+                        let row = if iy >= 0 && iy < h {
+                            x.as_ptr().wrapping_add((c * s.h + iy as usize) * w)
+                        } else {
+                            zero.as_ptr().wrapping_add(1)
+                        };
+                        *a = row.wrapping_add(t % 3).wrapping_sub(1);
+                    }
+                }
+            }
+            // Output channels outermost: their block of dY stays in L1 while the tap blocks pass.
+            for m0 in (0..s.m).step_by(TILE_M) {
+                for kb in 0..blocks_k {
+                    // SAFETY: dY rows m0..m0+4 from output row oy0 hold n w pixels; dW rows
+                    // m0..m0+4 at columns kb*6..kb*6+6 lie inside dw; the row pointers are the
+                    // image's rows or `zero`, shifted by one column at most either way.
+                    unsafe {
+                        tile(
+                            dy.as_ptr().add(m0 * p + oy0 * w),
+                            p,
+                            w,
+                            &rows[kb * rows_per_block..][..n],
+                            dw.as_mut_ptr().add(m0 * k + kb * TILE_K),
+                            k,
+                        )
+                    };
+                }
+            }
+        }
+    }
+}
