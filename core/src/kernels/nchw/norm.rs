@@ -6,8 +6,19 @@ use super::{pointwise, ElemGrad};
 use crate::kernels::par;
 use std::prelude::v1::*;
 
-/// (sum x, sum x^2) in f64 with 8 independent lanes.
+/// (sum x, sum x^2) in f64 with 8 independent lanes (with AVX2 intrinsics where the CPU has
+/// them: the same operations in the same order, so the same bits; the compiler left the plain
+/// loop scalar).
 fn sum_sumsq(v: &[f32]) -> (f64, f64) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+        // SAFETY: AVX2 is available.
+        return unsafe { avx2::sum_sumsq(v) };
+    }
+    sum_sumsq_body(v)
+}
+
+fn sum_sumsq_body(v: &[f32]) -> (f64, f64) {
     let (mut s, mut q) = ([0.0f64; 8], [0.0f64; 8]);
     let mut it = v.chunks_exact(8);
     for c in &mut it {
@@ -25,8 +36,93 @@ fn sum_sumsq(v: &[f32]) -> (f64, f64) {
     (ts + s.iter().sum::<f64>(), tq + q.iter().sum::<f64>())
 }
 
-/// (sum dy, sum dy * x) in f64 with 8 independent lanes.
+/// (sum dy, sum dy * x) in f64 with 8 independent lanes (on AVX2 as [`sum_sumsq`]).
 fn sum_dot(dy: &[f32], x: &[f32]) -> (f64, f64) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+        // SAFETY: AVX2 is available.
+        return unsafe { avx2::sum_dot(dy, x) };
+    }
+    sum_dot_body(dy, x)
+}
+
+/// The two reductions with 8 f64 lanes as two 4-lane registers each: lane i of the plain loop
+/// is lane i % 4 of register i / 4, and every addition and multiplication is the plain loop's
+/// (no fused multiply-add), so the results are the same bits.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use core::arch::x86_64::*;
+
+    /// Lanes and remainder folded as the plain loop folds them.
+    #[inline(always)]
+    fn finish(lo: __m256d, hi: __m256d, tail: f64) -> f64 {
+        let mut l = [0.0f64; 8];
+        // SAFETY: `l` holds 8 f64, two registers' worth.
+        unsafe {
+            _mm256_storeu_pd(l.as_mut_ptr(), lo);
+            _mm256_storeu_pd(l.as_mut_ptr().add(4), hi);
+        }
+        tail + l.iter().sum::<f64>()
+    }
+
+    /// # Safety
+    /// AVX2 present.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn sum_sumsq(v: &[f32]) -> (f64, f64) {
+        let (mut s0, mut s1, mut q0, mut q1) =
+            (_mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd());
+        let mut it = v.chunks_exact(8);
+        for c in &mut it {
+            // SAFETY: `c` holds 8 floats.
+            unsafe {
+                let x = _mm256_loadu_ps(c.as_ptr());
+                let (a, b) = (_mm256_cvtps_pd(_mm256_castps256_ps128(x)), _mm256_cvtps_pd(_mm256_extractf128_ps(x, 1)));
+                s0 = _mm256_add_pd(s0, a);
+                s1 = _mm256_add_pd(s1, b);
+                q0 = _mm256_add_pd(q0, _mm256_mul_pd(a, a));
+                q1 = _mm256_add_pd(q1, _mm256_mul_pd(b, b));
+            }
+        }
+        let (mut ts, mut tq) = (0.0, 0.0);
+        for &x in it.remainder() {
+            ts += x as f64;
+            tq += x as f64 * x as f64;
+        }
+        (finish(s0, s1, ts), finish(q0, q1, tq))
+    }
+
+    /// # Safety
+    /// AVX2 present.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn sum_dot(dy: &[f32], x: &[f32]) -> (f64, f64) {
+        let (mut s0, mut s1, mut d0, mut d1) =
+            (_mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd());
+        let mut ig = dy.chunks_exact(8);
+        let mut ix = x.chunks_exact(8);
+        for (g, v) in (&mut ig).zip(&mut ix) {
+            // SAFETY: `g` and `v` hold 8 floats each.
+            unsafe {
+                let (gv, xv) = (_mm256_loadu_ps(g.as_ptr()), _mm256_loadu_ps(v.as_ptr()));
+                let (g0, g1) =
+                    (_mm256_cvtps_pd(_mm256_castps256_ps128(gv)), _mm256_cvtps_pd(_mm256_extractf128_ps(gv, 1)));
+                let (x0, x1) =
+                    (_mm256_cvtps_pd(_mm256_castps256_ps128(xv)), _mm256_cvtps_pd(_mm256_extractf128_ps(xv, 1)));
+                s0 = _mm256_add_pd(s0, g0);
+                s1 = _mm256_add_pd(s1, g1);
+                d0 = _mm256_add_pd(d0, _mm256_mul_pd(g0, x0));
+                d1 = _mm256_add_pd(d1, _mm256_mul_pd(g1, x1));
+            }
+        }
+        let (mut ts, mut td) = (0.0, 0.0);
+        for (&g, &v) in ig.remainder().iter().zip(ix.remainder()) {
+            ts += g as f64;
+            td += g as f64 * v as f64;
+        }
+        (finish(s0, s1, ts), finish(d0, d1, td))
+    }
+}
+
+fn sum_dot_body(dy: &[f32], x: &[f32]) -> (f64, f64) {
     let (mut s, mut d) = ([0.0f64; 8], [0.0f64; 8]);
     let mut ig = dy.chunks_exact(8);
     let mut ix = x.chunks_exact(8);
@@ -99,11 +195,28 @@ pub fn batchnorm_apply(
     let (scale, shift) = affine(c, mean, var, gamma, beta, eps);
     par::for_each_chunk_mut(y, hw, |plane, yp| {
         let ch = plane % c;
-        let (a, b) = (scale[ch], shift[ch]);
-        for (o, &v) in yp.iter_mut().zip(&x[plane * hw..(plane + 1) * hw]) {
-            *o = v * a + b;
+        let xp = &x[plane * hw..(plane + 1) * hw];
+        #[cfg(target_arch = "x86_64")]
+        if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+            // SAFETY: AVX2 is available.
+            return unsafe { scale_shift_avx2(xp, scale[ch], shift[ch], yp) };
         }
+        scale_shift(xp, scale[ch], shift[ch], yp)
     });
+}
+
+/// y = x a + b (a multiply, then an add: never fused, so the AVX2 build gives the same bits).
+#[inline(always)]
+fn scale_shift(x: &[f32], a: f32, b: f32, y: &mut [f32]) {
+    for (o, &v) in y.iter_mut().zip(x) {
+        *o = v * a + b;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn scale_shift_avx2(x: &[f32], a: f32, b: f32, y: &mut [f32]) {
+    scale_shift(x, a, b, y)
 }
 
 fn affine(c: usize, mean: &[f32], var: &[f32], gamma: &[f32], beta: &[f32], eps: f32) -> (Vec<f32>, Vec<f32>) {
@@ -235,4 +348,29 @@ fn backward_coefficients(
         }
     }
     coef
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// The AVX2 reductions are the plain loops' operations in the plain loops' order: the same
+    /// bits, remainders included.
+    #[test]
+    fn avx2_reductions_equal_the_plain_loops_bit_for_bit() {
+        if !crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+            return;
+        }
+        let mut rng = Rng::new(9);
+        for len in [0, 1, 7, 8, 9, 63, 1000, 4099] {
+            let x: Vec<f32> = (0..len).map(|_| rng.range(-3.0, 3.0)).collect();
+            let g: Vec<f32> = (0..len).map(|_| rng.range(-1.0, 1.0)).collect();
+            // SAFETY: AVX2 is available (checked above).
+            let (a, b) = unsafe { (avx2::sum_sumsq(&x), avx2::sum_dot(&g, &x)) };
+            let (pa, pb) = (sum_sumsq_body(&x), sum_dot_body(&g, &x));
+            assert_eq!((a.0.to_bits(), a.1.to_bits()), (pa.0.to_bits(), pa.1.to_bits()), "sum_sumsq, {len}");
+            assert_eq!((b.0.to_bits(), b.1.to_bits()), (pb.0.to_bits(), pb.1.to_bits()), "sum_dot, {len}");
+        }
+    }
 }
