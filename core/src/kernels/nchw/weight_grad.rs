@@ -7,7 +7,7 @@
 //! they lie: a tile of 4 output channels x 6 taps keeps 24 accumulators of 16 pixels each, and
 //! per 16 pixels loads 4 vectors of dY and 6 of the input (shifted; a row's end columns masked,
 //! a zero row for a tap row outside the image). Pixels run in blocks of whole output rows (about
-//! [`BLOCK_PIXELS`]) so that the block's dY stays in L1 while the tap blocks pass over it; each
+//! [`BLOCK_PIXELS`]) so that the block's dY stays in cache while the tap blocks pass over it; each
 //! visit's lanes are summed in a fixed tree and added to dW in block order. The order of
 //! every sum is fixed by the shape, so the bits do not depend on threads; they differ from the
 //! GEMM route's by rounding (tested against the reference in tests/tests/kernels_vs_reference.rs).
@@ -23,10 +23,12 @@ const TILE_K: usize = 6;
 pub const BLOCK_PIXELS: usize = 4096;
 
 /// Narrowest output row this kernel takes. Measured against the GEMM route on the paper
-/// preset's backward passes (batch 8, 1 thread, two interleaved rounds, `homnet bench engine`):
-/// faster at 128 and 64 pixels (conv1 21 -> 7 ms, conv2 219 -> 197, conv3 and conv4 60-70 -> 52),
-/// slower at 32 and 16 (conv5 26 -> 30, conv6 48 -> 56, conv7 and conv8 14-15 -> 19-21), where
-/// a row is one or two registers and the per-row setup and per-visit lane sums weigh more.
+/// preset's backward passes with the kernel on every width (batch 8, 1 thread, two interleaved
+/// rounds of `homnet bench engine`, raw docs/bench/engine-paper-b8-1t-2026-12-16-wgrad-*.jsonl):
+/// faster at 128 and 64 pixels (conv1 21 -> 7 ms, conv2 216-222 -> 195-199, conv3 and conv4
+/// 60-70 -> 51-52), slower at 32 and 16 (conv5 26 -> 30, conv6 48-49 -> 56, conv7 and conv8
+/// 14-15 -> 19-21), where a row is one or two registers and the per-row setup and per-visit lane
+/// sums weigh more.
 pub const MIN_WIDTH: usize = 64;
 
 /// Whether this kernel computes `s`'s weight gradient: 3x3, stride 1, pad 1 ("same" output
