@@ -229,6 +229,21 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
         json!({"bench": "peak", "isa": crate::peak::Isa::detect().name(), "threads": threads, "gflops": round(peak), "gemm_backend": format!("{:?}", gemm::backend())}),
     );
 
+    // Which kernel each conv's weight gradient runs on this CPU (the GEMM for everything else).
+    let mut wgrad = Vec::new();
+    let (mut side, mut cin) = (cfg.input, 2);
+    for (i, &cout) in cfg.convs.iter().enumerate() {
+        let s = homnet_core::kernels::nchw::ConvShape::new(batch, cin, side, side, cout, 3, 3, 1, 1)?;
+        wgrad.push(if homnet_core::kernels::nchw::weight_grad::eligible(&s) { "direct" } else { "gemm" });
+        if cfg.pool_after.contains(&(i + 1)) {
+            side /= 2;
+        }
+        cin = cout;
+    }
+    emit(
+        json!({"bench": "train_kernels", "gemm_backend": format!("{:?}", gemm::backend()), "conv_weight_grad": wgrad}),
+    );
+
     // Per-layer forward and backward, median over `reps` profiled steps.
     let mut fwd_times: Vec<Vec<f64>> = Vec::new();
     let mut bwd_times: Vec<Vec<f64>> = Vec::new();

@@ -137,8 +137,8 @@ pub fn mul_mask(x: &[f32], mask: &[f32], y: &mut [f32]) {
 #[cfg(all(test, target_arch = "x86_64"))]
 mod wide_tests {
     use super::*;
-    use std::prelude::v1::*;
     use crate::rng::Rng;
+    use std::prelude::v1::*;
 
     /// The AVX2 builds of the element-wise loops give the plain builds' bits (a multiply-add
     /// formula, as BatchNorm's backward uses).
