@@ -8,7 +8,7 @@
 //! per 16 pixels loads 4 vectors of dY and 6 of the input (shifted; a row's end columns masked,
 //! a zero row for a tap row outside the image). Pixels run in blocks of whole output rows (about
 //! [`BLOCK_PIXELS`]) so that the block's dY stays in cache while the tap blocks pass over it; each
-//! visit's lanes are summed in a fixed tree and added to dW in block order. The order of
+//! visit's lanes are summed in a fixed shuffle tree and added to dW in block order. The order of
 //! every sum is fixed by the shape, so the bits do not depend on threads; they differ from the
 //! GEMM route's by rounding (tested against the reference in tests/tests/kernels_vs_reference.rs).
 
@@ -18,9 +18,10 @@ use super::ConvShape;
 const TILE_M: usize = 4;
 /// Taps (im2col rows) per tile.
 const TILE_K: usize = 6;
-/// Pixels per block, about: whole output rows, at least one. (Paper preset, batch 8, 1 thread:
-/// 1,024 and 4,096 within 2% of each other.)
-pub const BLOCK_PIXELS: usize = 4096;
+/// Pixels per block, about: whole output rows, at least one. (Paper preset, batch 8, 1 thread,
+/// two rounds, with the shuffle-tree lane sums: conv2's backward 182-193 ms at 1,024 against
+/// 188-203 at 4,096; raw docs/bench/engine-paper-b8-1t-2026-12-16-wgrad2-*.jsonl.)
+pub const BLOCK_PIXELS: usize = 1024;
 
 /// Narrowest output row this kernel takes. Measured against the GEMM route on the paper
 /// preset's backward passes with the kernel on every width (batch 8, 1 thread, two interleaved
@@ -28,7 +29,9 @@ pub const BLOCK_PIXELS: usize = 4096;
 /// faster at 128 and 64 pixels (conv1 21 -> 7 ms, conv2 216-222 -> 195-199, conv3 and conv4
 /// 60-70 -> 51-52), slower at 32 and 16 (conv5 26 -> 30, conv6 48-49 -> 56, conv7 and conv8
 /// 14-15 -> 19-21), where a row is one or two registers and the per-row setup and per-visit lane
-/// sums weigh more.
+/// sums weigh more. With the lane sums as a shuffle tree (`sum16`) the 32- and 16-pixel rows came
+/// level with the GEMM route (conv5-8 within 1.5 ms of it either way, same runs as
+/// [`BLOCK_PIXELS`]), not faster, so they stay on it.
 pub const MIN_WIDTH: usize = 64;
 
 /// Whether this kernel computes `s`'s weight gradient: 3x3, stride 1, pad 1 ("same" output
@@ -74,18 +77,31 @@ mod avx512 {
     use core::arch::x86_64::*;
     use std::prelude::v1::*;
 
-    /// The 16 lanes' sum as a fixed pairwise tree.
+    /// r\[j\] = the sum of v\[j\]'s 16 lanes, for 16 vectors: pairs interleaved within 128-bit
+    /// lanes and added (twice: 4 partial sums of 4 vectors per 128-bit lane), then 128-bit lanes
+    /// combined across vectors (twice). A fixed order, so fixed bits.
     #[inline]
-    fn lane_sum(l: &[f32; 16]) -> f32 {
-        let h: [f32; 8] = core::array::from_fn(|i| l[i] + l[i + 8]);
-        let q: [f32; 4] = core::array::from_fn(|i| h[i] + h[i + 4]);
-        (q[0] + q[2]) + (q[1] + q[3])
+    #[target_feature(enable = "avx512f")]
+    fn sum16(v: &[__m512; 16]) -> __m512 {
+        let pair = |a: __m512, b: __m512| _mm512_add_ps(_mm512_unpacklo_ps(a, b), _mm512_unpackhi_ps(a, b));
+        let quad = |a: __m512, b: __m512| {
+            let (a, b) = (_mm512_castps_pd(a), _mm512_castps_pd(b));
+            _mm512_add_ps(_mm512_castpd_ps(_mm512_unpacklo_pd(a, b)), _mm512_castpd_ps(_mm512_unpackhi_pd(a, b)))
+        };
+        // Lane k of q[g] (128 bits): partial sums over elements 4k..4k+4 of v[4g..4g+4].
+        let q4 = |g: usize| quad(pair(v[4 * g], v[4 * g + 1]), pair(v[4 * g + 2], v[4 * g + 3]));
+        let q = [q4(0), q4(1), q4(2), q4(3)];
+        // [a0 + a1, a2 + a3, b0 + b1, b2 + b3] by 128-bit lanes.
+        let halves = |a: __m512, b: __m512| {
+            _mm512_add_ps(_mm512_shuffle_f32x4::<0b10_00_10_00>(a, b), _mm512_shuffle_f32x4::<0b11_01_11_01>(a, b))
+        };
+        halves(halves(q[0], q[1]), halves(q[2], q[3]))
     }
 
     /// One tile visit's sums: 4 output channels at `dyp` (dY rows `p` apart, starting at the
     /// block's first output row) x the 6 taps whose input rows for output row r of the block start
     /// at `rows[r]` (already shifted by the tap's kx - 1), over all pixels of those rows; each
-    /// accumulator's lanes are summed (a fixed tree) and added to `out[i * k + t]`. A tile's taps start at a
+    /// accumulator's lanes are summed (`sum16`) and added to `out[i * k + t]`. A tile's taps start at a
     /// multiple of 6, so tap t has kx = t % 3: taps 0 and 3 skip lane 0 of a row's first 16
     /// pixels (column -1), taps 2 and 5 lane 15 of its last (column w).
     ///
@@ -132,24 +148,23 @@ mod avx512 {
                     tap!(_mm512_maskz_loadu_ps(right, at[5].wrapping_add(ox)), a05, a15, a25, a35);
                 }
             }
-            // The lanes go through memory and are summed there: `_mm512_reduce_add_ps` would
-            // use 256-bit VEX additions, which limit its inputs, and so all 24 accumulators, to
-            // the 16 registers VEX can name (the loop then spilled 150 times).
-            let sums = [
-                [a00, a01, a02, a03, a04, a05],
-                [a10, a11, a12, a13, a14, a15],
-                [a20, a21, a22, a23, a24, a25],
-                [a30, a31, a32, a33, a34, a35],
+            // Each accumulator's 16 lanes summed by 512-bit shuffles and additions, 16 and then 8
+            // accumulators at a time (`_mm512_reduce_add_ps` would use 256-bit VEX additions,
+            // which limit its inputs, and so all 24 accumulators, to the 16 registers VEX can
+            // name: the loop then spilled 150 times; a scalar sum per accumulator cost about a
+            // third of a visit on 32-pixel rows).
+            let v = [
+                a00, a01, a02, a03, a04, a05, a10, a11, a12, a13, a14, a15, a20, a21, a22, a23, a24, a25, a30, a31,
+                a32, a33, a34, a35,
             ];
-            let mut lanes = [[[0.0f32; 16]; TILE_K]; TILE_M];
-            for (li, si) in lanes.iter_mut().zip(&sums) {
-                for (l, &a) in li.iter_mut().zip(si) {
-                    _mm512_storeu_ps(l.as_mut_ptr(), a);
-                }
-            }
-            for (i, li) in lanes.iter().enumerate() {
-                for (t, l) in li.iter().enumerate() {
-                    *out.add(i * k + t) += lane_sum(l);
+            let z = _mm512_setzero_ps();
+            let mut sums = [0.0f32; 32];
+            _mm512_storeu_ps(sums.as_mut_ptr(), sum16(&v[..16].try_into().expect("16")));
+            let rest = [v[16], v[17], v[18], v[19], v[20], v[21], v[22], v[23], z, z, z, z, z, z, z, z];
+            _mm512_storeu_ps(sums.as_mut_ptr().add(16), sum16(&rest));
+            for i in 0..TILE_M {
+                for t in 0..TILE_K {
+                    *out.add(i * k + t) += sums[i * TILE_K + t];
                 }
             }
         }
