@@ -151,8 +151,8 @@ mod avx512 {
             // Each accumulator's 16 lanes summed by 512-bit shuffles and additions, 16 and then 8
             // accumulators at a time (`_mm512_reduce_add_ps` would use 256-bit VEX additions,
             // which limit its inputs, and so all 24 accumulators, to the 16 registers VEX can
-            // name: the loop then spilled 150 times; a scalar sum per accumulator cost about a
-            // third of a visit on 32-pixel rows).
+            // name: the loop then spilled 150 times; summed in scalar code, the 24 accumulators
+            // take 360 additions, against 1,536 fused multiply-adds in a visit of a 32 x 32 image).
             let v = [
                 a00, a01, a02, a03, a04, a05, a10, a11, a12, a13, a14, a15, a20, a21, a22, a23, a24, a25, a30, a31,
                 a32, a33, a34, a35,
