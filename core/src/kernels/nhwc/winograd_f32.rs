@@ -50,8 +50,9 @@ pub fn eligible(g: &ConvGeom) -> bool {
 
 /// Floats between the 16 planes of the transformed inputs and of the products beyond their
 /// contents: planes a multiple of 4 KB apart map to the same L1 sets, and the transforms touch
-/// all 16 at once (measured on conv2 of the paper preset: the input transform took 28% of the
-/// layer with planes 16 KB apart).
+/// all 16 at once (on conv2 of the paper preset the planes are 16 KB apart without the gap; a
+/// profile while the kernel was written showed the input transform's share of the layer fall
+/// with it).
 const PLANE_PAD: usize = LANES;
 
 /// True if this machine runs the kernel (the channel kernel's AVX-512F).
