@@ -231,14 +231,9 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
 
     // Which kernel each conv's weight gradient runs on this CPU (the GEMM for everything else).
     let mut wgrad = Vec::new();
-    let (mut side, mut cin) = (cfg.input, 2);
-    for (i, &cout) in cfg.convs.iter().enumerate() {
-        let s = homnet_core::kernels::nchw::ConvShape::new(batch, cin, side, side, cout, 3, 3, 1, 1)?;
+    for g in homnet_core::infer::plan::conv_geometry(&cfg).iter() {
+        let s = homnet_core::kernels::nchw::ConvShape::new(batch, g.cin, g.side, g.side, g.cout, 3, 3, 1, 1)?;
         wgrad.push(if homnet_core::kernels::nchw::weight_grad::eligible(&s) { "direct" } else { "gemm" });
-        if cfg.pool_after.contains(&(i + 1)) {
-            side /= 2;
-        }
-        cin = cout;
     }
     emit(
         json!({"bench": "train_kernels", "gemm_backend": format!("{:?}", gemm::backend()), "conv_weight_grad": wgrad}),

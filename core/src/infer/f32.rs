@@ -442,20 +442,25 @@ fn run(
             }
             _ => None,
         };
+        // Winograd in the fast mode, except in a calibration pass (which records each layer's
+        // maximum through `conv_layer`).
         let winograd = match (kernels, m.winograd_convs.get(li)) {
-            (Kernels::FastFma, Some(Some(wl))) if winograd_f32::available() && wl.cin == g.cin && wl.cout == co => {
+            (Kernels::FastFma, Some(Some(wl)))
+                if !observing
+                    && winograd_f32::available()
+                    && winograd_f32::eligible(g)
+                    && wl.cin == g.cin
+                    && wl.cout == co =>
+            {
                 Some(wl)
             }
             _ => None,
         };
-        match (kernels, fma, observing) {
+        match (kernels, winograd, fma, observing) {
             // The fast mode's Winograd layers: a tile row per work item.
-            (_, _, false) if winograd.is_some() && winograd_f32::eligible(g) => {
-                let wl = winograd.expect("checked");
-                winograd_f32::layer(g, wl, src, dst, cols, rows, PAR_MIN_MACS)
-            }
+            (_, Some(wl), _, _) => winograd_f32::layer(g, wl, src, dst, cols, PAR_MIN_MACS),
             // The reference, and a calibration pass (it records each layer's maximum in order).
-            (Kernels::Reference, _, _) | (_, _, true) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
+            (Kernels::Reference, _, _, _) | (_, _, _, true) => conv_layer(g, src, dst, cols, rows, |cols, n, y| {
                 match (kernels, fma) {
                     (Kernels::Reference, _) => pixels(cols, n, y, false),
                     (_, Some(wl)) => {
@@ -467,11 +472,11 @@ fn run(
                 record(li, y);
             }),
             // The fast kernels: each layer one parallel region, a row pair per work item.
-            (_, Some(wl), false) => conv_layer_split(g, src, dst, cols, rows, PAR_MIN_MACS, |cols, n, y| {
+            (_, None, Some(wl), false) => conv_layer_split(g, src, dst, cols, rows, PAR_MIN_MACS, |cols, n, y| {
                 channels_f32::dots(wl, cols, n, y);
                 y.iter_mut().for_each(|v| *v = v.max(0.0));
             }),
-            (_, None, false) => {
+            (_, None, None, false) => {
                 conv_layer_split(g, src, dst, cols, rows, PAR_MIN_MACS, |cols, n, y| pixels(cols, n, y, true))
             }
         }

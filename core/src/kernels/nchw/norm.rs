@@ -6,138 +6,135 @@ use super::{pointwise, ElemGrad};
 use crate::kernels::par;
 use std::prelude::v1::*;
 
-/// (sum x, sum x^2) in f64 with 8 independent lanes (with AVX2 intrinsics where the CPU has
-/// them: the same operations in the same order, so the same bits; the compiler left the plain
-/// loop scalar).
+/// (sum x, sum x^2) in f64 with 8 independent lanes over the whole chunks of 8, then the rest,
+/// then the lanes in order. The lanes run on AVX2 intrinsics where the CPU has them (the compiler
+/// left the plain loop scalar): the same operations in the same order, so the same bits.
 fn sum_sumsq(v: &[f32]) -> (f64, f64) {
+    let whole = v.len() / 8 * 8;
     #[cfg(target_arch = "x86_64")]
-    if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+    let (s, q) = if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
         // SAFETY: AVX2 is available.
-        return unsafe { avx2::sum_sumsq(v) };
-    }
-    sum_sumsq_body(v)
-}
-
-fn sum_sumsq_body(v: &[f32]) -> (f64, f64) {
-    let (mut s, mut q) = ([0.0f64; 8], [0.0f64; 8]);
-    let mut it = v.chunks_exact(8);
-    for c in &mut it {
-        for i in 0..8 {
-            let x = c[i] as f64;
-            s[i] += x;
-            q[i] += x * x;
-        }
-    }
+        unsafe { avx2::sum_sumsq_lanes(&v[..whole]) }
+    } else {
+        sum_sumsq_lanes(&v[..whole])
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let (s, q) = sum_sumsq_lanes(&v[..whole]);
     let (mut ts, mut tq) = (0.0, 0.0);
-    for &x in it.remainder() {
+    for &x in &v[whole..] {
         ts += x as f64;
         tq += x as f64 * x as f64;
     }
     (ts + s.iter().sum::<f64>(), tq + q.iter().sum::<f64>())
 }
 
-/// (sum dy, sum dy * x) in f64 with 8 independent lanes (on AVX2 as [`sum_sumsq`]).
-fn sum_dot(dy: &[f32], x: &[f32]) -> (f64, f64) {
-    #[cfg(target_arch = "x86_64")]
-    if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
-        // SAFETY: AVX2 is available.
-        return unsafe { avx2::sum_dot(dy, x) };
+/// The 8 lanes of [`sum_sumsq`] over `v` (whole chunks of 8).
+fn sum_sumsq_lanes(v: &[f32]) -> ([f64; 8], [f64; 8]) {
+    let (mut s, mut q) = ([0.0f64; 8], [0.0f64; 8]);
+    for c in v.chunks_exact(8) {
+        for i in 0..8 {
+            let x = c[i] as f64;
+            s[i] += x;
+            q[i] += x * x;
+        }
     }
-    sum_dot_body(dy, x)
+    (s, q)
 }
 
-/// The two reductions with 8 f64 lanes as two 4-lane registers each: lane i of the plain loop
-/// is lane i % 4 of register i / 4, and every addition and multiplication is the plain loop's
-/// (no fused multiply-add), so the results are the same bits.
+/// (sum dy, sum dy * x) in f64 with 8 independent lanes, as [`sum_sumsq`].
+fn sum_dot(dy: &[f32], x: &[f32]) -> (f64, f64) {
+    let whole = dy.len().min(x.len()) / 8 * 8;
+    #[cfg(target_arch = "x86_64")]
+    let (s, d) = if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+        // SAFETY: AVX2 is available.
+        unsafe { avx2::sum_dot_lanes(&dy[..whole], &x[..whole]) }
+    } else {
+        sum_dot_lanes(&dy[..whole], &x[..whole])
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let (s, d) = sum_dot_lanes(&dy[..whole], &x[..whole]);
+    let (mut ts, mut td) = (0.0, 0.0);
+    for (&g, &v) in dy[whole..].iter().zip(&x[whole..]) {
+        ts += g as f64;
+        td += g as f64 * v as f64;
+    }
+    (ts + s.iter().sum::<f64>(), td + d.iter().sum::<f64>())
+}
+
+/// The 8 lanes of [`sum_dot`] over `dy`, `x` (whole chunks of 8).
+fn sum_dot_lanes(dy: &[f32], x: &[f32]) -> ([f64; 8], [f64; 8]) {
+    let (mut s, mut d) = ([0.0f64; 8], [0.0f64; 8]);
+    for (g, v) in dy.chunks_exact(8).zip(x.chunks_exact(8)) {
+        for i in 0..8 {
+            s[i] += g[i] as f64;
+            d[i] += g[i] as f64 * v[i] as f64;
+        }
+    }
+    (s, d)
+}
+
+/// The lanes of the two reductions, 8 f64 lanes as two 4-lane registers each: lane i of the
+/// plain loop is lane i % 4 of register i / 4, and every addition and multiplication is the
+/// plain loop's (no fused multiply-add), so the lanes are the same bits.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use core::arch::x86_64::*;
 
-    /// Lanes and remainder folded as the plain loop folds them.
+    /// The two registers as the plain loop's 8 lanes.
     #[inline(always)]
-    fn finish(lo: __m256d, hi: __m256d, tail: f64) -> f64 {
+    fn lanes(lo: __m256d, hi: __m256d) -> [f64; 8] {
         let mut l = [0.0f64; 8];
         // SAFETY: `l` holds 8 f64, two registers' worth.
         unsafe {
             _mm256_storeu_pd(l.as_mut_ptr(), lo);
             _mm256_storeu_pd(l.as_mut_ptr().add(4), hi);
         }
-        tail + l.iter().sum::<f64>()
+        l
+    }
+
+    /// 8 floats as two registers of 4 f64.
+    #[inline(always)]
+    unsafe fn widen(p: *const f32) -> (__m256d, __m256d) {
+        // SAFETY: the caller passes 8 readable floats; AVX2 is enabled by the callers.
+        unsafe {
+            let v = _mm256_loadu_ps(p);
+            (_mm256_cvtps_pd(_mm256_castps256_ps128(v)), _mm256_cvtps_pd(_mm256_extractf128_ps(v, 1)))
+        }
     }
 
     /// # Safety
     /// AVX2 present.
     #[target_feature(enable = "avx2")]
-    pub unsafe fn sum_sumsq(v: &[f32]) -> (f64, f64) {
+    pub unsafe fn sum_sumsq_lanes(v: &[f32]) -> ([f64; 8], [f64; 8]) {
         let (mut s0, mut s1, mut q0, mut q1) =
             (_mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd());
-        let mut it = v.chunks_exact(8);
-        for c in &mut it {
+        for c in v.chunks_exact(8) {
             // SAFETY: `c` holds 8 floats.
-            unsafe {
-                let x = _mm256_loadu_ps(c.as_ptr());
-                let (a, b) = (_mm256_cvtps_pd(_mm256_castps256_ps128(x)), _mm256_cvtps_pd(_mm256_extractf128_ps(x, 1)));
-                s0 = _mm256_add_pd(s0, a);
-                s1 = _mm256_add_pd(s1, b);
-                q0 = _mm256_add_pd(q0, _mm256_mul_pd(a, a));
-                q1 = _mm256_add_pd(q1, _mm256_mul_pd(b, b));
-            }
+            let (a, b) = unsafe { widen(c.as_ptr()) };
+            s0 = _mm256_add_pd(s0, a);
+            s1 = _mm256_add_pd(s1, b);
+            q0 = _mm256_add_pd(q0, _mm256_mul_pd(a, a));
+            q1 = _mm256_add_pd(q1, _mm256_mul_pd(b, b));
         }
-        let (mut ts, mut tq) = (0.0, 0.0);
-        for &x in it.remainder() {
-            ts += x as f64;
-            tq += x as f64 * x as f64;
-        }
-        (finish(s0, s1, ts), finish(q0, q1, tq))
+        (lanes(s0, s1), lanes(q0, q1))
     }
 
     /// # Safety
     /// AVX2 present.
     #[target_feature(enable = "avx2")]
-    pub unsafe fn sum_dot(dy: &[f32], x: &[f32]) -> (f64, f64) {
+    pub unsafe fn sum_dot_lanes(dy: &[f32], x: &[f32]) -> ([f64; 8], [f64; 8]) {
         let (mut s0, mut s1, mut d0, mut d1) =
             (_mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd());
-        let mut ig = dy.chunks_exact(8);
-        let mut ix = x.chunks_exact(8);
-        for (g, v) in (&mut ig).zip(&mut ix) {
+        for (g, v) in dy.chunks_exact(8).zip(x.chunks_exact(8)) {
             // SAFETY: `g` and `v` hold 8 floats each.
-            unsafe {
-                let (gv, xv) = (_mm256_loadu_ps(g.as_ptr()), _mm256_loadu_ps(v.as_ptr()));
-                let (g0, g1) =
-                    (_mm256_cvtps_pd(_mm256_castps256_ps128(gv)), _mm256_cvtps_pd(_mm256_extractf128_ps(gv, 1)));
-                let (x0, x1) =
-                    (_mm256_cvtps_pd(_mm256_castps256_ps128(xv)), _mm256_cvtps_pd(_mm256_extractf128_ps(xv, 1)));
-                s0 = _mm256_add_pd(s0, g0);
-                s1 = _mm256_add_pd(s1, g1);
-                d0 = _mm256_add_pd(d0, _mm256_mul_pd(g0, x0));
-                d1 = _mm256_add_pd(d1, _mm256_mul_pd(g1, x1));
-            }
+            let ((g0, g1), (x0, x1)) = unsafe { (widen(g.as_ptr()), widen(v.as_ptr())) };
+            s0 = _mm256_add_pd(s0, g0);
+            s1 = _mm256_add_pd(s1, g1);
+            d0 = _mm256_add_pd(d0, _mm256_mul_pd(g0, x0));
+            d1 = _mm256_add_pd(d1, _mm256_mul_pd(g1, x1));
         }
-        let (mut ts, mut td) = (0.0, 0.0);
-        for (&g, &v) in ig.remainder().iter().zip(ix.remainder()) {
-            ts += g as f64;
-            td += g as f64 * v as f64;
-        }
-        (finish(s0, s1, ts), finish(d0, d1, td))
+        (lanes(s0, s1), lanes(d0, d1))
     }
-}
-
-fn sum_dot_body(dy: &[f32], x: &[f32]) -> (f64, f64) {
-    let (mut s, mut d) = ([0.0f64; 8], [0.0f64; 8]);
-    let mut ig = dy.chunks_exact(8);
-    let mut ix = x.chunks_exact(8);
-    for (g, v) in (&mut ig).zip(&mut ix) {
-        for i in 0..8 {
-            s[i] += g[i] as f64;
-            d[i] += g[i] as f64 * v[i] as f64;
-        }
-    }
-    let (mut ts, mut td) = (0.0, 0.0);
-    for (&g, &v) in ig.remainder().iter().zip(ix.remainder()) {
-        ts += g as f64;
-        td += g as f64 * v as f64;
-    }
-    (ts + s.iter().sum::<f64>(), td + d.iter().sum::<f64>())
 }
 
 /// A batch split across processes (data-parallel training): each process holds a share, and
@@ -355,22 +352,22 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
-    /// The AVX2 reductions are the plain loops' operations in the plain loops' order: the same
-    /// bits, remainders included.
+    /// The AVX2 lanes are the plain loops' operations in the plain loops' order: the same bits,
+    /// lane by lane.
     #[test]
     fn avx2_reductions_equal_the_plain_loops_bit_for_bit() {
         if !crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
             return;
         }
+        let bits = |(a, b): ([f64; 8], [f64; 8])| (a.map(f64::to_bits), b.map(f64::to_bits));
         let mut rng = Rng::new(9);
-        for len in [0, 1, 7, 8, 9, 63, 1000, 4099] {
+        for len in [0, 8, 64, 1000, 4096] {
             let x: Vec<f32> = (0..len).map(|_| rng.range(-3.0, 3.0)).collect();
             let g: Vec<f32> = (0..len).map(|_| rng.range(-1.0, 1.0)).collect();
             // SAFETY: AVX2 is available (checked above).
-            let (a, b) = unsafe { (avx2::sum_sumsq(&x), avx2::sum_dot(&g, &x)) };
-            let (pa, pb) = (sum_sumsq_body(&x), sum_dot_body(&g, &x));
-            assert_eq!((a.0.to_bits(), a.1.to_bits()), (pa.0.to_bits(), pa.1.to_bits()), "sum_sumsq, {len}");
-            assert_eq!((b.0.to_bits(), b.1.to_bits()), (pb.0.to_bits(), pb.1.to_bits()), "sum_dot, {len}");
+            let (a, b) = unsafe { (avx2::sum_sumsq_lanes(&x), avx2::sum_dot_lanes(&g, &x)) };
+            assert_eq!(bits(a), bits(sum_sumsq_lanes(&x)), "sum_sumsq, {len}");
+            assert_eq!(bits(b), bits(sum_dot_lanes(&g, &x)), "sum_dot, {len}");
         }
     }
 }

@@ -42,10 +42,10 @@ pub fn eligible(s: &ConvShape) -> bool {
         && s.kh == 3
         && s.kw == 3
         && s.pad == 1
-        && s.ow % 16 == 0
+        && s.ow.is_multiple_of(16)
         && s.ow >= MIN_WIDTH
-        && s.m % TILE_M == 0
-        && s.k() % TILE_K == 0
+        && s.m.is_multiple_of(TILE_M)
+        && s.k().is_multiple_of(TILE_K)
         && available()
 }
 
@@ -104,7 +104,6 @@ mod avx512 {
     /// accumulator's lanes are summed (`sum16`) and added to `out[i * k + t]`. A tile's taps start at a
     /// multiple of 6, so tap t has kx = t % 3: taps 0 and 3 skip lane 0 of a row's first 16
     /// pixels (column -1), taps 2 and 5 lane 15 of its last (column w).
-    ///
     ///
     /// # Safety
     /// AVX-512F present; every row pointer valid for its row's reads (w pixels from column -1, the

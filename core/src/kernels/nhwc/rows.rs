@@ -241,20 +241,23 @@ pub(crate) fn conv_layer_split<T: Copy + Default + PartialOrd + Send + Sync>(
 /// The driver for kernels whose work item is a whole tile row (two output rows) that they
 /// compute themselves (f32 Winograd): `item(y0, slot, out)` fills `out`, the row pair's part of
 /// `dst` (a pooled layer's output row, else the two output rows), using a `cols` slot of
-/// `2 side k_pad` as scratch. Spread over the threads as [`conv_layer_split`] does, with the
-/// same parallel threshold; `rows` only counts the slots (one element per worker).
+/// `2 side k_pad` as scratch (one per worker). Spread over the threads as [`conv_layer_split`]
+/// does, with the same parallel threshold.
 pub(crate) fn conv_layer_tiles<T: Send>(
     g: &ConvGeom,
     dst: &mut [T],
     cols: &mut [T],
-    rows: &mut [T],
     min_parallel_macs: usize,
     item: impl Fn(usize, &mut [T], &mut [T]) + Sync + Send,
 ) {
     let (s, co, kp) = (g.side, g.cout, g.k_pad);
     let (out_per_pair, out_len) = out_rows(g);
     let parallel = s * s * co * kp >= min_parallel_macs;
-    for_each_row_pair(&mut dst[..out_len], out_per_pair, cols, 2 * s * kp, rows, 1, parallel, |y0, c, _, o| {
+    let cols_slot = 2 * s * kp;
+    // The driver lends two slots per item; these items need one, so the second is empty: as
+    // many `()` slots as any plan has workers (`infer::plan::MAX_WORKERS`), which take no memory.
+    let mut none = [(); 256];
+    for_each_row_pair(&mut dst[..out_len], out_per_pair, cols, cols_slot, &mut none, 1, parallel, |y0, c, _, o| {
         item(y0, c, o)
     });
 }

@@ -120,26 +120,16 @@ impl Weights {
 /// One conv layer (+ bias, ReLU, + 2x2 max pool) as Winograd, one tile row (two output rows)
 /// per work item, in chunks of tiles inside it; the layer is one parallel region when it has at
 /// least `min_parallel_macs` direct multiply-adds (the rule the other fast kernels follow).
-/// `cols` holds the plan's column slots (2 side k_pad floats each); `rows` its row slots
-/// (unused, but they count the workers as for the other kernels).
+/// `cols` holds the plan's column slots (2 side k_pad floats each), one per worker.
 ///
 /// # Panics
 /// If the layer is not [`eligible`], the weights are another layer's, or this CPU lacks the kernel.
-#[allow(clippy::too_many_arguments)]
-pub fn layer(
-    g: &ConvGeom,
-    wl: &Weights,
-    src: &[f32],
-    dst: &mut [f32],
-    cols: &mut [f32],
-    rows: &mut [f32],
-    min_parallel_macs: usize,
-) {
+pub fn layer(g: &ConvGeom, wl: &Weights, src: &[f32], dst: &mut [f32], cols: &mut [f32], min_parallel_macs: usize) {
     assert!(eligible(g) && wl.cin == g.cin && wl.cout == g.cout && wl.positions.len() == 16);
     assert!(available(), "winograd_f32 needs AVX-512F");
     assert!(src.len() >= g.side * g.side * g.cin);
     let (cin, co, ct, tiles) = (g.cin, g.cout, chunk_tiles(g), g.side / 2);
-    conv_layer_tiles(g, dst, cols, rows, min_parallel_macs, |y0, slot, out| {
+    conv_layer_tiles(g, dst, cols, min_parallel_macs, |y0, slot, out| {
         let mut t0 = 0;
         while t0 < tiles {
             let nt = (tiles - t0).min(ct);
@@ -380,9 +370,8 @@ mod tests {
         let out_len = g.out_side() * g.out_side() * g.cout;
         let mut dst = vec![f32::NAN; out_len];
         let mut cols = vec![f32::NAN; workers * 2 * g.side * g.k_pad];
-        let mut rows = vec![0.0f32; workers];
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("a 2-thread pool");
-        pool.install(|| layer(g, wl, src, &mut dst, &mut cols, &mut rows, 0));
+        pool.install(|| layer(g, wl, src, &mut dst, &mut cols, 0));
         dst
     }
 

@@ -3,8 +3,10 @@
 //!
 //! Loops, outermost first: N in blocks of `NC`, K in blocks of `KC` (the B block is packed into
 //! NR-wide panels, zero-padded), M in blocks of `MC` (A packed into MR-tall panels, zero-padded),
-//! then the MR x NR register tiles. Full tiles go straight to C; edge tiles are computed into a
-//! local tile and the valid part copied, so no element outside C is touched.
+//! then the MR x NR register tiles. For m <= `MC` (every HomographyNet layer) A is packed once
+//! and each B panel right before its tiles instead (`gemm_small_m`). Full tiles go straight to
+//! C; edge tiles are computed into a local tile and the valid part copied, so no element outside
+//! C is touched.
 //!
 //! Every C element is the sum over k in KC-blocks of increasing k, whatever the position of its
 //! tile: splitting M or N between threads never changes a bit.
