@@ -102,6 +102,38 @@ proptest! {
         assert_close("conv weight grad", &got, &want, tol, tol);
     }
 
+    /// The Winograd routes (3x3 same convs with 16+ channels and rows of a multiple of 32 pixels:
+    /// forward, input gradient, weight gradient) through `conv2d_forward` / `conv2d_backward`,
+    /// against the reference: odd heights, blocks of tiles across rows, accumulation.
+    #[test]
+    fn conv_winograd_routes(n in 1usize..3, c in prop::sample::select(vec![16usize, 21]), h in 1usize..20,
+                            w in prop::sample::select(vec![32usize, 64]), m in prop::sample::select(vec![4usize, 8, 12]),
+                            seed in any::<u64>()) {
+        use homnet_core::kernels::nchw::winograd;
+        let s = ConvShape::new(n, c, h, w, m, 3, 3, 1, 1).unwrap();
+        prop_assert_eq!(winograd::eligible(&s), winograd::available());
+        prop_assert_eq!(conv::route_name(&s, false), if winograd::available() { "winograd" } else { "gemm" });
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, n * c * h * w);
+        let wt = rand_vec(&mut rng, m * s.k());
+        let b = rand_vec(&mut rng, m);
+        let mut want = vec![0.0; n * m * h * w];
+        r::conv2d_forward(&s, &x, &wt, Some(&b), &mut want);
+        let mut got = vec![f32::NAN; want.len()];
+        conv::conv2d_forward(&s, &x, &wt, Some(&b), &mut got);
+        let tol = 2e-5 * (s.k() as f32).sqrt();
+        assert_close("winograd forward", &got, &want, tol, tol);
+        let dy = rand_vec(&mut rng, want.len());
+        let (dx0, dw0) = (rand_vec(&mut rng, x.len()), rand_vec(&mut rng, wt.len()));
+        let (mut dx_r, mut dw_r) = (dx0.clone(), dw0.clone());
+        r::conv2d_backward(&s, &x, &wt, &dy, Some(&mut dx_r), &mut dw_r, None);
+        let (mut dx_f, mut dw_f) = (dx0.clone(), dw0.clone());
+        conv::conv2d_backward(&s, &x, &wt, &dy, Some(GradOut::Accumulate(&mut dx_f)), &mut dw_f, None);
+        assert_close("winograd dx", &dx_f, &dx_r, tol, tol);
+        let tol = 2e-5 * ((n * s.pixels()) as f32).sqrt();
+        assert_close("winograd dw", &dw_f, &dw_r, tol, tol);
+    }
+
     #[test]
     fn conv_forward_and_backward(n in 1usize..4, c in 1usize..5, h in 1usize..11, w in 1usize..11, m in 1usize..7,
                                  kh in 1usize..4, kw in 1usize..4, stride in 1usize..3, pad in 0usize..3,

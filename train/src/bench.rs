@@ -231,13 +231,15 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
 
     // Which kernel each conv's weight gradient runs on this CPU (the GEMM for everything else).
     let mut wgrad = Vec::new();
-    for g in homnet_core::infer::plan::conv_geometry(&cfg).iter() {
+    let (mut fwd, mut dgrad) = (Vec::new(), Vec::new());
+    for (i, g) in homnet_core::infer::plan::conv_geometry(&cfg).iter().enumerate() {
         let s = homnet_core::kernels::nchw::ConvShape::new(batch, g.cin, g.side, g.side, g.cout, 3, 3, 1, 1)?;
-        wgrad.push(if homnet_core::kernels::nchw::weight_grad::eligible(&s) { "direct" } else { "gemm" });
+        wgrad.push(homnet_core::kernels::nchw::conv::weight_grad_route(&s));
+        fwd.push(homnet_core::kernels::nchw::conv::route_name(&s, false));
+        dgrad.push(if i == 0 { "none" } else { homnet_core::kernels::nchw::conv::route_name(&s, true) });
     }
-    emit(
-        json!({"bench": "train_kernels", "gemm_backend": format!("{:?}", gemm::backend()), "conv_weight_grad": wgrad}),
-    );
+    emit(json!({"bench": "train_kernels", "gemm_backend": format!("{:?}", gemm::backend()),
+        "conv_forward": fwd, "conv_input_grad": dgrad, "conv_weight_grad": wgrad}));
 
     // Per-layer forward and backward, median over `reps` profiled steps.
     let mut fwd_times: Vec<Vec<f64>> = Vec::new();

@@ -1,14 +1,18 @@
 //! Fast 2-d convolution as GEMM, parallel over samples (forward) and over fixed chunks of samples
 //! (backward). Same contract as `reference::conv2d_forward` / `conv2d_backward`.
 //!
-//! - Forward: y_n[M, P] = W[M, K] * im2col(x_n)[K, P]. With a SIMD kernel the im2col operand is
+//! - Forward: 3x3 same convs with 16+ channels and rows of a multiple of 32 pixels by Winograd
+//!   F(2x2, 3x3) on AVX-512F (`winograd`; `HOMNET_NO_WINOGRAD` turns it off); otherwise
+//!   y_n[M, P] = W[M, K] * im2col(x_n)[K, P]. With a SIMD kernel the im2col operand is
 //!   packed straight from the image (`im2col::Im2colB`); otherwise it is materialised and the
 //!   portable GEMM runs.
-//! - Weight gradient: dW[M, K] += dY_n[M, P] * im2col(x_n)^T[P, K]: for "same" convolutions with
-//!   rows of whole AVX-512 registers read straight from the image (`weight_grad`), otherwise as
-//!   a GEMM on `im2col::Im2colTB`.
+//! - Weight gradient: dW[M, K] += dY_n[M, P] * im2col(x_n)^T[P, K]: where the forward pass is
+//!   Winograd (and M is a multiple of 4), in its transformed domain (`winograd::weight_grad`);
+//!   else for "same" convolutions with rows of whole AVX-512 registers read straight from the
+//!   image (`weight_grad`); otherwise as a GEMM on `im2col::Im2colTB`.
 //! - Input gradient: for "same" convolutions (stride 1, odd kernel, pad = (k-1)/2) it is itself a
-//!   convolution of dY with the flipped, transposed kernel, run by the forward path; otherwise
+//!   convolution of dY with the flipped, transposed kernel, run by the forward path (Winograd
+//!   included); otherwise
 //!   dcol = W^T dY followed by `col2im`.
 //!
 //! Determinism: every output sample is computed by one task from its own inputs; the weight and
@@ -17,7 +21,7 @@
 
 use super::gemm::{sgemm, sgemm_packed};
 use super::im2col::{col2im, im2col, Im2colB, Im2colTB};
-use super::{weight_grad, ConvShape, GradOut};
+use super::{weight_grad, winograd, ConvShape, GradOut};
 use crate::buffers::Scratch;
 use crate::kernels::par;
 use std::prelude::v1::*;
@@ -78,6 +82,10 @@ fn conv_weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], accumu
         sgemm(s.m, k, p, dy, p, 1, x, 1, p, dw, k, accumulate);
         return;
     }
+    if winograd::weight_grad_eligible(&ConvShape { n: 1, ..*s }) {
+        winograd::weight_grad(&ConvShape { n: 1, ..*s }, x, dy, dw, accumulate, col);
+        return;
+    }
     if weight_grad::eligible(s) {
         weight_grad::weight_grad(s, x, dy, dw, accumulate);
         return;
@@ -102,15 +110,72 @@ pub fn conv2d_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y:
         add_bias(s.pixels(), b, y);
         return;
     }
+    let route = Route::new(s, w);
     par::for_each_chunk_mut_init(
         y,
         out_len,
         || Scratch::new(0),
         |col, n, yn| {
-            conv_gemm(s, &x[n * in_len..(n + 1) * in_len], w, yn, false, col, usize::MAX);
+            route.run(s, &x[n * in_len..(n + 1) * in_len], w, yn, false, col);
             add_bias(s.pixels(), b, yn);
         },
     );
+}
+
+/// How a batch's per-sample convolutions run: Winograd with its transformed weights (computed
+/// once per call), or the GEMM.
+enum Route {
+    Winograd(winograd::Weights),
+    Gemm,
+}
+
+impl Route {
+    /// Winograd where `winograd::eligible` (with `w`, [M, C, KH, KW], transformed), else GEMM.
+    fn new(s: &ConvShape, w: &[f32]) -> Route {
+        let one = ConvShape { n: 1, ..*s };
+        if winograd::eligible(&one) {
+            Route::Winograd(winograd::Weights::new(&one, w))
+        } else {
+            Route::Gemm
+        }
+    }
+
+    /// out[M, P] (+)= conv(x, w) for one sample, in one task.
+    fn run(&self, s: &ConvShape, x: &[f32], w: &[f32], out: &mut [f32], accumulate: bool, col: &mut Scratch) {
+        match self {
+            Route::Winograd(u) => winograd::conv(&ConvShape { n: 1, ..*s }, u, x, out, accumulate, col),
+            Route::Gemm => conv_gemm(s, x, w, out, accumulate, col, usize::MAX),
+        }
+    }
+}
+
+/// The kernel the trainer runs for `s`'s forward pass, or with `input_grad` its input gradient:
+/// `"winograd"` or `"gemm"` (for the bench's kernel report; [`weight_grad_route`] for the third
+/// product).
+pub fn route_name(s: &ConvShape, input_grad: bool) -> &'static str {
+    let t = match input_grad {
+        false => ConvShape { n: 1, ..*s },
+        true if is_same(s) => ConvShape { n: 1, c: s.m, h: s.oh, w: s.ow, m: s.c, ..*s },
+        true => return "gemm",
+    };
+    if winograd::eligible(&t) {
+        "winograd"
+    } else {
+        "gemm"
+    }
+}
+
+/// The kernel of `s`'s weight gradient: `"winograd"`, `"direct"` (`weight_grad`) or `"gemm"`.
+pub fn weight_grad_route(s: &ConvShape) -> &'static str {
+    if is_pointwise(s) {
+        "gemm"
+    } else if winograd::weight_grad_eligible(&ConvShape { n: 1, ..*s }) {
+        "winograd"
+    } else if weight_grad::eligible(s) {
+        "direct"
+    } else {
+        "gemm"
+    }
 }
 
 fn add_bias(p: usize, b: Option<&[f32]>, y: &mut [f32]) {
@@ -163,6 +228,7 @@ pub fn conv2d_backward(
     let wt = if same && dx.is_some() { flip_transpose(s, w) } else { Vec::new() };
     let overwrite = dx.as_ref().is_some_and(|d| d.is_overwrite());
     let ts = ConvShape { n: 1, c: s.m, h: s.oh, w: s.ow, m: s.c, ..*s };
+    let dgrad = if same && dx.is_some() { Route::new(&ts, &wt) } else { Route::Gemm };
 
     let work = |col: &mut Scratch, ci: usize, part: &mut [f32], mut dxc: Option<&mut [f32]>| {
         let (dwp, dbp) = part.split_at_mut(s.m * k);
@@ -176,7 +242,7 @@ pub fn conv2d_backward(
             if let Some(dxc) = dxc.as_deref_mut() {
                 let dxn = &mut dxc[j * in_len..(j + 1) * in_len];
                 if same {
-                    conv_gemm(&ts, dyn_, &wt, dxn, !overwrite, col, usize::MAX);
+                    dgrad.run(&ts, dyn_, &wt, dxn, !overwrite, col);
                 } else if is_pointwise(s) {
                     // dx[C, P] += W^T[C, M] * dY[M, P]
                     sgemm(k, p, s.m, w, 1, k, dyn_, p, 1, dxn, p, !overwrite);

@@ -16,6 +16,7 @@ pub mod maxpool;
 pub mod norm;
 pub mod pointwise;
 pub mod weight_grad;
+pub mod winograd;
 
 use crate::error::{Error, Result};
 use std::prelude::v1::*;

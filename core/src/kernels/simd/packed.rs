@@ -329,6 +329,88 @@ unsafe fn gemm_small_m(
     })
 }
 
+/// The NR (register tile width, columns of one B panel) of `isa`'s micro-kernel: the width of
+/// the panels [`gemm_panels`] takes.
+pub fn panel_width(isa: Isa) -> usize {
+    tile(isa).nr
+}
+
+/// An A matrix packed once, in the layout [`gemm_small_m`] keeps resident (K block t at
+/// `t * m_pad * KC`, MR-row panels of that block's kc each), for a caller that multiplies the
+/// same A by many B (the 16 transformed matrices of a Winograd convolution, per tile block).
+pub struct PackedA {
+    isa: Isa,
+    m: usize,
+    k: usize,
+    m_pad: usize,
+    data: Vec<f32>,
+}
+
+impl PackedA {
+    /// Packs A\[m, k\] (element (i, p) at `a[i * rsa + p * csa]`) for `isa`'s micro-kernel.
+    ///
+    /// # Panics
+    /// If m or k is zero or A is too short for its strides.
+    pub fn new(isa: Isa, m: usize, k: usize, a: &[f32], rsa: usize, csa: usize) -> PackedA {
+        assert!(m > 0 && k > 0 && (m - 1) * rsa + (k - 1) * csa < a.len(), "PackedA: A too short");
+        let mr = tile(isa).mr;
+        let m_pad = m.div_ceil(mr) * mr;
+        let mut data = vec![0.0f32; m_pad * k];
+        for t in 0..k.div_ceil(KC) {
+            let (p0, kc) = (t * KC, (k - t * KC).min(KC));
+            pack_a(a, rsa, csa, 0, m, p0, kc, mr, &mut data[t * m_pad * KC..]);
+        }
+        PackedA { isa, m, k, m_pad, data }
+    }
+
+    /// Rows of A.
+    pub fn rows(&self) -> usize {
+        self.m
+    }
+
+    /// Columns of A (the GEMM's inner dimension).
+    pub fn cols(&self) -> usize {
+        self.k
+    }
+}
+
+/// C\[m, n\] (+)= A * B for an A packed by [`PackedA`] and a B already in panel layout: the
+/// panel of columns `q * nr .. q * nr + nr` (nr = [`panel_width`]) at `b[q * k * nr..]`, its row
+/// p at `p * nr` (columns past n are read but their results dropped). The same sums in the same
+/// order as [`gemm`] (KC blocks of increasing k, accumulated in C), with no packing at all.
+///
+/// # Safety
+/// `pa`'s ISA is available; `b` holds `n.div_ceil(nr) * k * nr` floats; `c` is valid for m rows
+/// of n elements at stride `rsc`; no other thread writes those.
+pub unsafe fn gemm_panels(pa: &PackedA, n: usize, b: &[f32], c: *mut f32, rsc: usize, accumulate: bool) {
+    let (isa, m, k) = (pa.isa, pa.m, pa.k);
+    let Tile { nr, .. } = tile(isa);
+    assert!(b.len() >= n.div_ceil(nr) * k * nr, "gemm_panels: B too short");
+    let mut edge = [0.0f32; 8 * 48];
+    for (q, j0) in (0..n).step_by(nr).enumerate() {
+        let cols = (n - j0).min(nr);
+        for t in 0..k.div_ceil(KC) {
+            let (p0, kc) = (t * KC, (k - t * KC).min(KC));
+            let bp = b[(q * k + p0) * nr..].as_ptr();
+            // SAFETY: columns j0..j0+cols are inside C; the panel rows p0..p0+kc lie inside b.
+            unsafe {
+                column_panel(
+                    isa,
+                    m,
+                    kc,
+                    &pa.data[t * pa.m_pad * KC..],
+                    bp,
+                    c.add(j0),
+                    rsc,
+                    cols,
+                    accumulate || t > 0,
+                    &mut edge,
+                )
+            };
+        }
+    }
+}
+
 /// Runs the micro-kernel down one B panel: rows 0..mc of C (A packed in MR-row panels of kc at
 /// `pa`) times the kc x NR panel at `bp`, into C at `ct` (columns 0..cols valid). Full tiles go
 /// straight to C; edge tiles through `edge`.
