@@ -102,12 +102,12 @@ proptest! {
         assert_close("conv weight grad", &got, &want, tol, tol);
     }
 
-    /// The Winograd routes (3x3 same convs with 16+ channels and rows of a multiple of 32 pixels:
+    /// The Winograd routes (3x3 same convs with 16+ channels and rows of 16 or a multiple of 32 px:
     /// forward, input gradient, weight gradient) through `conv2d_forward` / `conv2d_backward`,
     /// against the reference: odd heights, blocks of tiles across rows, accumulation.
     #[test]
     fn conv_winograd_routes(n in 1usize..3, c in prop::sample::select(vec![16usize, 21]), h in 1usize..20,
-                            w in prop::sample::select(vec![32usize, 64]), m in prop::sample::select(vec![4usize, 8, 12]),
+                            w in prop::sample::select(vec![16usize, 32, 64]), m in prop::sample::select(vec![4usize, 8, 12]),
                             seed in any::<u64>()) {
         use homnet_core::kernels::nchw::winograd;
         let s = ConvShape::new(n, c, h, w, m, 3, 3, 1, 1).unwrap();
@@ -249,7 +249,7 @@ proptest! {
     }
 
     #[test]
-    fn maxpool_forward_backward(planes in 1usize..6, h in 2usize..13, w in 2usize..13, ties in any::<bool>(), seed in any::<u64>()) {
+    fn maxpool_forward_backward(planes in 1usize..6, h in 2usize..13, w in prop_oneof![2usize..13, prop::sample::select(vec![32usize, 64, 96])], ties in any::<bool>(), seed in any::<u64>()) {
         let mut rng = Rng::new(seed);
         // With `ties`, values are drawn from a tiny set so equal maxima are common.
         let x: Vec<f32> = (0..planes * h * w).map(|_| if ties { rng.below(3) as f32 } else { rng.range(-1.0, 1.0) }).collect();

@@ -7,13 +7,13 @@
 //!   packed straight from the image (`im2col::Im2colB`); otherwise it is materialised and the
 //!   portable GEMM runs.
 //! - Weight gradient: dW[M, K] += dY_n[M, P] * im2col(x_n)^T[P, K]: where the forward pass is
-//!   Winograd (and M is a multiple of 4), in its transformed domain (`winograd::weight_grad`);
+//!   Winograd (and M is a multiple of 4), in its transformed domain
+//!   (`winograd::transformed_weight_grad`: the chunks' dU summed, then folded into dW once);
 //!   else for "same" convolutions with rows of whole AVX-512 registers read straight from the
 //!   image (`weight_grad`); otherwise as a GEMM on `im2col::Im2colTB`.
 //! - Input gradient: for "same" convolutions (stride 1, odd kernel, pad = (k-1)/2) it is itself a
 //!   convolution of dY with the flipped, transposed kernel, run by the forward path (Winograd
-//!   included); otherwise
-//!   dcol = W^T dY followed by `col2im`.
+//!   included); otherwise dcol = W^T dY followed by `col2im`.
 //!
 //! Determinism: every output sample is computed by one task from its own inputs; the weight and
 //! bias gradients are summed per chunk of `BWD_CHUNK` samples (a constant) and the chunk partials
@@ -80,10 +80,6 @@ fn conv_weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], accumu
     let (k, p) = (s.k(), s.pixels());
     if is_pointwise(s) {
         sgemm(s.m, k, p, dy, p, 1, x, 1, p, dw, k, accumulate);
-        return;
-    }
-    if winograd::weight_grad_eligible(&ConvShape { n: 1, ..*s }) {
-        winograd::weight_grad(&ConvShape { n: 1, ..*s }, x, dy, dw, accumulate, col);
         return;
     }
     if weight_grad::eligible(s) {
@@ -220,8 +216,12 @@ pub fn conv2d_backward(
     let out_len = s.m * p;
     assert!(x.len() == s.n * in_len && w.len() == s.m * k && dy.len() == s.n * out_len && dw.len() == s.m * k);
     let chunks = s.n.div_ceil(BWD_CHUNK);
-    // partials[ci] = [dw partial (M*K) | db partial (M)]
-    let part_len = s.m * k + s.m;
+    // partials[ci] = [dw partial (M*K; for the Winograd route the transformed dU, M*C*16, folded
+    // into dW once, after the chunks are summed) | db partial (M)]
+    let one = ConvShape { n: 1, ..*s };
+    let transformed = !is_pointwise(s) && winograd::weight_grad_eligible(&one);
+    let wlen = if transformed { s.m * s.c * 16 } else { s.m * k };
+    let part_len = wlen + s.m;
     let mut partials = vec![0.0f32; chunks * part_len];
     // The input gradient of a same conv is the conv of dY with this kernel, [C, M, KH, KW].
     let same = is_same(s);
@@ -231,11 +231,15 @@ pub fn conv2d_backward(
     let dgrad = if same && dx.is_some() { Route::new(&ts, &wt) } else { Route::Gemm };
 
     let work = |col: &mut Scratch, ci: usize, part: &mut [f32], mut dxc: Option<&mut [f32]>| {
-        let (dwp, dbp) = part.split_at_mut(s.m * k);
+        let (dwp, dbp) = part.split_at_mut(wlen);
         for (j, n) in (ci * BWD_CHUNK..((ci + 1) * BWD_CHUNK).min(s.n)).enumerate() {
             let xn = &x[n * in_len..(n + 1) * in_len];
             let dyn_ = &dy[n * out_len..(n + 1) * out_len];
-            conv_weight_grad(s, xn, dyn_, dwp, j > 0, col);
+            if transformed {
+                winograd::transformed_weight_grad(&one, xn, dyn_, dwp, j > 0, col);
+            } else {
+                conv_weight_grad(s, xn, dyn_, dwp, j > 0, col);
+            }
             for (m, row) in dyn_.chunks_exact(p).enumerate() {
                 dbp[m] += sum_f32(row);
             }
@@ -279,11 +283,15 @@ pub fn conv2d_backward(
             *t += *v;
         }
     }
-    for (d, t) in dw.iter_mut().zip(&total[..s.m * k]) {
-        *d += *t;
+    if transformed {
+        winograd::fold_weight_grad(s, &total[..wlen], dw);
+    } else {
+        for (d, t) in dw.iter_mut().zip(&total[..wlen]) {
+            *d += *t;
+        }
     }
     if let Some(db) = db {
-        for (d, t) in db.iter_mut().zip(&total[s.m * k..]) {
+        for (d, t) in db.iter_mut().zip(&total[wlen..]) {
             *d += *t;
         }
     }

@@ -1,6 +1,10 @@
 //! Fast 2x2 stride-2 max pooling, parallel over planes. Same contract as
 //! `reference::maxpool2_forward` / `maxpool2_backward`: `argmax[o]` is the window position
 //! (0..4, row-major: 2*dy + dx) of the chosen input; ties go to the first.
+//!
+//! Rows of a multiple of 32 input pixels run 16 windows at a time on AVX-512F (`avx512`): the
+//! same comparisons in the same order and the same additions, so the same bits as the plain
+//! loops (tested bit for bit).
 
 use super::GradOut;
 use crate::kernels::par;
@@ -17,6 +21,13 @@ pub fn maxpool2_forward(planes: usize, h: usize, w: usize, x: &[f32], y: &mut [f
         for (j, (yp, ap)) in yc.chunks_exact_mut(olen).zip(ac.chunks_exact_mut(olen)).enumerate() {
             let pl = t * PLANES_PER_TASK + j;
             let xp = &x[pl * h * w..(pl + 1) * h * w];
+            #[cfg(target_arch = "x86_64")]
+            if vector_rows(h, w) {
+                // SAFETY: AVX-512F is available (`vector_rows`); the plane slices hold h x w
+                // and oh x ow elements.
+                unsafe { avx512::forward_plane(h, w, xp, yp, ap) };
+                continue;
+            }
             for oy in 0..oh {
                 let r0 = &xp[2 * oy * w..2 * oy * w + w];
                 let r1 = &xp[(2 * oy + 1) * w..(2 * oy + 1) * w + w];
@@ -47,6 +58,13 @@ pub fn maxpool2_backward(planes: usize, h: usize, w: usize, argmax: &[u8], dy: &
         for (j, dxp) in dxc.chunks_exact_mut(h * w).enumerate() {
             let pl = t * PLANES_PER_TASK + j;
             let (ap, gp) = (&argmax[pl * olen..(pl + 1) * olen], &dy[pl * olen..(pl + 1) * olen]);
+            #[cfg(target_arch = "x86_64")]
+            if vector_rows(h, w) {
+                // SAFETY: AVX-512F is available (`vector_rows`); the plane slices hold h x w
+                // and oh x ow elements.
+                unsafe { avx512::backward_plane(h, w, ap, gp, dxp, overwrite) };
+                continue;
+            }
             if overwrite {
                 dxp.fill(0.0);
             }
@@ -58,4 +76,102 @@ pub fn maxpool2_backward(planes: usize, h: usize, w: usize, argmax: &[u8], dy: &
             }
         }
     });
+}
+
+/// True if planes of h x w run on the AVX-512F kernels: even height, rows of a multiple of 32.
+fn vector_rows(h: usize, w: usize) -> bool {
+    h.is_multiple_of(2) && w.is_multiple_of(32) && crate::kernels::simd::available(crate::kernels::simd::Isa::Avx512)
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use core::arch::x86_64::*;
+
+    const EVENS: [i32; 16] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30];
+    const ODDS: [i32; 16] = [1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31];
+    const LOW: [i32; 16] = [0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23];
+    const HIGH: [i32; 16] = [8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31];
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn idx(v: &[i32; 16]) -> __m512i {
+        // SAFETY: 16 i32 are 64 readable bytes.
+        unsafe { _mm512_loadu_si512(v.as_ptr().cast()) }
+    }
+
+    /// One plane's forward pass, 16 windows per step: the window's (a, b / c, d) as even and odd
+    /// columns of its two rows; b > a, d > c, then bottom > top, as in the plain loop.
+    ///
+    /// # Safety
+    /// AVX-512F present; h even, w a multiple of 32; `x` holds h x w, `y` and `argmax` (h/2) x (w/2).
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn forward_plane(h: usize, w: usize, x: &[f32], y: &mut [f32], argmax: &mut [u8]) {
+        let ow = w / 2;
+        let (evens, odds) = (idx(&EVENS), idx(&ODDS));
+        let (one, two, three) = (_mm512_set1_epi32(1), _mm512_set1_epi32(2), _mm512_set1_epi32(3));
+        let zero = _mm512_setzero_si512();
+        // SAFETY (whole body): every load is inside rows 2 oy, 2 oy + 1 of x, every store inside
+        // output row oy.
+        unsafe {
+            for oy in 0..h / 2 {
+                let (r0, r1) = (x.as_ptr().add(2 * oy * w), x.as_ptr().add((2 * oy + 1) * w));
+                for ox in (0..ow).step_by(16) {
+                    let (t0, t1) = (_mm512_loadu_ps(r0.add(2 * ox)), _mm512_loadu_ps(r0.add(2 * ox + 16)));
+                    let (b0, b1) = (_mm512_loadu_ps(r1.add(2 * ox)), _mm512_loadu_ps(r1.add(2 * ox + 16)));
+                    let (a, b) = (_mm512_permutex2var_ps(t0, evens, t1), _mm512_permutex2var_ps(t0, odds, t1));
+                    let (c, d) = (_mm512_permutex2var_ps(b0, evens, b1), _mm512_permutex2var_ps(b0, odds, b1));
+                    let top_b = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(b, a);
+                    let (top, top_i) = (_mm512_mask_blend_ps(top_b, a, b), _mm512_mask_blend_epi32(top_b, zero, one));
+                    let bot_d = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d, c);
+                    let (bot, bot_i) = (_mm512_mask_blend_ps(bot_d, c, d), _mm512_mask_blend_epi32(bot_d, two, three));
+                    let lower = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(bot, top);
+                    let o = oy * ow + ox;
+                    _mm512_storeu_ps(y.as_mut_ptr().add(o), _mm512_mask_blend_ps(lower, top, bot));
+                    let i = _mm512_cvtepi32_epi8(_mm512_mask_blend_epi32(lower, top_i, bot_i));
+                    _mm_storeu_si128(argmax.as_mut_ptr().add(o).cast(), i);
+                }
+            }
+        }
+    }
+
+    /// One plane's backward pass, 16 windows per step: each window's gradient goes to the chosen
+    /// input (a masked addition, so the other inputs keep their bits; with `overwrite` the sum
+    /// starts from +0.0 everywhere, as the plain loop's zero fill).
+    ///
+    /// # Safety
+    /// AVX-512F present; h even, w a multiple of 32; `dx` holds h x w, `argmax` and `dy`
+    /// (h/2) x (w/2).
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn backward_plane(h: usize, w: usize, argmax: &[u8], dy: &[f32], dx: &mut [f32], overwrite: bool) {
+        let ow = w / 2;
+        let (low, high) = (idx(&LOW), idx(&HIGH));
+        let parity = idx(&[0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1]);
+        // SAFETY (whole body): loads of argmax and dy inside output row oy; dx accesses inside
+        // rows 2 oy, 2 oy + 1.
+        unsafe {
+            for oy in 0..h / 2 {
+                for ox in (0..ow).step_by(16) {
+                    let o = oy * ow + ox;
+                    let a = _mm512_cvtepu8_epi32(_mm_loadu_si128(argmax.as_ptr().add(o).cast()));
+                    let g = _mm512_loadu_ps(dy.as_ptr().add(o));
+                    // Lanes 2 j and 2 j + 1 of a row's 32 columns are window j's two inputs there.
+                    let (al, ah) = (_mm512_permutexvar_epi32(low, a), _mm512_permutexvar_epi32(high, a));
+                    let (gl, gh) = (_mm512_permutexvar_ps(low, g), _mm512_permutexvar_ps(high, g));
+                    for r in 0..2 {
+                        // The input at lane l of row r is window position 2 r + l % 2.
+                        let want = _mm512_add_epi32(parity, _mm512_set1_epi32(2 * r as i32));
+                        let (ml, mh) = (_mm512_cmpeq_epi32_mask(al, want), _mm512_cmpeq_epi32_mask(ah, want));
+                        let p = dx.as_mut_ptr().add((2 * oy + r) * w + 2 * ox);
+                        let (base_l, base_h) = if overwrite {
+                            (_mm512_setzero_ps(), _mm512_setzero_ps())
+                        } else {
+                            (_mm512_loadu_ps(p), _mm512_loadu_ps(p.add(16)))
+                        };
+                        _mm512_storeu_ps(p, _mm512_mask_add_ps(base_l, ml, base_l, gl));
+                        _mm512_storeu_ps(p.add(16), _mm512_mask_add_ps(base_h, mh, base_h, gh));
+                    }
+                }
+            }
+        }
+    }
 }

@@ -8,8 +8,8 @@
 //! (`U = G g G^T`, the transformed weights, packed once per call); the output transform
 //! `Y = A^T M A`, stored (or added) into the output rows. A 3x3 conv's 9 multiply-adds per
 //! output pixel and channel pair become 16 per 4 pixels: 2.25x fewer, the transforms being
-//! additions. The transforms run on 16 tiles at once (32 pixels of a row): the image's width must
-//! be a multiple of 32.
+//! additions. The transforms run on 16 tiles at once (32 pixels of a row, or two rows of 16): the
+//! image's width must be 16 or a multiple of 32.
 //!
 //! The weight gradient ([`weight_grad`]) works in the same domain with the 16 positions as the
 //! vector lanes: per tile, the input patch's `B^T d B` and the output gradient's `A dY A^T` (a
@@ -61,14 +61,14 @@ pub fn available() -> bool {
 }
 
 /// Whether this kernel computes `s`: 3x3, stride 1, pad 1, at least [`MIN_CHANNELS`] input
-/// channels, a width that is a multiple of 32, and [`available`].
+/// channels, a width of 16 or a multiple of 32, and [`available`].
 pub fn eligible(s: &ConvShape) -> bool {
     s.kh == 3
         && s.kw == 3
         && s.stride == 1
         && s.pad == 1
         && s.c >= MIN_CHANNELS
-        && s.w.is_multiple_of(32)
+        && (s.w.is_multiple_of(32) || s.w == 16)
         && available()
 }
 
@@ -123,7 +123,9 @@ pub fn conv(s: &ConvShape, u: &Weights, x: &[f32], y: &mut [f32], accumulate: bo
     assert!(eligible(s) && u.m == s.m && u.c == s.c && u.u.len() == 16, "winograd::conv: shape");
     assert!(x.len() >= s.c * s.h * s.w && y.len() >= s.m * s.h * s.w, "winograd::conv: slices");
     let nr = packed::panel_width(Isa::Avx512);
-    let tiles = (s.w / 2) * s.h.div_ceil(2);
+    // Whole vectors of 16 tiles (at 16 px a vector is two tile rows; past the last row, the
+    // tiles read zeros and their outputs are dropped).
+    let tiles = ((s.w / 2) * s.h.div_ceil(2)).next_multiple_of(16);
     let tb = BLOCK_TILES.min(tiles);
     let panels = tb.div_ceil(nr);
     let (v_len, m_len) = (16 * panels * s.c * nr, 16 * s.m * tb);
@@ -170,25 +172,50 @@ pub fn weight_grad_eligible(s: &ConvShape) -> bool {
     eligible(s) && s.m.is_multiple_of(WGRAD_TILE_M)
 }
 
-/// dW\[M, C, 3, 3\] (+)= the weight gradient of one sample: x \[C, H, W\], dY \[M, H, W\].
-/// `scratch` is grown as needed and may be reused across calls.
+/// dW\[M, C, 3, 3\] (+)= the weight gradient of one sample: x \[C, H, W\], dY \[M, H, W\]
+/// ([`transformed_weight_grad`] then [`fold_weight_grad`]). `scratch` is grown as needed and may
+/// be reused across calls.
 ///
 /// # Panics
 /// If `s` is not [`weight_grad_eligible`] or a slice is short.
 pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], accumulate: bool, scratch: &mut Scratch) {
+    let mut du = vec![0.0f32; s.m * s.c * 16];
+    transformed_weight_grad(s, x, dy, &mut du, false, scratch);
+    if !accumulate {
+        dw[..s.m * s.c * 9].fill(0.0);
+    }
+    fold_weight_grad(s, &du, dw);
+}
+
+/// dU\[M, C, 16\] (+)= one sample's weight gradient in the transformed domain: the sum over
+/// tiles of `A dY A^T` times `B^T d B`, position by position (a batch's samples accumulate here;
+/// [`fold_weight_grad`] turns the sum into dW once).
+///
+/// # Panics
+/// If `s` is not [`weight_grad_eligible`] or a slice is short.
+pub fn transformed_weight_grad(
+    s: &ConvShape,
+    x: &[f32],
+    dy: &[f32],
+    du: &mut [f32],
+    accumulate: bool,
+    scratch: &mut Scratch,
+) {
     assert!(weight_grad_eligible(s), "winograd::weight_grad: shape not eligible");
-    assert!(x.len() >= s.c * s.h * s.w && dy.len() >= s.m * s.h * s.w && dw.len() >= s.m * s.c * 9);
+    assert!(x.len() >= s.c * s.h * s.w && dy.len() >= s.m * s.h * s.w && du.len() >= s.m * s.c * 16);
     let tiles = (s.w / 2) * s.h.div_ceil(2);
     let tb = WGRAD_TILES.min(tiles);
-    let (v_len, d_len, u_len) = (s.c * tb * 16, s.m * tb * 16, s.m * s.c * 16);
-    if scratch.len() < v_len + d_len + u_len + 16 {
-        *scratch = Scratch::new(v_len + d_len + u_len + 16);
+    let (v_len, d_len) = (s.c * tb * 16, s.m * tb * 16);
+    if scratch.len() < v_len + d_len + 16 {
+        *scratch = Scratch::new(v_len + d_len + 16);
     }
     let skip = scratch.as_ptr().align_offset(64).min(16);
     let (v, rest) = scratch[skip..].split_at_mut(v_len);
-    let (dm, du) = rest.split_at_mut(d_len);
-    let du = &mut du[..u_len];
-    du.fill(0.0);
+    let dm = &mut rest[..d_len];
+    let du = &mut du[..s.m * s.c * 16];
+    if !accumulate {
+        du.fill(0.0);
+    }
     for t0 in (0..tiles).step_by(tb) {
         let nt = tb.min(tiles - t0);
         #[cfg(target_arch = "x86_64")]
@@ -200,18 +227,22 @@ pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], accumul
             avx512::accumulate_products(s, v, dm, nt, tb, du);
         }
     }
-    // dW[m][c][ky][kx] = sum over (a, b) of G[a][ky] dU[m][c][4 a + b] G[b][kx], in f64.
-    for (g, u) in dw.chunks_exact_mut(9).zip(du.chunks_exact(16)) {
-        for ky in 0..3 {
+}
+
+/// dW\[M, C, 3, 3\] += G^T dU G for the transformed gradient `du` \[M, C, 16\], in f64 (G^T dU
+/// first, then times G).
+pub fn fold_weight_grad(s: &ConvShape, du: &[f32], dw: &mut [f32]) {
+    for (g, u) in dw[..s.m * s.c * 9].chunks_exact_mut(9).zip(du.chunks_exact(16)) {
+        let mut t = [[0.0f64; 4]; 3];
+        for (ky, tk) in t.iter_mut().enumerate() {
+            for (b, tb) in tk.iter_mut().enumerate() {
+                *tb = (0..4).map(|a| G[a][ky] * u[4 * a + b] as f64).sum();
+            }
+        }
+        for (ky, tk) in t.iter().enumerate() {
             for kx in 0..3 {
-                let mut acc = 0.0f64;
-                for a in 0..4 {
-                    for b in 0..4 {
-                        acc += G[a][ky] * G[b][kx] * u[4 * a + b] as f64;
-                    }
-                }
-                let o = &mut g[ky * 3 + kx];
-                *o = if accumulate { *o + acc as f32 } else { acc as f32 };
+                let v: f64 = (0..4).map(|b| tk[b] * G[b][kx]).sum();
+                g[ky * 3 + kx] += v as f32;
             }
         }
     }
@@ -491,6 +522,9 @@ mod avx512 {
     pub unsafe fn input_transform(s: &ConvShape, x: &[f32], t0: usize, nt: usize, panels: usize, v: &mut [f32]) {
         let (w, h, c) = (s.w, s.h, s.c);
         let tx = w / 2;
+        // At 16 px a vector's second 8 tiles are the next tile row: 2 image rows down.
+        let narrow = w == 16;
+        let (second, down) = if narrow { (2 * w, 2) } else { (16, 0) };
         let (evens, odds) = (idx(&EVENS), idx(&ODDS));
         let xi_stride = panels * c * 48;
         let rows = input_rows(s, t0, nt);
@@ -507,20 +541,35 @@ mod avx512 {
                 }
                 for j in (0..nt).step_by(16) {
                     let (ty, tx0) = ((t0 + j) / tx, (t0 + j) % tx);
-                    let left: __mmask16 = if tx0 == 0 { 0xFFFE } else { 0xFFFF };
-                    let right: __mmask16 = if tx0 + 16 == tx { 0x7FFF } else { 0xFFFF };
+                    // Masks of the four loads (columns -1 and w off): l0 and l1 read the even
+                    // and odd columns of the vector's first and second 8 tiles from column
+                    // 2 t - 1, l2 and l3 from 2 t + 1.
+                    let masks: [__mmask16; 4] = if narrow {
+                        [0xFFFE, 0xFFFE, 0x7FFF, 0x7FFF]
+                    } else {
+                        [
+                            if tx0 == 0 { 0xFFFE } else { 0xFFFF },
+                            0xFFFF,
+                            0xFFFF,
+                            if tx0 + 16 == tx { 0x7FFF } else { 0xFFFF },
+                        ]
+                    };
                     // d[i][k]: input row 2 ty - 1 + i, column 2 t - 1 + k of the 16 tiles.
                     let mut d = [[z; 4]; 4];
                     for (i, di) in d.iter_mut().enumerate() {
                         let iy = (2 * ty + i) as isize - 1;
-                        if iy < 0 || iy >= h as isize {
+                        let inside = |r: isize| r >= 0 && r < h as isize;
+                        let (first, later) = (inside(iy), inside(iy + down));
+                        if !first && !later {
                             continue;
                         }
-                        let p = plane.add(iy as usize * w).wrapping_add(2 * tx0).wrapping_sub(1);
-                        let l0 = _mm512_maskz_loadu_ps(left, p);
-                        let l1 = _mm512_loadu_ps(p.wrapping_add(16));
-                        let l2 = _mm512_loadu_ps(p.wrapping_add(2));
-                        let l3 = _mm512_maskz_loadu_ps(right, p.wrapping_add(18));
+                        let (f, l): (__mmask16, __mmask16) =
+                            (if first { 0xFFFF } else { 0 }, if later { 0xFFFF } else { 0 });
+                        let p = plane.wrapping_offset(iy * w as isize).wrapping_add(2 * tx0).wrapping_sub(1);
+                        let l0 = _mm512_maskz_loadu_ps(masks[0] & f, p);
+                        let l1 = _mm512_maskz_loadu_ps(masks[1] & l, p.wrapping_add(second));
+                        let l2 = _mm512_maskz_loadu_ps(masks[2] & f, p.wrapping_add(2));
+                        let l3 = _mm512_maskz_loadu_ps(masks[3] & l, p.wrapping_add(second + 2));
                         di[0] = _mm512_permutex2var_ps(l0, evens, l1);
                         di[1] = _mm512_permutex2var_ps(l0, odds, l1);
                         di[2] = _mm512_permutex2var_ps(l2, evens, l3);
@@ -569,6 +618,9 @@ mod avx512 {
     ) {
         let (w, h) = (s.w, s.h);
         let tx = w / 2;
+        // At 16 px a vector's second 8 tiles are the next tile row: the high half of each
+        // interleaved row goes 2 image rows down instead of 16 columns right.
+        let (second, down) = if w == 16 { (2 * w, 2) } else { (16, 0) };
         let (low, high) = (idx(&LOW), idx(&HIGH));
         let xi_stride = s.m * tb;
         let rows = (2 * (t0 / tx), (2 * ((t0 + nt - 1) / tx) + 2).min(h));
@@ -596,6 +648,7 @@ mod avx512 {
                         if oy >= h {
                             continue;
                         }
+                        let later = oy + down < h;
                         let y0 = _mm512_add_ps(_mm512_add_ps(si[0], si[1]), si[2]);
                         let y1 = _mm512_sub_ps(_mm512_sub_ps(si[1], si[2]), si[3]);
                         let mut lo = _mm512_permutex2var_ps(y0, low, y1);
@@ -603,10 +656,14 @@ mod avx512 {
                         let p = plane.add(oy * w + 2 * tx0);
                         if accumulate {
                             lo = _mm512_add_ps(_mm512_loadu_ps(p), lo);
-                            hi = _mm512_add_ps(_mm512_loadu_ps(p.add(16)), hi);
                         }
                         _mm512_storeu_ps(p, lo);
-                        _mm512_storeu_ps(p.add(16), hi);
+                        if later {
+                            if accumulate {
+                                hi = _mm512_add_ps(_mm512_loadu_ps(p.add(second)), hi);
+                            }
+                            _mm512_storeu_ps(p.add(second), hi);
+                        }
                     }
                 }
             }
@@ -637,7 +694,16 @@ mod tests {
         }
         let mut rng = Rng::new(5);
         let mut scratch = Scratch::new(0);
-        for &(c, h, w, m) in &[(16, 8, 32, 8), (64, 13, 64, 24), (20, 7, 32, 16), (300, 4, 32, 9), (32, 30, 128, 16)] {
+        for &(c, h, w, m) in &[
+            (16, 8, 32, 8),
+            (64, 13, 64, 24),
+            (20, 7, 32, 16),
+            (300, 4, 32, 9),
+            (32, 30, 128, 16),
+            (16, 16, 16, 8),
+            (24, 5, 16, 12),
+            (16, 1, 16, 4),
+        ] {
             let s = shape(c, h, w, m);
             let (x, wt) = (random(c * h * w, &mut rng), random(m * c * 9, &mut rng));
             let mut want = vec![0.0f32; m * h * w];
@@ -665,7 +731,7 @@ mod tests {
         }
         let mut rng = Rng::new(9);
         let mut scratch = Scratch::new(0);
-        for &(c, h, w, m) in &[(16, 8, 32, 8), (64, 13, 64, 24), (20, 7, 32, 16), (17, 30, 128, 4)] {
+        for &(c, h, w, m) in &[(16, 8, 32, 8), (64, 13, 64, 24), (20, 7, 32, 16), (17, 30, 128, 4), (16, 5, 16, 8)] {
             let s = shape(c, h, w, m);
             let (x, dy) = (random(c * h * w, &mut rng), random(m * h * w, &mut rng));
             let mut want = vec![0.0f32; m * c * 9];
@@ -691,6 +757,8 @@ mod tests {
         assert_eq!(eligible(&ok), available());
         assert!(!eligible(&shape(15, 8, 32, 8)));
         assert!(!eligible(&shape(16, 8, 48, 8)));
+        assert!(!eligible(&shape(16, 8, 8, 8)));
+        assert_eq!(eligible(&shape(16, 8, 16, 8)), available());
         assert!(!eligible(&ConvShape::new(1, 16, 8, 32, 8, 3, 3, 2, 1).unwrap()));
         assert!(!eligible(&ConvShape::new(1, 16, 8, 32, 8, 5, 5, 1, 2).unwrap()));
     }
