@@ -40,3 +40,63 @@ pub unsafe fn kernel_8x48(kc: usize, ap: *const f32, bp: *const f32, c: *mut f32
         }
     }
 }
+
+/// The 16 x 16 transpose of `v` (row r = v\[r\]): lane q of the result's row p is lane p of
+/// v\[q\]. Four rounds of 16 shuffles (pairs of floats, pairs of pairs, then 128-bit lanes twice).
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub fn transpose16(v: &[__m512; 16]) -> [__m512; 16] {
+    let z = _mm512_setzero_ps();
+    // t[2i], t[2i+1]: rows 2i and 2i+1 interleaved (low and high pairs of each 128-bit lane).
+    let mut t = [z; 16];
+    for i in 0..8 {
+        t[2 * i] = _mm512_unpacklo_ps(v[2 * i], v[2 * i + 1]);
+        t[2 * i + 1] = _mm512_unpackhi_ps(v[2 * i], v[2 * i + 1]);
+    }
+    // u[4i + e], 128-bit lane L: rows 4i..4i+4 at column 4 L + e.
+    let mut u = [z; 16];
+    for i in 0..4 {
+        let pd = |x: __m512| _mm512_castps_pd(x);
+        let (a, b, c, d) = (pd(t[4 * i]), pd(t[4 * i + 2]), pd(t[4 * i + 1]), pd(t[4 * i + 3]));
+        u[4 * i] = _mm512_castpd_ps(_mm512_unpacklo_pd(a, b));
+        u[4 * i + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a, b));
+        u[4 * i + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(c, d));
+        u[4 * i + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(c, d));
+    }
+    // Row 4 L + e gathers lane L of u[e], u[4 + e], u[8 + e], u[12 + e].
+    let mut out = [z; 16];
+    for e in 0..4 {
+        let x0 = _mm512_shuffle_f32x4::<0b10_00_10_00>(u[e], u[4 + e]);
+        let x1 = _mm512_shuffle_f32x4::<0b11_01_11_01>(u[e], u[4 + e]);
+        let y0 = _mm512_shuffle_f32x4::<0b10_00_10_00>(u[8 + e], u[12 + e]);
+        let y1 = _mm512_shuffle_f32x4::<0b11_01_11_01>(u[8 + e], u[12 + e]);
+        out[e] = _mm512_shuffle_f32x4::<0b10_00_10_00>(x0, y0);
+        out[8 + e] = _mm512_shuffle_f32x4::<0b11_01_11_01>(x0, y0);
+        out[4 + e] = _mm512_shuffle_f32x4::<0b10_00_10_00>(x1, y1);
+        out[12 + e] = _mm512_shuffle_f32x4::<0b11_01_11_01>(x1, y1);
+    }
+    out
+}
+
+/// Packs a transposed block: `dst[p * nr + jj] = src[jj * cs + p]` for p < kc and jj < cols
+/// (whole 16 x 16 blocks only: kc and cols multiples of 16), by 16 x 16 register transposes.
+///
+/// # Safety
+/// AVX-512F present; `src` holds column jj's kc floats at `jj * cs`, `dst` kc rows of nr.
+#[target_feature(enable = "avx512f")]
+pub unsafe fn pack_transposed(src: &[f32], cs: usize, kc: usize, cols: usize, nr: usize, dst: &mut [f32]) {
+    debug_assert!(kc % 16 == 0 && cols % 16 == 0 && cols <= nr);
+    assert!(cols == 0 || kc == 0 || ((cols - 1) * cs + kc <= src.len() && kc * nr <= dst.len()));
+    for j0 in (0..cols).step_by(16) {
+        for p0 in (0..kc).step_by(16) {
+            // SAFETY: column j0 + q's floats p0..p0+16 lie inside src, row p0 + p's columns
+            // j0..j0+16 inside dst (asserted above).
+            unsafe {
+                let v: [__m512; 16] = core::array::from_fn(|q| _mm512_loadu_ps(src.as_ptr().add((j0 + q) * cs + p0)));
+                for (p, row) in transpose16(&v).into_iter().enumerate() {
+                    _mm512_storeu_ps(dst.as_mut_ptr().add((p0 + p) * nr + j0), row);
+                }
+            }
+        }
+    }
+}

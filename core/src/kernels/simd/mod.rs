@@ -18,7 +18,7 @@ pub mod packed;
 #[cfg(target_arch = "x86_64")]
 mod avx2;
 #[cfg(target_arch = "x86_64")]
-mod avx512;
+pub(crate) mod avx512;
 
 /// An instruction set with a micro-kernel here.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -48,8 +48,26 @@ impl PackB for DenseB<'_> {
                 d[cols..].fill(0.0);
             }
         } else {
-            // Column by column: contiguous reads when rs == 1 (a transposed operand).
+            // A transposed operand (rs == 1, each column contiguous) in whole 16 x 16 blocks by
+            // register transposes where the CPU has AVX-512F; the rest below, column by column.
+            let (mut kc0, mut cols0) = (0, 0);
+            #[cfg(target_arch = "x86_64")]
+            if self.rs == 1 && nr.is_multiple_of(16) && super::available(Isa::Avx512) {
+                (kc0, cols0) = (kc - kc % 16, cols - cols % 16);
+                let src = &self.data[j0 * self.cs + p0..];
+                // SAFETY: AVX-512F is available; columns j0.. hold rows p0..p0+kc0 (the source
+                // covers rows 0..k of columns 0..n), dst kc rows of nr.
+                unsafe { super::avx512::pack_transposed(src, self.cs, kc0, cols0, nr, dst) };
+            }
             for jj in 0..nr {
+                if jj < cols0 {
+                    // Rows kc0.. of the transposed columns.
+                    let base = (j0 + jj) * self.cs + p0 * self.rs;
+                    for p in kc0..kc {
+                        dst[p * nr + jj] = self.data[base + p * self.rs];
+                    }
+                    continue;
+                }
                 if jj < cols {
                     let base = (j0 + jj) * self.cs + p0 * self.rs;
                     for p in 0..kc {
@@ -453,6 +471,28 @@ unsafe fn column_panel(
                     }
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A transposed B (columns contiguous) packs to the same panel as its plain copy (rows
+    /// contiguous), element for element: whole 16 x 16 blocks (register transposes on AVX-512F)
+    /// and the remainders.
+    #[test]
+    fn transposed_pack_equals_plain_pack() {
+        let (k, n, nr) = (300, 110, 48);
+        let bt: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.37).sin()).collect(); // column j at j * k
+        let plain: Vec<f32> = (0..k * n).map(|i| bt[(i % n) * k + i / n]).collect(); // row p at p * n
+        let (t, d) = (DenseB { data: &bt, rs: 1, cs: k }, DenseB { data: &plain, rs: n, cs: 1 });
+        for &(p0, kc, j0, cols) in &[(0, 256, 0, 48), (256, 44, 48, 48), (3, 37, 96, 14), (16, 32, 5, 33)] {
+            let (mut a, mut b) = (vec![f32::NAN; kc * nr], vec![f32::NAN; kc * nr]);
+            t.pack(p0, kc, j0, cols, nr, &mut a);
+            d.pack(p0, kc, j0, cols, nr, &mut b);
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "block {p0} {kc} {j0} {cols}");
         }
     }
 }
