@@ -125,10 +125,43 @@ pub fn expect_shape(op: &'static str, got: &[usize], expected: &[usize]) -> Resu
     }
 }
 
+/// The index of the first NaN or infinity in `data`, if any. Blocks of 256 are screened with a
+/// branch-free test that vectorises (exponent bits all ones), and only a flagged block is
+/// searched: a parameter or gradient scan of FC1's 33.5 M floats is a memory pass, not 33.5 M
+/// early-exit comparisons.
+pub fn first_non_finite(data: &[f32]) -> Option<usize> {
+    const EXP: u32 = 0x7f80_0000;
+    for (b, block) in data.chunks(256).enumerate() {
+        if block.iter().fold(false, |bad, v| bad | (v.to_bits() & EXP == EXP)) {
+            return block.iter().position(|v| !v.is_finite()).map(|i| b * 256 + i);
+        }
+    }
+    None
+}
+
 /// Fails with `Error::NonFinite` naming the first NaN/Inf in `data`.
 pub fn check_finite(op: &'static str, what: &'static str, data: &[f32]) -> Result<()> {
-    match data.iter().position(|v| !v.is_finite()) {
+    match first_non_finite(data) {
         None => Ok(()),
         Some(index) => Err(Error::NonFinite { op, what, index, value: data[index] }),
+    }
+}
+
+#[cfg(test)]
+mod first_non_finite_tests {
+    use super::first_non_finite;
+    use std::prelude::v1::*;
+
+    #[test]
+    fn finds_the_first_in_any_block() {
+        let mut v = vec![1.0f32; 1000];
+        assert_eq!(first_non_finite(&v), None);
+        v[700] = f32::NEG_INFINITY;
+        v[900] = f32::NAN;
+        assert_eq!(first_non_finite(&v), Some(700));
+        v[3] = f32::NAN;
+        assert_eq!(first_non_finite(&v), Some(3));
+        assert_eq!(first_non_finite(&[f32::MAX, f32::MIN_POSITIVE, -0.0, f32::MIN]), None);
+        assert_eq!(first_non_finite(&[]), None);
     }
 }

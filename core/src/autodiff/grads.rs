@@ -37,7 +37,7 @@ impl Gradients {
     pub fn check_finite(&self, store: &ParamStore) -> Result<()> {
         for (i, g) in self.params.iter().enumerate() {
             if let Some(g) = g {
-                if let Some(index) = g.data().iter().position(|v| !v.is_finite()) {
+                if let Some(index) = crate::error::first_non_finite(g.data()) {
                     return Err(Error::NonFiniteParam {
                         op: "backward",
                         param: store.name(ParamId(i)).to_string(),

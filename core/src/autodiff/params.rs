@@ -84,7 +84,7 @@ impl ParamStore {
             return Ok(());
         }
         let t = &self.values[id.0];
-        if let Some(index) = t.data().iter().position(|v| !v.is_finite()) {
+        if let Some(index) = crate::error::first_non_finite(t.data()) {
             return Err(Error::NonFiniteParam {
                 op: "ParamStore::check_finite",
                 param: self.names[id.0].clone(),

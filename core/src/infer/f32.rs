@@ -58,7 +58,7 @@ pub struct F32Model {
 fn floats(f: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
     let t = f.expect(name, Dtype::F32, shape)?;
     let v: Vec<f32> = (0..t.len()).map(|i| t.f32_at(i)).collect();
-    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+    if let Some(i) = crate::error::first_non_finite(&v) {
         return Err(Error::InvalidArgument { op: "F32Model", detail: format!("tensor '{name}' has {} at {i}", v[i]) });
     }
     Ok(v)
