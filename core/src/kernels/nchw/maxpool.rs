@@ -85,19 +85,8 @@ fn vector_rows(h: usize, w: usize) -> bool {
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
+    use crate::kernels::simd::avx512::{lanes, EVEN_LANES, INTERLEAVE_HIGH, INTERLEAVE_LOW, ODD_LANES};
     use core::arch::x86_64::*;
-
-    const EVENS: [i32; 16] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30];
-    const ODDS: [i32; 16] = [1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31];
-    const LOW: [i32; 16] = [0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23];
-    const HIGH: [i32; 16] = [8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31];
-
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    fn idx(v: &[i32; 16]) -> __m512i {
-        // SAFETY: 16 i32 are 64 readable bytes.
-        unsafe { _mm512_loadu_si512(v.as_ptr().cast()) }
-    }
 
     /// One plane's forward pass, 16 windows per step: the window's (a, b / c, d) as even and odd
     /// columns of its two rows; b > a, d > c, then bottom > top, as in the plain loop.
@@ -107,7 +96,7 @@ mod avx512 {
     #[target_feature(enable = "avx512f")]
     pub unsafe fn forward_plane(h: usize, w: usize, x: &[f32], y: &mut [f32], argmax: &mut [u8]) {
         let ow = w / 2;
-        let (evens, odds) = (idx(&EVENS), idx(&ODDS));
+        let (evens, odds) = (lanes(&EVEN_LANES), lanes(&ODD_LANES));
         let (one, two, three) = (_mm512_set1_epi32(1), _mm512_set1_epi32(2), _mm512_set1_epi32(3));
         let zero = _mm512_setzero_si512();
         // SAFETY (whole body): every load is inside rows 2 oy, 2 oy + 1 of x, every store inside
@@ -144,8 +133,8 @@ mod avx512 {
     #[target_feature(enable = "avx512f")]
     pub unsafe fn backward_plane(h: usize, w: usize, argmax: &[u8], dy: &[f32], dx: &mut [f32], overwrite: bool) {
         let ow = w / 2;
-        let (low, high) = (idx(&LOW), idx(&HIGH));
-        let parity = idx(&[0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1]);
+        let (low, high) = (lanes(&INTERLEAVE_LOW), lanes(&INTERLEAVE_HIGH));
+        let parity = lanes(&[0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1]);
         // SAFETY (whole body): loads of argmax and dy inside output row oy; dx accesses inside
         // rows 2 oy, 2 oy + 1.
         unsafe {

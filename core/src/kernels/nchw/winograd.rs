@@ -251,22 +251,8 @@ pub fn fold_weight_grad(s: &ConvShape, du: &[f32], dw: &mut [f32]) {
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use super::ConvShape;
+    use crate::kernels::simd::avx512::{lanes, EVEN_LANES, INTERLEAVE_HIGH, INTERLEAVE_LOW, ODD_LANES};
     use core::arch::x86_64::*;
-
-    /// Lanes 0, 2, .., 30 of the pair (a, b): the even columns.
-    const EVENS: [i32; 16] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30];
-    /// Lanes 1, 3, .., 31: the odd columns.
-    const ODDS: [i32; 16] = [1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31];
-    /// a0 b0 a1 b1 .. a7 b7, and a8 b8 .. a15 b15: two vectors' lanes interleaved.
-    const LOW: [i32; 16] = [0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23];
-    const HIGH: [i32; 16] = [8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31];
-
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    fn idx(v: &[i32; 16]) -> __m512i {
-        // SAFETY: 16 i32 are 64 readable bytes.
-        unsafe { _mm512_loadu_si512(v.as_ptr().cast()) }
-    }
 
     /// Lane 4 a + k of the row stage `B^T d` reads rows i1(a) and i2(a) (i1 + s i2), and lane
     /// 4 a + b of the column stage columns i1(b) and i2(b): B^T's rows are d0 - d2, d1 + d2,
@@ -326,8 +312,8 @@ mod avx512 {
     #[target_feature(enable = "avx512f")]
     pub unsafe fn input_patches(s: &ConvShape, x: &[f32], t0: usize, nt: usize, tb: usize, v: &mut [f32]) {
         let (w, h, tiles_x) = (s.w, s.h, s.w / 2);
-        let (r1, r2, rs) = (idx(&ROW_1), idx(&ROW_2), vec(&ROW_SIGN));
-        let (c1, c2, cs) = (idx(&COL_1), idx(&COL_2), vec(&COL_SIGN));
+        let (r1, r2, rs) = (lanes(&ROW_1), lanes(&ROW_2), vec(&ROW_SIGN));
+        let (c1, c2, cs) = (lanes(&COL_1), lanes(&COL_2), vec(&COL_SIGN));
         let rows = input_rows(s, t0, nt);
         // SAFETY (whole body): the masked loads read only columns 0..w of rows 0..h; stores stay
         // inside v (the caller's sizes).
@@ -525,7 +511,7 @@ mod avx512 {
         // At 16 px a vector's second 8 tiles are the next tile row: 2 image rows down.
         let narrow = w == 16;
         let (second, down) = if narrow { (2 * w, 2) } else { (16, 0) };
-        let (evens, odds) = (idx(&EVENS), idx(&ODDS));
+        let (evens, odds) = (lanes(&EVEN_LANES), lanes(&ODD_LANES));
         let xi_stride = panels * c * 48;
         let rows = input_rows(s, t0, nt);
         let z = _mm512_setzero_ps();
@@ -621,7 +607,7 @@ mod avx512 {
         // At 16 px a vector's second 8 tiles are the next tile row: the high half of each
         // interleaved row goes 2 image rows down instead of 16 columns right.
         let (second, down) = if w == 16 { (2 * w, 2) } else { (16, 0) };
-        let (low, high) = (idx(&LOW), idx(&HIGH));
+        let (low, high) = (lanes(&INTERLEAVE_LOW), lanes(&INTERLEAVE_HIGH));
         let xi_stride = s.m * tb;
         let rows = (2 * (t0 / tx), (2 * ((t0 + nt - 1) / tx) + 2).min(h));
         // SAFETY (whole body): loads inside mb's block, stores inside y's rows 0..h.

@@ -4,6 +4,24 @@
 use core::arch::x86_64::*;
 
 const MR: usize = 8;
+
+/// `_mm512_permutex2var_ps` indices over a pair (a, b) of 16-lane vectors (lanes 16.. are b's):
+/// the 16 even lanes of the pair (a0 a2 .. a14 b0 b2 .. b14), i.e. a row's even columns.
+pub const EVEN_LANES: [i32; 16] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30];
+/// The 16 odd lanes of the pair: a row's odd columns.
+pub const ODD_LANES: [i32; 16] = [1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31];
+/// a0 b0 a1 b1 .. a7 b7: the low halves of two vectors interleaved.
+pub const INTERLEAVE_LOW: [i32; 16] = [0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23];
+/// a8 b8 .. a15 b15: the high halves interleaved.
+pub const INTERLEAVE_HIGH: [i32; 16] = [8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31];
+
+/// An index table as a vector.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub fn lanes(v: &[i32; 16]) -> __m512i {
+    // SAFETY: 16 i32 are 64 readable bytes.
+    unsafe { _mm512_loadu_si512(v.as_ptr().cast()) }
+}
 const NR: usize = 48;
 
 /// C[8 x 48] (+)= A panel (kc x 8) * B panel (kc x 48).
