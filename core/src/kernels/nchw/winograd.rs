@@ -1,6 +1,6 @@
 //! Winograd F(2x2, 3x3) for the trainer's 3x3 "same" convolutions (stride 1, pad 1), on
 //! AVX-512F: the forward pass, and the input gradient, which for a same conv is itself such a
-//! convolution (of dY with the flipped, transposed kernel; `conv` builds that kernel).
+//! convolution (of dY with the flipped, transposed kernel, which `conv::conv2d_backward` builds).
 //!
 //! Per sample and per block of [`BLOCK_TILES`] tiles (2 x 2 output pixels each, in row order):
 //! the input transform `V = B^T d B` of every tile's 4 x 4 input patch, per
@@ -14,8 +14,8 @@
 //! The weight gradient ([`weight_grad`]) works in the same domain with the 16 positions as the
 //! vector lanes: per tile, the input patch's `B^T d B` and the output gradient's `A dY A^T` (a
 //! 4 x 4 from 2 x 2) are one vector each, `dU[m][c] += dM[m] * V[c]` is one fused multiply-add
-//! per tile, channel pair and 16 positions (no lane sums), and `dW = G^T dU G` is taken once per
-//! sample.
+//! per tile, channel pair and 16 positions (no lane sums); the batch's dU is summed and
+//! `dW = G^T dU G` taken once per backward call ([`fold_weight_grad`]).
 //!
 //! Every sum's order is fixed by the shape, so the bits do not depend on threads (each sample is
 //! one task's). They differ from the GEMM route's by rounding: the transforms add inputs before
@@ -26,8 +26,9 @@ use crate::buffers::Scratch;
 use crate::kernels::simd::{self, packed, Isa};
 use std::prelude::v1::*;
 
-/// Tiles per block (whole GEMM panels of 48): the block's transformed input and products
-/// (16 x channels x tiles floats each; 768 KB apiece for 64 channels at 192) stay in L2.
+/// Tiles per block (one GEMM panel of 48 columns): the block's transformed input and products
+/// (16 x channels x 48 floats each, 192 KB apiece for 64 channels) stay in L2 beside the 16
+/// packed weight matrices.
 pub const BLOCK_TILES: usize = 48;
 
 /// Fewest input channels the kernel takes: the GEMMs' inner dimension (conv1's 2 channels

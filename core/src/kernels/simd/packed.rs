@@ -353,7 +353,7 @@ pub fn panel_width(isa: Isa) -> usize {
     tile(isa).nr
 }
 
-/// An A matrix packed once, in the layout [`gemm_small_m`] keeps resident (K block t at
+/// An A matrix packed once, in the layout the small-m driver keeps resident (K block t at
 /// `t * m_pad * KC`, MR-row panels of that block's kc each), for a caller that multiplies the
 /// same A by many B (the 16 transformed matrices of a Winograd convolution, per tile block).
 pub struct PackedA {
