@@ -60,7 +60,7 @@ fn bundled_regression_models_beat_the_identity_and_int8_tracks_f32() {
     // (0.34% apart in MACE on the full set, 0.06% here; per pair they differ by about 2% of
     // the MACE here when this test was written).
     regression_pair_beats_the_identity("compact-regression", 0.005, 0.04);
-    // The wide network (w-s8): 0.3% apart in MACE on the full set.
+    // The wide network (w-s16): 0.4% apart in MACE on the full set (11.04 against 11.08 px).
     regression_pair_beats_the_identity("wide-regression", 0.01, 0.05);
 }
 
