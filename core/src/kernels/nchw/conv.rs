@@ -1,7 +1,7 @@
 //! Fast 2-d convolution as GEMM, parallel over samples (forward) and over fixed chunks of samples
 //! (backward). Same contract as `reference::conv2d_forward` / `conv2d_backward`.
 //!
-//! - Forward: 3x3 same convs with 16+ channels and rows of a multiple of 32 pixels by Winograd
+//! - Forward: 3x3 same convs with 16+ channels and rows of 16 or a multiple of 32 pixels by Winograd
 //!   F(2x2, 3x3) on AVX-512F (`winograd`; `HOMNET_NO_WINOGRAD` turns it off); otherwise
 //!   y_n[M, P] = W[M, K] * im2col(x_n)[K, P]. With a SIMD kernel the im2col operand is
 //!   packed straight from the image (`im2col::Im2colB`); otherwise it is materialised and the
@@ -145,13 +145,24 @@ impl Route {
     }
 }
 
+/// The single-sample convolution that is a same conv's input gradient: dY [M, OH, OW] in, dX
+/// [C, H, W] out.
+fn input_grad_shape(s: &ConvShape) -> ConvShape {
+    ConvShape { n: 1, c: s.m, h: s.oh, w: s.ow, m: s.c, ..*s }
+}
+
+/// True if `s`'s weight gradient is computed in the Winograd domain.
+fn transformed_weight_grad(s: &ConvShape) -> bool {
+    winograd::weight_grad_eligible(&ConvShape { n: 1, ..*s })
+}
+
 /// The kernel the trainer runs for `s`'s forward pass, or with `input_grad` its input gradient:
 /// `"winograd"` or `"gemm"` (for the bench's kernel report; [`weight_grad_route`] for the third
 /// product).
 pub fn route_name(s: &ConvShape, input_grad: bool) -> &'static str {
     let t = match input_grad {
         false => ConvShape { n: 1, ..*s },
-        true if is_same(s) => ConvShape { n: 1, c: s.m, h: s.oh, w: s.ow, m: s.c, ..*s },
+        true if is_same(s) => input_grad_shape(s),
         true => return "gemm",
     };
     if winograd::eligible(&t) {
@@ -163,9 +174,7 @@ pub fn route_name(s: &ConvShape, input_grad: bool) -> &'static str {
 
 /// The kernel of `s`'s weight gradient: `"winograd"`, `"direct"` (`weight_grad`) or `"gemm"`.
 pub fn weight_grad_route(s: &ConvShape) -> &'static str {
-    if is_pointwise(s) {
-        "gemm"
-    } else if winograd::weight_grad_eligible(&ConvShape { n: 1, ..*s }) {
+    if transformed_weight_grad(s) {
         "winograd"
     } else if weight_grad::eligible(s) {
         "direct"
@@ -219,7 +228,7 @@ pub fn conv2d_backward(
     // partials[ci] = [dw partial (M*K; for the Winograd route the transformed dU, M*C*16, folded
     // into dW once, after the chunks are summed) | db partial (M)]
     let one = ConvShape { n: 1, ..*s };
-    let transformed = !is_pointwise(s) && winograd::weight_grad_eligible(&one);
+    let transformed = transformed_weight_grad(s);
     let wlen = if transformed { s.m * s.c * 16 } else { s.m * k };
     let part_len = wlen + s.m;
     let mut partials = vec![0.0f32; chunks * part_len];
@@ -227,7 +236,7 @@ pub fn conv2d_backward(
     let same = is_same(s);
     let wt = if same && dx.is_some() { flip_transpose(s, w) } else { Vec::new() };
     let overwrite = dx.as_ref().is_some_and(|d| d.is_overwrite());
-    let ts = ConvShape { n: 1, c: s.m, h: s.oh, w: s.ow, m: s.c, ..*s };
+    let ts = input_grad_shape(s);
     let dgrad = if same && dx.is_some() { Route::new(&ts, &wt) } else { Route::Gemm };
 
     let work = |col: &mut Scratch, ci: usize, part: &mut [f32], mut dxc: Option<&mut [f32]>| {

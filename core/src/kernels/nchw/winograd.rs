@@ -11,7 +11,7 @@
 //! additions. The transforms run on 16 tiles at once (32 pixels of a row, or two rows of 16): the
 //! image's width must be 16 or a multiple of 32.
 //!
-//! The weight gradient ([`weight_grad`]) works in the same domain with the 16 positions as the
+//! The weight gradient ([`transformed_weight_grad`]) works in the same domain with the 16 positions as the
 //! vector lanes: per tile, the input patch's `B^T d B` and the output gradient's `A dY A^T` (a
 //! 4 x 4 from 2 x 2) are one vector each, `dU[m][c] += dM[m] * V[c]` is one fused multiply-add
 //! per tile, channel pair and 16 positions (no lane sums); the batch's dU is summed and
@@ -167,25 +167,10 @@ pub const WGRAD_TILES: usize = 64;
 /// tiles of it; input channels run in tiles of 6 and a remainder).
 const WGRAD_TILE_M: usize = 4;
 
-/// Whether [`weight_grad`] computes `s`'s weight gradient: [`eligible`], and output channels in
+/// Whether [`transformed_weight_grad`] computes `s`'s weight gradient: [`eligible`], and output channels in
 /// whole tiles of 4.
 pub fn weight_grad_eligible(s: &ConvShape) -> bool {
     eligible(s) && s.m.is_multiple_of(WGRAD_TILE_M)
-}
-
-/// dW\[M, C, 3, 3\] (+)= the weight gradient of one sample: x \[C, H, W\], dY \[M, H, W\]
-/// ([`transformed_weight_grad`] then [`fold_weight_grad`]). `scratch` is grown as needed and may
-/// be reused across calls.
-///
-/// # Panics
-/// If `s` is not [`weight_grad_eligible`] or a slice is short.
-pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], accumulate: bool, scratch: &mut Scratch) {
-    let mut du = vec![0.0f32; s.m * s.c * 16];
-    transformed_weight_grad(s, x, dy, &mut du, false, scratch);
-    if !accumulate {
-        dw[..s.m * s.c * 9].fill(0.0);
-    }
-    fold_weight_grad(s, &du, dw);
 }
 
 /// dU\[M, C, 16\] (+)= one sample's weight gradient in the transformed domain: the sum over
@@ -202,7 +187,7 @@ pub fn transformed_weight_grad(
     accumulate: bool,
     scratch: &mut Scratch,
 ) {
-    assert!(weight_grad_eligible(s), "winograd::weight_grad: shape not eligible");
+    assert!(weight_grad_eligible(s), "winograd::transformed_weight_grad: shape not eligible");
     assert!(x.len() >= s.c * s.h * s.w && dy.len() >= s.m * s.h * s.w && du.len() >= s.m * s.c * 16);
     let tiles = (s.w / 2) * s.h.div_ceil(2);
     let tb = WGRAD_TILES.min(tiles);
@@ -728,7 +713,16 @@ mod tests {
             for accumulate in [false, true] {
                 let start = random(m * c * 9, &mut rng);
                 let mut got = if accumulate { start.clone() } else { vec![f32::NAN; m * c * 9] };
-                weight_grad(&s, &x, &dy, &mut got, accumulate, &mut scratch);
+                // Two samples' worth through the accumulating form: the sum of the first, then
+                // the second added, halves of dY (dU is linear in dY).
+                let half: Vec<f32> = dy.iter().map(|v| v * 0.5).collect();
+                let mut du = vec![f32::NAN; m * c * 16];
+                transformed_weight_grad(&s, &x, &half, &mut du, false, &mut scratch);
+                transformed_weight_grad(&s, &x, &half, &mut du, true, &mut scratch);
+                if !accumulate {
+                    got.fill(0.0);
+                }
+                fold_weight_grad(&s, &du, &mut got);
                 for (i, (g, r)) in got.iter().zip(&want).enumerate() {
                     let r = if accumulate { r + start[i] } else { *r };
                     let tol = 4e-6 * scale * ((h * w) as f32).sqrt();

@@ -60,17 +60,11 @@ impl PackB for DenseB<'_> {
                 unsafe { super::avx512::pack_transposed(src, self.cs, kc0, cols0, nr, dst) };
             }
             for jj in 0..nr {
-                if jj < cols0 {
-                    // Rows kc0.. of the transposed columns.
-                    let base = (j0 + jj) * self.cs + p0 * self.rs;
-                    for p in kc0..kc {
-                        dst[p * nr + jj] = self.data[base + p * self.rs];
-                    }
-                    continue;
-                }
                 if jj < cols {
+                    // Rows kc0.. of the columns the transposes packed, every row of the others.
+                    let first = if jj < cols0 { kc0 } else { 0 };
                     let base = (j0 + jj) * self.cs + p0 * self.rs;
-                    for p in 0..kc {
+                    for p in first..kc {
                         dst[p * nr + jj] = self.data[base + p * self.rs];
                     }
                 } else {
@@ -379,16 +373,6 @@ impl PackedA {
             pack_a(a, rsa, csa, 0, m, p0, kc, mr, &mut data[t * m_pad * KC..]);
         }
         PackedA { isa, m, k, m_pad, data }
-    }
-
-    /// Rows of A.
-    pub fn rows(&self) -> usize {
-        self.m
-    }
-
-    /// Columns of A (the GEMM's inner dimension).
-    pub fn cols(&self) -> usize {
-        self.k
     }
 }
 
