@@ -79,6 +79,7 @@ pub fn maxpool2_backward(planes: usize, h: usize, w: usize, argmax: &[u8], dy: &
 }
 
 /// True if planes of h x w run on the AVX-512F kernels: even height, rows of a multiple of 32.
+#[cfg(target_arch = "x86_64")]
 fn vector_rows(h: usize, w: usize) -> bool {
     h.is_multiple_of(2) && w.is_multiple_of(32) && crate::kernels::simd::available(crate::kernels::simd::Isa::Avx512)
 }

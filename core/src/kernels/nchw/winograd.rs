@@ -120,6 +120,8 @@ impl Weights {
 ///
 /// # Panics
 /// If `s` is not [`eligible`], `u` is another shape's, or a slice is short.
+// Off x86_64 nothing is eligible and the kernels are compiled out, which leaves arguments unread.
+#[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))]
 pub fn conv(s: &ConvShape, u: &Weights, x: &[f32], y: &mut [f32], accumulate: bool, scratch: &mut Scratch) {
     assert!(eligible(s) && u.m == s.m && u.c == s.c && u.u.len() == 16, "winograd::conv: shape");
     assert!(x.len() >= s.c * s.h * s.w && y.len() >= s.m * s.h * s.w, "winograd::conv: slices");
@@ -179,6 +181,8 @@ pub fn weight_grad_eligible(s: &ConvShape) -> bool {
 ///
 /// # Panics
 /// If `s` is not [`weight_grad_eligible`] or a slice is short.
+// Off x86_64 nothing is eligible and the kernels are compiled out, which leaves arguments unread.
+#[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))]
 pub fn transformed_weight_grad(
     s: &ConvShape,
     x: &[f32],
@@ -203,11 +207,11 @@ pub fn transformed_weight_grad(
         du.fill(0.0);
     }
     for t0 in (0..tiles).step_by(tb) {
-        let nt = tb.min(tiles - t0);
         #[cfg(target_arch = "x86_64")]
         // SAFETY: AVX-512F is available (eligible); the slices hold the shape (asserted) and the
         // buffers the block (sized above).
         unsafe {
+            let nt = tb.min(tiles - t0);
             avx512::input_patches(s, x, t0, nt, tb, v);
             avx512::output_grad_patches(s, dy, t0, nt, tb, dm);
             avx512::accumulate_products(s, v, dm, nt, tb, du);

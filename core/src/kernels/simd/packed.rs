@@ -50,15 +50,19 @@ impl PackB for DenseB<'_> {
         } else {
             // A transposed operand (rs == 1, each column contiguous) in whole 16 x 16 blocks by
             // register transposes where the CPU has AVX-512F; the rest below, column by column.
-            let (mut kc0, mut cols0) = (0, 0);
             #[cfg(target_arch = "x86_64")]
-            if self.rs == 1 && nr.is_multiple_of(16) && super::available(Isa::Avx512) {
-                (kc0, cols0) = (kc - kc % 16, cols - cols % 16);
+            let (kc0, cols0) = if self.rs == 1 && nr.is_multiple_of(16) && super::available(Isa::Avx512) {
+                let (kc0, cols0) = (kc - kc % 16, cols - cols % 16);
                 let src = &self.data[j0 * self.cs + p0..];
                 // SAFETY: AVX-512F is available; columns j0.. hold rows p0..p0+kc0 (the source
                 // covers rows 0..k of columns 0..n), dst kc rows of nr.
                 unsafe { super::avx512::pack_transposed(src, self.cs, kc0, cols0, nr, dst) };
-            }
+                (kc0, cols0)
+            } else {
+                (0, 0)
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let (kc0, cols0) = (0, 0);
             for jj in 0..nr {
                 if jj < cols {
                     // Rows kc0.. of the columns the transposes packed, every row of the others.
