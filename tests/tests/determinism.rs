@@ -1,7 +1,8 @@
 //! Same seed, same bits, whatever the thread count: 3 training steps of a small HomographyNet
 //! (BN, dropout, pooling, FC, SGD with momentum) in a 1-thread and a 2-thread pool give
 //! bit-identical weights, running statistics and losses; on a second network whose convs 2-4
-//! take the Winograd routes where the CPU has them (AVX-512F) too. (Equivalent to
+//! take the Winograd routes where the CPU has them (AVX-512F) too; and the same bits with the
+//! tape's batch-norm + ReLU backward fusion on and off. (Equivalent to
 //! RAYON_NUM_THREADS=1 vs =2: every parallel loop runs in the installed pool.)
 
 use homnet_core::autodiff::ParamStore;
@@ -35,6 +36,17 @@ fn train(threads: usize, steps: usize, batch: usize) -> (ParamStore, Vec<f32>, V
 }
 
 fn train_config(cfg: NetConfig, threads: usize, steps: usize, batch: usize) -> (ParamStore, Vec<f32>, Vec<f32>) {
+    train_fused(cfg, threads, steps, batch, true)
+}
+
+/// `fuse`: the tape runs each ReLU's backward inside its batch norm's (`Tape::set_fusion`).
+fn train_fused(
+    cfg: NetConfig,
+    threads: usize,
+    steps: usize,
+    batch: usize,
+    fuse: bool,
+) -> (ParamStore, Vec<f32>, Vec<f32>) {
     let side = cfg.input;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     pool.install(|| {
@@ -49,6 +61,7 @@ fn train_config(cfg: NetConfig, threads: usize, steps: usize, batch: usize) -> (
             let t = Tensor::from_fn(&[batch, 8], |_| data.range(-1.0, 1.0)).unwrap();
             let grads = {
                 let mut tape = Tape::new(&store);
+                tape.set_fusion(fuse);
                 let xv = tape.input(x).unwrap();
                 let y = net.forward(&mut tape, xv, true, &rng.split(step as u64)).unwrap();
                 let loss = tape.mse(y, t).unwrap();
@@ -93,6 +106,21 @@ fn winograd_routes_give_identical_bits_on_one_and_two_threads() {
     assert_bits_eq("running statistics", &s1, &s2);
     for ((_, name, a), (_, _, b)) in w1.iter().zip(w2.iter()) {
         assert_bits_eq(name, a.data(), b.data());
+    }
+}
+
+/// Batch norm and ReLU backwards run together (the default) or one after the other: the same
+/// bits after three training steps, on both test networks.
+#[test]
+fn fused_and_separate_batchnorm_relu_backwards_give_identical_bits() {
+    for cfg in [small_config(), winograd_config()] {
+        let (w1, s1, l1) = train_fused(cfg, 2, 3, 5, true);
+        let (w2, s2, l2) = train_fused(cfg, 2, 3, 5, false);
+        assert_bits_eq("losses", &l1, &l2);
+        assert_bits_eq("running statistics", &s1, &s2);
+        for ((_, name, a), (_, _, b)) in w1.iter().zip(w2.iter()) {
+            assert_bits_eq(name, a.data(), b.data());
+        }
     }
 }
 

@@ -164,11 +164,13 @@ proptest! {
 
 /// A small whole network, conv-BN-ReLU-pool-conv-BN-ReLU-flatten-linear, through the model's
 /// own layers, every parameter and the input checked at once, with both losses. The convs have
-/// no bias: BatchNorm's mean subtraction cancels it exactly, so its true gradient is 0.
+/// no bias: BatchNorm's mean subtraction cancels it exactly, so its true gradient is 0. The
+/// tape runs each ReLU's backward inside its batch norm's (fusion, the default) in the first
+/// two cases and apart in the third.
 #[test]
 fn small_network_all_gradients() {
     use homnet_core::nn::{BatchNorm2d, Conv2d, Linear};
-    for (seed, classification) in [(1u64, false), (2, true), (3, false)] {
+    for (seed, classification, fuse) in [(1u64, false, true), (2, true, true), (3, false, false)] {
         let mut rng = Rng::new(seed);
         let (n, c0, side, c1, c2, outs) = (3usize, 2usize, 6usize, 3usize, 4usize, 6usize);
         let mut store = ParamStore::new();
@@ -190,6 +192,7 @@ fn small_network_all_gradients() {
         let labels: Vec<u32> = (0..n * 2).map(|_| rng.below(3) as u32).collect();
 
         let mut tape = Tape::new(&store);
+        tape.set_fusion(fuse);
         let xv = tape.input_requires_grad(Tensor::new(&[n, c0, side, side], x.clone()).unwrap()).unwrap();
         let mut h = conv1.forward(&mut tape, xv).unwrap();
         h = bn1.forward(&mut tape, h, true).unwrap();

@@ -248,6 +248,49 @@ proptest! {
         }
     }
 
+    /// Batch norm's backward through the ReLU that read its output (the tape's fusion) equals
+    /// ReLU's backward followed by batch norm's, bit for bit, in every mode; hw up to 40 covers
+    /// whole 8-lane chunks and remainders.
+    #[test]
+    fn batchnorm_relu_backward_equals_relu_then_batchnorm(n in 1usize..4, c in 1usize..5, hw in 1usize..40, training in any::<bool>(), seed in any::<u64>()) {
+        let mut rng = Rng::new(seed);
+        let x: Vec<f32> = rand_vec(&mut rng, n * c * hw).iter().map(|v| 2.0 * v + 0.3).collect();
+        let gamma: Vec<f32> = rand_vec(&mut rng, c).iter().map(|v| v + 0.2).collect();
+        let beta = rand_vec(&mut rng, c);
+        let eps = 1e-5;
+        let (mut mean, mut var) = (vec![0.0; c], vec![0.0; c]);
+        norm::batch_stats(n, c, hw, &x, &mut mean, &mut var);
+        let mut y = vec![0.0; x.len()];
+        norm::batchnorm_apply(n, c, hw, &x, &mean, &var, &gamma, &beta, eps, &mut y);
+        let mut out = vec![0.0; x.len()];
+        pointwise::relu_forward(&y, &mut out);
+        let dy = rand_vec(&mut rng, x.len());
+        // The two backwards one after the other.
+        let mut gated = dy.clone();
+        pointwise::relu_backward(&out, ElemGrad::InPlace(&mut gated));
+        let dx0 = rand_vec(&mut rng, x.len());
+        let (mut dx_two, mut dg_two, mut db_two) = (dx0.clone(), vec![0.5; c], vec![-0.5; c]);
+        norm::batchnorm_backward(training, n, c, hw, &x, &mean, &var, &gamma, eps,
+            ElemGrad::Apart { dy: &gated, dx: GradOut::Accumulate(&mut dx_two) }, &mut dg_two, &mut db_two);
+        let fused = |grad: ElemGrad<'_, [f32]>, dg: &mut [f32], db: &mut [f32]| {
+            norm::batchnorm_relu_backward(training, None, n, c, hw, &x, &mean, &var, &gamma, &beta, eps, grad, dg, db)
+        };
+        let (mut dx, mut dg, mut db) = (dx0.clone(), vec![0.5; c], vec![-0.5; c]);
+        fused(ElemGrad::Apart { dy: &dy, dx: GradOut::Accumulate(&mut dx) }, &mut dg, &mut db);
+        homnet_tests::assert_bits_eq("dx accumulated", &dx, &dx_two);
+        homnet_tests::assert_bits_eq("dgamma", &dg, &dg_two);
+        homnet_tests::assert_bits_eq("dbeta", &db, &db_two);
+        let mut inplace = dy.clone();
+        let mut gated_inplace = gated.clone();
+        norm::batchnorm_backward(training, n, c, hw, &x, &mean, &var, &gamma, eps,
+            ElemGrad::InPlace(&mut gated_inplace), &mut vec![0.0; c], &mut vec![0.0; c]);
+        fused(ElemGrad::InPlace(&mut inplace), &mut vec![0.0; c], &mut vec![0.0; c]);
+        homnet_tests::assert_bits_eq("dx in place", &inplace, &gated_inplace);
+        let mut over = vec![f32::NAN; x.len()];
+        fused(ElemGrad::Apart { dy: &dy, dx: GradOut::Overwrite(&mut over) }, &mut vec![0.0; c], &mut vec![0.0; c]);
+        homnet_tests::assert_bits_eq("dx overwrite", &over, &gated_inplace);
+    }
+
     #[test]
     fn maxpool_forward_backward(planes in 1usize..6, h in 2usize..13, w in prop_oneof![2usize..13, prop::sample::select(vec![32usize, 64, 96])], ties in any::<bool>(), seed in any::<u64>()) {
         let mut rng = Rng::new(seed);

@@ -165,6 +165,8 @@ struct Node {
     value: Value,
     shape: Vec<usize>,
     requires_grad: bool,
+    /// How many later nodes read this one's value (an input listed twice counts twice).
+    uses: usize,
 }
 
 /// The record of a forward pass: every node's op and value, in order, over a borrowed parameter store; [`Tape::backward`] sweeps it in reverse (no recursion).
@@ -173,12 +175,22 @@ pub struct Tape<'p> {
     nodes: Vec<Node>,
     param_vars: Vec<Option<Var>>,
     shares: Option<&'p dyn BatchShares>,
+    fuse: bool,
 }
 
 impl<'p> Tape<'p> {
     /// An empty tape over `params`.
     pub fn new(params: &'p ParamStore) -> Tape<'p> {
-        Tape { params, nodes: Vec::new(), param_vars: vec![None; params.len()], shares: None }
+        Tape { params, nodes: Vec::new(), param_vars: vec![None; params.len()], shares: None, fuse: fusion_default() }
+    }
+
+    /// Whether [`Tape::backward`] runs a ReLU that is a batch norm's only reader together with
+    /// that batch norm's backward, in its two passes (`ops::batchnorm::backward_through_relu`; the
+    /// same bits as the two backwards one after the other, without ReLU's pass over memory). On
+    /// by default; `HOMNET_NO_FUSION=1` in the environment turns it off (std builds), for
+    /// comparison.
+    pub fn set_fusion(&mut self, on: bool) {
+        self.fuse = on;
     }
 
     /// A tape whose training-mode batch norms normalise over a batch split across processes
@@ -223,7 +235,10 @@ impl<'p> Tape<'p> {
     fn push(&mut self, op: Op, value: Tensor, inputs: &[Var]) -> Var {
         let requires_grad = inputs.iter().any(|v| self.nodes[v.0].requires_grad);
         let shape = value.shape().to_vec();
-        self.nodes.push(Node { op, value: Value::Owned(value), shape, requires_grad });
+        for v in inputs {
+            self.nodes[v.0].uses += 1;
+        }
+        self.nodes.push(Node { op, value: Value::Owned(value), shape, requires_grad, uses: 0 });
         Var(self.nodes.len() - 1)
     }
 
@@ -245,6 +260,7 @@ impl<'p> Tape<'p> {
             value: Value::Owned(t),
             shape,
             requires_grad: false,
+            uses: 0,
         });
         Ok(Var(self.nodes.len() - 1))
     }
@@ -272,6 +288,7 @@ impl<'p> Tape<'p> {
             value: Value::Param(id),
             shape: t.shape().to_vec(),
             requires_grad: true,
+            uses: 0,
         });
         let v = Var(self.nodes.len() - 1);
         self.param_vars[id.0] = Some(v);
@@ -427,15 +444,15 @@ impl<'p> Tape<'p> {
             let start = std::time::Instant::now();
             // Leaves have no inputs: their gradient is the result.
             let leaf = matches!(self.nodes[i].op, Op::Param(_) | Op::Input { .. });
-            let g = if leaf {
-                Some(g)
-            } else {
-                self.backward_node(i, g, &mut grads)?;
-                None
-            };
+            let (g, fused) = if leaf { (Some(g), None) } else { (None, self.backward_node(i, g, &mut grads)?) };
             #[cfg(feature = "std")]
             if let Some(t) = times.as_deref_mut() {
-                t.push(NodeTime { var: Var(i), op: self.nodes[i].op.name(), seconds: start.elapsed().as_secs_f64() });
+                let op = if fused.is_some() { "batchnorm2d+relu" } else { self.nodes[i].op.name() };
+                t.push(NodeTime { var: Var(i), op, seconds: start.elapsed().as_secs_f64() });
+            }
+            // A batch norm whose backward ran with its ReLU's is done too.
+            if let Some(j) = fused {
+                self.nodes[j].value = Value::Freed;
             }
             match (&self.nodes[i].op, g) {
                 (Op::Param(id), Some(g)) => out.params[id.0] = Some(g),
@@ -487,7 +504,17 @@ impl<'p> Tape<'p> {
         self.nodes[v.0].requires_grad && grads[v.0].is_none()
     }
 
-    fn backward_node(&self, i: usize, mut g: Tensor, grads: &mut [Option<Tensor>]) -> Result<()> {
+    /// Runs node `i`'s backward with its output gradient `g`; returns the batch norm whose backward
+    /// ran with it (a ReLU that was its only reader, with fusion on), which then needs no step of
+    /// its own (its gradient slot stays empty).
+    fn backward_node(&self, i: usize, mut g: Tensor, grads: &mut [Option<Tensor>]) -> Result<Option<usize>> {
+        if let Op::Relu { x } = &self.nodes[i].op {
+            let bn = &self.nodes[x.0];
+            if self.fuse && bn.uses == 1 && matches!(bn.op, Op::BatchNorm { .. }) && self.fresh(grads, *x) {
+                self.batchnorm_backward(x.0, g, true, grads)?;
+                return Ok(Some(x.0));
+            }
+        }
         let g_ref = &g;
         match &self.nodes[i].op {
             Op::Input { .. } | Op::Param(_) => {}
@@ -522,42 +549,7 @@ impl<'p> Tape<'p> {
                     Self::put(grads, *b, db);
                 }
             }
-            Op::BatchNorm { x, gamma, beta, stats, eps, training, count } => {
-                let shares = self.shares.filter(|_| *training).map(|s| (s, *count));
-                let shape_of = |v: &Var| self.nodes[v.0].shape.clone();
-                let mut dg = self.slot(grads, *gamma)?.map_or_else(|| Tensor::zeros(&shape_of(gamma)), Ok)?;
-                let mut dbt = self.slot(grads, *beta)?.map_or_else(|| Tensor::zeros(&shape_of(beta)), Ok)?;
-                let xv = self.value(*x)?;
-                let gm = self.value(*gamma)?;
-                if self.fresh(grads, *x) {
-                    ops::batchnorm::backward(
-                        xv,
-                        gm,
-                        stats,
-                        *eps,
-                        *training,
-                        shares,
-                        ElemGrad::InPlace(&mut g),
-                        &mut dg,
-                        &mut dbt,
-                    )?;
-                    grads[x.0] = Some(g);
-                } else {
-                    // x needs no gradient (the input image) or has one started: accumulate, into
-                    // a scratch buffer in the first case (d_gamma and d_beta are still needed).
-                    let mut dx = self.slot(grads, *x)?.map_or_else(|| Tensor::zeros(&shape_of(x)), Ok)?;
-                    let grad = ElemGrad::Apart { dy: g_ref, dx: GradOut::Accumulate(&mut dx) };
-                    ops::batchnorm::backward(xv, gm, stats, *eps, *training, shares, grad, &mut dg, &mut dbt)?;
-                    if self.nodes[x.0].requires_grad {
-                        grads[x.0] = Some(dx);
-                    }
-                }
-                for (v, t) in [(*gamma, dg), (*beta, dbt)] {
-                    if self.nodes[v.0].requires_grad {
-                        grads[v.0] = Some(t);
-                    }
-                }
-            }
+            Op::BatchNorm { .. } => self.batchnorm_backward(i, g, false, grads)?,
             Op::Relu { x } => {
                 let y = match &self.nodes[i].value {
                     Value::Owned(t) => t,
@@ -635,6 +627,129 @@ impl<'p> Tape<'p> {
                 }
             }
         }
+        Ok(None)
+    }
+
+    /// The backward of batch-norm node `i` from its output gradient `g`, or with `through_relu`
+    /// from the gradient at the output of the ReLU that was its only reader.
+    fn batchnorm_backward(
+        &self,
+        i: usize,
+        mut g: Tensor,
+        through_relu: bool,
+        grads: &mut [Option<Tensor>],
+    ) -> Result<()> {
+        let Op::BatchNorm { x, gamma, beta, stats, eps, training, count } = &self.nodes[i].op else {
+            return Err(Error::UnknownVar { op: "batchnorm backward", index: i });
+        };
+        let shares = self.shares.filter(|_| *training).map(|s| (s, *count));
+        let shape_of = |v: &Var| self.nodes[v.0].shape.clone();
+        let mut dg = self.slot(grads, *gamma)?.map_or_else(|| Tensor::zeros(&shape_of(gamma)), Ok)?;
+        let mut dbt = self.slot(grads, *beta)?.map_or_else(|| Tensor::zeros(&shape_of(beta)), Ok)?;
+        let (xv, gm, bt) = (self.value(*x)?, self.value(*gamma)?, self.value(*beta)?);
+        let run = |grad: ElemGrad<'_, Tensor>, dg: &mut Tensor, db: &mut Tensor| {
+            if through_relu {
+                ops::batchnorm::backward_through_relu(xv, gm, bt, stats, *eps, *training, shares, grad, dg, db)
+            } else {
+                ops::batchnorm::backward(xv, gm, stats, *eps, *training, shares, grad, dg, db)
+            }
+        };
+        if self.fresh(grads, *x) {
+            run(ElemGrad::InPlace(&mut g), &mut dg, &mut dbt)?;
+            grads[x.0] = Some(g);
+        } else {
+            // x needs no gradient (the input image) or has one started: accumulate, into a
+            // scratch buffer in the first case (d_gamma and d_beta are still needed).
+            let mut dx = self.slot(grads, *x)?.map_or_else(|| Tensor::zeros(&shape_of(x)), Ok)?;
+            run(ElemGrad::Apart { dy: &g, dx: GradOut::Accumulate(&mut dx) }, &mut dg, &mut dbt)?;
+            if self.nodes[x.0].requires_grad {
+                grads[x.0] = Some(dx);
+            }
+        }
+        for (v, t) in [(*gamma, dg), (*beta, dbt)] {
+            if self.nodes[v.0].requires_grad {
+                grads[v.0] = Some(t);
+            }
+        }
         Ok(())
+    }
+}
+
+/// Fusion is on unless `HOMNET_NO_FUSION` is set (std builds read the environment once).
+fn fusion_default() -> bool {
+    #[cfg(feature = "std")]
+    {
+        use core::sync::atomic::{AtomicU8, Ordering};
+        static OFF: AtomicU8 = AtomicU8::new(0); // 0 unknown, 1 on, 2 off
+        match OFF.load(Ordering::Relaxed) {
+            0 => {
+                let off = std::env::var_os("HOMNET_NO_FUSION").is_some();
+                OFF.store(if off { 2 } else { 1 }, Ordering::Relaxed);
+                !off
+            }
+            v => v == 1,
+        }
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// The gradient bits of x, gamma and beta through x -> BN -> ReLU -> flatten -> MSE, with
+    /// fusion on or off. `two_readers`: BN's output is also read by a flatten, and the loss is
+    /// of flatten(BN) flatten(ReLU)^T (a linear node with the ReLU branch as its weight), so the
+    /// ReLU is not its only reader.
+    fn grad_bits(fuse: bool, two_readers: bool, training: bool) -> Vec<Vec<u32>> {
+        let mut rng = Rng::new(5);
+        let (n, c, hw) = (3, 4, 11);
+        let mut store = ParamStore::new();
+        let gamma = store.add("g", Tensor::from_fn(&[c], |_| rng.range(0.5, 1.5)).unwrap()).unwrap();
+        let beta = store.add("b", Tensor::from_fn(&[c], |_| rng.range(-0.5, 0.5)).unwrap()).unwrap();
+        let x = Tensor::from_fn(&[n, c, hw, 1], |_| rng.range(-2.0, 2.0)).unwrap();
+        let stats = Stats { mean: vec![0.1; c], var: vec![0.9; c] };
+        let mut tape = Tape::new(&store);
+        tape.set_fusion(fuse);
+        let xv = tape.input_requires_grad(x).unwrap();
+        let (g, b) = (tape.param(gamma).unwrap(), tape.param(beta).unwrap());
+        let h = if training {
+            tape.batchnorm_train(xv, g, b, 1e-5).unwrap().0
+        } else {
+            tape.batchnorm_eval(xv, g, b, &stats, 1e-5).unwrap()
+        };
+        let other = if two_readers { Some(tape.flatten(h).unwrap()) } else { None };
+        let a = tape.relu(h).unwrap();
+        let f = tape.flatten(a).unwrap();
+        let (out, cols) = match other {
+            Some(o) => (tape.linear(o, f, None).unwrap(), n),
+            None => (f, c * hw),
+        };
+        let target = Tensor::from_fn(&[n, cols], |_| rng.range(-1.0, 1.0)).unwrap();
+        let loss = tape.mse(out, target).unwrap();
+        let grads = tape.backward(loss).unwrap();
+        let bits = |t: &Tensor| t.data().iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
+        let mut v: Vec<Vec<u32>> = grads.params.iter().map(|p| p.as_ref().map_or(Vec::new(), bits)).collect();
+        v.extend(grads.inputs.iter().map(|(_, t)| bits(t)));
+        assert_eq!(v.len(), 3);
+        v
+    }
+
+    #[test]
+    fn fused_backward_is_the_two_backwards() {
+        for training in [true, false] {
+            assert_eq!(grad_bits(true, false, training), grad_bits(false, false, training), "training {training}");
+        }
+    }
+
+    #[test]
+    fn a_batch_norm_with_two_readers_is_not_fused() {
+        for training in [true, false] {
+            assert_eq!(grad_bits(true, true, training), grad_bits(false, true, training), "training {training}");
+        }
     }
 }

@@ -110,8 +110,47 @@ pub fn backward(
     d_gamma: &mut Tensor,
     d_beta: &mut Tensor,
 ) -> Result<()> {
+    backward_inner(x, gamma, None, stats, eps, training, shares, grad, d_gamma, d_beta)
+}
+
+/// [`backward`] of a batch norm whose output went only through a ReLU: `grad`'s d_y is the
+/// gradient at the ReLU's output, and the result equals `relu::backward` then [`backward`] bit
+/// for bit, in the batch norm's own passes (the ReLU's gate is recomputed from x, `beta` and the
+/// statistics, as the forward computed its output).
+#[allow(clippy::too_many_arguments)]
+pub fn backward_through_relu(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    stats: &Stats,
+    eps: f32,
+    training: bool,
+    shares: Option<(&dyn BatchShares, usize)>,
+    grad: ElemGrad<'_, Tensor>,
+    d_gamma: &mut Tensor,
+    d_beta: &mut Tensor,
+) -> Result<()> {
+    backward_inner(x, gamma, Some(beta), stats, eps, training, shares, grad, d_gamma, d_beta)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn backward_inner(
+    x: &Tensor,
+    gamma: &Tensor,
+    relu_beta: Option<&Tensor>,
+    stats: &Stats,
+    eps: f32,
+    training: bool,
+    shares: Option<(&dyn BatchShares, usize)>,
+    grad: ElemGrad<'_, Tensor>,
+    d_gamma: &mut Tensor,
+    d_beta: &mut Tensor,
+) -> Result<()> {
     let (n, c, h, w) = x.dims4(OP)?;
     expect(OP, "gamma", gamma, &[c])?;
+    if let Some(beta) = relu_beta {
+        expect(OP, "beta", beta, &[c])?;
+    }
     check_grad(OP, x.shape(), &grad)?;
     expect(OP, "gamma gradient", d_gamma, &[c])?;
     expect(OP, "beta gradient", d_beta, &[c])?;
@@ -122,25 +161,19 @@ pub fn backward(
             got: format!("{} means and {} variances", stats.mean.len(), stats.var.len()),
         });
     }
+    if shares.is_some() && !training {
+        return Err(Error::InvalidArgument { op: OP, detail: "shares in eval mode".into() });
+    }
     let (x, g, grad, dg, db) = (x.data(), gamma.data(), grad.into_slices(), d_gamma.data_mut(), d_beta.data_mut());
-    match shares {
-        None => norm::batchnorm_backward(training, n, c, h * w, x, &stats.mean, &stats.var, g, eps, grad, dg, db),
-        Some((shares, count)) if training => norm::batchnorm_backward_shared(
-            shares,
-            count,
-            n,
-            c,
-            h * w,
-            x,
-            &stats.mean,
-            &stats.var,
-            g,
-            eps,
-            grad,
-            dg,
-            db,
-        ),
-        Some(_) => return Err(Error::InvalidArgument { op: OP, detail: "shares in eval mode".into() }),
+    let (mean, var, hw) = (&stats.mean, &stats.var, h * w);
+    match (relu_beta, shares) {
+        (Some(beta), shares) => {
+            norm::batchnorm_relu_backward(training, shares, n, c, hw, x, mean, var, g, beta.data(), eps, grad, dg, db)
+        }
+        (None, None) => norm::batchnorm_backward(training, n, c, hw, x, mean, var, g, eps, grad, dg, db),
+        (None, Some((shares, count))) => {
+            norm::batchnorm_backward_shared(shares, count, n, c, hw, x, mean, var, g, eps, grad, dg, db)
+        }
     }
     Ok(())
 }

@@ -61,6 +61,53 @@ fn sum_dot(dy: &[f32], x: &[f32]) -> (f64, f64) {
     (ts + s.iter().sum::<f64>(), td + d.iter().sum::<f64>())
 }
 
+/// [`sum_dot`] of the gradient behind a ReLU that followed the batch norm: dy counts only
+/// where the forward's output `x a + b` (recomputed, the same f32 multiply and add as
+/// [`batchnorm_apply`]) was positive, so the sums equal [`sum_dot`] over ReLU's backward output.
+fn sum_dot_relu(dy: &[f32], x: &[f32], a: f32, b: f32) -> (f64, f64) {
+    let whole = dy.len().min(x.len()) / 8 * 8;
+    #[cfg(target_arch = "x86_64")]
+    let (s, d) = if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
+        // SAFETY: AVX2 is available.
+        unsafe { avx2::sum_dot_relu_lanes(&dy[..whole], &x[..whole], a, b) }
+    } else {
+        sum_dot_relu_lanes(&dy[..whole], &x[..whole], a, b)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let (s, d) = sum_dot_relu_lanes(&dy[..whole], &x[..whole], a, b);
+    let (mut ts, mut td) = (0.0, 0.0);
+    for (&g, &v) in dy[whole..].iter().zip(&x[whole..]) {
+        let g = relu_gate(g, v, a, b);
+        ts += g as f64;
+        td += g as f64 * v as f64;
+    }
+    (ts + s.iter().sum::<f64>(), td + d.iter().sum::<f64>())
+}
+
+/// ReLU's backward of `g` at the batch norm's output `x a + b`: g where it was positive, else 0
+/// (what `pointwise::relu_backward` stores from ReLU's output, whose sign is the same).
+#[inline(always)]
+fn relu_gate(g: f32, x: f32, a: f32, b: f32) -> f32 {
+    if x * a + b > 0.0 {
+        g
+    } else {
+        0.0
+    }
+}
+
+/// The 8 lanes of [`sum_dot_relu`] (whole chunks of 8).
+fn sum_dot_relu_lanes(dy: &[f32], x: &[f32], a: f32, b: f32) -> ([f64; 8], [f64; 8]) {
+    let (mut s, mut d) = ([0.0f64; 8], [0.0f64; 8]);
+    for (g, v) in dy.chunks_exact(8).zip(x.chunks_exact(8)) {
+        for i in 0..8 {
+            let gi = relu_gate(g[i], v[i], a, b);
+            s[i] += gi as f64;
+            d[i] += gi as f64 * v[i] as f64;
+        }
+    }
+    (s, d)
+}
+
 /// The 8 lanes of [`sum_dot`] over `dy`, `x` (whole chunks of 8).
 fn sum_dot_lanes(dy: &[f32], x: &[f32]) -> ([f64; 8], [f64; 8]) {
     let (mut s, mut d) = ([0.0f64; 8], [0.0f64; 8]);
@@ -96,10 +143,14 @@ mod avx2 {
     #[inline(always)]
     unsafe fn widen(p: *const f32) -> (__m256d, __m256d) {
         // SAFETY: the caller passes 8 readable floats; AVX2 is enabled by the callers.
-        unsafe {
-            let v = _mm256_loadu_ps(p);
-            (_mm256_cvtps_pd(_mm256_castps256_ps128(v)), _mm256_cvtps_pd(_mm256_extractf128_ps(v, 1)))
-        }
+        unsafe { widen_reg(_mm256_loadu_ps(p)) }
+    }
+
+    /// A register of 8 floats as two registers of 4 f64.
+    #[inline(always)]
+    unsafe fn widen_reg(v: __m256) -> (__m256d, __m256d) {
+        // SAFETY: AVX2 is enabled by the callers.
+        unsafe { (_mm256_cvtps_pd(_mm256_castps256_ps128(v)), _mm256_cvtps_pd(_mm256_extractf128_ps(v, 1))) }
     }
 
     /// # Safety
@@ -128,6 +179,28 @@ mod avx2 {
         for (g, v) in dy.chunks_exact(8).zip(x.chunks_exact(8)) {
             // SAFETY: `g` and `v` hold 8 floats each.
             let ((g0, g1), (x0, x1)) = unsafe { (widen(g.as_ptr()), widen(v.as_ptr())) };
+            s0 = _mm256_add_pd(s0, g0);
+            s1 = _mm256_add_pd(s1, g1);
+            d0 = _mm256_add_pd(d0, _mm256_mul_pd(g0, x0));
+            d1 = _mm256_add_pd(d1, _mm256_mul_pd(g1, x1));
+        }
+        (lanes(s0, s1), lanes(d0, d1))
+    }
+
+    /// # Safety
+    /// AVX2 present.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn sum_dot_relu_lanes(dy: &[f32], x: &[f32], a: f32, b: f32) -> ([f64; 8], [f64; 8]) {
+        let (mut s0, mut s1, mut d0, mut d1) =
+            (_mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd());
+        let (va, vb) = (_mm256_set1_ps(a), _mm256_set1_ps(b));
+        for (g, v) in dy.chunks_exact(8).zip(x.chunks_exact(8)) {
+            // SAFETY: `g` and `v` hold 8 floats each.
+            let (gv, xv) = unsafe { (_mm256_loadu_ps(g.as_ptr()), _mm256_loadu_ps(v.as_ptr())) };
+            // The plain gate: x a + b (a multiply, then an add) > 0 keeps g, else +0.
+            let on = _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_add_ps(_mm256_mul_ps(xv, va), vb), _mm256_setzero_ps());
+            // SAFETY: AVX2 is enabled here.
+            let ((g0, g1), (x0, x1)) = unsafe { (widen_reg(_mm256_and_ps(gv, on)), widen_reg(xv)) };
             s0 = _mm256_add_pd(s0, g0);
             s1 = _mm256_add_pd(s1, g1);
             d0 = _mm256_add_pd(d0, _mm256_mul_pd(g0, x0));
@@ -248,15 +321,8 @@ pub fn batchnorm_backward(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    let dy: &[f32] = match &grad {
-        ElemGrad::Apart { dy, .. } => dy,
-        ElemGrad::InPlace(g) => g,
-    };
-    let coef = backward_coefficients(training, n, c, hw, None, x, mean, var, gamma, eps, dy, dgamma, dbeta);
-    pointwise::map_with(grad, x, hw, |plane, g, v| {
-        let (k1, k2, k3) = coef[plane % c];
-        k1 * g + k2 * v + k3
-    });
+    let bn = Backward { training, n, c, hw, x, mean, var, gamma, eps };
+    bn.run(None, None, grad, dgamma, dbeta)
 }
 
 /// [`batchnorm_backward`] for a training-mode forward over a batch split in `shares`: `mean` and
@@ -279,43 +345,104 @@ pub fn batchnorm_backward_shared(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    let dy: &[f32] = match &grad {
-        ElemGrad::Apart { dy, .. } => dy,
-        ElemGrad::InPlace(g) => g,
-    };
-    let coef =
-        backward_coefficients(true, n, c, hw, Some((shares, count)), x, mean, var, gamma, eps, dy, dgamma, dbeta);
-    pointwise::map_with(grad, x, hw, |plane, g, v| {
-        let (k1, k2, k3) = coef[plane % c];
-        k1 * g + k2 * v + k3
-    });
+    let bn = Backward { training: true, n, c, hw, x, mean, var, gamma, eps };
+    bn.run(Some((shares, count)), None, grad, dgamma, dbeta)
+}
+
+/// The backward of a batch norm followed by a ReLU, in the batch norm's two passes: `grad`'s dy
+/// is the gradient at the ReLU's output, and the result is what ReLU's backward
+/// (`pointwise::relu_backward`) followed by [`batchnorm_backward`] (or, with `shares`,
+/// [`batchnorm_backward_shared`]) gives, bit for bit, without the ReLU's own pass over memory:
+/// its gate is recomputed from x (the forward's output was `x scale + shift`, `beta` giving the
+/// shift).
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm_relu_backward(
+    training: bool,
+    shares: Option<(&dyn BatchShares, usize)>,
+    n: usize,
+    c: usize,
+    hw: usize,
+    x: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+    grad: ElemGrad<'_, [f32]>,
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
+    let bn = Backward { training: training || shares.is_some(), n, c, hw, x, mean, var, gamma, eps };
+    bn.run(shares, Some(beta), grad, dgamma, dbeta)
+}
+
+/// What every batch-norm backward needs.
+struct Backward<'a> {
+    training: bool,
+    n: usize,
+    c: usize,
+    hw: usize,
+    x: &'a [f32],
+    mean: &'a [f32],
+    var: &'a [f32],
+    gamma: &'a [f32],
+    eps: f32,
+}
+
+impl Backward<'_> {
+    /// The two passes: the per-channel sums (`backward_coefficients`), then dx. `relu_beta`: a
+    /// ReLU followed, with this shift.
+    fn run(
+        &self,
+        shares: Option<(&dyn BatchShares, usize)>,
+        relu_beta: Option<&[f32]>,
+        grad: ElemGrad<'_, [f32]>,
+        dgamma: &mut [f32],
+        dbeta: &mut [f32],
+    ) {
+        let dy: &[f32] = match &grad {
+            ElemGrad::Apart { dy, .. } => dy,
+            ElemGrad::InPlace(g) => g,
+        };
+        let c = self.c;
+        let gate = relu_beta.map(|beta| affine(c, self.mean, self.var, self.gamma, beta, self.eps));
+        let coef = backward_coefficients(self, shares, gate.as_ref(), dy, dgamma, dbeta);
+        match &gate {
+            None => pointwise::map_with(grad, self.x, self.hw, |plane, g, v| {
+                let (k1, k2, k3) = coef[plane % c];
+                k1 * g + k2 * v + k3
+            }),
+            Some((scale, shift)) => pointwise::map_with(grad, self.x, self.hw, |plane, g, v| {
+                let ch = plane % c;
+                let (k1, k2, k3) = coef[ch];
+                k1 * relu_gate(g, v, scale[ch], shift[ch]) + k2 * v + k3
+            }),
+        }
+    }
 }
 
 /// Per channel (k1, k2, k3) with dx = k1 dy + k2 x + k3, accumulating dgamma and dbeta.
 /// Training mode: k1 = gamma inv, k2 = -k1 inv sdyx / count, k3 = -k1 sdy / count - k2 mean,
 /// where sdy = sum dy and sdyx = sum dy xhat = inv (sum dy x - mean sdy). Eval mode: k2 = k3 = 0.
-#[allow(clippy::too_many_arguments)]
+/// With `gate` (the forward's scale and shift), dy is ReLU's backward of it (`sum_dot_relu`).
 fn backward_coefficients(
-    training: bool,
-    n: usize,
-    c: usize,
-    hw: usize,
+    bn: &Backward<'_>,
     shares: Option<(&dyn BatchShares, usize)>,
-    x: &[f32],
-    mean: &[f32],
-    var: &[f32],
-    gamma: &[f32],
-    eps: f32,
+    gate: Option<&(Vec<f32>, Vec<f32>)>,
     dy: &[f32],
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) -> Vec<(f32, f32, f32)> {
+    let &Backward { training, n, c, hw, x, mean, var, gamma, eps } = bn;
     let count = shares.map_or(n * hw, |(_, total)| total) as f64;
     let sums = par::map_range(c, |ch| {
         let (mut sdy, mut sdydx) = (0.0f64, 0.0f64);
         for smp in 0..n {
             let o = (smp * c + ch) * hw;
-            let (a, b) = sum_dot(&dy[o..o + hw], &x[o..o + hw]);
+            let (a, b) = match gate {
+                None => sum_dot(&dy[o..o + hw], &x[o..o + hw]),
+                Some((scale, shift)) => sum_dot_relu(&dy[o..o + hw], &x[o..o + hw], scale[ch], shift[ch]),
+            };
             sdy += a;
             sdydx += b;
         }
