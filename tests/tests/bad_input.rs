@@ -60,11 +60,22 @@ fn empty_and_invalid_arguments() {
     let (x, g) = (t(&[1, 3, 4, 4]), t(&[3]));
     let (mut dx, mut dg, mut db) = (t(&[1, 3, 4, 4]), t(&[3]), t(&[3]));
     let apart = ElemGrad::Apart { dy: &x, dx: GradOut::Accumulate(&mut dx) };
-    let e = ops::batchnorm::backward(&x, &g, &stats, 1e-5, true, None, apart, &mut dg, &mut db).unwrap_err();
+    let e = ops::batchnorm::backward(&x, &g, None, &stats, 1e-5, true, None, apart, &mut dg, &mut db).unwrap_err();
     assert!(e.to_string().contains("statistics for 3 channels"), "{e}");
     let mut dy = t(&[1, 3, 4, 4]);
-    assert!(ops::batchnorm::backward(&x, &g, &stats, 1e-5, false, None, ElemGrad::InPlace(&mut dy), &mut dg, &mut db)
-        .is_err());
+    assert!(ops::batchnorm::backward(
+        &x,
+        &g,
+        None,
+        &stats,
+        1e-5,
+        false,
+        None,
+        ElemGrad::InPlace(&mut dy),
+        &mut dg,
+        &mut db
+    )
+    .is_err());
     // Element-wise backward passes name a gradient of the wrong shape.
     let (y, mut wrong) = (t(&[1, 3, 4, 4]), t(&[1, 3, 4, 5]));
     let e = ops::relu::backward(&y, ElemGrad::InPlace(&mut wrong)).unwrap_err();

@@ -185,7 +185,7 @@ impl<'p> Tape<'p> {
     }
 
     /// Whether [`Tape::backward`] runs a ReLU that is a batch norm's only reader together with
-    /// that batch norm's backward, in its two passes (`ops::batchnorm::backward_through_relu`; the
+    /// that batch norm's backward, in its two passes (`ops::batchnorm::backward` with `relu_beta`; the
     /// same bits as the two backwards one after the other, without ReLU's pass over memory). On
     /// by default; `HOMNET_NO_FUSION=1` in the environment turns it off (std builds), for
     /// comparison.
@@ -647,12 +647,9 @@ impl<'p> Tape<'p> {
         let mut dg = self.slot(grads, *gamma)?.map_or_else(|| Tensor::zeros(&shape_of(gamma)), Ok)?;
         let mut dbt = self.slot(grads, *beta)?.map_or_else(|| Tensor::zeros(&shape_of(beta)), Ok)?;
         let (xv, gm, bt) = (self.value(*x)?, self.value(*gamma)?, self.value(*beta)?);
+        let relu_beta = through_relu.then_some(bt);
         let run = |grad: ElemGrad<'_, Tensor>, dg: &mut Tensor, db: &mut Tensor| {
-            if through_relu {
-                ops::batchnorm::backward_through_relu(xv, gm, bt, stats, *eps, *training, shares, grad, dg, db)
-            } else {
-                ops::batchnorm::backward(xv, gm, stats, *eps, *training, shares, grad, dg, db)
-            }
+            ops::batchnorm::backward(xv, gm, relu_beta, stats, *eps, *training, shares, grad, dg, db)
         };
         if self.fresh(grads, *x) {
             run(ElemGrad::InPlace(&mut g), &mut dg, &mut dbt)?;

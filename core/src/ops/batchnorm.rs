@@ -98,43 +98,13 @@ pub fn forward_eval(x: &Tensor, gamma: &Tensor, beta: &Tensor, stats: &Stats, ep
 /// (training mode) or are constants (eval mode). `shares`: the forward was
 /// [`forward_train_shared`] over `count` values per channel (d_gamma and d_beta then hold this
 /// share's part).
+///
+/// `relu_beta`: the batch norm's output went only through a ReLU, and `grad`'s d_y is the
+/// gradient at the ReLU's output; the result equals `relu::backward` then this function without
+/// it, bit for bit, in the batch norm's own passes (the ReLU's gate is recomputed from x, this
+/// beta and the statistics, as the forward computed its output).
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
-    x: &Tensor,
-    gamma: &Tensor,
-    stats: &Stats,
-    eps: f32,
-    training: bool,
-    shares: Option<(&dyn BatchShares, usize)>,
-    grad: ElemGrad<'_, Tensor>,
-    d_gamma: &mut Tensor,
-    d_beta: &mut Tensor,
-) -> Result<()> {
-    backward_inner(x, gamma, None, stats, eps, training, shares, grad, d_gamma, d_beta)
-}
-
-/// [`backward`] of a batch norm whose output went only through a ReLU: `grad`'s d_y is the
-/// gradient at the ReLU's output, and the result equals `relu::backward` then [`backward`] bit
-/// for bit, in the batch norm's own passes (the ReLU's gate is recomputed from x, `beta` and the
-/// statistics, as the forward computed its output).
-#[allow(clippy::too_many_arguments)]
-pub fn backward_through_relu(
-    x: &Tensor,
-    gamma: &Tensor,
-    beta: &Tensor,
-    stats: &Stats,
-    eps: f32,
-    training: bool,
-    shares: Option<(&dyn BatchShares, usize)>,
-    grad: ElemGrad<'_, Tensor>,
-    d_gamma: &mut Tensor,
-    d_beta: &mut Tensor,
-) -> Result<()> {
-    backward_inner(x, gamma, Some(beta), stats, eps, training, shares, grad, d_gamma, d_beta)
-}
-
-#[allow(clippy::too_many_arguments)]
-fn backward_inner(
     x: &Tensor,
     gamma: &Tensor,
     relu_beta: Option<&Tensor>,
