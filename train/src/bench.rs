@@ -246,6 +246,7 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
     let mut bwd_times: Vec<Vec<f64>> = Vec::new();
     let mut names = Vec::new();
     let mut flops = Vec::new();
+    let mut fused_with: Vec<Option<usize>> = Vec::new();
     for rep in 0..reps + 1 {
         let (x, y) = random_batch(&mut rng, batch, cfg.input)?;
         let mut tape = Tape::new(&store);
@@ -259,6 +260,7 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
             flops = recs.iter().map(|r| r.flops).collect();
             fwd_times = vec![Vec::new(); recs.len()];
             bwd_times = vec![Vec::new(); recs.len()];
+            fused_with = vec![None; recs.len()];
             continue; // warm-up
         }
         // Attribute each backward node to the layer whose forward created it (nodes between
@@ -267,6 +269,10 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
         for t in &times {
             if let Some(li) = recs.iter().position(|r| t.var.index() <= r.var.index()) {
                 bwd[li] += t.seconds;
+                // A ReLU whose backward ran inside its batch norm's: the time is the pair's.
+                if t.op == "batchnorm2d+relu" && li > 0 && names[li - 1].starts_with("bn") {
+                    fused_with[li] = Some(li - 1);
+                }
             }
         }
         for (li, r) in recs.iter().enumerate() {
@@ -281,6 +287,14 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
         tot_b += b;
         let mut v = json!({"bench": "layer", "layer": names[li], "batch": batch, "threads": threads,
                            "fwd_ms": round(f * 1e3), "bwd_ms": round(b * 1e3)});
+        // The tape ran this ReLU's backward inside the batch norm's before it (`Tape::set_fusion`):
+        // bwd_ms is the pair's, and the batch norm's own is 0.
+        if let Some(bn) = fused_with[li] {
+            v["bwd_includes"] = json!(names[bn]);
+        }
+        if fused_with.get(li + 1).copied().flatten() == Some(li) {
+            v["bwd_in"] = json!(names[li + 1]);
+        }
         if flops[li] > 0.0 {
             // Backward of a conv/linear is two GEMMs of the forward's size (one for the first
             // conv, whose input needs no gradient).

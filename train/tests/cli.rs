@@ -335,3 +335,39 @@ fn cosine_schedule_and_symmetry_augmentation_run_and_resume() {
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && err.contains("--cosine"), "{err}");
 }
+
+/// `homnet bench engine` explains its figures: the machine line first, each conv's kernels, and
+/// per layer which backward ran where (a ReLU fused into its batch norm's backward says so on
+/// both lines; with `HOMNET_NO_FUSION=1` neither does, and the batch norm has its own time).
+#[test]
+fn bench_engine_names_the_machine_the_kernels_and_the_fused_backwards() {
+    let lines = |no_fusion: bool| -> Vec<serde_json::Value> {
+        let mut cmd = homnet();
+        cmd.args(["bench", "engine", "--preset", "compact", "--batch", "2", "--reps", "1", "--threads", "1"]);
+        if no_fusion {
+            cmd.env("HOMNET_NO_FUSION", "1");
+        }
+        let run = cmd.output().unwrap();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        String::from_utf8(run.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+    };
+    let layer = |v: &[serde_json::Value], name: &str| -> serde_json::Value {
+        v.iter().find(|l| l["bench"] == "layer" && l["layer"] == name).unwrap_or_else(|| panic!("no {name}")).clone()
+    };
+    let fused = lines(false);
+    assert_eq!(fused[0]["bench"], "machine");
+    let kernels = fused.iter().find(|l| l["bench"] == "train_kernels").unwrap();
+    assert_eq!(kernels["conv_forward"].as_array().unwrap().len(), 8);
+    for i in 1..=8 {
+        let (bn, relu) = (layer(&fused, &format!("bn{i}")), layer(&fused, &format!("relu{i}")));
+        assert_eq!(relu["bwd_includes"], format!("bn{i}"), "{relu}");
+        assert_eq!(bn["bwd_in"], format!("relu{i}"), "{bn}");
+        assert_eq!(bn["bwd_ms"], 0.0, "{bn}");
+    }
+    let apart = lines(true);
+    for i in 1..=8 {
+        let (bn, relu) = (layer(&apart, &format!("bn{i}")), layer(&apart, &format!("relu{i}")));
+        assert!(relu.get("bwd_includes").is_none() && bn.get("bwd_in").is_none(), "{bn} {relu}");
+    }
+    assert!(layer(&apart, "bn1")["bwd_ms"].as_f64().unwrap() > 0.0);
+}
