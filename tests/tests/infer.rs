@@ -30,7 +30,7 @@ fn small() -> NetConfig {
 fn random_model(cfg: &NetConfig, seed: u64) -> (HomographyNet, ParamStore, Vec<u8>) {
     let mut store = ParamStore::new();
     let mut rng = Rng::new(seed);
-    let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut rng).unwrap();
+    let mut net = HomographyNet::new(*cfg, &mut store, &mut rng).unwrap();
     let ids: Vec<_> = store.iter().map(|(id, name, _)| (id, name.to_string())).collect();
     for (id, name) in ids {
         if name.starts_with("bn") || name.ends_with(".bias") {
@@ -291,7 +291,7 @@ fn f32_fast_mode_is_close_to_the_exact_mode_and_thread_independent() {
 #[test]
 fn plans_keep_live_buffers_apart_and_fit_the_boards() {
     let compact = NetConfig::compact();
-    for cfg in [NetConfig::paper(), compact.clone(), small(), NetConfig::paper().with_classification_head(21)] {
+    for cfg in [NetConfig::paper(), compact, small(), NetConfig::paper().with_classification_head(21)] {
         for prec in [Precision::F32, Precision::Int8] {
             let plan = Plan::new(&cfg, prec).unwrap();
             assert!(plan.live_regions_are_disjoint(), "{cfg:?} {prec:?}: {:?}", plan.regions);
@@ -439,7 +439,7 @@ fn the_engine_cascade_equals_the_training_side_cascade() {
         let first = Cascade::load(&paths[..1]).unwrap().predict(&a, &b, pairs.len(), &[0]).unwrap();
         assert_ne!(first, want, "{precision:?}: stage 2 changed nothing");
         // A stage for another network is refused, naming it.
-        let other = NetConfig { fc: 16, ..cfg.clone() };
+        let other = NetConfig { fc: 16, ..cfg };
         let (_, _, other_bytes) = random_model(&other, 9);
         let other_file = SafeTensors::parse(&other_bytes).unwrap();
         let other_model = engine_f32::F32Model::from_weights_file(&other_file).unwrap();

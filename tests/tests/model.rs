@@ -11,14 +11,14 @@ use homnet_core::{Rng, Tensor};
 fn presets_have_the_documented_size_and_compute() {
     let paper = NetConfig::paper();
     let mut store = ParamStore::new();
-    HomographyNet::new(paper.clone(), &mut store, &mut Rng::new(0)).unwrap();
+    HomographyNet::new(paper, &mut store, &mut Rng::new(0)).unwrap();
     assert_eq!(store.numel(), paper.parameter_count());
     assert!((store.numel() as f64 / 1e6 - 34.2).abs() < 0.05, "paper: {} parameters", store.numel());
     assert!((paper.forward_flops() / 1e9 - 2.52).abs() < 0.01, "paper: {} FLOP", paper.forward_flops());
 
     let compact = NetConfig::compact();
     let mut store = ParamStore::new();
-    HomographyNet::new(compact.clone(), &mut store, &mut Rng::new(0)).unwrap();
+    HomographyNet::new(compact, &mut store, &mut Rng::new(0)).unwrap();
     assert_eq!(store.numel(), compact.parameter_count());
     assert!(
         store.numel() <= 1_500_000 && compact.forward_flops() <= 0.3e9,
@@ -27,7 +27,7 @@ fn presets_have_the_documented_size_and_compute() {
         compact.forward_flops()
     );
     println!("compact: {} parameters, {:.3} GFLOP", store.numel(), compact.forward_flops() / 1e9);
-    let cls = compact.clone().with_classification_head(21);
+    let cls = compact.with_classification_head(21);
     assert!(cls.parameter_count() <= 1_500_000);
     assert!(NetConfig::by_name("tiny").is_err());
 }
@@ -37,7 +37,7 @@ fn both_heads_give_the_right_output_shapes() {
     for cfg in [NetConfig::compact(), NetConfig::compact().with_classification_head(21)] {
         let mut store = ParamStore::new();
         let mut rng = Rng::new(1);
-        let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut rng).unwrap();
+        let mut net = HomographyNet::new(cfg, &mut store, &mut rng).unwrap();
         let x = Tensor::from_fn(&[3, 2, 128, 128], |_| normalize_input(rng.uniform())).unwrap();
         let mut tape = Tape::new(&store);
         let xv = tape.input(x).unwrap();

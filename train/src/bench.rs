@@ -223,7 +223,7 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
     let threads = par::threads();
     let mut store = ParamStore::new();
     let mut rng = Rng::new(42);
-    let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut rng)?;
+    let mut net = HomographyNet::new(cfg, &mut store, &mut rng)?;
     let peak = crate::peak::fma_peak(threads);
     emit(
         json!({"bench": "peak", "isa": crate::peak::Isa::detect().name(), "threads": threads, "gflops": round(peak), "gemm_backend": format!("{:?}", gemm::backend())}),
@@ -423,7 +423,7 @@ pub fn data(gen: &crate::data::PairGenerator, pairs: usize, reps: usize) -> crat
 pub fn random_weights(cfg: &NetConfig, seed: u64) -> crate::error::Result<Vec<u8>> {
     let mut store = ParamStore::new();
     let mut rng = Rng::new(seed);
-    let mut net = HomographyNet::new(cfg.clone(), &mut store, &mut rng)?;
+    let mut net = HomographyNet::new(*cfg, &mut store, &mut rng)?;
     for b in &mut net.blocks {
         for (m, v) in b.bn.running.mean.iter_mut().zip(b.bn.running.var.iter_mut()) {
             *m = rng.range(-0.2, 0.2);
@@ -499,7 +499,7 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
     let files = bench_models(presets, model)?;
     for (name, bytes) in files {
         let fm = F32Model::from_weights_file(&SafeTensors::parse(&bytes)?)?;
-        let cfg = fm.config.clone();
+        let cfg = fm.config;
         let inputs = synthetic_inputs(cfg.input, 4, 3);
         let q = quantize(&fm, &calibrate(&fm, &inputs)?, &[])?;
         let qf = SafeTensors::parse(&q)?;
@@ -622,7 +622,7 @@ pub fn int8_convs_bench(
     let files = bench_models(presets, model)?;
     for (preset, bytes) in files {
         let fm = F32Model::from_weights_file(&SafeTensors::parse(&bytes)?)?;
-        let cfg = fm.config.clone();
+        let cfg = fm.config;
         let inputs = synthetic_inputs(cfg.input, 4, 3);
         let q = quantize(&fm, &calibrate(&fm, &inputs)?, &[])?;
         let qf = SafeTensors::parse(&q)?;

@@ -51,7 +51,7 @@ pub fn write_tensors(
     meta.insert(checksum::KEY.into(), checksum::PLACEHOLDER.into());
     header.insert("__metadata__".into(), serde_json::to_value(&meta).expect("string map"));
     let mut h = serde_json::to_vec(&serde_json::Value::Object(header)).expect("JSON of plain values");
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     crate::atomic::write_sealed(path, &h, |out| {

@@ -146,7 +146,7 @@ pub fn trace(req: &TraceRequest) -> Result<Trace> {
         )));
     }
     let int8_path = if main_is_int8 { Some(req.model.clone()) } else { req.int8.clone() };
-    let cfg = main.config.clone();
+    let cfg = main.config;
     let side = cfg.input;
     let (ia, ib) = (load_image(&req.a)?, load_image(&req.b)?);
     let (na, _) = to_network_input(&ia, side, req.fit).map_err(|e| file_error(&req.a, e))?;

@@ -231,7 +231,7 @@ impl TrainConfig {
         if !self.stage_of.is_empty() && self.residual_pairs == 0 {
             return bad("a later stage needs --residual-pairs of at least 1".into());
         }
-        if self.ranks == 0 || self.batch % self.ranks != 0 {
+        if self.ranks == 0 || !self.batch.is_multiple_of(self.ranks) {
             return bad(format!("the batch {} does not split evenly over {} ranks", self.batch, self.ranks));
         }
         if self.checkpoint_every == 0 || self.keep_checkpoints == 0 {
@@ -402,7 +402,7 @@ impl Trainer {
         }
         let mut store = ParamStore::new();
         let mut init = Rng::new(cfg.seed).split(INIT_STREAM);
-        let mut net = HomographyNet::new(cfg.net.clone(), &mut store, &mut init)?;
+        let mut net = HomographyNet::new(cfg.net, &mut store, &mut init)?;
         let mut cfg = cfg;
         if let Some(src) = cfg.init_from.as_ref().filter(|_| lead) {
             cfg.init_source = Some(crate::provenance::describe(std::slice::from_ref(src))?);
@@ -787,7 +787,7 @@ impl Trainer {
             last_loss = self.step()?;
             let it = self.iteration;
             let mut val = None;
-            if self.cfg.val_every > 0 && (it % self.cfg.val_every == 0 || it == self.cfg.iterations) {
+            if self.cfg.val_every > 0 && (it.is_multiple_of(self.cfg.val_every) || it == self.cfg.iterations) {
                 val = self.validate()?;
                 last_val = val.or(last_val);
             }
@@ -805,7 +805,7 @@ impl Trainer {
                 writeln!(log, "{rec}").map_err(|e| Error::io(&log_path, e))?;
             }
             on_step(it, last_loss, lr, val);
-            if lead && it % self.cfg.checkpoint_every == 0 && it < self.cfg.iterations {
+            if lead && it.is_multiple_of(self.cfg.checkpoint_every) && it < self.cfg.iterations {
                 self.checkpoint()?;
             }
         }

@@ -429,9 +429,9 @@ fn run(
         let (co, kp) = (g.cout, g.k_pad);
         let pixels = |cols: &[f32], n: usize, y: &mut [f32], fast: bool| {
             if fast {
-                dots(&l.weights, co, cols, n, kp, &l.bias, y)
+                dots(l.weights, co, cols, n, kp, l.bias, y)
             } else {
-                dots_reference(&l.weights, co, cols, n, kp, &l.bias, y)
+                dots_reference(l.weights, co, cols, n, kp, l.bias, y)
             }
             y.iter_mut().for_each(|v| *v = v.max(0.0));
         };
@@ -501,7 +501,7 @@ fn run(
 fn linear(l: &LayerRef<'_>, x: &[f32], y: &mut [f32], kernels: Kernels) {
     let kp = l.k_pad;
     match kernels {
-        Kernels::Reference => dots_reference(&l.weights, l.rows, x, 1, kp, &l.bias, y),
+        Kernels::Reference => dots_reference(l.weights, l.rows, x, 1, kp, l.bias, y),
         Kernels::FastFma if gemv_f32::available() && kp.is_multiple_of(32) => chunks(y, PAR_ROWS, |i, o| {
             let r0 = i * PAR_ROWS;
             gemv_f32::gemv(&l.weights[r0 * kp..][..o.len() * kp], o.len(), kp, x, &l.bias[r0..][..o.len()], o)

@@ -168,7 +168,7 @@ pub fn estimated_cost(kind: ConvKernel, g: &ConvGeom, cpu: CpuKernels) -> Option
     let im2col = p * k / 32.0;
     match kind {
         ConvKernel::Channels if cpu.vnni && channels_int8::eligible(g.cout, g.k_pad) => {
-            let per_broadcast = if g.cout % 32 == 0 { 2.0 } else { 1.0 };
+            let per_broadcast = if g.cout.is_multiple_of(32) { 2.0 } else { 1.0 };
             Some(p * m * k / 64.0 * (1.0 + 1.0 / per_broadcast) + im2col)
         }
         ConvKernel::Dots => Some(

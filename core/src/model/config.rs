@@ -141,7 +141,7 @@ impl NetConfig {
         if self.pool_after.iter().enumerate().any(|(i, p)| self.pool_after[..i].contains(p)) {
             return Err(Fault("a pool position is listed twice"));
         }
-        if self.input == 0 || self.input % (1 << self.pool_after.len()) != 0 {
+        if self.input == 0 || !self.input.is_multiple_of(1 << self.pool_after.len()) {
             return Err(Fault("the input side must be divisible by 2 per pool"));
         }
         if self.input > 4096 || self.convs.iter().chain([&self.fc, &self.outputs]).any(|&c| c > 1 << 16) {

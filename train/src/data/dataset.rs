@@ -54,7 +54,7 @@ fn header(n: usize, p: usize, meta: &BTreeMap<String, String>) -> Vec<u8> {
         "__metadata__": meta,
     });
     let mut h = serde_json::to_vec(&json).expect("JSON of plain values");
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     h

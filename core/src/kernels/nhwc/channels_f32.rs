@@ -19,7 +19,7 @@ const LANES: usize = 16;
 
 /// Whether a layer of `rows` outputs runs on this kernel (whole registers of output channels).
 pub fn eligible(rows: usize) -> bool {
-    rows > 0 && rows % LANES == 0
+    rows > 0 && rows.is_multiple_of(LANES)
 }
 
 /// True if this machine runs the kernel (AVX-512F).

@@ -23,7 +23,7 @@ const LANES: usize = 16;
 /// Whether a layer of `rows` outputs and inner dimension `k_pad` runs on this kernel: whole
 /// registers of output channels.
 pub fn eligible(rows: usize, k_pad: usize) -> bool {
-    rows > 0 && rows % LANES == 0 && k_pad % 4 == 0 && k_pad <= super::MAX_K
+    rows > 0 && rows.is_multiple_of(LANES) && k_pad.is_multiple_of(4) && k_pad <= super::MAX_K
 }
 
 /// True if this machine runs the kernel (AVX-512 F/BW/VNNI).
@@ -660,7 +660,7 @@ mod vnni {
         let mut x = lo;
         // SAFETY: each call covers interior pixels x .. x + P <= hi.
         unsafe {
-            if rows % (4 * LANES) == 0 {
+            if rows.is_multiple_of(4 * LANES) {
                 // 64 channels per tile: each broadcast feeds four registers.
                 while x + 6 <= hi {
                     let mut r0 = 0;

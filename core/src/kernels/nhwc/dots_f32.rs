@@ -34,7 +34,7 @@ pub fn dots_reference(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usi
 
 /// The same bits as [`dots_reference`], with the AVX2 kernel where the CPU has it.
 pub fn dots(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
-    assert!(k_pad % LANES == 0);
+    assert!(k_pad.is_multiple_of(LANES));
     assert!(w.len() >= rows * k_pad && x.len() >= cols * k_pad && out.len() >= rows * cols && bias.len() >= rows);
     #[cfg(target_arch = "x86_64")]
     {
@@ -120,11 +120,10 @@ mod tests {
         for &(rows, cols, k_pad) in
             &[(1, 1, 8), (3, 5, 32), (4, 2, 64), (7, 3, 288), (64, 9, 576), (5, 1, 1152), (8, 1, 128)]
         {
-            let w: Vec<f32> = (0..rows * k_pad).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+            let w: Vec<f32> = (0..rows * k_pad).map(|_| rng.range(-1.0, 1.0)).collect();
             // Wide dynamic range, so any change of summation order would show in the low bits.
-            let x: Vec<f32> =
-                (0..cols * k_pad).map(|i| rng.range(-1.0, 1.0) as f32 * [1.0, 1e3, 1e-3][i % 3]).collect();
-            let bias: Vec<f32> = (0..rows).map(|_| rng.range(-2.0, 2.0) as f32).collect();
+            let x: Vec<f32> = (0..cols * k_pad).map(|i| rng.range(-1.0, 1.0) * [1.0, 1e3, 1e-3][i % 3]).collect();
+            let bias: Vec<f32> = (0..rows).map(|_| rng.range(-2.0, 2.0)).collect();
             let (mut a, mut b) = (vec![f32::NAN; rows * cols], vec![0.0; rows * cols]);
             dots_reference(&w, rows, &x, cols, k_pad, &bias, &mut a);
             dots(&w, rows, &x, cols, k_pad, &bias, &mut b);

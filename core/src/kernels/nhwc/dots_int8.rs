@@ -33,7 +33,7 @@ pub fn dots_reference(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize
 /// directly (`vpmaddubsw`; pairs of products stay below 2 * 127 * 127 < 2^15, so nothing
 /// saturates); otherwise it widens both to int16 first.
 pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mut [i32]) {
-    assert!(k_pad % K_ALIGN == 0 && k_pad <= MAX_K);
+    assert!(k_pad.is_multiple_of(K_ALIGN) && k_pad <= MAX_K);
     assert!(w.len() >= rows * k_pad && x.len() >= cols * k_pad && out.len() >= rows * cols);
     #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
     return dsp::dots(w, rows, x, cols, k_pad, out);
@@ -93,7 +93,7 @@ pub fn requantize(acc: &[i32], bias: &[i32], requant: &[Requant], relu: bool, ou
 /// (a test compares them), which it falls back to for parameters outside the engine's checked
 /// range (multiplier < 0, shift outside 1..=62).
 pub fn requantize_pixels(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant], relu: bool, out: &mut [i8]) {
-    assert!(c > 0 && acc.len() % c == 0 && out.len() >= acc.len() && bias.len() >= c && requant.len() >= c);
+    assert!(c > 0 && acc.len().is_multiple_of(c) && out.len() >= acc.len() && bias.len() >= c && requant.len() >= c);
     let (bias, requant) = (&bias[..c], &requant[..c]);
     #[cfg(target_arch = "x86_64")]
     {

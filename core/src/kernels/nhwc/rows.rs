@@ -357,7 +357,7 @@ fn im2col_rows<T: Copy + Default>(x: &[T], g: &ConvGeom, y0: usize, n: usize, co
 /// moves where a copy of unknown length calls `memcpy`.
 #[inline]
 fn copy_run<T: Copy>(dst: &mut [T], src: &[T]) {
-    if dst.len() % 32 == 0 {
+    if dst.len().is_multiple_of(32) {
         for (d, s) in dst.chunks_exact_mut(32).zip(src.chunks_exact(32)) {
             let d: &mut [T; 32] = d.try_into().expect("32 elements");
             *d = *<&[T; 32]>::try_from(s).expect("32 elements");

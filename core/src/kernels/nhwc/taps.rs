@@ -22,7 +22,12 @@ pub const MAX_CIN: usize = 8;
 /// Whether a layer runs on this kernel: an even, small number of input channels and output
 /// channels in whole registers.
 pub fn eligible(g: &ConvGeom) -> bool {
-    g.cin >= 2 && g.cin % 2 == 0 && g.cin <= MAX_CIN && g.cout % 8 == 0 && g.cout > 0 && g.k == 9 * g.cin
+    g.cin >= 2
+        && g.cin.is_multiple_of(2)
+        && g.cin <= MAX_CIN
+        && g.cout.is_multiple_of(8)
+        && g.cout > 0
+        && g.k == 9 * g.cin
 }
 
 /// True if this machine runs the kernel (x86_64 with AVX2).

@@ -51,11 +51,11 @@ pub fn chunk_tiles(side: usize) -> usize {
 /// (4 x cout bytes per tile inside 32 x cin).
 pub fn eligible(g: &ConvGeom) -> bool {
     g.side >= 2
-        && g.side % 2 == 0
+        && g.side.is_multiple_of(2)
         && g.cin >= 16
-        && g.cin % 16 == 0
+        && g.cin.is_multiple_of(16)
         && g.cin <= MAX_CIN
-        && g.cout % COUT_BLOCK == 0
+        && g.cout.is_multiple_of(COUT_BLOCK)
         && g.cout <= 8 * g.cin
         && g.k == 9 * g.cin
 }
@@ -160,7 +160,7 @@ pub fn tile_sums(
     v: &mut [i16],
     acc: &mut [i32],
 ) {
-    assert!(eligible(g) && w.cin == g.cin && w.cout == g.cout && y0 % 2 == 0 && y0 < g.side);
+    assert!(eligible(g) && w.cin == g.cin && w.cout == g.cout && y0.is_multiple_of(2) && y0 < g.side);
     assert!(2 * (t0 + nt) <= g.side && src.len() >= g.side * g.side * g.cin);
     assert!(v.len() >= 16 * nt * g.cin && acc.len() >= nt * 4 * g.cout && w.values.len() == 16 * g.cin * g.cout);
     assert!(available(), "the Winograd kernel needs AVX2 or NEON");

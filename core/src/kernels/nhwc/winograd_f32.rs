@@ -39,9 +39,9 @@ const G: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0
 /// (2 side k_pad floats) for one tile's 16 transformed inputs and 16 products.
 pub fn eligible(g: &ConvGeom) -> bool {
     g.side >= 2
-        && g.side % 2 == 0
+        && g.side.is_multiple_of(2)
         && g.cin >= LANES
-        && g.cin % LANES == 0
+        && g.cin.is_multiple_of(LANES)
         && channels_f32::eligible(g.cout)
         && g.k == 9 * g.cin
         && g.k_pad >= g.k
@@ -151,7 +151,7 @@ pub fn layer(g: &ConvGeom, wl: &Weights, src: &[f32], dst: &mut [f32], cols: &mu
 /// starts at `xi * stride`.
 fn input_transform(g: &ConvGeom, src: &[f32], y0: usize, t0: usize, nt: usize, stride: usize, v: &mut [f32]) {
     assert!(available() && src.len() >= g.side * g.side * g.cin && stride >= nt * g.cin && v.len() >= 16 * stride);
-    assert!(2 * (t0 + nt) <= g.side && y0 < g.side && g.cin % LANES == 0);
+    assert!(2 * (t0 + nt) <= g.side && y0 < g.side && g.cin.is_multiple_of(LANES));
     #[cfg(target_arch = "x86_64")]
     // SAFETY: AVX-512F is available and the sizes are asserted above.
     unsafe {

@@ -103,7 +103,7 @@ pub fn transpose16(v: &[__m512; 16]) -> [__m512; 16] {
 /// AVX-512F present; `src` holds column jj's kc floats at `jj * cs`, `dst` kc rows of nr.
 #[target_feature(enable = "avx512f")]
 pub unsafe fn pack_transposed(src: &[f32], cs: usize, kc: usize, cols: usize, nr: usize, dst: &mut [f32]) {
-    debug_assert!(kc % 16 == 0 && cols % 16 == 0 && cols <= nr);
+    debug_assert!(kc.is_multiple_of(16) && cols.is_multiple_of(16) && cols <= nr);
     assert!(cols == 0 || kc == 0 || ((cols - 1) * cs + kc <= src.len() && kc * nr <= dst.len()));
     for j0 in (0..cols).step_by(16) {
         for p0 in (0..kc).step_by(16) {
