@@ -273,7 +273,7 @@ proptest! {
         norm::batchnorm_backward(training, n, c, hw, &x, &mean, &var, &gamma, eps,
             ElemGrad::Apart { dy: &gated, dx: GradOut::Accumulate(&mut dx_two) }, &mut dg_two, &mut db_two);
         let fused = |grad: ElemGrad<'_, [f32]>, dg: &mut [f32], db: &mut [f32]| {
-            norm::batchnorm_relu_backward(training, None, n, c, hw, &x, &mean, &var, &gamma, &beta, eps, grad, dg, db)
+            norm::batchnorm_backward_with(training, None, Some(&beta), n, c, hw, &x, &mean, &var, &gamma, eps, grad, dg, db)
         };
         let (mut dx, mut dg, mut db) = (dx0.clone(), vec![0.5; c], vec![-0.5; c]);
         fused(ElemGrad::Apart { dy: &dy, dx: GradOut::Accumulate(&mut dx) }, &mut dg, &mut db);

@@ -270,7 +270,7 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
             if let Some(li) = recs.iter().position(|r| t.var.index() <= r.var.index()) {
                 bwd[li] += t.seconds;
                 // A ReLU whose backward ran inside its batch norm's: the time is the pair's.
-                if t.op == "batchnorm2d+relu" && li > 0 && names[li - 1].starts_with("bn") {
+                if t.op == homnet_core::autodiff::FUSED_BATCHNORM_RELU && li > 0 && names[li - 1].starts_with("bn") {
                     fused_with[li] = Some(li - 1);
                 }
             }

@@ -9,4 +9,4 @@ pub mod tape;
 
 pub use grads::Gradients;
 pub use params::{ParamId, ParamStore};
-pub use tape::{NodeTime, Op, Tape, Var};
+pub use tape::{NodeTime, Op, Tape, Var, FUSED_BATCHNORM_RELU};

@@ -143,6 +143,9 @@ impl Op {
     }
 }
 
+/// [`NodeTime::op`] of a ReLU whose backward ran inside its batch norm's (the time is the pair's).
+pub const FUSED_BATCHNORM_RELU: &str = "batchnorm2d+relu";
+
 /// Wall time of one node's backward, from `Tape::backward_profiled`.
 #[derive(Debug, Clone, Copy)]
 pub struct NodeTime {
@@ -447,7 +450,7 @@ impl<'p> Tape<'p> {
             let (g, fused) = if leaf { (Some(g), None) } else { (None, self.backward_node(i, g, &mut grads)?) };
             #[cfg(feature = "std")]
             if let Some(t) = times.as_deref_mut() {
-                let op = if fused.is_some() { "batchnorm2d+relu" } else { self.nodes[i].op.name() };
+                let op = if fused.is_some() { FUSED_BATCHNORM_RELU } else { self.nodes[i].op.name() };
                 t.push(NodeTime { var: Var(i), op, seconds: start.elapsed().as_secs_f64() });
             }
             // A batch norm whose backward ran with its ReLU's is done too.

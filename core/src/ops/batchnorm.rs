@@ -136,15 +136,8 @@ pub fn backward(
     }
     let (x, g, grad, dg, db) = (x.data(), gamma.data(), grad.into_slices(), d_gamma.data_mut(), d_beta.data_mut());
     let (mean, var, hw) = (&stats.mean, &stats.var, h * w);
-    match (relu_beta, shares) {
-        (Some(beta), shares) => {
-            norm::batchnorm_relu_backward(training, shares, n, c, hw, x, mean, var, g, beta.data(), eps, grad, dg, db)
-        }
-        (None, None) => norm::batchnorm_backward(training, n, c, hw, x, mean, var, g, eps, grad, dg, db),
-        (None, Some((shares, count))) => {
-            norm::batchnorm_backward_shared(shares, count, n, c, hw, x, mean, var, g, eps, grad, dg, db)
-        }
-    }
+    let relu_beta = relu_beta.map(Tensor::data);
+    norm::batchnorm_backward_with(training, shares, relu_beta, n, c, hw, x, mean, var, g, eps, grad, dg, db);
     Ok(())
 }
 

@@ -41,47 +41,42 @@ fn sum_sumsq_lanes(v: &[f32]) -> ([f64; 8], [f64; 8]) {
     (s, q)
 }
 
-/// (sum dy, sum dy * x) in f64 with 8 independent lanes, as [`sum_sumsq`].
-fn sum_dot(dy: &[f32], x: &[f32]) -> (f64, f64) {
+/// (sum dy, sum dy * x) in f64 with 8 independent lanes, as [`sum_sumsq`]. With `gate` (a, b):
+/// the gradient behind a ReLU that followed the batch norm, dy counting only where the forward's
+/// output `x a + b` (recomputed, the same f32 multiply and add as [`batchnorm_apply`]) was
+/// positive, so the sums equal the ungated ones over ReLU's backward output.
+fn sum_dot(dy: &[f32], x: &[f32], gate: Option<(f32, f32)>) -> (f64, f64) {
     let whole = dy.len().min(x.len()) / 8 * 8;
+    let (dw, xw) = (&dy[..whole], &x[..whole]);
     #[cfg(target_arch = "x86_64")]
     let (s, d) = if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
         // SAFETY: AVX2 is available.
-        unsafe { avx2::sum_dot_lanes(&dy[..whole], &x[..whole]) }
+        unsafe {
+            match gate {
+                None => avx2::sum_dot_lanes(dw, xw),
+                Some((a, b)) => avx2::sum_dot_relu_lanes(dw, xw, a, b),
+            }
+        }
     } else {
-        sum_dot_lanes(&dy[..whole], &x[..whole])
+        sum_dot_any_lanes(dw, xw, gate)
     };
     #[cfg(not(target_arch = "x86_64"))]
-    let (s, d) = sum_dot_lanes(&dy[..whole], &x[..whole]);
+    let (s, d) = sum_dot_any_lanes(dw, xw, gate);
     let (mut ts, mut td) = (0.0, 0.0);
     for (&g, &v) in dy[whole..].iter().zip(&x[whole..]) {
+        let g = gate.map_or(g, |(a, b)| relu_gate(g, v, a, b));
         ts += g as f64;
         td += g as f64 * v as f64;
     }
     (ts + s.iter().sum::<f64>(), td + d.iter().sum::<f64>())
 }
 
-/// [`sum_dot`] of the gradient behind a ReLU that followed the batch norm: dy counts only
-/// where the forward's output `x a + b` (recomputed, the same f32 multiply and add as
-/// [`batchnorm_apply`]) was positive, so the sums equal [`sum_dot`] over ReLU's backward output.
-fn sum_dot_relu(dy: &[f32], x: &[f32], a: f32, b: f32) -> (f64, f64) {
-    let whole = dy.len().min(x.len()) / 8 * 8;
-    #[cfg(target_arch = "x86_64")]
-    let (s, d) = if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
-        // SAFETY: AVX2 is available.
-        unsafe { avx2::sum_dot_relu_lanes(&dy[..whole], &x[..whole], a, b) }
-    } else {
-        sum_dot_relu_lanes(&dy[..whole], &x[..whole], a, b)
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let (s, d) = sum_dot_relu_lanes(&dy[..whole], &x[..whole], a, b);
-    let (mut ts, mut td) = (0.0, 0.0);
-    for (&g, &v) in dy[whole..].iter().zip(&x[whole..]) {
-        let g = relu_gate(g, v, a, b);
-        ts += g as f64;
-        td += g as f64 * v as f64;
+/// The plain lanes of [`sum_dot`], gated or not.
+fn sum_dot_any_lanes(dy: &[f32], x: &[f32], gate: Option<(f32, f32)>) -> ([f64; 8], [f64; 8]) {
+    match gate {
+        None => sum_dot_lanes(dy, x),
+        Some((a, b)) => sum_dot_relu_lanes(dy, x, a, b),
     }
-    (ts + s.iter().sum::<f64>(), td + d.iter().sum::<f64>())
 }
 
 /// ReLU's backward of `g` at the batch norm's output `x a + b`: g where it was positive, else 0
@@ -95,7 +90,7 @@ fn relu_gate(g: f32, x: f32, a: f32, b: f32) -> f32 {
     }
 }
 
-/// The 8 lanes of [`sum_dot_relu`] (whole chunks of 8).
+/// The 8 lanes of [`sum_dot`] with a gate (whole chunks of 8).
 fn sum_dot_relu_lanes(dy: &[f32], x: &[f32], a: f32, b: f32) -> ([f64; 8], [f64; 8]) {
     let (mut s, mut d) = ([0.0f64; 8], [0.0f64; 8]);
     for (g, v) in dy.chunks_exact(8).zip(x.chunks_exact(8)) {
@@ -108,7 +103,7 @@ fn sum_dot_relu_lanes(dy: &[f32], x: &[f32], a: f32, b: f32) -> ([f64; 8], [f64;
     (s, d)
 }
 
-/// The 8 lanes of [`sum_dot`] over `dy`, `x` (whole chunks of 8).
+/// The 8 lanes of [`sum_dot`] without a gate over `dy`, `x` (whole chunks of 8).
 fn sum_dot_lanes(dy: &[f32], x: &[f32]) -> ([f64; 8], [f64; 8]) {
     let (mut s, mut d) = ([0.0f64; 8], [0.0f64; 8]);
     for (g, v) in dy.chunks_exact(8).zip(x.chunks_exact(8)) {
@@ -325,40 +320,23 @@ pub fn batchnorm_backward(
     bn.run(None, None, grad, dgamma, dbeta)
 }
 
-/// [`batchnorm_backward`] for a training-mode forward over a batch split in `shares`: `mean` and
-/// `var` are the whole batch's statistics over `count` values per channel; dgamma and dbeta
-/// accumulate this share's part only (summed with the other gradients afterwards), while dx
-/// uses the sums of dy and dy x over every share.
+/// [`batchnorm_backward`] with the two variants the tape uses, either or both:
+/// - `shares`: a training-mode forward over a batch split across processes; `mean` and `var` are
+///   the whole batch's statistics over `count` values per channel; dgamma and dbeta accumulate
+///   this share's part only (summed with the other gradients afterwards), while dx uses the sums
+///   of dy and dy x over every share.
+/// - `relu_beta`: a ReLU followed the batch norm and `grad`'s dy is the gradient at its output;
+///   the result is what ReLU's backward (`pointwise::relu_backward`) followed by the batch norm's
+///   gives, bit for bit, without the ReLU's own pass over memory: its gate is recomputed from x
+///   (the forward's output was `x scale + shift`, this beta giving the shift).
+///
+/// # Panics
+/// With `shares` in eval mode (`training` false).
 #[allow(clippy::too_many_arguments)]
-pub fn batchnorm_backward_shared(
-    shares: &dyn BatchShares,
-    count: usize,
-    n: usize,
-    c: usize,
-    hw: usize,
-    x: &[f32],
-    mean: &[f32],
-    var: &[f32],
-    gamma: &[f32],
-    eps: f32,
-    grad: ElemGrad<'_, [f32]>,
-    dgamma: &mut [f32],
-    dbeta: &mut [f32],
-) {
-    let bn = Backward { training: true, n, c, hw, x, mean, var, gamma, eps };
-    bn.run(Some((shares, count)), None, grad, dgamma, dbeta)
-}
-
-/// The backward of a batch norm followed by a ReLU, in the batch norm's two passes: `grad`'s dy
-/// is the gradient at the ReLU's output, and the result is what ReLU's backward
-/// (`pointwise::relu_backward`) followed by [`batchnorm_backward`] (or, with `shares`,
-/// [`batchnorm_backward_shared`]) gives, bit for bit, without the ReLU's own pass over memory:
-/// its gate is recomputed from x (the forward's output was `x scale + shift`, `beta` giving the
-/// shift).
-#[allow(clippy::too_many_arguments)]
-pub fn batchnorm_relu_backward(
+pub fn batchnorm_backward_with(
     training: bool,
     shares: Option<(&dyn BatchShares, usize)>,
+    relu_beta: Option<&[f32]>,
     n: usize,
     c: usize,
     hw: usize,
@@ -366,14 +344,14 @@ pub fn batchnorm_relu_backward(
     mean: &[f32],
     var: &[f32],
     gamma: &[f32],
-    beta: &[f32],
     eps: f32,
     grad: ElemGrad<'_, [f32]>,
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) {
-    let bn = Backward { training: training || shares.is_some(), n, c, hw, x, mean, var, gamma, eps };
-    bn.run(shares, Some(beta), grad, dgamma, dbeta)
+    assert!(training || shares.is_none(), "batchnorm_backward_with: shares need training-mode statistics");
+    let bn = Backward { training, n, c, hw, x, mean, var, gamma, eps };
+    bn.run(shares, relu_beta, grad, dgamma, dbeta)
 }
 
 /// What every batch-norm backward needs.
@@ -424,7 +402,7 @@ impl Backward<'_> {
 /// Per channel (k1, k2, k3) with dx = k1 dy + k2 x + k3, accumulating dgamma and dbeta.
 /// Training mode: k1 = gamma inv, k2 = -k1 inv sdyx / count, k3 = -k1 sdy / count - k2 mean,
 /// where sdy = sum dy and sdyx = sum dy xhat = inv (sum dy x - mean sdy). Eval mode: k2 = k3 = 0.
-/// With `gate` (the forward's scale and shift), dy is ReLU's backward of it (`sum_dot_relu`).
+/// With `gate` (the forward's scale and shift), dy is ReLU's backward of it (`sum_dot` with a gate).
 fn backward_coefficients(
     bn: &Backward<'_>,
     shares: Option<(&dyn BatchShares, usize)>,
@@ -439,10 +417,7 @@ fn backward_coefficients(
         let (mut sdy, mut sdydx) = (0.0f64, 0.0f64);
         for smp in 0..n {
             let o = (smp * c + ch) * hw;
-            let (a, b) = match gate {
-                None => sum_dot(&dy[o..o + hw], &x[o..o + hw]),
-                Some((scale, shift)) => sum_dot_relu(&dy[o..o + hw], &x[o..o + hw], scale[ch], shift[ch]),
-            };
+            let (a, b) = sum_dot(&dy[o..o + hw], &x[o..o + hw], gate.map(|(scale, shift)| (scale[ch], shift[ch])));
             sdy += a;
             sdydx += b;
         }
