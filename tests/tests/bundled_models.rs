@@ -29,8 +29,9 @@ fn regression_pair_beats_the_identity(stem: &str, mace_gap: f64, pair_gap: f64) 
     let dir = tempfile::tempdir().unwrap();
     let ds = small_test_set(dir.path());
     let identity = eval::identity(&ds).unwrap().mace;
-    let mut f32_model = eval::load_model(&repo().join(format!("models/{stem}.safetensors"))).unwrap();
-    let mut int8_model = eval::load_model(&repo().join(format!("models/{stem}.int8.safetensors"))).unwrap();
+    let mut f32_model = homnet_train::predict::load_model(&repo().join(format!("models/{stem}.safetensors"))).unwrap();
+    let mut int8_model =
+        homnet_train::predict::load_model(&repo().join(format!("models/{stem}.int8.safetensors"))).unwrap();
     let f = eval::network(&mut f32_model, &ds, 0, &|_| {}).unwrap();
     let q = eval::network(&mut int8_model, &ds, 0, &|_| {}).unwrap();
     println!("{stem}: identity {identity:.2} px, f32 {:.2} px, int8 {:.2} px", f.mace, q.mace);
@@ -68,7 +69,7 @@ fn bundled_regression_models_beat_the_identity_and_int8_tracks_f32() {
 /// improves on its first by a wide margin (45% on the 5,000-pair paper-test set).
 #[test]
 fn the_bundled_cascade_improves_on_its_first_stage() {
-    use homnet_train::cascade::Cascade;
+    use homnet_train::predict::cascade::Cascade;
     let dir = tempfile::tempdir().unwrap();
     let ds = small_test_set(dir.path());
     for (first, second) in [
@@ -89,7 +90,7 @@ fn the_bundled_cascade_improves_on_its_first_stage() {
 /// (f32 and int8) beats the identity by a wide margin, its int8 file within 1% of f32.
 #[test]
 fn the_third_stage_and_the_classification_head() {
-    use homnet_train::cascade::Cascade;
+    use homnet_train::predict::cascade::Cascade;
     let dir = tempfile::tempdir().unwrap();
     let ds = small_test_set(dir.path());
     for suffix in ["", ".int8"] {
@@ -102,8 +103,9 @@ fn the_third_stage_and_the_classification_head() {
         assert!(b.mace < 0.85 * a.mace, "stage 3{suffix}: {:.2} px against two stages' {:.2}", b.mace, a.mace);
     }
     let identity = eval::identity(&ds).unwrap().mace;
-    let mut f = eval::load_model(&repo().join("models/compact-classification.safetensors")).unwrap();
-    let mut q = eval::load_model(&repo().join("models/compact-classification.int8.safetensors")).unwrap();
+    let mut f = homnet_train::predict::load_model(&repo().join("models/compact-classification.safetensors")).unwrap();
+    let mut q =
+        homnet_train::predict::load_model(&repo().join("models/compact-classification.int8.safetensors")).unwrap();
     let (f, q) = (eval::network(&mut f, &ds, 0, &|_| {}).unwrap(), eval::network(&mut q, &ds, 0, &|_| {}).unwrap());
     println!("classification: identity {identity:.2} px, f32 {:.2} px, int8 {:.2} px", f.mace, q.mace);
     assert!(f.mace < identity / 1.5 && q.mace < identity / 1.5, "classification {:.2} / {:.2} px", f.mace, q.mace);
@@ -120,13 +122,14 @@ fn the_third_stage_and_the_classification_head() {
 fn estimate_points_from_a_to_b_on_pairs_with_a_known_homography() {
     use homnet_core::geometry::{a_to_b_from_offsets, patch_corners};
     use homnet_train::data::GrayImage;
-    use homnet_train::estimate::{corner_error, estimate_stages, Fit};
+    use homnet_train::predict::estimate::{estimate_stages, Fit};
+    use homnet_train::truth::corner_error;
     let p = Preset::PAPER_TRAIN;
     let imgs = Arc::new(load_dir(&[repo().join("data/cc0")], p.width, p.height).unwrap().0);
     let gen = PairGenerator::new(imgs, p, 23, Augment::default()).unwrap();
     let mut stages = [
-        eval::load_model(&repo().join("models/compact-regression.safetensors")).unwrap(),
-        eval::load_model(&repo().join("models/compact-regression-stage2.safetensors")).unwrap(),
+        homnet_train::predict::load_model(&repo().join("models/compact-regression.safetensors")).unwrap(),
+        homnet_train::predict::load_model(&repo().join("models/compact-regression-stage2.safetensors")).unwrap(),
     ];
     let corners = patch_corners(0.0, 0.0, p.patch as f64);
     for passes in [vec![0], vec![0, 1]] {
@@ -158,9 +161,9 @@ fn estimate_points_from_a_to_b_on_pairs_with_a_known_homography() {
 /// error naming the size.
 #[test]
 fn the_estimator_api_matches_the_cli_path() {
-    use homnet_train::cascade::Cascade;
-    use homnet_train::estimate::{estimate_stages, Fit};
     use homnet_train::estimator::{Estimator, GraySlice};
+    use homnet_train::predict::cascade::Cascade;
+    use homnet_train::predict::estimate::{estimate_stages, Fit};
     let stages: Vec<PathBuf> = ["", "-stage2", "-stage3"]
         .iter()
         .map(|s| repo().join(format!("models/compact-regression{s}.int8.safetensors")))
@@ -178,7 +181,7 @@ fn the_estimator_api_matches_the_cli_path() {
         let mut v = vec![7u8; stride * img.height];
         for y in 0..img.height {
             for x in 0..img.width {
-                v[y * stride + x] = homnet_train::data::image_io::to_u8(img.data[y * img.width + x]);
+                v[y * stride + x] = homnet_train::image_io::to_u8(img.data[y * img.width + x]);
             }
         }
         v
@@ -237,8 +240,8 @@ fn the_estimator_api_matches_the_cli_path() {
 fn the_estimator_averaged_over_symmetries_points_from_a_to_b() {
     use homnet_core::geometry::{a_to_b_from_offsets, patch_corners};
     use homnet_train::data::GrayImage;
-    use homnet_train::estimate::corner_error;
     use homnet_train::estimator::Estimator;
+    use homnet_train::truth::corner_error;
     let p = Preset::PAPER_TRAIN;
     let imgs = Arc::new(load_dir(&[repo().join("data/cc0")], p.width, p.height).unwrap().0);
     let gen = PairGenerator::new(imgs, p, 29, Augment::default()).unwrap();

@@ -118,7 +118,8 @@ fn pairs_are_a_pure_function_of_seed_and_index() {
 fn augmentations_are_seeded_bounded_and_off_by_default() {
     let imgs = train_images();
     let plain = PairGenerator::new(imgs.clone(), Preset::PAPER_TRAIN, 3, Augment::default()).unwrap();
-    let aug = Augment { motion_blur: 9, noise: 0.05, brightness: 0.2, contrast: 0.3, occlusions: 3 };
+    let aug =
+        Augment { motion_blur: 9, noise: 0.05, brightness: 0.2, contrast: 0.3, occlusions: 3, ..Augment::default() };
     let g = PairGenerator::new(imgs.clone(), Preset::PAPER_TRAIN, 3, aug.clone()).unwrap();
     let (p0, p1) = (plain.sample(4).unwrap(), g.sample(4).unwrap());
     assert_eq!(p0.offsets, p1.offsets, "augmentation does not change the geometry");

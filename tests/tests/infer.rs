@@ -364,7 +364,7 @@ fn bits(v: &[f32]) -> Vec<u32> {
 #[test]
 fn the_engine_cascade_equals_the_training_side_cascade() {
     use homnet_core::infer::cascade::{self, Stage, StageNet};
-    use homnet_train::cascade::Cascade;
+    use homnet_train::predict::cascade::Cascade;
     let cfg = small();
     let dir = tempfile::tempdir().unwrap();
     let regression = [("head", "regression"), ("rho", "8"), ("target_scale", "1")];
@@ -401,7 +401,7 @@ fn the_engine_cascade_equals_the_training_side_cascade() {
     let a: Vec<f32> = pairs.iter().flat_map(|(a, _)| a.clone()).collect();
     let b: Vec<f32> = pairs.iter().flat_map(|(_, b)| b.clone()).collect();
     for (paths, precision) in [(&int8_paths, Precision::Int8), (&f32_paths, Precision::F32)] {
-        let mut train_side = Cascade::load(paths).unwrap();
+        let train_side = Cascade::load(paths).unwrap();
         let passes = train_side.passes(0);
         let want = train_side.predict(&a, &b, pairs.len(), &passes).unwrap();
         let files: Vec<Vec<u8>> = paths.iter().map(|p| std::fs::read(p).unwrap()).collect();

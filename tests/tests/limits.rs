@@ -44,11 +44,11 @@ fn file_and_header_limits() {
     assert!(e.contains("above the limit"), "{e}");
     let w = dir.path().join("w.safetensors");
     sparse(&w, limits::MAX_WEIGHTS_BYTES + 1);
-    let e = homnet_train::eval::load_model(&w).err().unwrap().to_string();
+    let e = homnet_train::predict::load_model(&w).err().unwrap().to_string();
     assert!(e.contains("above the limit"), "{e}");
     let h = dir.path().join("H1to2p");
     std::fs::write(&h, " ".repeat(limits::MAX_HOMOGRAPHY_FILE_BYTES as usize + 1)).unwrap();
-    let e = homnet_train::estimate::read_homography(&h).unwrap_err().to_string();
+    let e = homnet_train::truth::read_homography(&h).unwrap_err().to_string();
     assert!(e.contains("above the limit"), "{e}");
     // Headers: a declared length one past the limit (std reader and the no_std reader).
     let hdr = dir.path().join("hdr.safetensors");

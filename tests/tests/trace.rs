@@ -10,7 +10,7 @@ use homnet_core::infer::{f32 as engine_f32, int8, Kernels, Plan, Precision};
 use homnet_core::model::config::Widths;
 use homnet_core::model::NetConfig;
 use homnet_core::quant::quantize::{calibrate, quantize};
-use homnet_train::estimate::Fit;
+use homnet_train::predict::estimate::Fit;
 use homnet_train::trace::{summary_table, trace, write_trace, TraceRequest};
 use std::path::{Path, PathBuf};
 
@@ -127,7 +127,7 @@ fn the_bundled_model_traces_every_layer_of_every_engine() {
     assert!(table.lines().count() == 13 && table.contains("| conv8 | [8, 8, 128] |"), "{table}");
     // The int8 output tap is what the int8 engine estimates from.
     let int8_fc2 = f.tensor("int8.fc2").unwrap();
-    let mut est = homnet_train::eval::load_model(&req.int8.clone().unwrap()).unwrap();
+    let est = homnet_train::predict::load_model(&req.int8.clone().unwrap()).unwrap();
     let input = f.tensor("input").unwrap();
     let x = homnet_core::Tensor::new(&[1, 2, 128, 128], (0..input.len()).map(|i| input.f32_at(i)).collect()).unwrap();
     let pred = est.predict(x).unwrap();

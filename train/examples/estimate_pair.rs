@@ -37,7 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("{}: H (A -> B) = {:?}", est.name(), e.a_to_b.0);
     println!("offsets at A's corners (label convention, px): {:?}", e.offsets);
     if let Some(t) = truth {
-        let err = homnet_train::estimate::corner_error(&e.a_to_b, &t, a.width, a.height)?;
+        let err = homnet_train::truth::corner_error(&e.a_to_b, &t, a.width, a.height)?;
         println!("corner error against the known homography: {err:.2} px");
     }
     Ok(())

@@ -155,6 +155,18 @@ pub fn load_model_tensors(
     Ok(())
 }
 
+/// The training graph of a weights file (`homnet-weights/2`), in eval mode's terms: the
+/// network and its parameters and running statistics (what `homnet trace` compares the engines
+/// with).
+pub fn read_graph(path: &Path) -> Result<(HomographyNet, ParamStore)> {
+    let file = read_tensors(path, WEIGHTS_FORMAT)?;
+    let cfg = parse_config(path, file.metadata.get("config").map(String::as_str).unwrap_or(""))?;
+    let mut store = ParamStore::new();
+    let mut net = HomographyNet::new(cfg, &mut store, &mut homnet_core::Rng::new(0))?;
+    load_model_tensors(path, &file, &mut net, &mut store)?;
+    Ok((net, store))
+}
+
 /// Saves a checkpoint: the model, the optimiser's velocities, the iteration reached.
 pub fn save_checkpoint(
     path: &Path,

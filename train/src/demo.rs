@@ -51,7 +51,7 @@ impl DemoOptions {
 
 /// Runs the demo; returns the scores (model, identity, orb) and writes `opts.out`.
 pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
-    let mut model = eval::load_model(&opts.model)?;
+    let mut model = crate::predict::load_model(&opts.model)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     let preset = Preset::PAPER_TEST;
     let (images, report) = load_dir(std::slice::from_ref(&opts.images), preset.width, preset.height)?;
@@ -74,7 +74,7 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     let mut scores = vec![net];
     if !opts.stages.is_empty() {
         let paths: Vec<PathBuf> = std::iter::once(opts.model.clone()).chain(opts.stages.iter().cloned()).collect();
-        let mut c = crate::cascade::Cascade::load(&paths)?;
+        let mut c = crate::predict::cascade::Cascade::load(&paths)?;
         scores.push(eval::cascade(&mut c, &ds, 0, &|_| {})?);
     }
     scores.extend([orb, id]);
@@ -98,7 +98,8 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
         };
         let (ga, gb) = (to_img(a)?, to_img(b)?);
         let (ra, rb) = (ga.resized(side, side)?, gb.resized(side, side)?);
-        let pred = crate::cascade::predict_stages(std::slice::from_mut(&mut model), &ra.data, &rb.data, 1, &[0])?;
+        let pred =
+            crate::predict::cascade::predict_stages(std::slice::from_mut(&mut model), &ra.data, &rb.data, 1, &[0])?;
         let scale = p as f64 / side as f64;
         let est = a_to_b_from_offsets(&corners, &pred[0].map(|v| v as f64 * scale))?;
         let truth = a_to_b_from_offsets(&corners, &ds.offsets_of(i).map(|v| v as f64))?;
@@ -135,7 +136,10 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     ));
     md.push_str("| method | MACE (px) | median | p90 | ms/pair | the paper's MACE |\n|---|---:|---:|---:|---:|---:|\n");
     for s in &scores {
-        let paper = crate::plot::PAPER_MACE.iter().find(|(n, _)| *n == s.name).map(|(_, v)| format!("{v}"));
+        let paper = s
+            .paper_row
+            .and_then(|r| crate::plot::PAPER_MACE.iter().find(|(n, _)| *n == r))
+            .map(|(_, v)| format!("{v}"));
         md.push_str(&format!(
             "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
             s.name,

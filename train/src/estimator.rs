@@ -16,10 +16,10 @@
 //! # Ok::<(), homnet_train::Error>(())
 //! ```
 
-use crate::cascade::Cascade;
 use crate::data::{load_image, GrayImage};
 use crate::error::{Error, Result};
-use crate::estimate::{estimate_stages_averaged, Estimate, Fit};
+use crate::predict::cascade::Cascade;
+use crate::predict::estimate::{estimate_stages_averaged, Estimate, Fit};
 use crate::symmetry::Variant;
 use ndarray::ArrayView2;
 use std::path::{Path, PathBuf};

@@ -46,7 +46,7 @@ pub fn quantize_file(
     let images = Arc::new(images);
     let mut gen = PairGenerator::new(images.clone(), preset, seed, Default::default())?;
     if !stage_of.is_empty() {
-        let r = crate::cascade::residuals_after(stage_of, images, preset, seed ^ 0x5E51, 2048)?;
+        let r = crate::data::stage_errors::residuals_after(stage_of, images, preset, seed ^ 0x5E51, 2048)?;
         gen = gen.with_residuals(Arc::new(r));
     }
     let batch = gen.batch(0, pairs)?;

@@ -22,8 +22,8 @@
 
 use crate::data::{load_image, GrayImage};
 use crate::error::{Error, Result};
-use crate::estimate::{to_network_input, Fit};
-use crate::eval::{load_model, Engine};
+use crate::predict::estimate::{to_network_input, Fit};
+use crate::predict::load_model;
 use homnet_core::autodiff::Tape;
 use homnet_core::format::safetensors::{serialize, Dtype, SafeTensors};
 use homnet_core::infer::f32::F32Model;
@@ -138,7 +138,7 @@ fn input_note(path: &Path, img: &GrayImage, side: usize, fit: Fit) -> String {
 /// Runs the trace (nothing is written; see [`write_trace`]).
 pub fn trace(req: &TraceRequest) -> Result<Trace> {
     let main = load_model(&req.model)?;
-    let main_is_int8 = matches!(main.engine, Engine::Int8 { .. });
+    let main_is_int8 = main.is_int8();
     if main_is_int8 && req.int8.is_some() {
         return Err(Error::Config(format!(
             "{} is already an int8 file; --int8 compares an f32 weights file with its int8 file",
@@ -173,7 +173,8 @@ pub fn trace(req: &TraceRequest) -> Result<Trace> {
     // The f32 engine and the training graph (f32 weights file).
     let mut f32_taps: Taps = Vec::new();
     let mut graph: Vec<(String, Tensor)> = Vec::new();
-    if let Engine::Graph { net, store } = main.engine {
+    if !main_is_int8 {
+        let (net, store) = crate::checkpoint::read_graph(&req.model)?;
         let bytes = read_file(&req.model)?;
         let file = SafeTensors::parse(&bytes).map_err(|e| file_error(&req.model, e))?;
         let m = F32Model::from_weights_file(&file).map_err(|e| file_error(&req.model, e))?;

@@ -422,7 +422,7 @@ impl Trainer {
         let residuals = if cfg.stage_of.is_empty() {
             None
         } else {
-            let r = Arc::new(crate::cascade::residuals_after(
+            let r = Arc::new(crate::data::stage_errors::residuals_after(
                 &cfg.stage_of,
                 images,
                 cfg.data,

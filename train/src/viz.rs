@@ -33,7 +33,7 @@ impl Canvas {
         for img in images {
             for y in 0..img.height {
                 for x in 0..img.width {
-                    let v = crate::data::image_io::to_u8(img.data[y * img.width + x]);
+                    let v = crate::image_io::to_u8(img.data[y * img.width + x]);
                     c.put(x0 + x, y, [v, v, v]);
                 }
             }

@@ -205,7 +205,8 @@ fn demo_writes_its_report() {
     let run = homnet().args(["demo", "--pairs", "12", "--model"]).arg(&model).arg("--out").arg(&out).output().unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    for name in ["regression", "orb", "identity"] {
+    // Rows are named by their model file ("model.safetensors" -> "model").
+    for name in ["model ", "orb", "identity"] {
         assert!(stdout.contains(name), "{stdout}");
     }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
@@ -240,7 +241,7 @@ fn eval_symmetries_adds_an_averaged_row() {
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let methods = v["methods"].as_array().unwrap();
     let mace = |name: &str| methods.iter().find(|m| m["name"] == name).unwrap()["mace"].as_f64().unwrap();
-    let (one, sym, id) = (mace("regression-int8"), mace("regression-int8+sym8"), mace("identity"));
+    let (one, sym, id) = (mace("compact-regression.int8"), mace("compact-regression.int8+sym8"), mace("identity"));
     assert!(sym < 0.5 * id && sym < 1.1 * one, "averaged {sym} px, one pass {one}, identity {id}");
     let run =
         homnet().args(["eval", "--symmetries", "3", "--baselines", "identity", "--test"]).arg(&test).output().unwrap();

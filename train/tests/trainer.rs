@@ -185,11 +185,11 @@ fn eval_scores_a_model_with_the_papers_protocol() {
     let path = dir.path().join("test.safetensors");
     write_dataset(&path, &gen, 70, &BTreeMap::new(), &|_| {}).unwrap();
     let ds = read_dataset(&path).unwrap();
-    let mut model = eval::load_model(out.weights.as_ref().unwrap()).unwrap();
+    let mut model = homnet_train::predict::load_model(out.weights.as_ref().unwrap()).unwrap();
     assert_eq!(model.rho, 6.0);
     let net = eval::network(&mut model, &ds, 0, &|_| {}).unwrap();
     let id = eval::identity(&ds).unwrap();
-    assert_eq!((net.errors.len(), net.name.as_str()), (70, "regression"));
+    assert_eq!((net.errors.len(), net.name.as_str()), (70, "model"), "rows are named by their model file");
     let corner_mean = |i: usize, pred: &[f32; 8]| -> f64 {
         let l = ds.offsets_of(i);
         (0..4).map(|c| ((l[2 * c] - pred[2 * c]) as f64).hypot((l[2 * c + 1] - pred[2 * c + 1]) as f64)).sum::<f64>()
@@ -204,13 +204,11 @@ fn eval_scores_a_model_with_the_papers_protocol() {
     // moves the score far from the one computed here.
     let b = [1.5f32, -2.0, 0.5, 2.5, -1.0, 1.0, -2.5, 0.25];
     match &mut model.engine {
-        eval::Engine::Graph { store, .. } => {
-            let w = store.find("fc2.weight").expect("fc2.weight");
-            store.get_mut(w).data_mut().fill(0.0);
-            let bias = store.find("fc2.bias").expect("fc2.bias");
-            store.get_mut(bias).data_mut().copy_from_slice(&b);
+        homnet_train::predict::Engine::F32(m) => {
+            m.fc2.weights.fill(0.0);
+            m.fc2.bias.copy_from_slice(&b);
         }
-        eval::Engine::Int8 { .. } => unreachable!("an f32 weights file"),
+        homnet_train::predict::Engine::Int8(_) => unreachable!("an f32 weights file"),
     }
     let constant = eval::network(&mut model, &ds, 0, &|_| {}).unwrap();
     let scaled: [f32; 8] = std::array::from_fn(|k| 2.0 * b[k]);
@@ -222,7 +220,7 @@ fn eval_scores_a_model_with_the_papers_protocol() {
         assert!((other - want).abs() > 0.1, "the test could not tell scale {wrong} from 2 ({other} vs {want})");
     }
     // A weights file that is not one is refused with a clear error.
-    let e = match eval::load_model(&path) {
+    let e = match homnet_train::predict::load_model(&path) {
         Ok(_) => panic!("a data set loaded as a model"),
         Err(e) => e.to_string(),
     };
@@ -367,7 +365,7 @@ fn init_from_a_narrower_network_keeps_its_outputs() {
 /// for another network is refused, naming the stage.
 #[test]
 fn a_later_stage_trains_on_residual_pairs_and_cascades_refuse_mismatched_stages() {
-    use homnet_train::cascade::Cascade;
+    use homnet_train::predict::cascade::Cascade;
     let imgs = images();
     let stop = AtomicBool::new(false);
     let meta = BTreeMap::new();
@@ -400,7 +398,7 @@ fn a_later_stage_trains_on_residual_pairs_and_cascades_refuse_mismatched_stages(
     // The two files load as a cascade.
     let stage2 = out.weights.unwrap();
     let c = Cascade::load(&[stage1.clone(), stage2.clone()]).unwrap();
-    assert_eq!((c.stages.len(), c.name().as_str()), (2, "cascade2-regression(model+model)"));
+    assert_eq!((c.stages.len(), c.name().as_str()), (2, "model+model"));
     // A stage of another network is refused, naming it.
     let other_dir = tempfile::tempdir().unwrap();
     let other = TrainConfig { net: NetConfig { convs: Widths::of(&[5, 7]), ..tiny().net }, val_every: 0, ..tiny() };

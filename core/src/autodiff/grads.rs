@@ -1,7 +1,7 @@
 //! The result of a backward sweep: a gradient per parameter, and per leaf input that asked for
 //! one.
 
-use super::tape::Var;
+use super::var::Var;
 use super::{ParamId, ParamStore};
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;

@@ -6,6 +6,7 @@
 pub mod grads;
 pub mod params;
 pub mod tape;
+pub mod var;
 
 pub use grads::Gradients;
 pub use params::{ParamId, ParamStore};

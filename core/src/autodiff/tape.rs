@@ -6,6 +6,7 @@
 //! so peak memory during backward does not exceed that of the forward pass by much.
 
 use super::grads::Gradients;
+pub use super::var::Var;
 use super::{ParamId, ParamStore};
 use crate::error::{Error, Result};
 use crate::kernels::nchw::{ElemGrad, GradOut};
@@ -16,18 +17,6 @@ use crate::ops::{
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 use std::prelude::v1::*;
-
-/// A node on the tape (an index; only meaningful for the tape that made it). Nodes are numbered
-/// in recording order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub struct Var(pub(crate) usize);
-
-impl Var {
-    /// The node's position in recording order.
-    pub fn index(self) -> usize {
-        self.0
-    }
-}
 
 /// The closed list of differentiable ops, with whatever each backward needs.
 #[derive(Debug)]

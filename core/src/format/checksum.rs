@@ -91,7 +91,7 @@ fn find_digits(file: &[u8]) -> core::result::Result<Option<usize>, &'static str>
         return Err("too short for a safetensors header");
     }
     let n = u64::from_le_bytes(file[..8].try_into().expect("8 bytes"));
-    if n as usize > file.len() - 8 || n > super::safetensors::MAX_HEADER as u64 {
+    if n as usize > file.len() - 8 || n > super::limits::MAX_HEADER as u64 {
         return Err("the header length exceeds the file or the limit");
     }
     let header = &file[8..8 + n as usize];

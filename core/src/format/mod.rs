@@ -5,6 +5,7 @@
 
 pub mod checksum;
 pub mod json;
+pub mod limits;
 pub mod safetensors;
 pub mod scan;
 

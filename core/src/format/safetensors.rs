@@ -8,10 +8,7 @@ use super::json::{parse, Json};
 use crate::error::{Error, Result};
 use std::prelude::v1::*;
 
-/// Largest header accepted (a hostile length cannot make the reader allocate more).
-pub const MAX_HEADER: usize = 1 << 20;
-/// Most tensors accepted in one file.
-pub const MAX_TENSORS: usize = 4096;
+pub use super::limits::{MAX_HEADER, MAX_TENSORS};
 
 /// Element types homnet's files use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -9,7 +9,8 @@
 //! to what headers need: nesting at most [`MAX_DEPTH`] deep, shapes of at most [`MAX_DIMS`]
 //! dimensions.
 
-use super::safetensors::{Dtype, MAX_HEADER, MAX_TENSORS};
+use super::limits::{MAX_HEADER, MAX_TENSORS};
+use super::safetensors::Dtype;
 use crate::list::List;
 
 /// Deepest nesting accepted.

@@ -71,26 +71,37 @@ impl F32Model {
     pub fn from_weights_file(f: &SafeTensors) -> Result<F32Model> {
         crate::format::check_format(f.meta("format"), crate::format::WEIGHTS, f.checked)?;
         let config = parse_net_config(f.meta("config").unwrap_or(""))?;
+        F32Model::from_tensors(config, &mut |name, shape| floats(f, name, shape))
+    }
+
+    /// The same from tensors in the training layout given by name (`conv1.weight` [cout, cin, 3,
+    /// 3], `bn1.weight`, `bn1.bias`, `bn1.running_mean`, `bn1.running_var`, ..., `fc1.weight`
+    /// [fc, flat], `fc1.bias`, `fc2.weight`, `fc2.bias`): `tensor(name, shape)` returns the
+    /// tensor's values, or an error if it is missing, of another shape or not finite. This is
+    /// how a training checkpoint or a network in memory becomes an engine model without a file.
+    pub fn from_tensors(
+        config: NetConfig,
+        tensor: &mut dyn FnMut(&str, &[usize]) -> Result<Vec<f32>>,
+    ) -> Result<F32Model> {
         let mut convs = Vec::new();
         for (i, g) in conv_geometry(&config).iter().enumerate() {
             let n = i + 1;
-            let w = floats(f, &format!("conv{n}.weight"), &[g.cout, g.cin, 3, 3])?;
+            let w = tensor(&format!("conv{n}.weight"), &[g.cout, g.cin, 3, 3])?;
             let c = [g.cout];
-            let (gamma, beta) = (floats(f, &format!("bn{n}.weight"), &c)?, floats(f, &format!("bn{n}.bias"), &c)?);
-            let (mean, var) =
-                (floats(f, &format!("bn{n}.running_mean"), &c)?, floats(f, &format!("bn{n}.running_var"), &c)?);
+            let (gamma, beta) = (tensor(&format!("bn{n}.weight"), &c)?, tensor(&format!("bn{n}.bias"), &c)?);
+            let (mean, var) = (tensor(&format!("bn{n}.running_mean"), &c)?, tensor(&format!("bn{n}.running_var"), &c)?);
             let (mut weights, mut bias) = (vec![0.0; g.cout * g.k_pad], vec![0.0; g.cout]);
             fill_conv(g, [&w[..], &gamma, &beta, &mean, &var], &mut weights, &mut bias);
             convs.push(FLayer { rows: g.cout, k: g.k, k_pad: g.k_pad, weights, bias });
         }
         let flat = config.flat_features();
-        let w1 = floats(f, "fc1.weight", &[config.fc, flat])?;
+        let w1 = tensor("fc1.weight", &[config.fc, flat])?;
         let k1 = padded(flat);
         let mut fc1w = vec![0.0; config.fc * k1];
         fill_fc1(&config, &w1[..], &mut fc1w);
         let fc1 =
-            FLayer { rows: config.fc, k: flat, k_pad: k1, weights: fc1w, bias: floats(f, "fc1.bias", &[config.fc])? };
-        let w2 = floats(f, "fc2.weight", &[config.outputs, config.fc])?;
+            FLayer { rows: config.fc, k: flat, k_pad: k1, weights: fc1w, bias: tensor("fc1.bias", &[config.fc])? };
+        let w2 = tensor("fc2.weight", &[config.outputs, config.fc])?;
         let k2 = padded(config.fc);
         let mut fc2w = vec![0.0; config.outputs * k2];
         fill_fc2(&config, &w2[..], &mut fc2w);
@@ -99,7 +110,7 @@ impl F32Model {
             k: config.fc,
             k_pad: k2,
             weights: fc2w,
-            bias: floats(f, "fc2.bias", &[config.outputs])?,
+            bias: tensor("fc2.bias", &[config.outputs])?,
         };
         Ok(F32Model::new(config, convs, fc1, fc2))
     }

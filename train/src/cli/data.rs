@@ -53,7 +53,7 @@ pub fn export_pairs(images: &[PathBuf], pairs: usize, seed: u64, out: &std::path
     let gen = PairGenerator::new(imgs, Preset::PAPER_TRAIN, seed, Augment::default())?;
     let mut bytes = (pairs as u32).to_le_bytes().to_vec();
     for p in gen.batch(0, pairs)? {
-        bytes.extend(p.a.iter().chain(&p.b).map(|&v| crate::data::image_io::to_u8(v)));
+        bytes.extend(p.a.iter().chain(&p.b).map(|&v| crate::image_io::to_u8(v)));
     }
     write_file(out, &bytes)?;
     eprintln!("homnet: wrote {pairs} pairs to {}", out.display());

@@ -6,10 +6,10 @@ use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
 /// The `--fit` names.
-pub fn parse_fit(fit: &str) -> Result<crate::estimate::Fit> {
+pub fn parse_fit(fit: &str) -> Result<crate::predict::estimate::Fit> {
     match fit {
-        "resize" => Ok(crate::estimate::Fit::Resize),
-        "center-crop" => Ok(crate::estimate::Fit::CenterCrop),
+        "resize" => Ok(crate::predict::estimate::Fit::Resize),
+        "center-crop" => Ok(crate::predict::estimate::Fit::CenterCrop),
         other => Err(Error::Usage(format!("unknown --fit '{other}' (resize, center-crop)"))),
     }
 }
@@ -66,7 +66,7 @@ pub struct Options {
 
 /// `homnet estimate`: the homography from A to B by a model or a cascade.
 pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Options) -> Result<()> {
-    use crate::estimate as est;
+    use crate::predict::estimate as est;
     let fit = parse_fit(&opts.fit)?;
     let variants =
         crate::symmetry::Variant::first(opts.symmetries).map_err(|e| Error::Usage(format!("--symmetries: {e}")))?;
@@ -83,12 +83,12 @@ pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Opt
             ib.height
         )));
     }
-    let truth = opts.gt.as_deref().map(est::read_homography).transpose()?;
+    let truth = opts.gt.as_deref().map(crate::truth::read_homography).transpose()?;
     let paths: Vec<PathBuf> = std::iter::once(model.to_path_buf()).chain(stages.iter().cloned()).collect();
-    let mut c = crate::cascade::Cascade::load(&paths)?;
+    let mut c = crate::predict::cascade::Cascade::load(&paths)?;
     let passes = c.passes(opts.refine);
     let e = est::estimate_stages_averaged(&mut c.stages, &passes, &ia, &ib, fit, &variants)?;
-    let gt_error = truth.as_ref().map(|t| est::corner_error(&e.a_to_b, t, ia.width, ia.height)).transpose()?;
+    let gt_error = truth.as_ref().map(|t| crate::truth::corner_error(&e.a_to_b, t, ia.width, ia.height)).transpose()?;
     if opts.json {
         let mut v = serde_json::json!({"h": e.a_to_b.0, "offsets": e.offsets});
         if let Some(c) = e.confidence {
@@ -126,6 +126,113 @@ pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Opt
         let probs = e.probabilities.as_deref().zip(c.stages[0].bins.map(|b| b.count));
         draw_pair(&ia, &ib, &quads, probs, path)?;
         eprintln!("homnet: wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// The default estimator: the bundled one, or with `refiner` as its refinement network (the
+/// bundled cascade stays its network start).
+pub fn default_aligner(refiner: Option<&Path>) -> Result<crate::align::Aligner> {
+    match refiner {
+        None => crate::align::Aligner::bundled(),
+        Some(r) => {
+            let mut stages: Vec<PathBuf> = crate::bundled::find(crate::bundled::MODEL).into_iter().collect();
+            if !stages.is_empty() {
+                stages.extend(crate::bundled::later_stages());
+            }
+            crate::align::Aligner::load(r, &stages)
+        }
+    }
+}
+
+/// The estimate as JSON: the matrix, the offsets at A's corners, the route, the verdict and its
+/// evidence.
+pub fn alignment_json(al: &crate::align::Alignment, a: &data::GrayImage) -> Result<serde_json::Value> {
+    let b_to_a = al.a_to_b.inverse()?;
+    let (w, h) = (a.width as f64, a.height as f64);
+    let mut offsets = Vec::with_capacity(8);
+    for c in [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]] {
+        let p = b_to_a.apply(c)?;
+        offsets.extend([p[0] - c[0], p[1] - c[1]]);
+    }
+    Ok(serde_json::json!({
+        "h": al.a_to_b.0,
+        "offsets": offsets,
+        "method": "homnet",
+        "route": al.route.name(),
+        "trusted": al.trusted,
+        "reason": al.reason,
+        "classical": al.classical.map(|(m, i)| serde_json::json!({"matches": m, "inliers": i})),
+        "classical_failure": al.classical_failure,
+        "refinements": al.refinements.iter().map(|r| serde_json::json!({"tiles": r.tiles, "inliers": r.inliers, "rms": r.rms})).collect::<Vec<_>>(),
+        "candidates": al.candidates.iter().map(|c| serde_json::json!({"route": c.route.name(), "correlation": c.score.correlation, "overlap": c.score.overlap})).collect::<Vec<_>>(),
+        "notes": al.notes,
+    }))
+}
+
+/// `homnet estimate A B` without `--model`: the default real-pair estimator.
+pub fn estimate_default(refiner: Option<&Path>, a: &Path, b: &Path, opts: &Options) -> Result<()> {
+    let aligner = default_aligner(refiner)?;
+    let (ia, ib) = (data::load_image(a)?, data::load_image(b)?);
+    let al = aligner.estimate(&ia, &ib)?;
+    let truth = opts.gt.as_deref().map(crate::truth::read_homography).transpose()?;
+    let gt_error = truth.as_ref().map(|t| crate::truth::corner_error(&al.a_to_b, t, ia.width, ia.height)).transpose()?;
+    let mut v = alignment_json(&al, &ia)?;
+    if let Some(g) = gt_error {
+        v["gt_corner_error"] = serde_json::json!(g);
+    }
+    if opts.json {
+        println!("{v}");
+    } else {
+        println!("H (A -> B, row-major, h33 = 1):");
+        for r in 0..3 {
+            println!(
+                "  {:>14.6e} {:>14.6e} {:>14.6e}",
+                al.a_to_b.0[3 * r],
+                al.a_to_b.0[3 * r + 1],
+                al.a_to_b.0[3 * r + 2]
+            );
+        }
+        println!("route: {}", al.route.name());
+        match al.trusted {
+            true => println!("trusted: {}", al.reason),
+            false => println!("NOT TRUSTED: {}", al.reason),
+        }
+        for n in &al.notes {
+            println!("note: {n}");
+        }
+        if let Some(g) = gt_error {
+            println!("corner error against the ground truth: {g:.2} px");
+        }
+    }
+    if let Some(path) = opts.viz.as_deref() {
+        let mut quads = vec![(&al.a_to_b, crate::viz::GREEN)];
+        if let Some(t) = truth.as_ref() {
+            quads.push((t, crate::viz::BLUE));
+        }
+        draw_pair(&ia, &ib, &quads, None, path)?;
+        eprintln!("homnet: wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// `homnet align A B --out DIR`: the default estimate, and the pictures to judge it by.
+pub fn align(refiner: Option<&Path>, a: &Path, b: &Path, out: &Path, json: bool) -> Result<()> {
+    let aligner = default_aligner(refiner)?;
+    let (ia, ib) = (data::load_image(a)?, data::load_image(b)?);
+    let al = aligner.estimate(&ia, &ib)?;
+    let v = alignment_json(&al, &ia)?;
+    let written = crate::align::pictures::write_alignment(&ia, &ib, &al.a_to_b, out)?;
+    let est = out.join("estimate.json");
+    super::write_file(&est, serde_json::to_string_pretty(&v).expect("JSON").as_bytes())?;
+    if json {
+        println!("{v}");
+    }
+    if !al.trusted {
+        eprintln!("homnet: warning: the estimate is NOT TRUSTED: {}", al.reason);
+    }
+    for p in written.iter().chain([&est]) {
+        eprintln!("homnet: wrote {}", p.display());
     }
     Ok(())
 }

@@ -32,7 +32,7 @@ pub fn eval(
     let ds = dataset::read_dataset(test)?;
     let mut loaded = Vec::new();
     for m in models {
-        loaded.push(eval::load_model(m)?);
+        loaded.push(crate::predict::load_model(m)?);
     }
     let bar = |what: &str| {
         progress_bar(ds.pairs as u64, &format!("{{spinner}} {what} [{{bar:30}}] {{pos}}/{{len}} pairs, ETA {{eta}}"))
@@ -59,7 +59,7 @@ pub fn eval(
         }
     }
     for paths in cascades {
-        let mut c = crate::cascade::Cascade::load(paths)?;
+        let mut c = crate::predict::cascade::Cascade::load(paths)?;
         for extra in if refine > 0 { vec![0, refine] } else { vec![0] } {
             let b = bar("cascade");
             let s = eval::cascade(&mut c, &ds, extra, &|n| b.set_position(n as u64))?;
@@ -105,7 +105,7 @@ pub fn eval(
             "test": crate::provenance::file_name(test),
             "models": files,
             "pairs": ds.pairs,
-            "methods": methods.iter().map(|s| serde_json::json!({"name": s.name, "mace": s.mace, "median": s.median, "p90": s.p90, "ms_per_pair": s.ms_per_pair})).collect::<Vec<_>>(),
+            "methods": methods.iter().map(|s| serde_json::json!({"name": s.name, "paper_row": s.paper_row, "mace": s.mace, "median": s.median, "p90": s.p90, "ms_per_pair": s.ms_per_pair})).collect::<Vec<_>>(),
         });
         let text = serde_json::to_string_pretty(&v).expect("JSON");
         write_file(path, text.as_bytes())?;
@@ -120,60 +120,155 @@ pub fn eval(
     Ok(())
 }
 
-/// `homnet eval-pairs`: real pairs with ground truth (Oxford layout).
-pub fn eval_pairs(
-    model: Option<&std::path::Path>,
-    dir: &std::path::Path,
-    baselines: &[String],
-    json: Option<&std::path::Path>,
-) -> Result<()> {
-    use crate::eval::real_pairs;
-    for b in baselines {
+/// The default estimator as rows of `eval-pairs`: its choice (`homnet`), and its classical
+/// route alone (`orb-real`) and refined by the network (`orb-real+refine`), from the same run.
+struct DefaultRows<'a>(&'a crate::align::Aligner);
+
+impl crate::eval::real_pairs::PairMethod for DefaultRows<'_> {
+    fn names(&self) -> Vec<String> {
+        vec!["homnet".into(), "orb-real".into(), "orb-real+refine".into()]
+    }
+    fn estimate(
+        &self,
+        a: &crate::data::GrayImage,
+        b: &crate::data::GrayImage,
+    ) -> Result<Vec<crate::eval::real_pairs::Answer>> {
+        use crate::align::Route;
+        let al = self.0.estimate(a, b)?;
+        let route = |r: Route| al.candidates.iter().find(|c| c.route == r).map(|c| c.a_to_b);
+        let classical = route(Route::Classical);
+        Ok(vec![
+            (Some(al.a_to_b), Some(al.trusted)),
+            (classical, None),
+            (route(Route::ClassicalRefined).or(classical), None),
+        ])
+    }
+}
+
+/// What `homnet eval-pairs` scores.
+pub struct EvalPairsArgs<'a> {
+    /// Single networks (the paper's way: whole images resized).
+    pub models: &'a [PathBuf],
+    /// Cascades, each a list of stage files.
+    pub cascades: &'a [Vec<PathBuf>],
+    /// The scene folder(s).
+    pub dir: &'a Path,
+    /// Baselines beyond the identity: orb (the paper's settings).
+    pub baselines: &'a [String],
+    /// The default estimator's refiner (None: the bundled one).
+    pub refiner: Option<&'a Path>,
+    /// Leave the default estimator out.
+    pub no_default: bool,
+    /// JSON output.
+    pub json: Option<&'a Path>,
+}
+
+/// `homnet eval-pairs`: real pairs with ground truth (Oxford layout): the default estimator
+/// (its choice and its classical route with and without the network), networks, cascades and
+/// baselines, per pair, per scene and over all, with time per pair.
+pub fn eval_pairs(args: &EvalPairsArgs) -> Result<()> {
+    use crate::eval::real_pairs::{self, Identity, Network, PairMethod, PaperOrb};
+    for b in args.baselines {
         if b != "orb" && b != "identity" {
-            return Err(Error::Usage(format!("unknown baseline '{b}' (orb)")));
+            return Err(Error::Usage(format!("unknown baseline '{b}' (orb; the identity is always scored)")));
         }
     }
-    let pairs = real_pairs::find_pairs(dir)?;
-    let mut m = model.map(crate::eval::load_model).transpose()?;
-    let scores = real_pairs::evaluate(&pairs, m.as_mut(), baselines.iter().any(|b| b == "orb"))?;
-    print!("{:<24}", "pair");
-    for s in &scores {
-        print!(" {:>14}", s.name);
+    let pairs = real_pairs::find_pairs(args.dir)?;
+    let aligner = match (args.no_default, args.refiner) {
+        (true, _) => None,
+        (false, None) => Some(crate::align::Aligner::bundled()?),
+        (false, Some(r)) => Some(crate::align::Aligner::load(r, &bundled_cascade())?),
+    };
+    let models: Vec<crate::predict::Model> =
+        args.models.iter().map(|m| crate::predict::load_model(m)).collect::<Result<_>>()?;
+    let cascades: Vec<crate::predict::Cascade> =
+        args.cascades.iter().map(|c| crate::predict::Cascade::load(c)).collect::<Result<_>>()?;
+    let mut methods: Vec<Box<dyn PairMethod + '_>> = Vec::new();
+    if let Some(al) = &aligner {
+        methods.push(Box::new(DefaultRows(al)));
     }
-    println!();
+    for m in &models {
+        methods.push(Box::new(Network { stages: std::slice::from_ref(m), name: m.name() }));
+    }
+    for c in &cascades {
+        methods.push(Box::new(Network { stages: &c.stages, name: c.name() }));
+    }
+    methods.push(Box::new(Identity));
+    if args.baselines.iter().any(|b| b == "orb") {
+        methods.push(Box::new(PaperOrb));
+    }
+    let refs: Vec<&dyn PairMethod> = methods.iter().map(|m| m.as_ref()).collect();
+    let bar = progress_bar(pairs.len() as u64, "{spinner} real pairs [{bar:30}] {pos}/{len}, ETA {eta}");
+    let scores = real_pairs::evaluate(&pairs, &refs, &|k| bar.set_position(k as u64))?;
+    bar.finish_and_clear();
+    let w = scores.iter().map(|s| s.name.len()).max().unwrap_or(8).max(10);
+    let head = |label: &str| {
+        print!("{label:<24}");
+        for s in &scores {
+            print!(" {:>w$}", s.name);
+        }
+        println!();
+    };
+    head("pair");
     for (i, p) in pairs.iter().enumerate() {
         print!("{:<24}", format!("{} 1-{}", p.scene, p.n));
         for s in &scores {
-            print!(" {:>14.2}", s.pairs[i].error);
+            print!(" {:>w$.2}", s.pairs[i].error);
         }
         println!();
     }
+    println!();
+    head("scene (pairs): mean / <=3px");
+    for (scene, n, per) in real_pairs::per_scene(&scores) {
+        print!("{:<24}", format!("{scene} ({n})"));
+        for (mean, c3) in per {
+            print!(" {:>w$}", format!("{mean:.1} / {:.0}%", 100.0 * c3));
+        }
+        println!();
+    }
+    println!();
+    head("all pairs");
     print!("{:<24}", "mean corner error (px)");
     for s in &scores {
-        print!(" {:>14.2}", s.mean);
+        print!(" {:>w$.2}", s.mean);
     }
     println!();
     for (k, t) in real_pairs::THRESHOLDS.iter().enumerate() {
         print!("{:<24}", format!("correct at {t} px"));
         for s in &scores {
-            print!(" {:>13.1}%", 100.0 * s.correct[k]);
+            print!(" {:>w$}", format!("{:.1}%", 100.0 * s.correct[k]));
         }
         println!();
     }
-    if let Some(path) = json {
+    print!("{:<24}", "ms per pair");
+    for s in &scores {
+        print!(" {:>w$.1}", s.ms_per_pair);
+    }
+    println!();
+    if let Some(path) = args.json {
         let v = serde_json::json!({
-            "dir": dir.display().to_string(),
+            "command": std::env::args().skip(1).collect::<Vec<_>>().join(" "),
+            "dir": args.dir.display().to_string(),
             "pairs": pairs.len(),
             "methods": scores.iter().map(|s| serde_json::json!({
-                "name": s.name, "mean_corner_error": s.mean,
+                "name": s.name, "mean_corner_error": s.mean, "ms_per_pair": s.ms_per_pair,
                 "correct_1px": s.correct[0], "correct_3px": s.correct[1], "correct_5px": s.correct[2],
-                "per_pair": s.pairs.iter().map(|p| serde_json::json!({"scene": p.scene, "n": p.n, "corner_error": p.error})).collect::<Vec<_>>(),
+                "per_pair": s.pairs.iter().map(|p| serde_json::json!({"scene": p.scene, "n": p.n, "corner_error": p.error, "trusted": p.trusted})).collect::<Vec<_>>(),
             })).collect::<Vec<_>>(),
         });
         let text = serde_json::to_string_pretty(&v).expect("JSON");
         write_file(path, text.as_bytes())?;
     }
     Ok(())
+}
+
+/// The bundled cascade's stage files, as far as they are found.
+fn bundled_cascade() -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = crate::bundled::find(crate::bundled::MODEL).into_iter().collect();
+    if !v.is_empty() {
+        v.extend(crate::bundled::later_stages());
+    }
+    v
 }
 
 /// `homnet table`: the markdown results table of an `eval --json` file.
@@ -184,8 +279,9 @@ pub fn table(eval: &Path) -> Result<()> {
 
 /// The console table of scores (`eval`, `demo`).
 pub fn print_scores(scores: &[crate::eval::Score]) {
-    println!("{:<40} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
+    let w = scores.iter().map(|s| s.name.len()).max().unwrap_or(0).max(24);
+    println!("{:<w$} {:>10} {:>10} {:>10} {:>12}", "method", "MACE (px)", "median", "p90", "ms/pair");
     for s in scores {
-        println!("{:<40} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
+        println!("{:<w$} {:>10.2} {:>10.2} {:>10.2} {:>12.2}", s.name, s.mace, s.median, s.p90, s.ms_per_pair);
     }
 }

@@ -50,17 +50,41 @@ pub struct AugmentArgs {
     /// Up to this many occluding rectangles per patch (0: off).
     #[arg(long, default_value_t = 0)]
     pub occlusions: u32,
+    /// Gamma v^g with g log-uniform in [1/this, this] (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub gamma: f32,
+    /// A multiplicative shading ramp of up to +-this across the patch (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub shading: f32,
+    /// Defocus (Gaussian) blur of sigma up to this many pixels, on half the patches (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub defocus: f32,
+    /// JPEG compression at a quality from this to 95, on half the patches (0: off).
+    #[arg(long, default_value_t = 0)]
+    pub jpeg: u32,
+    /// Pairs that look like two photographs: every augmentation above at the strengths of
+    /// `Augment::REAL_PHOTO` (motion blur 7, noise 0.04, brightness 0.25, contrast 0.4,
+    /// occlusions 2, gamma 2, shading 0.4, defocus 2, JPEG 15); a flag given non-zero overrides.
+    #[arg(long)]
+    pub real_photo: bool,
 }
 
 impl AugmentArgs {
     /// The augmentations these flags ask for.
     pub fn build(&self) -> Augment {
+        let base = if self.real_photo { Augment::REAL_PHOTO } else { Augment::default() };
+        let pick_u = |v: u32, b: u32| if v != 0 { v } else { b };
+        let pick_f = |v: f32, b: f32| if v != 0.0 { v } else { b };
         Augment {
-            motion_blur: self.motion_blur,
-            noise: self.noise,
-            brightness: self.brightness,
-            contrast: self.contrast,
-            occlusions: self.occlusions,
+            motion_blur: pick_u(self.motion_blur, base.motion_blur),
+            noise: pick_f(self.noise, base.noise),
+            brightness: pick_f(self.brightness, base.brightness),
+            contrast: pick_f(self.contrast, base.contrast),
+            occlusions: pick_u(self.occlusions, base.occlusions),
+            gamma: pick_f(self.gamma, base.gamma),
+            shading: pick_f(self.shading, base.shading),
+            defocus: pick_f(self.defocus, base.defocus),
+            jpeg: pick_u(self.jpeg, base.jpeg),
         }
     }
 }
@@ -249,9 +273,13 @@ pub enum Command {
     /// mapping A's pixels to B's and the 4-point offsets at A's corners (the data set's label
     /// convention: d_i = H_ba(c_i) - c_i).
     Estimate {
-        /// Weights file (stage 1 of a cascade).
+        /// Weights file (stage 1 of a cascade). Without it: the default real-pair estimator
+        /// (classical start, the network's refinement, a confidence; docs/real-pairs.md).
         #[arg(long)]
-        model: PathBuf,
+        model: Option<PathBuf>,
+        /// The default estimator's refinement network (default: the bundled one).
+        #[arg(long, conflicts_with = "model")]
+        refiner: Option<PathBuf>,
         /// A later cascade stage after --model (repeatable, in order; trained with
         /// `homnet train --stage-of`).
         #[arg(long)]
@@ -284,6 +312,24 @@ pub enum Command {
         #[arg(long)]
         allow_different_sizes: bool,
     },
+    /// Aligns two photographs with the default estimator and writes what a person judges the
+    /// alignment by: A warped into B's frame, an overlay (A magenta, B green: grey where they
+    /// agree) and a mosaic, plus the estimate as JSON.
+    Align {
+        /// Image A.
+        a: PathBuf,
+        /// Image B.
+        b: PathBuf,
+        /// Output directory (warped.png, overlay.png, mosaic.png, estimate.json).
+        #[arg(long)]
+        out: PathBuf,
+        /// The refinement network (default: the bundled one).
+        #[arg(long)]
+        refiner: Option<PathBuf>,
+        /// Also print the estimate as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Audit trace: one pair through the training graph (eval mode), the f32 engine and the
     /// int8 engine, every layer's output written to a safetensors file, and a per-layer table
     /// of the differences (crate docs of `homnet_train::trace`; replay it in PyTorch with
@@ -309,15 +355,27 @@ pub enum Command {
     /// Scores real image pairs with ground truth (Oxford layout: img1..imgN, H1to2p..H1toNp):
     /// corner error of image 1's corners per pair, and the share correct at 1, 3 and 5 px.
     EvalPairs {
-        /// Weights file; without it only the baselines are scored.
+        /// A network to score the paper's way, whole images resized (repeatable).
         #[arg(long)]
-        model: Option<PathBuf>,
+        model: Vec<PathBuf>,
+        /// A cascade to score the same way: stage files in order, comma-separated; repeatable,
+        /// one row each.
+        #[arg(long)]
+        cascade: Vec<String>,
         /// A scene folder, or a folder of scene folders.
         #[arg(long)]
         dir: PathBuf,
-        /// Extra baselines, comma-separated: orb. (The identity is always scored.)
+        /// Extra baselines, comma-separated: orb (the paper's settings). The identity is always
+        /// scored.
         #[arg(long, value_delimiter = ',')]
         baselines: Vec<String>,
+        /// The default estimator's refinement network (default: the bundled
+        /// models/real-refiner.safetensors).
+        #[arg(long)]
+        refiner: Option<PathBuf>,
+        /// Leave out the default estimator (rows homnet, orb-real, orb-real+refine).
+        #[arg(long)]
+        no_default: bool,
         /// Also write the results as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -403,6 +461,19 @@ pub enum Command {
         /// Output file (u32 count, then the pairs' pixels).
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Writes tone-only real pairs (a photograph against copies changed only in brightness,
+    /// gamma, noise or JPEG; ground truth the identity) in the layout eval-pairs reads.
+    TonePairs {
+        /// An image file or a directory of them (one scene each).
+        #[arg(long)]
+        images: PathBuf,
+        /// Output directory (one tone-<name> folder per image).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of the noise.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
     /// Writes a fixed data set of pairs (safetensors: u8 patches \[N,2,P,P\], f32 offsets \[N,8\],
     /// f32 corners \[N,4,2\], with metadata).
@@ -575,10 +646,35 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Table { eval } => eval::table(&eval),
         Command::Plot { run, out } => train::plot(&run, out),
-        Command::Estimate { model, stage, a, b, json, viz, gt, fit, refine, symmetries, allow_different_sizes } => {
+        Command::Estimate {
+            model,
+            refiner,
+            stage,
+            a,
+            b,
+            json,
+            viz,
+            gt,
+            fit,
+            refine,
+            symmetries,
+            allow_different_sizes,
+        } => {
             let opts = estimate::Options { json, viz, gt, fit, refine, symmetries, allow_different_sizes };
-            estimate::estimate(&model, &stage, &a, &b, &opts)
+            match model {
+                Some(model) => estimate::estimate(&model, &stage, &a, &b, &opts),
+                None => {
+                    if !stage.is_empty() || refine > 0 || symmetries > 1 {
+                        return Err(Error::Usage(
+                            "--stage, --refine and --symmetries apply to --model; the default estimator takes --refiner"
+                                .into(),
+                        ));
+                    }
+                    estimate::estimate_default(refiner.as_deref(), &a, &b, &opts)
+                }
+            }
         }
+        Command::Align { a, b, out, refiner, json } => estimate::align(refiner.as_deref(), &a, &b, &out, json),
         Command::Trace { model, int8, a, b, out, fit } => {
             let req = crate::trace::TraceRequest { model, int8, a, b, fit: estimate::parse_fit(&fit)? };
             let t = crate::trace::trace(&req)?;
@@ -590,8 +686,19 @@ pub fn run(cli: Cli) -> Result<()> {
             print!("{}", crate::trace::summary_table(&t.rows));
             Ok(())
         }
-        Command::EvalPairs { model, dir, baselines, json, threads } => {
-            thread_pool(threads)?.install(|| eval::eval_pairs(model.as_deref(), &dir, &baselines, json.as_deref()))
+        Command::EvalPairs { model, cascade, dir, baselines, refiner, no_default, json, threads } => {
+            let cascades: Vec<Vec<PathBuf>> =
+                cascade.iter().map(|c| c.split(',').filter(|s| !s.is_empty()).map(PathBuf::from).collect()).collect();
+            let args = eval::EvalPairsArgs {
+                models: &model,
+                cascades: &cascades,
+                dir: &dir,
+                baselines: &baselines,
+                refiner: refiner.as_deref(),
+                no_default,
+                json: json.as_deref(),
+            };
+            thread_pool(threads)?.install(|| eval::eval_pairs(&args))
         }
         Command::Demo { images, model, stage, out, pairs, seed, threads } => {
             models::demo(images, model, stage, out, pairs, seed, threads)
@@ -603,6 +710,16 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::ExportPairs { images, pairs, seed, out } => data::export_pairs(&images, pairs, seed, &out),
         Command::Generate { images, preset, pairs, seed, out, augment } => {
             data::generate(&images, &preset, pairs, seed, &out, augment.build())
+        }
+        Command::TonePairs { images, out, seed } => {
+            let scenes = crate::data::tone_pairs::write_tone_pairs(&images, &out, seed)?;
+            eprintln!(
+                "homnet: wrote {} scenes of {} tone-only pairs each into {}",
+                scenes.len(),
+                crate::data::tone_pairs::CHANGES.len(),
+                out.display()
+            );
+            Ok(())
         }
         Command::Bench { what } => bench::bench(what),
     }

@@ -100,7 +100,7 @@ pub fn write_dataset(
             for (i, pair) in pairs.iter().enumerate() {
                 let dst = &mut bytes[i * 2 * p * p..(i + 1) * 2 * p * p];
                 for (d, &v) in dst.iter_mut().zip(pair.a.iter().chain(&pair.b)) {
-                    *d = super::image_io::to_u8(v);
+                    *d = crate::image_io::to_u8(v);
                 }
                 offsets.extend_from_slice(&pair.offsets);
                 corners.extend(pair.corners.iter().flatten());

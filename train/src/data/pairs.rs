@@ -13,9 +13,9 @@
 //! so any pair can be regenerated alone and batches generate in parallel with the same bits.
 
 use super::augment::Augment;
-use super::image_io::GrayImage;
 use super::residuals::Residuals;
 use crate::error::{Error, Result};
+use crate::image_io::GrayImage;
 use homnet_core::geometry::{b_to_a_from_offsets, patch_corners, Homography};
 use homnet_core::Rng;
 use std::sync::Arc;

@@ -8,7 +8,7 @@
 //!
 //! Here that is reproduced by **sampling the earlier stages' measured error**: the cascade of
 //! earlier stages is run once, at the start of a run, on pairs of the training distribution
-//! ([`crate::cascade::measure_residuals`]); each training pair then draws one of those measured
+//! ([`crate::data::stage_errors::measure_residuals`]); each training pair then draws one of those measured
 //! error vectors `e` (all 8 values of one pair together, so their correlations stay), forms the
 //! estimate `d̂ = d + e` of its true offsets `d`, warps A by `Ĥ = a_to_b(d̂)` and takes as label
 //! `r_i = Ĥ(c_i + d_i) - c_i`, with `d̂` clamped to [-rho, rho] as stage outputs are (the content at A-pixel `c_i + d_i` appears at B-pixel `c_i`,
@@ -68,7 +68,7 @@ impl Residuals {
         let corners = patch_corners(0.0, 0.0, size as f64);
         let h = a_to_b_from_offsets(&corners, &estimate)?;
         let original = a.to_vec();
-        crate::estimate::warp_a_by_estimate(&original, size, &h, a)?;
+        crate::predict::warp::warp_a_by_estimate(&original, size, &h, a)?;
         residual_label(&h, d, size)
     }
 }
@@ -88,7 +88,7 @@ pub fn residual_label(h: &Homography, d: &[f64; 8], size: usize) -> Result<[f64;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::compose_refinement;
+    use crate::predict::warp::compose_refinement;
     use homnet_core::geometry::b_to_a_from_offsets;
 
     /// A smooth test image: varied enough that a wrong warp shows.
@@ -127,7 +127,7 @@ mod tests {
         // patch; the inverted residual does not.
         let diff = |h: &Homography| -> f64 {
             let mut out = vec![0.0f32; size * size];
-            crate::estimate::warp_a_by_estimate(&a, size, h, &mut out).unwrap();
+            crate::predict::warp::warp_a_by_estimate(&a, size, h, &mut out).unwrap();
             let (mut s, mut n) = (0.0, 0);
             for y in 12..size - 12 {
                 for x in 12..size - 12 {

@@ -6,229 +6,19 @@
 //! Mean Average Corner Error against the labels; the identity (all offsets 0) is the trivial
 //! baseline.
 
-pub mod orb;
 pub mod real_pairs;
 
-use crate::cascade::{predict_stages, Cascade};
-use crate::checkpoint;
 use crate::data::dataset::Dataset;
 use crate::data::GrayImage;
 use crate::error::{Error, Result};
+use crate::orb;
+use crate::predict::cascade::{predict_stages, Cascade};
+use crate::predict::Model;
 use crate::symmetry::{mean_offsets, Variant};
-use homnet_core::autodiff::ParamStore;
-use homnet_core::autodiff::Tape;
 use homnet_core::geometry::mean_corner_error;
-use homnet_core::model::heads::{decode_classification, regression_offset, u8_to_unit, Bins, Decoded};
-use homnet_core::model::{HomographyNet, NetConfig};
-use homnet_core::{Rng, Tensor};
+use homnet_core::model::heads::u8_to_unit;
 use std::path::Path;
 use std::time::Instant;
-
-/// What runs a model: the training graph on f32 weights, or the int8 engine on a quantised file.
-pub enum Engine {
-    /// The training graph in eval mode.
-    Graph {
-        /// The network.
-        net: Box<HomographyNet>,
-        /// Its weights and BatchNorm statistics.
-        store: ParamStore,
-    },
-    /// The file's bytes (the engine borrows its weights from them; re-validated per call, which
-    /// costs little next to a batch).
-    Int8 {
-        /// The int8 file's bytes.
-        bytes: Vec<u8>,
-    },
-}
-
-/// A trained network read from a weights file (f32 `homnet-weights/2` or int8 `homnet-int8/2`).
-pub struct Model {
-    /// The architecture.
-    pub config: NetConfig,
-    /// What runs it.
-    pub engine: Engine,
-    /// None: regression head; Some: classification bins.
-    pub bins: Option<Bins>,
-    /// The rho the model was trained with (offsets are predicted in [-rho, rho]).
-    pub rho: f32,
-    /// Regression head: pixels per output unit (metadata `target_scale`; files without it were
-    /// trained on offsets / rho).
-    pub target_scale: f32,
-}
-
-/// The head, rho and target scale from a file's metadata.
-fn head_meta(path: &Path, meta: &dyn Fn(&str) -> Option<String>) -> Result<(Option<Bins>, f32, f32)> {
-    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
-    let rho: f32 = meta("rho")
-        .and_then(|v| v.parse().ok())
-        .filter(|r: &f32| *r > 0.0 && r.is_finite())
-        .ok_or_else(|| bad("metadata 'rho' missing or invalid".into()))?;
-    let target_scale: f32 = match meta("target_scale") {
-        None => rho,
-        Some(v) => v
-            .parse()
-            .ok()
-            .filter(|s: &f32| *s > 0.0 && s.is_finite())
-            .ok_or_else(|| bad(format!("metadata 'target_scale' is '{v}'")))?,
-    };
-    let head = meta("head").unwrap_or_default();
-    let bins = match head.as_str() {
-        "regression" => None,
-        h if h.starts_with("classification/") => {
-            let n: usize =
-                h["classification/".len()..].parse().map_err(|_| bad(format!("metadata 'head' is '{h}'")))?;
-            Some(Bins { count: n, rho })
-        }
-        other => return Err(bad(format!("metadata 'head' is '{other}', expected regression or classification/N"))),
-    };
-    Ok((bins, rho, target_scale))
-}
-
-/// A checkpoint's head, rho and target scale, as a weights file names them, from its
-/// `train_config` (the run's settings).
-fn checkpoint_head_meta(
-    meta: &std::collections::BTreeMap<String, String>,
-) -> std::result::Result<std::collections::BTreeMap<String, String>, String> {
-    let text = meta.get("train_config").ok_or("the checkpoint has no metadata 'train_config'")?;
-    let v: serde_json::Value =
-        serde_json::from_str(text).map_err(|e| format!("metadata 'train_config' is not JSON: {e}"))?;
-    let num = |x: &serde_json::Value, what: &str| {
-        x.as_f64().map(|f| f.to_string()).ok_or(format!("metadata 'train_config' has no number {what}"))
-    };
-    let head = match (v["head"]["kind"].as_str(), v["head"]["bins"].as_u64()) {
-        (Some("regression"), _) => "regression".to_string(),
-        (Some("classification"), Some(b)) => format!("classification/{b}"),
-        other => return Err(format!("metadata 'train_config' names the head {other:?}")),
-    };
-    let mut out = std::collections::BTreeMap::new();
-    out.insert("head".to_string(), head);
-    out.insert("rho".to_string(), num(&v["data"]["rho"], "data.rho")?);
-    out.insert("target_scale".to_string(), num(&v["target_scale"], "target_scale")?);
-    Ok(out)
-}
-
-/// Reads a weights file: `homnet-weights/2` (f32, the training graph), a training checkpoint
-/// (`homnet-checkpoint/2`: its weights, the optimiser's state ignored) or `homnet-int8/2` (the
-/// int8 engine), checking its head against its outputs.
-pub fn load_model(path: &Path) -> Result<Model> {
-    let bytes = crate::limits::read_limited(path, crate::limits::MAX_WEIGHTS_BYTES)?;
-    let bad =
-        |detail: String| Error::Dataset { path: path.into(), detail: format!("not a valid homnet model: {detail}") };
-    // Parsed once, by homnet-core's reader (checksum, offsets, sizes); the format tag decides
-    // which engine runs it.
-    let parsed = homnet_core::format::safetensors::SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
-    let int8 = parsed.meta("format").is_some_and(|t| t.starts_with("homnet-int8/"));
-    let model = if int8 {
-        let q = homnet_core::infer::int8::Int8Model::from_file(&parsed).map_err(|e| bad(e.to_string()))?;
-        let (bins, rho, target_scale) = head_meta(path, &|k| parsed.meta(k).map(str::to_string))?;
-        let config = q.config;
-        drop(q);
-        drop(parsed);
-        Model { config, engine: Engine::Int8 { bytes }, bins, rho, target_scale }
-    } else {
-        let is_checkpoint = parsed.meta("format") == Some(checkpoint::CHECKPOINT_FORMAT);
-        let format = if is_checkpoint { checkpoint::CHECKPOINT_FORMAT } else { checkpoint::WEIGHTS_FORMAT };
-        let file = checkpoint::tensor_file(&parsed, format).map_err(bad)?;
-        drop(parsed);
-        let cfg = checkpoint::parse_config(path, file.metadata.get("config").map(String::as_str).unwrap_or(""))?;
-        let (bins, rho, target_scale) = if is_checkpoint {
-            let train = checkpoint_head_meta(&file.metadata).map_err(bad)?;
-            head_meta(path, &|k| train.get(k).cloned())?
-        } else {
-            head_meta(path, &|k| file.metadata.get(k).cloned())?
-        };
-        let mut store = ParamStore::new();
-        let mut net = HomographyNet::new(cfg, &mut store, &mut Rng::new(0))?;
-        checkpoint::load_model_tensors(path, &file, &mut net, &mut store)?;
-        Model { config: cfg, engine: Engine::Graph { net: Box::new(net), store }, bins, rho, target_scale }
-    };
-    let want = model.bins.map_or(8, |b| 8 * b.count);
-    if model.config.outputs != want {
-        return Err(bad(format!(
-            "the network has {} outputs but the head ({:?}) needs {want}",
-            model.config.outputs, model.bins
-        )));
-    }
-    Ok(model)
-}
-
-impl Model {
-    /// "regression" / "classification", with "-int8" for quantised models.
-    pub fn name(&self) -> String {
-        let head = if self.bins.is_some() { "classification" } else { "regression" };
-        match self.engine {
-            Engine::Graph { .. } => head.to_string(),
-            Engine::Int8 { .. } => format!("{head}-int8"),
-        }
-    }
-
-    /// Raw head outputs for a batch [N, 2, S, S] of normalised inputs.
-    fn raw_outputs(&mut self, x: Tensor) -> Result<Vec<f32>> {
-        match &mut self.engine {
-            Engine::Graph { net, store } => {
-                let mut tape = Tape::new(store);
-                let xv = tape.input(x)?;
-                let y = net.forward(&mut tape, xv, false, &Rng::new(0))?;
-                Ok(tape.value(y)?.data().to_vec())
-            }
-            Engine::Int8 { bytes } => {
-                use homnet_core::infer::int8::{forward, Int8Model, Kernels};
-                use homnet_core::infer::{Plan, Precision};
-                use rayon::prelude::*;
-                let file = homnet_core::format::safetensors::SafeTensors::parse(bytes)?;
-                let q = Int8Model::from_file(&file)?;
-                // Pairs run in parallel; with fewer pairs than threads (`homnet estimate` on one
-                // pair), each pass spreads its conv layers over the threads left (the same bits).
-                let samples = x.shape()[0].max(1);
-                let workers = (rayon::current_num_threads() / samples).max(1);
-                let plan = Plan::for_workers(&q.config, Precision::Int8, workers)?;
-                let (per, outs) = (x.data().len() / samples, q.config.outputs);
-                let rows: Vec<Result<Vec<f32>>> = x
-                    .data()
-                    .par_chunks(per)
-                    .map_init(
-                        || vec![0u8; plan.arena_bytes],
-                        |arena, sample| {
-                            let mut out = vec![0.0f32; outs];
-                            forward(&q, &plan, sample, arena, &mut out, Kernels::Fast)?;
-                            Ok(out)
-                        },
-                    )
-                    .collect();
-                let mut all = Vec::with_capacity(rows.len() * outs);
-                for r in rows {
-                    all.extend(r?);
-                }
-                Ok(all)
-            }
-        }
-    }
-
-    /// Offsets (pixels of the network's input) for a batch of input tensors [N, 2, S, S].
-    pub fn predict(&mut self, x: Tensor) -> Result<Vec<[f32; 8]>> {
-        Ok(self.predict_detailed(x)?.0)
-    }
-
-    /// Offsets, and for the classification head each sample's decoded distributions.
-    pub fn predict_detailed(&mut self, x: Tensor) -> Result<(Vec<[f32; 8]>, Vec<Decoded>)> {
-        let outputs = self.config.outputs;
-        let y = self.raw_outputs(x)?;
-        let (mut offsets, mut decoded) = (Vec::new(), Vec::new());
-        for row in y.chunks_exact(outputs) {
-            match self.bins {
-                None => offsets.push(std::array::from_fn(|k| {
-                    regression_offset(row[k], self.target_scale).clamp(-self.rho, self.rho)
-                })),
-                Some(b) => {
-                    let d = decode_classification(row, b)?;
-                    offsets.push(d.argmax);
-                    decoded.push(d);
-                }
-            }
-        }
-        Ok((offsets, decoded))
-    }
-}
 
 /// Corner-error statistics of one method.
 #[derive(Debug, Clone, PartialEq)]
@@ -245,6 +35,9 @@ pub struct Score {
     pub ms_per_pair: f64,
     /// Every pair's corner error, in test-set order.
     pub errors: Vec<f64>,
+    /// The paper's row this one compares with ("regression", "classification", "orb",
+    /// "identity"), for one-pass networks and the baselines.
+    pub paper_row: Option<&'static str>,
 }
 
 fn score(name: &str, mut errors: Vec<f64>, ms_per_pair: f64) -> Score {
@@ -254,7 +47,7 @@ fn score(name: &str, mut errors: Vec<f64>, ms_per_pair: f64) -> Score {
     let q = |p: f64| sorted.get(((sorted.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(f64::NAN);
     let (median, p90) = (q(0.5), q(0.9));
     errors.shrink_to_fit();
-    Score { name: name.to_string(), mace, median, p90, ms_per_pair, errors }
+    Score { name: name.to_string(), mace, median, p90, ms_per_pair, errors, paper_row: None }
 }
 
 /// The identity baseline: offsets 0.
@@ -262,7 +55,7 @@ pub fn identity(ds: &Dataset) -> Result<Score> {
     let errors = (0..ds.pairs)
         .map(|i| mean_corner_error(&ds.offsets_of(i).map(|v| v as f64), &[0.0; 8]))
         .collect::<homnet_core::Result<Vec<_>>>()?;
-    Ok(score("identity", errors, 0.0))
+    Ok(Score { paper_row: Some("identity"), ..score("identity", errors, 0.0) })
 }
 
 /// The network on the paper's protocol (resize to the input, scale the offsets back).
@@ -272,7 +65,9 @@ pub fn identity(ds: &Dataset) -> Result<Score> {
 pub fn network(model: &mut Model, ds: &Dataset, refine: usize, progress: &dyn Fn(usize)) -> Result<Score> {
     let name = if refine > 0 { format!("{}+refine{refine}", model.name()) } else { model.name() };
     let passes: Vec<usize> = vec![0; 1 + refine];
-    stages_score(std::slice::from_mut(model), &passes, &name, ds, &[Variant::IDENTITY], progress)
+    let row = (refine == 0).then_some(model.head_name());
+    let s = stages_score(std::slice::from_mut(model), &passes, &name, ds, &[Variant::IDENTITY], progress)?;
+    Ok(Score { paper_row: row, ..s })
 }
 
 /// [`network`] or, with `cascade`, [`cascade`], averaged over the first `k` symmetry variants
@@ -382,12 +177,13 @@ pub fn orb_baseline(ds: &Dataset, progress: &(dyn Fn(usize) + Sync)) -> Result<(
         errors.push(e);
         fallbacks += f as usize;
     }
-    Ok((score("orb", errors, ms), fallbacks))
+    Ok((Score { paper_row: Some("orb"), ..score("orb", errors, ms) }, fallbacks))
 }
 
-/// The paper's figure for a method of `homnet eval`'s JSON (by its name), if it reports one.
-fn paper_figure(name: &str) -> Option<f64> {
-    let base = name.trim_end_matches("-int8");
+/// The paper's figure for a method of `homnet eval`'s JSON (by its `paper_row`, or for files
+/// written before it existed by its name), if it reports one.
+fn paper_figure(name: &str, paper_row: Option<&str>) -> Option<f64> {
+    let base = paper_row.unwrap_or_else(|| name.trim_end_matches("-int8"));
     match base {
         "regression" => Some(9.2),
         "classification" => Some(24.1),
@@ -411,7 +207,8 @@ pub fn results_table(path: &Path) -> Result<String> {
     for m in methods {
         let name = m.get("name").and_then(|x| x.as_str()).ok_or_else(|| bad("a method without a name".into()))?;
         let num = |k: &str| m.get(k).and_then(|x| x.as_f64()).ok_or_else(|| bad(format!("{name}: no '{k}'")));
-        let paper = paper_figure(name).map_or(String::new(), |p| format!("{p}"));
+        let paper =
+            paper_figure(name, m.get("paper_row").and_then(|r| r.as_str())).map_or(String::new(), |p| format!("{p}"));
         out.push_str(&format!(
             "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {paper} |\n",
             num("mace")?,
@@ -433,36 +230,4 @@ pub fn results_table(path: &Path) -> Result<String> {
     }
     out.push('\n');
     Ok(out)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::checkpoint_head_meta;
-    use std::collections::BTreeMap;
-
-    fn meta(train_config: &str) -> BTreeMap<String, String> {
-        BTreeMap::from([("train_config".to_string(), train_config.to_string())])
-    }
-
-    #[test]
-    fn a_checkpoints_head_comes_from_its_train_config() {
-        let m = checkpoint_head_meta(&meta(
-            r#"{"head":{"kind":"classification","bins":21},"data":{"rho":32.0},"target_scale":1.0}"#,
-        ))
-        .unwrap();
-        assert_eq!(m["head"], "classification/21");
-        assert_eq!(m["rho"].parse::<f32>().unwrap(), 32.0);
-        assert_eq!(m["target_scale"].parse::<f32>().unwrap(), 1.0);
-        let m = checkpoint_head_meta(&meta(r#"{"head":{"kind":"regression"},"data":{"rho":16},"target_scale":16}"#));
-        assert_eq!(m.unwrap()["head"], "regression");
-        for (text, want) in [
-            ("{", "not JSON"),
-            (r#"{"head":{"kind":"ranking"},"data":{"rho":32},"target_scale":1}"#, "names the head"),
-            (r#"{"head":{"kind":"regression"},"data":{},"target_scale":1}"#, "data.rho"),
-        ] {
-            let e = checkpoint_head_meta(&meta(text)).unwrap_err();
-            assert!(e.contains(want), "{text}: {e}");
-        }
-        assert!(checkpoint_head_meta(&BTreeMap::new()).unwrap_err().contains("train_config"));
-    }
 }

@@ -10,11 +10,11 @@
 //! `refine` > 0 repeats the estimate on A warped by the current estimate (beyond the paper):
 //! the residual A' -> B is composed onto H_ab.
 
-use crate::data::GrayImage;
+use super::model::Model;
+use super::warp::{compose_refinement, warp_a_by_estimate};
 use crate::error::{Error, Result};
-use crate::eval::Model;
+use crate::image_io::GrayImage;
 use crate::symmetry::{mean_offsets, Variant};
-use homnet_core::geometry::warp::warp_inverse_f32;
 use homnet_core::geometry::{a_to_b_from_offsets, offsets_from_b_to_a, patch_corners, Homography};
 use homnet_core::model::heads::push_pair_input;
 use homnet_core::Tensor;
@@ -79,7 +79,7 @@ pub struct Estimate {
 }
 
 /// The network's A -> B estimate on two input-sized images (values in [0, 1]).
-fn pass(model: &mut Model, a: &[f32], b: &[f32], side: usize) -> Result<InputEstimate> {
+fn pass(model: &Model, a: &[f32], b: &[f32], side: usize) -> Result<InputEstimate> {
     let mut data = Vec::with_capacity(2 * side * side);
     push_pair_input(a, b, &mut data);
     let (offsets, decoded) = model.predict_detailed(Tensor::new(&[1, 2, side, side], data)?)?;
@@ -88,32 +88,14 @@ fn pass(model: &mut Model, a: &[f32], b: &[f32], side: usize) -> Result<InputEst
     Ok((h, decoded.into_iter().next().map(|d| (d.corner_confidence, d.probabilities))))
 }
 
-/// The input of one refinement step: A warped into B's frame by the current A-to-B estimate
-/// `h` of the network's input, A'(x) = A(H_ba(x)) (values as given; 0 outside A). Shared by
-/// `estimate` and `eval`.
-pub fn warp_a_by_estimate(a: &[f32], side: usize, h: &Homography, out: &mut [f32]) -> Result<()> {
-    Ok(warp_inverse_f32(a, side, side, &h.inverse()?, out, side, side)?)
-}
-
-/// The estimate after one refinement step: the residual A' -> B composed after `h`.
-pub fn compose_refinement(residual: &Homography, h: &Homography) -> Result<Homography> {
-    Ok(residual.then_after(h).normalized_h33()?)
-}
-
 /// Estimates the homography from A to B (images of any size, each mapped by `fit`).
-pub fn estimate_pair(model: &mut Model, a: &GrayImage, b: &GrayImage, fit: Fit, refine: usize) -> Result<Estimate> {
-    estimate_stages(std::slice::from_mut(model), &vec![0; 1 + refine], a, b, fit)
+pub fn estimate_pair(model: &Model, a: &GrayImage, b: &GrayImage, fit: Fit, refine: usize) -> Result<Estimate> {
+    estimate_stages(std::slice::from_ref(model), &vec![0; 1 + refine], a, b, fit)
 }
 
 /// [`estimate_pair`] with a cascade: `passes` index into `stages` (stage 1 first; then each
 /// later stage estimates the residual of A warped by the estimate so far).
-pub fn estimate_stages(
-    stages: &mut [Model],
-    passes: &[usize],
-    a: &GrayImage,
-    b: &GrayImage,
-    fit: Fit,
-) -> Result<Estimate> {
+pub fn estimate_stages(stages: &[Model], passes: &[usize], a: &GrayImage, b: &GrayImage, fit: Fit) -> Result<Estimate> {
     estimate_stages_averaged(stages, passes, a, b, fit, &[Variant::IDENTITY])
 }
 
@@ -121,13 +103,13 @@ pub fn estimate_stages(
 /// first pass's classification outputs.
 type InputEstimate = (Homography, Option<([f32; 4], Vec<f32>)>);
 
-fn input_estimate(stages: &mut [Model], passes: &[usize], a: &[f32], b: &[f32], side: usize) -> Result<InputEstimate> {
+fn input_estimate(stages: &[Model], passes: &[usize], a: &[f32], b: &[f32], side: usize) -> Result<InputEstimate> {
     let (first, later) = passes.split_first().ok_or_else(|| Error::Config("no stage to run".into()))?;
-    let (mut h, extra) = pass(&mut stages[*first], a, b, side)?;
+    let (mut h, extra) = pass(&stages[*first], a, b, side)?;
     let mut warped = vec![0.0f32; side * side];
     for &k in later {
         warp_a_by_estimate(a, side, &h, &mut warped)?;
-        let (residual, _) = pass(&mut stages[k], &warped, b, side)?;
+        let (residual, _) = pass(&stages[k], &warped, b, side)?;
         h = compose_refinement(&residual, &h)?;
     }
     Ok((h, extra))
@@ -138,7 +120,7 @@ fn input_estimate(stages: &mut [Model], passes: &[usize], a: &[f32], b: &[f32], 
 /// classification outputs are those of the pair as given (the first variant must be the
 /// identity, as [`Variant::first`] gives).
 pub fn estimate_stages_averaged(
-    stages: &mut [Model],
+    stages: &[Model],
     passes: &[usize],
     a: &GrayImage,
     b: &GrayImage,
@@ -182,39 +164,4 @@ pub fn estimate_stages_averaged(
         None => (None, None),
     };
     Ok(Estimate { a_to_b, a_to_b_input: h, offsets, confidence, probabilities })
-}
-
-/// Reads a ground-truth homography: 9 whitespace-separated numbers, row-major (the Oxford /
-/// HPatches `H1toNp` layout, mapping image 1's pixels to image N's).
-pub fn read_homography(path: &std::path::Path) -> Result<Homography> {
-    let bytes = crate::limits::read_limited(path, crate::limits::MAX_HOMOGRAPHY_FILE_BYTES)?;
-    let text = String::from_utf8(bytes)
-        .map_err(|_| Error::Dataset { path: path.into(), detail: "not text (a 3x3 matrix of numbers)".into() })?;
-    let bad = |detail: String| Error::Dataset { path: path.into(), detail };
-    let nums: Vec<f64> = text
-        .split_whitespace()
-        .map(|t| t.parse::<f64>().map_err(|_| bad(format!("'{t}' is not a number"))))
-        .collect::<Result<_>>()?;
-    if nums.len() != 9 {
-        return Err(bad(format!("expected 9 numbers (a 3x3 matrix), found {}", nums.len())));
-    }
-    let h = Homography::new(std::array::from_fn(|i| nums[i])).map_err(|e| bad(e.to_string()))?;
-    h.inverse().map_err(|e| bad(format!("the matrix is singular: {e}")))?;
-    Ok(h)
-}
-
-/// Mean distance between where two A -> B homographies send A's four corners (W x H image).
-pub fn corner_error(est: &Homography, truth: &Homography, width: usize, height: usize) -> Result<f64> {
-    let (w, h) = (width as f64, height as f64);
-    let mut total = 0.0;
-    for c in [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]] {
-        let (p, q) = (est.apply(c)?, truth.apply(c)?);
-        total += (p[0] - q[0]).hypot(p[1] - q[1]);
-    }
-    let e = total / 4.0;
-    if e.is_finite() {
-        Ok(e)
-    } else {
-        Err(Error::Config("a corner maps to infinity".into()))
-    }
 }

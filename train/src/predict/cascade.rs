@@ -8,10 +8,9 @@
 //! model. The stages of one cascade must agree on the network input and precision; a file that
 //! does not is refused, naming the stage.
 
-use crate::data::residuals::Residuals;
-use crate::data::PairGenerator;
+use super::model::{load_model, Model};
+use super::warp::{compose_refinement, warp_a_by_estimate};
 use crate::error::{Error, Result};
-use crate::eval::{load_model, Engine, Model};
 use homnet_core::geometry::{a_to_b_from_offsets, offsets_from_b_to_a, patch_corners, Homography};
 use homnet_core::model::heads::push_pair_input;
 use homnet_core::Tensor;
@@ -53,9 +52,8 @@ impl Cascade {
                 if m.config != first.config {
                     return Err(stage(format!("its network {:?} differs from stage 1's {:?}", m.config, first.config)));
                 }
-                let int8 = |m: &Model| matches!(m.engine, Engine::Int8 { .. });
-                if int8(&m) != int8(first) {
-                    let name = |m: &Model| if int8(m) { "int8" } else { "f32" };
+                if m.is_int8() != first.is_int8() {
+                    let name = |m: &Model| if m.is_int8() { "int8" } else { "f32" };
                     return Err(stage(format!("it is {}, stage 1 is {}", name(&m), name(first))));
                 }
             }
@@ -69,24 +67,25 @@ impl Cascade {
         self.stages[0].config.input
     }
 
-    /// "regression" for one stage; for N > 1 "cascadeN-regression" ("-int8" for int8 stages)
-    /// followed by the stage files' names without extension, so two cascades in one report
-    /// are told apart: `cascade2-regression(a+b)`.
+    /// The cascade's name in reports: stage 1's name ([`Model::name`], its file's stem), then
+    /// each later stage's stem with stage 1's stem taken off its front where it starts with it:
+    /// `compact-regression.int8+stage2+stage3` for the bundled int8 cascade. Short enough for a
+    /// table column, and two cascades of other files are still told apart.
     pub fn name(&self) -> String {
-        match self.stages.len() {
-            1 => self.stages[0].name(),
-            n => {
-                let stems: Vec<String> = self
-                    .paths
-                    .iter()
-                    .map(|p| {
-                        let name = crate::provenance::file_name(p);
-                        name.strip_suffix(".safetensors").unwrap_or(&name).to_string()
-                    })
-                    .collect();
-                format!("cascade{n}-{}({})", self.stages[0].name(), stems.join("+"))
-            }
+        let first = self.stages[0].name();
+        let base = first.strip_suffix(".int8").unwrap_or(&first).to_string();
+        let mut name = first.clone();
+        for m in &self.stages[1..] {
+            let stem = m.name();
+            let stem = stem.strip_suffix(".int8").unwrap_or(&stem);
+            let short = stem
+                .strip_prefix(base.as_str())
+                .map(|s| s.trim_start_matches(['-', '_', '.']))
+                .filter(|s| !s.is_empty());
+            name.push('+');
+            name.push_str(short.unwrap_or(stem));
         }
+        name
     }
 
     /// Stages to run, in order, for `extra` repeats of the last stage (`--refine`).
@@ -98,13 +97,13 @@ impl Cascade {
     /// Offsets (pixels of the network input, label convention) for `n` pairs whose
     /// un-normalised inputs `a` and `b` ([n][side * side] each, values in [0, 1]) are given,
     /// running the stages in `passes` order. With one pass this is the stage's own prediction.
-    pub fn predict(&mut self, a: &[f32], b: &[f32], n: usize, passes: &[usize]) -> Result<Vec<[f32; 8]>> {
-        predict_stages(&mut self.stages, a, b, n, passes)
+    pub fn predict(&self, a: &[f32], b: &[f32], n: usize, passes: &[usize]) -> Result<Vec<[f32; 8]>> {
+        predict_stages(&self.stages, a, b, n, passes)
     }
 }
 
 /// [`Cascade::predict`] over stages held elsewhere (`passes` index into `stages`).
-pub fn predict_stages(stages: &mut [Model], a: &[f32], b: &[f32], n: usize, passes: &[usize]) -> Result<Vec<[f32; 8]>> {
+pub fn predict_stages(stages: &[Model], a: &[f32], b: &[f32], n: usize, passes: &[usize]) -> Result<Vec<[f32; 8]>> {
     let side = stages[0].config.input;
     let pp = side * side;
     if a.len() != n * pp || b.len() != n * pp {
@@ -125,7 +124,7 @@ pub fn predict_stages(stages: &mut [Model], a: &[f32], b: &[f32], n: usize, pass
             let src: &[f32] = match h {
                 None => aj,
                 Some(h) => {
-                    crate::estimate::warp_a_by_estimate(aj, side, h, &mut warped)?;
+                    warp_a_by_estimate(aj, side, h, &mut warped)?;
                     &warped
                 }
             };
@@ -136,7 +135,7 @@ pub fn predict_stages(stages: &mut [Model], a: &[f32], b: &[f32], n: usize, pass
             let step = a_to_b_from_offsets(&corners, &p.map(|v| v as f64))?;
             *h = Some(match h {
                 None => step,
-                Some(prev) => crate::estimate::compose_refinement(&step, prev)?,
+                Some(prev) => compose_refinement(&step, prev)?,
             });
         }
         last = pred;
@@ -153,43 +152,4 @@ pub fn predict_stages(stages: &mut [Model], a: &[f32], b: &[f32], n: usize, pass
             Ok(d.map(|v| if v.is_finite() { v.clamp(-rho, rho) as f32 } else { 0.0 }))
         })
         .collect()
-}
-
-/// The cascade's errors (estimate minus truth, network input pixels) on pairs `start ..
-/// start + count` of `gen` (whose patches must be the network's input size), for a later
-/// stage's training pairs.
-pub fn measure_residuals(cascade: &mut Cascade, gen: &PairGenerator, start: u64, count: usize) -> Result<Residuals> {
-    let side = cascade.input();
-    if gen.preset().patch != side {
-        return Err(Error::Config(format!(
-            "the earlier stages take {side} px inputs, the training pairs are {} px",
-            gen.preset().patch
-        )));
-    }
-    let passes = cascade.passes(0);
-    let mut rows = Vec::with_capacity(count);
-    for first in (0..count).step_by(64) {
-        let n = (count - first).min(64);
-        let pairs = gen.batch(start + first as u64, n)?;
-        let a: Vec<f32> = pairs.iter().flat_map(|p| p.a.iter().copied()).collect();
-        let b: Vec<f32> = pairs.iter().flat_map(|p| p.b.iter().copied()).collect();
-        let pred = cascade.predict(&a, &b, n, &passes)?;
-        rows.extend(pred.iter().zip(&pairs).map(|(p, q)| std::array::from_fn(|k| p[k] - q.offsets[k])));
-    }
-    Residuals::new(rows, crate::provenance::describe(&cascade.paths)?)
-}
-
-/// The earlier stages' errors for a later stage's pairs: `stage_of` loaded as a cascade and run
-/// on `count` plain pairs of `images` with the `preset`'s geometry and `seed` (shared by the
-/// trainer and by calibration, so both make the same pairs).
-pub fn residuals_after(
-    stage_of: &[PathBuf],
-    images: std::sync::Arc<Vec<crate::data::GrayImage>>,
-    preset: crate::data::Preset,
-    seed: u64,
-    count: usize,
-) -> Result<Residuals> {
-    let mut earlier = Cascade::load(stage_of)?;
-    let plain = PairGenerator::new(images, preset, seed, Default::default())?;
-    measure_residuals(&mut earlier, &plain, 0, count)
 }

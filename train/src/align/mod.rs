@@ -1,0 +1,317 @@
+//! The default estimator for real pairs (two photographs of a scene, any size and aspect, at
+//! their full resolution), a job beside `eval` built on `predict` and core's geometry:
+//!
+//! 1. **Classical start** ([`features`]): real-pair ORB (levels stretched, 3,000 features,
+//!    Lowe's ratio test, RANSAC) on the full images: handles any rotation, zoom and large motion.
+//! 2. **Network start**: the bundled cascade on the whole images resized to its input, for
+//!    pairs where the features find nothing.
+//! 3. **Network refinement** ([`refine`]): the network start refined at half and then full
+//!    resolution, the classical start at full resolution, by a network trained on real-looking pairs (independent light, blur, noise and JPEG on A
+//!    and B), tiled over the overlap, combined by RANSAC and least squares.
+//! 4. **Choice and confidence** ([`score`]): every candidate is scored by how well A warped by it
+//!    matches B (normalised cross-correlation of gradient magnitudes over the overlap, which a
+//!    change of light or exposure leaves high); the best is returned with the evidence behind it
+//!    and a verdict: trusted, or not and why (no overlap, a flat image, too few inliers, a poor
+//!    match).
+
+pub mod features;
+pub mod pictures;
+pub mod refine;
+pub mod score;
+
+use crate::error::{Error, Result};
+use crate::image_io::GrayImage;
+use crate::orb::Gray8;
+use crate::predict::{estimate::estimate_stages, Cascade, Fit, Model};
+use features::{classical_a_to_b, ClassicalFit, RealOrbParams};
+use homnet_core::geometry::Homography;
+use refine::{refine, RefineParams, Refined};
+use std::path::Path;
+
+/// Which way an estimate was made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Route {
+    /// Real-pair ORB + RANSAC alone.
+    Classical,
+    /// Real-pair ORB + RANSAC, refined by the network.
+    ClassicalRefined,
+    /// The network cascade on the whole images.
+    Network,
+    /// The network cascade, refined by the network at full resolution.
+    NetworkRefined,
+}
+
+impl Route {
+    /// The route's name in reports and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Route::Classical => "orb-real",
+            Route::ClassicalRefined => "orb-real+refine",
+            Route::Network => "cascade",
+            Route::NetworkRefined => "cascade+refine",
+        }
+    }
+}
+
+/// One candidate estimate and its evidence.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Candidate {
+    /// How it was made.
+    pub route: Route,
+    /// A's pixels to B's.
+    pub a_to_b: Homography,
+    /// How well A warped by it matches B ([`score::Match`]).
+    pub score: score::Match,
+}
+
+/// What the default estimator says about a pair.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Alignment {
+    /// The chosen estimate, A's pixels to B's (h33 = 1).
+    pub a_to_b: Homography,
+    /// The route it came from.
+    pub route: Route,
+    /// Whether the estimate can be trusted; when false, `reason` says why.
+    pub trusted: bool,
+    /// Why it is (or is not) trusted, in words.
+    pub reason: String,
+    /// The classical route's matches and inliers (None: it found nothing, `classical_failure`).
+    pub classical: Option<(usize, usize)>,
+    /// Why the classical route found nothing, if it did.
+    pub classical_failure: Option<String>,
+    /// The refinement passes that ran on the chosen route (tiles, inliers, RMS).
+    pub refinements: Vec<Refined>,
+    /// Every candidate, scored (the chosen one among them).
+    pub candidates: Vec<Candidate>,
+    /// Notes on the inputs (an upscaled image, a skipped pass).
+    pub notes: Vec<String>,
+}
+
+/// The default real-pair estimator: its models and settings.
+pub struct Aligner {
+    /// The refinement network (a regression model trained on real-looking pairs).
+    pub refiner: Model,
+    /// The whole-image network start (the bundled cascade), if loaded.
+    pub coarse: Option<Cascade>,
+    /// The classical route's settings.
+    pub orb: RealOrbParams,
+    /// Resolutions the refinement runs at from the network start, in order (fractions of full
+    /// resolution); the classical start, already close, is refined at full resolution only.
+    pub scales: Vec<f64>,
+}
+
+/// Smallest side of an image the estimator takes (below it there is nothing to align).
+pub const MIN_SIDE: usize = 32;
+/// Inliers the classical route needs to be trusted on its own.
+pub const MIN_INLIERS: usize = 15;
+/// Gradient correlation below which no estimate is trusted.
+pub const MIN_SCORE: f64 = 0.25;
+/// Share of B that A must cover under the estimate to be trusted.
+pub const MIN_OVERLAP: f64 = 0.1;
+
+/// The bundled refinement network, relative to the repository root.
+pub const BUNDLED_REFINER: &str = "models/real-refiner.safetensors";
+
+impl Aligner {
+    /// The bundled estimator: the refiner [`BUNDLED_REFINER`] and the bundled cascade as the
+    /// network start (found as `crate::bundled` finds every bundled file).
+    pub fn bundled() -> Result<Aligner> {
+        let refiner = crate::predict::load_model(&crate::bundled::find(BUNDLED_REFINER)?)?;
+        let mut stages = vec![crate::bundled::find(crate::bundled::MODEL)?];
+        stages.extend(crate::bundled::later_stages());
+        Ok(Aligner::new(refiner, Some(Cascade::load(&stages)?)))
+    }
+
+    /// An estimator with the given refiner and network start, default settings.
+    pub fn new(refiner: Model, coarse: Option<Cascade>) -> Aligner {
+        Aligner { refiner, coarse, orb: RealOrbParams::default(), scales: vec![0.5, 1.0] }
+    }
+
+    /// Loads a refiner file and optional cascade stage files.
+    pub fn load(refiner: &Path, coarse: &[std::path::PathBuf]) -> Result<Aligner> {
+        let r = crate::predict::load_model(refiner)?;
+        let c = if coarse.is_empty() { None } else { Some(Cascade::load(coarse)?) };
+        Ok(Aligner::new(r, c))
+    }
+
+    /// The refinement passes from `start` at every scale (a pass that finds too few tiles or
+    /// no fit leaves the estimate as it was).
+    pub fn refine_all(
+        &self,
+        a: &GrayImage,
+        b: &GrayImage,
+        start: &Homography,
+        scales: &[f64],
+    ) -> Result<(Homography, Vec<Refined>)> {
+        let mut h = *start;
+        let mut passes = Vec::new();
+        for &s in scales {
+            if let Some(r) = refine(&self.refiner, a, b, &h, &RefineParams { scale: s, ..RefineParams::default() })? {
+                h = r.a_to_b;
+                passes.push(r);
+            }
+        }
+        Ok((h, passes))
+    }
+
+    /// The classical route alone (what `eval-pairs` reports as `orb-real`).
+    pub fn classical(&self, a: &GrayImage, b: &GrayImage) -> std::result::Result<ClassicalFit, String> {
+        classical_a_to_b(&to_gray8(a), &to_gray8(b), &self.orb).map_err(|e| e.to_string())
+    }
+
+    /// Estimates the homography from A to B with the confidence (module docs).
+    pub fn estimate(&self, a: &GrayImage, b: &GrayImage) -> Result<Alignment> {
+        for (name, img) in [("A", a), ("B", b)] {
+            if img.width < MIN_SIDE || img.height < MIN_SIDE {
+                return Err(Error::Config(format!(
+                    "image {name} is {}x{}; both sides must be at least {MIN_SIDE} px",
+                    img.width, img.height
+                )));
+            }
+        }
+        let mut notes = Vec::new();
+        let side = self.refiner.config.input;
+        if b.width.min(b.height) < side {
+            notes.push(format!(
+                "image B is {}x{}, smaller than the refinement's {side} px tiles: no refinement",
+                b.width, b.height
+            ));
+        }
+        let flat = [("A", a), ("B", b)].into_iter().find(|(_, img)| score::is_flat(img)).map(|(n, _)| n);
+        let mut candidates = Vec::new();
+        let mut refined_by: Vec<(Route, Vec<Refined>)> = Vec::new();
+        let (mut classical, mut classical_failure) = (None, None);
+        let mut classical_fit = None;
+        match self.classical(a, b) {
+            Ok(fit) => {
+                classical = Some((fit.matches, fit.inliers));
+                if let Some(c) = self.candidate(Route::Classical, fit.a_to_b, a, b, &mut notes) {
+                    candidates.push(c);
+                    let (h, passes) = self.refine_all(a, b, &fit.a_to_b, &[1.0]).unwrap_or((fit.a_to_b, Vec::new()));
+                    if !passes.is_empty() {
+                        candidates.extend(self.candidate(Route::ClassicalRefined, h, a, b, &mut notes));
+                        refined_by.push((Route::ClassicalRefined, passes));
+                    }
+                }
+                classical_fit = Some(fit);
+            }
+            Err(e) => classical_failure = Some(e),
+        }
+        let weak_classical = classical_fit.as_ref().is_none_or(|f| f.inliers < MIN_INLIERS);
+        if let (Some(c), true) = (&self.coarse, weak_classical) {
+            let passes = c.passes(0);
+            let e = estimate_stages(&c.stages, &passes, a, b, Fit::Resize)?;
+            if let Some(c) = self.candidate(Route::Network, e.a_to_b, a, b, &mut notes) {
+                candidates.push(c);
+                let (h, passes) = self.refine_all(a, b, &e.a_to_b, &self.scales).unwrap_or((e.a_to_b, Vec::new()));
+                if !passes.is_empty() {
+                    candidates.extend(self.candidate(Route::NetworkRefined, h, a, b, &mut notes));
+                    refined_by.push((Route::NetworkRefined, passes));
+                }
+            }
+        }
+        let best =
+            candidates.iter().max_by(|x, y| x.score.correlation.total_cmp(&y.score.correlation)).cloned().ok_or_else(
+                || {
+                    Error::Config(format!(
+                        "no estimate: {}",
+                        classical_failure.clone().unwrap_or_else(|| "the classical route found nothing".into())
+                    ))
+                },
+            )?;
+        let refinements = refined_by.into_iter().find(|(r, _)| *r == best.route).map(|(_, p)| p).unwrap_or_default();
+        let (trusted, reason) = verdict(&best, flat, classical_fit.as_ref(), &refinements);
+        Ok(Alignment {
+            a_to_b: best.a_to_b,
+            route: best.route,
+            trusted,
+            reason,
+            classical,
+            classical_failure,
+            refinements,
+            candidates,
+            notes,
+        })
+    }
+
+    /// The candidate, scored; None (with a note saying why) when the estimate is degenerate: it
+    /// cannot be inverted or normalised, or it folds A's outline or shrinks or grows it more than
+    /// a hundredfold (no photograph pair does that).
+    fn candidate(
+        &self,
+        route: Route,
+        a_to_b: Homography,
+        a: &GrayImage,
+        b: &GrayImage,
+        notes: &mut Vec<String>,
+    ) -> Option<Candidate> {
+        let scored = (|| -> Result<Candidate> {
+            let h = a_to_b.normalized_h33()?;
+            if let Some(why) = score::degenerate(&h, a.width, a.height) {
+                return Err(Error::Config(why));
+            }
+            Ok(Candidate { route, a_to_b: h, score: score::match_score(a, b, &h)? })
+        })();
+        match scored {
+            Ok(c) => Some(c),
+            Err(e) => {
+                notes.push(format!("{} estimate dropped: {e}", route.name()));
+                None
+            }
+        }
+    }
+}
+
+/// Whether an estimate can be trusted, and why.
+fn verdict(
+    best: &Candidate,
+    flat: Option<&str>,
+    classical: Option<&ClassicalFit>,
+    refinements: &[Refined],
+) -> (bool, String) {
+    let s = &best.score;
+    if let Some(name) = flat {
+        return (false, format!("image {name} is flat (no texture to align)"));
+    }
+    if s.overlap < MIN_OVERLAP {
+        return (
+            false,
+            format!("A covers {:.0}% of B under the estimate: the images do not overlap", 100.0 * s.overlap),
+        );
+    }
+    if s.correlation < MIN_SCORE {
+        return (
+            false,
+            format!("A warped by the estimate matches B poorly (gradient correlation {:.2})", s.correlation),
+        );
+    }
+    let inliers = classical.map_or(0, |c| c.inliers);
+    let refined_ok = refinements.last().is_some_and(|r| r.inliers >= 16);
+    match best.route {
+        Route::Classical | Route::ClassicalRefined if inliers >= MIN_INLIERS => (
+            true,
+            format!(
+                "{inliers} ORB inliers; gradient correlation {:.2} over {:.0}% of B",
+                s.correlation,
+                100.0 * s.overlap
+            ),
+        ),
+        _ if refined_ok => (
+            true,
+            format!(
+                "refinement: {} of {} tile corners agree; gradient correlation {:.2} over {:.0}% of B",
+                refinements.last().unwrap().inliers,
+                4 * refinements.last().unwrap().tiles,
+                s.correlation,
+                100.0 * s.overlap
+            ),
+        ),
+        _ => (false, format!("too little evidence: {inliers} ORB inliers (need {MIN_INLIERS}) and no refinement fit")),
+    }
+}
+
+/// A grey image as 8-bit levels (what the feature detector reads).
+pub fn to_gray8(img: &GrayImage) -> Gray8 {
+    let data = img.data.iter().map(|&v| crate::image_io::to_u8(v)).collect();
+    Gray8::new(img.width, img.height, data).expect("a GrayImage holds width x height pixels")
+}
