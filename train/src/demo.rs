@@ -159,12 +159,58 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     for (name, i, e) in &pictures {
         md.push_str(&format!("- pair {i}: corner error {e:.1} px  \n  ![{name}]({name})\n"));
     }
+    md.push_str(&real_pairs_section(opts, log)?);
     let path = opts.out.join("report.md");
     crate::atomic::write_atomically(&path, |w, p| {
         use std::io::Write;
         w.write_all(md.as_bytes()).map_err(|e| Error::io(p, e))
     })?;
     Ok(scores)
+}
+
+/// The default real-pair estimator on each bundled photograph against a moved copy of itself
+/// changed in tone (`data::tone_pairs::moved_copy`: rotation, zoom, perspective, gain, gamma,
+/// noise; the truth known), beside the paper's ORB + RANSAC, with a picture of the first pair.
+/// Skipped, with a line saying why, when the estimator's models are not found.
+fn real_pairs_section(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<String> {
+    use crate::eval::real_pairs::{PairMethod, PaperOrb};
+    let aligner = match crate::align::Aligner::bundled() {
+        Ok(a) => a,
+        Err(e) => return Ok(format!("\n## Real pairs\n\nSkipped: the default estimator's models were not found ({e}).\n")),
+    };
+    let files = crate::data::scan_dir(&opts.images)?;
+    let mut md = String::from(
+        "\n## Real pairs: the default estimator\n\nEach photograph against a copy of itself moved by a random \
+         homography (rotation up to 20 degrees, zoom 0.8-1.25, a shift, a perspective tilt) and changed in tone \
+         (gain 0.5-1.5, gamma 0.6-1.6, noise), at full resolution; the corner error is at the image's corners. \
+         `homnet estimate A B` and `homnet align A B --out DIR` run the same estimator on two photographs of \
+         your own (docs/real-pairs.md).\n\n| photograph | homnet (px) | route | trusted | ORB + RANSAC, the paper's (px) |\n|---|---:|---|---|---:|\n",
+    );
+    let (mut sum, mut sum_orb, mut within1, mut n) = (0.0, 0.0, 0, 0);
+    for (k, f) in files.iter().enumerate() {
+        let a = crate::data::load_image(f)?;
+        let (b, truth) = crate::data::tone_pairs::moved_copy(&a, opts.seed.wrapping_add(k as u64))?;
+        let al = aligner.estimate(&a, &b)?;
+        let e = crate::truth::corner_error(&al.a_to_b, &truth, a.width, a.height).unwrap_or(f64::INFINITY);
+        let orb = PaperOrb.estimate(&a, &b)?[0].0;
+        let eo = orb.and_then(|h| crate::truth::corner_error(&h, &truth, a.width, a.height).ok()).unwrap_or(f64::INFINITY);
+        let name = crate::provenance::file_name(f);
+        md.push_str(&format!("| {name} | {e:.2} | {} | {} | {eo:.2} |\n", al.route.name(), if al.trusted { "yes" } else { "no" }));
+        if k == 0 {
+            crate::align::pictures::outline(&a, &b, &al.a_to_b, &opts.out.join("real-pair.png"))?;
+        }
+        sum += e;
+        sum_orb += eo;
+        within1 += (e <= 1.0) as usize;
+        n += 1;
+    }
+    log(&format!("default estimator on {n} moved photographs: mean corner error {:.2} px, {within1} within 1 px", sum / n.max(1) as f64));
+    md.push_str(&format!(
+        "| **mean** | **{:.2}** | | {within1} of {n} within 1 px | {:.2} |\n\n![real pair](real-pair.png)\n",
+        sum / n.max(1) as f64,
+        sum_orb / n.max(1) as f64
+    ));
+    Ok(md)
 }
 
 fn net_error(s: &Score, i: usize) -> f64 {

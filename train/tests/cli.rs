@@ -372,3 +372,51 @@ fn bench_engine_names_the_machine_the_kernels_and_the_fused_backwards() {
     }
     assert!(layer(&apart, "bn1")["bwd_ms"].as_f64().unwrap() > 0.0);
 }
+
+/// `estimate A B` without a model runs the default real-pair estimator: on a photograph and a
+/// moved, darkened copy (truth known) it reports the route, a trusted verdict and a corner
+/// error under a pixel; `align` writes the three pictures and the JSON; `eval-pairs` scores the
+/// default estimator's rows on a tone-only scene.
+#[test]
+fn the_default_estimator_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let a_path = root.join("data/cc0/chelsea.png");
+    let a = homnet_train::data::load_image(&a_path).unwrap();
+    let (b, truth) = homnet_train::data::tone_pairs::moved_copy(&a, 3).unwrap();
+    let b_path = dir.path().join("b.png");
+    image::GrayImage::from_raw(b.width as u32, b.height as u32, b.to_u8()).unwrap().save(&b_path).unwrap();
+    let gt = dir.path().join("H");
+    let t = truth.0;
+    std::fs::write(&gt, format!("{} {} {}\n{} {} {}\n{} {} {}\n", t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8]))
+        .unwrap();
+    let run = homnet().current_dir(&root).arg("estimate").arg(&a_path).arg(&b_path).arg("--json").arg("--gt").arg(&gt).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(v["method"], "homnet");
+    assert!(v["trusted"].as_bool().unwrap(), "{v}");
+    assert!(v["gt_corner_error"].as_f64().unwrap() < 1.0, "{v}");
+    assert!(v["route"].as_str().unwrap().starts_with("orb-real"), "{v}");
+    let out = dir.path().join("aligned");
+    let run = homnet().current_dir(&root).arg("align").arg(&a_path).arg(&b_path).arg("--out").arg(&out).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    for f in ["warped.png", "overlay.png", "mosaic.png", "estimate.json"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    // A tone-only scene: the default estimator's rows and the identity, in the JSON.
+    let scenes = dir.path().join("tone");
+    let run = homnet().arg("tone-pairs").arg("--images").arg(&a_path).arg("--out").arg(&scenes).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let json = dir.path().join("pairs.json");
+    let run = homnet().current_dir(&root).arg("eval-pairs").arg("--dir").arg(&scenes).arg("--json").arg(&json).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let names: Vec<&str> = v["methods"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["homnet", "orb-real", "orb-real+refine", "identity"]);
+    let homnet_row = &v["methods"][0];
+    assert_eq!(homnet_row["per_pair"].as_array().unwrap().len(), 8);
+    assert!(homnet_row["correct_1px"].as_f64().unwrap() >= 0.875, "{homnet_row}");
+    // A missing image is an error naming it.
+    let run = homnet().current_dir(&root).arg("estimate").arg(&a_path).arg(dir.path().join("nope.png")).output().unwrap();
+    assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("nope.png"));
+}

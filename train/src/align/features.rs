@@ -9,10 +9,12 @@
 //! 3. Lowe's ratio test (nearest over second-nearest Hamming distance below 0.8) instead of the
 //!    cross check, and every match that passes goes to RANSAC, not the best 25;
 //! 4. RANSAC with a threshold scaled to the image (3 px per 640 px of the larger side, at least
-//!    2) and up to 10,000 hypotheses, refit on the inliers.
+//!    2) and up to 10,000 hypotheses; then a least-squares polish in B's pixels
+//!    (Levenberg-Marquardt) on the inliers, and once more on the matches within half the
+//!    threshold of that fit.
 
 use crate::orb::{detect_and_describe, hamming, Descriptor, Gray8, OrbParams};
-use homnet_core::geometry::{find_homography_ransac, Homography, RansacParams};
+use homnet_core::geometry::{find_homography_least_squares, find_homography_ransac, Homography, RansacParams};
 
 /// The real-pair ORB's settings (the module docs give the defaults and why).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -145,6 +147,27 @@ pub fn classical_a_to_b(a: &Gray8, b: &Gray8, p: &RealOrbParams) -> Result<Class
         ..RansacParams::default()
     };
     let fit = find_homography_ransac(&src, &dst, &ransac).map_err(|e| ClassicalFailure::Ransac(e.to_string()))?;
-    let inlier_points = src.iter().zip(&fit.inliers).filter(|(_, &k)| k).map(|(p, _)| *p).collect::<Vec<_>>();
-    Ok(ClassicalFit { a_to_b: fit.h, matches: m.len(), inliers: inlier_points.len(), inlier_points })
+    let mut h = fit.h;
+    let ransac_inliers = fit.inlier_count();
+    let mut inliers = fit.inliers;
+    // Polish: least squares in B's pixels (Levenberg-Marquardt) on the inliers, then once more on
+    // the matches within a tighter threshold of that fit (keypoints of the finer levels decide).
+    for threshold in [ransac.threshold, 0.5 * ransac.threshold] {
+        let (s, d): (Vec<[f64; 2]>, Vec<[f64; 2]>) =
+            src.iter().zip(&dst).zip(&inliers).filter(|(_, &k)| k).map(|((s, d), _)| (*s, *d)).unzip();
+        if s.len() < 8 {
+            break;
+        }
+        match find_homography_least_squares(&s, &d, 20) {
+            Ok(refit) => h = refit,
+            Err(_) => break,
+        }
+        inliers = src
+            .iter()
+            .zip(&dst)
+            .map(|(s, d)| h.apply(*s).is_ok_and(|q| (q[0] - d[0]).hypot(q[1] - d[1]) <= threshold * 0.5))
+            .collect();
+    }
+    let inlier_points = src.iter().zip(&inliers).filter(|(_, &k)| k).map(|(p, _)| *p).collect::<Vec<_>>();
+    Ok(ClassicalFit { a_to_b: h, matches: m.len(), inliers: ransac_inliers, inlier_points })
 }
