@@ -176,7 +176,9 @@ fn real_pairs_section(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<String> 
     use crate::eval::real_pairs::{PairMethod, PaperOrb};
     let aligner = match crate::align::Aligner::bundled() {
         Ok(a) => a,
-        Err(e) => return Ok(format!("\n## Real pairs\n\nSkipped: the default estimator's models were not found ({e}).\n")),
+        Err(e) => {
+            return Ok(format!("\n## Real pairs\n\nSkipped: the default estimator's models were not found ({e}).\n"))
+        }
     };
     let files = crate::data::scan_dir(&opts.images)?;
     let mut md = String::from(
@@ -193,20 +195,29 @@ fn real_pairs_section(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<String> 
         let al = aligner.estimate(&a, &b)?;
         let e = crate::truth::corner_error(&al.a_to_b, &truth, a.width, a.height).unwrap_or(f64::INFINITY);
         let orb = PaperOrb.estimate(&a, &b)?[0].0;
-        let eo = orb.and_then(|h| crate::truth::corner_error(&h, &truth, a.width, a.height).ok()).unwrap_or(f64::INFINITY);
+        let eo =
+            orb.and_then(|h| crate::truth::corner_error(&h, &truth, a.width, a.height).ok()).unwrap_or(f64::INFINITY);
         let name = crate::provenance::file_name(f);
-        md.push_str(&format!("| {name} | {e:.2} | {} | {} | {eo:.2} |\n", al.route.name(), if al.trusted { "yes" } else { "no" }));
+        md.push_str(&format!(
+            "| {name} | {e:.2} | {} | {} | {eo:.2} |\n",
+            al.route.name(),
+            if al.trusted { "yes" } else { "no" }
+        ));
         if k == 0 {
-            crate::align::pictures::outline(&a, &b, &al.a_to_b, &opts.out.join("real-pair.png"))?;
+            crate::align::pictures::overlay(&a, &b, &al.a_to_b, &opts.out.join("real-pair.png"))?;
         }
         sum += e;
         sum_orb += eo;
         within1 += (e <= 1.0) as usize;
         n += 1;
     }
-    log(&format!("default estimator on {n} moved photographs: mean corner error {:.2} px, {within1} within 1 px", sum / n.max(1) as f64));
+    log(&format!(
+        "default estimator on {n} moved photographs: mean corner error {:.2} px, {within1} within 1 px",
+        sum / n.max(1) as f64
+    ));
     md.push_str(&format!(
-        "| **mean** | **{:.2}** | | {within1} of {n} within 1 px | {:.2} |\n\n![real pair](real-pair.png)\n",
+        "| **mean** | **{:.2}** | | {within1} of {n} within 1 px | {:.2} |\n\nThe first pair as aligned: B in green, A warped into B's frame by the estimate in \
+         magenta; grey where they agree (a misalignment shows as coloured fringes).\n\n![real pair](real-pair.png)\n",
         sum / n.max(1) as f64,
         sum_orb / n.max(1) as f64
     ));

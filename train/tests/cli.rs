@@ -211,10 +211,11 @@ fn demo_writes_its_report() {
     }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("| orb |") && report.contains("12 test pairs"), "{report}");
-    for f in ["mace.png", "pair-1.png", "pair-4.png"] {
+    for f in ["mace.png", "pair-1.png", "pair-4.png", "real-pair.png"] {
         assert!(out.join(f).exists(), "{f}");
     }
-    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 6, "only the report, the chart and 4 pictures");
+    assert!(report.contains("## Real pairs: the default estimator") && report.contains("| **mean** |"), "{report}");
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 7, "only the report, the chart and 5 pictures");
     let run = homnet().args(["demo", "--model"]).arg(dir.path().join("nope.safetensors")).output().unwrap();
     assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("nope.safetensors"));
 }
@@ -388,9 +389,21 @@ fn the_default_estimator_from_the_command_line() {
     image::GrayImage::from_raw(b.width as u32, b.height as u32, b.to_u8()).unwrap().save(&b_path).unwrap();
     let gt = dir.path().join("H");
     let t = truth.0;
-    std::fs::write(&gt, format!("{} {} {}\n{} {} {}\n{} {} {}\n", t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8]))
+    std::fs::write(
+        &gt,
+        format!("{} {} {}\n{} {} {}\n{} {} {}\n", t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8]),
+    )
+    .unwrap();
+    let run = homnet()
+        .current_dir(&root)
+        .arg("estimate")
+        .arg(&a_path)
+        .arg(&b_path)
+        .arg("--json")
+        .arg("--gt")
+        .arg(&gt)
+        .output()
         .unwrap();
-    let run = homnet().current_dir(&root).arg("estimate").arg(&a_path).arg(&b_path).arg("--json").arg("--gt").arg(&gt).output().unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert_eq!(v["method"], "homnet");
@@ -398,7 +411,8 @@ fn the_default_estimator_from_the_command_line() {
     assert!(v["gt_corner_error"].as_f64().unwrap() < 1.0, "{v}");
     assert!(v["route"].as_str().unwrap().starts_with("orb-real"), "{v}");
     let out = dir.path().join("aligned");
-    let run = homnet().current_dir(&root).arg("align").arg(&a_path).arg(&b_path).arg("--out").arg(&out).output().unwrap();
+    let run =
+        homnet().current_dir(&root).arg("align").arg(&a_path).arg(&b_path).arg("--out").arg(&out).output().unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     for f in ["warped.png", "overlay.png", "mosaic.png", "estimate.json"] {
         assert!(out.join(f).exists(), "{f}");
@@ -408,7 +422,15 @@ fn the_default_estimator_from_the_command_line() {
     let run = homnet().arg("tone-pairs").arg("--images").arg(&a_path).arg("--out").arg(&scenes).output().unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let json = dir.path().join("pairs.json");
-    let run = homnet().current_dir(&root).arg("eval-pairs").arg("--dir").arg(&scenes).arg("--json").arg(&json).output().unwrap();
+    let run = homnet()
+        .current_dir(&root)
+        .arg("eval-pairs")
+        .arg("--dir")
+        .arg(&scenes)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let names: Vec<&str> = v["methods"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
@@ -417,6 +439,7 @@ fn the_default_estimator_from_the_command_line() {
     assert_eq!(homnet_row["per_pair"].as_array().unwrap().len(), 8);
     assert!(homnet_row["correct_1px"].as_f64().unwrap() >= 0.875, "{homnet_row}");
     // A missing image is an error naming it.
-    let run = homnet().current_dir(&root).arg("estimate").arg(&a_path).arg(dir.path().join("nope.png")).output().unwrap();
+    let run =
+        homnet().current_dir(&root).arg("estimate").arg(&a_path).arg(dir.path().join("nope.png")).output().unwrap();
     assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("nope.png"));
 }

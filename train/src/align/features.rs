@@ -152,7 +152,7 @@ pub fn classical_a_to_b(a: &Gray8, b: &Gray8, p: &RealOrbParams) -> Result<Class
     let mut inliers = fit.inliers;
     // Polish: least squares in B's pixels (Levenberg-Marquardt) on the inliers, then once more on
     // the matches within a tighter threshold of that fit (keypoints of the finer levels decide).
-    for threshold in [ransac.threshold, 0.5 * ransac.threshold] {
+    for threshold in [ransac.threshold] {
         let (s, d): (Vec<[f64; 2]>, Vec<[f64; 2]>) =
             src.iter().zip(&dst).zip(&inliers).filter(|(_, &k)| k).map(|((s, d), _)| (*s, *d)).unzip();
         if s.len() < 8 {

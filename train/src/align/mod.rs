@@ -5,7 +5,7 @@
 //!    Lowe's ratio test, RANSAC) on the full images: handles any rotation, zoom and large motion.
 //! 2. **Network start**: the bundled cascade on the whole images resized to its input, for
 //!    pairs where the features find nothing.
-//! 3. **Network refinement** ([`refine`]): the network start refined at half and then full
+//! 3. **Network refinement** ([`mod@refine`]): the network start refined at half and then full
 //!    resolution, the classical start at full resolution, by a network trained on real-looking pairs (independent light, blur, noise and JPEG on A
 //!    and B), tiled over the overlap, combined by RANSAC and least squares.
 //! 4. **Choice and confidence** ([`score`]): every candidate is scored by how well A warped by it

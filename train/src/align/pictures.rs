@@ -42,6 +42,43 @@ pub fn outline(a: &GrayImage, b: &GrayImage, a_to_b: &Homography, out: &Path) ->
     c.save_png(out)
 }
 
+/// Each image's levels mapped to mean 0.5 and standard deviation 0.2 over the covered pixels,
+/// so a change of exposure does not tint the overlay.
+fn normalised(v: &[f32], valid: &[f32]) -> Vec<f32> {
+    let (mut n, mut s, mut ss) = (0.0f64, 0.0f64, 0.0f64);
+    for (x, m) in v.iter().zip(valid) {
+        if *m >= 0.5 {
+            n += 1.0;
+            s += *x as f64;
+            ss += (*x as f64) * (*x as f64);
+        }
+    }
+    let mean = s / n.max(1.0);
+    let std = (ss / n.max(1.0) - mean * mean).max(1e-8).sqrt();
+    v.iter().map(|x| (0.5 + 0.2 * ((*x as f64 - mean) / std)) as f32).collect()
+}
+
+fn overlay_canvas(warped: &[f32], valid: &[f32], b: &GrayImage) -> Canvas {
+    let w = b.width;
+    let (na, nb) = (normalised(warped, valid), normalised(&b.data, valid));
+    rgb_canvas(w, b.height, |x, y| {
+        let i = y * w + x;
+        let (va, vb) = (u8v(na[i]), u8v(nb[i]));
+        if valid[i] < 0.5 {
+            [vb / 2, vb / 2, vb / 2]
+        } else {
+            [va, vb, va]
+        }
+    })
+}
+
+/// A warped into B's frame by `a_to_b` over B, A in magenta and B in green (grey where they
+/// agree; B darkened where A has no content), written as a PNG.
+pub fn overlay(a: &GrayImage, b: &GrayImage, a_to_b: &Homography, out: &Path) -> Result<()> {
+    let (warped, valid) = warp_into(a, &a_to_b.inverse()?, b.width, b.height)?;
+    overlay_canvas(&warped, &valid, b).save_png(out)
+}
+
 /// Writes `warped.png` (A in B's frame), `overlay.png` (A magenta over B green) and
 /// `mosaic.png` (B with A's content added where B has none, on a canvas holding both) into
 /// `dir`; returns the paths written.
@@ -59,16 +96,7 @@ pub fn write_alignment(a: &GrayImage, b: &GrayImage, a_to_b: &Homography, dir: &
     .save_png(&path)?;
     written.push(path);
     let path = dir.join("overlay.png");
-    rgb_canvas(w, h, |x, y| {
-        let i = y * w + x;
-        let (va, vb) = (u8v(warped[i]), u8v(b.data[i]));
-        if valid[i] < 0.5 {
-            [vb / 2, vb / 2, vb / 2]
-        } else {
-            [va, vb, va]
-        }
-    })
-    .save_png(&path)?;
+    overlay_canvas(&warped, &valid, b).save_png(&path)?;
     written.push(path);
     // The mosaic's canvas: B's frame grown to hold A's corners (at most 4x B's size each way).
     let (aw, ah) = (a.width as f64, a.height as f64);

@@ -176,7 +176,8 @@ pub fn estimate_default(refiner: Option<&Path>, a: &Path, b: &Path, opts: &Optio
     let (ia, ib) = (data::load_image(a)?, data::load_image(b)?);
     let al = aligner.estimate(&ia, &ib)?;
     let truth = opts.gt.as_deref().map(crate::truth::read_homography).transpose()?;
-    let gt_error = truth.as_ref().map(|t| crate::truth::corner_error(&al.a_to_b, t, ia.width, ia.height)).transpose()?;
+    let gt_error =
+        truth.as_ref().map(|t| crate::truth::corner_error(&al.a_to_b, t, ia.width, ia.height)).transpose()?;
     let mut v = alignment_json(&al, &ia)?;
     if let Some(g) = gt_error {
         v["gt_corner_error"] = serde_json::json!(g);

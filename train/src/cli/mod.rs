@@ -468,7 +468,7 @@ pub enum Command {
         /// An image file or a directory of them (one scene each).
         #[arg(long)]
         images: PathBuf,
-        /// Output directory (one tone-<name> folder per image).
+        /// Output directory (one `tone-NAME` folder per image).
         #[arg(long)]
         out: PathBuf,
         /// Seed of the noise.

@@ -85,7 +85,10 @@ pub fn write_tone_pairs(images: &Path, out: &Path, seed: u64) -> Result<Vec<Path
 /// within +-20 degrees, zoom 0.8-1.25 about the centre, a shift of up to 8% of the side, and
 /// a perspective tilt moving the corners by up to 3%; the tone: gain 0.5-1.5, gamma 0.6-1.6,
 /// noise of sigma 0-4 levels. A pure function of (image, seed).
-pub fn moved_copy(a: &crate::image_io::GrayImage, seed: u64) -> Result<(crate::image_io::GrayImage, homnet_core::geometry::Homography)> {
+pub fn moved_copy(
+    a: &crate::image_io::GrayImage,
+    seed: u64,
+) -> Result<(crate::image_io::GrayImage, homnet_core::geometry::Homography)> {
     use homnet_core::geometry::homography_from_4;
     let mut rng = Rng::new(seed);
     let (w, h) = (a.width as f64, a.height as f64);
@@ -103,7 +106,15 @@ pub fn moved_copy(a: &crate::image_io::GrayImage, seed: u64) -> Result<(crate::i
     }
     let a_to_b = homography_from_4(&src, &dst)?;
     let mut moved = vec![0.0f32; a.width * a.height];
-    homnet_core::geometry::warp::warp_inverse_f32(&a.data, a.width, a.height, &a_to_b.inverse()?, &mut moved, a.width, a.height)?;
+    homnet_core::geometry::warp::warp_inverse_f32(
+        &a.data,
+        a.width,
+        a.height,
+        &a_to_b.inverse()?,
+        &mut moved,
+        a.width,
+        a.height,
+    )?;
     let gain = rng.range(0.5, 1.5);
     let gamma = rng.range(0.6f32.ln(), 1.6f32.ln()).exp();
     let sigma = rng.range(0.0, 4.0) / 255.0;
