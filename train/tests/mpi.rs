@@ -93,7 +93,9 @@ fn two_ranks_repeat_resume_and_follow_one_process() {
     let mut c = Command::new(env!("CARGO_BIN_EXE_homnet"));
     c.args(homnet_args(&one, 6, &[]));
     assert!(run(c).status.success());
-    for (p, q) in losses(&one).iter().zip(losses(&a)) {
+    let (lo, la) = (losses(&one), losses(&a));
+    assert!(!lo.is_empty() && lo.len() == la.len(), "loss logs of {} and {} entries", lo.len(), la.len());
+    for (p, q) in lo.iter().zip(la) {
         assert!((p - q).abs() <= 1e-4 * p.abs(), "one process {p}, two ranks {q}");
     }
     // A resume with another number of ranks is refused (the sums, hence the bits, would differ).

@@ -126,6 +126,7 @@ fn batch_norm_over_shares_is_batch_norm_over_the_batch() {
         hs.into_iter().map(|h| h.join().unwrap()).collect()
     });
     let close = |a: &[f32], b: &[f32], what: &str| {
+        assert!(!a.is_empty() && a.len() == b.len(), "{what}: {} and {} values", a.len(), b.len());
         for (p, q) in a.iter().zip(b) {
             assert!((p - q).abs() <= 2e-5 * (1.0 + p.abs()), "{what}: {p} against {q}");
         }
@@ -154,6 +155,7 @@ fn two_ranks_follow_one_process_and_repeat_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let two = run_ranks(tiny(2), dir.path(), false);
     assert_eq!(two[0], two[1], "the ranks diverged");
+    assert!(!one.0.is_empty() && one.0.len() == two[0].0.len(), "loss logs of {} and {}", one.0.len(), two[0].0.len());
     for (a, b) in one.0.iter().zip(&two[0].0) {
         assert!((a - b).abs() <= 1e-4 * a.abs(), "one process {a}, two ranks {b}");
     }

@@ -54,3 +54,26 @@ pub mod nhwc;
 pub mod par;
 pub mod reference;
 pub mod simd;
+
+/// In a test of a CPU-specific kernel: true, with a line saying so on stderr, when the kernel
+/// cannot run here, so the test returns instead of passing silently. With
+/// `HOMNET_REQUIRE_AVX512=1` (what `.ci/run` sets on a CPU with AVX-512 F, BW and VNNI) such a
+/// skip fails the test instead, unless `HOMNET_NO_SIMD` switched the kernels off on purpose.
+#[cfg(all(test, feature = "std"))]
+pub(crate) fn skipped(test: &str, available: bool, needs: &str) -> bool {
+    if available {
+        return false;
+    }
+    std::eprintln!("SKIPPED {test}: needs {needs}, which this CPU (or HOMNET_NO_SIMD) does not give");
+    let required = std::env::var_os("HOMNET_REQUIRE_AVX512").is_some_and(|v| v == "1");
+    if required && std::env::var_os("HOMNET_NO_SIMD").is_none() {
+        panic!("{test} skipped, but HOMNET_REQUIRE_AVX512=1 says this CPU has AVX-512");
+    }
+    true
+}
+
+/// [`skipped`] without std: no environment, no stderr.
+#[cfg(all(test, not(feature = "std")))]
+pub(crate) fn skipped(_test: &str, available: bool, _needs: &str) -> bool {
+    !available
+}

@@ -665,7 +665,7 @@ mod tests {
     /// row with one output row), more channels than a K block, and accumulation.
     #[test]
     fn matches_reference() {
-        if !available() {
+        if crate::kernels::skipped("matches_reference", available(), "AVX-512F") {
             return;
         }
         let mut rng = Rng::new(5);
@@ -702,7 +702,7 @@ mod tests {
     /// channels in whole and partial tiles of 6, accumulation.
     #[test]
     fn weight_grad_matches_reference() {
-        if !available() {
+        if crate::kernels::skipped("weight_grad_matches_reference", available(), "AVX-512F") {
             return;
         }
         let mut rng = Rng::new(9);

@@ -175,7 +175,7 @@ mod tests {
 
     #[test]
     fn close_to_the_exact_sums() {
-        if !available() {
+        if crate::kernels::skipped("close_to_the_exact_sums", available(), "AVX-512F") {
             return;
         }
         let mut rng = Rng::new(3);

@@ -734,8 +734,8 @@ mod tests {
 
     #[test]
     fn equals_the_reference_exactly() {
-        if !available() {
-            return; // Covered where AVX-512 VNNI exists (and under Bochs by the x86-vnni profile).
+        if crate::kernels::skipped("equals_the_reference_exactly", available(), "AVX-512 VNNI") {
+            return;
         }
         let mut rng = Rng::new(11);
         // Rows: one and two registers, several blocks; columns: every tile width and remainder.
@@ -787,7 +787,8 @@ mod tests {
     /// channel registers.
     #[test]
     fn the_direct_kernel_equals_the_reference_on_im2col_rows() {
-        if !available() {
+        if crate::kernels::skipped("the_direct_kernel_equals_the_reference_on_im2col_rows", available(), "AVX-512 VNNI")
+        {
             return;
         }
         let mut rng = Rng::new(3);
@@ -835,7 +836,11 @@ mod tests {
     /// and two channel registers.
     #[test]
     fn the_first_layer_kernel_equals_the_reference_on_im2col_rows() {
-        if !available() {
+        if crate::kernels::skipped(
+            "the_first_layer_kernel_equals_the_reference_on_im2col_rows",
+            available(),
+            "AVX-512 VNNI",
+        ) {
             return;
         }
         let mut rng = Rng::new(5);

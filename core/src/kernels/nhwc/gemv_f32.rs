@@ -94,7 +94,8 @@ mod tests {
     /// the same bits whichever rows a call is given (a row's sum depends on its own data only).
     #[test]
     fn close_to_the_exact_sums_and_independent_of_the_row_split() {
-        if !available() {
+        if crate::kernels::skipped("close_to_the_exact_sums_and_independent_of_the_row_split", available(), "AVX-512F")
+        {
             return;
         }
         let mut rng = Rng::new(8);
