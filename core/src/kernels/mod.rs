@@ -57,7 +57,7 @@ pub mod simd;
 
 /// In a test of a CPU-specific kernel: true, with a line saying so on stderr, when the kernel
 /// cannot run here, so the test returns instead of passing silently. With
-/// `HOMNET_REQUIRE_AVX512=1` (what `.ci/run` sets on a CPU with AVX-512 F, BW and VNNI) such a
+/// `HOMNET_REQUIRE_AVX512=1` (what `.ci/run` sets on a CPU with AVX-512 F, BW, VL and VNNI) such a
 /// skip fails the test instead, unless `HOMNET_NO_SIMD` switched the kernels off on purpose.
 #[cfg(all(test, feature = "std"))]
 pub(crate) fn skipped(test: &str, available: bool, needs: &str) -> bool {

@@ -45,6 +45,14 @@ pub fn draw_pair(
     c.save_png(path)
 }
 
+/// The A -> B matrix as `estimate` prints it.
+fn print_matrix(h: &homnet_core::geometry::Homography) {
+    println!("H (A -> B, row-major, h33 = 1):");
+    for r in 0..3 {
+        println!("  {:>14.6e} {:>14.6e} {:>14.6e}", h.0[3 * r], h.0[3 * r + 1], h.0[3 * r + 2]);
+    }
+}
+
 /// `homnet estimate`'s options beyond the model and the two images.
 #[derive(Debug, Clone)]
 pub struct Options {
@@ -99,15 +107,7 @@ pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Opt
         }
         println!("{v}");
     } else {
-        println!("H (A -> B, row-major, h33 = 1):");
-        for r in 0..3 {
-            println!(
-                "  {:>14.6e} {:>14.6e} {:>14.6e}",
-                e.a_to_b.0[3 * r],
-                e.a_to_b.0[3 * r + 1],
-                e.a_to_b.0[3 * r + 2]
-            );
-        }
+        print_matrix(&e.a_to_b);
         let names = ["top-left", "top-right", "bottom-right", "bottom-left"];
         println!("offsets at A's corners (label convention, px):");
         for (k, n) in names.iter().enumerate() {
@@ -185,15 +185,7 @@ pub fn estimate_default(refiner: Option<&Path>, a: &Path, b: &Path, opts: &Optio
     if opts.json {
         println!("{v}");
     } else {
-        println!("H (A -> B, row-major, h33 = 1):");
-        for r in 0..3 {
-            println!(
-                "  {:>14.6e} {:>14.6e} {:>14.6e}",
-                al.a_to_b.0[3 * r],
-                al.a_to_b.0[3 * r + 1],
-                al.a_to_b.0[3 * r + 2]
-            );
-        }
+        print_matrix(&al.a_to_b);
         println!("route: {}", al.route.name());
         match al.trusted {
             true => println!("trusted: {}", al.reason),
