@@ -43,11 +43,6 @@ impl Int8File {
     pub fn model(&self) -> &Int8Model<'_> {
         &self.model
     }
-
-    /// Mutable access (to force a kernel for benchmarks).
-    pub fn model_mut(&mut self) -> &mut Int8Model<'static> {
-        &mut self.model
-    }
 }
 
 /// What runs a model: one engine per precision.
