@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """ONNX Runtime's batch-1 latency for HomographyNet (paper preset) on this machine, f32 and int8
-(static QDQ, per-channel weights), to compare with `homnet bench infer` in the same session.
+(static QDQ, per-channel weights), to run beside `homnet bench infer` on the same machine, interleaved.
 Prints JSON lines in the shape `homnet bench infer` uses (median of --reps).
 
     python3 docs/bench/ort_homographynet.py --threads 1 2 --reps 15

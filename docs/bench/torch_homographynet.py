@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """PyTorch's figures for HomographyNet on this machine, to compare with `homnet bench engine`
-in the same session: a training step at batch 64 (SGD momentum, MSE on the regression head),
+on the same machine, interleaved: a training step at batch 64 (SGD momentum, MSE on the regression head),
 NCHW and channels_last, and batch-1 inference. Prints JSON lines (median of --reps).
 
     python3 docs/bench/torch_homographynet.py --threads 2 --reps 3
