@@ -56,11 +56,22 @@ fn a_large_motion_under_a_change_of_light_is_found_within_a_pixel_and_trusted() 
 fn a_flat_image_or_an_unrelated_one_gives_no_trusted_estimate_and_says_why() {
     let a = load_image(&repo().join("data/cc0/astronaut.png")).unwrap();
     let flat = GrayImage::new(a.width, a.height, vec![0.4; a.width * a.height]).unwrap();
+    // Without a network start the classical route's failure is the whole answer: an error
+    // naming it.
+    let e = aligner().estimate(&a, &flat).err().expect("a flat image gave an estimate with no route");
+    assert!(e.to_string().contains("no estimate") && e.to_string().contains("ORB"), "{e}");
+    // With the bundled cascade as the network start there is a candidate; it must not be trusted,
+    // and the reason must name the flat image.
+    let stages: Vec<PathBuf> = ["compact-regression", "compact-regression-stage2", "compact-regression-stage3"]
+        .iter()
+        .map(|s| repo().join(format!("models/{s}.safetensors")))
+        .collect();
+    let refiner =
+        homnet_train::predict::load_model(&repo().join("models/compact-regression-stage3.safetensors")).unwrap();
+    let with_start = Aligner::new(refiner, Some(homnet_train::predict::Cascade::load(&stages).unwrap()));
+    let al = with_start.estimate(&a, &flat).unwrap();
+    assert!(!al.trusted && al.reason.contains("image B is flat"), "{}", al.reason);
     let est = aligner();
-    match est.estimate(&a, &flat) {
-        Ok(al) => assert!(!al.trusted && al.reason.contains("flat"), "{}", al.reason),
-        Err(e) => assert!(e.to_string().contains("ORB") || e.to_string().contains("no estimate"), "{e}"),
-    }
     let other = load_image(&repo().join("data/cc0/gravel.png")).unwrap().resized(a.width, a.height).unwrap();
     match est.estimate(&a, &other) {
         Ok(al) => assert!(!al.trusted, "an unrelated pair was trusted: {} ({:?})", al.reason, al.route),

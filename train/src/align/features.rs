@@ -10,8 +10,7 @@
 //!    cross check, and every match that passes goes to RANSAC, not the best 25;
 //! 4. RANSAC with a threshold scaled to the image (3 px per 640 px of the larger side, at least
 //!    2) and up to 10,000 hypotheses; then a least-squares polish in B's pixels
-//!    (Levenberg-Marquardt) on the inliers, and once more on the matches within half the
-//!    threshold of that fit.
+//!    (Levenberg-Marquardt) on the inliers (when there are 8 or more).
 
 use crate::orb::{detect_and_describe, hamming, Descriptor, Gray8, OrbParams};
 use homnet_core::geometry::{find_homography_least_squares, find_homography_ransac, Homography, RansacParams};
@@ -50,8 +49,6 @@ pub struct ClassicalFit {
     pub matches: usize,
     /// RANSAC's inliers among them.
     pub inliers: usize,
-    /// Inliers' A-side points, for the spread test of the confidence.
-    pub inlier_points: Vec<[f64; 2]>,
 }
 
 /// Why the classical route gave nothing.
@@ -147,27 +144,9 @@ pub fn classical_a_to_b(a: &Gray8, b: &Gray8, p: &RealOrbParams) -> Result<Class
         ..RansacParams::default()
     };
     let fit = find_homography_ransac(&src, &dst, &ransac).map_err(|e| ClassicalFailure::Ransac(e.to_string()))?;
-    let mut h = fit.h;
-    let ransac_inliers = fit.inlier_count();
-    let mut inliers = fit.inliers;
-    // Polish: least squares in B's pixels (Levenberg-Marquardt) on the inliers, then once more on
-    // the matches within a tighter threshold of that fit (keypoints of the finer levels decide).
-    for threshold in [ransac.threshold] {
-        let (s, d): (Vec<[f64; 2]>, Vec<[f64; 2]>) =
-            src.iter().zip(&dst).zip(&inliers).filter(|(_, &k)| k).map(|((s, d), _)| (*s, *d)).unzip();
-        if s.len() < 8 {
-            break;
-        }
-        match find_homography_least_squares(&s, &d, 20) {
-            Ok(refit) => h = refit,
-            Err(_) => break,
-        }
-        inliers = src
-            .iter()
-            .zip(&dst)
-            .map(|(s, d)| h.apply(*s).is_ok_and(|q| (q[0] - d[0]).hypot(q[1] - d[1]) <= threshold * 0.5))
-            .collect();
-    }
-    let inlier_points = src.iter().zip(&inliers).filter(|(_, &k)| k).map(|(p, _)| *p).collect::<Vec<_>>();
-    Ok(ClassicalFit { a_to_b: h, matches: m.len(), inliers: ransac_inliers, inlier_points })
+    // Polish: least squares in B's pixels (Levenberg-Marquardt) on RANSAC's inliers.
+    let (s_in, d_in): (Vec<[f64; 2]>, Vec<[f64; 2]>) =
+        src.iter().zip(&dst).zip(&fit.inliers).filter(|(_, &k)| k).map(|((s, d), _)| (*s, *d)).unzip();
+    let h = if s_in.len() >= 8 { find_homography_least_squares(&s_in, &d_in, 20).unwrap_or(fit.h) } else { fit.h };
+    Ok(ClassicalFit { a_to_b: h, matches: m.len(), inliers: s_in.len() })
 }

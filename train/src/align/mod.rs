@@ -116,7 +116,16 @@ impl Aligner {
     /// The bundled estimator: the refiner [`BUNDLED_REFINER`] and the bundled cascade as the
     /// network start (found as `crate::bundled` finds every bundled file).
     pub fn bundled() -> Result<Aligner> {
-        let refiner = crate::predict::load_model(&crate::bundled::find(BUNDLED_REFINER)?)?;
+        Aligner::bundled_with(None)
+    }
+
+    /// [`Aligner::bundled`] with `refiner` (a weights file) in place of the bundled refiner when
+    /// given; the bundled cascade stays the network start.
+    pub fn bundled_with(refiner: Option<&Path>) -> Result<Aligner> {
+        let refiner = match refiner {
+            Some(r) => crate::predict::load_model(r)?,
+            None => crate::predict::load_model(&crate::bundled::find(BUNDLED_REFINER)?)?,
+        };
         let mut stages = vec![crate::bundled::find(crate::bundled::MODEL)?];
         stages.extend(crate::bundled::later_stages());
         Ok(Aligner::new(refiner, Some(Cascade::load(&stages)?)))
@@ -125,13 +134,6 @@ impl Aligner {
     /// An estimator with the given refiner and network start, default settings.
     pub fn new(refiner: Model, coarse: Option<Cascade>) -> Aligner {
         Aligner { refiner, coarse, orb: RealOrbParams::default(), scales: vec![0.5, 1.0] }
-    }
-
-    /// Loads a refiner file and optional cascade stage files.
-    pub fn load(refiner: &Path, coarse: &[std::path::PathBuf]) -> Result<Aligner> {
-        let r = crate::predict::load_model(refiner)?;
-        let c = if coarse.is_empty() { None } else { Some(Cascade::load(coarse)?) };
-        Ok(Aligner::new(r, c))
     }
 
     /// The refinement passes from `start` at every scale (a pass that finds too few tiles or
@@ -178,6 +180,7 @@ impl Aligner {
             ));
         }
         let flat = [("A", a), ("B", b)].into_iter().find(|(_, img)| score::is_flat(img)).map(|(n, _)| n);
+        let scorer = score::Scorer::new(a, b)?;
         let mut candidates = Vec::new();
         let mut refined_by: Vec<(Route, Vec<Refined>)> = Vec::new();
         let (mut classical, mut classical_failure) = (None, None);
@@ -185,11 +188,14 @@ impl Aligner {
         match self.classical(a, b) {
             Ok(fit) => {
                 classical = Some((fit.matches, fit.inliers));
-                if let Some(c) = self.candidate(Route::Classical, fit.a_to_b, a, b, &mut notes) {
+                if let Some(c) = self.candidate(Route::Classical, fit.a_to_b, a, &scorer, &mut notes) {
                     candidates.push(c);
-                    let (h, passes) = self.refine_all(a, b, &fit.a_to_b, &[1.0]).unwrap_or((fit.a_to_b, Vec::new()));
+                    let (h, passes) = self.refine_all(a, b, &fit.a_to_b, &[1.0]).unwrap_or_else(|e| {
+                        notes.push(format!("refinement of the classical start failed: {e}"));
+                        (fit.a_to_b, Vec::new())
+                    });
                     if !passes.is_empty() {
-                        candidates.extend(self.candidate(Route::ClassicalRefined, h, a, b, &mut notes));
+                        candidates.extend(self.candidate(Route::ClassicalRefined, h, a, &scorer, &mut notes));
                         refined_by.push((Route::ClassicalRefined, passes));
                     }
                 }
@@ -201,11 +207,14 @@ impl Aligner {
         if let (Some(c), true) = (&self.coarse, weak_classical) {
             let passes = c.passes(0);
             let e = estimate_stages(&c.stages, &passes, a, b, Fit::Resize)?;
-            if let Some(c) = self.candidate(Route::Network, e.a_to_b, a, b, &mut notes) {
+            if let Some(c) = self.candidate(Route::Network, e.a_to_b, a, &scorer, &mut notes) {
                 candidates.push(c);
-                let (h, passes) = self.refine_all(a, b, &e.a_to_b, &self.scales).unwrap_or((e.a_to_b, Vec::new()));
+                let (h, passes) = self.refine_all(a, b, &e.a_to_b, &self.scales).unwrap_or_else(|err| {
+                    notes.push(format!("refinement of the network start failed: {err}"));
+                    (e.a_to_b, Vec::new())
+                });
                 if !passes.is_empty() {
-                    candidates.extend(self.candidate(Route::NetworkRefined, h, a, b, &mut notes));
+                    candidates.extend(self.candidate(Route::NetworkRefined, h, a, &scorer, &mut notes));
                     refined_by.push((Route::NetworkRefined, passes));
                 }
             }
@@ -242,7 +251,7 @@ impl Aligner {
         route: Route,
         a_to_b: Homography,
         a: &GrayImage,
-        b: &GrayImage,
+        scorer: &score::Scorer,
         notes: &mut Vec<String>,
     ) -> Option<Candidate> {
         let scored = (|| -> Result<Candidate> {
@@ -250,7 +259,7 @@ impl Aligner {
             if let Some(why) = score::degenerate(&h, a.width, a.height) {
                 return Err(Error::Config(why));
             }
-            Ok(Candidate { route, a_to_b: h, score: score::match_score(a, b, &h)? })
+            Ok(Candidate { route, a_to_b: h, score: scorer.score(&h)? })
         })();
         match scored {
             Ok(c) => Some(c),

@@ -4,19 +4,10 @@
 
 use crate::error::{Error, Result};
 use crate::image_io::GrayImage;
+use crate::predict::warp::warp_into_frame;
 use crate::viz::{Canvas, GREEN};
-use homnet_core::geometry::warp::warp_inverse_f32;
 use homnet_core::geometry::Homography;
 use std::path::{Path, PathBuf};
-
-fn warp_into(a: &GrayImage, b_to_a: &Homography, w: usize, h: usize) -> Result<(Vec<f32>, Vec<f32>)> {
-    let mut out = vec![0.0f32; w * h];
-    warp_inverse_f32(&a.data, a.width, a.height, b_to_a, &mut out, w, h)?;
-    let ones = vec![1.0f32; a.width * a.height];
-    let mut valid = vec![0.0f32; w * h];
-    warp_inverse_f32(&ones, a.width, a.height, b_to_a, &mut valid, w, h)?;
-    Ok((out, valid))
-}
 
 fn rgb_canvas(w: usize, h: usize, px: impl Fn(usize, usize) -> [u8; 3]) -> Canvas {
     let mut rgb = Vec::with_capacity(w * h * 3);
@@ -44,10 +35,10 @@ pub fn outline(a: &GrayImage, b: &GrayImage, a_to_b: &Homography, out: &Path) ->
 
 /// Each image's levels mapped to mean 0.5 and standard deviation 0.2 over the covered pixels,
 /// so a change of exposure does not tint the overlay.
-fn normalised(v: &[f32], valid: &[f32]) -> Vec<f32> {
+fn normalised(v: &[f32], covered: &[bool]) -> Vec<f32> {
     let (mut n, mut s, mut ss) = (0.0f64, 0.0f64, 0.0f64);
-    for (x, m) in v.iter().zip(valid) {
-        if *m >= 0.5 {
+    for (x, &c) in v.iter().zip(covered) {
+        if c {
             n += 1.0;
             s += *x as f64;
             ss += (*x as f64) * (*x as f64);
@@ -58,13 +49,13 @@ fn normalised(v: &[f32], valid: &[f32]) -> Vec<f32> {
     v.iter().map(|x| (0.5 + 0.2 * ((*x as f64 - mean) / std)) as f32).collect()
 }
 
-fn overlay_canvas(warped: &[f32], valid: &[f32], b: &GrayImage) -> Canvas {
+fn overlay_canvas(warped: &[f32], covered: &[bool], b: &GrayImage) -> Canvas {
     let w = b.width;
-    let (na, nb) = (normalised(warped, valid), normalised(&b.data, valid));
+    let (na, nb) = (normalised(warped, covered), normalised(&b.data, covered));
     rgb_canvas(w, b.height, |x, y| {
         let i = y * w + x;
         let (va, vb) = (u8v(na[i]), u8v(nb[i]));
-        if valid[i] < 0.5 {
+        if !covered[i] {
             [vb / 2, vb / 2, vb / 2]
         } else {
             [va, vb, va]
@@ -75,8 +66,8 @@ fn overlay_canvas(warped: &[f32], valid: &[f32], b: &GrayImage) -> Canvas {
 /// A warped into B's frame by `a_to_b` over B, A in magenta and B in green (grey where they
 /// agree; B darkened where A has no content), written as a PNG.
 pub fn overlay(a: &GrayImage, b: &GrayImage, a_to_b: &Homography, out: &Path) -> Result<()> {
-    let (warped, valid) = warp_into(a, &a_to_b.inverse()?, b.width, b.height)?;
-    overlay_canvas(&warped, &valid, b).save_png(out)
+    let (warped, covered) = warp_into_frame(a, &a_to_b.inverse()?, b.width, b.height)?;
+    overlay_canvas(&warped, &covered, b).save_png(out)
 }
 
 /// Writes `warped.png` (A in B's frame), `overlay.png` (A magenta over B green) and
@@ -86,7 +77,7 @@ pub fn write_alignment(a: &GrayImage, b: &GrayImage, a_to_b: &Homography, dir: &
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let b_to_a = a_to_b.inverse()?;
     let (w, h) = (b.width, b.height);
-    let (warped, valid) = warp_into(a, &b_to_a, w, h)?;
+    let (warped, covered) = warp_into_frame(a, &b_to_a, w, h)?;
     let mut written = Vec::new();
     let path = dir.join("warped.png");
     rgb_canvas(w, h, |x, y| {
@@ -96,7 +87,7 @@ pub fn write_alignment(a: &GrayImage, b: &GrayImage, a_to_b: &Homography, dir: &
     .save_png(&path)?;
     written.push(path);
     let path = dir.join("overlay.png");
-    overlay_canvas(&warped, &valid, b).save_png(&path)?;
+    overlay_canvas(&warped, &covered, b).save_png(&path)?;
     written.push(path);
     // The mosaic's canvas: B's frame grown to hold A's corners (at most 4x B's size each way).
     let (aw, ah) = (a.width as f64, a.height as f64);
@@ -116,14 +107,14 @@ pub fn write_alignment(a: &GrayImage, b: &GrayImage, a_to_b: &Homography, dir: &
         (ys.iter().cloned().fold(f64::MAX, f64::min).floor(), ys.iter().cloned().fold(f64::MIN, f64::max).ceil());
     let (mw, mh) = ((x1 - x0) as usize, (y1 - y0) as usize);
     let shift = Homography([1.0, 0.0, x0, 0.0, 1.0, y0, 0.0, 0.0, 1.0]); // mosaic pixel -> B pixel
-    let (mosaic_a, mosaic_valid) = warp_into(a, &b_to_a.then_after(&shift), mw, mh)?;
+    let (mosaic_a, mosaic_covered) = warp_into_frame(a, &b_to_a.then_after(&shift), mw, mh)?;
     let path = dir.join("mosaic.png");
     rgb_canvas(mw, mh, |x, y| {
         let (bx, by) = (x as f64 + x0, y as f64 + y0);
         if bx >= 0.0 && by >= 0.0 && (bx as usize) < w && (by as usize) < h {
             let v = u8v(b.data[by as usize * w + bx as usize]);
             [v, v, v]
-        } else if mosaic_valid[y * mw + x] >= 0.5 {
+        } else if mosaic_covered[y * mw + x] {
             let v = u8v(mosaic_a[y * mw + x]);
             [v, v, v]
         } else {

@@ -13,8 +13,8 @@
 
 use crate::error::{Error, Result};
 use crate::image_io::GrayImage;
+use crate::predict::warp::{scaled, warp_into_frame};
 use crate::predict::Model;
-use homnet_core::geometry::warp::warp_inverse_f32;
 use homnet_core::geometry::{
     find_homography_least_squares, find_homography_ransac, patch_corners, Homography, RansacParams,
 };
@@ -53,20 +53,6 @@ pub struct Refined {
     pub rms: f64,
 }
 
-/// x' = s (x + 0.5) - 0.5 per axis: full-resolution pixels to a level's (pixel centres kept).
-fn level_map(sx: f64, sy: f64) -> Homography {
-    Homography([sx, 0.0, 0.5 * sx - 0.5, 0.0, sy, 0.5 * sy - 0.5, 0.0, 0.0, 1.0])
-}
-
-fn resized_by(img: &GrayImage, s: f64) -> Result<(GrayImage, Homography)> {
-    if s >= 1.0 {
-        return Ok((img.clone(), Homography([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])));
-    }
-    let (w, h) = (((img.width as f64 * s).round() as usize).max(1), ((img.height as f64 * s).round() as usize).max(1));
-    let out = img.resized(w, h)?;
-    Ok((out, level_map(w as f64 / img.width as f64, h as f64 / img.height as f64)))
-}
-
 fn std_dev(v: &[f32]) -> f32 {
     let n = v.len() as f32;
     let mean = v.iter().sum::<f32>() / n;
@@ -93,19 +79,15 @@ pub fn refine(
     if model.bins.is_some() {
         return Err(Error::Config("the refinement needs a regression model".into()));
     }
-    let (la, na) = resized_by(a, p.scale)?;
-    let (lb, nb) = resized_by(b, p.scale)?;
+    let (la, na) = scaled(a, p.scale)?;
+    let (lb, nb) = scaled(b, p.scale)?;
     if lb.width < side || lb.height < side {
         return Ok(None);
     }
     // The estimate at the level: N_b H N_a^-1.
     let h = nb.then_after(&a_to_b.then_after(&na.inverse()?)).normalized_h33()?;
     let b_to_a = h.inverse()?;
-    let mut warped = vec![0.0f32; lb.width * lb.height];
-    warp_inverse_f32(&la.data, la.width, la.height, &b_to_a, &mut warped, lb.width, lb.height)?;
-    let ones = vec![1.0f32; la.width * la.height];
-    let mut valid = vec![0.0f32; lb.width * lb.height];
-    warp_inverse_f32(&ones, la.width, la.height, &b_to_a, &mut valid, lb.width, lb.height)?;
+    let (warped, covered) = warp_into_frame(&la, &b_to_a, lb.width, lb.height)?;
 
     let stride = ((side as f64 * p.stride).round() as usize).max(1);
     let span = |len: usize| -> Vec<usize> {
@@ -117,11 +99,10 @@ pub fn refine(
         v
     };
     let (mut tiles, mut input) = (Vec::new(), Vec::new());
-    let (mut ta, mut tb, mut tv) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ta, mut tb) = (Vec::new(), Vec::new());
     for &y in &span(lb.height) {
         for &x in &span(lb.width) {
-            crop(&valid, lb.width, x, y, side, &mut tv);
-            if tv.iter().any(|&v| v < 0.999) {
+            if (y..y + side).any(|r| covered[r * lb.width + x..][..side].iter().any(|&c| !c)) {
                 continue;
             }
             crop(&warped, lb.width, x, y, side, &mut ta);

@@ -10,7 +10,7 @@
 
 use crate::error::Result;
 use crate::image_io::GrayImage;
-use homnet_core::geometry::warp::warp_inverse_f32;
+use crate::predict::warp::{scaled, warp_into_frame};
 use homnet_core::geometry::Homography;
 
 /// Larger side the score is computed at, pixels.
@@ -77,59 +77,63 @@ fn gradient_magnitude(v: &[f32], w: usize, h: usize) -> Vec<f32> {
     g
 }
 
-/// The score of `a_to_b` (A's pixels to B's, full resolution) on the pair (module docs).
-pub fn match_score(a: &GrayImage, b: &GrayImage, a_to_b: &Homography) -> Result<Match> {
-    let s = (MAX_SIDE as f64 / a.width.max(a.height).max(b.width).max(b.height) as f64).min(1.0);
-    let level = |img: &GrayImage| -> Result<(GrayImage, Homography)> {
-        if s >= 1.0 {
-            return Ok((img.clone(), Homography([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])));
-        }
-        let (w, h) =
-            (((img.width as f64 * s).round() as usize).max(2), ((img.height as f64 * s).round() as usize).max(2));
-        let (sx, sy) = (w as f64 / img.width as f64, h as f64 / img.height as f64);
-        Ok((img.resized(w, h)?, Homography([sx, 0.0, 0.5 * sx - 0.5, 0.0, sy, 0.5 * sy - 0.5, 0.0, 0.0, 1.0])))
-    };
-    let ((la, na), (lb, nb)) = (level(a)?, level(b)?);
-    let h = nb.then_after(&a_to_b.then_after(&na.inverse()?)).normalized_h33()?;
-    let b_to_a = h.inverse()?;
-    let (w, hh) = (lb.width, lb.height);
-    let mut warped = vec![0.0f32; w * hh];
-    warp_inverse_f32(&la.data, la.width, la.height, &b_to_a, &mut warped, w, hh)?;
-    let ones = vec![1.0f32; la.width * la.height];
-    let mut valid = vec![0.0f32; w * hh];
-    warp_inverse_f32(&ones, la.width, la.height, &b_to_a, &mut valid, w, hh)?;
-    let (ga, gb) = (gradient_magnitude(&warped, w, hh), gradient_magnitude(&lb.data, w, hh));
-    // A pixel counts when it and its four neighbours are covered (its gradient is A's own).
-    let covered = |i: usize| valid[i] >= 0.999;
-    let mut idx = Vec::new();
-    let mut inside = 0usize;
-    for y in 1..hh.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let i = y * w + x;
-            if covered(i) {
-                inside += 1;
-                if covered(i - 1) && covered(i + 1) && covered(i - w) && covered(i + w) {
-                    idx.push(i);
+/// A pair made ready for scoring: both images at the scoring size and B's gradient magnitudes,
+/// computed once; [`Scorer::score`] then warps A by each candidate.
+pub struct Scorer {
+    a: GrayImage,
+    na: Homography,
+    nb: Homography,
+    b_grad: Vec<f32>,
+    w: usize,
+    h: usize,
+}
+
+impl Scorer {
+    /// Prepares the pair (A, B) at full resolution.
+    pub fn new(a: &GrayImage, b: &GrayImage) -> Result<Scorer> {
+        let s = (MAX_SIDE as f64 / a.width.max(a.height).max(b.width).max(b.height) as f64).min(1.0);
+        let ((la, na), (lb, nb)) = (scaled(a, s)?, scaled(b, s)?);
+        let b_grad = gradient_magnitude(&lb.data, lb.width, lb.height);
+        Ok(Scorer { a: la, na, nb, b_grad, w: lb.width, h: lb.height })
+    }
+
+    /// The score of `a_to_b` (A's pixels to B's, full resolution) (module docs).
+    pub fn score(&self, a_to_b: &Homography) -> Result<Match> {
+        let (w, hh) = (self.w, self.h);
+        let h = self.nb.then_after(&a_to_b.then_after(&self.na.inverse()?)).normalized_h33()?;
+        let (warped, covered) = warp_into_frame(&self.a, &h.inverse()?, w, hh)?;
+        let (ga, gb) = (gradient_magnitude(&warped, w, hh), &self.b_grad);
+        // A pixel counts when it and its four neighbours are covered (its gradient is A's own).
+        let mut idx = Vec::new();
+        let mut inside = 0usize;
+        for y in 1..hh.saturating_sub(1) {
+            for x in 1..w.saturating_sub(1) {
+                let i = y * w + x;
+                if covered[i] {
+                    inside += 1;
+                    if covered[i - 1] && covered[i + 1] && covered[i - w] && covered[i + w] {
+                        idx.push(i);
+                    }
                 }
             }
         }
+        let overlap = inside as f64 / ((w.saturating_sub(2)) * (hh.saturating_sub(2))).max(1) as f64;
+        if idx.len() < 16 {
+            return Ok(Match { correlation: 0.0, overlap });
+        }
+        let n = idx.len() as f64;
+        let (ma, mb) =
+            (idx.iter().map(|&i| ga[i] as f64).sum::<f64>() / n, idx.iter().map(|&i| gb[i] as f64).sum::<f64>() / n);
+        let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+        for &i in &idx {
+            let (da, db) = (ga[i] as f64 - ma, gb[i] as f64 - mb);
+            sab += da * db;
+            saa += da * da;
+            sbb += db * db;
+        }
+        let correlation = if saa > 0.0 && sbb > 0.0 { sab / (saa * sbb).sqrt() } else { 0.0 };
+        Ok(Match { correlation, overlap })
     }
-    let overlap = inside as f64 / ((w.saturating_sub(2)) * (hh.saturating_sub(2))).max(1) as f64;
-    if idx.len() < 16 {
-        return Ok(Match { correlation: 0.0, overlap });
-    }
-    let n = idx.len() as f64;
-    let (ma, mb) =
-        (idx.iter().map(|&i| ga[i] as f64).sum::<f64>() / n, idx.iter().map(|&i| gb[i] as f64).sum::<f64>() / n);
-    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
-    for &i in &idx {
-        let (da, db) = (ga[i] as f64 - ma, gb[i] as f64 - mb);
-        sab += da * db;
-        saa += da * da;
-        sbb += db * db;
-    }
-    let correlation = if saa > 0.0 && sbb > 0.0 { sab / (saa * sbb).sqrt() } else { 0.0 };
-    Ok(Match { correlation, overlap })
 }
 
 #[cfg(test)]
@@ -152,13 +156,14 @@ mod tests {
         let darker = GrayImage::new(200, 150, a.data.iter().map(|v| v * 0.5 + 0.1).collect()).unwrap();
         let id = Homography([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
         let shifted = Homography([1.0, 0.0, 2.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0]);
-        let right = match_score(&a, &darker, &id).unwrap();
-        let wrong = match_score(&a, &darker, &shifted).unwrap();
+        let scorer = Scorer::new(&a, &darker).unwrap();
+        let right = scorer.score(&id).unwrap();
+        let wrong = scorer.score(&shifted).unwrap();
         assert!(right.correlation > 0.99, "{right:?}");
         assert!(wrong.correlation < right.correlation - 0.2, "{wrong:?} vs {right:?}");
         assert!((right.overlap - 1.0).abs() < 1e-9);
         let away = Homography([1.0, 0.0, 500.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
-        let none = match_score(&a, &darker, &away).unwrap();
+        let none = scorer.score(&away).unwrap();
         assert_eq!((none.correlation, none.overlap), (0.0, 0.0));
     }
 

@@ -45,6 +45,22 @@ pub fn draw_pair(
     c.save_png(path)
 }
 
+/// `--viz`: the estimate's outline (green) and the truth's (blue) if given, said on stderr.
+fn draw_estimate(
+    a: &data::GrayImage,
+    b: &data::GrayImage,
+    est: &homnet_core::geometry::Homography,
+    truth: Option<&homnet_core::geometry::Homography>,
+    probabilities: Option<(&[f32], usize)>,
+    path: &Path,
+) -> Result<()> {
+    let mut quads = vec![(est, crate::viz::GREEN)];
+    quads.extend(truth.map(|t| (t, crate::viz::BLUE)));
+    draw_pair(a, b, &quads, probabilities, path)?;
+    eprintln!("homnet: wrote {}", path.display());
+    Ok(())
+}
+
 /// The A -> B matrix as `estimate` prints it.
 fn print_matrix(h: &homnet_core::geometry::Homography) {
     println!("H (A -> B, row-major, h33 = 1):");
@@ -119,30 +135,10 @@ pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Opt
         }
     }
     if let Some(path) = opts.viz.as_deref() {
-        let mut quads = vec![(&e.a_to_b, crate::viz::GREEN)];
-        if let Some(t) = truth.as_ref() {
-            quads.push((t, crate::viz::BLUE));
-        }
         let probs = e.probabilities.as_deref().zip(c.stages[0].bins.map(|b| b.count));
-        draw_pair(&ia, &ib, &quads, probs, path)?;
-        eprintln!("homnet: wrote {}", path.display());
+        draw_estimate(&ia, &ib, &e.a_to_b, truth.as_ref(), probs, path)?;
     }
     Ok(())
-}
-
-/// The default estimator: the bundled one, or with `refiner` as its refinement network (the
-/// bundled cascade stays its network start).
-pub fn default_aligner(refiner: Option<&Path>) -> Result<crate::align::Aligner> {
-    match refiner {
-        None => crate::align::Aligner::bundled(),
-        Some(r) => {
-            let mut stages: Vec<PathBuf> = crate::bundled::find(crate::bundled::MODEL).into_iter().collect();
-            if !stages.is_empty() {
-                stages.extend(crate::bundled::later_stages());
-            }
-            crate::align::Aligner::load(r, &stages)
-        }
-    }
 }
 
 /// The estimate as JSON: the matrix, the offsets at A's corners, the route, the verdict and its
@@ -172,7 +168,7 @@ pub fn alignment_json(al: &crate::align::Alignment, a: &data::GrayImage) -> Resu
 
 /// `homnet estimate A B` without `--model`: the default real-pair estimator.
 pub fn estimate_default(refiner: Option<&Path>, a: &Path, b: &Path, opts: &Options) -> Result<()> {
-    let aligner = default_aligner(refiner)?;
+    let aligner = crate::align::Aligner::bundled_with(refiner)?;
     let (ia, ib) = (data::load_image(a)?, data::load_image(b)?);
     let al = aligner.estimate(&ia, &ib)?;
     let truth = opts.gt.as_deref().map(crate::truth::read_homography).transpose()?;
@@ -199,19 +195,14 @@ pub fn estimate_default(refiner: Option<&Path>, a: &Path, b: &Path, opts: &Optio
         }
     }
     if let Some(path) = opts.viz.as_deref() {
-        let mut quads = vec![(&al.a_to_b, crate::viz::GREEN)];
-        if let Some(t) = truth.as_ref() {
-            quads.push((t, crate::viz::BLUE));
-        }
-        draw_pair(&ia, &ib, &quads, None, path)?;
-        eprintln!("homnet: wrote {}", path.display());
+        draw_estimate(&ia, &ib, &al.a_to_b, truth.as_ref(), None, path)?;
     }
     Ok(())
 }
 
 /// `homnet align A B --out DIR`: the default estimate, and the pictures to judge it by.
 pub fn align(refiner: Option<&Path>, a: &Path, b: &Path, out: &Path, json: bool) -> Result<()> {
-    let aligner = default_aligner(refiner)?;
+    let aligner = crate::align::Aligner::bundled_with(refiner)?;
     let (ia, ib) = (data::load_image(a)?, data::load_image(b)?);
     let al = aligner.estimate(&ia, &ib)?;
     let v = alignment_json(&al, &ia)?;

@@ -174,11 +174,7 @@ pub fn eval_pairs(args: &EvalPairsArgs) -> Result<()> {
         }
     }
     let pairs = real_pairs::find_pairs(args.dir)?;
-    let aligner = match (args.no_default, args.refiner) {
-        (true, _) => None,
-        (false, None) => Some(crate::align::Aligner::bundled()?),
-        (false, Some(r)) => Some(crate::align::Aligner::load(r, &bundled_cascade())?),
-    };
+    let aligner = if args.no_default { None } else { Some(crate::align::Aligner::bundled_with(args.refiner)?) };
     let models: Vec<crate::predict::Model> =
         args.models.iter().map(|m| crate::predict::load_model(m)).collect::<Result<_>>()?;
     let cascades: Vec<crate::predict::Cascade> =
@@ -260,15 +256,6 @@ pub fn eval_pairs(args: &EvalPairsArgs) -> Result<()> {
         write_file(path, text.as_bytes())?;
     }
     Ok(())
-}
-
-/// The bundled cascade's stage files, as far as they are found.
-fn bundled_cascade() -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = crate::bundled::find(crate::bundled::MODEL).into_iter().collect();
-    if !v.is_empty() {
-        v.extend(crate::bundled::later_stages());
-    }
-    v
 }
 
 /// `homnet table`: the markdown results table of an `eval --json` file.

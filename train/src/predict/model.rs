@@ -129,15 +129,17 @@ pub fn load_model(path: &Path) -> Result<Model> {
     let bytes = crate::limits::read_limited(path, crate::limits::MAX_WEIGHTS_BYTES)?;
     let bad =
         |detail: String| Error::Dataset { path: path.into(), detail: format!("not a valid homnet model: {detail}") };
-    let format = SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?.meta("format").map(str::to_string);
+    // Parsed once here (checksum, offsets, sizes); an int8 file once more by `Int8File`, which
+    // keeps the bytes its model borrows.
+    let parsed = SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
+    let format = parsed.meta("format").map(str::to_string);
     let model = if format.as_deref().is_some_and(|t| t.starts_with("homnet-int8/")) {
-        let file = Int8File::parse(bytes).map_err(|e| bad(e.to_string()))?;
-        let parsed = SafeTensors::parse(&file.bytes).map_err(|e| bad(e.to_string()))?;
         let (bins, rho, target_scale) = head_meta(path, &|k| parsed.meta(k).map(str::to_string))?;
+        drop(parsed);
+        let file = Int8File::parse(bytes).map_err(|e| bad(e.to_string()))?;
         let config = file.model().config;
         Model { config, engine: Engine::Int8(Box::new(file)), bins, rho, target_scale, path: path.into() }
     } else {
-        let parsed = SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
         let is_checkpoint = format.as_deref() == Some(checkpoint::CHECKPOINT_FORMAT);
         let tag = if is_checkpoint { checkpoint::CHECKPOINT_FORMAT } else { checkpoint::WEIGHTS_FORMAT };
         let file = checkpoint::tensor_file(&parsed, tag).map_err(bad)?;
@@ -209,6 +211,9 @@ impl Model {
     /// exact mode is thread-count independent.
     fn raw_outputs(&self, x: &Tensor) -> Result<Vec<f32>> {
         use rayon::prelude::*;
+        if x.shape().first() == Some(&0) {
+            return Ok(Vec::new());
+        }
         let samples = x.shape()[0].max(1);
         let workers = (rayon::current_num_threads() / samples).max(1);
         let precision = if self.is_int8() { Precision::Int8 } else { Precision::F32 };
