@@ -53,6 +53,72 @@ proptest! {
     }
 
     #[test]
+    fn depthwise_gradients(n in 1usize..3, c in 1usize..4, h in 2usize..8, w in 2usize..8,
+                           k in prop::sample::select(vec![1usize, 3]), stride in 1usize..3, pad in 0usize..2, seed in any::<u64>()) {
+        prop_assume!(pad < k && h + 2 * pad >= k && w + 2 * pad >= k);
+        let s = ConvShape::new(n, c, h, w, c, k, k, stride, pad).unwrap();
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, n * c * h * w);
+        let wt = rand_vec(&mut rng, c * k * k);
+        let b = rand_vec(&mut rng, c);
+        let t = rand_vec(&mut rng, n * c * s.pixels());
+
+        let mut store = ParamStore::new();
+        let wid = store.add("w", Tensor::new(&[c, 1, k, k], wt.clone()).unwrap()).unwrap();
+        let bid = store.add("b", Tensor::new(&[c], b.clone()).unwrap()).unwrap();
+        let mut tape = Tape::new(&store);
+        let xv = tape.input_requires_grad(Tensor::new(&[n, c, h, w], x.clone()).unwrap()).unwrap();
+        let (wv, bv) = (tape.param(wid).unwrap(), tape.param(bid).unwrap());
+        let y = tape.depthwise(xv, wv, Some(bv), stride, pad).unwrap();
+        let loss = tape.mse(y, Tensor::new(&[n, c, s.oh, s.ow], t.clone()).unwrap()).unwrap();
+        let g = tape.backward(loss).unwrap();
+
+        let (x64, w64, b64) = (to_f64(&x), to_f64(&wt), to_f64(&b));
+        let f = |x: &[f64], w: &[f64], b: &[f64]| {
+            let mut y = vec![0.0f64; n * c * s.pixels()];
+            r::depthwise_forward(&s, x, w, Some(b), &mut y);
+            mse64(&y, &t)
+        };
+        assert_grad("depthwise dx", g.input(xv).unwrap().data(), &finite_diff(&x64, H, |v| f(v, &w64, &b64)), 1e-3, 1e-6);
+        assert_grad("depthwise dw", g.param(wid).unwrap().data(), &finite_diff(&w64, H, |v| f(&x64, v, &b64)), 1e-3, 1e-6);
+        assert_grad("depthwise db", g.param(bid).unwrap().data(), &finite_diff(&b64, H, |v| f(&x64, &w64, v)), 1e-3, 1e-6);
+    }
+
+    /// A residual block's skeleton: y = gap(x + depthwise(x)), the input read twice (by the add
+    /// and by the convolution), so its gradient is the sum of two paths.
+    #[test]
+    fn residual_add_and_global_avg_pool_gradients(n in 1usize..3, c in 1usize..4, h in 2usize..7, w in 2usize..7, seed in any::<u64>()) {
+        let s = ConvShape::new(n, c, h, w, c, 3, 3, 1, 1).unwrap();
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, n * c * h * w);
+        let wt = rand_vec(&mut rng, c * 9);
+        let t = rand_vec(&mut rng, n * c);
+
+        let mut store = ParamStore::new();
+        let wid = store.add("w", Tensor::new(&[c, 1, 3, 3], wt.clone()).unwrap()).unwrap();
+        let mut tape = Tape::new(&store);
+        let xv = tape.input_requires_grad(Tensor::new(&[n, c, h, w], x.clone()).unwrap()).unwrap();
+        let wv = tape.param(wid).unwrap();
+        let d = tape.depthwise(xv, wv, None, 1, 1).unwrap();
+        let sum = tape.add(xv, d).unwrap();
+        let y = tape.global_avg_pool(sum).unwrap();
+        let loss = tape.mse(y, Tensor::new(&[n, c, 1, 1], t.clone()).unwrap()).unwrap();
+        let g = tape.backward(loss).unwrap();
+
+        let (x64, w64) = (to_f64(&x), to_f64(&wt));
+        let f = |x: &[f64], wk: &[f64]| {
+            let mut d = vec![0.0f64; x.len()];
+            r::depthwise_forward(&s, x, wk, None, &mut d);
+            let sum: Vec<f64> = x.iter().zip(&d).map(|(a, b)| a + b).collect();
+            let mut y = vec![0.0f64; n * c];
+            r::global_avg_pool_forward(n * c, h * w, &sum, &mut y);
+            mse64(&y, &t)
+        };
+        assert_grad("residual dx", g.input(xv).unwrap().data(), &finite_diff(&x64, H, |v| f(v, &w64)), 1e-3, 1e-6);
+        assert_grad("residual dw", g.param(wid).unwrap().data(), &finite_diff(&w64, H, |v| f(&x64, v)), 1e-3, 1e-6);
+    }
+
+    #[test]
     fn batchnorm_gradients(n in 1usize..4, c in 1usize..4, hw in 2usize..10, training in any::<bool>(), seed in any::<u64>()) {
         prop_assume!(!training || n * hw >= 2);
         let mut rng = Rng::new(seed);

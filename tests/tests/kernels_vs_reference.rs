@@ -3,7 +3,9 @@
 //! kernel overwrites, so an element it forgets to write fails the test.
 
 use homnet_core::kernels::nchw::gemm::{sgemm_par_cols, sgemm_with, Backend};
-use homnet_core::kernels::nchw::{conv, im2col, maxpool, norm, pointwise, ConvShape, ElemGrad, GradOut};
+use homnet_core::kernels::nchw::{
+    avgpool, conv, depthwise, im2col, maxpool, norm, pointwise, ConvShape, ElemGrad, GradOut,
+};
 use homnet_core::kernels::reference as r;
 use homnet_core::Rng;
 use homnet_tests::{assert_close, rand_vec};
@@ -176,6 +178,62 @@ proptest! {
         let mut dw_only = dw0.clone();
         conv::conv2d_backward(&s, &x, &wt, &dy, None, &mut dw_only, None);
         homnet_tests::assert_bits_eq("conv dw without dx", &dw_only, &dw_f);
+    }
+
+    #[test]
+    fn depthwise_forward_and_backward(n in 1usize..4, c in 1usize..6, h in 1usize..12, w in prop_oneof![1usize..12, prop::sample::select(vec![32usize, 65])],
+                                      k in prop::sample::select(vec![1usize, 3, 5]), stride in 1usize..3, pad in 0usize..3,
+                                      bias in any::<bool>(), seed in any::<u64>()) {
+        prop_assume!(pad < k && h + 2 * pad >= k && w + 2 * pad >= k);
+        let s = ConvShape::new(n, c, h, w, c, k, k, stride, pad).unwrap();
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, n * c * h * w);
+        let wt = rand_vec(&mut rng, c * k * k);
+        let b = rand_vec(&mut rng, c);
+        let bo = if bias { Some(&b[..]) } else { None };
+        let ylen = n * c * s.pixels();
+        let mut want = vec![0.0; ylen];
+        r::depthwise_forward(&s, &x, &wt, bo, &mut want);
+        let mut got = vec![f32::NAN; ylen];
+        depthwise::depthwise_forward(&s, &x, &wt, bo, &mut got);
+        assert_close("depthwise forward", &got, &want, 1e-5, 1e-5);
+
+        let dy = rand_vec(&mut rng, ylen);
+        let (dx0, dw0, db0) = (rand_vec(&mut rng, x.len()), rand_vec(&mut rng, wt.len()), rand_vec(&mut rng, c));
+        let (mut dx_r, mut dw_r, mut db_r) = (dx0.clone(), dw0.clone(), db0.clone());
+        r::depthwise_backward(&s, &x, &wt, &dy, Some(&mut dx_r), &mut dw_r, Some(&mut db_r));
+        let (mut dx_f, mut dw_f, mut db_f) = (dx0.clone(), dw0.clone(), db0.clone());
+        depthwise::depthwise_backward(&s, &x, &wt, &dy, Some(GradOut::Accumulate(&mut dx_f)), &mut dw_f, Some(&mut db_f));
+        let tol = 2e-5 * ((n * s.pixels()) as f32).sqrt().max(4.0);
+        assert_close("depthwise dx", &dx_f, &dx_r, tol, tol);
+        assert_close("depthwise dw", &dw_f, &dw_r, tol, tol);
+        assert_close("depthwise db", &db_f, &db_r, tol, tol);
+        let mut dx_zero = vec![0.0; x.len()];
+        r::depthwise_backward(&s, &x, &wt, &dy, Some(&mut dx_zero), &mut dw0.clone(), None);
+        let mut dx_over = vec![f32::NAN; x.len()];
+        depthwise::depthwise_backward(&s, &x, &wt, &dy, Some(GradOut::Overwrite(&mut dx_over)), &mut dw0.clone(), None);
+        assert_close("depthwise dx overwrite", &dx_over, &dx_zero, tol, tol);
+    }
+
+    #[test]
+    fn global_avg_pool_forward_and_backward(planes in 1usize..9, hw in 1usize..300, seed in any::<u64>()) {
+        let mut rng = Rng::new(seed);
+        let x = rand_vec(&mut rng, planes * hw);
+        let (mut want, mut got) = (vec![0.0; planes], vec![f32::NAN; planes]);
+        r::global_avg_pool_forward(planes, hw, &x, &mut want);
+        avgpool::global_avg_pool_forward(planes, hw, &x, &mut got);
+        assert_close("gap forward", &got, &want, 1e-6, 1e-6);
+        let dy = rand_vec(&mut rng, planes);
+        let dx0 = rand_vec(&mut rng, x.len());
+        let (mut dx_r, mut dx_f) = (dx0.clone(), dx0.clone());
+        r::global_avg_pool_backward(planes, hw, &dy, &mut dx_r);
+        avgpool::global_avg_pool_backward(planes, hw, &dy, GradOut::Accumulate(&mut dx_f));
+        assert_close("gap dx", &dx_f, &dx_r, 1e-6, 1e-6);
+        let mut zero = vec![0.0; x.len()];
+        r::global_avg_pool_backward(planes, hw, &dy, &mut zero);
+        let mut over = vec![f32::NAN; x.len()];
+        avgpool::global_avg_pool_backward(planes, hw, &dy, GradOut::Overwrite(&mut over));
+        assert_close("gap dx overwrite", &over, &zero, 1e-6, 1e-6);
     }
 
     #[test]

@@ -41,6 +41,31 @@ pub enum Op {
         /// Zero padding on every side.
         pad: usize,
     },
+    /// y = depthwise(x, w) + b: one filter per channel, square stride and zero padding.
+    Depthwise {
+        /// The input [N, C, H, W].
+        x: Var,
+        /// The weight [C, 1, KH, KW].
+        w: Var,
+        /// The bias \[C\], if any.
+        b: Option<Var>,
+        /// Stride in both directions.
+        stride: usize,
+        /// Zero padding on every side.
+        pad: usize,
+    },
+    /// y = a + b, same shapes (a residual connection).
+    Add {
+        /// One addend.
+        a: Var,
+        /// The other.
+        b: Var,
+    },
+    /// [N, C, H, W] -> [N, C, 1, 1], each plane's mean.
+    GlobalAvgPool {
+        /// The input.
+        x: Var,
+    },
     /// BatchNorm over the channels of x [N, C, H, W].
     BatchNorm {
         /// The input.
@@ -120,6 +145,9 @@ impl Op {
             Op::Input { .. } => "input",
             Op::Param(_) => "param",
             Op::Conv2d { .. } => "conv2d",
+            Op::Depthwise { .. } => "depthwise_conv2d",
+            Op::Add { .. } => "add",
+            Op::GlobalAvgPool { .. } => "global_avg_pool",
             Op::BatchNorm { .. } => "batchnorm2d",
             Op::Relu { .. } => "relu",
             Op::MaxPool2 { .. } => "maxpool2",
@@ -299,6 +327,36 @@ impl<'p> Tape<'p> {
         let mut inputs = vec![x, w];
         inputs.extend(b);
         Ok(self.push(Op::Conv2d { x, w, b, stride, pad }, y, &inputs))
+    }
+
+    /// Records a depthwise convolution of x [N, C, H, W] with w [C, 1, KH, KW] and an optional
+    /// bias \[C\].
+    pub fn depthwise(&mut self, x: Var, w: Var, b: Option<Var>, stride: usize, pad: usize) -> Result<Var> {
+        self.check("depthwise_conv2d", &[x, w])?;
+        self.check("depthwise_conv2d", b.as_slice())?;
+        let bt = match b {
+            Some(b) => Some(self.value(b)?),
+            None => None,
+        };
+        let y = ops::depthwise::forward(self.value(x)?, self.value(w)?, bt, stride, pad)?;
+        let mut inputs = vec![x, w];
+        inputs.extend(b);
+        Ok(self.push(Op::Depthwise { x, w, b, stride, pad }, y, &inputs))
+    }
+
+    /// Records y = a + b (same shapes).
+    pub fn add(&mut self, a: Var, b: Var) -> Result<Var> {
+        self.check("add", &[a, b])?;
+        let mut y = self.value(a)?.clone();
+        y.add_assign(self.value(b)?)?;
+        Ok(self.push(Op::Add { a, b }, y, &[a, b]))
+    }
+
+    /// Records the global average pool [N, C, H, W] -> [N, C, 1, 1].
+    pub fn global_avg_pool(&mut self, x: Var) -> Result<Var> {
+        self.check("global_avg_pool", &[x])?;
+        let y = ops::avgpool::forward(self.value(x)?)?;
+        Ok(self.push(Op::GlobalAvgPool { x }, y, &[x]))
     }
 
     /// Training-mode batch norm; returns the output, the batch statistics and the values per
@@ -540,6 +598,53 @@ impl<'p> Tape<'p> {
                 if let Some(b) = b {
                     Self::put(grads, *b, db);
                 }
+            }
+            Op::Depthwise { x, w, b, stride, pad } => {
+                let mut dx = self.slot_out(grads, *x)?;
+                let mut dw = match self.slot(grads, *w)? {
+                    Some(t) => Some(t),
+                    None => Some(Tensor::zeros(&self.nodes[w.0].shape)?),
+                };
+                let mut db = match b {
+                    Some(b) => self.slot(grads, *b)?,
+                    None => None,
+                };
+                ops::depthwise::backward(
+                    self.value(*x)?,
+                    self.value(*w)?,
+                    *stride,
+                    *pad,
+                    g_ref,
+                    Self::grad_out(&mut dx),
+                    dw.as_mut().expect("set above"),
+                    db.as_mut(),
+                )?;
+                Self::put(grads, *x, dx.map(|(t, _)| t));
+                if self.nodes[w.0].requires_grad {
+                    Self::put(grads, *w, dw);
+                }
+                if let Some(b) = b {
+                    Self::put(grads, *b, db);
+                }
+            }
+            Op::Add { a, b } => {
+                // Both addends get the output gradient; the first fresh one takes the buffer.
+                for v in [*a, *b] {
+                    if !self.nodes[v.0].requires_grad {
+                        continue;
+                    }
+                    match grads[v.0].as_mut() {
+                        Some(d) => d.add_assign(g_ref)?,
+                        None => grads[v.0] = Some(g_ref.clone()),
+                    }
+                }
+            }
+            Op::GlobalAvgPool { x } => {
+                let mut dx = self.slot_out(grads, *x)?;
+                if let Some(out) = Self::grad_out(&mut dx) {
+                    ops::avgpool::backward(&self.nodes[x.0].shape, g_ref, out)?;
+                }
+                Self::put(grads, *x, dx.map(|(t, _)| t));
             }
             Op::BatchNorm { .. } => self.batchnorm_backward(i, g, false, grads)?,
             Op::Relu { x } => {

@@ -4,6 +4,7 @@
 //! gradient buffers (`+=`), like the fast ones.
 
 use super::nchw::ConvShape;
+use std::prelude::v1::*;
 
 /// The element types the references run on: f32 (to check the fast kernels) and f64 (for finite
 /// differences in the gradient tests). All arithmetic happens in f64 either way.
@@ -180,6 +181,115 @@ pub fn conv2d_backward<T: Real>(
                     }
                 }
             }
+        }
+    }
+}
+
+/// Depthwise convolution (one filter per channel, `s.m == s.c`): y\[n,c,oy,ox\] = b\[c\] +
+/// sum_{ky,kx} w\[c,ky,kx\] * x\[n,c,oy*s+ky-p, ox*s+kx-p\] (zero outside); w is \[C, 1, KH, KW\].
+pub fn depthwise_forward<T: Real>(s: &ConvShape, x: &[T], w: &[T], b: Option<&[T]>, y: &mut [T]) {
+    assert_eq!(s.m, s.c, "depthwise: one output channel per input channel");
+    for n in 0..s.n {
+        for c in 0..s.c {
+            for oy in 0..s.oh {
+                for ox in 0..s.ow {
+                    let mut acc = b.map_or(0.0, |b| b[c].to_f64());
+                    for ky in 0..s.kh {
+                        for kx in 0..s.kw {
+                            if let Some((iy, ix)) = tap(s, oy, ox, ky, kx) {
+                                acc += x[((n * s.c + c) * s.h + iy) * s.w + ix].to_f64()
+                                    * w[(c * s.kh + ky) * s.kw + kx].to_f64();
+                            }
+                        }
+                    }
+                    y[((n * s.c + c) * s.oh + oy) * s.ow + ox] = T::from_f64(acc);
+                }
+            }
+        }
+    }
+}
+
+/// Gradients of `depthwise_forward`: dx += dL/dx, dw += dL/dw, db += dL/db.
+pub fn depthwise_backward<T: Real>(
+    s: &ConvShape,
+    x: &[T],
+    w: &[T],
+    dy: &[T],
+    dx: Option<&mut [T]>,
+    dw: &mut [T],
+    db: Option<&mut [T]>,
+) {
+    assert_eq!(s.m, s.c, "depthwise: one output channel per input channel");
+    if let Some(db) = db {
+        for c in 0..s.c {
+            let mut acc = 0.0f64;
+            for n in 0..s.n {
+                for p in 0..s.pixels() {
+                    acc += dy[(n * s.c + c) * s.pixels() + p].to_f64();
+                }
+            }
+            db[c] = T::from_f64(db[c].to_f64() + acc);
+        }
+    }
+    for c in 0..s.c {
+        for ky in 0..s.kh {
+            for kx in 0..s.kw {
+                let mut acc = 0.0f64;
+                for n in 0..s.n {
+                    for oy in 0..s.oh {
+                        for ox in 0..s.ow {
+                            if let Some((iy, ix)) = tap(s, oy, ox, ky, kx) {
+                                acc += dy[((n * s.c + c) * s.oh + oy) * s.ow + ox].to_f64()
+                                    * x[((n * s.c + c) * s.h + iy) * s.w + ix].to_f64();
+                            }
+                        }
+                    }
+                }
+                let k = (c * s.kh + ky) * s.kw + kx;
+                dw[k] = T::from_f64(dw[k].to_f64() + acc);
+            }
+        }
+    }
+    if let Some(dx) = dx {
+        // Scatter form: each output's gradient goes to the inputs it read.
+        let mut acc = vec![0.0f64; dx.len()];
+        for n in 0..s.n {
+            for c in 0..s.c {
+                for oy in 0..s.oh {
+                    for ox in 0..s.ow {
+                        let g = dy[((n * s.c + c) * s.oh + oy) * s.ow + ox].to_f64();
+                        for ky in 0..s.kh {
+                            for kx in 0..s.kw {
+                                if let Some((iy, ix)) = tap(s, oy, ox, ky, kx) {
+                                    acc[((n * s.c + c) * s.h + iy) * s.w + ix] +=
+                                        g * w[(c * s.kh + ky) * s.kw + kx].to_f64();
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for (d, a) in dx.iter_mut().zip(acc) {
+            *d = T::from_f64(d.to_f64() + a);
+        }
+    }
+}
+
+/// Global average pooling: y\[p\] = mean of plane p's `hw` values, for `planes` planes.
+pub fn global_avg_pool_forward<T: Real>(planes: usize, hw: usize, x: &[T], y: &mut [T]) {
+    for p in 0..planes {
+        let sum: f64 = x[p * hw..(p + 1) * hw].iter().map(|v| v.to_f64()).sum();
+        y[p] = T::from_f64(sum / hw as f64);
+    }
+}
+
+/// Gradient of `global_avg_pool_forward`: dx\[p, i\] += dy\[p\] / hw.
+pub fn global_avg_pool_backward<T: Real>(planes: usize, hw: usize, dy: &[T], dx: &mut [T]) {
+    for p in 0..planes {
+        let g = dy[p].to_f64() / hw as f64;
+        for d in &mut dx[p * hw..(p + 1) * hw] {
+            *d = T::from_f64(d.to_f64() + g);
         }
     }
 }

@@ -8,8 +8,10 @@
 //! only turn non-finite inside by overflow, which then surfaces in the loss. The op functions
 //! themselves check shapes and arguments, not values, so the hot path reads each tensor once.
 
+pub mod avgpool;
 pub mod batchnorm;
 pub mod conv2d;
+pub mod depthwise;
 pub mod dropout;
 pub mod linear;
 pub mod loss;

@@ -9,7 +9,9 @@
 //! - [`norm`]: BatchNorm statistics, normalisation and backward; [`maxpool`]: 2x2 max pool;
 //!   [`pointwise`]: ReLU, dropout masks and other element-wise passes.
 
+pub mod avgpool;
 pub mod conv;
+pub mod depthwise;
 pub mod gemm;
 pub mod im2col;
 pub mod maxpool;

@@ -1,0 +1,160 @@
+//! Fast depthwise convolution (one filter per channel), parallel over planes. Same contract as
+//! `reference::depthwise_forward` / `depthwise_backward`: w is [C, 1, KH, KW], `s.m == s.c`.
+//!
+//! Each output row is the bias plus, tap by tap, a weight times a run of one input row: for
+//! stride 1 the run is contiguous and the loop vectorises; the columns a tap reads from the
+//! zero padding are cut off the run instead of tested per pixel. The sums run in a fixed order
+//! (bias, then the taps row by row), so the bits do not depend on the thread count.
+
+use super::{ConvShape, GradOut};
+use crate::kernels::par;
+use std::prelude::v1::*;
+
+/// Output columns `ox` whose tap `k` (0-based, along one axis) reads an input inside `0..len`:
+/// `ox * stride + k - pad` in range.
+#[inline]
+fn valid_outputs(k: usize, pad: usize, stride: usize, len: usize, out: usize) -> core::ops::Range<usize> {
+    let lo = if k >= pad { 0 } else { (pad - k).div_ceil(stride) };
+    // Largest ox with ox * stride + k - pad <= len - 1.
+    let hi = if len + pad < k + 1 { 0 } else { ((len - 1 + pad - k) / stride + 1).min(out) };
+    lo..hi.max(lo)
+}
+
+/// y = depthwise(x, w) + b (module docs).
+pub fn depthwise_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
+    assert!(s.m == s.c, "depthwise: one output channel per input channel");
+    let (plane_in, plane_out, taps) = (s.h * s.w, s.oh * s.ow, s.kh * s.kw);
+    assert!(x.len() == s.n * s.c * plane_in && y.len() == s.n * s.c * plane_out && w.len() == s.c * taps);
+    par::for_each_chunk_mut(y, plane_out, |p, yp| {
+        let c = p % s.c;
+        let xp = &x[p * plane_in..(p + 1) * plane_in];
+        let wc = &w[c * taps..(c + 1) * taps];
+        yp.fill(b.map_or(0.0, |b| b[c]));
+        for oy in 0..s.oh {
+            let yr = &mut yp[oy * s.ow..(oy + 1) * s.ow];
+            for ky in 0..s.kh {
+                let iy = (oy * s.stride + ky) as isize - s.pad as isize;
+                if iy < 0 || iy >= s.h as isize {
+                    continue;
+                }
+                let xr = &xp[iy as usize * s.w..(iy as usize + 1) * s.w];
+                for kx in 0..s.kw {
+                    let wk = wc[ky * s.kw + kx];
+                    let cols = valid_outputs(kx, s.pad, s.stride, s.w, s.ow);
+                    if cols.is_empty() {
+                        continue;
+                    }
+                    let first = cols.start * s.stride + kx - s.pad;
+                    if s.stride == 1 {
+                        let n = cols.len();
+                        for (o, &v) in yr[cols].iter_mut().zip(&xr[first..first + n]) {
+                            *o += wk * v;
+                        }
+                    } else {
+                        for (j, o) in yr[cols].iter_mut().enumerate() {
+                            *o += wk * xr[first + j * s.stride];
+                        }
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// Gradients of `depthwise_forward`: dx (if given) += or = dL/dx, dw += dL/dw, db (if given)
+/// += dL/db.
+pub fn depthwise_backward(
+    s: &ConvShape,
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
+    dx: Option<GradOut<&mut [f32]>>,
+    dw: &mut [f32],
+    db: Option<&mut [f32]>,
+) {
+    assert!(s.m == s.c, "depthwise: one output channel per input channel");
+    let (plane_in, plane_out, taps) = (s.h * s.w, s.oh * s.ow, s.kh * s.kw);
+    assert!(x.len() == s.n * s.c * plane_in && dy.len() == s.n * s.c * plane_out);
+    assert!(w.len() == s.c * taps && dw.len() == s.c * taps);
+    if let Some(db) = db {
+        assert!(db.len() == s.c);
+        par::for_each_chunk_mut(db, 1, |c, d| {
+            let mut acc = 0.0f32;
+            for n in 0..s.n {
+                acc += dy[(n * s.c + c) * plane_out..(n * s.c + c + 1) * plane_out].iter().sum::<f32>();
+            }
+            d[0] += acc;
+        });
+    }
+    // dw[c, ky, kx] = sum over n, oy and the valid ox of dy[n, c, oy, ox] x[n, c, iy, ix].
+    par::for_each_chunk_mut(dw, taps, |c, dwc| {
+        for ky in 0..s.kh {
+            for kx in 0..s.kw {
+                let cols = valid_outputs(kx, s.pad, s.stride, s.w, s.ow);
+                if cols.is_empty() {
+                    continue;
+                }
+                let first = cols.start * s.stride + kx - s.pad;
+                let mut acc = 0.0f32;
+                for n in 0..s.n {
+                    let p = n * s.c + c;
+                    let (xp, gp) = (&x[p * plane_in..(p + 1) * plane_in], &dy[p * plane_out..(p + 1) * plane_out]);
+                    for oy in 0..s.oh {
+                        let iy = (oy * s.stride + ky) as isize - s.pad as isize;
+                        if iy < 0 || iy >= s.h as isize {
+                            continue;
+                        }
+                        let xr = &xp[iy as usize * s.w..(iy as usize + 1) * s.w];
+                        let gr = &gp[oy * s.ow..(oy + 1) * s.ow];
+                        acc += if s.stride == 1 {
+                            gr[cols.clone()].iter().zip(&xr[first..first + cols.len()]).map(|(g, v)| g * v).sum::<f32>()
+                        } else {
+                            gr[cols.clone()].iter().enumerate().map(|(j, g)| g * xr[first + j * s.stride]).sum::<f32>()
+                        };
+                    }
+                }
+                dwc[ky * s.kw + kx] += acc;
+            }
+        }
+    });
+    if let Some(dx) = dx {
+        let overwrite = dx.is_overwrite();
+        let dx = dx.into_inner();
+        assert!(dx.len() == x.len());
+        par::for_each_chunk_mut(dx, plane_in, |p, dxp| {
+            if overwrite {
+                dxp.fill(0.0);
+            }
+            let c = p % s.c;
+            let (wc, gp) = (&w[c * taps..(c + 1) * taps], &dy[p * plane_out..(p + 1) * plane_out]);
+            for oy in 0..s.oh {
+                let gr = &gp[oy * s.ow..(oy + 1) * s.ow];
+                for ky in 0..s.kh {
+                    let iy = (oy * s.stride + ky) as isize - s.pad as isize;
+                    if iy < 0 || iy >= s.h as isize {
+                        continue;
+                    }
+                    let dr = &mut dxp[iy as usize * s.w..(iy as usize + 1) * s.w];
+                    for kx in 0..s.kw {
+                        let wk = wc[ky * s.kw + kx];
+                        let cols = valid_outputs(kx, s.pad, s.stride, s.w, s.ow);
+                        if cols.is_empty() {
+                            continue;
+                        }
+                        let first = cols.start * s.stride + kx - s.pad;
+                        if s.stride == 1 {
+                            let n = cols.len();
+                            for (d, &g) in dr[first..first + n].iter_mut().zip(&gr[cols]) {
+                                *d += wk * g;
+                            }
+                        } else {
+                            for (j, &g) in gr[cols].iter().enumerate() {
+                                dr[first + j * s.stride] += wk * g;
+                            }
+                        }
+                    }
+                }
+            }
+        });
+    }
+}
