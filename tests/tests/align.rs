@@ -2,7 +2,6 @@
 //! photograph against itself moved by a large homography (rotation, zoom, perspective) and
 //! darkened, against a flat image, against an unrelated photograph, and too small to align.
 
-use homnet_core::geometry::warp::warp_inverse_f32;
 use homnet_core::geometry::Homography;
 use homnet_train::align::{Aligner, Route};
 use homnet_train::data::{load_image, GrayImage};
@@ -22,9 +21,9 @@ fn aligner() -> Aligner {
 }
 
 fn moved(a: &GrayImage, a_to_b: &Homography, gain: f32) -> GrayImage {
-    let mut out = vec![0.0f32; a.width * a.height];
-    warp_inverse_f32(&a.data, a.width, a.height, &a_to_b.inverse().unwrap(), &mut out, a.width, a.height).unwrap();
-    GrayImage::new(a.width, a.height, out.iter().map(|v| v * gain).collect()).unwrap()
+    let mut b = homnet_train::data::moved_pairs::warped(a, a_to_b).unwrap();
+    b.data.iter_mut().for_each(|v| *v *= gain);
+    b
 }
 
 /// About the image centre (256, 256): rotate 25 degrees, zoom 1.2, a little perspective.
@@ -59,7 +58,7 @@ fn a_flat_image_or_an_unrelated_one_gives_no_trusted_estimate_and_says_why() {
     // Without a network start the classical route's failure is the whole answer: an error
     // naming it.
     let e = aligner().estimate(&a, &flat).err().expect("a flat image gave an estimate with no route");
-    assert!(e.to_string().contains("no estimate") && e.to_string().contains("ORB"), "{e}");
+    assert!(e.to_string().contains("no estimate") && e.to_string().contains("feature matches"), "{e}");
     // With the bundled cascade as the network start there is a candidate; it must not be trusted,
     // and the reason must name the flat image.
     let stages: Vec<PathBuf> = ["compact-regression", "compact-regression-stage2", "compact-regression-stage3"]

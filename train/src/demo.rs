@@ -169,7 +169,7 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
 }
 
 /// The default real-pair estimator on each bundled photograph against a moved copy of itself
-/// changed in tone (`data::tone_pairs::moved_copy`: rotation, zoom, perspective, gain, gamma,
+/// changed in tone (`data::moved_pairs::moved_copy`: rotation, zoom, perspective, gain, gamma,
 /// noise; the truth known), beside the paper's ORB + RANSAC, with a picture of the first pair.
 /// Skipped, with a line saying why, when the estimator's models are not found.
 fn real_pairs_section(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<String> {
@@ -191,7 +191,7 @@ fn real_pairs_section(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<String> 
     let (mut sum, mut sum_orb, mut within1, mut n) = (0.0, 0.0, 0, 0);
     for (k, f) in files.iter().enumerate() {
         let a = crate::data::load_image(f)?;
-        let (b, truth) = crate::data::tone_pairs::moved_copy(&a, opts.seed.wrapping_add(k as u64))?;
+        let (b, truth) = crate::data::moved_pairs::moved_copy(&a, opts.seed.wrapping_add(k as u64))?;
         let al = aligner.estimate(&a, &b)?;
         let e = crate::truth::corner_error(&al.a_to_b, &truth, a.width, a.height).unwrap_or(f64::INFINITY);
         let orb = PaperOrb.estimate(&a, &b)?[0].0;

@@ -64,6 +64,50 @@ impl GrayImage {
         GrayImage::new(width, height, data)
     }
 
+    /// Blurred by a Gaussian of `sigma` pixels (separable, cut at 3 sigma, borders reflected
+    /// without repeating the edge pixel).
+    pub fn blurred(&self, sigma: f32) -> GrayImage {
+        use rayon::prelude::*;
+        let r = (3.0 * sigma).ceil().max(1.0) as isize;
+        let mut k: Vec<f32> = (-r..=r).map(|i| (-((i * i) as f32) / (2.0 * sigma * sigma)).exp()).collect();
+        let total: f32 = k.iter().sum();
+        k.iter_mut().for_each(|v| *v /= total);
+        let reflect = |i: isize, n: usize| -> usize {
+            let n = n as isize;
+            if n == 1 {
+                return 0;
+            }
+            let mut i = i;
+            while i < 0 || i >= n {
+                i = if i < 0 { -i } else { 2 * n - 2 - i };
+            }
+            i as usize
+        };
+        let (w, h) = (self.width, self.height);
+        let mut rows = vec![0f32; w * h];
+        rows.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+            let src = &self.data[y * w..(y + 1) * w];
+            for (x, o) in out.iter_mut().enumerate() {
+                let x = x as isize;
+                *o = if x >= r && x + r < w as isize {
+                    k.iter().zip(&src[(x - r) as usize..]).map(|(a, b)| a * b).sum()
+                } else {
+                    k.iter().enumerate().map(|(j, kv)| kv * src[reflect(x - r + j as isize, w)]).sum()
+                };
+            }
+        });
+        let mut data = vec![0f32; w * h];
+        data.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+            for (j, &kv) in k.iter().enumerate() {
+                let sy = reflect(y as isize - r + j as isize, h);
+                for (o, &v) in out.iter_mut().zip(&rows[sy * w..(sy + 1) * w]) {
+                    *o += kv * v;
+                }
+            }
+        });
+        GrayImage { width: w, height: h, data }
+    }
+
     /// The pixels as u8, rounded.
     pub fn to_u8(&self) -> Vec<u8> {
         self.data.iter().map(|&v| to_u8(v)).collect()
@@ -213,4 +257,37 @@ pub fn load_dir(paths: &[PathBuf], width: usize, height: usize) -> Result<(Vec<G
         return Err(Error::NoImages { path: PathBuf::from(shown.join(", ")), detail });
     }
     Ok((images, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blurring_keeps_a_flat_image_and_spreads_a_point_as_a_gaussian() {
+        let flat = GrayImage::new(9, 7, vec![0.25; 63]).unwrap().blurred(1.5);
+        assert!(flat.data.iter().all(|v| (v - 0.25).abs() < 1e-6));
+        let (w, h, sigma) = (41usize, 31usize, 2.0f32);
+        let mut data = vec![0.0; w * h];
+        data[15 * w + 20] = 1.0;
+        let b = GrayImage::new(w, h, data).unwrap().blurred(sigma);
+        assert!((b.data.iter().sum::<f32>() - 1.0).abs() < 1e-4, "mass kept away from the borders");
+        let g = |d: f32| (-(d * d) / (2.0 * sigma * sigma)).exp();
+        // Separable: the value at (dx, dy) over the peak is g(dx) g(dy).
+        for (dx, dy) in [(1usize, 0usize), (2, 1), (3, 3)] {
+            let ratio = b.data[(15 + dy) * w + 20 + dx] / b.data[15 * w + 20];
+            assert!((ratio - g(dx as f32) * g(dy as f32)).abs() < 1e-4, "({dx}, {dy}): {ratio}");
+        }
+        // Reflection at a border (without repeating the edge): what the edge row sees one pixel
+        // outside is the row one pixel inside.
+        let mut ramp = vec![0.0; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                ramp[y * w + x] = x as f32 / w as f32;
+            }
+        }
+        let r = GrayImage::new(w, h, ramp).unwrap().blurred(0.6);
+        let (x0, x1) = (r.data[15 * w], r.data[15 * w + 1]);
+        assert!(x0 > 0.0 && x0 < x1, "{x0} {x1}");
+    }
 }

@@ -384,7 +384,7 @@ fn the_default_estimator_from_the_command_line() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let a_path = root.join("data/cc0/chelsea.png");
     let a = homnet_train::data::load_image(&a_path).unwrap();
-    let (b, truth) = homnet_train::data::tone_pairs::moved_copy(&a, 3).unwrap();
+    let (b, truth) = homnet_train::data::moved_pairs::moved_copy(&a, 3).unwrap();
     let b_path = dir.path().join("b.png");
     image::GrayImage::from_raw(b.width as u32, b.height as u32, b.to_u8()).unwrap().save(&b_path).unwrap();
     let gt = dir.path().join("H");
@@ -409,7 +409,7 @@ fn the_default_estimator_from_the_command_line() {
     assert_eq!(v["method"], "homnet");
     assert!(v["trusted"].as_bool().unwrap(), "{v}");
     assert!(v["gt_corner_error"].as_f64().unwrap() < 1.0, "{v}");
-    assert!(v["route"].as_str().unwrap().starts_with("orb-real"), "{v}");
+    assert!(v["route"].as_str().unwrap().starts_with("features"), "{v}");
     let out = dir.path().join("aligned");
     let run =
         homnet().current_dir(&root).arg("align").arg(&a_path).arg(&b_path).arg("--out").arg(&out).output().unwrap();
@@ -434,10 +434,30 @@ fn the_default_estimator_from_the_command_line() {
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let names: Vec<&str> = v["methods"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["homnet", "orb-real", "orb-real+refine", "identity"]);
+    assert_eq!(names, ["homnet", "features", "features+refine", "identity"]);
     let homnet_row = &v["methods"][0];
     assert_eq!(homnet_row["per_pair"].as_array().unwrap().len(), 8);
     assert!(homnet_row["correct_1px"].as_f64().unwrap() >= 0.875, "{homnet_row}");
+    // A moved scene (exact truth, six changes): the detectors' rows on request, each pair read.
+    let moved = dir.path().join("moved");
+    let run = homnet().arg("moved-pairs").arg("--images").arg(&a_path).arg("--out").arg(&moved).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let run = homnet()
+        .current_dir(&root)
+        .args(["eval-pairs", "--baselines", "detectors", "--dir"])
+        .arg(&moved)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let names: Vec<&str> = v["methods"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["homnet", "features", "features+refine", "identity", "orb-real", "dog-real"]);
+    let homnet_row = &v["methods"][0];
+    assert_eq!(homnet_row["per_pair"].as_array().unwrap().len(), 6);
+    assert!(homnet_row["correct_3px"].as_f64().unwrap() >= 0.8, "{homnet_row}");
+    assert_eq!(v["methods"][3]["correct_5px"].as_f64().unwrap(), 0.0, "every copy moved");
     // A missing image is an error naming it.
     let run =
         homnet().current_dir(&root).arg("estimate").arg(&a_path).arg(dir.path().join("nope.png")).output().unwrap();

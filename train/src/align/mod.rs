@@ -1,8 +1,9 @@
 //! The default estimator for real pairs (two photographs of a scene, any size and aspect, at
 //! their full resolution), a job beside `eval` built on `predict` and core's geometry:
 //!
-//! 1. **Classical start** ([`features`]): real-pair ORB (levels stretched, 3,000 features,
-//!    Lowe's ratio test, RANSAC) on the full images: handles any rotation, zoom and large motion.
+//! 1. **Classical start** ([`features`]): real-pair ORB and difference-of-Gaussian blobs with
+//!    gradient-histogram descriptors (levels stretched, Lowe's ratio test, one RANSAC over both
+//!    detectors' matches) on the full images: handles any rotation, zoom and large motion.
 //! 2. **Network start**: the bundled cascade on the whole images resized to its input, for
 //!    pairs where the features find nothing.
 //! 3. **Network refinement** ([`mod@refine`]): the network start refined at half and then full
@@ -14,6 +15,7 @@
 //!    and a verdict: trusted, or not and why (no overlap, a flat image, too few inliers, a poor
 //!    match).
 
+pub mod dog_features;
 pub mod features;
 pub mod pictures;
 pub mod refine;
@@ -23,7 +25,7 @@ use crate::error::{Error, Result};
 use crate::image_io::GrayImage;
 use crate::orb::Gray8;
 use crate::predict::{estimate::estimate_stages, Cascade, Fit, Model};
-use features::{classical_a_to_b, ClassicalFit, RealOrbParams};
+use features::{classical_fits, ClassicalFit, FeatureParams};
 use homnet_core::geometry::Homography;
 use refine::{refine, RefineParams, Refined};
 use std::path::Path;
@@ -31,9 +33,9 @@ use std::path::Path;
 /// Which way an estimate was made.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Route {
-    /// Real-pair ORB + RANSAC alone.
+    /// Feature matches (real-pair ORB and blobs) + RANSAC alone.
     Classical,
-    /// Real-pair ORB + RANSAC, refined by the network.
+    /// Feature matches + RANSAC, refined by the network.
     ClassicalRefined,
     /// The network cascade on the whole images.
     Network,
@@ -45,8 +47,8 @@ impl Route {
     /// The route's name in reports and JSON.
     pub fn name(self) -> &'static str {
         match self {
-            Route::Classical => "orb-real",
-            Route::ClassicalRefined => "orb-real+refine",
+            Route::Classical => "features",
+            Route::ClassicalRefined => "features+refine",
             Route::Network => "cascade",
             Route::NetworkRefined => "cascade+refine",
         }
@@ -75,8 +77,10 @@ pub struct Alignment {
     pub trusted: bool,
     /// Why it is (or is not) trusted, in words.
     pub reason: String,
-    /// The classical route's matches and inliers (None: it found nothing, `classical_failure`).
-    pub classical: Option<(usize, usize)>,
+    /// The classical start: the fit (of one detector's matches or both pooled) whose warp
+    /// matched B best (None: it found nothing, `classical_failure`, or only degenerate fits,
+    /// `notes`).
+    pub classical: Option<ClassicalFit>,
     /// Why the classical route found nothing, if it did.
     pub classical_failure: Option<String>,
     /// The refinement passes that ran on the chosen route (tiles, inliers, RMS).
@@ -94,7 +98,7 @@ pub struct Aligner {
     /// The whole-image network start (the bundled cascade), if loaded.
     pub coarse: Option<Cascade>,
     /// The classical route's settings.
-    pub orb: RealOrbParams,
+    pub features: FeatureParams,
     /// Resolutions the refinement runs at from the network start, in order (fractions of full
     /// resolution); the classical start, already close, is refined at full resolution only.
     pub scales: Vec<f64>,
@@ -133,7 +137,7 @@ impl Aligner {
 
     /// An estimator with the given refiner and network start, default settings.
     pub fn new(refiner: Model, coarse: Option<Cascade>) -> Aligner {
-        Aligner { refiner, coarse, orb: RealOrbParams::default(), scales: vec![0.5, 1.0] }
+        Aligner { refiner, coarse, features: FeatureParams::default(), scales: vec![0.5, 1.0] }
     }
 
     /// The refinement passes from `start` at every scale (a pass that finds too few tiles or
@@ -156,9 +160,21 @@ impl Aligner {
         Ok((h, passes))
     }
 
-    /// The classical route alone (what `eval-pairs` reports as `orb-real`).
-    pub fn classical(&self, a: &GrayImage, b: &GrayImage) -> std::result::Result<ClassicalFit, String> {
-        classical_a_to_b(&to_gray8(a), &to_gray8(b), &self.orb).map_err(|e| e.to_string())
+    /// The classical route's fits ([`features::classical_fits`]); [`Aligner::estimate`] starts
+    /// from the one that scores best (what `eval-pairs` reports as `features`).
+    pub fn classical(&self, a: &GrayImage, b: &GrayImage) -> std::result::Result<Vec<ClassicalFit>, String> {
+        self.classical_with(a, b, &self.features)
+    }
+
+    /// The classical route's fits with other settings (one detector alone: `eval-pairs`'
+    /// `orb-real` and `dog-real` rows).
+    pub fn classical_with(
+        &self,
+        a: &GrayImage,
+        b: &GrayImage,
+        p: &FeatureParams,
+    ) -> std::result::Result<Vec<ClassicalFit>, String> {
+        classical_fits(&to_gray8(a), &to_gray8(b), p).map_err(|e| e.to_string())
     }
 
     /// Estimates the homography from A to B with the confidence (module docs).
@@ -183,12 +199,16 @@ impl Aligner {
         let scorer = score::Scorer::new(a, b)?;
         let mut candidates = Vec::new();
         let mut refined_by: Vec<(Route, Vec<Refined>)> = Vec::new();
-        let (mut classical, mut classical_failure) = (None, None);
-        let mut classical_fit = None;
+        let mut classical_failure = None;
+        let mut classical_fit: Option<ClassicalFit> = None;
         match self.classical(a, b) {
-            Ok(fit) => {
-                classical = Some((fit.matches, fit.inliers));
-                if let Some(c) = self.candidate(Route::Classical, fit.a_to_b, a, &scorer, &mut notes) {
+            Ok(fits) => {
+                // One fit per detector set; the one whose warp matches B best is the start.
+                let best = fits
+                    .into_iter()
+                    .filter_map(|f| self.candidate(Route::Classical, f.a_to_b, a, &scorer, &mut notes).map(|c| (f, c)))
+                    .max_by(|x, y| x.1.score.correlation.total_cmp(&y.1.score.correlation));
+                if let Some((fit, c)) = best {
                     candidates.push(c);
                     let (h, passes) = self.refine_all(a, b, &fit.a_to_b, &[1.0]).unwrap_or_else(|e| {
                         notes.push(format!("refinement of the classical start failed: {e}"));
@@ -198,8 +218,8 @@ impl Aligner {
                         candidates.extend(self.candidate(Route::ClassicalRefined, h, a, &scorer, &mut notes));
                         refined_by.push((Route::ClassicalRefined, passes));
                     }
+                    classical_fit = Some(fit);
                 }
-                classical_fit = Some(fit);
             }
             Err(e) => classical_failure = Some(e),
         }
@@ -235,7 +255,7 @@ impl Aligner {
             route: best.route,
             trusted,
             reason,
-            classical,
+            classical: classical_fit,
             classical_failure,
             refinements,
             candidates,
@@ -300,7 +320,8 @@ fn verdict(
         Route::Classical | Route::ClassicalRefined if inliers >= MIN_INLIERS => (
             true,
             format!(
-                "{inliers} ORB inliers; gradient correlation {:.2} over {:.0}% of B",
+                "{inliers} feature inliers ({}); gradient correlation {:.2} over {:.0}% of B",
+                classical.map_or("", |c| c.detectors),
                 s.correlation,
                 100.0 * s.overlap
             ),
@@ -315,7 +336,10 @@ fn verdict(
                 100.0 * s.overlap
             ),
         ),
-        _ => (false, format!("too little evidence: {inliers} ORB inliers (need {MIN_INLIERS}) and no refinement fit")),
+        _ => (
+            false,
+            format!("too little evidence: {inliers} feature inliers (need {MIN_INLIERS}) and no refinement fit"),
+        ),
     }
 }
 

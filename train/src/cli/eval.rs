@@ -120,13 +120,13 @@ pub fn eval(
     Ok(())
 }
 
-/// The default estimator as rows of `eval-pairs`: its choice (`homnet`), and its classical
-/// route alone (`orb-real`) and refined by the network (`orb-real+refine`), from the same run.
+/// The default estimator as rows of `eval-pairs`: its choice (`homnet`), its classical route
+/// alone (`features`) and refined by the network (`features+refine`), from the same run.
 struct DefaultRows<'a>(&'a crate::align::Aligner);
 
 impl crate::eval::real_pairs::PairMethod for DefaultRows<'_> {
     fn names(&self) -> Vec<String> {
-        vec!["homnet".into(), "orb-real".into(), "orb-real+refine".into()]
+        ["homnet", "features", "features+refine"].map(String::from).to_vec()
     }
     fn estimate(
         &self,
@@ -145,6 +145,27 @@ impl crate::eval::real_pairs::PairMethod for DefaultRows<'_> {
     }
 }
 
+/// Each detector of the default estimator's classical route alone, as rows of `eval-pairs`:
+/// real-pair ORB (`orb-real`) and the blobs (`dog-real`).
+struct DetectorRows<'a>(&'a crate::align::Aligner);
+
+impl crate::eval::real_pairs::PairMethod for DetectorRows<'_> {
+    fn names(&self) -> Vec<String> {
+        vec!["orb-real".into(), "dog-real".into()]
+    }
+    fn estimate(
+        &self,
+        a: &crate::data::GrayImage,
+        b: &crate::data::GrayImage,
+    ) -> Result<Vec<crate::eval::real_pairs::Answer>> {
+        use crate::align::features::FeatureParams;
+        // One detector gives one fit.
+        let alone =
+            |p: FeatureParams| (self.0.classical_with(a, b, &p).ok().and_then(|f| f.first().map(|f| f.a_to_b)), None);
+        Ok(vec![alone(FeatureParams::orb_only()), alone(FeatureParams::dog_only())])
+    }
+}
+
 /// What `homnet eval-pairs` scores.
 pub struct EvalPairsArgs<'a> {
     /// Single networks (the paper's way: whole images resized).
@@ -153,7 +174,8 @@ pub struct EvalPairsArgs<'a> {
     pub cascades: &'a [Vec<PathBuf>],
     /// The scene folder(s).
     pub dir: &'a Path,
-    /// Baselines beyond the identity: orb (the paper's settings).
+    /// Baselines beyond the identity: orb (the paper's settings), detectors (each of the default
+    /// estimator's feature detectors alone: orb-real, dog-real).
     pub baselines: &'a [String],
     /// The default estimator's refiner (None: the bundled one).
     pub refiner: Option<&'a Path>,
@@ -169,8 +191,10 @@ pub struct EvalPairsArgs<'a> {
 pub fn eval_pairs(args: &EvalPairsArgs) -> Result<()> {
     use crate::eval::real_pairs::{self, Identity, Network, PairMethod, PaperOrb};
     for b in args.baselines {
-        if b != "orb" && b != "identity" {
-            return Err(Error::Usage(format!("unknown baseline '{b}' (orb; the identity is always scored)")));
+        if b != "orb" && b != "detectors" && b != "identity" {
+            return Err(Error::Usage(format!(
+                "unknown baseline '{b}' (orb, detectors; the identity is always scored)"
+            )));
         }
     }
     let pairs = real_pairs::find_pairs(args.dir)?;
@@ -192,6 +216,9 @@ pub fn eval_pairs(args: &EvalPairsArgs) -> Result<()> {
     methods.push(Box::new(Identity));
     if args.baselines.iter().any(|b| b == "orb") {
         methods.push(Box::new(PaperOrb));
+    }
+    if let (Some(al), true) = (&aligner, args.baselines.iter().any(|b| b == "detectors")) {
+        methods.push(Box::new(DetectorRows(al)));
     }
     let refs: Vec<&dyn PairMethod> = methods.iter().map(|m| m.as_ref()).collect();
     let bar = progress_bar(pairs.len() as u64, "{spinner} real pairs [{bar:30}] {pos}/{len}, ETA {eta}");

@@ -365,15 +365,16 @@ pub enum Command {
         /// A scene folder, or a folder of scene folders.
         #[arg(long)]
         dir: PathBuf,
-        /// Extra baselines, comma-separated: orb (the paper's settings). The identity is always
-        /// scored.
+        /// Extra baselines, comma-separated: orb (the paper's settings), detectors (each feature
+        /// detector of the default estimator alone: rows orb-real and dog-real). The identity is
+        /// always scored.
         #[arg(long, value_delimiter = ',')]
         baselines: Vec<String>,
         /// The default estimator's refinement network (default: the bundled
         /// models/real-refiner.safetensors).
         #[arg(long)]
         refiner: Option<PathBuf>,
-        /// Leave out the default estimator (rows homnet, orb-real, orb-real+refine).
+        /// Leave out the default estimator (rows homnet, features, features+refine).
         #[arg(long)]
         no_default: bool,
         /// Also write the results as JSON here.
@@ -472,6 +473,20 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Seed of the noise.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Writes moved real-looking pairs (a photograph against copies moved by a known homography
+    /// and changed by viewpoint, zoom + rotation, defocus, motion blur, light or JPEG; exact
+    /// ground truth) in the layout eval-pairs reads.
+    MovedPairs {
+        /// An image file or a directory of them (one scene each).
+        #[arg(long)]
+        images: PathBuf,
+        /// Output directory (one `moved-NAME` folder per image).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of the motions and changes.
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
@@ -717,6 +732,16 @@ pub fn run(cli: Cli) -> Result<()> {
                 "homnet: wrote {} scenes of {} tone-only pairs each into {}",
                 scenes.len(),
                 crate::data::tone_pairs::CHANGES.len(),
+                out.display()
+            );
+            Ok(())
+        }
+        Command::MovedPairs { images, out, seed } => {
+            let scenes = crate::data::moved_pairs::write_moved_pairs(&images, &out, seed)?;
+            eprintln!(
+                "homnet: wrote {} scenes of {} moved pairs each into {}",
+                scenes.len(),
+                crate::data::moved_pairs::CHANGES.len(),
                 out.display()
             );
             Ok(())

@@ -11,6 +11,7 @@
 
 pub mod augment;
 pub mod dataset;
+pub mod moved_pairs;
 pub mod pairs;
 pub mod residuals;
 pub mod stage_errors;

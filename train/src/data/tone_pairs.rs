@@ -33,22 +33,26 @@ fn changed(base: &[u8], k: usize, rng: &mut Rng, w: usize, h: usize) -> Result<V
         2 => map(&|v| 255.0 * (v / 255.0).powf(0.5)),
         3 => map(&|v| 255.0 * (v / 255.0).powf(2.0)),
         4 => base.iter().map(|&v| (v as f32 + 12.0 * rng.normal()).round().clamp(0.0, 255.0) as u8).collect(),
-        5 => {
-            let mut bytes = Vec::new();
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 15)
-                .encode(base, w as u32, h as u32, image::ExtendedColorType::L8)
-                .map_err(|e| Error::Config(format!("JPEG encoding failed: {e}")))?;
-            image::load_from_memory(&bytes)
-                .map_err(|e| Error::Config(format!("JPEG decoding failed: {e}")))?
-                .to_luma8()
-                .into_raw()
-        }
+        5 => jpeg_round_trip(base, w, h, 15)?,
         6 => map(&|v| v * 0.5),
         _ => map(&|v| v * 1.5),
     })
 }
 
-fn save_png(path: &Path, w: usize, h: usize, data: Vec<u8>) -> Result<()> {
+/// Grey levels encoded as a JPEG at `quality` (the `image` crate's encoder) and decoded again.
+pub fn jpeg_round_trip(base: &[u8], w: usize, h: usize, quality: u8) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality)
+        .encode(base, w as u32, h as u32, image::ExtendedColorType::L8)
+        .map_err(|e| Error::Config(format!("JPEG encoding failed: {e}")))?;
+    Ok(image::load_from_memory(&bytes)
+        .map_err(|e| Error::Config(format!("JPEG decoding failed: {e}")))?
+        .to_luma8()
+        .into_raw())
+}
+
+/// Writes grey levels as a PNG.
+pub fn save_png(path: &Path, w: usize, h: usize, data: Vec<u8>) -> Result<()> {
     let img = image::GrayImage::from_raw(w as u32, h as u32, data).expect("w x h bytes");
     img.save(path).map_err(|e| Error::Config(format!("{}: cannot write PNG: {e}", path.display())))
 }
@@ -78,48 +82,4 @@ pub fn write_tone_pairs(images: &Path, out: &Path, seed: u64) -> Result<Vec<Path
         scenes.push(dir);
     }
     Ok(scenes)
-}
-
-/// A photograph moved by a random homography and changed in tone, with the truth: B(x) =
-/// g A(H^-1 x)^gamma (0 where A has no content), H A's pixels to B's. The motion: rotation
-/// within +-20 degrees, zoom 0.8-1.25 about the centre, a shift of up to 8% of the side, and
-/// a perspective tilt moving the corners by up to 3%; the tone: gain 0.5-1.5, gamma 0.6-1.6,
-/// noise of sigma 0-4 levels. A pure function of (image, seed).
-pub fn moved_copy(
-    a: &crate::image_io::GrayImage,
-    seed: u64,
-) -> Result<(crate::image_io::GrayImage, homnet_core::geometry::Homography)> {
-    use homnet_core::geometry::homography_from_4;
-    let mut rng = Rng::new(seed);
-    let (w, h) = (a.width as f64, a.height as f64);
-    let (cx, cy) = (w / 2.0, h / 2.0);
-    let angle = (rng.range(-20.0, 20.0) as f64).to_radians();
-    let zoom = (rng.range(0.8f32.ln(), 1.25f32.ln()) as f64).exp();
-    let (tx, ty) = (rng.range(-0.08, 0.08) as f64 * w, rng.range(-0.08, 0.08) as f64 * h);
-    let src = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]];
-    let mut dst = [[0.0; 2]; 4];
-    for (k, p) in src.iter().enumerate() {
-        let (dx, dy) = (p[0] - cx, p[1] - cy);
-        let (c, s) = (angle.cos() * zoom, angle.sin() * zoom);
-        let jitter = [rng.range(-0.03, 0.03) as f64 * w, rng.range(-0.03, 0.03) as f64 * h];
-        dst[k] = [cx + c * dx - s * dy + tx + jitter[0], cy + s * dx + c * dy + ty + jitter[1]];
-    }
-    let a_to_b = homography_from_4(&src, &dst)?;
-    let mut moved = vec![0.0f32; a.width * a.height];
-    homnet_core::geometry::warp::warp_inverse_f32(
-        &a.data,
-        a.width,
-        a.height,
-        &a_to_b.inverse()?,
-        &mut moved,
-        a.width,
-        a.height,
-    )?;
-    let gain = rng.range(0.5, 1.5);
-    let gamma = rng.range(0.6f32.ln(), 1.6f32.ln()).exp();
-    let sigma = rng.range(0.0, 4.0) / 255.0;
-    for v in moved.iter_mut() {
-        *v = (gain * v.max(0.0).powf(gamma) + sigma * rng.normal()).clamp(0.0, 1.0);
-    }
-    Ok((crate::image_io::GrayImage::new(a.width, a.height, moved)?, a_to_b))
 }
