@@ -345,6 +345,7 @@ fn every_bad_input_is_its_own_status() {
     assert_eq!(estimate(&nine, a, b, 128, &mut arena), Err(homnet_status::Stages));
     // Another network as stage 2: a random int8 model of a smaller config.
     let cfg = homnet_core::model::NetConfig {
+        arch: homnet_core::model::config::Arch::Plain,
         input: 128,
         convs: homnet_core::model::config::Widths::of(&[8, 8]),
         pool_after: homnet_core::model::config::Widths::of(&[1, 2]),

@@ -15,7 +15,15 @@ use homnet_train::data::dataset::{read_dataset, write_dataset};
 use std::path::{Path, PathBuf};
 
 fn small() -> NetConfig {
-    NetConfig { input: 16, convs: Widths::of(&[4, 4]), pool_after: Widths::of(&[1]), fc: 8, outputs: 8, dropout: 0.5 }
+    NetConfig {
+        arch: homnet_core::model::config::Arch::Plain,
+        input: 16,
+        convs: Widths::of(&[4, 4]),
+        pool_after: Widths::of(&[1]),
+        fc: 8,
+        outputs: 8,
+        dropout: 0.5,
+    }
 }
 
 /// Positions to flip: every byte of the first 600 (the header and the start of the data) and

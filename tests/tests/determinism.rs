@@ -15,6 +15,7 @@ use homnet_tests::assert_bits_eq;
 
 fn small_config() -> NetConfig {
     NetConfig {
+        arch: homnet_core::model::config::Arch::Plain,
         input: 16,
         convs: Widths::of(&[8, 8, 16, 16]),
         pool_after: Widths::of(&[2, 4]),

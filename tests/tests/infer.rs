@@ -17,6 +17,7 @@ use std::collections::BTreeMap;
 
 fn small() -> NetConfig {
     NetConfig {
+        arch: homnet_core::model::config::Arch::Plain,
         input: 32,
         convs: Widths::of(&[8, 8, 16, 16]),
         pool_after: Widths::of(&[1, 3]),

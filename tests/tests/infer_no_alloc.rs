@@ -47,6 +47,7 @@ fn watched<R>(f: impl FnOnce() -> R) -> (R, usize) {
 #[test]
 fn forward_passes_allocate_nothing() {
     let cfg = NetConfig {
+        arch: homnet_core::model::config::Arch::Plain,
         input: 32,
         convs: Widths::of(&[8, 8, 16, 16]),
         pool_after: Widths::of(&[1, 3]),

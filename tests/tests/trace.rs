@@ -34,6 +34,7 @@ fn bits(taps: &mut Taps) -> impl FnMut(Tap<'_>) + '_ {
 #[test]
 fn taps_change_nothing_and_each_layer_matches_the_reference() {
     let cfg = NetConfig {
+        arch: homnet_core::model::config::Arch::Plain,
         input: 32,
         convs: Widths::of(&[8, 16, 16, 32]),
         pool_after: Widths::of(&[1, 3]),

@@ -34,6 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // A 32 px network: four 3x3 convs (16, 16, 32, 32 filters), a 2x2 pool after the second and
     // the fourth, FC 64.
     let net = NetConfig {
+        arch: homnet_core::model::config::Arch::Plain,
         input: 32,
         convs: Widths::of(&[16, 16, 32, 32]),
         pool_after: Widths::of(&[2, 4]),

@@ -424,8 +424,8 @@ pub fn random_weights(cfg: &NetConfig, seed: u64) -> crate::error::Result<Vec<u8
     let mut store = ParamStore::new();
     let mut rng = Rng::new(seed);
     let mut net = HomographyNet::new(*cfg, &mut store, &mut rng)?;
-    for b in &mut net.blocks {
-        for (m, v) in b.bn.running.mean.iter_mut().zip(b.bn.running.var.iter_mut()) {
+    for (_, bn) in net.batch_norms_mut() {
+        for (m, v) in bn.running.mean.iter_mut().zip(bn.running.var.iter_mut()) {
             *m = rng.range(-0.2, 0.2);
             *v = 0.5 + rng.uniform();
         }

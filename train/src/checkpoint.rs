@@ -103,9 +103,13 @@ pub fn tensor_file(file: &SafeTensors, format: &str) -> std::result::Result<Tens
 
 /// The network description as JSON (for metadata).
 pub fn config_json(cfg: &NetConfig) -> String {
-    serde_json::json!({"input": cfg.input, "convs": &*cfg.convs, "pool_after": &*cfg.pool_after, "fc": cfg.fc,
-                       "outputs": cfg.outputs, "dropout": cfg.dropout})
-    .to_string()
+    let mut v = serde_json::json!({"input": cfg.input, "convs": &*cfg.convs, "pool_after": &*cfg.pool_after,
+                                   "fc": cfg.fc, "outputs": cfg.outputs, "dropout": cfg.dropout});
+    // Absent means plain: files of the paper's family read as they always have.
+    if cfg.arch != homnet_core::model::config::Arch::Plain {
+        v["arch"] = cfg.arch.name().into();
+    }
+    v.to_string()
 }
 
 /// Parses `config_json`'s output (homnet-core's parser, the one the engine uses).
@@ -118,10 +122,10 @@ pub fn parse_config(path: &Path, json: &str) -> Result<NetConfig> {
 pub fn model_tensors<'a>(net: &'a HomographyNet, store: &'a ParamStore) -> Vec<(String, Vec<usize>, &'a [f32])> {
     let mut out: Vec<(String, Vec<usize>, &[f32])> =
         store.iter().map(|(_, name, t)| (name.to_string(), t.shape().to_vec(), t.data())).collect();
-    for (i, b) in net.blocks.iter().enumerate() {
-        let c = b.bn.running.mean.len();
-        out.push((format!("bn{}.running_mean", i + 1), vec![c], &b.bn.running.mean));
-        out.push((format!("bn{}.running_var", i + 1), vec![c], &b.bn.running.var));
+    for (name, bn) in net.batch_norms() {
+        let c = bn.running.mean.len();
+        out.push((format!("{name}.running_mean"), vec![c], &bn.running.mean));
+        out.push((format!("{name}.running_var"), vec![c], &bn.running.var));
     }
     out
 }
@@ -147,10 +151,10 @@ pub fn load_model_tensors(
         let t = get(&name, &shape)?.clone();
         *store.get_mut(id) = t;
     }
-    for (i, b) in net.blocks.iter_mut().enumerate() {
-        let c = [b.bn.running.mean.len()];
-        b.bn.running.mean = get(&format!("bn{}.running_mean", i + 1), &c)?.data().to_vec();
-        b.bn.running.var = get(&format!("bn{}.running_var", i + 1), &c)?.data().to_vec();
+    for (name, bn) in net.batch_norms_mut() {
+        let c = [bn.running.mean.len()];
+        bn.running.mean = get(&format!("{name}.running_mean"), &c)?.data().to_vec();
+        bn.running.var = get(&format!("{name}.running_var"), &c)?.data().to_vec();
     }
     Ok(())
 }
@@ -289,10 +293,10 @@ pub fn init_from(path: &Path, net: &mut HomographyNet, store: &mut ParamStore) -
             }
         }
     }
-    for (i, b) in net.blocks.iter_mut().enumerate() {
-        let c = b.bn.running.mean.len();
-        for (key, dst) in [("running_mean", &mut b.bn.running.mean), ("running_var", &mut b.bn.running.var)] {
-            let name = format!("bn{}.{key}", i + 1);
+    for (bn_name, bn) in net.batch_norms_mut() {
+        let c = bn.running.mean.len();
+        for (key, dst) in [("running_mean", &mut bn.running.mean), ("running_var", &mut bn.running.var)] {
+            let name = format!("{bn_name}.{key}");
             match file.tensors.get(&name) {
                 Some(t) if t.shape().len() == 1 && t.shape()[0] <= c => {
                     dst[..t.shape()[0]].copy_from_slice(t.data());

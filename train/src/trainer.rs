@@ -510,9 +510,9 @@ impl Trainer {
                 put(t.data());
             }
         }
-        for b in &self.net.blocks {
-            put(&b.bn.running.mean);
-            put(&b.bn.running.var);
+        for (_, bn) in self.net.batch_norms() {
+            put(&bn.running.mean);
+            put(&bn.running.var);
         }
         out
     }
@@ -543,9 +543,9 @@ impl Trainer {
                 self.opt.set_slot(name, i, t.clone())?;
             }
         }
-        for b in &mut self.net.blocks {
-            fill(&mut b.bn.running.mean);
-            fill(&mut b.bn.running.var);
+        for (_, bn) in self.net.batch_norms_mut() {
+            fill(&mut bn.running.mean);
+            fill(&mut bn.running.var);
         }
         Ok(())
     }
@@ -563,9 +563,9 @@ impl Trainer {
             }
         }
         if self.cfg.local_bn {
-            for b in &self.net.blocks {
-                flat.extend_from_slice(&b.bn.running.mean);
-                flat.extend_from_slice(&b.bn.running.var);
+            for (_, bn) in self.net.batch_norms() {
+                flat.extend_from_slice(&bn.running.mean);
+                flat.extend_from_slice(&bn.running.var);
             }
         }
         flat.push(loss);
@@ -583,10 +583,10 @@ impl Trainer {
             at += len;
         }
         if self.cfg.local_bn {
-            for b in &mut self.net.blocks {
-                let c = b.bn.running.mean.len();
-                b.bn.running.mean.copy_from_slice(&flat[at..at + c]);
-                b.bn.running.var.copy_from_slice(&flat[at + c..at + 2 * c]);
+            for (_, bn) in self.net.batch_norms_mut() {
+                let c = bn.running.mean.len();
+                bn.running.mean.copy_from_slice(&flat[at..at + c]);
+                bn.running.var.copy_from_slice(&flat[at + c..at + 2 * c]);
                 at += 2 * c;
             }
         }

@@ -19,6 +19,7 @@ use std::sync::Arc;
 fn tiny(ranks: usize) -> TrainConfig {
     TrainConfig {
         net: NetConfig {
+            arch: homnet_core::model::config::Arch::Plain,
             input: 32,
             convs: Widths::of(&[4, 8]),
             pool_after: Widths::of(&[1]),

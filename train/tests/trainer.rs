@@ -15,6 +15,7 @@ use std::sync::Arc;
 fn tiny() -> TrainConfig {
     TrainConfig {
         net: NetConfig {
+            arch: homnet_core::model::config::Arch::Plain,
             input: 32,
             convs: Widths::of(&[4, 8]),
             pool_after: Widths::of(&[1]),
@@ -43,10 +44,56 @@ fn images() -> Arc<Vec<homnet_train::data::GrayImage>> {
 fn weights_of(t: &Trainer) -> Vec<(String, Vec<u32>)> {
     let mut out: Vec<(String, Vec<u32>)> =
         t.store().iter().map(|(_, n, v)| (n.to_string(), v.data().iter().map(|x| x.to_bits()).collect())).collect();
-    for (i, b) in t.net().blocks.iter().enumerate() {
-        out.push((format!("bn{i}"), b.bn.running.mean.iter().chain(&b.bn.running.var).map(|x| x.to_bits()).collect()));
+    for (name, bn) in t.net().batch_norms() {
+        out.push((name, bn.running.mean.iter().chain(&bn.running.var).map(|x| x.to_bits()).collect()));
     }
     out
+}
+
+/// The mobile preset trains, resumes bit for bit (every batch norm's statistics included, the
+/// depthwise ones too), writes its architecture into the weights' config, and the forward
+/// engines refuse it with a reason instead of running it as a plain network.
+#[test]
+fn a_mobile_network_trains_resumes_and_is_refused_by_the_engines() {
+    use homnet_core::model::config::Arch;
+    let mobile = || TrainConfig {
+        net: NetConfig {
+            arch: Arch::Mobile,
+            input: 32,
+            convs: Widths::of(&[4, 8, 8]),
+            pool_after: Widths::of(&[1, 2]),
+            fc: 16,
+            outputs: 8,
+            dropout: 0.0,
+        },
+        ..tiny()
+    };
+    let imgs = images();
+    let (stop, meta) = (AtomicBool::new(false), BTreeMap::new());
+    let straight_dir = tempfile::tempdir().unwrap();
+    let mut straight = Trainer::new(mobile(), imgs.clone(), Some(imgs.clone()), straight_dir.path(), false).unwrap();
+    let out = straight.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    assert!(out.last_loss.is_finite() && out.last_val_mace.is_some_and(|m| m.is_finite()));
+    let split_dir = tempfile::tempdir().unwrap();
+    let mut first =
+        Trainer::new(TrainConfig { iterations: 3, ..mobile() }, imgs.clone(), None, split_dir.path(), false).unwrap();
+    first.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    drop(first);
+    let mut second = Trainer::new(mobile(), imgs.clone(), Some(imgs), split_dir.path(), true).unwrap();
+    second.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
+    let names: Vec<String> = weights_of(&straight).into_iter().map(|(n, _)| n).collect();
+    assert!(names.iter().any(|n| n == "dwbn3") && names.iter().any(|n| n == "dw2.weight"), "{names:?}");
+    assert_eq!(weights_of(&straight), weights_of(&second), "n + resume + n differs from 2n");
+    let weights = out.weights.unwrap();
+    let file = checkpoint::read_tensors(&weights, checkpoint::WEIGHTS_FORMAT).unwrap();
+    assert!(file.metadata["config"].contains("\"arch\":\"mobile\""), "{}", file.metadata["config"]);
+    assert_eq!(checkpoint::parse_config(Path::new("x"), &file.metadata["config"]).unwrap(), mobile().net);
+    assert!(file.tensors.contains_key("dwbn2.running_var"));
+    let e = homnet_train::predict::load_model(&weights).err().expect("an engine ran a mobile network").to_string();
+    assert!(e.contains("mobile architecture has no forward engine"), "{e}");
+    let bytes = std::fs::read(&weights).unwrap();
+    let e = homnet_core::infer::f32::F32Layers::storage_floats_for(&bytes).err().expect("the in-place loader took it");
+    assert!(format!("{e}").contains("mobile architecture"), "{e}");
 }
 
 #[test]

@@ -57,7 +57,7 @@ impl<'a> Cursor<'a> {
     }
 
     /// A string's raw (still escaped) content; the escapes are checked.
-    fn string(&mut self) -> R<&'a [u8]> {
+    pub(crate) fn string(&mut self) -> R<&'a [u8]> {
         self.eat(b'"', "JSON: expected a string")?;
         let start = self.i;
         loop {

@@ -83,6 +83,12 @@ impl F32Model {
         config: NetConfig,
         tensor: &mut dyn FnMut(&str, &[usize]) -> Result<Vec<f32>>,
     ) -> Result<F32Model> {
+        if config.arch != crate::model::config::Arch::Plain {
+            return Err(crate::Error::InvalidArgument {
+                op: "F32Model::from_tensors",
+                detail: "the mobile architecture has no forward engine yet (the training graph runs it)".into(),
+            });
+        }
         let mut convs = Vec::new();
         for (i, g) in conv_geometry(&config).iter().enumerate() {
             let n = i + 1;

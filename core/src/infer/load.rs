@@ -167,5 +167,12 @@ pub(crate) fn open_in_place<'a>(
         detail: f.0,
         name: key("config"),
     })?;
+    if config.arch != crate::model::config::Arch::Plain {
+        return Err(LoadError {
+            kind: LoadErrorKind::Config,
+            detail: "the mobile architecture has no forward engine yet (the training graph runs it)",
+            name: key("config"),
+        });
+    }
     Ok((h, config))
 }

@@ -12,14 +12,58 @@ pub const MAX_CONVS: usize = 16;
 /// A list of at most [`MAX_CONVS`] numbers (held inline: a config is built without allocating).
 pub type Widths = List<usize, MAX_CONVS>;
 
+/// The family of layers a network is built of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Arch {
+    /// The paper's: 3x3 convolutions with BatchNorm and ReLU, 2x2 max pools.
+    #[default]
+    Plain,
+    /// Depthwise-separable: a 3x3 convolution first (the stem), then per layer a 3x3 depthwise
+    /// convolution and a 1x1 pointwise one, each with BatchNorm and ReLU, the layer's input added
+    /// to its output where the shape allows (a residual connection); the resolution halves by
+    /// a stride of 2 (the stem's, or the depthwise convolution's), not by pooling.
+    Mobile,
+}
+
+impl Arch {
+    /// The name in the weights' config (`"arch"`; absent means `plain`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Arch::Plain => "plain",
+            Arch::Mobile => "mobile",
+        }
+    }
+}
+
+/// One layer of a [`Arch::Mobile`] network ([`NetConfig::mobile_layers`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MobileLayer {
+    /// The first layer: a full 3x3 convolution (`cin` = 2) instead of depthwise + pointwise.
+    pub stem: bool,
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// 1, or 2 where the resolution halves.
+    pub stride: usize,
+    /// Output side.
+    pub side_out: usize,
+    /// Whether the layer's input is added to its output.
+    pub residual: bool,
+}
+
 /// The architecture's free parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NetConfig {
+    /// The layer family.
+    pub arch: Arch,
     /// Input side (square), 128 in the paper.
     pub input: usize,
-    /// Filters of each conv layer.
+    /// Filters of each conv layer (for `Mobile`: the stem's, then each layer's pointwise
+    /// output).
     pub convs: Widths,
-    /// Conv layers (1-based) followed by a 2x2 max pool.
+    /// Conv layers (1-based) after which the resolution halves: followed by a 2x2 max pool
+    /// (`Plain`), or run at stride 2 (`Mobile`).
     pub pool_after: Widths,
     /// Width of the hidden fully connected layer.
     pub fc: usize,
@@ -33,6 +77,7 @@ impl NetConfig {
     /// The paper's network with a regression head.
     pub fn paper() -> NetConfig {
         NetConfig {
+            arch: Arch::Plain,
             input: 128,
             convs: Widths::of(&[64, 64, 64, 64, 128, 128, 128, 128]),
             pool_after: Widths::of(&[2, 4, 6]),
@@ -57,6 +102,7 @@ impl NetConfig {
     /// | forward GFLOP per pair | 2.52 | 0.276 |
     pub fn compact() -> NetConfig {
         NetConfig {
+            arch: Arch::Plain,
             input: 128,
             convs: Widths::of(&[32, 32, 64, 64, 64, 64, 128, 128]),
             pool_after: Widths::of(&[1, 2, 4, 6]),
@@ -66,14 +112,31 @@ impl NetConfig {
         }
     }
 
-    /// A preset by name: "paper" or "compact".
+    /// Preset `mobile`, for boards: a 3x3 stem of 16 filters at stride 2, then eight
+    /// depthwise-separable layers (32, 64, 64, 128, 128, 256, 256, 256 pointwise filters; stride
+    /// 2 at layers 3, 5, 7 and 9; residual connections at 4, 6 and 8), 4x4x256 features, FC 128:
+    /// about 26 M multiply-adds and 0.73 M parameters (the compact preset: 5x and 1.9x that).
+    pub fn mobile() -> NetConfig {
+        NetConfig {
+            arch: Arch::Mobile,
+            input: 128,
+            convs: Widths::of(&[16, 32, 64, 64, 128, 128, 256, 256, 256]),
+            pool_after: Widths::of(&[1, 3, 5, 7, 9]),
+            fc: 128,
+            outputs: 8,
+            dropout: 0.5,
+        }
+    }
+
+    /// A preset by name: "paper", "compact" or "mobile".
     pub fn by_name(name: &str) -> Result<NetConfig> {
         match name {
             "paper" => Ok(NetConfig::paper()),
             "compact" => Ok(NetConfig::compact()),
+            "mobile" => Ok(NetConfig::mobile()),
             other => Err(Error::InvalidArgument {
                 op: "NetConfig::by_name",
-                detail: format!("unknown preset '{other}' (paper, compact)"),
+                detail: format!("unknown preset '{other}' (paper, compact, mobile)"),
             }),
         }
     }
@@ -87,6 +150,19 @@ impl NetConfig {
     /// Number of trainable parameters (convs without bias, BatchNorm gamma and beta, FC weights
     /// and biases).
     pub fn parameter_count(&self) -> usize {
+        if self.arch == Arch::Mobile {
+            let convs: usize = self
+                .mobile_layers()
+                .map(|l| {
+                    if l.stem {
+                        l.cout * l.cin * 9 + 2 * l.cout
+                    } else {
+                        l.cin * 9 + 2 * l.cin + l.cin * l.cout + 2 * l.cout
+                    }
+                })
+                .sum();
+            return convs + self.flat_features() * self.fc + self.fc + self.fc * self.outputs + self.outputs;
+        }
         let mut total = 0;
         let mut cin = 2;
         for &c in &self.convs {
@@ -98,6 +174,20 @@ impl NetConfig {
 
     /// Forward FLOPs per pair (multiply-add = 2), convolutions and linear layers.
     pub fn forward_flops(&self) -> f64 {
+        if self.arch == Arch::Mobile {
+            let convs: f64 = self
+                .mobile_layers()
+                .map(|l| {
+                    let px = (l.side_out * l.side_out) as f64;
+                    if l.stem {
+                        2.0 * px * (l.cout * l.cin * 9) as f64
+                    } else {
+                        2.0 * px * (l.cin * 9 + l.cin * l.cout) as f64
+                    }
+                })
+                .sum();
+            return convs + 2.0 * (self.flat_features() * self.fc + self.fc * self.outputs) as f64;
+        }
         let mut side = self.input;
         let mut cin = 2;
         let mut total = 0.0;
@@ -109,6 +199,27 @@ impl NetConfig {
             }
         }
         total + 2.0 * (self.flat_features() * self.fc + self.fc * self.outputs) as f64
+    }
+
+    /// The layers of a `Mobile` network in order (for a `Plain` one, the same walk over its
+    /// convolutions; only `Mobile` reads it).
+    pub fn mobile_layers(&self) -> impl Iterator<Item = MobileLayer> + '_ {
+        let mut side = self.input;
+        let mut cin = 2;
+        self.convs.iter().enumerate().map(move |(i, &cout)| {
+            let stride = if self.pool_after.contains(&(i + 1)) { 2 } else { 1 };
+            side /= stride;
+            let l = MobileLayer {
+                stem: i == 0,
+                cin,
+                cout,
+                stride,
+                side_out: side,
+                residual: i > 0 && stride == 1 && cin == cout,
+            };
+            cin = cout;
+            l
+        })
     }
 
     /// Spatial side of the last conv block's output.
@@ -166,6 +277,7 @@ pub fn parse_net_config(text: &str) -> Result<NetConfig> {
 pub fn parse_net_config_bytes(text: &[u8]) -> core::result::Result<NetConfig, Fault> {
     let mut c = Cursor::new(text);
     let (mut input, mut convs, mut pools, mut fc, mut outputs, mut dropout) = (None, None, None, None, None, None);
+    let mut arch = None;
     let once = |seen: bool| if seen { Err(Fault("a config field is given twice")) } else { Ok(()) };
     c.members(0, |c, key| {
         let list = |c: &mut Cursor<'_>| {
@@ -180,13 +292,22 @@ pub fn parse_net_config_bytes(text: &[u8]) -> core::result::Result<NetConfig, Fa
             b"fc" => (once(fc.is_some())?, fc = Some(c.uint()?)).1,
             b"outputs" => (once(outputs.is_some())?, outputs = Some(c.uint()?)).1,
             b"dropout" => (once(dropout.is_some())?, dropout = Some(c.float()? as f32)).1,
-            _ => return Err(Fault("a config field other than input, convs, pool_after, fc, outputs, dropout")),
+            b"arch" => {
+                once(arch.is_some())?;
+                arch = Some(match c.string()? {
+                    b"plain" => Arch::Plain,
+                    b"mobile" => Arch::Mobile,
+                    _ => return Err(Fault("the config's arch is neither plain nor mobile")),
+                });
+            }
+            _ => return Err(Fault("a config field other than arch, input, convs, pool_after, fc, outputs, dropout")),
         }
         Ok(())
     })?;
     c.end()?;
     let missing = Fault("a config field is missing (input, convs, pool_after, fc, outputs, dropout)");
     let cfg = NetConfig {
+        arch: arch.unwrap_or_default(),
         input: input.ok_or(missing)?,
         convs: convs.ok_or(missing)?,
         pool_after: pools.ok_or(missing)?,

@@ -6,27 +6,38 @@
 //! head (8 for regression, 8 x 21 for classification). Convs carry no bias (BatchNorm's beta
 //! replaces it).
 //!
+//! Preset `mobile` (`Arch::Mobile`, for boards): a 3x3 stem convolution, then layers of a 3x3
+//! depthwise convolution (`dw<i>`, its batch norm `dwbn<i>`) and a 1x1 pointwise one (`conv<i>`,
+//! `bn<i>`), each followed by ReLU, the layer's input added where its shape is unchanged; the
+//! resolution halves by stride 2, not by pooling (`NetConfig::mobile`).
+//!
 //! Parameter names follow PyTorch's `state_dict` (`conv1.weight`, `bn1.weight`, `bn1.bias`,
 //! `fc1.weight`, ...), in forward order: the one layout the weights file, trainer and inference
 //! engine share.
 
+use super::config::Arch;
 use super::NetConfig;
 use crate::autodiff::ParamStore;
 use crate::autodiff::{Tape, Var};
 use crate::error::{Error, Result};
-use crate::nn::{BatchNorm2d, Conv2d, Dropout, Linear};
+use crate::nn::{BatchNorm2d, Conv2d, DepthwiseConv2d, Dropout, Linear};
 use crate::rng::Rng;
 use std::prelude::v1::*;
 
-/// One conv block: conv, batch norm, ReLU, optional pool.
+/// One conv block: (for `Mobile` layers after the stem: a depthwise convolution, batch norm and
+/// ReLU first), conv, batch norm, ReLU, optional pool, optional residual add.
 #[derive(Debug, Clone)]
 pub struct ConvBlock {
-    /// 3x3 convolution, no bias.
+    /// The depthwise convolution and its batch norm (`Mobile` layers after the stem).
+    pub depthwise: Option<(DepthwiseConv2d, BatchNorm2d)>,
+    /// 3x3 convolution (`Plain`, and `Mobile`'s stem) or 1x1 pointwise, no bias.
     pub conv: Conv2d,
     /// BatchNorm over its channels.
     pub bn: BatchNorm2d,
-    /// Whether a 2x2 max pool follows the ReLU.
+    /// Whether a 2x2 max pool follows the ReLU (`Plain` only).
     pub pool: bool,
+    /// Whether the block's input is added to its output (`Mobile` only).
+    pub residual: bool,
 }
 
 /// HomographyNet's training graph: conv blocks, FC1, the head, their parameters in a `ParamStore`.
@@ -49,12 +60,31 @@ impl HomographyNet {
     pub fn new(config: NetConfig, store: &mut ParamStore, rng: &mut Rng) -> Result<HomographyNet> {
         config.validate()?;
         let mut blocks = Vec::new();
-        let mut cin = 2;
-        for (i, &cout) in config.convs.iter().enumerate() {
-            let conv = Conv2d::new(store, &format!("conv{}", i + 1), cin, cout, 3, 1, 1, false, rng)?;
-            let bn = BatchNorm2d::new(store, &format!("bn{}", i + 1), cout)?;
-            blocks.push(ConvBlock { conv, bn, pool: config.pool_after.contains(&(i + 1)) });
-            cin = cout;
+        match config.arch {
+            Arch::Plain => {
+                let mut cin = 2;
+                for (i, &cout) in config.convs.iter().enumerate() {
+                    let conv = Conv2d::new(store, &format!("conv{}", i + 1), cin, cout, 3, 1, 1, false, rng)?;
+                    let bn = BatchNorm2d::new(store, &format!("bn{}", i + 1), cout)?;
+                    let pool = config.pool_after.contains(&(i + 1));
+                    blocks.push(ConvBlock { depthwise: None, conv, bn, pool, residual: false });
+                    cin = cout;
+                }
+            }
+            Arch::Mobile => {
+                for (i, l) in config.mobile_layers().enumerate() {
+                    let n = i + 1;
+                    let (depthwise, conv) = if l.stem {
+                        (None, Conv2d::new(store, &format!("conv{n}"), l.cin, l.cout, 3, l.stride, 1, false, rng)?)
+                    } else {
+                        let dw = DepthwiseConv2d::new(store, &format!("dw{n}"), l.cin, 3, l.stride, 1, rng)?;
+                        let dwbn = BatchNorm2d::new(store, &format!("dwbn{n}"), l.cin)?;
+                        (Some((dw, dwbn)), Conv2d::new(store, &format!("conv{n}"), l.cin, l.cout, 1, 1, 0, false, rng)?)
+                    };
+                    let bn = BatchNorm2d::new(store, &format!("bn{n}"), l.cout)?;
+                    blocks.push(ConvBlock { depthwise, conv, bn, pool: false, residual: l.residual });
+                }
+            }
         }
         let fc1 = Linear::new(store, "fc1", config.flat_features(), config.fc, true, rng)?;
         let fc2 = Linear::new(store, "fc2", config.fc, config.outputs, true, rng)?;
@@ -69,8 +99,34 @@ impl HomographyNet {
         self.forward_observed(tape, x, training, rng, &mut |_, _| {})
     }
 
-    /// [`HomographyNet::forward`], naming every node it adds as it adds it: `conv<i>`, `bn<i>`,
-    /// `relu<i>`, `pool<i>` (blocks that pool), `dropout` (after the last block), `flatten`,
+    /// Every batch norm with the name of its running statistics' tensors (`bn<i>`, and
+    /// `dwbn<i>` for a depthwise convolution's), in forward order.
+    pub fn batch_norms(&self) -> Vec<(String, &BatchNorm2d)> {
+        let mut out = Vec::new();
+        for (i, b) in self.blocks.iter().enumerate() {
+            if let Some((_, dwbn)) = &b.depthwise {
+                out.push((format!("dwbn{}", i + 1), dwbn));
+            }
+            out.push((format!("bn{}", i + 1), &b.bn));
+        }
+        out
+    }
+
+    /// [`HomographyNet::batch_norms`], mutable.
+    pub fn batch_norms_mut(&mut self) -> Vec<(String, &mut BatchNorm2d)> {
+        let mut out = Vec::new();
+        for (i, b) in self.blocks.iter_mut().enumerate() {
+            if let Some((_, dwbn)) = &mut b.depthwise {
+                out.push((format!("dwbn{}", i + 1), dwbn));
+            }
+            out.push((format!("bn{}", i + 1), &mut b.bn));
+        }
+        out
+    }
+
+    /// [`HomographyNet::forward`], naming every node it adds as it adds it: `dw<i>`, `dwbn<i>`,
+    /// `dwrelu<i>` (`Mobile` layers after the stem), `conv<i>`, `bn<i>`, `relu<i>`, `pool<i>`
+    /// (blocks that pool), `res<i>` (residual adds), `dropout` (after the last block), `flatten`,
     /// `fc1`, `fc1_relu`, `fc1_dropout`, `fc2`; an audit reads their values from the tape.
     pub fn forward_observed(
         &mut self,
@@ -96,11 +152,20 @@ impl HomographyNet {
         };
         for (i, block) in self.blocks.iter_mut().enumerate() {
             let n = i + 1;
+            let block_in = h;
+            if let Some((dw, dwbn)) = block.depthwise.as_mut() {
+                h = named(format!("dw{n}"), dw.forward(tape, h)?);
+                h = named(format!("dwbn{n}"), dwbn.forward(tape, h, training)?);
+                h = named(format!("dwrelu{n}"), tape.relu(h)?);
+            }
             h = named(format!("conv{n}"), block.conv.forward(tape, h)?);
             h = named(format!("bn{n}"), block.bn.forward(tape, h, training)?);
             h = named(format!("relu{n}"), tape.relu(h)?);
             if block.pool {
                 h = named(format!("pool{n}"), tape.maxpool2(h)?);
+            }
+            if block.residual {
+                h = named(format!("res{n}"), tape.add(block_in, h)?);
             }
         }
         h = named("dropout".into(), self.dropout.forward(tape, h, training, &rng.split(0))?);

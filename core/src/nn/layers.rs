@@ -61,6 +61,39 @@ impl Conv2d {
     }
 }
 
+/// A depthwise convolution: one `k x k` filter per channel, no bias (a batch norm follows).
+#[derive(Debug, Clone)]
+pub struct DepthwiseConv2d {
+    /// The weight [C, 1, KH, KW].
+    pub weight: ParamId,
+    /// Stride in both directions.
+    pub stride: usize,
+    /// Zero padding on every side.
+    pub pad: usize,
+}
+
+impl DepthwiseConv2d {
+    /// `channels` filters of `k x k`, registered as `{name}.weight`.
+    pub fn new(
+        store: &mut ParamStore,
+        name: &str,
+        channels: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        rng: &mut Rng,
+    ) -> Result<DepthwiseConv2d> {
+        let weight = store.add(&format!("{name}.weight"), he_normal(&[channels, 1, k, k], k * k, rng)?)?;
+        Ok(DepthwiseConv2d { weight, stride, pad })
+    }
+
+    /// Records the convolution of x on the tape.
+    pub fn forward(&self, tape: &mut Tape, x: Var) -> Result<Var> {
+        let w = tape.param(self.weight)?;
+        tape.depthwise(x, w, None, self.stride, self.pad)
+    }
+}
+
 /// BatchNorm over the channels of NCHW input.
 #[derive(Debug, Clone)]
 pub struct BatchNorm2d {

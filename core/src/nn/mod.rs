@@ -13,7 +13,7 @@ pub mod schedule;
 pub mod sgd;
 
 pub use adam::Adam;
-pub use layers::{BatchNorm2d, Conv2d, Dropout, Linear};
+pub use layers::{BatchNorm2d, Conv2d, DepthwiseConv2d, Dropout, Linear};
 pub use optimizer::Optimizer;
 pub use schedule::{CosineLr, Schedule, StepLr};
 pub use sgd::Sgd;
