@@ -79,6 +79,19 @@ fn tap(s: &ConvShape, oy: usize, ox: usize, ky: usize, kx: usize) -> Option<(usi
     }
 }
 
+/// db\[m\] += the sum of dy over the batch and the output pixels of channel m.
+fn bias_backward<T: Real>(s: &ConvShape, dy: &[T], db: &mut [T]) {
+    for m in 0..s.m {
+        let mut acc = 0.0f64;
+        for n in 0..s.n {
+            for p in 0..s.pixels() {
+                acc += dy[(n * s.m + m) * s.pixels() + p].to_f64();
+            }
+        }
+        db[m] = T::from_f64(db[m].to_f64() + acc);
+    }
+}
+
 /// y\[n,m,oy,ox\] = b\[m\] + sum_{c,ky,kx} w\[m,c,ky,kx\] * x[n,c,oy*s+ky-p, ox*s+kx-p] (zero outside).
 pub fn conv2d_forward<T: Real>(s: &ConvShape, x: &[T], w: &[T], b: Option<&[T]>, y: &mut [T]) {
     for n in 0..s.n {
@@ -115,15 +128,7 @@ pub fn conv2d_backward<T: Real>(
     db: Option<&mut [T]>,
 ) {
     if let Some(db) = db {
-        for m in 0..s.m {
-            let mut acc = 0.0f64;
-            for n in 0..s.n {
-                for p in 0..s.pixels() {
-                    acc += dy[(n * s.m + m) * s.pixels() + p].to_f64();
-                }
-            }
-            db[m] = T::from_f64(db[m].to_f64() + acc);
-        }
+        bias_backward(s, dy, db);
     }
     for m in 0..s.m {
         for c in 0..s.c {
@@ -221,15 +226,7 @@ pub fn depthwise_backward<T: Real>(
 ) {
     assert_eq!(s.m, s.c, "depthwise: one output channel per input channel");
     if let Some(db) = db {
-        for c in 0..s.c {
-            let mut acc = 0.0f64;
-            for n in 0..s.n {
-                for p in 0..s.pixels() {
-                    acc += dy[(n * s.c + c) * s.pixels() + p].to_f64();
-                }
-            }
-            db[c] = T::from_f64(db[c].to_f64() + acc);
-        }
+        bias_backward(s, dy, db);
     }
     for c in 0..s.c {
         for ky in 0..s.kh {

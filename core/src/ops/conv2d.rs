@@ -49,14 +49,7 @@ pub fn backward(
     d_b: Option<&mut Tensor>,
 ) -> Result<()> {
     let s = shape(x, w, None, stride, pad)?;
-    expect(OP, "output gradient", d_y, &[s.n, s.m, s.oh, s.ow])?;
-    expect(OP, "weight gradient", d_w, w.shape())?;
-    if let Some(d) = d_x.as_ref() {
-        expect(OP, "input gradient", d.get(), x.shape())?;
-    }
-    if let Some(d) = d_b.as_deref() {
-        expect(OP, "bias gradient", d, &[s.m])?;
-    }
+    check_grads(OP, &s, x, w, d_y, d_x.as_ref(), d_w, d_b.as_deref())?;
     conv::conv2d_backward(
         &s,
         x.data(),
@@ -66,5 +59,29 @@ pub fn backward(
         d_w.data_mut(),
         d_b.map(|t| t.data_mut()),
     );
+    Ok(())
+}
+
+/// Checks a convolution's gradient buffers against its geometry (output, weight, input and bias
+/// gradients; the last two when given). Shared by [`super::depthwise`].
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn check_grads(
+    op: &'static str,
+    s: &ConvShape,
+    x: &Tensor,
+    w: &Tensor,
+    d_y: &Tensor,
+    d_x: Option<&GradOut<&mut Tensor>>,
+    d_w: &Tensor,
+    d_b: Option<&Tensor>,
+) -> Result<()> {
+    expect(op, "output gradient", d_y, &[s.n, s.m, s.oh, s.ow])?;
+    expect(op, "weight gradient", d_w, w.shape())?;
+    if let Some(d) = d_x {
+        expect(op, "input gradient", d.get(), x.shape())?;
+    }
+    if let Some(d) = d_b {
+        expect(op, "bias gradient", d, &[s.m])?;
+    }
     Ok(())
 }

@@ -49,14 +49,7 @@ pub fn backward(
     d_b: Option<&mut Tensor>,
 ) -> Result<()> {
     let s = shape(x, w, None, stride, pad)?;
-    expect(OP, "output gradient", d_y, &[s.n, s.c, s.oh, s.ow])?;
-    expect(OP, "weight gradient", d_w, w.shape())?;
-    if let Some(d) = d_x.as_ref() {
-        expect(OP, "input gradient", d.get(), x.shape())?;
-    }
-    if let Some(d) = d_b.as_deref() {
-        expect(OP, "bias gradient", d, &[s.c])?;
-    }
+    super::conv2d::check_grads(OP, &s, x, w, d_y, d_x.as_ref(), d_w, d_b.as_deref())?;
     depthwise::depthwise_backward(
         &s,
         x.data(),

@@ -19,7 +19,7 @@
 //! no content, B is black (as a photograph's frame ends). A pure function of (photograph, seed).
 
 use crate::error::{Error, Result};
-use crate::image_io::{load_image, scan_dir, GrayImage};
+use crate::image_io::GrayImage;
 use homnet_core::geometry::{homography_from_4, Homography};
 use homnet_core::Rng;
 use std::path::{Path, PathBuf};
@@ -201,22 +201,11 @@ fn changed(a: &GrayImage, k: usize, rng: &mut Rng) -> Result<(Vec<u8>, Homograph
 /// Writes one scene per photograph under `images` (a file or a directory) into `out`; returns
 /// the scene folders written.
 pub fn write_moved_pairs(images: &Path, out: &Path, seed: u64) -> Result<Vec<PathBuf>> {
-    let files = if images.is_dir() { scan_dir(images)? } else { vec![images.to_path_buf()] };
-    if files.is_empty() {
-        return Err(Error::Config(format!("{}: no images found", images.display())));
-    }
-    let (w, h) = (640, 480);
-    let mut scenes = Vec::new();
-    for (i, f) in files.iter().enumerate() {
-        let img = load_image(f)?.resized(w, h)?;
-        let stem = f.file_stem().and_then(|s| s.to_str()).unwrap_or("image");
-        let dir = out.join(format!("moved-{stem}"));
-        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-        super::tone_pairs::save_png(&dir.join("img1.png"), w, h, img.to_u8())?;
+    super::tone_pairs::write_scenes(images, out, "moved", |i, dir, img| {
         let mut rng = Rng::new(seed).split(i as u64);
         for k in 0..CHANGES.len() {
-            let (bytes, truth) = changed(&img, k, &mut rng)?;
-            super::tone_pairs::save_png(&dir.join(format!("img{}.png", k + 2)), w, h, bytes)?;
+            let (bytes, truth) = changed(img, k, &mut rng)?;
+            super::tone_pairs::save_png(&dir.join(format!("img{}.png", k + 2)), img.width, img.height, bytes)?;
             let hp = dir.join(format!("H1to{}p", k + 2));
             let t = truth.normalized_h33()?.0;
             let text = format!(
@@ -225,9 +214,8 @@ pub fn write_moved_pairs(images: &Path, out: &Path, seed: u64) -> Result<Vec<Pat
             );
             std::fs::write(&hp, text).map_err(|e| Error::io(&hp, e))?;
         }
-        scenes.push(dir);
-    }
-    Ok(scenes)
+        Ok(())
+    })
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@
 //! encoder); brightness x0.5; x1.5. Values are clamped to 0..255.
 
 use crate::error::{Error, Result};
-use crate::image_io::{load_image, scan_dir};
+use crate::image_io::{load_image, scan_dir, GrayImage};
 use homnet_core::Rng;
 use std::path::{Path, PathBuf};
 
@@ -57,9 +57,16 @@ pub fn save_png(path: &Path, w: usize, h: usize, data: Vec<u8>) -> Result<()> {
     img.save(path).map_err(|e| Error::Config(format!("{}: cannot write PNG: {e}", path.display())))
 }
 
-/// Writes one scene per photograph under `images` (a file or a directory) into `out`; returns
-/// the scene folders written.
-pub fn write_tone_pairs(images: &Path, out: &Path, seed: u64) -> Result<Vec<PathBuf>> {
+/// For each photograph under `images` (a file or a directory), in order: the photograph grey and
+/// resized to 640x480, its scene folder `out/PREFIX-NAME` made with `img1.png` written in it,
+/// then `each(index, folder, photograph)` to write the rest; returns the folders. One photograph
+/// is in memory at a time.
+pub fn write_scenes(
+    images: &Path,
+    out: &Path,
+    prefix: &str,
+    mut each: impl FnMut(usize, &Path, &GrayImage) -> Result<()>,
+) -> Result<Vec<PathBuf>> {
     let files = if images.is_dir() { scan_dir(images)? } else { vec![images.to_path_buf()] };
     if files.is_empty() {
         return Err(Error::Config(format!("{}: no images found", images.display())));
@@ -68,18 +75,28 @@ pub fn write_tone_pairs(images: &Path, out: &Path, seed: u64) -> Result<Vec<Path
     let mut scenes = Vec::new();
     for (i, f) in files.iter().enumerate() {
         let img = load_image(f)?.resized(w, h)?;
-        let base = img.to_u8();
         let stem = f.file_stem().and_then(|s| s.to_str()).unwrap_or("image");
-        let dir = out.join(format!("tone-{stem}"));
+        let dir = out.join(format!("{prefix}-{stem}"));
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-        save_png(&dir.join("img1.png"), w, h, base.clone())?;
+        save_png(&dir.join("img1.png"), w, h, img.to_u8())?;
+        each(i, &dir, &img)?;
+        scenes.push(dir);
+    }
+    Ok(scenes)
+}
+
+/// Writes one scene per photograph under `images` (a file or a directory) into `out`; returns
+/// the scene folders written.
+pub fn write_tone_pairs(images: &Path, out: &Path, seed: u64) -> Result<Vec<PathBuf>> {
+    write_scenes(images, out, "tone", |i, dir, img| {
+        let (w, h) = (img.width, img.height);
+        let base = img.to_u8();
         let mut rng = Rng::new(seed).split(i as u64);
         for k in 0..CHANGES.len() {
             save_png(&dir.join(format!("img{}.png", k + 2)), w, h, changed(&base, k, &mut rng, w, h)?)?;
             let hp = dir.join(format!("H1to{}p", k + 2));
             std::fs::write(&hp, "1 0 0\n0 1 0\n0 0 1\n").map_err(|e| Error::io(&hp, e))?;
         }
-        scenes.push(dir);
-    }
-    Ok(scenes)
+        Ok(())
+    })
 }
