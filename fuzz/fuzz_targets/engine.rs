@@ -25,7 +25,15 @@ fuzz_target!(|data: &[u8]| {
     let pools: Vec<usize> = (1..=layers).filter(|i| b(5 + i) % 2 == 1).collect();
     let input = 8 << (b(6) % 2);
     let (convs, pool_after) = (Widths::of(&convs), Widths::of(&pools));
-    let cfg = NetConfig { input, convs, pool_after, fc: 1 + b(7) % 20, outputs: 8, dropout: 0.0 };
+    let cfg = NetConfig {
+        arch: homnet_core::model::config::Arch::Plain,
+        input,
+        convs,
+        pool_after,
+        fc: 1 + b(7) % 20,
+        outputs: 8,
+        dropout: 0.0,
+    };
     if cfg.validate().is_err() {
         return;
     }
