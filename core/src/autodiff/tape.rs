@@ -602,8 +602,8 @@ impl<'p> Tape<'p> {
             Op::Depthwise { x, w, b, stride, pad } => {
                 let mut dx = self.slot_out(grads, *x)?;
                 let mut dw = match self.slot(grads, *w)? {
-                    Some(t) => Some(t),
-                    None => Some(Tensor::zeros(&self.nodes[w.0].shape)?),
+                    Some(t) => t,
+                    None => Tensor::zeros(&self.nodes[w.0].shape)?,
                 };
                 let mut db = match b {
                     Some(b) => self.slot(grads, *b)?,
@@ -616,26 +616,33 @@ impl<'p> Tape<'p> {
                     *pad,
                     g_ref,
                     Self::grad_out(&mut dx),
-                    dw.as_mut().expect("set above"),
+                    &mut dw,
                     db.as_mut(),
                 )?;
                 Self::put(grads, *x, dx.map(|(t, _)| t));
                 if self.nodes[w.0].requires_grad {
-                    Self::put(grads, *w, dw);
+                    grads[w.0] = Some(dw);
                 }
                 if let Some(b) = b {
                     Self::put(grads, *b, db);
                 }
             }
             Op::Add { a, b } => {
-                // Both addends get the output gradient; the first fresh one takes the buffer.
-                for v in [*a, *b] {
-                    if !self.nodes[v.0].requires_grad {
+                // Both addends get the output gradient: added where one is started, else a copy,
+                // except that the last fresh addend takes the buffer itself (no copy).
+                let needs = |v: Var| self.nodes[v.0].requires_grad;
+                let (a, b) = (*a, *b);
+                for (v, last) in [(a, !needs(b)), (b, true)] {
+                    if !needs(v) {
                         continue;
                     }
                     match grads[v.0].as_mut() {
-                        Some(d) => d.add_assign(g_ref)?,
-                        None => grads[v.0] = Some(g_ref.clone()),
+                        Some(d) => d.add_assign(&g)?,
+                        None if last => {
+                            grads[v.0] = Some(core::mem::replace(&mut g, Tensor::zeros(&[])?));
+                            break;
+                        }
+                        None => grads[v.0] = Some(g.clone()),
                     }
                 }
             }
