@@ -2,7 +2,8 @@
 # The C example (main.c) against homnet's static library, twice: on the host (gcc) and as
 # bare-metal firmware for a Cortex-M7 (Debian's gcc-arm-none-eabi) under QEMU mps2-an500.
 # The two outputs must agree bit for bit. Then f32_host.c (the f32 engine from C, host only)
-# against homnet-core's f32 engine. Prints the firmware's flash and RAM use.
+# against homnet-core's f32 engine, and align_host.c (the default estimator for two photographs,
+# host only) against homnet-train's Aligner. Prints the firmware's flash and RAM use.
 #
 #   ffi/c-firmware/run.sh
 #
@@ -48,6 +49,17 @@ if ! diff "$out/f32_host.txt" "$out/f32_reference.txt"; then
 fi
 cat "$out/f32_host.txt"
 echo "c-firmware: f32 from C equals homnet-core's f32 engine bit for bit ($(grep -c '^pair' "$out/f32_host.txt") estimates, 1 to 3 stages)"
+# The default estimator for two photographs from C (host only: it reads the bundled f32 models
+# from disk) against homnet-train's Aligner on the same two files, bit for bit.
+gcc "${warn[@]}" -I "$root/ffi/include" "$here/align_host.c" "$root/target/release/libhomnet_ffi.a" -lpthread -ldl -lm -o "$out/align_host"
+cargo run --release --quiet -p homnet-ffi --example align_reference -- "$root" "$out" > "$out/align_reference.txt"
+"$out/align_host" "$root" "$out/a.pgm" "$out/b.pgm" > "$out/align_host.txt"
+if ! diff "$out/align_host.txt" "$out/align_reference.txt"; then
+    echo "c-firmware: the C program's default estimate differs from homnet-train's Aligner (< C, > Rust)" >&2
+    exit 1
+fi
+cat "$out/align_host.txt"
+echo "c-firmware: the default estimator from C equals homnet-train's Aligner bit for bit"
 read -r text data bss _ < <(arm-none-eabi-size "$out/board.elf" | tail -1)
 echo "c-firmware: host and Cortex-M7 agree bit for bit ($(grep -c '^pair' "$out/host.txt") estimates)"
 echo "c-firmware: flash $((text + data)) bytes, static RAM $((data + bss)) bytes (profile: 2 MB flash, 1 MB RAM)"

@@ -15,6 +15,11 @@
 // Most stages of one cascade.
 #define HOMNET_MAX_STAGES 8
 
+#if defined(HOMNET_ALIGNER)
+// Bytes of the message buffers in [`homnet_alignment`] (NUL included).
+#define HOMNET_MESSAGE_BYTES 256
+#endif
+
 // What a call did: `HOMNET_STATUS_OK`, or why not.
 enum homnet_status {
   // Done.
@@ -48,7 +53,41 @@ enum homnet_status {
   HOMNET_STATUS_INTERNAL = 12,
   // The memory for an f32 model is smaller than `homnet_f32_storage_bytes` says.
   HOMNET_STATUS_STORAGE_TOO_SMALL = 13,
+  // The default estimator's model files are missing, unreadable or not homnet models (the
+  // call's message names the file).
+  HOMNET_STATUS_MODEL_FILE = 14,
+  // The default estimator found no estimate at all for the pair (the alignment's reason
+  // says why).
+  HOMNET_STATUS_NO_ESTIMATE = 15,
 };
+
+#if defined(HOMNET_ALIGNER)
+// Which way the default estimator made its estimate.
+enum homnet_route {
+#if defined(HOMNET_ALIGNER)
+  // Feature matches and RANSAC alone.
+  HOMNET_ROUTE_FEATURES = 0,
+#endif
+#if defined(HOMNET_ALIGNER)
+  // Feature matches and RANSAC, refined by the network at full resolution.
+  HOMNET_ROUTE_FEATURES_REFINED = 1,
+#endif
+#if defined(HOMNET_ALIGNER)
+  // The network cascade on the whole images.
+  HOMNET_ROUTE_CASCADE = 2,
+#endif
+#if defined(HOMNET_ALIGNER)
+  // The network cascade, refined by the network.
+  HOMNET_ROUTE_CASCADE_REFINED = 3,
+#endif
+};
+#endif
+
+#if defined(HOMNET_ALIGNER)
+// The default estimator's models and settings: made by [`homnet_aligner_new`], released by
+// [`homnet_aligner_free`]. Its contents are private.
+struct homnet_aligner;
+#endif
 
 // A loaded model: fill it with `homnet_model_load`; the caller owns its memory (a local, a
 // static, a struct member). Its contents are private.
@@ -65,6 +104,45 @@ struct homnet_estimate {
   // The homography mapping A's pixels to B's, row-major, h33 = 1, in input pixels.
   double a_to_b[9];
 };
+
+#if defined(HOMNET_ALIGNER)
+// An 8-bit grey image in the caller's memory: `height` rows of `width` bytes, rows `stride`
+// bytes apart (`stride >= width`).
+struct homnet_image {
+  // The first row's first pixel.
+  const uint8_t *pixels;
+  // Pixels per row.
+  size_t width;
+  // Rows.
+  size_t height;
+  // Bytes from one row's start to the next's.
+  size_t stride;
+};
+#endif
+
+#if defined(HOMNET_ALIGNER)
+// What the default estimator says about a pair.
+struct homnet_alignment {
+  // The homography mapping A's pixels to B's, row-major, h33 = 1, in full-resolution pixels.
+  double a_to_b[9];
+  // 1 when the estimate can be trusted, 0 when not (`reason` says why).
+  int32_t trusted;
+  // How the estimate was made.
+  enum homnet_route route;
+  // Normalised cross-correlation of gradient magnitudes of A warped by the estimate and B,
+  // -1..1: the score the estimate was chosen by.
+  double correlation;
+  // Share of B that A covers under the estimate, 0..1.
+  double overlap;
+  // Feature matches that passed the ratio test in the classical start (0: it found none).
+  uint32_t matches;
+  // RANSAC's inliers among them.
+  uint32_t inliers;
+  // Why the estimate is or is not trusted, NUL-terminated (cut at a character boundary to
+  // fit); on a failed call, what went wrong.
+  char reason[HOMNET_MESSAGE_BYTES];
+};
+#endif
 
 #ifdef __cplusplus
 extern "C" {
@@ -162,6 +240,55 @@ enum homnet_status homnet_estimate(const struct homnet_model *const *stages,
 // The status's name as a NUL-terminated string ("HOMNET_STATUS_OK", ...); "unknown" for a
 // value that is not a status.
 const char *homnet_status_name(enum homnet_status status);
+
+#if defined(HOMNET_ALIGNER)
+// Makes the default estimator from the bundled model files of the homnet checkout (or a copy
+// of its `models/` directory) at `home`, a NUL-terminated UTF-8 path; with `home` NULL, from
+// `HOMNET_HOME` or else the current directory or the nearest parent holding them (as the
+// `homnet` program finds them). On success `*out` is the handle; on failure `*out` is NULL and
+// `message` (when not NULL) holds `message_len` bytes at most of why, NUL-terminated.
+//
+// Statuses: `NULL_POINTER` (`out` is NULL), `MODEL_FILE` (a file is missing, unreadable or
+// not a homnet model, or `home` is not UTF-8; the message names the file).
+//
+// # Safety
+// `home` is NULL or a NUL-terminated string; `out` points to a writable pointer; `message` is
+// NULL or points to `message_len` writable bytes.
+enum homnet_status homnet_aligner_new(const char *home,
+                                      struct homnet_aligner **out,
+                                      char *message,
+                                      size_t message_len);
+#endif
+
+#if defined(HOMNET_ALIGNER)
+// Releases a handle made by [`homnet_aligner_new`] (NULL: nothing happens). The handle must
+// not be used after.
+//
+// # Safety
+// `aligner` is NULL or a handle from `homnet_aligner_new` not yet released, which no other
+// call is using.
+void homnet_aligner_free(struct homnet_aligner *aligner);
+#endif
+
+#if defined(HOMNET_ALIGNER)
+// Estimates the homography from image A to image B (two photographs of a scene, any sizes,
+// at full resolution) into `out`, with the verdict on whether it can be trusted. On failure
+// `out->reason` says why and the rest of `out` is zero.
+//
+// Statuses: `NULL_POINTER` (`aligner`, `a`, `b` or `out` is NULL; nothing is written when `out`
+// is), `IMAGE` (NULL pixels, a stride below the width, a side of 0 or below the
+// estimator's 32 px), `NO_ESTIMATE` (no route found an estimate at all: no matching features
+// and no usable network estimate).
+//
+// # Safety
+// `aligner` is a live handle from `homnet_aligner_new`; `a` and `b` point to `homnet_image`s
+// whose pixels are `(height - 1) * stride + width` readable bytes; `out` points to a writable
+// `homnet_alignment`.
+enum homnet_status homnet_align(const struct homnet_aligner *aligner,
+                                const struct homnet_image *a,
+                                const struct homnet_image *b,
+                                struct homnet_alignment *out);
+#endif
 
 #ifdef __cplusplus
 }  // extern "C"

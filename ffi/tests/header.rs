@@ -11,9 +11,13 @@ fn the_committed_header_is_current() {
         .generate()
         .expect("cbindgen reads ffi/src/lib.rs")
         .write(&mut made);
-    let committed = std::fs::read(dir.join("include/homnet.h")).unwrap();
+    let path = dir.join("include/homnet.h");
+    if std::env::var_os("HOMNET_WRITE_HEADER").is_some() {
+        std::fs::write(&path, &made).unwrap();
+    }
+    let committed = std::fs::read(&path).unwrap();
     assert!(
         made == committed,
-        "ffi/include/homnet.h is stale: regenerate it with\n  cbindgen --config ffi/cbindgen.toml --crate homnet-ffi --output ffi/include/homnet.h ffi"
+        "ffi/include/homnet.h is stale: regenerate it with\n  HOMNET_WRITE_HEADER=1 cargo test -p homnet-ffi --test header\n(or cbindgen --config ffi/cbindgen.toml --crate homnet-ffi --output ffi/include/homnet.h ffi)"
     );
 }

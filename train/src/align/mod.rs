@@ -135,6 +135,30 @@ impl Aligner {
         Ok(Aligner::new(refiner, Some(Cascade::load(&stages)?)))
     }
 
+    /// The bundled estimator read from the homnet checkout (or copy of its `models/`) at `home`,
+    /// whatever `HOMNET_HOME` and the current directory say: for programs that ship the model
+    /// files beside themselves (the C ABI's `homnet_aligner_new`). The error names the missing
+    /// file.
+    pub fn bundled_at(home: &Path) -> Result<Aligner> {
+        let at = |rel: &str| -> Result<std::path::PathBuf> {
+            let p = home.join(rel);
+            if p.is_file() {
+                Ok(p)
+            } else {
+                Err(Error::Config(format!("{} is not there: {rel} of a homnet checkout is needed", p.display())))
+            }
+        };
+        let refiner = crate::predict::load_model(&at(BUNDLED_REFINER)?)?;
+        let mut stages = vec![at(crate::bundled::MODEL)?];
+        for rel in [crate::bundled::STAGE2, crate::bundled::STAGE3] {
+            match at(rel) {
+                Ok(p) => stages.push(p),
+                Err(_) => break,
+            }
+        }
+        Ok(Aligner::new(refiner, Some(Cascade::load(&stages)?)))
+    }
+
     /// An estimator with the given refiner and network start, default settings.
     pub fn new(refiner: Model, coarse: Option<Cascade>) -> Aligner {
         Aligner { refiner, coarse, features: FeatureParams::default(), scales: vec![0.5, 1.0] }
