@@ -34,6 +34,10 @@ pub fn quantize_file(
     let bytes = crate::limits::read_limited(model, crate::limits::MAX_WEIGHTS_BYTES)?;
     let bad = |detail: String| Error::Dataset { path: model.into(), detail };
     let file = SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
+    let config = homnet_core::model::config::parse_net_config(file.meta("config").unwrap_or(""));
+    if config.is_ok_and(|c| c.arch == homnet_core::model::config::Arch::Mobile) {
+        return Err(bad("quantize does not take the mobile network yet (it has no int8 engine)".into()));
+    }
     let fm = F32Model::from_weights_file(&file).map_err(|e| bad(e.to_string()))?;
     if pairs == 0 {
         return Err(Error::Config("--calib-pairs must be at least 1".into()));

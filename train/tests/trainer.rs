@@ -54,7 +54,7 @@ fn weights_of(t: &Trainer) -> Vec<(String, Vec<u32>)> {
 /// depthwise ones too), writes its architecture into the weights' config, and the forward
 /// engines refuse it with a reason instead of running it as a plain network.
 #[test]
-fn a_mobile_network_trains_resumes_and_is_refused_by_the_engines() {
+fn a_mobile_network_trains_resumes_runs_on_its_engine_and_is_refused_by_quantize() {
     use homnet_core::model::config::Arch;
     let mobile = || TrainConfig {
         net: NetConfig {
@@ -89,8 +89,24 @@ fn a_mobile_network_trains_resumes_and_is_refused_by_the_engines() {
     assert!(file.metadata["config"].contains("\"arch\":\"mobile\""), "{}", file.metadata["config"]);
     assert_eq!(checkpoint::parse_config(Path::new("x"), &file.metadata["config"]).unwrap(), mobile().net);
     assert!(file.tensors.contains_key("dwbn2.running_var"));
-    let e = homnet_train::predict::load_model(&weights).err().expect("an engine ran a mobile network").to_string();
-    assert!(e.contains("mobile architecture has no forward engine"), "{e}");
+    // The mobile f32 engine runs the file: finite offsets for a batch of two pairs.
+    let model = homnet_train::predict::load_model(&weights).unwrap();
+    assert!(matches!(model.engine, homnet_train::predict::Engine::Mobile(_)));
+    let x = homnet_core::Tensor::new(
+        &[2, 2, 32, 32],
+        (0..2 * 2 * 32 * 32).map(|i| ((i % 37) as f32 / 37.0) - 0.5).collect(),
+    )
+    .unwrap();
+    let offsets = model.predict(x).unwrap();
+    assert_eq!(offsets.len(), 2);
+    assert!(offsets.iter().flatten().all(|v| v.is_finite()), "{offsets:?}");
+    // quantize does not take it yet, and says so.
+    let q = tempfile::tempdir().unwrap();
+    let e = homnet_train::quantize::quantize_file(&weights, &[], 1, 0, &[], &q.path().join("q.safetensors"))
+        .err()
+        .expect("quantize took a mobile network")
+        .to_string();
+    assert!(e.contains("mobile"), "{e}");
     let bytes = std::fs::read(&weights).unwrap();
     let e = homnet_core::infer::f32::F32Layers::storage_floats_for(&bytes).err().expect("the in-place loader took it");
     assert!(format!("{e}").contains("mobile architecture"), "{e}");
@@ -255,7 +271,7 @@ fn eval_scores_a_model_with_the_papers_protocol() {
             m.fc2.weights.fill(0.0);
             m.fc2.bias.copy_from_slice(&b);
         }
-        homnet_train::predict::Engine::Int8(_) => unreachable!("an f32 weights file"),
+        _ => panic!("an f32 weights file of the plain network"),
     }
     let constant = eval::network(&mut model, &ds, 0, &|_| {}).unwrap();
     let scaled: [f32; 8] = std::array::from_fn(|k| 2.0 * b[k]);

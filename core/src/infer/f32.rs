@@ -86,7 +86,7 @@ impl F32Model {
         if config.arch != crate::model::config::Arch::Plain {
             return Err(crate::Error::InvalidArgument {
                 op: "F32Model::from_tensors",
-                detail: "the mobile architecture has no forward engine yet (the training graph runs it)".into(),
+                detail: "a mobile network runs on infer::mobile, not this engine".into(),
             });
         }
         let mut convs = Vec::new();

@@ -170,7 +170,7 @@ pub(crate) fn open_in_place<'a>(
     if config.arch != crate::model::config::Arch::Plain {
         return Err(LoadError {
             kind: LoadErrorKind::Config,
-            detail: "the mobile architecture has no forward engine yet (the training graph runs it)",
+            detail: "the mobile architecture has no int8 engine yet (its f32 engine is infer::mobile)",
             name: key("config"),
         });
     }

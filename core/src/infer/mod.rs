@@ -12,6 +12,7 @@ pub mod f32;
 pub mod fold;
 pub mod int8;
 pub mod load;
+pub mod mobile;
 pub mod plan;
 pub mod trace;
 

@@ -10,6 +10,7 @@ use crate::error::{Error, Result};
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::f32::F32Model;
 use homnet_core::infer::int8::Int8Model;
+use homnet_core::infer::mobile::{MobileF32Model, MobilePlan};
 use homnet_core::infer::{Kernels, Plan, Precision};
 use homnet_core::model::heads::{decode_classification, regression_offset, Bins, Decoded};
 use homnet_core::model::NetConfig;
@@ -51,6 +52,8 @@ pub enum Engine {
     F32(Box<F32Model>),
     /// The int8 engine on an int8 file.
     Int8(Box<Int8File>),
+    /// The mobile network's f32 engine (`homnet_core::infer::mobile`; BatchNorm folded at load).
+    Mobile(Box<MobileF32Model>),
 }
 
 /// A trained network read from a weights file (f32 `homnet-weights/2`, a `homnet-checkpoint/2`,
@@ -151,7 +154,7 @@ pub fn load_model(path: &Path) -> Result<Model> {
         } else {
             head_meta(path, &|k| file.metadata.get(k).cloned())?
         };
-        let f32_model = F32Model::from_tensors(cfg, &mut |name, shape| {
+        let mut tensor = |name: &str, shape: &[usize]| {
             let t = file.tensors.get(name).ok_or_else(|| homnet_core::Error::InvalidArgument {
                 op: "F32Model",
                 detail: format!("tensor '{name}' is missing"),
@@ -169,9 +172,13 @@ pub fn load_model(path: &Path) -> Result<Model> {
                 });
             }
             Ok(t.data().to_vec())
-        })
-        .map_err(|e| bad(e.to_string()))?;
-        Model { config: cfg, engine: Engine::F32(Box::new(f32_model)), bins, rho, target_scale, path: path.into() }
+        };
+        let engine = if cfg.arch == homnet_core::model::config::Arch::Mobile {
+            Engine::Mobile(Box::new(MobileF32Model::from_tensors(cfg, &mut tensor).map_err(|e| bad(e.to_string()))?))
+        } else {
+            Engine::F32(Box::new(F32Model::from_tensors(cfg, &mut tensor).map_err(|e| bad(e.to_string()))?))
+        };
+        Model { config: cfg, engine, bins, rho, target_scale, path: path.into() }
     };
     let want = model.bins.map_or(8, |b| 8 * b.count);
     if model.config.outputs != want {
@@ -217,22 +224,35 @@ impl Model {
         let samples = x.shape()[0].max(1);
         let workers = (rayon::current_num_threads() / samples).max(1);
         let precision = if self.is_int8() { Precision::Int8 } else { Precision::F32 };
-        let plan = Plan::for_workers(&self.config, precision, workers)?;
+        // The plain network's plan, or the mobile network's.
+        let (plan, mobile_plan) = match &self.engine {
+            Engine::Mobile(_) => (None, Some(MobilePlan::new(&self.config)?)),
+            _ => (Some(Plan::for_workers(&self.config, precision, workers)?), None),
+        };
+        let arena_bytes = match (&plan, &mobile_plan) {
+            (Some(p), _) => p.arena_bytes,
+            (None, Some(p)) => p.arena_bytes,
+            (None, None) => 0,
+        };
         let (per, outs) = (x.data().len() / samples, self.config.outputs);
         let rows: Vec<Result<Vec<f32>>> = x
             .data()
             .par_chunks(per)
             .map_init(
-                || vec![0u8; plan.arena_bytes],
+                || vec![0u8; arena_bytes],
                 |arena, sample| {
                     let mut out = vec![0.0f32; outs];
-                    match &self.engine {
-                        Engine::F32(m) => {
-                            homnet_core::infer::f32::forward(m, &plan, sample, arena, &mut out, None, Kernels::Fast)?
+                    match (&self.engine, &plan, &mobile_plan) {
+                        (Engine::F32(m), Some(plan), _) => {
+                            homnet_core::infer::f32::forward(m, plan, sample, arena, &mut out, None, Kernels::Fast)?
                         }
-                        Engine::Int8(q) => {
-                            homnet_core::infer::int8::forward(q.model(), &plan, sample, arena, &mut out, Kernels::Fast)?
+                        (Engine::Int8(q), Some(plan), _) => {
+                            homnet_core::infer::int8::forward(q.model(), plan, sample, arena, &mut out, Kernels::Fast)?
                         }
+                        (Engine::Mobile(m), _, Some(plan)) => {
+                            homnet_core::infer::mobile::forward(m, plan, sample, arena, &mut out, Kernels::Fast)?
+                        }
+                        _ => return Err(Error::Config("the model's engine and its plan disagree".into())),
                     }
                     Ok(out)
                 },

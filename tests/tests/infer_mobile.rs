@@ -1,0 +1,180 @@
+//! The mobile network's f32 engine: it equals the training graph's eval-mode forward, its fast
+//! and reference kernels give the same bits, its plan keeps every live tensor apart (a residual
+//! layer's input through its add included), and it refuses what it cannot run.
+
+use homnet_core::autodiff::{ParamStore, Tape};
+use homnet_core::format::safetensors::SafeTensors;
+use homnet_core::infer::mobile::{forward, forward_traced, MobileF32Model, MobilePlan};
+use homnet_core::infer::Kernels;
+use homnet_core::model::config::{Arch, Widths};
+use homnet_core::model::{HomographyNet, NetConfig};
+use homnet_core::{Rng, Tensor};
+use std::collections::BTreeMap;
+
+/// A small mobile network: stem 8 at stride 2, a residual layer, stride 2 to 16 channels, two
+/// residual layers; 8 channels exercise the padded pointwise path, 16 the padded stem columns.
+fn small() -> NetConfig {
+    NetConfig {
+        arch: Arch::Mobile,
+        input: 32,
+        convs: Widths::of(&[8, 8, 16, 16, 16]),
+        pool_after: Widths::of(&[1, 3]),
+        fc: 24,
+        outputs: 8,
+        dropout: 0.0,
+    }
+}
+
+/// A random network with BatchNorm parameters and statistics away from the identity, and its
+/// weights file bytes.
+fn random_model(cfg: &NetConfig, seed: u64) -> (HomographyNet, ParamStore, Vec<u8>) {
+    let mut store = ParamStore::new();
+    let mut rng = Rng::new(seed);
+    let mut net = HomographyNet::new(*cfg, &mut store, &mut rng).unwrap();
+    let ids: Vec<_> = store.iter().map(|(id, name, _)| (id, name.to_string())).collect();
+    for (id, name) in ids {
+        if name.contains("bn") || name.ends_with(".bias") {
+            for v in store.get_mut(id).data_mut() {
+                *v = if name.ends_with("weight") { 0.5 + rng.uniform() } else { rng.range(-0.3, 0.3) };
+            }
+        }
+    }
+    for (_, bn) in net.batch_norms_mut() {
+        for (m, v) in bn.running.mean.iter_mut().zip(bn.running.var.iter_mut()) {
+            *m = rng.range(-0.5, 0.5);
+            *v = 0.3 + rng.uniform() * 2.0;
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("w.safetensors");
+    let mut meta = BTreeMap::new();
+    meta.insert("format".to_string(), homnet_core::format::WEIGHTS.to_string());
+    meta.insert("config".to_string(), homnet_train::checkpoint::config_json(cfg));
+    homnet_train::checkpoint::write_tensors(&path, &homnet_train::checkpoint::model_tensors(&net, &store), &meta)
+        .unwrap();
+    (net, store, std::fs::read(&path).unwrap())
+}
+
+fn input(cfg: &NetConfig, seed: u64) -> Vec<f32> {
+    let p = cfg.input;
+    let mut rng = Rng::new(seed);
+    let (fx, fy, dx) = (rng.range(0.1, 0.6), rng.range(0.1, 0.6), rng.range(-3.0, 3.0));
+    (0..2 * p * p)
+        .map(|i| {
+            let (c, y, x) = (i / (p * p), (i / p) % p, i % p);
+            (((x as f32 + c as f32 * dx) * fx).sin() * (y as f32 * fy).cos() * 0.9).clamp(-1.0, 1.0)
+        })
+        .collect()
+}
+
+fn graph_forward(net: &mut HomographyNet, store: &ParamStore, x: &[f32]) -> Vec<f32> {
+    let p = net.config.input;
+    let mut tape = Tape::new(store);
+    let xv = tape.input(Tensor::new(&[1, 2, p, p], x.to_vec()).unwrap()).unwrap();
+    let y = net.forward(&mut tape, xv, false, &Rng::new(0)).unwrap();
+    tape.value(y).unwrap().data().to_vec()
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn the_mobile_engine_equals_the_training_graph_in_eval_mode() {
+    for cfg in [small(), NetConfig::mobile()] {
+        let (mut net, store, bytes) = random_model(&cfg, 11);
+        let m = MobileF32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+        let plan = MobilePlan::new(&cfg).unwrap();
+        // Start unaligned and dirty: the pass aligns and overwrites what it reads.
+        let mut arena = vec![0xAAu8; plan.arena_bytes + 3];
+        for seed in 0..2 {
+            let x = input(&cfg, seed);
+            let want = graph_forward(&mut net, &store, &x);
+            let mut got = vec![f32::NAN; cfg.outputs];
+            forward(&m, &plan, &x, &mut arena[3..], &mut got, Kernels::Reference).unwrap();
+            let mut fast = vec![f32::NAN; cfg.outputs];
+            forward(&m, &plan, &x, &mut arena[1..], &mut fast, Kernels::Fast).unwrap();
+            assert_eq!(bits(&fast), bits(&got), "fast and reference kernels");
+            let scale = want.iter().fold(0.0f32, |a, b| a.max(b.abs())).max(1e-3);
+            for (g, w) in got.iter().zip(&want) {
+                assert!((g - w).abs() <= 1e-5 * scale.max(1.0), "{g} vs {w} (scale {scale}, {cfg:?})");
+            }
+        }
+    }
+}
+
+#[test]
+fn every_layer_is_shown_to_the_tap_in_order() {
+    let cfg = small();
+    let (_, _, bytes) = random_model(&cfg, 2);
+    let m = MobileF32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+    let plan = MobilePlan::new(&cfg).unwrap();
+    let mut arena = vec![0u8; plan.arena_bytes];
+    let mut seen = Vec::new();
+    let mut out = vec![0.0; 8];
+    forward_traced(&m, &plan, &input(&cfg, 0), &mut arena, &mut out, Kernels::Fast, &mut |name, shape, v| {
+        assert_eq!(v.len(), shape.iter().product::<usize>(), "{name}");
+        seen.push((name.to_string(), shape));
+    })
+    .unwrap();
+    let names: Vec<&str> = seen.iter().map(|s| s.0.as_str()).collect();
+    assert_eq!(names, ["out1", "dw2", "out2", "dw3", "out3", "dw4", "out4", "dw5", "out5", "fc1", "fc2"]);
+    assert_eq!(seen[0].1, [16, 16, 8]);
+    assert_eq!(seen[4].1, [8, 8, 16]);
+}
+
+#[test]
+fn the_plan_keeps_live_tensors_apart_and_residual_inputs_alive() {
+    for cfg in [small(), NetConfig::mobile()] {
+        let plan = MobilePlan::new(&cfg).unwrap();
+        assert!(plan.live_regions_are_disjoint(), "{:?}", plan.regions);
+        for (i, l) in cfg.mobile_layers().enumerate() {
+            if !l.residual {
+                continue;
+            }
+            // The layer's input (the previous layer's output) is live until this layer's
+            // output is written, so the first fit cannot have put the output on it.
+            let input = plan.region(&format!("out{i}")).unwrap();
+            let output = plan.region(&format!("out{}", i + 1)).unwrap();
+            assert!(input.last_layer >= output.first_layer, "{input:?} {output:?}");
+            assert!(input.offset + input.bytes <= output.offset || output.offset + output.bytes <= input.offset);
+        }
+        // A plan with the residual liveness dropped is caught by the check.
+        let mut broken = plan.clone();
+        let n = broken.regions.len();
+        for r in broken.regions[..n - 1].iter_mut() {
+            r.offset = 0;
+        }
+        assert!(!broken.live_regions_are_disjoint());
+    }
+    // The mobile preset's f32 arena, and the int8 sizing of the same plan.
+    let m = MobilePlan::new(&NetConfig::mobile()).unwrap();
+    let m8 = MobilePlan::with_element_bytes(&NetConfig::mobile(), 1).unwrap();
+    assert!(m8.arena_bytes < m.arena_bytes);
+}
+
+#[test]
+fn the_mobile_engine_refuses_what_it_cannot_run() {
+    let cfg = small();
+    let (_, _, bytes) = random_model(&cfg, 4);
+    let file = SafeTensors::parse(&bytes).unwrap();
+    let m = MobileF32Model::from_weights_file(&file).unwrap();
+    let plan = MobilePlan::new(&cfg).unwrap();
+    let mut out = vec![0.0; 8];
+    let x = input(&cfg, 0);
+    let mut small_arena = vec![0u8; plan.arena_bytes - 1];
+    assert!(forward(&m, &plan, &x, &mut small_arena, &mut out, Kernels::Fast)
+        .unwrap_err()
+        .to_string()
+        .contains("arena"));
+    let mut arena = vec![0u8; plan.arena_bytes];
+    let mut nan = x.clone();
+    nan[7] = f32::NAN;
+    assert!(forward(&m, &plan, &nan, &mut arena, &mut out, Kernels::Fast).is_err());
+    assert!(forward(&m, &plan, &x[1..], &mut arena, &mut out, Kernels::Fast).is_err());
+    let other = MobilePlan::new(&NetConfig { fc: 16, ..cfg }).unwrap();
+    assert!(forward(&m, &other, &x, &mut arena, &mut out, Kernels::Fast).is_err());
+    // The plain network is not a mobile one, and the other way round.
+    assert!(MobilePlan::new(&NetConfig::compact()).is_err());
+    assert!(homnet_core::infer::f32::F32Model::from_weights_file(&file).is_err());
+}
