@@ -71,6 +71,9 @@ pub struct ClassicalFit {
     pub matches: usize,
     /// RANSAC's inliers among them.
     pub inliers: usize,
+    /// RMS distance in B's pixels from the inliers' points in B to their points in A mapped by
+    /// the fit.
+    pub rms: f64,
 }
 
 /// Why the classical route gave nothing.
@@ -213,7 +216,9 @@ pub fn classical_fits(a: &Gray8, b: &Gray8, p: &FeatureParams) -> Result<Vec<Cla
         .into_iter()
         .filter(|(_, src, _)| src.len() >= 4)
         .filter_map(|(name, src, dst)| match fit(&src, &dst, &ransac) {
-            Ok((h, inliers)) => Some(ClassicalFit { a_to_b: h, detectors: name, matches: src.len(), inliers }),
+            Ok((h, inliers, rms)) => {
+                Some(ClassicalFit { a_to_b: h, detectors: name, matches: src.len(), inliers, rms })
+            }
             Err(e) => {
                 last_failure = Some(e);
                 None
@@ -227,11 +232,20 @@ pub fn classical_fits(a: &Gray8, b: &Gray8, p: &FeatureParams) -> Result<Vec<Cla
 }
 
 /// RANSAC, then a least-squares polish in B's pixels (Levenberg-Marquardt) on its inliers (when
-/// there are 8 or more): the homography and the inlier count.
-fn fit(src: &[[f64; 2]], dst: &[[f64; 2]], ransac: &RansacParams) -> Result<(Homography, usize), ClassicalFailure> {
+/// there are 8 or more): the homography, the inlier count and the inliers' RMS distance to it.
+fn fit(
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    ransac: &RansacParams,
+) -> Result<(Homography, usize, f64), ClassicalFailure> {
     let fit = find_homography_ransac(src, dst, ransac).map_err(|e| ClassicalFailure::Ransac(e.to_string()))?;
     let (s_in, d_in): (Vec<[f64; 2]>, Vec<[f64; 2]>) =
         src.iter().zip(dst).zip(&fit.inliers).filter(|(_, &k)| k).map(|((s, d), _)| (*s, *d)).unzip();
     let h = if s_in.len() >= 8 { find_homography_least_squares(&s_in, &d_in, 20).unwrap_or(fit.h) } else { fit.h };
-    Ok((h, s_in.len()))
+    let mut sum = 0.0;
+    for (s, d) in s_in.iter().zip(&d_in) {
+        // A point the fit sends to infinity counts as far off (RANSAC kept it, so it is rare).
+        sum += h.apply(*s).map_or(ransac.threshold.powi(2), |p| (p[0] - d[0]).powi(2) + (p[1] - d[1]).powi(2));
+    }
+    Ok((h, s_in.len(), (sum / s_in.len().max(1) as f64).sqrt()))
 }

@@ -110,6 +110,12 @@ pub const MIN_SIDE: usize = 32;
 pub const MIN_INLIERS: usize = 15;
 /// Gradient correlation below which no estimate is trusted.
 pub const MIN_SCORE: f64 = 0.25;
+/// The refined classical estimate is preferred when the feature inliers' RMS residual exceeds
+/// this multiple of the refinement tiles' (`Aligner::prefer_refined`; on the development sets
+/// 1.1 to 1.3 gave the same choices: docs/real-pairs.md).
+pub const RMS_RATIO: f64 = 1.25;
+/// ... and the refined warp's gradient correlation is at most this much below the unrefined one's.
+pub const SCORE_SLACK: f64 = 0.02;
 /// Share of B that A must cover under the estimate to be trusted.
 pub const MIN_OVERLAP: f64 = 0.1;
 
@@ -272,6 +278,7 @@ impl Aligner {
                     ))
                 },
             )?;
+        let best = prefer_refined(best, &candidates, classical_fit.as_ref(), &refined_by, &mut notes);
         let refinements = refined_by.into_iter().find(|(r, _)| *r == best.route).map(|(_, p)| p).unwrap_or_default();
         let (trusted, reason) = verdict(&best, flat, classical_fit.as_ref(), &refinements);
         Ok(Alignment {
@@ -312,6 +319,38 @@ impl Aligner {
                 None
             }
         }
+    }
+}
+
+/// The refined classical estimate in place of the unrefined one when the feature matches'
+/// localisation is the poorer: their inliers' RMS residual above [`RMS_RATIO`] times the
+/// refinement tiles' (blur and noise move blob and corner centres; the network, trained on
+/// such pairs, is less hurt), and the refined warp's score within [`SCORE_SLACK`] of the
+/// unrefined one's (the gradient score cannot tell sub-pixel differences apart when one image
+/// is blurred). Any other best candidate is kept.
+fn prefer_refined(
+    best: Candidate,
+    candidates: &[Candidate],
+    classical: Option<&ClassicalFit>,
+    refined_by: &[(Route, Vec<Refined>)],
+    notes: &mut Vec<String>,
+) -> Candidate {
+    if best.route != Route::Classical {
+        return best;
+    }
+    let refined = candidates.iter().find(|c| c.route == Route::ClassicalRefined);
+    let pass = refined_by.iter().find(|(r, _)| *r == Route::ClassicalRefined).and_then(|(_, p)| p.last());
+    match (refined, pass, classical) {
+        (Some(r), Some(pass), Some(fit))
+            if fit.rms > RMS_RATIO * pass.rms && r.score.correlation >= best.score.correlation - SCORE_SLACK =>
+        {
+            notes.push(format!(
+                "features+refine chosen over features (gradient correlation {:.4} vs {:.4}): the feature inliers' RMS residual {:.2} px is above {RMS_RATIO} x the refinement tiles' {:.2} px",
+                r.score.correlation, best.score.correlation, fit.rms, pass.rms
+            ));
+            r.clone()
+        }
+        _ => best,
     }
 }
 
@@ -371,4 +410,54 @@ fn verdict(
 pub fn to_gray8(img: &GrayImage) -> Gray8 {
     let data = img.data.iter().map(|&v| crate::image_io::to_u8(v)).collect();
     Gray8::new(img.width, img.height, data).expect("a GrayImage holds width x height pixels")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn candidate(route: Route, shift: f64, correlation: f64) -> Candidate {
+        Candidate {
+            route,
+            a_to_b: Homography([1.0, 0.0, shift, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+            score: score::Match { correlation, overlap: 0.9 },
+        }
+    }
+
+    fn choose(fit_rms: f64, tile_rms: f64, classical: f64, refined: f64) -> (Route, Vec<String>) {
+        let c = candidate(Route::Classical, 0.0, classical);
+        let r = candidate(Route::ClassicalRefined, 0.5, refined);
+        let fit = ClassicalFit { a_to_b: c.a_to_b, detectors: "dog", matches: 300, inliers: 200, rms: fit_rms };
+        let pass = Refined { a_to_b: r.a_to_b, tiles: 40, inliers: 150, rms: tile_rms };
+        let best = if classical >= refined { c.clone() } else { r.clone() };
+        let mut notes = Vec::new();
+        let chosen = prefer_refined(best, &[c, r], Some(&fit), &[(Route::ClassicalRefined, vec![pass])], &mut notes);
+        (chosen.route, notes)
+    }
+
+    #[test]
+    fn the_refined_estimate_wins_when_the_features_localise_worse() {
+        // Blurred pair: features' residual 1.5 px against the tiles' 0.9, scores 0.01 apart.
+        let (route, notes) = choose(1.5, 0.9, 0.57, 0.56);
+        assert_eq!(route, Route::ClassicalRefined);
+        assert!(notes[0].contains("1.50 px") && notes[0].contains("0.90 px"), "{notes:?}");
+        // Sharp pair: features' residual below the tiles'.
+        assert_eq!(choose(0.4, 0.7, 0.95, 0.94).0, Route::Classical);
+        // Just under the ratio.
+        assert_eq!(choose(1.24 * 0.8, 0.8, 0.6, 0.59).0, Route::Classical);
+        // The refined warp matches B clearly worse: the score decides.
+        assert_eq!(choose(1.5, 0.9, 0.60, 0.55).0, Route::Classical);
+        // The refined one scored best anyway.
+        assert_eq!(choose(0.4, 0.7, 0.5, 0.6).0, Route::ClassicalRefined);
+    }
+
+    #[test]
+    fn a_network_route_is_never_swapped() {
+        let n = candidate(Route::Network, 3.0, 0.7);
+        let fit = ClassicalFit { a_to_b: n.a_to_b, detectors: "orb", matches: 9, inliers: 5, rms: 2.0 };
+        let mut notes = Vec::new();
+        let chosen = prefer_refined(n.clone(), &[n], Some(&fit), &[], &mut notes);
+        assert_eq!(chosen.route, Route::Network);
+        assert!(notes.is_empty());
+    }
 }

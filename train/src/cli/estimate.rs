@@ -158,7 +158,7 @@ pub fn alignment_json(al: &crate::align::Alignment, a: &data::GrayImage) -> Resu
         "route": al.route.name(),
         "trusted": al.trusted,
         "reason": al.reason,
-        "classical": al.classical.as_ref().map(|c| serde_json::json!({"detectors": c.detectors, "matches": c.matches, "inliers": c.inliers})),
+        "classical": al.classical.as_ref().map(|c| serde_json::json!({"detectors": c.detectors, "matches": c.matches, "inliers": c.inliers, "rms": c.rms})),
         "classical_failure": al.classical_failure,
         "refinements": al.refinements.iter().map(|r| serde_json::json!({"tiles": r.tiles, "inliers": r.inliers, "rms": r.rms})).collect::<Vec<_>>(),
         "candidates": al.candidates.iter().map(|c| serde_json::json!({"route": c.route.name(), "correlation": c.score.correlation, "overlap": c.score.overlap})).collect::<Vec<_>>(),
