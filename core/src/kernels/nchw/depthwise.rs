@@ -20,6 +20,31 @@ fn valid_outputs(k: usize, pad: usize, stride: usize, len: usize, out: usize) ->
     lo..hi.max(lo)
 }
 
+/// Lanes of the weight gradient's partial sums: a row's products go to lane `j % LANES`, so the
+/// loop vectorises (one sum in order would not), and the order stays fixed.
+const LANES: usize = 8;
+
+/// acc[j % LANES] += g[j] * x[j] for the row.
+#[inline]
+fn lanes_dot(acc: &mut [f32; LANES], g: &[f32], x: &[f32]) {
+    let mut gc = g.chunks_exact(LANES);
+    let mut xc = x.chunks_exact(LANES);
+    for (a, b) in (&mut gc).zip(&mut xc) {
+        for i in 0..LANES {
+            acc[i] += a[i] * b[i];
+        }
+    }
+    for (i, (a, b)) in gc.remainder().iter().zip(xc.remainder()).enumerate() {
+        acc[i] += a * b;
+    }
+}
+
+/// The lanes summed in a fixed order.
+#[inline]
+fn reduce(acc: &[f32; LANES]) -> f32 {
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
 /// y = depthwise(x, w) + b (module docs).
 pub fn depthwise_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
     assert!(s.m == s.c, "depthwise: one output channel per input channel");
@@ -95,7 +120,7 @@ pub fn depthwise_backward(
                     continue;
                 }
                 let first = cols.start * s.stride + kx - s.pad;
-                let mut acc = 0.0f32;
+                let mut acc = [0.0f32; LANES];
                 for n in 0..s.n {
                     let p = n * s.c + c;
                     let (xp, gp) = (&x[p * plane_in..(p + 1) * plane_in], &dy[p * plane_out..(p + 1) * plane_out]);
@@ -106,14 +131,16 @@ pub fn depthwise_backward(
                         }
                         let xr = &xp[iy as usize * s.w..(iy as usize + 1) * s.w];
                         let gr = &gp[oy * s.ow..(oy + 1) * s.ow];
-                        acc += if s.stride == 1 {
-                            gr[cols.clone()].iter().zip(&xr[first..first + cols.len()]).map(|(g, v)| g * v).sum::<f32>()
+                        if s.stride == 1 {
+                            lanes_dot(&mut acc, &gr[cols.clone()], &xr[first..first + cols.len()]);
                         } else {
-                            gr[cols.clone()].iter().enumerate().map(|(j, g)| g * xr[first + j * s.stride]).sum::<f32>()
-                        };
+                            for (j, g) in gr[cols.clone()].iter().enumerate() {
+                                acc[j % LANES] += g * xr[first + j * s.stride];
+                            }
+                        }
                     }
                 }
-                dwc[ky * s.kw + kx] += acc;
+                dwc[ky * s.kw + kx] += reduce(&acc);
             }
         }
     });
