@@ -39,6 +39,20 @@ fn lanes_dot(acc: &mut [f32; LANES], g: &[f32], x: &[f32]) {
     }
 }
 
+/// acc[j % LANES] += g[j] * x_j for the row, `x` an iterator over the row's strided inputs.
+#[inline]
+fn lanes_dot_iter<'a>(acc: &mut [f32; LANES], g: &[f32], mut x: impl Iterator<Item = &'a f32>) {
+    let mut gc = g.chunks_exact(LANES);
+    for a in &mut gc {
+        for (i, &ai) in a.iter().enumerate() {
+            acc[i] += ai * x.next().copied().unwrap_or(0.0);
+        }
+    }
+    for (i, (a, b)) in gc.remainder().iter().zip(x).enumerate() {
+        acc[i] += a * b;
+    }
+}
+
 /// The lanes summed in a fixed order.
 #[inline]
 fn reduce(acc: &[f32; LANES]) -> f32 {
@@ -76,8 +90,10 @@ pub fn depthwise_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>,
                             *o += wk * v;
                         }
                     } else {
-                        for (j, o) in yr[cols].iter_mut().enumerate() {
-                            *o += wk * xr[first + j * s.stride];
+                        let n = cols.len();
+                        let xs = xr[first..first + (n - 1) * s.stride + 1].iter().step_by(s.stride);
+                        for (o, &v) in yr[cols].iter_mut().zip(xs) {
+                            *o += wk * v;
                         }
                     }
                 }
@@ -134,9 +150,9 @@ pub fn depthwise_backward(
                         if s.stride == 1 {
                             lanes_dot(&mut acc, &gr[cols.clone()], &xr[first..first + cols.len()]);
                         } else {
-                            for (j, g) in gr[cols.clone()].iter().enumerate() {
-                                acc[j % LANES] += g * xr[first + j * s.stride];
-                            }
+                            let n = cols.len();
+                            let xs = xr[first..first + (n - 1) * s.stride + 1].iter().step_by(s.stride);
+                            lanes_dot_iter(&mut acc, &gr[cols.clone()], xs);
                         }
                     }
                 }
@@ -175,8 +191,10 @@ pub fn depthwise_backward(
                                 *d += wk * g;
                             }
                         } else {
-                            for (j, &g) in gr[cols].iter().enumerate() {
-                                dr[first + j * s.stride] += wk * g;
+                            let n = cols.len();
+                            let ds = dr[first..first + (n - 1) * s.stride + 1].iter_mut().step_by(s.stride);
+                            for (d, &g) in ds.zip(&gr[cols]) {
+                                *d += wk * g;
                             }
                         }
                     }
