@@ -136,6 +136,8 @@ struct Loaded {
 }
 
 /// The network of a handle: int8 over the file's bytes, or f32 folded into caller memory.
+/// Held inline in the caller's handle (no allocation), so the variants' sizes differ.
+#[allow(clippy::large_enum_variant)]
 enum Net {
     Int8(Int8Model<'static>),
     F32(F32Layers<'static>),

@@ -57,7 +57,7 @@ fn a_flat_image_or_an_unrelated_one_gives_no_trusted_estimate_and_says_why() {
     let flat = GrayImage::new(a.width, a.height, vec![0.4; a.width * a.height]).unwrap();
     // Without a network start the classical route's failure is the whole answer: an error
     // naming it.
-    let e = aligner().estimate(&a, &flat).err().expect("a flat image gave an estimate with no route");
+    let e = aligner().estimate(&a, &flat).expect_err("a flat image gave an estimate with no route");
     assert!(e.to_string().contains("no estimate") && e.to_string().contains("feature matches"), "{e}");
     // With the bundled cascade as the network start there is a candidate; it must not be trusted,
     // and the reason must name the flat image.
@@ -82,6 +82,6 @@ fn a_flat_image_or_an_unrelated_one_gives_no_trusted_estimate_and_says_why() {
 fn an_image_too_small_is_an_error_naming_its_size() {
     let a = load_image(&repo().join("data/cc0/astronaut.png")).unwrap();
     let tiny = a.resized(20, 24).unwrap();
-    let e = aligner().estimate(&a, &tiny).err().expect("a 20x24 image was accepted").to_string();
+    let e = aligner().estimate(&a, &tiny).expect_err("a 20x24 image was accepted").to_string();
     assert!(e.contains("20x24") && e.contains("image B"), "{e}");
 }

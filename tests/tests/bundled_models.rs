@@ -127,7 +127,7 @@ fn estimate_points_from_a_to_b_on_pairs_with_a_known_homography() {
     let p = Preset::PAPER_TRAIN;
     let imgs = Arc::new(load_dir(&[repo().join("data/cc0")], p.width, p.height).unwrap().0);
     let gen = PairGenerator::new(imgs, p, 23, Augment::default()).unwrap();
-    let mut stages = [
+    let stages = [
         homnet_train::predict::load_model(&repo().join("models/compact-regression.safetensors")).unwrap(),
         homnet_train::predict::load_model(&repo().join("models/compact-regression-stage2.safetensors")).unwrap(),
     ];
@@ -139,7 +139,7 @@ fn estimate_points_from_a_to_b_on_pairs_with_a_known_homography() {
             let pair = gen.sample(i).unwrap();
             let a = GrayImage::new(p.patch, p.patch, pair.a.clone()).unwrap();
             let b = GrayImage::new(p.patch, p.patch, pair.b.clone()).unwrap();
-            let e = estimate_stages(&mut stages, &passes, &a, &b, Fit::Resize).unwrap();
+            let e = estimate_stages(&stages, &passes, &a, &b, Fit::Resize).unwrap();
             let truth = a_to_b_from_offsets(&corners, &pair.offsets.map(|v| v as f64)).unwrap();
             to_truth += corner_error(&e.a_to_b, &truth, p.patch, p.patch).unwrap();
             to_inverse += corner_error(&e.a_to_b, &truth.inverse().unwrap(), p.patch, p.patch).unwrap();
@@ -170,9 +170,9 @@ fn the_estimator_api_matches_the_cli_path() {
         .collect();
     let (pa, pb) = (repo().join("data/cc0/astronaut.png"), repo().join("data/cc0/camera.png"));
     let (a, b) = (homnet_train::data::load_image(&pa).unwrap(), homnet_train::data::load_image(&pb).unwrap());
-    let mut c = Cascade::load(&stages).unwrap();
+    let c = Cascade::load(&stages).unwrap();
     let passes = c.passes(0);
-    let want = estimate_stages(&mut c.stages, &passes, &a, &b, Fit::Resize).unwrap();
+    let want = estimate_stages(&c.stages, &passes, &a, &b, Fit::Resize).unwrap();
     let mut est = Estimator::load(&stages).unwrap();
     assert_eq!(est.estimate(&a, &b).unwrap(), want);
     assert_eq!(est.estimate_files(&pa, &pb).unwrap(), want);

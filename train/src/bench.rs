@@ -559,7 +559,8 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         // its output (the callback only records the time; the first span includes quantising
         // or copying the input).
         let mut arena_f = vec![0u8; pf.arena_bytes];
-        let layer_ms = |run: &mut dyn FnMut(&mut dyn FnMut(homnet_core::infer::trace::Tap<'_>))| {
+        type Traced<'t> = dyn FnMut(&mut dyn FnMut(homnet_core::infer::trace::Tap<'_>)) + 't;
+        let layer_ms = |run: &mut Traced<'_>| {
             let mut spans: Vec<(String, Vec<f64>)> = Vec::new();
             for _ in 0..reps {
                 let start = Instant::now();
@@ -633,8 +634,8 @@ pub fn int8_convs_bench(
         forward_int8(&chosen, &pq, &inputs[0], &mut arena, &mut want, Kernels::Fast)?;
         // Every variant: its name, the layer and kernel it switches (None: a whole-model
         // variant), the model.
-        let mut variants: Vec<(String, Option<(usize, ConvKernel)>, Int8Model)> =
-            vec![("chosen".into(), None, chosen.clone())];
+        type Variant<'m> = (String, Option<(usize, ConvKernel)>, Int8Model<'m>);
+        let mut variants: Vec<Variant<'_>> = vec![("chosen".into(), None, chosen.clone())];
         for kind in ConvKernel::ALL {
             let mut m = chosen.clone();
             for i in 0..m.convs.len() {

@@ -76,7 +76,7 @@ pub fn read_tensors(path: &Path, format: &str) -> Result<TensorFile> {
     let bad =
         |detail: String| Error::Dataset { path: path.into(), detail: format!("not a valid {format} file: {detail}") };
     let len = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
-    if len > limits::MAX_DATASET_BYTES || len < 8 {
+    if !(8..=limits::MAX_DATASET_BYTES).contains(&len) {
         return Err(bad(format!("file is {len} bytes: not a weights file")));
     }
     let buf = std::fs::read(path).map_err(|e| Error::io(path, e))?;

@@ -69,7 +69,7 @@ impl Estimator {
 
     /// The homography from A to B and the offsets at A's corners (the label convention).
     pub fn estimate(&mut self, a: &GrayImage, b: &GrayImage) -> Result<Estimate> {
-        estimate_stages_averaged(&mut self.cascade.stages, &self.passes, a, b, self.fit, &self.variants)
+        estimate_stages_averaged(&self.cascade.stages, &self.passes, a, b, self.fit, &self.variants)
     }
 
     /// [`Estimator::estimate`] on two image files (any format `image` reads; colour is

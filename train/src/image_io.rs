@@ -158,8 +158,7 @@ pub fn decode_image(bytes: &[u8], path: &Path) -> Result<GrayImage> {
             return Err(decode_err("truncated JPEG: no end-of-image marker".into()));
         }
     }
-    let open =
-        || ImageReader::new(std::io::Cursor::new(&bytes[..])).with_guessed_format().map_err(|e| Error::io(path, e));
+    let open = || ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| Error::io(path, e));
     let (w, h) = open()?.into_dimensions().map_err(|e| decode_err(e.to_string()))?;
     if w > limits::MAX_IMAGE_SIDE || h > limits::MAX_IMAGE_SIDE || (w as u64) * (h as u64) > limits::MAX_IMAGE_PIXELS {
         return Err(Error::ImageTooLarge {

@@ -21,7 +21,7 @@ use homnet_core::geometry::{find_homography_ransac, RansacFit, RansacParams};
 use homnet_core::Rng;
 
 /// The sampling pattern's seed: changing it changes every descriptor.
-pub const PATTERN_SEED: u64 = 0x0_2B_2011;
+pub const PATTERN_SEED: u64 = 0x002B_2011;
 
 /// OpenCV's `ORB_create()` defaults.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -394,7 +394,7 @@ pub fn detect_and_describe(img: &Gray8, params: &OrbParams) -> (Vec<Keypoint>, V
             .filter(|&(x, y, _)| x >= border && y >= border && x < w - border && y < h - border)
             .collect();
         // The best 2n by FAST score (stable: ties keep raster order), then the best n by Harris.
-        corners.sort_by(|a, b| b.2.cmp(&a.2));
+        corners.sort_by_key(|c| std::cmp::Reverse(c.2));
         corners.truncate(2 * wanted);
         let mut scored: Vec<(usize, usize, f32)> =
             corners.iter().map(|&(x, y, _)| (x, y, harris(&level_img, x, y, params.harris_k))).collect();

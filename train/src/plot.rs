@@ -15,8 +15,11 @@ fn register() {
     });
 }
 
+/// A series of (iteration, value) points.
+pub type Series = Vec<(f64, f64)>;
+
 /// (iteration, loss) and (iteration, val MACE) series of a metrics log.
-pub fn read_metrics(path: &Path) -> Result<(Vec<(f64, f64)>, Vec<(f64, f64)>)> {
+pub fn read_metrics(path: &Path) -> Result<(Series, Series)> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let (mut loss, mut val) = (Vec::new(), Vec::new());
     for (n, line) in text.lines().enumerate() {

@@ -213,7 +213,7 @@ impl TrainConfig {
         if self.batch == 0 || self.iterations == 0 {
             return bad("batch size and iterations must be at least 1".into());
         }
-        if !(self.lr > 0.0 && self.lr.is_finite()) || !(self.lr_gamma > 0.0 && self.lr_gamma <= 1.0) {
+        if !(self.lr > 0.0 && self.lr.is_finite() && self.lr_gamma > 0.0 && self.lr_gamma <= 1.0) {
             return bad(format!(
                 "learning rate must be positive and gamma in (0, 1], got {} and {}",
                 self.lr, self.lr_gamma

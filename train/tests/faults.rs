@@ -106,7 +106,7 @@ fn full_disk_while_checkpointing_keeps_the_previous_checkpoint() {
     // Limit files to 4 MB (a checkpoint of the compact net is about 11 MB); SIGXFSZ ignored so
     // the write fails with EFBIG instead of killing the process.
     let args: Vec<String> = train_args(&out, 9).into_iter().chain(["--resume".to_string()]).collect();
-    let script = format!("ulimit -f 4096; trap '' XFSZ; exec \"$0\" \"$@\"");
+    let script = "ulimit -f 4096; trap '' XFSZ; exec \"$0\" \"$@\"".to_string();
     let run = Command::new("bash").arg("-c").arg(script).arg(exe).args(&args).output().unwrap();
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success(), "the run should fail when the disk is full");

@@ -108,7 +108,7 @@ fn a_mobile_network_trains_resumes_runs_on_its_engine_and_is_refused_by_quantize
         .to_string();
     assert!(e.contains("mobile"), "{e}");
     let bytes = std::fs::read(&weights).unwrap();
-    let e = homnet_core::infer::f32::F32Layers::storage_floats_for(&bytes).err().expect("the in-place loader took it");
+    let e = homnet_core::infer::f32::F32Layers::storage_floats_for(&bytes).expect_err("the in-place loader took it");
     assert!(format!("{e}").contains("mobile architecture"), "{e}");
 }
 

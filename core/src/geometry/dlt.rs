@@ -4,6 +4,9 @@
 //! reprojection error sum_i ||H(src_i) - dst_i||^2 by Levenberg-Marquardt, which is what OpenCV's
 //! `findHomography(method = 0)` does after its own DLT.
 
+// `!(x > t)` rather than `x <= t` throughout: a NaN fails every such check, as it must.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use super::four_point::hartley;
 use super::{Homography, Point};
 use crate::error::{Error, Result};

@@ -1,6 +1,9 @@
 //! The 4-point parameterisation and the exact 4-correspondence solve (the equivalent of
 //! OpenCV's `getPerspectiveTransform`).
 
+// `!(x > t)` rather than `x <= t` throughout: a NaN fails every such check, as it must.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use super::{Corners, Homography, Offsets, Point};
 use crate::error::{Error, Result};
 use std::prelude::v1::*;
@@ -67,10 +70,11 @@ fn solve8(a: &mut [[f64; 9]; 8]) -> Option<[f64; 8]> {
             return None;
         }
         a.swap(col, piv);
-        for r in col + 1..8 {
-            let f = a[r][col] / a[col][col];
-            for c in col..9 {
-                a[r][c] -= f * a[col][c];
+        let pivot = a[col];
+        for row in a.iter_mut().skip(col + 1) {
+            let f = row[col] / pivot[col];
+            for (v, p) in row[col..].iter_mut().zip(&pivot[col..]) {
+                *v -= f * p;
             }
         }
     }

@@ -1,5 +1,8 @@
 //! The 3x3 homography: apply, invert, compose, normalise, rescale.
 
+// `!(x > t)` rather than `x <= t` throughout: a NaN fails every such check, as it must.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use super::Point;
 use crate::error::{Error, Result};
 use std::prelude::v1::*;

@@ -115,9 +115,7 @@ pub fn find_homography_ransac(src: &[Point], dst: &[Point], params: &RansacParam
     if src.iter().chain(dst).flatten().any(|v| !v.is_finite()) {
         return Err(Error::Degenerate { op: OP, detail: "non-finite coordinates".into() });
     }
-    if !(params.threshold > 0.0 && params.threshold.is_finite())
-        || !(params.confidence > 0.0 && params.confidence < 1.0)
-    {
+    if !(params.threshold > 0.0 && params.threshold.is_finite() && params.confidence > 0.0 && params.confidence < 1.0) {
         return Err(Error::InvalidArgument {
             op: OP,
             detail: format!("threshold must be > 0 and confidence in (0, 1), got {params:?}"),

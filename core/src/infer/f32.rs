@@ -17,6 +17,10 @@ use crate::model::config::MAX_CONVS;
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
+/// Where a model's tensors come from, by name and shape (training layout): their values, or an
+/// error if one is missing, of another shape or not finite.
+pub type TensorSource<'a> = dyn FnMut(&str, &[usize]) -> Result<Vec<f32>> + 'a;
+
 /// BatchNorm's epsilon in homnet's training graph.
 pub const BN_EPS: f32 = 1e-5;
 
@@ -79,10 +83,7 @@ impl F32Model {
     /// [fc, flat], `fc1.bias`, `fc2.weight`, `fc2.bias`): `tensor(name, shape)` returns the
     /// tensor's values, or an error if it is missing, of another shape or not finite. This is
     /// how a training checkpoint or a network in memory becomes an engine model without a file.
-    pub fn from_tensors(
-        config: NetConfig,
-        tensor: &mut dyn FnMut(&str, &[usize]) -> Result<Vec<f32>>,
-    ) -> Result<F32Model> {
+    pub fn from_tensors(config: NetConfig, tensor: &mut TensorSource<'_>) -> Result<F32Model> {
         if config.arch != crate::model::config::Arch::Plain {
             return Err(crate::Error::InvalidArgument {
                 op: "F32Model::from_tensors",

@@ -25,7 +25,7 @@ use crate::model::config::{parse_net_config, Arch, MobileLayer, MAX_CONVS};
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
-use super::f32::{FLayer, BN_EPS};
+use super::f32::{FLayer, TensorSource, BN_EPS};
 
 /// One layer of the mobile network, BatchNorm folded in.
 #[derive(Debug, Clone, PartialEq)]
@@ -69,11 +69,7 @@ fn floats(f: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
 
 /// BatchNorm `name` (weight, bias, running mean, running var of `c` channels) as per-channel
 /// scale and shift, in the plain engine's arithmetic (f64, then f32).
-fn batchnorm(
-    tensor: &mut dyn FnMut(&str, &[usize]) -> Result<Vec<f32>>,
-    name: &str,
-    c: usize,
-) -> Result<(Vec<f64>, Vec<f32>)> {
+fn batchnorm(tensor: &mut TensorSource<'_>, name: &str, c: usize) -> Result<(Vec<f64>, Vec<f32>)> {
     let gamma = tensor(&format!("{name}.weight"), &[c])?;
     let beta = tensor(&format!("{name}.bias"), &[c])?;
     let mean = tensor(&format!("{name}.running_mean"), &[c])?;
@@ -94,10 +90,7 @@ impl MobileF32Model {
     /// From tensors in the training layout given by name (`conv1.weight` [16, 2, 3, 3], `bn1.*`;
     /// per later layer `dw<n>.weight` [cin, 1, 3, 3], `dwbn<n>.*`, `conv<n>.weight` [cout, cin,
     /// 1, 1], `bn<n>.*`; `fc1.*`, `fc2.*`), BatchNorm folded.
-    pub fn from_tensors(
-        config: NetConfig,
-        tensor: &mut dyn FnMut(&str, &[usize]) -> Result<Vec<f32>>,
-    ) -> Result<MobileF32Model> {
+    pub fn from_tensors(config: NetConfig, tensor: &mut TensorSource<'_>) -> Result<MobileF32Model> {
         config.validate()?;
         if config.arch != Arch::Mobile {
             return Err(Error::InvalidArgument {
@@ -340,6 +333,9 @@ pub fn forward(
     forward_traced(m, plan, input, arena, out, kernels, &mut |_, _, _| {})
 }
 
+/// What [`forward_traced`] shows each layer's output to: its name, shape and values.
+pub type LayerTap<'a> = dyn FnMut(&str, [usize; 3], &[f32]) + 'a;
+
 /// [`forward`], showing `tap` every layer's output as it leaves the layer: its name (`dw<n>`,
 /// `out<n>`, `fc1`, `fc2`), its shape (\[H, W, C\], NHWC) and its values.
 pub fn forward_traced(
@@ -349,7 +345,7 @@ pub fn forward_traced(
     arena: &mut [u8],
     out: &mut [f32],
     kernels: Kernels,
-    tap: &mut dyn FnMut(&str, [usize; 3], &[f32]),
+    tap: &mut LayerTap<'_>,
 ) -> Result<()> {
     let cfg = &m.config;
     if plan.config != *cfg || plan.element_bytes != 4 {

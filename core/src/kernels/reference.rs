@@ -123,7 +123,7 @@ pub fn conv2d_backward<T: Real>(
     x: &[T],
     w: &[T],
     dy: &[T],
-    mut dx: Option<&mut [T]>,
+    dx: Option<&mut [T]>,
     dw: &mut [T],
     db: Option<&mut [T]>,
 ) {
@@ -152,7 +152,7 @@ pub fn conv2d_backward<T: Real>(
             }
         }
     }
-    if let Some(dx) = dx.as_deref_mut() {
+    if let Some(dx) = dx {
         for n in 0..s.n {
             for c in 0..s.c {
                 for iy in 0..s.h {

@@ -41,10 +41,12 @@ impl Adam {
     /// Adam over every parameter of `store`, moments zero; an error if a setting is out of range.
     pub fn new(store: &ParamStore, beta1: f32, beta2: f32, eps: f32, weight_decay: f32) -> Result<Adam> {
         let ok_beta = |b: f32| (0.0..1.0).contains(&b);
-        if !ok_beta(beta1)
-            || !ok_beta(beta2)
-            || !(eps > 0.0 && eps.is_finite())
-            || !(weight_decay >= 0.0 && weight_decay.is_finite())
+        if !(ok_beta(beta1)
+            && ok_beta(beta2)
+            && eps > 0.0
+            && eps.is_finite()
+            && weight_decay >= 0.0
+            && weight_decay.is_finite())
         {
             return Err(Error::InvalidArgument {
                 op: "Adam::new",

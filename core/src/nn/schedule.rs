@@ -27,7 +27,7 @@ impl StepLr {
 
     /// The learning rate at iteration `iter`.
     pub fn lr(&self, iter: u64) -> f32 {
-        let k = if self.step == 0 { 0 } else { iter / self.step };
+        let k = iter.checked_div(self.step).unwrap_or(0);
         (self.base as f64 * libm::pow(self.gamma as f64, k as f64)) as f32
     }
 }

@@ -27,7 +27,7 @@ pub struct Sgd {
 impl Sgd {
     /// SGD over every parameter of `store`, velocities zero; an error if a setting is out of range.
     pub fn new(store: &ParamStore, momentum: f32, weight_decay: f32) -> Result<Sgd> {
-        if !(0.0..1.0).contains(&momentum) || !(weight_decay >= 0.0 && weight_decay.is_finite()) {
+        if !((0.0..1.0).contains(&momentum) && weight_decay >= 0.0 && weight_decay.is_finite()) {
             return Err(Error::InvalidArgument {
                 op: "Sgd::new",
                 detail: format!("momentum must be in [0, 1) and weight decay >= 0, got {momentum} and {weight_decay}"),

@@ -56,7 +56,7 @@ pub fn forward_train_shared(
     sums.push((n * hw) as f64);
     shares.sum(&mut sums);
     let count = sums.pop().unwrap_or(0.0);
-    if !(count >= 1.0 && count < 9.0e15) {
+    if !(1.0..9.0e15).contains(&count) {
         return Err(Error::InvalidArgument { op: OP, detail: format!("the shares hold {count} values per channel") });
     }
     let mut stats = Stats { mean: vec![0.0; c], var: vec![0.0; c] };

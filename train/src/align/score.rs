@@ -8,6 +8,9 @@
 //! falls quickly (within a pixel or two) when the geometry is off. Images whose larger side
 //! exceeds [`MAX_SIDE`] are scored at that size.
 
+// `!(x > t)` rather than `x <= t` throughout: a NaN fails every such check, as it must.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use crate::error::Result;
 use crate::image_io::GrayImage;
 use crate::predict::warp::{scaled, warp_into_frame};

@@ -109,9 +109,9 @@ pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Opt
     }
     let truth = opts.gt.as_deref().map(crate::truth::read_homography).transpose()?;
     let paths: Vec<PathBuf> = std::iter::once(model.to_path_buf()).chain(stages.iter().cloned()).collect();
-    let mut c = crate::predict::cascade::Cascade::load(&paths)?;
+    let c = crate::predict::cascade::Cascade::load(&paths)?;
     let passes = c.passes(opts.refine);
-    let e = est::estimate_stages_averaged(&mut c.stages, &passes, &ia, &ib, fit, &variants)?;
+    let e = est::estimate_stages_averaged(&c.stages, &passes, &ia, &ib, fit, &variants)?;
     let gt_error = truth.as_ref().map(|t| crate::truth::corner_error(&e.a_to_b, t, ia.width, ia.height)).transpose()?;
     if opts.json {
         let mut v = serde_json::json!({"h": e.a_to_b.0, "offsets": e.offsets});

@@ -220,8 +220,12 @@ pub fn evaluate(pairs: &[RealPair], methods: &[&dyn PairMethod], progress: &dyn 
     Ok(out)
 }
 
-/// Per scene and method: (scene, pairs, [per method: mean corner error, share within 3 px]).
-pub fn per_scene(scores: &[RealScore]) -> Vec<(String, usize, Vec<(f64, f64)>)> {
+/// One scene's line of [`per_scene`]: (scene, pairs, [per method: mean corner error, share
+/// within 3 px]).
+pub type SceneRow = (String, usize, Vec<(f64, f64)>);
+
+/// Per scene and method: its [`SceneRow`].
+pub fn per_scene(scores: &[RealScore]) -> Vec<SceneRow> {
     let mut scenes: Vec<String> = Vec::new();
     if let Some(first) = scores.first() {
         for p in &first.pairs {

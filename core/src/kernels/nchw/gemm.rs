@@ -250,6 +250,8 @@ fn for_each_col_block(n: usize, cols_per_task: usize, c: &mut [f32], f: impl Fn(
     let tasks = n.div_ceil(cols_per_task);
     let cp = SharedMut(c.as_mut_ptr());
     par::map_range(tasks, |t| {
+        // Rebound so the closure captures the Send wrapper, not its raw pointer field.
+        #[allow(clippy::redundant_locals)]
         let cp = cp;
         let j0 = t * cols_per_task;
         // SAFETY: j0 < n <= row length, so the offset stays inside C.

@@ -451,6 +451,7 @@ mod avx512 {
                     _mm512_loadu_ps(dp.add(2 * row + j * 16)),
                     _mm512_loadu_ps(dp.add(3 * row + j * 16)),
                 ];
+                #[allow(clippy::needless_range_loop)]
                 for q in 0..S {
                     let x = _mm512_loadu_ps(vp.add(q * row + j * 16));
                     for r in 0..4 {
@@ -614,6 +615,7 @@ mod avx512 {
                     let ld = |xi: usize| _mm512_loadu_ps(src.add(xi * xi_stride));
                     // A^T M: rows combined, then (A^T M) A: columns.
                     let mut sr = [[_mm512_setzero_ps(); 4]; 2];
+                    #[allow(clippy::needless_range_loop)]
                     for k in 0..4 {
                         let (m0, m1, m2, m3) = (ld(k), ld(4 + k), ld(8 + k), ld(12 + k));
                         sr[0][k] = _mm512_add_ps(_mm512_add_ps(m0, m1), m2);

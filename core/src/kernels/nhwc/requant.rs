@@ -269,7 +269,7 @@ mod tests {
 
     #[test]
     fn multipliers_are_represented_closely_and_applied_exactly() {
-        for &m in &[1e-9, 3.1e-5, 0.00123, 0.25, 0.5, 0.7071, 0.999999999, 1.0, 1.5, 37.25, 1e6] {
+        for &m in &[1e-9, 3.1e-5, 0.00123, 0.25, 0.5, 0.7073, 0.999999999, 1.0, 1.5, 37.25, 1e6] {
             let r = Requant::from_real(m).unwrap();
             assert!((r.real() - m).abs() <= m * 1e-9, "{m}: {r:?} = {}", r.real());
             assert!(r.multiplier >= 1 << 30, "{m}: mantissa {r:?} not normalised");

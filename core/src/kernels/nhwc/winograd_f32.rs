@@ -244,6 +244,7 @@ mod avx512 {
                         ]);
                     }
                     let out = vp.add(tl * cin + c0);
+                    #[allow(clippy::needless_range_loop)]
                     for b in 0..4 {
                         let t = bt([rows[0][b], rows[1][b], rows[2][b], rows[3][b]]);
                         _mm512_storeu_ps(out.add(b * stride), t[0]);
