@@ -2,18 +2,19 @@
 //! int8 path is the same bits with the AVX2 and the portable kernels and stays close to f32;
 //! the memory plan never lets live buffers overlap; the no_std readers refuse bad files.
 
-use homnet_core::autodiff::ParamStore;
-use homnet_core::autodiff::Tape;
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::int8::{ConvKernel, Int8Model, Kernels};
 use homnet_core::infer::plan::conv_geometry;
 use homnet_core::infer::{f32 as engine_f32, int8, Plan, Precision};
 use homnet_core::kernels::nhwc::winograd_f32;
 use homnet_core::model::config::Widths;
-use homnet_core::model::{HomographyNet, NetConfig};
+use homnet_core::model::NetConfig;
 use homnet_core::quant::quantize::{calibrate, quantize};
-use homnet_core::{Rng, Tensor};
+use homnet_core::Rng;
 use std::collections::BTreeMap;
+
+mod support;
+use support::{bits, graph_forward, random_model};
 
 fn small() -> NetConfig {
     NetConfig {
@@ -25,35 +26,6 @@ fn small() -> NetConfig {
         outputs: 8,
         dropout: 0.5,
     }
-}
-
-/// A random network with non-trivial BatchNorm statistics, and its weights file bytes.
-fn random_model(cfg: &NetConfig, seed: u64) -> (HomographyNet, ParamStore, Vec<u8>) {
-    let mut store = ParamStore::new();
-    let mut rng = Rng::new(seed);
-    let mut net = HomographyNet::new(*cfg, &mut store, &mut rng).unwrap();
-    let ids: Vec<_> = store.iter().map(|(id, name, _)| (id, name.to_string())).collect();
-    for (id, name) in ids {
-        if name.starts_with("bn") || name.ends_with(".bias") {
-            for v in store.get_mut(id).data_mut() {
-                *v = if name.ends_with("weight") { 0.5 + rng.uniform() } else { rng.range(-0.3, 0.3) };
-            }
-        }
-    }
-    for b in &mut net.blocks {
-        for (m, v) in b.bn.running.mean.iter_mut().zip(b.bn.running.var.iter_mut()) {
-            *m = rng.range(-0.5, 0.5);
-            *v = 0.3 + rng.uniform() * 2.0;
-        }
-    }
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("w.safetensors");
-    let mut meta = BTreeMap::new();
-    meta.insert("format".to_string(), homnet_core::format::WEIGHTS.to_string());
-    meta.insert("config".to_string(), homnet_train::checkpoint::config_json(cfg));
-    homnet_train::checkpoint::write_tensors(&path, &homnet_train::checkpoint::model_tensors(&net, &store), &meta)
-        .unwrap();
-    (net, store, std::fs::read(&path).unwrap())
 }
 
 fn inputs(cfg: &NetConfig, n: usize, seed: u64) -> Vec<Vec<f32>> {
@@ -76,14 +48,6 @@ fn inputs(cfg: &NetConfig, n: usize, seed: u64) -> Vec<Vec<f32>> {
             v
         })
         .collect()
-}
-
-fn graph_forward(net: &mut HomographyNet, store: &ParamStore, x: &[f32]) -> Vec<f32> {
-    let p = net.config.input;
-    let mut tape = Tape::new(store);
-    let xv = tape.input(Tensor::new(&[1, 2, p, p], x.to_vec()).unwrap()).unwrap();
-    let y = net.forward(&mut tape, xv, false, &Rng::new(0)).unwrap();
-    tape.value(y).unwrap().data().to_vec()
 }
 
 #[test]
@@ -353,10 +317,6 @@ fn readers_and_engines_refuse_bad_input() {
     assert!(int8::forward(&qm, &plan, &x, &mut arena, &mut out, Kernels::Fast).is_err());
     let x = inputs(&cfg, 1, 0).pop().unwrap();
     assert!(int8::forward(&qm, &plan, &x, &mut arena[..100], &mut out, Kernels::Fast).is_err());
-}
-
-fn bits(v: &[f32]) -> Vec<u32> {
-    v.iter().map(|x| x.to_bits()).collect()
 }
 
 /// The engine's cascade (no_std, `infer::cascade`) gives homnet-train's cascade's answer: bit for

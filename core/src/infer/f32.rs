@@ -59,7 +59,8 @@ pub struct F32Model {
     pub winograd_convs: Vec<Option<winograd_f32::Weights>>,
 }
 
-fn floats(f: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
+/// Tensor `name` of a weights file as f32 values, checked for its dtype, shape and finite values.
+pub(crate) fn floats(f: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
     let t = f.expect(name, Dtype::F32, shape)?;
     let v: Vec<f32> = (0..t.len()).map(|i| t.f32_at(i)).collect();
     if let Some(i) = crate::error::first_non_finite(&v) {

@@ -17,7 +17,7 @@
 use super::plan::{as_words, Region, ALIGN};
 use super::Kernels;
 use crate::error::{Error, Result};
-use crate::format::safetensors::{Dtype, SafeTensors};
+use crate::format::safetensors::SafeTensors;
 use crate::kernels::nhwc::dots_f32::{dots, dots_reference};
 use crate::kernels::nhwc::padded;
 use crate::list::List;
@@ -25,7 +25,7 @@ use crate::model::config::{parse_net_config, Arch, MobileLayer, MAX_CONVS};
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
-use super::f32::{FLayer, TensorSource, BN_EPS};
+use super::f32::{floats, FLayer, TensorSource, BN_EPS};
 
 /// One layer of the mobile network, BatchNorm folded in.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,18 +53,6 @@ pub struct MobileF32Model {
     pub fc1: FLayer,
     /// The head.
     pub fc2: FLayer,
-}
-
-fn floats(f: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>> {
-    let t = f.expect(name, Dtype::F32, shape)?;
-    let v: Vec<f32> = (0..t.len()).map(|i| t.f32_at(i)).collect();
-    if let Some(i) = crate::error::first_non_finite(&v) {
-        return Err(Error::InvalidArgument {
-            op: "MobileF32Model",
-            detail: format!("tensor '{name}' has {} at {i}", v[i]),
-        });
-    }
-    Ok(v)
 }
 
 /// BatchNorm `name` (weight, bias, running mean, running var of `c` channels) as per-channel
