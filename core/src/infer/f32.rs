@@ -222,7 +222,7 @@ pub struct F32Layers<'a> {
 }
 
 /// Values of a tensor by index: decoded floats, or a file's little-endian bytes read in place.
-trait Floats {
+pub(crate) trait Floats {
     fn at(&self, i: usize) -> f32;
 }
 
@@ -256,7 +256,7 @@ fn fill_conv<T: Floats>(g: &ConvGeom, t: [T; 5], w: &mut [f32], b: &mut [f32]) {
 }
 
 /// FC1's weights \[fc\]\[flat\] (NCHW flatten order) into `w` \[fc\]\[k_pad\] in NHWC order.
-fn fill_fc1<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
+pub(crate) fn fill_fc1<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
     let (flat, k1) = (config.flat_features(), padded(config.flat_features()));
     let (side, ch) = (config.final_side(), *config.convs.last().expect("validated"));
     w.fill(0.0);
@@ -272,7 +272,7 @@ fn fill_fc1<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
 }
 
 /// FC2's weights \[outputs\]\[fc\] into `w` \[outputs\]\[k_pad\].
-fn fill_fc2<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
+pub(crate) fn fill_fc2<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
     let k2 = padded(config.fc);
     w.fill(0.0);
     for r in 0..config.outputs {

@@ -25,7 +25,7 @@ use crate::model::config::{parse_net_config, Arch, MobileLayer, MAX_CONVS};
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
-use super::f32::{floats, FLayer, TensorSource, BN_EPS};
+use super::f32::{fill_fc1, fill_fc2, floats, FLayer, TensorSource, BN_EPS};
 
 /// One layer of the mobile network, BatchNorm folded in.
 #[derive(Debug, Clone, PartialEq)]
@@ -131,25 +131,14 @@ impl MobileF32Model {
         let flat = config.flat_features();
         let w1 = tensor("fc1.weight", &[config.fc, flat])?;
         let k1 = padded(flat);
-        let (side, ch) = (config.final_side(), *config.convs.last().expect("validated"));
         let mut fc1w = vec![0.0; config.fc * k1];
-        for r in 0..config.fc {
-            for c in 0..ch {
-                for y in 0..side {
-                    for x in 0..side {
-                        fc1w[r * k1 + (y * side + x) * ch + c] = w1[r * flat + (c * side + y) * side + x];
-                    }
-                }
-            }
-        }
+        fill_fc1(&config, &w1[..], &mut fc1w);
         let fc1 =
             FLayer { rows: config.fc, k: flat, k_pad: k1, weights: fc1w, bias: tensor("fc1.bias", &[config.fc])? };
         let w2 = tensor("fc2.weight", &[config.outputs, config.fc])?;
         let k2 = padded(config.fc);
         let mut fc2w = vec![0.0; config.outputs * k2];
-        for r in 0..config.outputs {
-            fc2w[r * k2..r * k2 + config.fc].copy_from_slice(&w2[r * config.fc..(r + 1) * config.fc]);
-        }
+        fill_fc2(&config, &w2[..], &mut fc2w);
         let fc2 = FLayer {
             rows: config.outputs,
             k: config.fc,
