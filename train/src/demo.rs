@@ -72,11 +72,15 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     let id = eval::identity(&ds)?;
     let (orb, fallbacks) = eval::orb_baseline(&ds, &|_| {})?;
     let mut scores = vec![net];
+    // The pictures show the best bundled method: the cascade when there is one.
+    let mut cascade = None;
     if !opts.stages.is_empty() {
         let paths: Vec<PathBuf> = std::iter::once(opts.model.clone()).chain(opts.stages.iter().cloned()).collect();
         let mut c = crate::predict::cascade::Cascade::load(&paths)?;
         scores.push(eval::cascade(&mut c, &ds, 0, &|_| {})?);
+        cascade = Some(c);
     }
+    let pictured = scores.len() - 1;
     scores.extend([orb, id]);
     let bars: Vec<(String, f64)> = scores.iter().map(|s| (s.name.clone(), s.mace)).collect();
     crate::plot::plot_mace_bars(
@@ -98,8 +102,10 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
         };
         let (ga, gb) = (to_img(a)?, to_img(b)?);
         let (ra, rb) = (ga.resized(side, side)?, gb.resized(side, side)?);
-        let pred =
-            crate::predict::cascade::predict_stages(std::slice::from_mut(&mut model), &ra.data, &rb.data, 1, &[0])?;
+        let pred = match &cascade {
+            Some(c) => crate::predict::cascade::predict_stages(&c.stages, &ra.data, &rb.data, 1, &c.passes(0))?,
+            None => crate::predict::cascade::predict_stages(std::slice::from_ref(&model), &ra.data, &rb.data, 1, &[0])?,
+        };
         let scale = p as f64 / side as f64;
         let est = a_to_b_from_offsets(&corners, &pred[0].map(|v| v as f64 * scale))?;
         let truth = a_to_b_from_offsets(&corners, &ds.offsets_of(i).map(|v| v as f64))?;
@@ -110,7 +116,7 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
         }
         let name = format!("pair-{}.png", k + 1);
         c.save_png(&opts.out.join(&name))?;
-        pictures.push((name, i, net_error(&scores[0], i)));
+        pictures.push((name, i, net_error(&scores[pictured], i)));
     }
 
     let mut md = String::new();
@@ -155,7 +161,10 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
          figures are on MS-COCO; these 8 images are textures and photographs, so the numbers are a smoke \
          test of the pipeline, not a benchmark (docs/eval.md has the 5,000-pair BSDS500 figures).\n\n![MACE](mace.png)\n\n"
     ));
-    md.push_str("Pictures: patch A | patch B; A's outline mapped into B by the ground truth (blue) and by the model (green).\n\n");
+    md.push_str(&format!(
+        "Pictures: patch A | patch B; A's outline mapped into B by the ground truth (blue) and by `{}` (green).\n\n",
+        scores[pictured].name
+    ));
     for (name, i, e) in &pictures {
         md.push_str(&format!("- pair {i}: corner error {e:.1} px  \n  ![{name}]({name})\n"));
     }

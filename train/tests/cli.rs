@@ -211,6 +211,8 @@ fn demo_writes_its_report() {
     }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("| orb |") && report.contains("12 test pairs"), "{report}");
+    // The pictures name what drew the green outline (the cascade when one is given).
+    assert!(report.contains("by `model` (green)"), "{report}");
     for f in ["mace.png", "pair-1.png", "pair-4.png", "real-pair.png"] {
         assert!(out.join(f).exists(), "{f}");
     }
