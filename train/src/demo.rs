@@ -82,7 +82,7 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     }
     let pictured = scores.len() - 1;
     scores.extend([orb, id]);
-    let bars: Vec<(String, f64)> = scores.iter().map(|s| (s.name.clone(), s.mace)).collect();
+    let bars: Vec<crate::plot::Bar> = scores.iter().map(|s| (s.name.clone(), s.mace, s.paper_row)).collect();
     crate::plot::plot_mace_bars(
         &bars,
         &opts.out.join("mace.png"),

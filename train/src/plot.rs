@@ -93,18 +93,38 @@ pub fn plot_training_curve(metrics: &Path, out: &Path, title: &str) -> Result<()
 pub const PAPER_MACE: [(&str, f64); 4] =
     [("regression", 9.2), ("orb", 11.7), ("classification", 24.1), ("identity", 49.1)];
 
+/// `name` in at most `budget` characters: whole when it fits, else its start and end around
+/// "..." (a cascade's stages are at its end), so that neighbouring labels never overlap. The
+/// dots are ASCII: the chart's font has them.
+pub fn fit_label(name: &str, budget: usize) -> String {
+    let chars: Vec<char> = name.chars().collect();
+    if chars.len() <= budget || budget < 6 {
+        return name.to_string();
+    }
+    let keep = budget - 3;
+    let (head, tail) = (keep - keep / 2, keep / 2);
+    let mut out: String = chars[..head].iter().collect();
+    out.push_str("...");
+    out.extend(&chars[chars.len() - tail..]);
+    out
+}
+
+/// One bar of [`plot_mace_bars`]: the method's name, its MACE, and the row of the paper's
+/// figure it compares with (`regression`, `orb`, `classification`, `identity`; `Score::paper_row`).
+pub type Bar = (String, f64, Option<&'static str>);
+
 /// The paper's comparison figure: one bar per method (ours, blue) beside the paper's figure for
 /// the same method where it has one (grey), MACE in pixels, into `out` (PNG, 900 x 560).
-pub fn plot_mace_bars(methods: &[(String, f64)], out: &Path, title: &str) -> Result<()> {
+pub fn plot_mace_bars(methods: &[Bar], out: &Path, title: &str) -> Result<()> {
     register();
-    if methods.is_empty() || methods.iter().any(|(_, m)| !m.is_finite()) {
+    if methods.is_empty() || methods.iter().any(|(_, m, _)| !m.is_finite()) {
         return Err(Error::Config(format!("{}: nothing finite to plot ({methods:?})", out.display())));
     }
-    let paper = |name: &str| PAPER_MACE.iter().find(|(n, _)| name.starts_with(n)).map(|(_, v)| *v);
+    let paper = |row: Option<&str>| row.and_then(|r| PAPER_MACE.iter().find(|(n, _)| *n == r)).map(|(_, v)| *v);
     let draw = || -> std::result::Result<(), Box<dyn std::error::Error>> {
         let root = BitMapBackend::new(out, (900, 560)).into_drawing_area();
         root.fill(&WHITE)?;
-        let ymax = methods.iter().map(|(n, m)| m.max(paper(n).unwrap_or(0.0))).fold(0.0f64, f64::max) * 1.15;
+        let ymax = methods.iter().map(|(_, m, r)| m.max(paper(*r).unwrap_or(0.0))).fold(0.0f64, f64::max) * 1.15;
         let n = methods.len();
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 22))
@@ -112,7 +132,9 @@ pub fn plot_mace_bars(methods: &[(String, f64)], out: &Path, title: &str) -> Res
             .x_label_area_size(40)
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..n as f64, 0.0..ymax.max(1.0))?;
-        let names: Vec<String> = methods.iter().map(|(n, _)| n.clone()).collect();
+        // About 8 px per character at the labels' size, over the ~800 px of the plot.
+        let budget = (800 / n / 8).max(6);
+        let names: Vec<String> = methods.iter().map(|(n, _, _)| fit_label(n, budget)).collect();
         chart
             .configure_mesh()
             .disable_x_mesh()
@@ -128,7 +150,7 @@ pub fn plot_mace_bars(methods: &[(String, f64)], out: &Path, title: &str) -> Res
             .y_desc("Mean Average Corner Error (px)")
             .label_style(("sans-serif", 15))
             .draw()?;
-        for (i, (name, mace)) in methods.iter().enumerate() {
+        for (i, (_, mace, row)) in methods.iter().enumerate() {
             let x = i as f64;
             let ours_blue = RGBColor(52, 101, 164);
             chart.draw_series(std::iter::once(Rectangle::new(
@@ -140,7 +162,7 @@ pub fn plot_mace_bars(methods: &[(String, f64)], out: &Path, title: &str) -> Res
                 (x + 0.17, *mace + ymax * 0.045),
                 ("sans-serif", 15),
             )))?;
-            if let Some(p) = paper(name) {
+            if let Some(p) = paper(*row) {
                 let grey = RGBColor(170, 170, 170);
                 chart.draw_series(std::iter::once(Rectangle::new([(x + 0.52, 0.0), (x + 0.88, p)], grey.filled())))?;
                 chart.draw_series(std::iter::once(Text::new(
@@ -155,4 +177,32 @@ pub fn plot_mace_bars(methods: &[(String, f64)], out: &Path, title: &str) -> Res
         Ok(())
     };
     draw().map_err(|e| Error::Config(format!("{}: cannot draw the bar chart: {e}", out.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_labels_are_cut_around_an_ellipsis_and_short_ones_kept() {
+        assert_eq!(fit_label("orb", 12), "orb");
+        assert_eq!(fit_label("compact-regression", 18), "compact-regression");
+        let cut = fit_label("compact-regression.int8+stage2+stage3", 12);
+        assert_eq!(cut.chars().count(), 12, "{cut}");
+        assert!(cut.starts_with("compa") && cut.ends_with("ge3") && cut.contains("..."), "{cut}");
+        // Nine methods on the chart: each label within its ninth of the width.
+        let budget = 800 / 9 / 8;
+        assert!(fit_label(&"x".repeat(40), budget).chars().count() <= budget);
+    }
+
+    #[test]
+    fn a_chart_of_many_long_names_is_drawn() {
+        let dir = tempfile::tempdir().unwrap();
+        let methods: Vec<Bar> = (0..9)
+            .map(|i| (format!("compact-regression.int8+stage2+stage3-{i}"), 3.0 + i as f64, Some("regression")))
+            .collect();
+        let out = dir.path().join("bars.png");
+        plot_mace_bars(&methods, &out, "many").unwrap();
+        assert!(std::fs::metadata(&out).unwrap().len() > 1000);
+    }
 }

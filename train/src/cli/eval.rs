@@ -111,7 +111,7 @@ pub fn eval(
         write_file(path, text.as_bytes())?;
     }
     if let Some(path) = plot {
-        let bars: Vec<(String, f64)> = methods.iter().map(|s| (s.name.clone(), s.mace)).collect();
+        let bars: Vec<crate::plot::Bar> = methods.iter().map(|s| (s.name.clone(), s.mace, s.paper_row)).collect();
         let title =
             format!("MACE on {} test pairs ({})", ds.pairs, test.file_name().and_then(|f| f.to_str()).unwrap_or(""));
         crate::plot::plot_mace_bars(&bars, path, &title)?;
