@@ -252,12 +252,8 @@ pub unsafe extern "C" fn homnet_align(
         (Ok(x), Ok(y)) => (x, y),
         (Err(e), _) | (_, Err(e)) => return fail(out, homnet_status::Image, &e.to_string()),
     };
-    let min = homnet_train::align::MIN_SIDE;
-    for (name, img) in [("A", &ia), ("B", &ib)] {
-        if img.width < min || img.height < min {
-            let why = format!("image {name} is {}x{}; both sides must be at least {min} px", img.width, img.height);
-            return fail(out, homnet_status::Image, &why);
-        }
+    if let Err(e) = homnet_train::align::check_sides(&ia, &ib) {
+        return fail(out, homnet_status::Image, &e.to_string());
     }
     match aligner.estimate(&ia, &ib) {
         Ok(al) => {
@@ -282,9 +278,6 @@ pub unsafe extern "C" fn homnet_align(
             unsafe { write_message(out.reason.as_mut_ptr(), HOMNET_MESSAGE_BYTES, &al.reason) };
             homnet_status::Ok
         }
-        Err(e) => {
-            *out = blank;
-            fail(out, homnet_status::NoEstimate, &e.to_string())
-        }
+        Err(e) => fail(out, homnet_status::NoEstimate, &e.to_string()),
     }
 }

@@ -106,10 +106,6 @@ fn the_plan_keeps_live_tensors_apart_and_residual_inputs_alive() {
         }
         assert!(!broken.live_regions_are_disjoint());
     }
-    // The mobile preset's f32 arena, and the int8 sizing of the same plan.
-    let m = MobilePlan::new(&NetConfig::mobile()).unwrap();
-    let m8 = MobilePlan::with_element_bytes(&NetConfig::mobile(), 1).unwrap();
-    assert!(m8.arena_bytes < m.arena_bytes);
 }
 
 #[test]

@@ -102,24 +102,7 @@ impl F32Model {
             fill_conv(g, [&w[..], &gamma, &beta, &mean, &var], &mut weights, &mut bias);
             convs.push(FLayer { rows: g.cout, k: g.k, k_pad: g.k_pad, weights, bias });
         }
-        let flat = config.flat_features();
-        let w1 = tensor("fc1.weight", &[config.fc, flat])?;
-        let k1 = padded(flat);
-        let mut fc1w = vec![0.0; config.fc * k1];
-        fill_fc1(&config, &w1[..], &mut fc1w);
-        let fc1 =
-            FLayer { rows: config.fc, k: flat, k_pad: k1, weights: fc1w, bias: tensor("fc1.bias", &[config.fc])? };
-        let w2 = tensor("fc2.weight", &[config.outputs, config.fc])?;
-        let k2 = padded(config.fc);
-        let mut fc2w = vec![0.0; config.outputs * k2];
-        fill_fc2(&config, &w2[..], &mut fc2w);
-        let fc2 = FLayer {
-            rows: config.outputs,
-            k: config.fc,
-            k_pad: k2,
-            weights: fc2w,
-            bias: tensor("fc2.bias", &[config.outputs])?,
-        };
+        let (fc1, fc2) = fc_layers(&config, tensor)?;
         Ok(F32Model::new(config, convs, fc1, fc2))
     }
 
@@ -222,7 +205,7 @@ pub struct F32Layers<'a> {
 }
 
 /// Values of a tensor by index: decoded floats, or a file's little-endian bytes read in place.
-pub(crate) trait Floats {
+trait Floats {
     fn at(&self, i: usize) -> f32;
 }
 
@@ -256,7 +239,7 @@ fn fill_conv<T: Floats>(g: &ConvGeom, t: [T; 5], w: &mut [f32], b: &mut [f32]) {
 }
 
 /// FC1's weights \[fc\]\[flat\] (NCHW flatten order) into `w` \[fc\]\[k_pad\] in NHWC order.
-pub(crate) fn fill_fc1<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
+fn fill_fc1<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
     let (flat, k1) = (config.flat_features(), padded(config.flat_features()));
     let (side, ch) = (config.final_side(), *config.convs.last().expect("validated"));
     w.fill(0.0);
@@ -272,7 +255,7 @@ pub(crate) fn fill_fc1<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
 }
 
 /// FC2's weights \[outputs\]\[fc\] into `w` \[outputs\]\[k_pad\].
-pub(crate) fn fill_fc2<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
+fn fill_fc2<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
     let k2 = padded(config.fc);
     w.fill(0.0);
     for r in 0..config.outputs {
@@ -280,6 +263,29 @@ pub(crate) fn fill_fc2<T: Floats>(config: &NetConfig, wt: T, w: &mut [f32]) {
             w[r * k2 + c] = wt.at(r * config.fc + c);
         }
     }
+}
+
+/// FC1 (columns reordered from NCHW to NHWC flatten order) and FC2 of either architecture, from
+/// tensors in the training layout.
+pub(crate) fn fc_layers(config: &NetConfig, tensor: &mut TensorSource<'_>) -> Result<(FLayer, FLayer)> {
+    let flat = config.flat_features();
+    let w1 = tensor("fc1.weight", &[config.fc, flat])?;
+    let k1 = padded(flat);
+    let mut fc1w = vec![0.0; config.fc * k1];
+    fill_fc1(config, &w1[..], &mut fc1w);
+    let fc1 = FLayer { rows: config.fc, k: flat, k_pad: k1, weights: fc1w, bias: tensor("fc1.bias", &[config.fc])? };
+    let w2 = tensor("fc2.weight", &[config.outputs, config.fc])?;
+    let k2 = padded(config.fc);
+    let mut fc2w = vec![0.0; config.outputs * k2];
+    fill_fc2(config, &w2[..], &mut fc2w);
+    let fc2 = FLayer {
+        rows: config.outputs,
+        k: config.fc,
+        k_pad: k2,
+        weights: fc2w,
+        bias: tensor("fc2.bias", &[config.outputs])?,
+    };
+    Ok((fc1, fc2))
 }
 
 /// Floats of caller memory [`F32Layers::from_bytes_into`] fills for a network.

@@ -25,7 +25,7 @@ use crate::model::config::{parse_net_config, Arch, MobileLayer, MAX_CONVS};
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
-use super::f32::{fill_fc1, fill_fc2, floats, FLayer, TensorSource, BN_EPS};
+use super::f32::{fc_layers, floats, FLayer, TensorSource, BN_EPS};
 
 /// One layer of the mobile network, BatchNorm folded in.
 #[derive(Debug, Clone, PartialEq)]
@@ -128,24 +128,7 @@ impl MobileF32Model {
             layers.push(MobileF32Layer { shape: l, side_in, depthwise, conv });
             side_in = l.side_out;
         }
-        let flat = config.flat_features();
-        let w1 = tensor("fc1.weight", &[config.fc, flat])?;
-        let k1 = padded(flat);
-        let mut fc1w = vec![0.0; config.fc * k1];
-        fill_fc1(&config, &w1[..], &mut fc1w);
-        let fc1 =
-            FLayer { rows: config.fc, k: flat, k_pad: k1, weights: fc1w, bias: tensor("fc1.bias", &[config.fc])? };
-        let w2 = tensor("fc2.weight", &[config.outputs, config.fc])?;
-        let k2 = padded(config.fc);
-        let mut fc2w = vec![0.0; config.outputs * k2];
-        fill_fc2(&config, &w2[..], &mut fc2w);
-        let fc2 = FLayer {
-            rows: config.outputs,
-            k: config.fc,
-            k_pad: k2,
-            weights: fc2w,
-            bias: tensor("fc2.bias", &[config.outputs])?,
-        };
+        let (fc1, fc2) = fc_layers(&config, tensor)?;
         Ok(MobileF32Model { config, layers, fc1, fc2 })
     }
 }
@@ -168,8 +151,6 @@ pub struct MobilePlan {
     pub elements: List<usize, MAX_TENSORS>,
     /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
     pub arena_bytes: usize,
-    /// Bytes per element (4: f32).
-    pub element_bytes: usize,
 }
 
 /// Region names of the mobile pass (static strings, so a plan allocates nothing).
@@ -185,11 +166,6 @@ const OUT_NAMES: [&str; MAX_CONVS] = [
 impl MobilePlan {
     /// The f32 plan of a mobile network.
     pub fn new(cfg: &NetConfig) -> Result<MobilePlan> {
-        MobilePlan::with_element_bytes(cfg, 4)
-    }
-
-    /// The plan with `element_bytes` per activation (4 for f32, 1 for int8 codes).
-    pub fn with_element_bytes(cfg: &NetConfig, element_bytes: usize) -> Result<MobilePlan> {
         cfg.validate()?;
         if cfg.arch != Arch::Mobile {
             return Err(Error::InvalidArgument { op: "MobilePlan::new", detail: "not a mobile network".into() });
@@ -215,7 +191,7 @@ impl MobilePlan {
                     // The add runs in the pointwise step: the layer's input is read there.
                     tensors[block_in].3 = step;
                 }
-                if !padded(l.cin).eq(&l.cin) {
+                if padded(l.cin) != l.cin {
                     cols = cols.max(side * padded(l.cin));
                 }
                 fits &= tensors.push((OUT_NAMES[i], side * side * l.cout, step, step + 1));
@@ -233,7 +209,7 @@ impl MobilePlan {
         }
         // First fit: each tensor at the lowest aligned offset clear of every placed region live
         // at the same time as it.
-        let es = element_bytes;
+        let es = 4; // bytes per f32 element
         let mut regions: List<Region, { MAX_TENSORS + 1 }> = List::new();
         let mut elements: List<usize, MAX_TENSORS> = List::new();
         let mut end = 0usize;
@@ -258,12 +234,12 @@ impl MobilePlan {
             debug_assert!(placed && counted);
             end = end.max(offset + bytes);
         }
-        let cols_bytes = (cols * es.max(4)).div_ceil(ALIGN) * ALIGN;
+        let cols_bytes = (cols * es).div_ceil(ALIGN) * ALIGN;
         let placed =
             regions.push(Region { name: "cols", offset: end, bytes: cols_bytes, first_layer: 0, last_layer: step });
         debug_assert!(placed, "one more region than tensors");
         end += cols_bytes;
-        Ok(MobilePlan { config: *cfg, regions, elements, arena_bytes: end + ALIGN - 1, element_bytes: es })
+        Ok(MobilePlan { config: *cfg, regions, elements, arena_bytes: end + ALIGN - 1 })
     }
 
     /// True if no two regions live at the same step share a byte.
@@ -325,7 +301,7 @@ pub fn forward_traced(
     tap: &mut LayerTap<'_>,
 ) -> Result<()> {
     let cfg = &m.config;
-    if plan.config != *cfg || plan.element_bytes != 4 {
+    if plan.config != *cfg {
         return Err(Error::InvalidArgument {
             op: "infer::mobile",
             detail: "the plan is not this model's f32 plan".into(),

@@ -28,7 +28,7 @@ use crate::predict::{estimate::estimate_stages, Cascade, Fit, Model};
 use features::{classical_fits, ClassicalFit, FeatureParams};
 use homnet_core::geometry::Homography;
 use refine::{refine, RefineParams, Refined};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Which way an estimate was made.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -111,8 +111,7 @@ pub const MIN_INLIERS: usize = 15;
 /// Gradient correlation below which no estimate is trusted.
 pub const MIN_SCORE: f64 = 0.25;
 /// The refined classical estimate is preferred when the feature inliers' RMS residual exceeds
-/// this multiple of the refinement tiles' (`Aligner::prefer_refined`; on the development sets
-/// 1.1 to 1.3 gave the same choices: docs/real-pairs.md).
+/// this multiple of the refinement tiles' (`prefer_refined`; measured in docs/real-pairs.md).
 pub const RMS_RATIO: f64 = 1.25;
 /// ... and the refined warp's gradient correlation is at most this much below the unrefined one's.
 pub const SCORE_SLACK: f64 = 0.02;
@@ -132,13 +131,7 @@ impl Aligner {
     /// [`Aligner::bundled`] with `refiner` (a weights file) in place of the bundled refiner when
     /// given; the bundled cascade stays the network start.
     pub fn bundled_with(refiner: Option<&Path>) -> Result<Aligner> {
-        let refiner = match refiner {
-            Some(r) => crate::predict::load_model(r)?,
-            None => crate::predict::load_model(&crate::bundled::find(BUNDLED_REFINER)?)?,
-        };
-        let mut stages = vec![crate::bundled::find(crate::bundled::MODEL)?];
-        stages.extend(crate::bundled::later_stages());
-        Ok(Aligner::new(refiner, Some(Cascade::load(&stages)?)))
+        Aligner::bundled_from(refiner, &crate::bundled::find)
     }
 
     /// The bundled estimator read from the homnet checkout (or copy of its `models/`) at `home`,
@@ -146,18 +139,27 @@ impl Aligner {
     /// files beside themselves (the C ABI's `homnet_aligner_new`). The error names the missing
     /// file.
     pub fn bundled_at(home: &Path) -> Result<Aligner> {
-        let at = |rel: &str| -> Result<std::path::PathBuf> {
+        Aligner::bundled_from(None, &|rel| {
             let p = home.join(rel);
             if p.is_file() {
                 Ok(p)
             } else {
                 Err(Error::Config(format!("{} is not there: {rel} of a homnet checkout is needed", p.display())))
             }
+        })
+    }
+
+    /// The refiner (`refiner`, else the bundled one) and the bundled cascade (stage 1, then
+    /// stages 2 and 3 as far as they are found), each located by `locate` from its path in a
+    /// checkout.
+    fn bundled_from(refiner: Option<&Path>, locate: &dyn Fn(&str) -> Result<PathBuf>) -> Result<Aligner> {
+        let refiner = match refiner {
+            Some(r) => crate::predict::load_model(r)?,
+            None => crate::predict::load_model(&locate(BUNDLED_REFINER)?)?,
         };
-        let refiner = crate::predict::load_model(&at(BUNDLED_REFINER)?)?;
-        let mut stages = vec![at(crate::bundled::MODEL)?];
+        let mut stages = vec![locate(crate::bundled::MODEL)?];
         for rel in [crate::bundled::STAGE2, crate::bundled::STAGE3] {
-            match at(rel) {
+            match locate(rel) {
                 Ok(p) => stages.push(p),
                 Err(_) => break,
             }
@@ -209,14 +211,7 @@ impl Aligner {
 
     /// Estimates the homography from A to B with the confidence (module docs).
     pub fn estimate(&self, a: &GrayImage, b: &GrayImage) -> Result<Alignment> {
-        for (name, img) in [("A", a), ("B", b)] {
-            if img.width < MIN_SIDE || img.height < MIN_SIDE {
-                return Err(Error::Config(format!(
-                    "image {name} is {}x{}; both sides must be at least {MIN_SIDE} px",
-                    img.width, img.height
-                )));
-            }
-        }
+        check_sides(a, b)?;
         let mut notes = Vec::new();
         let side = self.refiner.config.input;
         if b.width.min(b.height) < side {
@@ -352,6 +347,20 @@ fn prefer_refined(
         }
         _ => best,
     }
+}
+
+/// An error naming the image when A or B has a side below [`MIN_SIDE`] (what
+/// [`Aligner::estimate`] refuses first).
+pub fn check_sides(a: &GrayImage, b: &GrayImage) -> Result<()> {
+    for (name, img) in [("A", a), ("B", b)] {
+        if img.width < MIN_SIDE || img.height < MIN_SIDE {
+            return Err(Error::Config(format!(
+                "image {name} is {}x{}; both sides must be at least {MIN_SIDE} px",
+                img.width, img.height
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Whether an estimate can be trusted, and why.

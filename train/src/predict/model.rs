@@ -223,16 +223,32 @@ impl Model {
         }
         let samples = x.shape()[0].max(1);
         let workers = (rayon::current_num_threads() / samples).max(1);
-        let precision = if self.is_int8() { Precision::Int8 } else { Precision::F32 };
-        // The plain network's plan, or the mobile network's.
-        let (plan, mobile_plan) = match &self.engine {
-            Engine::Mobile(_) => (None, Some(MobilePlan::new(&self.config)?)),
-            _ => (Some(Plan::for_workers(&self.config, precision, workers)?), None),
-        };
-        let arena_bytes = match (&plan, &mobile_plan) {
-            (Some(p), _) => p.arena_bytes,
-            (None, Some(p)) => p.arena_bytes,
-            (None, None) => 0,
+        // One pass of this model's engine over its plan (planned once per call).
+        type Pass<'m> = Box<dyn Fn(&[f32], &mut [u8], &mut [f32]) -> homnet_core::Result<()> + Sync + 'm>;
+        let (arena_bytes, pass): (usize, Pass<'_>) = match &self.engine {
+            Engine::F32(m) => {
+                let plan = Plan::for_workers(&self.config, Precision::F32, workers)?;
+                let bytes = plan.arena_bytes;
+                (
+                    bytes,
+                    Box::new(move |x, a, o| homnet_core::infer::f32::forward(m, &plan, x, a, o, None, Kernels::Fast)),
+                )
+            }
+            Engine::Int8(q) => {
+                let plan = Plan::for_workers(&self.config, Precision::Int8, workers)?;
+                let bytes = plan.arena_bytes;
+                (
+                    bytes,
+                    Box::new(move |x, a, o| {
+                        homnet_core::infer::int8::forward(q.model(), &plan, x, a, o, Kernels::Fast)
+                    }),
+                )
+            }
+            Engine::Mobile(m) => {
+                let plan = MobilePlan::new(&self.config)?;
+                let bytes = plan.arena_bytes;
+                (bytes, Box::new(move |x, a, o| homnet_core::infer::mobile::forward(m, &plan, x, a, o, Kernels::Fast)))
+            }
         };
         let (per, outs) = (x.data().len() / samples, self.config.outputs);
         let rows: Vec<Result<Vec<f32>>> = x
@@ -242,18 +258,7 @@ impl Model {
                 || vec![0u8; arena_bytes],
                 |arena, sample| {
                     let mut out = vec![0.0f32; outs];
-                    match (&self.engine, &plan, &mobile_plan) {
-                        (Engine::F32(m), Some(plan), _) => {
-                            homnet_core::infer::f32::forward(m, plan, sample, arena, &mut out, None, Kernels::Fast)?
-                        }
-                        (Engine::Int8(q), Some(plan), _) => {
-                            homnet_core::infer::int8::forward(q.model(), plan, sample, arena, &mut out, Kernels::Fast)?
-                        }
-                        (Engine::Mobile(m), _, Some(plan)) => {
-                            homnet_core::infer::mobile::forward(m, plan, sample, arena, &mut out, Kernels::Fast)?
-                        }
-                        _ => return Err(Error::Config("the model's engine and its plan disagree".into())),
-                    }
+                    pass(sample, arena, &mut out)?;
                     Ok(out)
                 },
             )
