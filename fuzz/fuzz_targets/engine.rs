@@ -1,12 +1,16 @@
 //! The inference engine on random but well-formed models and inputs: a small architecture and
-//! weights drawn from the fuzz input, quantised, then both engines run. No panic, no
-//! out-of-bounds; the int8 kernels agree exactly; outputs are finite.
+//! weights drawn from the fuzz input, quantised, then both engines run in every mode. No panic,
+//! no out-of-bounds; outputs are finite. int8: the fast path, with each conv layer on the kernel
+//! the CPU's choice gives and then on a kernel the input picks from those this CPU runs (dots,
+//! Winograd, taps, channels), gives the reference's bits. f32: the exact mode gives the
+//! reference's bits; the fast mode (FMA, Winograd, the channel kernel, gemv), with Winograd on
+//! and off, stays within 1e-3 of the reference's output scale.
 #![no_main]
 
 use homnet_core::model::config::Widths;
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::f32::{forward as f32_forward, F32Model, FLayer};
-use homnet_core::infer::int8::{forward, Int8Model, Kernels};
+use homnet_core::infer::int8::{forward, ConvKernel, Int8Model, Kernels};
 use homnet_core::infer::plan::conv_geometry;
 use homnet_core::infer::{Plan, Precision};
 use homnet_core::kernels::nhwc::padded;
@@ -65,9 +69,29 @@ fuzz_target!(|data: &[u8]| {
     forward(&qm, &plan, &x, &mut arena, &mut r, Kernels::Reference).unwrap();
     assert_eq!(a.map(f32::to_bits), r.map(f32::to_bits));
     assert!(a.iter().all(|v| v.is_finite()));
+    // Each layer on a kernel the input picks among those this CPU runs for its shape.
+    let geo = conv_geometry(&cfg);
+    let mut forced = qm.clone();
+    for (i, g) in geo.iter().enumerate() {
+        let usable: Vec<ConvKernel> = ConvKernel::ALL.into_iter().filter(|k| k.usable(g)).collect();
+        let kind = usable[b(40 + i) % usable.len()];
+        forced.force_conv(i, kind).unwrap();
+    }
+    forward(&forced, &plan, &x, &mut arena, &mut a, Kernels::Fast).unwrap();
+    assert_eq!(a.map(f32::to_bits), r.map(f32::to_bits), "forced kernels {:?}", forced.conv_kernels());
     let pf = Plan::new(&cfg, Precision::F32).unwrap();
     let mut arena = vec![0u8; pf.arena_bytes];
     f32_forward(&fm, &pf, &x, &mut arena, &mut a, None, Kernels::Fast).unwrap();
     f32_forward(&fm, &pf, &x, &mut arena, &mut r, None, Kernels::Reference).unwrap();
-    assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), r.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    assert_eq!(a.map(f32::to_bits), r.map(f32::to_bits));
+    assert!(r.iter().all(|v| v.is_finite()));
+    // The fast mode: another summation order, so a bound rather than bits.
+    let out_scale = r.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+    let mut channels_only = fm.clone();
+    channels_only.winograd_convs.iter_mut().for_each(|w| *w = None);
+    for m in [&fm, &channels_only] {
+        f32_forward(m, &pf, &x, &mut arena, &mut a, None, Kernels::FastFma).unwrap();
+        let worst = a.iter().zip(&r).fold(0.0f32, |w, (f, e)| w.max((f - e).abs()));
+        assert!(worst <= 1e-3 * out_scale, "fast mode {:?} off by {worst} (scale {out_scale})", m.fast_kernels());
+    }
 });
