@@ -55,7 +55,7 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     let preset = Preset::PAPER_TEST;
     let (images, report) = load_dir(std::slice::from_ref(&opts.images), preset.width, preset.height)?;
-    log(&format!("{} images from {}", images.len(), opts.images.display()));
+    log(&format!("{} images from {}", images.len(), shown(&opts.images)));
     if !report.skipped.is_empty() {
         log(&format!("skipped {} unreadable files", report.skipped.len()));
     }
@@ -125,18 +125,18 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
         "Model `{}`{}; {} test pairs from the {} images in `{}` (paper protocol: images resized to 640x480, \
          256 px patches, corners perturbed by up to 64 px, seed {}); the network sees each pair resized to \
          {side}x{side} and its offsets are scaled by {}.\n\n",
-        opts.model.display(),
+        shown(&opts.model),
         if opts.stages.is_empty() {
             String::new()
         } else {
             format!(
                 " (and the cascade with `{}` after it)",
-                opts.stages.iter().map(|s| s.display().to_string()).collect::<Vec<_>>().join("`, `")
+                opts.stages.iter().map(|s| shown(s)).collect::<Vec<_>>().join("`, `")
             )
         },
         ds.pairs,
         gen_sources(&ds),
-        opts.images.display(),
+        shown(&opts.images),
         opts.seed,
         p / side
     ));
@@ -239,4 +239,24 @@ fn net_error(s: &Score, i: usize) -> f64 {
 
 fn gen_sources(ds: &dataset::Dataset) -> String {
     ds.metadata.get("sources").cloned().unwrap_or_else(|| "?".into())
+}
+
+/// A path as the report shows it: relative to the working directory when it lies under it (so a
+/// report made in a checkout names `models/...`, not the machine's absolute path), else as given.
+fn shown(path: &std::path::Path) -> String {
+    let cwd = std::env::current_dir().unwrap_or_default();
+    path.strip_prefix(&cwd).unwrap_or(path).display().to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::shown;
+
+    #[test]
+    fn report_paths_under_the_working_directory_are_relative() {
+        let cwd = std::env::current_dir().unwrap();
+        assert_eq!(shown(&cwd.join("models").join("m.safetensors")), format!("models{}m.safetensors", std::path::MAIN_SEPARATOR));
+        let outside = std::path::Path::new("/nowhere-near/m.safetensors");
+        assert_eq!(shown(outside), "/nowhere-near/m.safetensors");
+    }
 }
