@@ -255,7 +255,10 @@ mod tests {
     #[test]
     fn report_paths_under_the_working_directory_are_relative() {
         let cwd = std::env::current_dir().unwrap();
-        assert_eq!(shown(&cwd.join("models").join("m.safetensors")), format!("models{}m.safetensors", std::path::MAIN_SEPARATOR));
+        assert_eq!(
+            shown(&cwd.join("models").join("m.safetensors")),
+            format!("models{}m.safetensors", std::path::MAIN_SEPARATOR)
+        );
         let outside = std::path::Path::new("/nowhere-near/m.safetensors");
         assert_eq!(shown(outside), "/nowhere-near/m.safetensors");
     }

@@ -152,7 +152,6 @@ impl Trainer {
         }
         Ok((flat[at], Gradients::from_params(params)))
     }
-
 }
 
 /// What every rank of a data-parallel run must agree on: the configuration and the images

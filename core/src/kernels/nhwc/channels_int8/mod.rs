@@ -148,7 +148,6 @@ pub fn dots_after_relu(wl: &Weights, x: &[i8], cols: usize, out: &mut [i32]) {
     }
 }
 
-
 /// [`dots`] for inputs of any sign, without scanning them: every input offset by 128 (the
 /// first layer's input, the quantised image, has both signs). The same sums as [`dots`].
 ///

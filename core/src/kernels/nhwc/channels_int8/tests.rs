@@ -12,8 +12,7 @@ fn equals_the_reference_exactly() {
     }
     let mut rng = Rng::new(11);
     // Rows: one and two registers, several blocks; columns: every tile width and remainder.
-    for &(rows, cols, k) in &[(16, 1, 18), (32, 3, 18), (48, 13, 288), (64, 32, 576), (128, 29, 1152), (16, 37, 9)]
-    {
+    for &(rows, cols, k) in &[(16, 1, 18), (32, 3, 18), (48, 13, 288), (64, 32, 576), (128, 29, 1152), (16, 37, 9)] {
         let k_pad = padded(k);
         let mut w = vec![0i8; rows * k_pad];
         let mut x = vec![0i8; cols * k_pad];
@@ -60,8 +59,7 @@ fn equals_the_reference_exactly() {
 /// channel registers.
 #[test]
 fn the_direct_kernel_equals_the_reference_on_im2col_rows() {
-    if crate::kernels::skipped("the_direct_kernel_equals_the_reference_on_im2col_rows", available(), "AVX-512 VNNI")
-    {
+    if crate::kernels::skipped("the_direct_kernel_equals_the_reference_on_im2col_rows", available(), "AVX-512 VNNI") {
         return;
     }
     let mut rng = Rng::new(3);
@@ -86,9 +84,7 @@ fn the_direct_kernel_equals_the_reference_on_im2col_rows() {
         let mut want = vec![0i32; side * side * rows];
         dots_reference(&w, rows, &cols, side * side, k, &mut want);
         let n = side * side;
-        for (first, count) in
-            [(0, n), (0, side), (1, side.min(n - 1)), (side / 2, n - side / 2), (n - 1, 1), (0, 1)]
-        {
+        for (first, count) in [(0, n), (0, side), (1, side.min(n - 1)), (side / 2, n - side / 2), (n - 1, 1), (0, 1)] {
             if count == 0 {
                 continue;
             }
@@ -163,9 +159,7 @@ fn the_first_layer_kernel_equals_the_reference_on_im2col_rows() {
             );
         }
     }
-    assert!(
-        first_direct_eligible(2, 64, 32) && !first_direct_eligible(3, 64, 32) && !first_direct_eligible(2, 8, 32)
-    );
+    assert!(first_direct_eligible(2, 64, 32) && !first_direct_eligible(3, 64, 32) && !first_direct_eligible(2, 8, 32));
     assert!(Weights::for_conv(&[0; 64 * 576], 64, 64, 576).first_taps.is_empty());
 }
 

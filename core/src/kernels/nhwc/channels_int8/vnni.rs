@@ -250,14 +250,7 @@ unsafe fn first_tile<const P: usize, const V: usize>(
 /// As [`first_tile`], for all `rows` channels.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-unsafe fn first_pixels<const P: usize>(
-    wl: &Weights,
-    src: &[i8],
-    side: usize,
-    y: usize,
-    x0: usize,
-    out: &mut [i32],
-) {
+unsafe fn first_pixels<const P: usize>(wl: &Weights, src: &[i8], side: usize, y: usize, x0: usize, out: &mut [i32]) {
     let mut r0 = 0;
     // SAFETY: r0 + 32 (or 16) <= rows in each call; the pixels as the caller guarantees.
     unsafe {
