@@ -1,11 +1,13 @@
-//! `homnet quantize`: a trained f32 model to a `homnet-int8/2` file, activation scales
-//! calibrated on pairs cut from real images with the training geometry (`paper-train`).
+//! `homnet quantize`: a trained f32 model (the plain or the mobile network) to a `homnet-int8/2`
+//! file, activation scales calibrated on pairs cut from real images with the training geometry
+//! (`paper-train`, at the model's own patch size and rho).
 
 use crate::data::{load_dir, PairGenerator, Preset};
 use crate::error::{Error, Result};
 use crate::trainer::input_tensor;
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::f32::F32Model;
+use homnet_core::infer::mobile::MobileF32Model;
 use homnet_core::quant::quantize::{calibrate, quantize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -14,7 +16,8 @@ use std::sync::Arc;
 pub struct QuantizeReport {
     /// Calibration pairs run.
     pub calibration_pairs: usize,
-    /// Largest activation per layer (convs, then FC1).
+    /// Largest activation per layer (convs, or for the mobile network each layer's output; then
+    /// FC1).
     pub maxima: Vec<f32>,
     /// Size of the int8 file written.
     pub bytes: usize,
@@ -35,14 +38,27 @@ pub fn quantize_file(
     let bad = |detail: String| Error::Dataset { path: model.into(), detail };
     let file = SafeTensors::parse(&bytes).map_err(|e| bad(e.to_string()))?;
     let config = homnet_core::model::config::parse_net_config(file.meta("config").unwrap_or(""));
-    if config.is_ok_and(|c| c.arch == homnet_core::model::config::Arch::Mobile) {
-        return Err(bad("quantize does not take the mobile network yet (it has no int8 engine)".into()));
+    let mobile = config.is_ok_and(|c| c.arch == homnet_core::model::config::Arch::Mobile);
+    enum Net {
+        Plain(Box<F32Model>),
+        Mobile(Box<MobileF32Model>),
     }
-    let fm = F32Model::from_weights_file(&file).map_err(|e| bad(e.to_string()))?;
+    let net = if mobile {
+        Net::Mobile(Box::new(MobileF32Model::from_weights_file(&file).map_err(|e| bad(e.to_string()))?))
+    } else {
+        Net::Plain(Box::new(F32Model::from_weights_file(&file).map_err(|e| bad(e.to_string()))?))
+    };
+    let input_side = match &net {
+        Net::Plain(m) => m.config.input,
+        Net::Mobile(m) => m.config.input,
+    };
     if pairs == 0 {
         return Err(Error::Config("--calib-pairs must be at least 1".into()));
     }
-    let preset = Preset { patch: fm.config.input, ..Preset::PAPER_TRAIN };
+    // Pairs as the model was trained on: its patch size and its rho (metadata `rho`; the
+    // paper's 32 for files without it).
+    let rho = file.meta("rho").and_then(|v| v.parse::<f32>().ok()).filter(|r| *r > 0.0 && r.is_finite());
+    let preset = Preset { patch: input_side, rho: rho.unwrap_or(Preset::PAPER_TRAIN.rho), ..Preset::PAPER_TRAIN };
     let (images, report) = load_dir(calib_images, preset.width, preset.height)?;
     if images.is_empty() {
         return Err(Error::Config(format!("no calibration images could be read ({} skipped)", report.skipped.len())));
@@ -54,10 +70,9 @@ pub fn quantize_file(
         gen = gen.with_residuals(Arc::new(r));
     }
     let batch = gen.batch(0, pairs)?;
-    let p = fm.config.input;
+    let p = input_side;
     let x = input_tensor(&batch, p)?;
     let inputs: Vec<Vec<f32>> = x.data().chunks(2 * p * p).map(|c| c.to_vec()).collect();
-    let maxima = calibrate(&fm, &inputs)?;
     let mut meta: Vec<(String, String)> = Vec::new();
     for key in ["head", "rho", "target_scale", "iterations", "train_config"] {
         if let Some(v) = file.meta(key) {
@@ -70,9 +85,24 @@ pub fn quantize_file(
     } else {
         format!(", residual pairs after {}", crate::provenance::describe(stage_of)?)
     };
-    meta.push(("calibration_pairs".into(), format!("{pairs} pairs, seed {seed}, paper-train geometry{kind}")));
+    meta.push((
+        "calibration_pairs".into(),
+        format!("{pairs} pairs, seed {seed}, paper-train geometry, rho {}{kind}", preset.rho),
+    ));
     meta.push(("program".into(), format!("homnet {}", env!("CARGO_PKG_VERSION"))));
-    let q = quantize(&fm, &maxima, &meta)?;
+    let (q, maxima) = match &net {
+        Net::Plain(fm) => {
+            let maxima = calibrate(fm, &inputs)?;
+            (quantize(fm, &maxima, &meta)?, maxima)
+        }
+        Net::Mobile(mm) => {
+            // Reported as for the plain network: per layer its output, then FC1 (the depthwise
+            // outputs' maxima are in the file, as each dw<n>.output_scale * 127).
+            let mx = homnet_core::quant::mobile::calibrate(mm, &inputs)?;
+            let q = homnet_core::quant::mobile::quantize(mm, &mx, &meta)?;
+            (q, mx.output.iter().copied().chain([mx.fc1]).collect())
+        }
+    };
     crate::atomic::write_atomically(out, |w, path| {
         use std::io::Write;
         w.write_all(&q).map_err(|e| Error::io(path, e))

@@ -54,7 +54,7 @@ fn weights_of(t: &Trainer) -> Vec<(String, Vec<u32>)> {
 /// depthwise ones too), writes its architecture into the weights' config, and the forward
 /// engines refuse it with a reason instead of running it as a plain network.
 #[test]
-fn a_mobile_network_trains_resumes_runs_on_its_engine_and_is_refused_by_quantize() {
+fn a_mobile_network_trains_resumes_runs_on_its_engines_and_quantizes() {
     use homnet_core::model::config::Arch;
     let mobile = || TrainConfig {
         net: NetConfig {
@@ -100,13 +100,24 @@ fn a_mobile_network_trains_resumes_runs_on_its_engine_and_is_refused_by_quantize
     let offsets = model.predict(x).unwrap();
     assert_eq!(offsets.len(), 2);
     assert!(offsets.iter().flatten().all(|v| v.is_finite()), "{offsets:?}");
-    // quantize does not take it yet, and says so.
+    // quantize takes it: the int8 file runs on the mobile int8 engine, near the f32 offsets.
     let q = tempfile::tempdir().unwrap();
-    let e = homnet_train::quantize::quantize_file(&weights, &[], 1, 0, &[], &q.path().join("q.safetensors"))
-        .err()
-        .expect("quantize took a mobile network")
-        .to_string();
-    assert!(e.contains("mobile"), "{e}");
+    let int8 = q.path().join("q.int8.safetensors");
+    let cc0 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/cc0");
+    let report = homnet_train::quantize::quantize_file(&weights, &[cc0], 16, 0, &[], &int8).unwrap();
+    assert_eq!(report.maxima.len(), 3 + 1, "one maximum per layer output and FC1");
+    let qm = homnet_train::predict::load_model(&int8).unwrap();
+    assert!(matches!(qm.engine, homnet_train::predict::Engine::MobileInt8(_)) && qm.is_int8());
+    let x = homnet_core::Tensor::new(
+        &[2, 2, 32, 32],
+        (0..2 * 2 * 32 * 32).map(|i| ((i % 37) as f32 / 37.0) - 0.5).collect(),
+    )
+    .unwrap();
+    let q_offsets = qm.predict(x).unwrap();
+    let scale = offsets.iter().flatten().fold(1e-3f32, |m, v| m.max(v.abs()));
+    for (a, b) in q_offsets.iter().flatten().zip(offsets.iter().flatten()) {
+        assert!((a - b).abs() <= 0.1 * scale, "int8 {q_offsets:?} against f32 {offsets:?}");
+    }
     let bytes = std::fs::read(&weights).unwrap();
     let e = homnet_core::infer::f32::F32Layers::storage_floats_for(&bytes).expect_err("the in-place loader took it");
     assert!(format!("{e}").contains("mobile architecture"), "{e}");

@@ -253,7 +253,7 @@ pub use super::Kernels;
 
 /// One layer's tensors, found and checked: dtypes and shapes for `rows` outputs over `k`
 /// inputs, requantisation parameters in range, zero padding columns, finite dequantisation.
-fn layer<'a>(
+pub(super) fn layer<'a>(
     f: &dyn Source<'a>,
     name: &str,
     rows: usize,
@@ -307,6 +307,13 @@ fn layer<'a>(
 
 /// Every layer of `config` from `f`, and the input scale.
 fn layers<'a>(f: &dyn Source<'a>, config: NetConfig) -> core::result::Result<Int8Model<'a>, LoadError> {
+    if config.arch != crate::model::config::Arch::Plain {
+        return Err(LoadError {
+            kind: LoadErrorKind::Config,
+            detail: "a mobile network's int8 file (it runs on infer::mobile_int8, not this engine)",
+            name: Name::default(),
+        });
+    }
     let scale = Words(f.get(Name::of(format_args!("input_scale")), Dtype::F32, &[1])?).f32_at(0);
     if !(scale > 0.0 && scale.is_finite()) {
         return Err(LoadError {

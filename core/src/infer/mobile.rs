@@ -14,7 +14,7 @@
 //! equals the training graph's eval-mode forward to float rounding (tests: 1e-5 of the output
 //! scale).
 
-use super::plan::{as_words, Region, ALIGN};
+use super::plan::{as_words, Precision, Region, ALIGN};
 use super::Kernels;
 use crate::error::{Error, Result};
 use crate::format::safetensors::SafeTensors;
@@ -139,14 +139,16 @@ pub const MAX_TENSORS: usize = 2 * MAX_CONVS + 3;
 /// Where every tensor of a mobile forward pass lives in the caller's arena: one region per
 /// tensor (`first_layer` / `last_layer` are the steps it is live for: written at the first,
 /// last read at the last), plus the column scratch of the stem and the pointwise convolutions
-/// (`cols`, live throughout).
+/// (`cols`, live throughout) and, for int8, the int32 sums of one output row (`acc`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct MobilePlan {
     /// The network planned for.
     pub config: NetConfig,
+    /// The engine planned for: f32 ([`forward`]) or int8 (`infer::mobile_int8`).
+    pub precision: Precision,
     /// Per tensor, its region (in pass order: the input `input`, then per layer `dw<n>` (not the
-    /// stem) and `out<n>`, then `fc1`), and last the `cols` scratch.
-    pub regions: List<Region, { MAX_TENSORS + 1 }>,
+    /// stem) and `out<n>`, then `fc1`), then the `cols` scratch and, for int8, `acc`.
+    pub regions: List<Region, { MAX_TENSORS + 2 }>,
     /// Elements of each tensor (same order as `regions`, without `cols`).
     pub elements: List<usize, MAX_TENSORS>,
     /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
@@ -166,6 +168,12 @@ const OUT_NAMES: [&str; MAX_CONVS] = [
 impl MobilePlan {
     /// The f32 plan of a mobile network.
     pub fn new(cfg: &NetConfig) -> Result<MobilePlan> {
+        MobilePlan::for_precision(cfg, Precision::F32)
+    }
+
+    /// The plan of a mobile network for the f32 or the int8 engine (elements of 4 bytes or 1;
+    /// int8 adds the `acc` region of int32 sums for one output row of the widest layer).
+    pub fn for_precision(cfg: &NetConfig, precision: Precision) -> Result<MobilePlan> {
         cfg.validate()?;
         if cfg.arch != Arch::Mobile {
             return Err(Error::InvalidArgument { op: "MobilePlan::new", detail: "not a mobile network".into() });
@@ -209,8 +217,11 @@ impl MobilePlan {
         }
         // First fit: each tensor at the lowest aligned offset clear of every placed region live
         // at the same time as it.
-        let es = 4; // bytes per f32 element
-        let mut regions: List<Region, { MAX_TENSORS + 1 }> = List::new();
+        let es = match precision {
+            Precision::F32 => 4,
+            Precision::Int8 => 1,
+        };
+        let mut regions: List<Region, { MAX_TENSORS + 2 }> = List::new();
         let mut elements: List<usize, MAX_TENSORS> = List::new();
         let mut end = 0usize;
         for &(name, n, first, last) in tensors.iter() {
@@ -239,7 +250,16 @@ impl MobilePlan {
             regions.push(Region { name: "cols", offset: end, bytes: cols_bytes, first_layer: 0, last_layer: step });
         debug_assert!(placed, "one more region than tensors");
         end += cols_bytes;
-        Ok(MobilePlan { config: *cfg, regions, elements, arena_bytes: end + ALIGN - 1 })
+        if precision == Precision::Int8 {
+            // One output row's int32 sums (the widest row of any layer), or FC1's / the head's.
+            let row = cfg.mobile_layers().map(|l| l.side_out * l.cout.max(l.cin)).max().unwrap_or(0);
+            let acc = row.max(cfg.fc).max(cfg.outputs);
+            let bytes = (acc * 4).div_ceil(ALIGN) * ALIGN;
+            let placed = regions.push(Region { name: "acc", offset: end, bytes, first_layer: 0, last_layer: step });
+            debug_assert!(placed, "two more regions than tensors");
+            end += bytes;
+        }
+        Ok(MobilePlan { config: *cfg, precision, regions, elements, arena_bytes: end + ALIGN - 1 })
     }
 
     /// True if no two regions live at the same step share a byte.
@@ -301,7 +321,7 @@ pub fn forward_traced(
     tap: &mut LayerTap<'_>,
 ) -> Result<()> {
     let cfg = &m.config;
-    if plan.config != *cfg {
+    if plan.config != *cfg || plan.precision != Precision::F32 {
         return Err(Error::InvalidArgument {
             op: "infer::mobile",
             detail: "the plan is not this model's f32 plan".into(),

@@ -13,6 +13,7 @@ pub mod fold;
 pub mod int8;
 pub mod load;
 pub mod mobile;
+pub mod mobile_int8;
 pub mod plan;
 pub mod trace;
 

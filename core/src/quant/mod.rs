@@ -13,4 +13,5 @@
 //!   after the integer GEMM.
 //! - Output layer: the int32 accumulator is dequantised, y = acc s_x s_w\[c\].
 
+pub mod mobile;
 pub mod quantize;

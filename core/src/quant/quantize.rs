@@ -28,13 +28,13 @@ pub fn calibrate(model: &F32Model, inputs: &[Vec<f32>]) -> Result<Vec<f32>> {
     Ok(maxima)
 }
 
-struct QuantLayer {
-    weights: Vec<u8>,
-    weight_scale: Vec<f32>,
-    bias: Vec<i32>,
+pub(crate) struct QuantLayer {
+    pub(crate) weights: Vec<u8>,
+    pub(crate) weight_scale: Vec<f32>,
+    pub(crate) bias: Vec<i32>,
 }
 
-fn quantize_layer(l: &FLayer, in_scale: f32) -> QuantLayer {
+pub(crate) fn quantize_layer(l: &FLayer, in_scale: f32) -> QuantLayer {
     let mut weights = vec![0u8; l.rows * l.k_pad];
     let mut weight_scale = Vec::with_capacity(l.rows);
     let mut bias = Vec::with_capacity(l.rows);
@@ -52,7 +52,7 @@ fn quantize_layer(l: &FLayer, in_scale: f32) -> QuantLayer {
     QuantLayer { weights, weight_scale, bias }
 }
 
-fn le<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
+pub(crate) fn le<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
     v.iter().flat_map(|&x| f(x)).collect()
 }
 

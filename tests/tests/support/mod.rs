@@ -1,5 +1,7 @@
-//! Helpers shared by the engine tests (`infer.rs`, `infer_mobile.rs`): a random network with
+//! Helpers shared by the engine tests (`infer.rs`, `infer_mobile.rs`, `infer_mobile_int8.rs`): a random network with
 //! BatchNorm away from the identity as a weights file, its training-graph forward, bit patterns.
+
+#![allow(dead_code)] // each test file uses some of these helpers
 
 use homnet_core::autodiff::{ParamStore, Tape};
 use homnet_core::model::{HomographyNet, NetConfig};

@@ -11,6 +11,7 @@ use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::f32::F32Model;
 use homnet_core::infer::int8::Int8Model;
 use homnet_core::infer::mobile::{MobileF32Model, MobilePlan};
+use homnet_core::infer::mobile_int8::MobileInt8Model;
 use homnet_core::infer::{Kernels, Plan, Precision};
 use homnet_core::model::heads::{decode_classification, regression_offset, Bins, Decoded};
 use homnet_core::model::NetConfig;
@@ -54,6 +55,8 @@ pub enum Engine {
     Int8(Box<Int8File>),
     /// The mobile network's f32 engine (`homnet_core::infer::mobile`; BatchNorm folded at load).
     Mobile(Box<MobileF32Model>),
+    /// The mobile network's int8 engine (`homnet_core::infer::mobile_int8`) on an int8 file.
+    MobileInt8(Box<MobileInt8Model>),
 }
 
 /// A trained network read from a weights file (f32 `homnet-weights/2`, a `homnet-checkpoint/2`,
@@ -138,10 +141,17 @@ pub fn load_model(path: &Path) -> Result<Model> {
     let format = parsed.meta("format").map(str::to_string);
     let model = if format.as_deref().is_some_and(|t| t.starts_with("homnet-int8/")) {
         let (bins, rho, target_scale) = head_meta(path, &|k| parsed.meta(k).map(str::to_string))?;
-        drop(parsed);
-        let file = Int8File::parse(bytes).map_err(|e| bad(e.to_string()))?;
-        let config = file.model().config;
-        Model { config, engine: Engine::Int8(Box::new(file)), bins, rho, target_scale, path: path.into() }
+        let arch = homnet_core::model::config::parse_net_config(parsed.meta("config").unwrap_or("")).map(|c| c.arch);
+        if arch.is_ok_and(|a| a == homnet_core::model::config::Arch::Mobile) {
+            let m = MobileInt8Model::from_file(&parsed).map_err(|e| bad(e.to_string()))?;
+            let config = m.config;
+            Model { config, engine: Engine::MobileInt8(Box::new(m)), bins, rho, target_scale, path: path.into() }
+        } else {
+            drop(parsed);
+            let file = Int8File::parse(bytes).map_err(|e| bad(e.to_string()))?;
+            let config = file.model().config;
+            Model { config, engine: Engine::Int8(Box::new(file)), bins, rho, target_scale, path: path.into() }
+        }
     } else {
         let is_checkpoint = format.as_deref() == Some(checkpoint::CHECKPOINT_FORMAT);
         let tag = if is_checkpoint { checkpoint::CHECKPOINT_FORMAT } else { checkpoint::WEIGHTS_FORMAT };
@@ -202,7 +212,7 @@ impl Model {
 
     /// True for an int8 model.
     pub fn is_int8(&self) -> bool {
-        matches!(self.engine, Engine::Int8(_))
+        matches!(self.engine, Engine::Int8(_) | Engine::MobileInt8(_))
     }
 
     /// The model's name in reports: its file's name without `.safetensors`
@@ -248,6 +258,14 @@ impl Model {
                 let plan = MobilePlan::new(&self.config)?;
                 let bytes = plan.arena_bytes;
                 (bytes, Box::new(move |x, a, o| homnet_core::infer::mobile::forward(m, &plan, x, a, o, Kernels::Fast)))
+            }
+            Engine::MobileInt8(m) => {
+                let plan = MobilePlan::for_precision(&self.config, Precision::Int8)?;
+                let bytes = plan.arena_bytes;
+                (
+                    bytes,
+                    Box::new(move |x, a, o| homnet_core::infer::mobile_int8::forward(m, &plan, x, a, o, Kernels::Fast)),
+                )
             }
         };
         let (per, outs) = (x.data().len() / samples, self.config.outputs);

@@ -1,0 +1,173 @@
+//! Post-training quantisation of a mobile network ([`MobileF32Model`], BatchNorm folded) into a
+//! `homnet-int8/2` file for `infer::mobile_int8`, by the rules of the plain network's (module
+//! docs of `quant`): per-channel weights, per-tensor activation scales from the largest value
+//! each tensor takes over the calibration inputs, int32 biases, fixed-point requantisation.
+//!
+//! Per layer n after the stem, the file holds `dw<n>.*` (the depthwise conv, its weights
+//! \[cin\]\[padded 9\], requantised to the depthwise output's scale) and `conv<n>.*` (the
+//! pointwise conv, requantised to the layer output's scale, which for a residual layer is the
+//! scale of the sum); a residual layer also `add<n>.multiplier` / `add<n>.shift`, its input's
+//! rescale to that scale.
+
+use super::quantize::{le, quantize_layer, INPUT_SCALE};
+use crate::error::{Error, Result};
+use crate::format::safetensors::{serialize, Dtype};
+use crate::infer::f32::FLayer;
+use crate::infer::int8::FORMAT;
+use crate::infer::mobile::{forward_traced, MobileF32Model, MobilePlan};
+use crate::infer::Kernels;
+use crate::kernels::nhwc::padded;
+use crate::kernels::nhwc::requant::Requant;
+use std::prelude::v1::*;
+
+/// The largest value of every tensor of the mobile pass over the calibration inputs: per layer
+/// its depthwise output (0 for the stem) and its output, then FC1's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MobileMaxima {
+    /// Per layer: the depthwise output's maximum (the stem: 0).
+    pub depthwise: Vec<f32>,
+    /// Per layer: the output's maximum (after the residual add).
+    pub output: Vec<f32>,
+    /// FC1's output.
+    pub fc1: f32,
+}
+
+/// [`MobileMaxima`] of `model` over `inputs` (each \[2\]\[P\]\[P\] normalised), from the f32
+/// engine's traced pass.
+pub fn calibrate(model: &MobileF32Model, inputs: &[Vec<f32>]) -> Result<MobileMaxima> {
+    if inputs.is_empty() {
+        return Err(Error::Empty { op: "quant::mobile::calibrate", what: "calibration inputs" });
+    }
+    let plan = MobilePlan::new(&model.config)?;
+    let mut arena = vec![0u8; plan.arena_bytes];
+    let mut out = vec![0.0; model.config.outputs];
+    let n = model.layers.len();
+    let mut mx = MobileMaxima { depthwise: vec![0.0; n], output: vec![0.0; n], fc1: 0.0 };
+    for x in inputs {
+        forward_traced(model, &plan, x, &mut arena, &mut out, Kernels::Fast, &mut |name, _, v| {
+            let top = v.iter().fold(0.0f32, |a, &b| a.max(b));
+            let at = |prefix: &str| name.strip_prefix(prefix).and_then(|k| k.parse::<usize>().ok());
+            if let Some(k) = at("dw") {
+                mx.depthwise[k - 1] = mx.depthwise[k - 1].max(top);
+            } else if let Some(k) = at("out") {
+                mx.output[k - 1] = mx.output[k - 1].max(top);
+            } else if name == "fc1" {
+                mx.fc1 = mx.fc1.max(top);
+            }
+        })?;
+    }
+    Ok(mx)
+}
+
+/// A tensor list entry: name, dtype, shape, little-endian bytes.
+type Entry = (String, Dtype, Vec<usize>, Vec<u8>);
+
+/// The scale of a tensor whose largest value is `max` (a tensor that never fired: 1/127; any
+/// value works, its codes are 0).
+fn scale_of(max: f32) -> f32 {
+    if max > 0.0 {
+        max / 127.0
+    } else {
+        1.0 / 127.0
+    }
+}
+
+/// Pushes hidden layer `name`'s tensors: `l` quantised for input scale `s_in`, requantised to
+/// `s_out`.
+fn hidden(tensors: &mut Vec<Entry>, name: &str, l: &FLayer, s_in: f32, s_out: f32) -> Result<()> {
+    let q = quantize_layer(l, s_in);
+    let mut mult = Vec::with_capacity(l.rows);
+    let mut shift = Vec::with_capacity(l.rows);
+    for &ws in &q.weight_scale {
+        let m = s_in as f64 * ws as f64 / s_out as f64;
+        let r = Requant::from_real(m).ok_or_else(|| Error::InvalidArgument {
+            op: "quant::mobile",
+            detail: format!("{name}: requantisation multiplier {m} out of range"),
+        })?;
+        mult.push(r.multiplier);
+        shift.push(r.shift as u8);
+    }
+    tensors.push((format!("{name}.weight_q"), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
+    tensors.push((format!("{name}.bias_q"), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
+    tensors.push((format!("{name}.multiplier"), Dtype::I32, vec![l.rows], le(&mult, i32::to_le_bytes)));
+    tensors.push((format!("{name}.shift"), Dtype::U8, vec![l.rows], shift));
+    tensors.push((format!("{name}.weight_scale"), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
+    tensors.push((format!("{name}.output_scale"), Dtype::F32, vec![1], s_out.to_le_bytes().to_vec()));
+    Ok(())
+}
+
+/// The int8 file of a mobile `model`, activation scales from `maxima` ([`calibrate`]); `meta` is
+/// added to the file's metadata.
+pub fn quantize(model: &MobileF32Model, maxima: &MobileMaxima, meta: &[(String, String)]) -> Result<Vec<u8>> {
+    let n = model.layers.len();
+    let all = maxima.depthwise.iter().chain(&maxima.output).chain([&maxima.fc1]);
+    if maxima.depthwise.len() != n || maxima.output.len() != n || all.clone().any(|m| !m.is_finite() || *m < 0.0) {
+        return Err(Error::InvalidArgument {
+            op: "quant::mobile::quantize",
+            detail: format!("bad calibration maxima {maxima:?}"),
+        });
+    }
+    let mut tensors: Vec<Entry> = vec![("input_scale".into(), Dtype::F32, vec![1], INPUT_SCALE.to_le_bytes().to_vec())];
+    let mut s_in = INPUT_SCALE;
+    for (i, l) in model.layers.iter().enumerate() {
+        let k = i + 1;
+        let s_out = scale_of(maxima.output[i]);
+        let conv_in = match &l.depthwise {
+            None => s_in,
+            Some((w, b)) => {
+                // The depthwise weights as a layer of `cin` rows over 9 taps.
+                let c = l.shape.cin;
+                let kp = padded(9);
+                let mut weights = vec![0.0; c * kp];
+                for ch in 0..c {
+                    for tap in 0..9 {
+                        weights[ch * kp + tap] = w[tap * c + ch];
+                    }
+                }
+                let dw = FLayer { rows: c, k: 9, k_pad: kp, weights, bias: b.clone() };
+                let s_dw = scale_of(maxima.depthwise[i]);
+                hidden(&mut tensors, &format!("dw{k}"), &dw, s_in, s_dw)?;
+                s_dw
+            }
+        };
+        hidden(&mut tensors, &format!("conv{k}"), &l.conv, conv_in, s_out)?;
+        if l.shape.residual {
+            let m = s_in as f64 / s_out as f64;
+            let r = Requant::from_real(m).ok_or_else(|| Error::InvalidArgument {
+                op: "quant::mobile",
+                detail: format!("add{k}: rescale {m} out of range"),
+            })?;
+            tensors.push((format!("add{k}.multiplier"), Dtype::I32, vec![1], r.multiplier.to_le_bytes().to_vec()));
+            tensors.push((format!("add{k}.shift"), Dtype::U8, vec![1], vec![r.shift as u8]));
+        }
+        s_in = s_out;
+    }
+    let s_fc1 = scale_of(maxima.fc1);
+    hidden(&mut tensors, "fc1", &model.fc1, s_in, s_fc1)?;
+    let q = quantize_layer(&model.fc2, s_fc1);
+    let dequant: Vec<f32> = q.weight_scale.iter().map(|&ws| s_fc1 * ws).collect();
+    let l = &model.fc2;
+    tensors.push(("fc2.weight_q".into(), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
+    tensors.push(("fc2.bias_q".into(), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
+    tensors.push(("fc2.dequant".into(), Dtype::F32, vec![l.rows], le(&dequant, f32::to_le_bytes)));
+    tensors.push(("fc2.weight_scale".into(), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
+    let c = &model.config;
+    let list = |v: &[usize]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
+    let config = format!(
+        "{{\"arch\":\"mobile\",\"input\":{},\"convs\":[{}],\"pool_after\":[{}],\"fc\":{},\"outputs\":{},\"dropout\":{}}}",
+        c.input,
+        list(&c.convs),
+        list(&c.pool_after),
+        c.fc,
+        c.outputs,
+        c.dropout
+    );
+    let mut metadata = vec![
+        ("format".to_string(), FORMAT.to_string()),
+        ("config".to_string(), config),
+        ("calibration".to_string(), "max |activation| per tensor over the calibration inputs / 127".to_string()),
+        ("rounding".to_string(), "half away from zero".to_string()),
+    ];
+    metadata.extend(meta.iter().filter(|(k, _)| !["format", "config"].contains(&k.as_str())).cloned());
+    Ok(serialize(&tensors, &metadata))
+}
