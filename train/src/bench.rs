@@ -477,10 +477,11 @@ fn bench_models(
         None => presets
             .iter()
             .map(|c| {
-                Ok((
-                    if c.convs.len() == 8 && c.fc == 1024 { "paper" } else { "compact" }.to_string(),
-                    random_weights(c, 7)?,
-                ))
+                let name = ["paper", "compact", "mobile"]
+                    .into_iter()
+                    .find(|n| NetConfig::by_name(n).is_ok_and(|p| p.convs == c.convs && p.arch == c.arch))
+                    .unwrap_or("custom");
+                Ok((name.to_string(), random_weights(c, 7)?))
             })
             .collect(),
     }
@@ -498,6 +499,13 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
     use homnet_core::quant::quantize::{calibrate, quantize};
     let files = bench_models(presets, model)?;
     for (name, bytes) in files {
+        let arch =
+            homnet_core::model::config::parse_net_config(SafeTensors::parse(&bytes)?.meta("config").unwrap_or(""))
+                .map(|c| c.arch);
+        if arch.is_ok_and(|a| a == homnet_core::model::config::Arch::Mobile) {
+            mobile_infer_bench(&name, &bytes, reps)?;
+            continue;
+        }
         let fm = F32Model::from_weights_file(&SafeTensors::parse(&bytes)?)?;
         let cfg = fm.config;
         let inputs = synthetic_inputs(cfg.input, 4, 3);
@@ -598,6 +606,81 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
             emit(json!({"bench": "infer_layers", "preset": preset, "precision": prec, "kernels": name,
                         "threads": threads, "reps": reps, "layers": layers}));
         }
+    }
+    Ok(())
+}
+
+/// [`infer_bench`] for a mobile network: batch-1 latency of its f32 and int8 engines (fast on
+/// the pool's threads' first, portable), which kernel runs each layer, and each layer's time
+/// from the traced pass.
+fn mobile_infer_bench(preset: &str, bytes: &[u8], reps: usize) -> crate::error::Result<()> {
+    use homnet_core::format::safetensors::SafeTensors;
+    use homnet_core::infer::mobile::{forward, forward_traced, MobileF32Model, MobilePlan};
+    use homnet_core::infer::mobile_int8::{self, MobileInt8Model};
+    use homnet_core::infer::{Kernels, Precision};
+    let fm = MobileF32Model::from_weights_file(&SafeTensors::parse(bytes)?)?;
+    let cfg = fm.config;
+    let inputs = synthetic_inputs(cfg.input, 4, 3);
+    let q = homnet_core::quant::mobile::quantize(&fm, &homnet_core::quant::mobile::calibrate(&fm, &inputs)?, &[])?;
+    let qm = MobileInt8Model::from_file(&SafeTensors::parse(&q)?)?;
+    let (pf, pq) = (MobilePlan::new(&cfg)?, MobilePlan::for_precision(&cfg, Precision::Int8)?);
+    let (mut af, mut aq) = (vec![0u8; pf.arena_bytes], vec![0u8; pq.arena_bytes]);
+    let mut out = vec![0.0f32; cfg.outputs];
+    emit(json!({"bench": "mobile_kernels", "preset": preset,
+                "int8": qm.layer_kernels().into_iter().map(|(l, k)| json!({"layer": l, "kernel": k})).collect::<Vec<_>>(),
+                "f32": "depthwise portable + dots_f32 (AVX2 where the CPU has it)"}));
+    // The mobile engines run on the calling thread (no parallel split yet).
+    for (prec, kernels) in
+        [("f32", Kernels::Fast), ("f32", Kernels::Reference), ("int8", Kernels::Fast), ("int8", Kernels::Reference)]
+    {
+        let ms = time_median(if kernels == Kernels::Reference { 1.max(reps / 4) } else { reps }, &mut || {
+            if prec == "f32" {
+                forward(&fm, &pf, &inputs[0], &mut af, &mut out, kernels).expect("f32 forward")
+            } else {
+                mobile_int8::forward(&qm, &pq, &inputs[0], &mut aq, &mut out, kernels).expect("int8 forward")
+            }
+        });
+        let name = if kernels == Kernels::Reference { "portable" } else { "fast" };
+        let arena = if prec == "f32" { pf.arena_bytes } else { pq.arena_bytes };
+        emit(json!({"bench": "infer", "engine": "mobile", "precision": prec, "kernels": name, "preset": preset,
+                    "batch": 1, "threads": 1, "ms": round(ms * 1e3), "arena_bytes": arena}));
+    }
+    // Each layer's time: the span between the moments the traced pass shows consecutive outputs.
+    for prec in ["f32", "int8"] {
+        let mut spans: Vec<(String, Vec<f64>)> = Vec::new();
+        for _ in 0..reps {
+            let start = Instant::now();
+            let mut marks: Vec<(String, f64)> = Vec::new();
+            if prec == "f32" {
+                forward_traced(&fm, &pf, &inputs[0], &mut af, &mut out, Kernels::Fast, &mut |n, _, _| {
+                    marks.push((n.to_string(), start.elapsed().as_secs_f64()))
+                })?;
+            } else {
+                mobile_int8::forward_traced(
+                    &qm,
+                    &pq,
+                    &inputs[0],
+                    &mut aq,
+                    &mut out,
+                    Kernels::Fast,
+                    &mut |n, _, _, _| marks.push((n.to_string(), start.elapsed().as_secs_f64())),
+                )?;
+            }
+            let mut last = 0.0;
+            for (i, (name, at)) in marks.into_iter().enumerate() {
+                if spans.len() <= i {
+                    spans.push((name, Vec::new()));
+                }
+                spans[i].1.push(at - last);
+                last = at;
+            }
+        }
+        let layers: Vec<_> =
+            spans.into_iter().map(|(n, t)| json!({"layer": n, "ms": round(median(t) * 1e3)})).collect();
+        emit(
+            json!({"bench": "infer_layers", "engine": "mobile", "preset": preset, "precision": prec, "kernels": "fast",
+                    "threads": 1, "reps": reps, "layers": layers}),
+        );
     }
     Ok(())
 }

@@ -158,6 +158,31 @@ impl MobileInt8Model {
     }
 }
 
+impl MobileInt8Model {
+    /// Per layer, what runs it on this CPU's fast path: (`out<n>`, e.g. "im2col + dots_int8
+    /// avx2" for the stem, "depthwise rows + dots_int8 vnni" after it), then FC1 and FC2.
+    pub fn layer_kernels(&self) -> Vec<(String, String)> {
+        use crate::kernels::nhwc::dots_int8::kernel_name;
+        let mut v: Vec<(String, String)> = self
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                let what = if l.shape.stem {
+                    format!("im2col + dots_int8 {}", kernel_name(false))
+                } else {
+                    let add = if l.skip.is_some() { " + residual add" } else { "" };
+                    format!("depthwise rows + dots_int8 {}{add}", kernel_name(true))
+                };
+                (format!("out{}", i + 1), what)
+            })
+            .collect();
+        v.push(("fc1".into(), format!("dots_int8 {}", kernel_name(true))));
+        v.push(("fc2".into(), format!("dots_int8 {}", kernel_name(true))));
+        v
+    }
+}
+
 /// The arena's byte view of region `r` (`base` is the 64-byte aligned start).
 fn bytes_of<'a>(base: *mut u8, r: &Region, n: usize) -> &'a mut [i8] {
     debug_assert!(n <= r.bytes);
@@ -259,7 +284,10 @@ pub fn forward_traced(
             Some(dw) => {
                 let (rd, nd) = region(t);
                 let y = bytes_of(base, rd, nd);
-                depthwise(x, si, s.cin, s.stride, dw, y, so);
+                match kernels {
+                    Kernels::Reference => depthwise(x, si, s.cin, s.stride, dw, y, so),
+                    Kernels::Fast | Kernels::FastFma => depthwise_rows(x, si, s.cin, s.stride, dw, acc, y, so),
+                }
                 tap(rd.name, [so, so, s.cin], y, dw.output_scale);
                 t += 1;
                 y
@@ -333,6 +361,61 @@ pub fn forward_traced(
         *o = (acc[c] as i64 + m.fc2.bias[c] as i64) as f32 * m.dequant[c];
     }
     Ok(())
+}
+
+/// [`depthwise`] a row at a time: the row's int32 sums start at the bias, each tap adds its
+/// products over the whole row (contiguous channels, so the loop vectorises), then the vector
+/// epilogue ([`requantize_pixels`], [`requantize`]'s bits). Integer sums are exact in any order:
+/// the same bits as [`depthwise`] (tests/tests/infer_mobile_int8.rs).
+#[allow(clippy::too_many_arguments)]
+fn depthwise_rows(
+    x: &[i8],
+    si: usize,
+    c: usize,
+    stride: usize,
+    l: &MobileQLayer,
+    acc: &mut [i32],
+    y: &mut [i8],
+    so: usize,
+) {
+    let zero = [0i32; 256];
+    let row = &mut acc[..so * c];
+    for oy in 0..so {
+        for px in row.chunks_exact_mut(c) {
+            px.copy_from_slice(&l.bias[..c]);
+        }
+        for ky in 0..3 {
+            let iy = (oy * stride + ky) as isize - 1;
+            if iy < 0 || iy >= si as isize {
+                continue;
+            }
+            let xrow = &x[iy as usize * si * c..(iy as usize + 1) * si * c];
+            for kx in 0..3 {
+                let wt = &l.weights[(ky * 3 + kx) * c..][..c];
+                for (ox, px) in row.chunks_exact_mut(c).enumerate() {
+                    let ix = (ox * stride + kx) as isize - 1;
+                    if ix < 0 || ix >= si as isize {
+                        continue;
+                    }
+                    let xi = &xrow[ix as usize * c..][..c];
+                    for ((v, &a), &k) in px.iter_mut().zip(xi).zip(wt) {
+                        *v = v.wrapping_add(a as i32 * k as i32);
+                    }
+                }
+            }
+        }
+        let yr = &mut y[oy * so * c..(oy + 1) * so * c];
+        if c <= zero.len() {
+            requantize_pixels(row, c, &zero[..c], &l.requant, true, yr);
+        } else {
+            for (a, o) in row.chunks_exact(c).zip(yr.chunks_exact_mut(c)) {
+                for c0 in (0..c).step_by(256) {
+                    let n = (c - c0).min(256);
+                    requantize(&a[c0..c0 + n], &zero[..n], &l.requant[c0..c0 + n], true, &mut o[c0..c0 + n]);
+                }
+            }
+        }
+    }
 }
 
 /// 3x3 depthwise convolution, padding 1, in int8: `x` \[si\]\[si\]\[c\] to `y` \[so\]\[so\]\[c\]; per

@@ -27,6 +27,30 @@ pub fn dots_reference(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize
     }
 }
 
+/// The kernel [`dots`] runs on this CPU for inputs that are all non-negative (`nonneg`: after a
+/// ReLU) or not: "vnni", "avx2", "neon", "smlad" or "portable".
+pub fn kernel_name(nonneg: bool) -> &'static str {
+    #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
+    return "smlad";
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    return "neon";
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::kernels::simd::{available, vnni_available, Isa};
+        if nonneg && vnni_available() {
+            return "vnni";
+        }
+        if available(Isa::Avx2) {
+            return "avx2";
+        }
+    }
+    #[allow(unreachable_code)]
+    {
+        let _ = nonneg;
+        "portable"
+    }
+}
+
 /// The same as [`dots_reference`], with the fastest kernel this CPU has. When every x is
 /// non-negative (activations after ReLU) and the CPU has AVX-512 VNNI, `vpdpbusd` (64 unsigned x
 /// signed byte products summed into 16 int32 lanes per instruction); otherwise the AVX2 kernel multiplies unsigned x by signed w
