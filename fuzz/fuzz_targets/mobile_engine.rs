@@ -4,11 +4,16 @@
 //! picks, BatchNorm away from the identity. The plan keeps every live tensor apart (residual
 //! inputs included), the pass never panics or reads out of bounds, the fast mode gives the
 //! reference's bits, the outputs are finite and within 1e-4 of the output scale of the training
-//! graph's eval-mode forward (so a residual input overwritten before its add is caught).
+//! graph's eval-mode forward (so a residual input overwritten before its add is caught). The
+//! network quantised on the input: the int8 engine's fast mode gives its reference's bits.
 #![no_main]
 
 use homnet_core::autodiff::{ParamStore, Tape};
+use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::mobile::{forward, MobileF32Model, MobilePlan};
+use homnet_core::infer::mobile_int8::{self, MobileInt8Model};
+use homnet_core::infer::Precision;
+use homnet_core::quant::mobile::{calibrate, quantize};
 use homnet_core::infer::Kernels;
 use homnet_core::model::config::{Arch, Widths};
 use homnet_core::model::NetConfig;
@@ -88,6 +93,20 @@ fuzz_target!(|data: &[u8]| {
     let out_scale = want.iter().fold(1.0f32, |m, v| m.max(v.abs()));
     let worst = exact.iter().zip(&want).fold(0.0f32, |w, (e, g)| w.max((e - g).abs()));
     assert!(worst <= 1e-4 * out_scale, "engine {exact:?} against the graph {want:?}");
+    // The int8 engine on the same network, calibrated on this input: the fast mode (the vector
+    // dot products, the row-wise depthwise sums, the vector epilogue) gives the reference's bits.
+    let mx = calibrate(&model, std::slice::from_ref(&x)).unwrap();
+    if let Ok(q) = quantize(&model, &mx, &[]) {
+        let qm = MobileInt8Model::from_file(&SafeTensors::parse(&q).unwrap()).unwrap();
+        let qp = MobilePlan::for_precision(&cfg, Precision::Int8).unwrap();
+        assert!(qp.live_regions_are_disjoint(), "{:?}", qp.regions);
+        let mut qa = vec![0u8; qp.arena_bytes];
+        let (mut qf, mut qr) = ([0.0f32; 8], [0.0f32; 8]);
+        mobile_int8::forward(&qm, &qp, &x, &mut qa, &mut qr, Kernels::Reference).unwrap();
+        mobile_int8::forward(&qm, &qp, &x, &mut qa, &mut qf, Kernels::Fast).unwrap();
+        assert_eq!(qf.map(f32::to_bits), qr.map(f32::to_bits), "int8 fast and reference");
+        assert!(qr.iter().all(|v| v.is_finite()));
+    }
     // An arena one byte short is refused.
     let mut short = vec![0u8; plan.arena_bytes - 1];
     assert!(forward(&model, &plan, &x, &mut short, &mut fast, Kernels::Fast).is_err());
