@@ -156,3 +156,22 @@ fn the_readers_refuse_what_they_cannot_run_and_say_why() {
     let e = MobileInt8Model::from_file(&SafeTensors::parse(&pq).unwrap()).unwrap_err().to_string();
     assert!(e.contains("not a mobile network"), "{e}");
 }
+
+#[test]
+fn the_in_place_reader_allocates_nothing_and_gives_the_same_bits() {
+    let cfg = small();
+    let (_, q) = quantised(&cfg, 4);
+    let full = MobileInt8Model::from_file(&SafeTensors::parse(&q).unwrap()).unwrap();
+    let light = MobileInt8Model::from_bytes(&q).unwrap();
+    let plan = MobilePlan::for_precision(&cfg, Precision::Int8).unwrap();
+    let mut arena = vec![0u8; plan.arena_bytes];
+    let (mut a, mut b) = ([0.0f32; 8], [0.0f32; 8]);
+    forward(&full, &plan, &input(&cfg, 1), &mut arena, &mut a, Kernels::Fast).unwrap();
+    forward(&light, &plan, &input(&cfg, 1), &mut arena, &mut b, Kernels::Fast).unwrap();
+    assert_eq!(bits(&a), bits(&b));
+    // Both refuse the same broken file, the in-place one naming the tensor too.
+    let bad = with_tensor(&q, "dw3.weight_q", |w| w[12] = 1);
+    assert!(MobileInt8Model::from_file(&SafeTensors::parse(&bad).unwrap()).is_err());
+    let e = MobileInt8Model::from_bytes(&bad).map(|_| ()).unwrap_err().to_string();
+    assert!(e.contains("dw3.weight_q"), "{e}");
+}

@@ -167,10 +167,12 @@ pub(crate) fn open_in_place<'a>(
         detail: f.0,
         name: key("config"),
     })?;
-    if config.arch != crate::model::config::Arch::Plain {
+    // The in-place f32 loader reads the plain network only; an int8 file's readers check the
+    // architecture themselves (infer::int8 the plain one, infer::mobile_int8 the mobile one).
+    if config.arch != crate::model::config::Arch::Plain && tag == crate::format::WEIGHTS {
         return Err(LoadError {
             kind: LoadErrorKind::Config,
-            detail: "the mobile architecture has no int8 engine yet (its f32 engine is infer::mobile)",
+            detail: "the mobile architecture has no in-place f32 loader (its f32 engine is infer::mobile)",
             name: key("config"),
         });
     }

@@ -147,12 +147,18 @@ pub struct MobilePlan {
     /// The engine planned for: f32 ([`forward`]) or int8 (`infer::mobile_int8`).
     pub precision: Precision,
     /// Per tensor, its region (in pass order: the input `input`, then per layer `dw<n>` (not the
-    /// stem) and `out<n>`, then `fc1`), then the `cols` scratch and, for int8, `acc`.
-    pub regions: List<Region, { MAX_TENSORS + 2 }>,
+    /// stem) and `out<n>`, then `fc1`), then the `cols` scratch and, for int8, `params` and `acc`.
+    pub regions: List<Region, { MAX_TENSORS + 3 }>,
     /// Elements of each tensor (same order as `regions`, without `cols`).
     pub elements: List<usize, MAX_TENSORS>,
     /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
     pub arena_bytes: usize,
+}
+
+/// The most channels any one layer of `cfg` has (inputs or outputs, FC1, the head): the size of
+/// the int8 pass's per-layer tables.
+pub fn params_channels(cfg: &NetConfig) -> usize {
+    cfg.mobile_layers().map(|l| l.cin.max(l.cout)).max().unwrap_or(0).max(cfg.fc).max(cfg.outputs)
 }
 
 /// Region names of the mobile pass (static strings, so a plan allocates nothing).
@@ -221,7 +227,7 @@ impl MobilePlan {
             Precision::F32 => 4,
             Precision::Int8 => 1,
         };
-        let mut regions: List<Region, { MAX_TENSORS + 2 }> = List::new();
+        let mut regions: List<Region, { MAX_TENSORS + 3 }> = List::new();
         let mut elements: List<usize, MAX_TENSORS> = List::new();
         let mut end = 0usize;
         for &(name, n, first, last) in tensors.iter() {
@@ -251,6 +257,12 @@ impl MobilePlan {
         debug_assert!(placed, "one more region than tensors");
         end += cols_bytes;
         if precision == Precision::Int8 {
+            // One layer's decoded bias and requantisation (12 bytes a channel) and depthwise taps
+            // laid out [9][c] (9 bytes a channel).
+            let bytes = (21 * params_channels(cfg)).div_ceil(ALIGN) * ALIGN;
+            let placed = regions.push(Region { name: "params", offset: end, bytes, first_layer: 0, last_layer: step });
+            debug_assert!(placed, "three more regions than tensors");
+            end += bytes;
             // One output row's int32 sums (the widest row of any layer), or FC1's / the head's.
             let row = cfg.mobile_layers().map(|l| l.side_out * l.cout.max(l.cin)).max().unwrap_or(0);
             let acc = row.max(cfg.fc).max(cfg.outputs);

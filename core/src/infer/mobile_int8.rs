@@ -18,147 +18,122 @@
 //! VNNI, NEON or SMLAD kernel; the vector epilogue) gives the reference's bits on every CPU.
 
 use super::int8::{layer, QLayer};
+use super::load::{open_in_place, LoadError, LoadErrorKind, Name, Source};
 use super::mobile::MobilePlan;
 use super::plan::{Precision, Region, ALIGN};
 use super::Kernels;
 use crate::error::{Error, Result};
-use crate::format::safetensors::{Dtype, SafeTensors};
+use crate::format::safetensors::{Dtype, SafeTensors, Words};
 use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
 use crate::kernels::nhwc::padded;
 use crate::kernels::nhwc::requant::{quantize_pair_interleaved, Requant};
-use crate::model::config::{parse_net_config, Arch, MobileLayer};
+use crate::list::List;
+use crate::model::config::{parse_net_config, Arch, MobileLayer, MAX_CONVS};
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
-/// One int8 layer, decoded once at load: weights as the kernels read them, bias and
-/// requantisation per output channel.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MobileQLayer {
-    /// Output channels.
-    pub rows: usize,
-    /// Inputs per output, padded (the depthwise layer: 9 taps, not padded).
-    pub k_pad: usize,
-    /// The stem, pointwise, FC layers: \[rows\]\[k_pad\]; the depthwise layer: \[9\]\[rows\]
-    /// (tap-major, so a pixel's channels are contiguous).
-    pub weights: Vec<i8>,
-    /// \[rows\] int32.
-    pub bias: Vec<i32>,
-    /// \[rows\] requantisations (empty for the head).
-    pub requant: Vec<Requant>,
-    /// The real value of one output code (the head: 0, it is dequantised per channel).
-    pub output_scale: f32,
-}
-
-/// One layer of the int8 mobile network.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MobileInt8Layer {
+/// One layer of the int8 mobile network, borrowed from the file.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MobileInt8Layer<'a> {
     /// The layer's shape.
     pub shape: MobileLayer,
     /// Input side.
     pub side_in: usize,
-    /// The depthwise conv (not in the stem).
-    pub depthwise: Option<MobileQLayer>,
-    /// The stem's 3x3 conv or the pointwise conv.
-    pub conv: MobileQLayer,
+    /// The depthwise conv (not in the stem): `cin` rows over 9 taps (\[cin\]\[padded 9\] in the
+    /// file; the pass lays each layer's taps out as \[9\]\[cin\] in the arena).
+    pub depthwise: Option<QLayer<'a>>,
+    /// The stem's 3x3 conv (columns (ky, kx, cin)) or the pointwise conv (columns cin).
+    pub conv: QLayer<'a>,
     /// A residual layer's rescale of its input to the output's scale.
     pub skip: Option<Requant>,
 }
 
-/// A quantised mobile network (from a `homnet-int8` file whose config says `"arch":"mobile"`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct MobileInt8Model {
+/// A quantised mobile network borrowed from a `homnet-int8` file whose config says
+/// `"arch":"mobile"` ([`MobileInt8Model::from_file`], or [`MobileInt8Model::from_bytes`]
+/// allocating nothing, for boards).
+#[derive(Debug, Clone)]
+pub struct MobileInt8Model<'a> {
     /// The architecture.
     pub config: NetConfig,
     /// The real value of one input code.
     pub input_scale: f32,
     /// The stem, then the depthwise-separable layers.
-    pub layers: Vec<MobileInt8Layer>,
+    pub layers: List<MobileInt8Layer<'a>, MAX_CONVS>,
     /// FC1 (columns in NHWC flatten order).
-    pub fc1: MobileQLayer,
+    pub fc1: QLayer<'a>,
     /// The head: y = (acc + bias) * dequant\[c\].
-    pub fc2: MobileQLayer,
-    /// The head's dequantisation per output.
-    pub dequant: Vec<f32>,
+    pub fc2: QLayer<'a>,
 }
 
-fn decoded(l: &QLayer<'_>, depthwise: bool) -> MobileQLayer {
-    let rows = l.rows;
-    let weights = if depthwise {
-        // File: [rows][k_pad] with 9 used columns; engine: [9][rows].
-        let mut w = vec![0i8; 9 * rows];
-        for c in 0..rows {
-            for tap in 0..9 {
-                w[tap * rows + c] = l.weights[c * l.k_pad + tap];
-            }
-        }
-        w
-    } else {
-        l.weights[..rows * l.k_pad].to_vec()
-    };
-    let bias = (0..rows).map(|c| l.bias.i32_at(c)).collect();
-    let requant = match (&l.multiplier, &l.shift) {
-        (Some(m), Some(s)) => (0..rows).map(|c| Requant { multiplier: m.i32_at(c), shift: s[c] as u32 }).collect(),
-        _ => Vec::new(),
-    };
-    MobileQLayer {
-        rows,
-        k_pad: if depthwise { 9 } else { l.k_pad },
-        weights,
-        bias,
-        requant,
-        output_scale: l.output_scale.unwrap_or(0.0),
+/// A load error naming tensor `name` (no allocation).
+fn fault(name: Name, detail: &'static str) -> LoadError {
+    LoadError { kind: LoadErrorKind::Tensor, detail, name }
+}
+
+/// Every layer of a mobile `config` from `f`.
+fn mobile_layers<'a>(f: &dyn Source<'a>, config: NetConfig) -> core::result::Result<MobileInt8Model<'a>, LoadError> {
+    if config.arch != Arch::Mobile {
+        return Err(LoadError {
+            kind: LoadErrorKind::Config,
+            detail: "not a mobile network (the plain one runs on infer::int8)",
+            name: Name::default(),
+        });
     }
+    let at = |n: &str| Name::of(format_args!("{n}"));
+    let scale = Words(f.get(at("input_scale"), Dtype::F32, &[1])?).f32_at(0);
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Err(fault(at("input_scale"), "not a positive finite number"));
+    }
+    let mut layers = List::new();
+    let mut side_in = config.input;
+    for (i, l) in config.mobile_layers().enumerate() {
+        let n = i + 1;
+        let conv_name = Name::of(format_args!("conv{n}"));
+        let (depthwise, conv, skip) = if l.stem {
+            (None, layer(f, conv_name.as_str(), l.cout, 9 * l.cin, false)?, None)
+        } else {
+            let dw = layer(f, Name::of(format_args!("dw{n}")).as_str(), l.cin, 9, false)?;
+            let pw = layer(f, conv_name.as_str(), l.cout, l.cin, false)?;
+            let skip = if l.residual {
+                let (mn, sn) = (Name::of(format_args!("add{n}.multiplier")), Name::of(format_args!("add{n}.shift")));
+                let m = Words(f.get(mn, Dtype::I32, &[1])?).i32_at(0);
+                let s = f.get(sn, Dtype::U8, &[1])?[0];
+                if m < 0 || !(1..=62).contains(&s) {
+                    return Err(fault(mn, "the residual rescale's multiplier is negative or its shift outside 1..=62"));
+                }
+                Some(Requant { multiplier: m, shift: s as u32 })
+            } else {
+                None
+            };
+            (Some(dw), pw, skip)
+        };
+        let fits = layers.push(MobileInt8Layer { shape: l, side_in, depthwise, conv, skip });
+        debug_assert!(fits, "a config has at most MAX_CONVS layers");
+        side_in = l.side_out;
+    }
+    let fc1 = layer(f, "fc1", config.fc, config.flat_features(), false)?;
+    let fc2 = layer(f, "fc2", config.outputs, padded(config.fc), true)?;
+    Ok(MobileInt8Model { config, input_scale: scale, layers, fc1, fc2 })
 }
 
-impl MobileInt8Model {
+impl<'a> MobileInt8Model<'a> {
     /// Reads and validates a `homnet-int8` file of a mobile network (format, checksum, config,
     /// every tensor's dtype and shape, requantisation parameters in range, zero padding).
-    pub fn from_file(f: &SafeTensors<'_>) -> Result<MobileInt8Model> {
+    pub fn from_file(f: &SafeTensors<'a>) -> Result<MobileInt8Model<'a>> {
         let bad = |detail: String| Error::InvalidArgument { op: "MobileInt8Model", detail };
         crate::format::check_format(f.meta("format"), crate::format::INT8, f.checked)?;
         let config = parse_net_config(f.meta("config").ok_or_else(|| bad("metadata 'config' is missing".into()))?)?;
-        if config.arch != Arch::Mobile {
-            return Err(bad("not a mobile network (the plain one runs on infer::int8)".into()));
-        }
-        let load = |e: super::load::LoadError| bad(format!("{e}"));
-        let input_scale = f.expect("input_scale", Dtype::F32, &[1])?.f32_at(0);
-        if !(input_scale > 0.0 && input_scale.is_finite()) {
-            return Err(bad("tensor 'input_scale' is not a positive finite number".into()));
-        }
-        let mut layers = Vec::new();
-        let mut side_in = config.input;
-        for (i, l) in config.mobile_layers().enumerate() {
-            let n = i + 1;
-            let (depthwise, conv, skip) = if l.stem {
-                (None, decoded(&layer(f, &format!("conv{n}"), l.cout, 9 * l.cin, false).map_err(load)?, false), None)
-            } else {
-                let dw = decoded(&layer(f, &format!("dw{n}"), l.cin, 9, false).map_err(load)?, true);
-                let pw = decoded(&layer(f, &format!("conv{n}"), l.cout, l.cin, false).map_err(load)?, false);
-                let skip = if l.residual {
-                    let m = f.expect(&format!("add{n}.multiplier"), Dtype::I32, &[1])?.i32_at(0);
-                    let s = f.expect(&format!("add{n}.shift"), Dtype::U8, &[1])?.bytes[0];
-                    if m < 0 || !(1..=62).contains(&s) {
-                        return Err(bad(format!("add{n}: the multiplier is negative or the shift outside 1..=62")));
-                    }
-                    Some(Requant { multiplier: m, shift: s as u32 })
-                } else {
-                    None
-                };
-                (Some(dw), pw, skip)
-            };
-            layers.push(MobileInt8Layer { shape: l, side_in, depthwise, conv, skip });
-            side_in = l.side_out;
-        }
-        let fc1 = decoded(&layer(f, "fc1", config.fc, config.flat_features(), false).map_err(load)?, false);
-        let head = layer(f, "fc2", config.outputs, padded(config.fc), true).map_err(load)?;
-        let dq = head.dequant.expect("an output layer has its dequantisation");
-        let dequant = (0..config.outputs).map(|c| dq.f32_at(c)).collect();
-        let fc2 = decoded(&head, false);
-        Ok(MobileInt8Model { config, input_scale, layers, fc1, fc2, dequant })
+        mobile_layers(f, config).map_err(|e| bad(format!("{e}")))
     }
-}
 
-impl MobileInt8Model {
+    /// [`MobileInt8Model::from_file`] on the file's bytes, allocating nothing (for boards and the
+    /// C ABI): the header read in place ([`crate::format::scan`]), the same checks, with
+    /// [`LoadError`]s.
+    pub fn from_bytes(bytes: &'a [u8]) -> core::result::Result<MobileInt8Model<'a>, LoadError> {
+        let (h, config) = open_in_place(bytes, crate::format::INT8, "metadata 'format' is not homnet-int8/2 (or /1)")?;
+        mobile_layers(&h, config)
+    }
+
     /// Per layer, what runs it on this CPU's fast path: (`out<n>`, e.g. "im2col + dots_int8
     /// avx2" for the stem, "depthwise rows + dots_int8 vnni" after it), then FC1 and FC2.
     pub fn layer_kernels(&self) -> Vec<(String, String)> {
@@ -180,6 +155,24 @@ impl MobileInt8Model {
         v.push(("fc1".into(), format!("dots_int8 {}", kernel_name(true))));
         v.push(("fc2".into(), format!("dots_int8 {}", kernel_name(true))));
         v
+    }
+}
+
+/// A layer's bias and requantisation, decoded into the arena's tables for one layer's pass.
+struct Tables<'t> {
+    bias: &'t mut [i32],
+    rq: &'t mut [Requant],
+}
+
+impl Tables<'_> {
+    /// Decodes `l` (its `rows` channels) into the first `l.rows` entries.
+    fn load(&mut self, l: &QLayer<'_>) {
+        for c in 0..l.rows {
+            self.bias[c] = l.bias.i32_at(c);
+            if let (Some(m), Some(s)) = (&l.multiplier, &l.shift) {
+                self.rq[c] = Requant { multiplier: m.i32_at(c), shift: s[c] as u32 };
+            }
+        }
     }
 }
 
@@ -206,7 +199,7 @@ pub type Int8Tap<'a> = dyn FnMut(&str, [usize; 3], &[i8], f32) + 'a;
 /// The mobile network's int8 forward pass: `input` \[2\]\[P\]\[P\] normalised (A then B), `out` the
 /// head's outputs, dequantised.
 pub fn forward(
-    m: &MobileInt8Model,
+    m: &MobileInt8Model<'_>,
     plan: &MobilePlan,
     input: &[f32],
     arena: &mut [u8],
@@ -218,7 +211,7 @@ pub fn forward(
 
 /// [`forward`], showing `tap` every layer's output as it leaves the layer.
 pub fn forward_traced(
-    m: &MobileInt8Model,
+    m: &MobileInt8Model<'_>,
     plan: &MobilePlan,
     input: &[f32],
     arena: &mut [u8],
@@ -255,17 +248,26 @@ pub fn forward_traced(
     let cols = bytes_of(base, cols_r, cols_r.bytes);
     let acc_r = plan.region("acc").expect("int8 plans have one");
     let acc = ints_of(base, acc_r, acc_r.bytes / 4);
+    let params = plan.region("params").expect("int8 plans have one");
+    let r = super::mobile::params_channels(cfg);
+    let bias = ints_of(base, params, r);
+    // SAFETY: inside the `params` region after the r biases (4-byte aligned: the region is
+    // 64-byte aligned and 4 r bytes precede), r Requants of 8 bytes; any bits are valid.
+    let rq: &mut [Requant] =
+        unsafe { core::slice::from_raw_parts_mut(base.add(params.offset + 4 * r) as *mut Requant, r) };
+    let taps = bytes_of(base, &Region { offset: params.offset + 12 * r, ..*params }, 9 * r);
+    let mut tables = Tables { bias, rq };
     let dot = |w: &[i8], rows: usize, x: &[i8], n: usize, kp: usize, y: &mut [i32]| match kernels {
         Kernels::Reference => dots_reference(w, rows, x, n, kp, y),
         Kernels::Fast | Kernels::FastFma => dots(w, rows, x, n, kp, y),
     };
-    let epilogue = |a: &[i32], l: &MobileQLayer, y: &mut [i8]| match kernels {
+    let epilogue = |a: &[i32], rows: usize, t: &Tables<'_>, y: &mut [i8]| match kernels {
         Kernels::Reference => {
-            for (ap, yp) in a.chunks_exact(l.rows).zip(y.chunks_exact_mut(l.rows)) {
-                requantize(ap, &l.bias, &l.requant, true, yp);
+            for (ap, yp) in a.chunks_exact(rows).zip(y.chunks_exact_mut(rows)) {
+                requantize(ap, &t.bias[..rows], &t.rq[..rows], true, yp);
             }
         }
-        Kernels::Fast | Kernels::FastFma => requantize_pixels(a, l.rows, &l.bias, &l.requant, true, y),
+        Kernels::Fast | Kernels::FastFma => requantize_pixels(a, rows, &t.bias[..rows], &t.rq[..rows], true, y),
     };
     {
         let (r, n) = region(0);
@@ -274,7 +276,7 @@ pub fn forward_traced(
     }
     let mut cur = 0usize;
     let mut t = 1usize;
-    for l in &m.layers {
+    for l in m.layers.iter() {
         let s = l.shape;
         let (si, so) = (l.side_in, s.side_out);
         let (ri, ni) = region(cur);
@@ -284,11 +286,19 @@ pub fn forward_traced(
             Some(dw) => {
                 let (rd, nd) = region(t);
                 let y = bytes_of(base, rd, nd);
-                match kernels {
-                    Kernels::Reference => depthwise(x, si, s.cin, s.stride, dw, y, so),
-                    Kernels::Fast | Kernels::FastFma => depthwise_rows(x, si, s.cin, s.stride, dw, acc, y, so),
+                let c = s.cin;
+                tables.load(dw);
+                for ch in 0..c {
+                    for k in 0..9 {
+                        taps[k * c + ch] = dw.weights[ch * dw.k_pad + k];
+                    }
                 }
-                tap(rd.name, [so, so, s.cin], y, dw.output_scale);
+                let w = Depthwise { taps: &taps[..9 * c], bias: &tables.bias[..c], rq: &tables.rq[..c] };
+                match kernels {
+                    Kernels::Reference => depthwise(x, si, c, s.stride, &w, y, so),
+                    Kernels::Fast | Kernels::FastFma => depthwise_rows(x, si, c, s.stride, &w, acc, y, so),
+                }
+                tap(rd.name, [so, so, c], y, dw.output_scale.unwrap_or(0.0));
                 t += 1;
                 y
             }
@@ -296,6 +306,7 @@ pub fn forward_traced(
         let (ro, no) = region(t);
         let y = bytes_of(base, ro, no);
         let conv = &l.conv;
+        tables.load(conv);
         let kp = conv.k_pad;
         for oy in 0..so {
             let a = &mut acc[..so * s.cout];
@@ -320,9 +331,9 @@ pub fn forward_traced(
                         }
                     }
                 }
-                dot(&conv.weights, s.cout, c, so, kp, a);
+                dot(conv.weights, s.cout, c, so, kp, a);
             } else if kp == s.cin {
-                dot(&conv.weights, s.cout, &src[oy * so * s.cin..(oy + 1) * so * s.cin], so, kp, a);
+                dot(conv.weights, s.cout, &src[oy * so * s.cin..(oy + 1) * so * s.cin], so, kp, a);
             } else {
                 let c = &mut cols[..so * kp];
                 c.fill(0);
@@ -330,9 +341,9 @@ pub fn forward_traced(
                     let from = (oy * so + ox) * s.cin;
                     c[ox * kp..ox * kp + s.cin].copy_from_slice(&src[from..from + s.cin]);
                 }
-                dot(&conv.weights, s.cout, c, so, kp, a);
+                dot(conv.weights, s.cout, c, so, kp, a);
             }
-            epilogue(a, conv, yr);
+            epilogue(a, s.cout, &tables, yr);
             if let Some(rq) = &l.skip {
                 // `x` is the layer's input (the plan kept it live through this step), >= 0.
                 let xr = &x[oy * so * s.cout..(oy + 1) * so * s.cout];
@@ -341,7 +352,7 @@ pub fn forward_traced(
                 }
             }
         }
-        tap(ro.name, [so, so, s.cout], &y[..so * so * s.cout], conv.output_scale);
+        tap(ro.name, [so, so, s.cout], &y[..so * so * s.cout], conv.output_scale.unwrap_or(0.0));
         cur = t;
         t += 1;
     }
@@ -352,15 +363,24 @@ pub fn forward_traced(
     cols[flat..m.fc1.k_pad].fill(0);
     let (r1, n1) = region(t);
     let h = bytes_of(base, r1, n1);
-    dot(&m.fc1.weights, cfg.fc, cols, 1, m.fc1.k_pad, &mut acc[..cfg.fc]);
-    requantize(&acc[..cfg.fc], &m.fc1.bias, &m.fc1.requant, true, &mut h[..cfg.fc]);
-    tap("fc1", [1, 1, cfg.fc], &h[..cfg.fc], m.fc1.output_scale);
+    tables.load(&m.fc1);
+    dot(m.fc1.weights, cfg.fc, cols, 1, m.fc1.k_pad, &mut acc[..cfg.fc]);
+    requantize(&acc[..cfg.fc], &tables.bias[..cfg.fc], &tables.rq[..cfg.fc], true, &mut h[..cfg.fc]);
+    tap("fc1", [1, 1, cfg.fc], &h[..cfg.fc], m.fc1.output_scale.unwrap_or(0.0));
     h[cfg.fc..m.fc2.k_pad].fill(0);
-    dot(&m.fc2.weights, cfg.outputs, h, 1, m.fc2.k_pad, &mut acc[..cfg.outputs]);
+    dot(m.fc2.weights, cfg.outputs, h, 1, m.fc2.k_pad, &mut acc[..cfg.outputs]);
+    let dq = m.fc2.dequant.as_ref().expect("an output layer has its dequantisation");
     for (c, o) in out.iter_mut().enumerate() {
-        *o = (acc[c] as i64 + m.fc2.bias[c] as i64) as f32 * m.dequant[c];
+        *o = (acc[c] as i64 + m.fc2.bias.i32_at(c) as i64) as f32 * dq.f32_at(c);
     }
     Ok(())
+}
+
+/// A depthwise layer as the pass runs it: taps \[9\]\[c\], bias and requantisation per channel.
+struct Depthwise<'w> {
+    taps: &'w [i8],
+    bias: &'w [i32],
+    rq: &'w [Requant],
 }
 
 /// [`depthwise`] a row at a time: the row's int32 sums start at the bias, each tap adds its
@@ -373,7 +393,7 @@ fn depthwise_rows(
     si: usize,
     c: usize,
     stride: usize,
-    l: &MobileQLayer,
+    l: &Depthwise<'_>,
     acc: &mut [i32],
     y: &mut [i8],
     so: usize,
@@ -382,7 +402,7 @@ fn depthwise_rows(
     let row = &mut acc[..so * c];
     for oy in 0..so {
         for px in row.chunks_exact_mut(c) {
-            px.copy_from_slice(&l.bias[..c]);
+            px.copy_from_slice(l.bias);
         }
         for ky in 0..3 {
             let iy = (oy * stride + ky) as isize - 1;
@@ -391,7 +411,7 @@ fn depthwise_rows(
             }
             let xrow = &x[iy as usize * si * c..(iy as usize + 1) * si * c];
             for kx in 0..3 {
-                let wt = &l.weights[(ky * 3 + kx) * c..][..c];
+                let wt = &l.taps[(ky * 3 + kx) * c..][..c];
                 for (ox, px) in row.chunks_exact_mut(c).enumerate() {
                     let ix = (ox * stride + kx) as isize - 1;
                     if ix < 0 || ix >= si as isize {
@@ -406,12 +426,12 @@ fn depthwise_rows(
         }
         let yr = &mut y[oy * so * c..(oy + 1) * so * c];
         if c <= zero.len() {
-            requantize_pixels(row, c, &zero[..c], &l.requant, true, yr);
+            requantize_pixels(row, c, &zero[..c], l.rq, true, yr);
         } else {
             for (a, o) in row.chunks_exact(c).zip(yr.chunks_exact_mut(c)) {
                 for c0 in (0..c).step_by(256) {
                     let n = (c - c0).min(256);
-                    requantize(&a[c0..c0 + n], &zero[..n], &l.requant[c0..c0 + n], true, &mut o[c0..c0 + n]);
+                    requantize(&a[c0..c0 + n], &zero[..n], &l.rq[c0..c0 + n], true, &mut o[c0..c0 + n]);
                 }
             }
         }
@@ -421,15 +441,12 @@ fn depthwise_rows(
 /// 3x3 depthwise convolution, padding 1, in int8: `x` \[si\]\[si\]\[c\] to `y` \[so\]\[so\]\[c\]; per
 /// output value the bias, then the taps in order (ky, kx) in int32, then the channel's
 /// requantisation, ReLU and the clamp to 127 (`requantize`'s arithmetic).
-fn depthwise(x: &[i8], si: usize, c: usize, stride: usize, l: &MobileQLayer, y: &mut [i8], so: usize) {
-    let mut acc = [0i32; 64];
+fn depthwise(x: &[i8], si: usize, c: usize, stride: usize, l: &Depthwise<'_>, y: &mut [i8], so: usize) {
     for oy in 0..so {
         for ox in 0..so {
             let o = &mut y[(oy * so + ox) * c..][..c];
-            for c0 in (0..c).step_by(64) {
-                let n = (c - c0).min(64);
-                let a = &mut acc[..n];
-                a.copy_from_slice(&l.bias[c0..c0 + n]);
+            for ch in 0..c {
+                let mut a = l.bias[ch];
                 for ky in 0..3 {
                     let iy = (oy * stride + ky) as isize - 1;
                     if iy < 0 || iy >= si as isize {
@@ -440,15 +457,11 @@ fn depthwise(x: &[i8], si: usize, c: usize, stride: usize, l: &MobileQLayer, y: 
                         if ix < 0 || ix >= si as isize {
                             continue;
                         }
-                        let xi = &x[(iy as usize * si + ix as usize) * c + c0..][..n];
-                        let wt = &l.weights[(ky * 3 + kx) * c + c0..][..n];
-                        for ((v, &a), &k) in a.iter_mut().zip(xi).zip(wt) {
-                            *v = v.wrapping_add(a as i32 * k as i32);
-                        }
+                        let v = x[(iy as usize * si + ix as usize) * c + ch] as i32;
+                        a = a.wrapping_add(v * l.taps[(ky * 3 + kx) * c + ch] as i32);
                     }
                 }
-                let zero = [0i32; 64];
-                requantize(a, &zero[..n], &l.requant[c0..c0 + n], true, &mut o[c0..c0 + n]);
+                requantize(&[a], &[0], &l.rq[ch..ch + 1], true, &mut o[ch..ch + 1]);
             }
         }
     }

@@ -36,7 +36,7 @@ impl Arch {
 }
 
 /// One layer of a [`Arch::Mobile`] network ([`NetConfig::mobile_layers`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct MobileLayer {
     /// The first layer: a full 3x3 convolution (`cin` = 2) instead of depthwise + pointwise.
     pub stem: bool,

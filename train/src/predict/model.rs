@@ -47,6 +47,32 @@ impl Int8File {
     }
 }
 
+/// A mobile int8 model and the file bytes it borrows from (as [`Int8File`]).
+pub struct MobileInt8File {
+    // Field order matters: `model` borrows from `bytes` and is dropped first.
+    model: MobileInt8Model<'static>,
+    #[allow(dead_code)] // owned only to keep `model`'s borrow alive
+    bytes: Box<[u8]>,
+}
+
+impl MobileInt8File {
+    /// Parses and validates a mobile int8 file's bytes once.
+    pub fn parse(bytes: Vec<u8>) -> homnet_core::Result<MobileInt8File> {
+        let bytes = bytes.into_boxed_slice();
+        // SAFETY: as in `Int8File::parse`: the boxed slice's buffer never moves or changes while
+        // this value lives, `model` is dropped first, and `model()` shortens the lifetime.
+        let view: &'static [u8] = unsafe { std::slice::from_raw_parts(bytes.as_ptr(), bytes.len()) };
+        let file = SafeTensors::parse(view)?;
+        let model = MobileInt8Model::from_file(&file)?;
+        Ok(MobileInt8File { model, bytes })
+    }
+
+    /// The parsed model, borrowed.
+    pub fn model(&self) -> &MobileInt8Model<'_> {
+        &self.model
+    }
+}
+
 /// What runs a model: one engine per precision.
 pub enum Engine {
     /// The f32 engine on the file's weights (BatchNorm folded at load).
@@ -56,7 +82,7 @@ pub enum Engine {
     /// The mobile network's f32 engine (`homnet_core::infer::mobile`; BatchNorm folded at load).
     Mobile(Box<MobileF32Model>),
     /// The mobile network's int8 engine (`homnet_core::infer::mobile_int8`) on an int8 file.
-    MobileInt8(Box<MobileInt8Model>),
+    MobileInt8(Box<MobileInt8File>),
 }
 
 /// A trained network read from a weights file (f32 `homnet-weights/2`, a `homnet-checkpoint/2`,
@@ -143,8 +169,9 @@ pub fn load_model(path: &Path) -> Result<Model> {
         let (bins, rho, target_scale) = head_meta(path, &|k| parsed.meta(k).map(str::to_string))?;
         let arch = homnet_core::model::config::parse_net_config(parsed.meta("config").unwrap_or("")).map(|c| c.arch);
         if arch.is_ok_and(|a| a == homnet_core::model::config::Arch::Mobile) {
-            let m = MobileInt8Model::from_file(&parsed).map_err(|e| bad(e.to_string()))?;
-            let config = m.config;
+            drop(parsed);
+            let m = MobileInt8File::parse(bytes).map_err(|e| bad(e.to_string()))?;
+            let config = m.model().config;
             Model { config, engine: Engine::MobileInt8(Box::new(m)), bins, rho, target_scale, path: path.into() }
         } else {
             drop(parsed);
@@ -264,7 +291,9 @@ impl Model {
                 let bytes = plan.arena_bytes;
                 (
                     bytes,
-                    Box::new(move |x, a, o| homnet_core::infer::mobile_int8::forward(m, &plan, x, a, o, Kernels::Fast)),
+                    Box::new(move |x, a, o| {
+                        homnet_core::infer::mobile_int8::forward(m.model(), &plan, x, a, o, Kernels::Fast)
+                    }),
                 )
             }
         };
