@@ -5,6 +5,7 @@
 #
 #   firmware-sim/run-qemu.sh cortex-m7
 #
+# HOMNET_FW_MODEL may name a mobile int8 file (infer::mobile_int8); per layer its dw<n>/out<n> tensors.
 # Needs: rustup targets thumbv7em-none-eabihf / aarch64-unknown-none, qemu-system-arm (Debian's
 # qemu-system-arm package has qemu-system-aarch64 too). Model and pairs: firmware-sim/assets/
 # (or HOMNET_FW_MODEL / HOMNET_FW_PAIRS).

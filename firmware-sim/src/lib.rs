@@ -22,7 +22,11 @@ use alloc::string::String;
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::int8::{forward_traced, Int8Model, Kernels};
 use homnet_core::infer::trace::Point;
+use homnet_core::infer::mobile::MobilePlan;
+use homnet_core::infer::mobile_int8::{self, MobileInt8Model};
 use homnet_core::infer::{Plan, Precision};
+use homnet_core::model::config::{parse_net_config_bytes, Arch};
+use homnet_core::model::NetConfig;
 
 /// A bump allocator over a static buffer, for the boards' `#[global_allocator]`: the model's
 /// small tables are allocated once at start and nothing is freed (the forward pass itself
@@ -74,17 +78,32 @@ pub fn pixel_to_input(p: u8) -> f32 {
     homnet_core::model::heads::normalize_input(homnet_core::model::heads::u8_to_unit(p))
 }
 
+/// The network an int8 file holds, read from its header in place (no allocation).
+fn config_of(model: &[u8]) -> Result<NetConfig, String> {
+    let h = homnet_core::format::scan::Header::parse(model).map_err(|f| format!("model: {}", f.0))?;
+    let mut buf = [0u8; 512];
+    let text = match h.meta("config", &mut buf) {
+        Ok(Some(t)) => t,
+        Ok(None) => return Err("model: metadata 'config' is missing".into()),
+        Err(f) => return Err(format!("model: metadata 'config': {}", f.0)),
+    };
+    parse_net_config_bytes(text.as_bytes()).map_err(|f| format!("model: config: {}", f.0))
+}
+
 /// Arena bytes the embedded model needs (for sizing the static arena; the build checks it).
 pub fn arena_bytes(model: &[u8]) -> Result<usize, String> {
-    let f = SafeTensors::parse(model).map_err(|e| format!("{e}"))?;
-    let m = Int8Model::from_file(&f).map_err(|e| format!("{e}"))?;
-    Plan::new(&m.config, Precision::Int8).map(|p| p.arena_bytes).map_err(|e| format!("{e}"))
+    let cfg = config_of(model)?;
+    let plan = if cfg.arch == Arch::Mobile {
+        MobilePlan::for_precision(&cfg, Precision::Int8).map(|p| p.arena_bytes)
+    } else {
+        Plan::new(&cfg, Precision::Int8).map(|p| p.arena_bytes)
+    };
+    plan.map_err(|e| format!("{e}"))
 }
 
 /// The input side of the embedded model.
 pub fn model_input_side(model: &[u8]) -> Result<usize, String> {
-    let f = SafeTensors::parse(model).map_err(|e| format!("{e}"))?;
-    Int8Model::from_file(&f).map(|m| m.config.input).map_err(|e| format!("{e}"))
+    config_of(model).map(|c| c.input)
 }
 
 /// How [`run`] loads the model.
@@ -155,6 +174,9 @@ pub fn run(
     homnet_core::kernels::nhwc::dots_int8::self_check()
         .map_err(|(r, c, k)| format!("kernel_check: fast and portable int8 kernels differ on {r}x{c}x{k}"))?;
     emit("kernel_check ok");
+    if config_of(model)?.arch == Arch::Mobile {
+        return run_mobile(model, pairs, arena, input, emit, clock);
+    }
     let (m, scale) = match load {
         Load::Full => {
             let f = SafeTensors::parse(model).map_err(|e| format!("model: {e}"))?;
@@ -216,6 +238,92 @@ pub fn run(
                 let _ = write!(line, "layer_{} {} {}", c.name, point_name(point), t - last);
                 emit(line.as_str());
                 last = t;
+            }
+        }
+        let mut line = Line::new();
+        let _ = write!(line, "pair {i}");
+        for v in out {
+            let _ = write!(line, " {:08x}", (v * scale).to_bits());
+        }
+        let _ = write!(line, " |");
+        for v in out {
+            let _ = write!(line, " {:.3}", v * scale);
+        }
+        emit(line.as_str());
+    }
+    let mut line = Line::new();
+    let _ = write!(line, "arena_bytes {}", plan.arena_bytes);
+    emit(line.as_str());
+    Ok(())
+}
+
+/// The target scale in an int8 file's metadata (1 without it), read in place.
+fn target_scale(model: &[u8]) -> f32 {
+    let mut buf = [0u8; 32];
+    match homnet_core::format::scan::Header::parse(model).map(|h| h.meta("target_scale", &mut buf).ok().flatten().and_then(|v| v.parse().ok())) {
+        Ok(Some(v)) => v,
+        _ => 1.0,
+    }
+}
+
+/// [`run`] for a mobile network (`infer::mobile_int8`, read in place, allocating nothing): the
+/// same lines; per layer of the first pair `layer_<clock> <dw<n>|out<n>|fc1|fc2> <ticks>`.
+fn run_mobile(
+    model: &[u8],
+    pairs: &[u8],
+    arena: &mut [u8],
+    input: &mut [f32],
+    emit: &mut dyn FnMut(&str),
+    mut clock: Option<Clock<'_>>,
+) -> Result<(), String> {
+    use core::fmt::Write;
+    let m = MobileInt8Model::from_bytes(model).map_err(|e| format!("model: {e}"))?;
+    let scale = target_scale(model);
+    let plan = MobilePlan::for_precision(&m.config, Precision::Int8).map_err(|e| format!("{e}"))?;
+    let p = m.config.input;
+    let per = 2 * p * p;
+    if pairs.len() < 4 || input.len() < per {
+        return Err(format!("pairs file of {} bytes or input scratch of {} floats too small", pairs.len(), input.len()));
+    }
+    let n = u32::from_le_bytes([pairs[0], pairs[1], pairs[2], pairs[3]]) as usize;
+    if pairs.len() != 4 + n * per {
+        return Err(format!("pairs file holds {} bytes, {n} pairs of {per} need {}", pairs.len(), 4 + n * per));
+    }
+    if m.config.outputs != 8 {
+        return Err(format!("the firmware prints regression offsets; this model has {} outputs", m.config.outputs));
+    }
+    let mut out = [0.0f32; 8];
+    for i in 0..n {
+        for (d, &s) in input[..per].iter_mut().zip(&pairs[4 + i * per..4 + (i + 1) * per]) {
+            *d = pixel_to_input(s);
+        }
+        // Readings as each tensor leaves its layer: the plan's regions after `input`, in order.
+        let mut marks = [0u64; 40];
+        let mut n_marks = 0;
+        let t0 = clock.as_mut().map_or(0, |c| (c.read)());
+        mobile_int8::forward_traced(&m, &plan, &input[..per], arena, &mut out, Kernels::Fast, &mut |_, _, _, _| {
+            if let Some(c) = clock.as_mut().filter(|_| i == 0 && n_marks < marks.len()) {
+                marks[n_marks] = (c.read)();
+                n_marks += 1;
+            }
+        })
+        .map_err(|e| format!("pair {i}: {e}"))?;
+        if let Some(c) = clock.as_mut() {
+            let t1 = (c.read)();
+            let mut line = Line::new();
+            let _ = write!(line, "{} {}", c.name, t1 - t0);
+            emit(line.as_str());
+            if i == 0 {
+                let mut last = t0;
+                for (k, &t) in marks[..n_marks].iter().enumerate() {
+                    let mut line = Line::new();
+                    let _ = write!(line, "layer_{} {} {}", c.name, plan.regions[k + 1].name, t - last);
+                    emit(line.as_str());
+                    last = t;
+                }
+                let mut line = Line::new();
+                let _ = write!(line, "layer_{} fc2 {}", c.name, t1 - last);
+                emit(line.as_str());
             }
         }
         let mut line = Line::new();

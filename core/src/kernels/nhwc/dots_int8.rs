@@ -30,6 +30,7 @@ pub fn dots_reference(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize
 /// The kernel [`dots`] runs on this CPU for inputs that are all non-negative (`nonneg`: after a
 /// ReLU) or not: "vnni", "avx2", "neon", "smlad" or "portable".
 pub fn kernel_name(nonneg: bool) -> &'static str {
+    let _ = nonneg; // read on x86_64 only
     #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
     return "smlad";
     #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
@@ -45,10 +46,7 @@ pub fn kernel_name(nonneg: bool) -> &'static str {
         }
     }
     #[allow(unreachable_code)]
-    {
-        let _ = nonneg;
-        "portable"
-    }
+    "portable"
 }
 
 /// The same as [`dots_reference`], with the fastest kernel this CPU has. When every x is

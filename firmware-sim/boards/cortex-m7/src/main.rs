@@ -1,4 +1,4 @@
-//! HomographyNet (compact preset, int8) on a Cortex-M7: the model and pairs in flash, the
+//! HomographyNet (compact or mobile preset, int8) on a Cortex-M7: the model and pairs in flash, the
 //! engine's arena a static array, and no heap at all: the model is read in place
 //! (`Load::InPlace`) and the global allocator refuses every request, counting them (a run that
 //! asked for memory would fail, and print how often it asked).
