@@ -21,9 +21,9 @@ use alloc::format;
 use alloc::string::String;
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::int8::{forward_traced, Int8Model, Kernels};
-use homnet_core::infer::trace::Point;
 use homnet_core::infer::mobile::MobilePlan;
 use homnet_core::infer::mobile_int8::{self, MobileInt8Model};
+use homnet_core::infer::trace::Point;
 use homnet_core::infer::{Plan, Precision};
 use homnet_core::model::config::{parse_net_config_bytes, Arch};
 use homnet_core::model::NetConfig;
@@ -260,7 +260,9 @@ pub fn run(
 /// The target scale in an int8 file's metadata (1 without it), read in place.
 fn target_scale(model: &[u8]) -> f32 {
     let mut buf = [0u8; 32];
-    match homnet_core::format::scan::Header::parse(model).map(|h| h.meta("target_scale", &mut buf).ok().flatten().and_then(|v| v.parse().ok())) {
+    match homnet_core::format::scan::Header::parse(model)
+        .map(|h| h.meta("target_scale", &mut buf).ok().flatten().and_then(|v| v.parse().ok()))
+    {
         Ok(Some(v)) => v,
         _ => 1.0,
     }
@@ -283,7 +285,11 @@ fn run_mobile(
     let p = m.config.input;
     let per = 2 * p * p;
     if pairs.len() < 4 || input.len() < per {
-        return Err(format!("pairs file of {} bytes or input scratch of {} floats too small", pairs.len(), input.len()));
+        return Err(format!(
+            "pairs file of {} bytes or input scratch of {} floats too small",
+            pairs.len(),
+            input.len()
+        ));
     }
     let n = u32::from_le_bytes([pairs[0], pairs[1], pairs[2], pairs[3]]) as usize;
     if pairs.len() != 4 + n * per {

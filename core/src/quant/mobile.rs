@@ -1,7 +1,12 @@
 //! Post-training quantisation of a mobile network ([`MobileF32Model`], BatchNorm folded) into a
 //! `homnet-int8/2` file for `infer::mobile_int8`, by the rules of the plain network's (module
-//! docs of `quant`): per-channel weights, per-tensor activation scales from the largest value
-//! each tensor takes over the calibration inputs, int32 biases, fixed-point requantisation.
+//! docs of `quant`): per-channel weights, int32 biases, fixed-point requantisation, and
+//! per-tensor activation scales from a high value each tensor takes over the calibration
+//! inputs: the largest over the inputs of each input's 0.999 quantile ([`CALIBRATION_QUANTILE`];
+//! the rarer values saturate at code 127). Measured on the trained mobile network over 500
+//! development pairs (docs/checks/mobile-int8-calibration-2026-12-21.txt): f32 19.84 px; int8
+//! with the plain network's maximum rule 20.97, with the 0.9999 / 0.999 / 0.99 quantile 20.50 /
+//! 19.99 / 25.92.
 //!
 //! Per layer n after the stem, the file holds `dw<n>.*` (the depthwise conv, its weights
 //! \[cin\]\[padded 9\], requantised to the depthwise output's scale) and `conv<n>.*` (the
@@ -20,8 +25,8 @@ use crate::kernels::nhwc::padded;
 use crate::kernels::nhwc::requant::Requant;
 use std::prelude::v1::*;
 
-/// The largest value of every tensor of the mobile pass over the calibration inputs: per layer
-/// its depthwise output (0 for the stem) and its output, then FC1's.
+/// The calibrated high value of every tensor of the mobile pass ([`calibrate`]): per layer its
+/// depthwise output (0 for the stem) and its output, then FC1's.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MobileMaxima {
     /// Per layer: the depthwise output's maximum (the stem: 0).
@@ -33,7 +38,8 @@ pub struct MobileMaxima {
 }
 
 /// [`MobileMaxima`] of `model` over `inputs` (each \[2\]\[P\]\[P\] normalised), from the f32
-/// engine's traced pass.
+/// engine's traced pass: per tensor, the largest over the inputs of each input's
+/// [`CALIBRATION_QUANTILE`] quantile.
 pub fn calibrate(model: &MobileF32Model, inputs: &[Vec<f32>]) -> Result<MobileMaxima> {
     if inputs.is_empty() {
         return Err(Error::Empty { op: "quant::mobile::calibrate", what: "calibration inputs" });
@@ -45,7 +51,7 @@ pub fn calibrate(model: &MobileF32Model, inputs: &[Vec<f32>]) -> Result<MobileMa
     let mut mx = MobileMaxima { depthwise: vec![0.0; n], output: vec![0.0; n], fc1: 0.0 };
     for x in inputs {
         forward_traced(model, &plan, x, &mut arena, &mut out, Kernels::Fast, &mut |name, _, v| {
-            let top = v.iter().fold(0.0f32, |a, &b| a.max(b));
+            let top = high_value(v);
             let at = |prefix: &str| name.strip_prefix(prefix).and_then(|k| k.parse::<usize>().ok());
             if let Some(k) = at("dw") {
                 mx.depthwise[k - 1] = mx.depthwise[k - 1].max(top);
@@ -57,6 +63,23 @@ pub fn calibrate(model: &MobileF32Model, inputs: &[Vec<f32>]) -> Result<MobileMa
         })?;
     }
     Ok(mx)
+}
+
+/// The share of a tensor's values at or below the value [`high_value`] returns: values above it
+/// (rare outliers of one input) saturate at code 127 instead of coarsening every other code.
+pub const CALIBRATION_QUANTILE: f64 = 0.999;
+
+/// The [`CALIBRATION_QUANTILE`] quantile of one input's tensor (its maximum for tensors of fewer
+/// than 10,000 values).
+fn high_value(v: &[f32]) -> f32 {
+    let drop = ((v.len() as f64) * (1.0 - CALIBRATION_QUANTILE)) as usize;
+    if drop == 0 {
+        return v.iter().fold(0.0f32, |a, &b| a.max(b));
+    }
+    let mut top: Vec<f32> = v.to_vec();
+    let k = top.len() - 1 - drop;
+    let (_, kth, _) = top.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
+    kth.max(0.0)
 }
 
 /// A tensor list entry: name, dtype, shape, little-endian bytes.
