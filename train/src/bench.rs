@@ -54,10 +54,9 @@ fn emit(v: serde_json::Value) {
 /// measured on another machine can be explained.
 pub fn machine(threads: usize) {
     let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let field = |key: &str| {
-        cpuinfo.lines().find(|l| l.starts_with(key)).and_then(|l| l.split_once(':')).map(|(_, v)| v.trim().to_string())
-    };
+    let field = |key: &str| cpuinfo_field(&cpuinfo, key);
     let model = field("model name").or_else(|| field("CPU part")).unwrap_or_else(|| "unknown".into());
+    let id = cpu_id(&cpuinfo);
     let flags: Vec<String> =
         field("flags").or_else(|| field("Features")).unwrap_or_default().split_whitespace().map(String::from).collect();
     let has = |f: &str| flags.iter().any(|x| x == f);
@@ -71,6 +70,9 @@ pub fn machine(threads: usize) {
     emit(json!({
         "bench": "machine",
         "cpu": model,
+        "cpu_vendor": id.vendor,
+        "cpu_family": id.family,
+        "cpu_model": id.model,
         "cpu_flags": features,
         "homnet_kernels": {"f32_gemm": format!("{:?}", homnet_core::kernels::nchw::gemm::backend()), "avx2": available(Isa::Avx2), "avx512": available(Isa::Avx512), "int8_vnni": vnni_available()},
         "portable_only": std::env::var_os("HOMNET_NO_SIMD").is_some(),
@@ -78,6 +80,47 @@ pub fn machine(threads: usize) {
         "unix_time": secs,
         "homnet": env!("CARGO_PKG_VERSION"),
     }));
+}
+
+/// The value of the first `/proc/cpuinfo` line whose key is `key` (the text before its colon,
+/// trimmed: `model` does not match `model name`).
+fn cpuinfo_field(cpuinfo: &str, key: &str) -> Option<String> {
+    cpuinfo.lines().find_map(|l| {
+        let (k, v) = l.split_once(':')?;
+        (k.trim() == key).then(|| v.trim().to_string())
+    })
+}
+
+/// A CPU as `/proc/cpuinfo` names it: vendor (`AuthenticAMD`, `GenuineIntel`, or an Arm
+/// implementer code), family and model numbers (on Arm: the architecture and part codes), so a
+/// figure names the CPU it was measured on (Zen 1 is AMD family 23 model 1, Zen 4 family 25, Zen 5
+/// family 26).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CpuId {
+    /// `vendor_id` (x86) or `CPU implementer` (Arm); None where the file has neither.
+    pub vendor: Option<String>,
+    /// `cpu family` (x86) or `CPU architecture` (Arm).
+    pub family: Option<u32>,
+    /// `model` (x86) or `CPU part` (Arm, hexadecimal in the file).
+    pub model: Option<u32>,
+}
+
+/// [`CpuId`] from the text of `/proc/cpuinfo`.
+pub fn cpu_id(cpuinfo: &str) -> CpuId {
+    let num = |v: String| {
+        let v = v.trim().to_string();
+        match v.strip_prefix("0x") {
+            Some(h) => u32::from_str_radix(h, 16).ok(),
+            None => v.parse().ok(),
+        }
+    };
+    CpuId {
+        vendor: cpuinfo_field(cpuinfo, "vendor_id").or_else(|| cpuinfo_field(cpuinfo, "CPU implementer")),
+        family: cpuinfo_field(cpuinfo, "cpu family")
+            .or_else(|| cpuinfo_field(cpuinfo, "CPU architecture"))
+            .and_then(num),
+        model: cpuinfo_field(cpuinfo, "model").or_else(|| cpuinfo_field(cpuinfo, "CPU part")).and_then(num),
+    }
 }
 
 /// `homnet bench peak`.
@@ -770,4 +813,19 @@ pub fn int8_convs_bench(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{cpu_id, CpuId};
+
+    #[test]
+    fn the_cpu_is_named_by_vendor_family_and_model() {
+        let zen4 =
+            "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\nmodel\t\t: 17\nmodel name\t: AMD EPYC\n";
+        assert_eq!(cpu_id(zen4), CpuId { vendor: Some("AuthenticAMD".into()), family: Some(25), model: Some(17) });
+        let arm = "processor\t: 0\nCPU implementer\t: 0x41\nCPU architecture: 8\nCPU part\t: 0xd03\n";
+        assert_eq!(cpu_id(arm), CpuId { vendor: Some("0x41".into()), family: Some(8), model: Some(0xd03) });
+        assert_eq!(cpu_id(""), CpuId { vendor: None, family: None, model: None });
+    }
 }
