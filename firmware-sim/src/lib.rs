@@ -197,17 +197,7 @@ pub fn run(
     let plan = Plan::new(&m.config, Precision::Int8).map_err(|e| format!("{e}"))?;
     let p = m.config.input;
     let per = 2 * p * p;
-    if pairs.len() < 4 || input.len() < per {
-        return Err(format!(
-            "pairs file of {} bytes or input scratch of {} floats too small",
-            pairs.len(),
-            input.len()
-        ));
-    }
-    let n = u32::from_le_bytes([pairs[0], pairs[1], pairs[2], pairs[3]]) as usize;
-    if pairs.len() != 4 + n * per {
-        return Err(format!("pairs file holds {} bytes, {n} pairs of {per} need {}", pairs.len(), 4 + n * per));
-    }
+    let n = pair_count(pairs, per, input.len())?;
     let mut out = [0.0f32; 8];
     if m.config.outputs != 8 {
         return Err(format!("the firmware prints regression offsets; this model has {} outputs", m.config.outputs));
@@ -240,21 +230,40 @@ pub fn run(
                 last = t;
             }
         }
-        let mut line = Line::new();
-        let _ = write!(line, "pair {i}");
-        for v in out {
-            let _ = write!(line, " {:08x}", (v * scale).to_bits());
-        }
-        let _ = write!(line, " |");
-        for v in out {
-            let _ = write!(line, " {:.3}", v * scale);
-        }
-        emit(line.as_str());
+        emit_pair(emit, i, &out, scale);
     }
     let mut line = Line::new();
     let _ = write!(line, "arena_bytes {}", plan.arena_bytes);
     emit(line.as_str());
     Ok(())
+}
+
+/// The number of pairs in a pairs file of `per` bytes a pair (checked against its size and the
+/// input scratch of `input` floats).
+fn pair_count(pairs: &[u8], per: usize, input: usize) -> Result<usize, String> {
+    if pairs.len() < 4 || input < per {
+        return Err(format!("pairs file of {} bytes or input scratch of {input} floats too small", pairs.len()));
+    }
+    let n = u32::from_le_bytes([pairs[0], pairs[1], pairs[2], pairs[3]]) as usize;
+    if pairs.len() != 4 + n * per {
+        return Err(format!("pairs file holds {} bytes, {n} pairs of {per} need {}", pairs.len(), 4 + n * per));
+    }
+    Ok(n)
+}
+
+/// `pair <i> <8 offsets as f32 bit patterns, hex> | <the same in decimal>` (offsets times `scale`).
+fn emit_pair(emit: &mut dyn FnMut(&str), i: usize, out: &[f32; 8], scale: f32) {
+    use core::fmt::Write;
+    let mut line = Line::new();
+    let _ = write!(line, "pair {i}");
+    for v in out {
+        let _ = write!(line, " {:08x}", (v * scale).to_bits());
+    }
+    let _ = write!(line, " |");
+    for v in out {
+        let _ = write!(line, " {:.3}", v * scale);
+    }
+    emit(line.as_str());
 }
 
 /// The target scale in an int8 file's metadata (1 without it), read in place.
@@ -284,17 +293,7 @@ fn run_mobile(
     let plan = MobilePlan::for_precision(&m.config, Precision::Int8).map_err(|e| format!("{e}"))?;
     let p = m.config.input;
     let per = 2 * p * p;
-    if pairs.len() < 4 || input.len() < per {
-        return Err(format!(
-            "pairs file of {} bytes or input scratch of {} floats too small",
-            pairs.len(),
-            input.len()
-        ));
-    }
-    let n = u32::from_le_bytes([pairs[0], pairs[1], pairs[2], pairs[3]]) as usize;
-    if pairs.len() != 4 + n * per {
-        return Err(format!("pairs file holds {} bytes, {n} pairs of {per} need {}", pairs.len(), 4 + n * per));
-    }
+    let n = pair_count(pairs, per, input.len())?;
     if m.config.outputs != 8 {
         return Err(format!("the firmware prints regression offsets; this model has {} outputs", m.config.outputs));
     }
@@ -332,16 +331,7 @@ fn run_mobile(
                 emit(line.as_str());
             }
         }
-        let mut line = Line::new();
-        let _ = write!(line, "pair {i}");
-        for v in out {
-            let _ = write!(line, " {:08x}", (v * scale).to_bits());
-        }
-        let _ = write!(line, " |");
-        for v in out {
-            let _ = write!(line, " {:.3}", v * scale);
-        }
-        emit(line.as_str());
+        emit_pair(emit, i, &out, scale);
     }
     let mut line = Line::new();
     let _ = write!(line, "arena_bytes {}", plan.arena_bytes);

@@ -5,38 +5,10 @@
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::infer::mobile::{forward, forward_traced, MobileF32Model, MobilePlan};
 use homnet_core::infer::Kernels;
-use homnet_core::model::config::{Arch, Widths};
 use homnet_core::model::NetConfig;
-use homnet_core::Rng;
 
 mod support;
-use support::{bits, graph_forward, random_model};
-
-/// A small mobile network: stem 8 at stride 2, a residual layer, stride 2 to 16 channels, two
-/// residual layers; 8 channels exercise the padded pointwise path, 16 the padded stem columns.
-fn small() -> NetConfig {
-    NetConfig {
-        arch: Arch::Mobile,
-        input: 32,
-        convs: Widths::of(&[8, 8, 16, 16, 16]),
-        pool_after: Widths::of(&[1, 3]),
-        fc: 24,
-        outputs: 8,
-        dropout: 0.0,
-    }
-}
-
-fn input(cfg: &NetConfig, seed: u64) -> Vec<f32> {
-    let p = cfg.input;
-    let mut rng = Rng::new(seed);
-    let (fx, fy, dx) = (rng.range(0.1, 0.6), rng.range(0.1, 0.6), rng.range(-3.0, 3.0));
-    (0..2 * p * p)
-        .map(|i| {
-            let (c, y, x) = (i / (p * p), (i / p) % p, i % p);
-            (((x as f32 + c as f32 * dx) * fx).sin() * (y as f32 * fy).cos() * 0.9).clamp(-1.0, 1.0)
-        })
-        .collect()
-}
+use support::{bits, graph_forward, mobile_input as input, random_model, small_mobile as small};
 
 #[test]
 fn the_mobile_engine_equals_the_training_graph_in_eval_mode() {

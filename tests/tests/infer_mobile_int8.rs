@@ -7,39 +7,12 @@ use homnet_core::infer::int8::Int8Model;
 use homnet_core::infer::mobile::{forward as f32_forward, MobileF32Model, MobilePlan};
 use homnet_core::infer::mobile_int8::{forward, forward_traced, MobileInt8Model};
 use homnet_core::infer::{Kernels, Precision};
-use homnet_core::model::config::{Arch, Widths};
+use homnet_core::model::config::Arch;
 use homnet_core::model::NetConfig;
 use homnet_core::quant::mobile::{calibrate, quantize};
-use homnet_core::Rng;
 
 mod support;
-use support::{bits, random_model};
-
-/// Stem 8 at stride 2, a residual layer, stride 2 to 16 channels, two residual layers: the
-/// padded pointwise path (8 channels) and the unpadded one.
-fn small() -> NetConfig {
-    NetConfig {
-        arch: Arch::Mobile,
-        input: 32,
-        convs: Widths::of(&[8, 8, 16, 16, 16]),
-        pool_after: Widths::of(&[1, 3]),
-        fc: 24,
-        outputs: 8,
-        dropout: 0.0,
-    }
-}
-
-fn input(cfg: &NetConfig, seed: u64) -> Vec<f32> {
-    let p = cfg.input;
-    let mut rng = Rng::new(seed);
-    let (fx, fy, dx) = (rng.range(0.1, 0.6), rng.range(0.1, 0.6), rng.range(-3.0, 3.0));
-    (0..2 * p * p)
-        .map(|i| {
-            let (c, y, x) = (i / (p * p), (i / p) % p, i % p);
-            (((x as f32 + c as f32 * dx) * fx).sin() * (y as f32 * fy).cos() * 0.9).clamp(-1.0, 1.0)
-        })
-        .collect()
-}
+use support::{bits, mobile_input as input, random_model, small_mobile as small};
 
 /// A random model of `cfg`, its f32 engine model and its int8 file, calibrated on 8 inputs.
 fn quantised(cfg: &NetConfig, seed: u64) -> (MobileF32Model, Vec<u8>) {

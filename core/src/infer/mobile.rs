@@ -333,27 +333,8 @@ pub fn forward_traced(
     tap: &mut LayerTap<'_>,
 ) -> Result<()> {
     let cfg = &m.config;
-    if plan.config != *cfg || plan.precision != Precision::F32 {
-        return Err(Error::InvalidArgument {
-            op: "infer::mobile",
-            detail: "the plan is not this model's f32 plan".into(),
-        });
-    }
+    check_call("infer::mobile", cfg, plan, Precision::F32, input, out.len(), arena.len())?;
     let p = cfg.input;
-    if input.len() != 2 * p * p || out.len() != cfg.outputs {
-        return Err(Error::Shape {
-            op: "infer::mobile",
-            expected: format!("input 2x{p}x{p} and {} outputs", cfg.outputs),
-            got: format!("input {} and {} outputs", input.len(), out.len()),
-        });
-    }
-    crate::error::check_finite("infer::mobile", "input", input)?;
-    if arena.len() < plan.arena_bytes {
-        return Err(Error::InvalidArgument {
-            op: "infer::mobile",
-            detail: format!("arena of {} bytes, the plan needs {}", arena.len(), plan.arena_bytes),
-        });
-    }
     let skip = arena.as_ptr().align_offset(ALIGN);
     let base = arena[skip..].as_mut_ptr();
     let region = |i: usize| (&plan.regions[i], plan.elements[i]);
@@ -401,24 +382,7 @@ pub fn forward_traced(
             let kp = conv.k_pad;
             for oy in 0..so {
                 let c = &mut cols[..so * kp];
-                c.fill(0.0);
-                for ox in 0..so {
-                    for ky in 0..3 {
-                        let iy = (oy * s.stride + ky) as isize - 1;
-                        if iy < 0 || iy >= si as isize {
-                            continue;
-                        }
-                        for kx in 0..3 {
-                            let ix = (ox * s.stride + kx) as isize - 1;
-                            if ix < 0 || ix >= si as isize {
-                                continue;
-                            }
-                            let from = (iy as usize * si + ix as usize) * s.cin;
-                            let to = ox * kp + (ky * 3 + kx) * s.cin;
-                            c[to..to + s.cin].copy_from_slice(&src[from..from + s.cin]);
-                        }
-                    }
-                }
+                stem_columns(src, si, &s, oy, kp, c);
                 dot(&conv.weights, s.cout, c, so, kp, &conv.bias, &mut y[oy * so * s.cout..(oy + 1) * so * s.cout]);
             }
         } else if conv.k_pad == s.cin {
@@ -428,11 +392,7 @@ pub fn forward_traced(
             let kp = conv.k_pad;
             for oy in 0..so {
                 let c = &mut cols[..so * kp];
-                c.fill(0.0);
-                for ox in 0..so {
-                    let from = (oy * so + ox) * s.cin;
-                    c[ox * kp..ox * kp + s.cin].copy_from_slice(&src[from..from + s.cin]);
-                }
+                padded_pixels(src, so, oy, s.cin, kp, c);
                 dot(&conv.weights, s.cout, c, so, kp, &conv.bias, &mut y[oy * so * s.cout..(oy + 1) * so * s.cout]);
             }
         }
@@ -460,6 +420,82 @@ pub fn forward_traced(
     dot(&m.fc2.weights, cfg.outputs, h, 1, m.fc2.k_pad, &m.fc2.bias, out);
     tap("fc2", [1, 1, cfg.outputs], out);
     Ok(())
+}
+
+/// The checks both mobile engines make before a pass: the plan is this network's for
+/// `precision`, the input is 2 x P x P finite values, `out` has the head's outputs, the arena is
+/// large enough.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn check_call(
+    op: &'static str,
+    cfg: &NetConfig,
+    plan: &MobilePlan,
+    precision: Precision,
+    input: &[f32],
+    outputs: usize,
+    arena: usize,
+) -> Result<()> {
+    if plan.config != *cfg || plan.precision != precision {
+        let which = if precision == Precision::F32 { "f32" } else { "int8" };
+        return Err(Error::InvalidArgument { op, detail: format!("the plan is not this model's {which} plan") });
+    }
+    let p = cfg.input;
+    if input.len() != 2 * p * p || outputs != cfg.outputs {
+        return Err(Error::Shape {
+            op,
+            expected: format!("input 2x{p}x{p} and {} outputs", cfg.outputs),
+            got: format!("input {} and {outputs} outputs", input.len()),
+        });
+    }
+    crate::error::check_finite(op, "input", input)?;
+    if arena < plan.arena_bytes {
+        return Err(Error::InvalidArgument {
+            op,
+            detail: format!("arena of {arena} bytes, the plan needs {}", plan.arena_bytes),
+        });
+    }
+    Ok(())
+}
+
+/// The stem's im2col rows for output row `oy`: per output pixel its 3x3 window of `l.cin`
+/// channels in (ky, kx, cin) order, `kp` columns a pixel, zero outside the image and in the
+/// padding columns.
+pub(super) fn stem_columns<T: Copy + Default>(
+    src: &[T],
+    si: usize,
+    l: &MobileLayer,
+    oy: usize,
+    kp: usize,
+    c: &mut [T],
+) {
+    c.fill(T::default());
+    for ox in 0..l.side_out {
+        for ky in 0..3 {
+            let iy = (oy * l.stride + ky) as isize - 1;
+            if iy < 0 || iy >= si as isize {
+                continue;
+            }
+            for kx in 0..3 {
+                let ix = (ox * l.stride + kx) as isize - 1;
+                if ix < 0 || ix >= si as isize {
+                    continue;
+                }
+                let from = (iy as usize * si + ix as usize) * l.cin;
+                let to = ox * kp + (ky * 3 + kx) * l.cin;
+                c[to..to + l.cin].copy_from_slice(&src[from..from + l.cin]);
+            }
+        }
+    }
+}
+
+/// Row `oy`'s `so` pixels of `cin` channels copied into rows of `kp` (zero padding columns), for
+/// a pointwise conv whose channels are not a multiple of the kernels' lanes.
+pub(super) fn padded_pixels<T: Copy + Default>(src: &[T], so: usize, oy: usize, cin: usize, kp: usize, c: &mut [T]) {
+    c.fill(T::default());
+    for ox in 0..so {
+        let from = (oy * so + ox) * cin;
+        c[ox * kp..ox * kp + cin].copy_from_slice(&src[from..from + cin]);
+    }
 }
 
 /// 3x3 depthwise convolution, padding 1, then ReLU: `x` \[si\]\[si\]\[c\] to `y` \[so\]\[so\]\[c\];

@@ -19,7 +19,7 @@
 
 use super::int8::{layer, QLayer};
 use super::load::{open_in_place, LoadError, LoadErrorKind, Name, Source};
-use super::mobile::MobilePlan;
+use super::mobile::{check_call, padded_pixels, stem_columns, MobilePlan};
 use super::plan::{Precision, Region, ALIGN};
 use super::Kernels;
 use crate::error::{Error, Result};
@@ -220,27 +220,8 @@ pub fn forward_traced(
     tap: &mut Int8Tap<'_>,
 ) -> Result<()> {
     let cfg = &m.config;
-    if plan.config != *cfg || plan.precision != Precision::Int8 {
-        return Err(Error::InvalidArgument {
-            op: "infer::mobile_int8",
-            detail: "the plan is not this model's int8 plan".into(),
-        });
-    }
+    check_call("infer::mobile_int8", cfg, plan, Precision::Int8, input, out.len(), arena.len())?;
     let p = cfg.input;
-    if input.len() != 2 * p * p || out.len() != cfg.outputs {
-        return Err(Error::Shape {
-            op: "infer::mobile_int8",
-            expected: format!("input 2x{p}x{p} and {} outputs", cfg.outputs),
-            got: format!("input {} and {} outputs", input.len(), out.len()),
-        });
-    }
-    crate::error::check_finite("infer::mobile_int8", "input", input)?;
-    if arena.len() < plan.arena_bytes {
-        return Err(Error::InvalidArgument {
-            op: "infer::mobile_int8",
-            detail: format!("arena of {} bytes, the plan needs {}", arena.len(), plan.arena_bytes),
-        });
-    }
     let skip = arena.as_ptr().align_offset(ALIGN);
     let base = arena[skip..].as_mut_ptr();
     let region = |i: usize| (&plan.regions[i], plan.elements[i]);
@@ -313,34 +294,13 @@ pub fn forward_traced(
             let yr = &mut y[oy * so * s.cout..(oy + 1) * so * s.cout];
             if s.stem {
                 let c = &mut cols[..so * kp];
-                c.fill(0);
-                for ox in 0..so {
-                    for ky in 0..3 {
-                        let iy = (oy * s.stride + ky) as isize - 1;
-                        if iy < 0 || iy >= si as isize {
-                            continue;
-                        }
-                        for kx in 0..3 {
-                            let ix = (ox * s.stride + kx) as isize - 1;
-                            if ix < 0 || ix >= si as isize {
-                                continue;
-                            }
-                            let from = (iy as usize * si + ix as usize) * s.cin;
-                            let to = ox * kp + (ky * 3 + kx) * s.cin;
-                            c[to..to + s.cin].copy_from_slice(&src[from..from + s.cin]);
-                        }
-                    }
-                }
+                stem_columns(src, si, &s, oy, kp, c);
                 dot(conv.weights, s.cout, c, so, kp, a);
             } else if kp == s.cin {
                 dot(conv.weights, s.cout, &src[oy * so * s.cin..(oy + 1) * so * s.cin], so, kp, a);
             } else {
                 let c = &mut cols[..so * kp];
-                c.fill(0);
-                for ox in 0..so {
-                    let from = (oy * so + ox) * s.cin;
-                    c[ox * kp..ox * kp + s.cin].copy_from_slice(&src[from..from + s.cin]);
-                }
+                padded_pixels(src, so, oy, s.cin, kp, c);
                 dot(conv.weights, s.cout, c, so, kp, a);
             }
             epilogue(a, s.cout, &tables, yr);

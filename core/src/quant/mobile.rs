@@ -14,11 +14,10 @@
 //! scale of the sum); a residual layer also `add<n>.multiplier` / `add<n>.shift`, its input's
 //! rescale to that scale.
 
-use super::quantize::{le, quantize_layer, INPUT_SCALE};
+use super::quantize::{file_bytes, head_tensors, hidden_tensors, scale_of, Entry, INPUT_SCALE};
 use crate::error::{Error, Result};
-use crate::format::safetensors::{serialize, Dtype};
+use crate::format::safetensors::Dtype;
 use crate::infer::f32::FLayer;
-use crate::infer::int8::FORMAT;
 use crate::infer::mobile::{forward_traced, MobileF32Model, MobilePlan};
 use crate::infer::Kernels;
 use crate::kernels::nhwc::padded;
@@ -82,43 +81,6 @@ fn high_value(v: &[f32]) -> f32 {
     kth.max(0.0)
 }
 
-/// A tensor list entry: name, dtype, shape, little-endian bytes.
-type Entry = (String, Dtype, Vec<usize>, Vec<u8>);
-
-/// The scale of a tensor whose largest value is `max` (a tensor that never fired: 1/127; any
-/// value works, its codes are 0).
-fn scale_of(max: f32) -> f32 {
-    if max > 0.0 {
-        max / 127.0
-    } else {
-        1.0 / 127.0
-    }
-}
-
-/// Pushes hidden layer `name`'s tensors: `l` quantised for input scale `s_in`, requantised to
-/// `s_out`.
-fn hidden(tensors: &mut Vec<Entry>, name: &str, l: &FLayer, s_in: f32, s_out: f32) -> Result<()> {
-    let q = quantize_layer(l, s_in);
-    let mut mult = Vec::with_capacity(l.rows);
-    let mut shift = Vec::with_capacity(l.rows);
-    for &ws in &q.weight_scale {
-        let m = s_in as f64 * ws as f64 / s_out as f64;
-        let r = Requant::from_real(m).ok_or_else(|| Error::InvalidArgument {
-            op: "quant::mobile",
-            detail: format!("{name}: requantisation multiplier {m} out of range"),
-        })?;
-        mult.push(r.multiplier);
-        shift.push(r.shift as u8);
-    }
-    tensors.push((format!("{name}.weight_q"), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
-    tensors.push((format!("{name}.bias_q"), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
-    tensors.push((format!("{name}.multiplier"), Dtype::I32, vec![l.rows], le(&mult, i32::to_le_bytes)));
-    tensors.push((format!("{name}.shift"), Dtype::U8, vec![l.rows], shift));
-    tensors.push((format!("{name}.weight_scale"), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
-    tensors.push((format!("{name}.output_scale"), Dtype::F32, vec![1], s_out.to_le_bytes().to_vec()));
-    Ok(())
-}
-
 /// The int8 file of a mobile `model`, activation scales from `maxima` ([`calibrate`]); `meta` is
 /// added to the file's metadata.
 pub fn quantize(model: &MobileF32Model, maxima: &MobileMaxima, meta: &[(String, String)]) -> Result<Vec<u8>> {
@@ -149,11 +111,11 @@ pub fn quantize(model: &MobileF32Model, maxima: &MobileMaxima, meta: &[(String, 
                 }
                 let dw = FLayer { rows: c, k: 9, k_pad: kp, weights, bias: b.clone() };
                 let s_dw = scale_of(maxima.depthwise[i]);
-                hidden(&mut tensors, &format!("dw{k}"), &dw, s_in, s_dw)?;
+                hidden_tensors(&mut tensors, &format!("dw{k}"), &dw, s_in, s_dw)?;
                 s_dw
             }
         };
-        hidden(&mut tensors, &format!("conv{k}"), &l.conv, conv_in, s_out)?;
+        hidden_tensors(&mut tensors, &format!("conv{k}"), &l.conv, conv_in, s_out)?;
         if l.shape.residual {
             let m = s_in as f64 / s_out as f64;
             let r = Requant::from_real(m).ok_or_else(|| Error::InvalidArgument {
@@ -166,14 +128,8 @@ pub fn quantize(model: &MobileF32Model, maxima: &MobileMaxima, meta: &[(String, 
         s_in = s_out;
     }
     let s_fc1 = scale_of(maxima.fc1);
-    hidden(&mut tensors, "fc1", &model.fc1, s_in, s_fc1)?;
-    let q = quantize_layer(&model.fc2, s_fc1);
-    let dequant: Vec<f32> = q.weight_scale.iter().map(|&ws| s_fc1 * ws).collect();
-    let l = &model.fc2;
-    tensors.push(("fc2.weight_q".into(), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
-    tensors.push(("fc2.bias_q".into(), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
-    tensors.push(("fc2.dequant".into(), Dtype::F32, vec![l.rows], le(&dequant, f32::to_le_bytes)));
-    tensors.push(("fc2.weight_scale".into(), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
+    hidden_tensors(&mut tensors, "fc1", &model.fc1, s_in, s_fc1)?;
+    head_tensors(&mut tensors, &model.fc2, s_fc1);
     let c = &model.config;
     let list = |v: &[usize]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
     let config = format!(
@@ -185,12 +141,6 @@ pub fn quantize(model: &MobileF32Model, maxima: &MobileMaxima, meta: &[(String, 
         c.outputs,
         c.dropout
     );
-    let mut metadata = vec![
-        ("format".to_string(), FORMAT.to_string()),
-        ("config".to_string(), config),
-        ("calibration".to_string(), "max |activation| per tensor over the calibration inputs / 127".to_string()),
-        ("rounding".to_string(), "half away from zero".to_string()),
-    ];
-    metadata.extend(meta.iter().filter(|(k, _)| !["format", "config"].contains(&k.as_str())).cloned());
-    Ok(serialize(&tensors, &metadata))
+    let rule = "per tensor the largest over the calibration inputs of each input's 0.999 quantile, / 127";
+    Ok(file_bytes(&tensors, config, rule, meta))
 }

@@ -66,8 +66,7 @@ pub fn quantize(model: &F32Model, maxima: &[f32], meta: &[(String, String)]) -> 
             detail: format!("bad calibration maxima {maxima:?}"),
         });
     }
-    let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> =
-        vec![("input_scale".into(), Dtype::F32, vec![1], INPUT_SCALE.to_le_bytes().to_vec())];
+    let mut tensors: Vec<Entry> = vec![("input_scale".into(), Dtype::F32, vec![1], INPUT_SCALE.to_le_bytes().to_vec())];
     let mut in_scale = INPUT_SCALE;
     let layers: Vec<(String, &FLayer)> = model
         .convs
@@ -77,36 +76,11 @@ pub fn quantize(model: &F32Model, maxima: &[f32], meta: &[(String, String)]) -> 
         .chain([("fc1".to_string(), &model.fc1)])
         .collect();
     for ((name, l), &mx) in layers.iter().zip(maxima) {
-        let q = quantize_layer(l, in_scale);
-        // A layer that never fired on the calibration set gets scale 1/127 (any value works:
-        // its outputs are 0).
-        let out_scale = if mx > 0.0 { mx / 127.0 } else { 1.0 / 127.0 };
-        let mut mult = Vec::with_capacity(l.rows);
-        let mut shift = Vec::with_capacity(l.rows);
-        for &ws in &q.weight_scale {
-            let m = in_scale as f64 * ws as f64 / out_scale as f64;
-            let r = Requant::from_real(m).ok_or_else(|| Error::InvalidArgument {
-                op: "quant::quantize",
-                detail: format!("{name}: requantisation multiplier {m} out of range"),
-            })?;
-            mult.push(r.multiplier);
-            shift.push(r.shift as u8);
-        }
-        tensors.push((format!("{name}.weight_q"), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
-        tensors.push((format!("{name}.bias_q"), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
-        tensors.push((format!("{name}.multiplier"), Dtype::I32, vec![l.rows], le(&mult, i32::to_le_bytes)));
-        tensors.push((format!("{name}.shift"), Dtype::U8, vec![l.rows], shift));
-        tensors.push((format!("{name}.weight_scale"), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
-        tensors.push((format!("{name}.output_scale"), Dtype::F32, vec![1], out_scale.to_le_bytes().to_vec()));
+        let out_scale = scale_of(mx);
+        hidden_tensors(&mut tensors, name, l, in_scale, out_scale)?;
         in_scale = out_scale;
     }
-    let q = quantize_layer(&model.fc2, in_scale);
-    let dequant: Vec<f32> = q.weight_scale.iter().map(|&ws| in_scale * ws).collect();
-    let l = &model.fc2;
-    tensors.push(("fc2.weight_q".into(), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
-    tensors.push(("fc2.bias_q".into(), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
-    tensors.push(("fc2.dequant".into(), Dtype::F32, vec![l.rows], le(&dequant, f32::to_le_bytes)));
-    tensors.push(("fc2.weight_scale".into(), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
+    head_tensors(&mut tensors, &model.fc2, in_scale);
     let c = &model.config;
     let list = |v: &[usize]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
     let config = format!(
@@ -118,12 +92,65 @@ pub fn quantize(model: &F32Model, maxima: &[f32], meta: &[(String, String)]) -> 
         c.outputs,
         c.dropout
     );
+    Ok(file_bytes(&tensors, config, "max |activation| per layer over the calibration inputs / 127", meta))
+}
+
+/// A tensor list entry: name, dtype, shape, little-endian bytes.
+pub(crate) type Entry = (String, Dtype, Vec<usize>, Vec<u8>);
+
+/// The scale of an activation tensor whose calibrated high value is `max` (a tensor that never
+/// fired: 1/127; any value works, its codes are 0).
+pub(crate) fn scale_of(max: f32) -> f32 {
+    if max > 0.0 {
+        max / 127.0
+    } else {
+        1.0 / 127.0
+    }
+}
+
+/// Pushes hidden layer `name`'s tensors: `l` quantised for input scale `s_in`, requantised to
+/// `s_out` per output channel.
+pub(crate) fn hidden_tensors(tensors: &mut Vec<Entry>, name: &str, l: &FLayer, s_in: f32, s_out: f32) -> Result<()> {
+    let q = quantize_layer(l, s_in);
+    let mut mult = Vec::with_capacity(l.rows);
+    let mut shift = Vec::with_capacity(l.rows);
+    for &ws in &q.weight_scale {
+        let m = s_in as f64 * ws as f64 / s_out as f64;
+        let r = Requant::from_real(m).ok_or_else(|| Error::InvalidArgument {
+            op: "quant::quantize",
+            detail: format!("{name}: requantisation multiplier {m} out of range"),
+        })?;
+        mult.push(r.multiplier);
+        shift.push(r.shift as u8);
+    }
+    tensors.push((format!("{name}.weight_q"), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
+    tensors.push((format!("{name}.bias_q"), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
+    tensors.push((format!("{name}.multiplier"), Dtype::I32, vec![l.rows], le(&mult, i32::to_le_bytes)));
+    tensors.push((format!("{name}.shift"), Dtype::U8, vec![l.rows], shift));
+    tensors.push((format!("{name}.weight_scale"), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
+    tensors.push((format!("{name}.output_scale"), Dtype::F32, vec![1], s_out.to_le_bytes().to_vec()));
+    Ok(())
+}
+
+/// Pushes the head's tensors (`fc2`, its int32 sums dequantised to f32 per output).
+pub(crate) fn head_tensors(tensors: &mut Vec<Entry>, l: &FLayer, s_in: f32) {
+    let q = quantize_layer(l, s_in);
+    let dequant: Vec<f32> = q.weight_scale.iter().map(|&ws| s_in * ws).collect();
+    tensors.push(("fc2.weight_q".into(), Dtype::I8, vec![l.rows, l.k_pad], q.weights));
+    tensors.push(("fc2.bias_q".into(), Dtype::I32, vec![l.rows], le(&q.bias, i32::to_le_bytes)));
+    tensors.push(("fc2.dequant".into(), Dtype::F32, vec![l.rows], le(&dequant, f32::to_le_bytes)));
+    tensors.push(("fc2.weight_scale".into(), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
+}
+
+/// The int8 file: `tensors`, the format tag, `config`, the calibration rule, the rounding, then
+/// `meta` (its own `format` and `config` entries ignored).
+pub(crate) fn file_bytes(tensors: &[Entry], config: String, calibration: &str, meta: &[(String, String)]) -> Vec<u8> {
     let mut metadata = vec![
         ("format".to_string(), FORMAT.to_string()),
         ("config".to_string(), config),
-        ("calibration".to_string(), "max |activation| per layer over the calibration inputs / 127".to_string()),
+        ("calibration".to_string(), calibration.to_string()),
         ("rounding".to_string(), "half away from zero".to_string()),
     ];
     metadata.extend(meta.iter().filter(|(k, _)| !["format", "config"].contains(&k.as_str())).cloned());
-    Ok(serialize(&tensors, &metadata))
+    serialize(tensors, &metadata)
 }

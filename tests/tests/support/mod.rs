@@ -51,3 +51,30 @@ pub fn graph_forward(net: &mut HomographyNet, store: &ParamStore, x: &[f32]) -> 
 pub fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
+
+/// A small mobile network: stem 8 at stride 2, a residual layer, stride 2 to 16 channels, two
+/// residual layers; 8 channels exercise the padded pointwise path, 16 the padded stem columns.
+pub fn small_mobile() -> NetConfig {
+    NetConfig {
+        arch: homnet_core::model::config::Arch::Mobile,
+        input: 32,
+        convs: homnet_core::model::config::Widths::of(&[8, 8, 16, 16, 16]),
+        pool_after: homnet_core::model::config::Widths::of(&[1, 3]),
+        fc: 24,
+        outputs: 8,
+        dropout: 0.0,
+    }
+}
+
+/// A smooth two-channel input (B a shifted copy of A) for `cfg`, in [-1, 1].
+pub fn mobile_input(cfg: &NetConfig, seed: u64) -> Vec<f32> {
+    let p = cfg.input;
+    let mut rng = Rng::new(seed);
+    let (fx, fy, dx) = (rng.range(0.1, 0.6), rng.range(0.1, 0.6), rng.range(-3.0, 3.0));
+    (0..2 * p * p)
+        .map(|i| {
+            let (c, y, x) = (i / (p * p), (i / p) % p, i % p);
+            (((x as f32 + c as f32 * dx) * fx).sin() * (y as f32 * fy).cos() * 0.9).clamp(-1.0, 1.0)
+        })
+        .collect()
+}
