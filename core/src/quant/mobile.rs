@@ -64,7 +64,7 @@ pub fn calibrate(model: &MobileF32Model, inputs: &[Vec<f32>]) -> Result<MobileMa
     Ok(mx)
 }
 
-/// The share of a tensor's values at or below the value [`high_value`] returns: values above it
+/// The share of one input's values of a tensor at or below its calibrated value: values above it
 /// (rare outliers of one input) saturate at code 127 instead of coarsening every other code.
 pub const CALIBRATION_QUANTILE: f64 = 0.999;
 

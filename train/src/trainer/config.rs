@@ -103,12 +103,12 @@ pub struct TrainConfig {
     pub stage_of: Vec<PathBuf>,
     /// Training pairs on which the earlier stages' errors are measured at start-up.
     pub residual_pairs: usize,
-    /// Set by [`Trainer::new`]: the earlier stages' file names and checksums (recorded in the
+    /// Set by [`Trainer::new`](super::Trainer::new): the earlier stages' file names and checksums (recorded in the
     /// config, so a resume with other stage files is refused).
     pub stage_source: Option<String>,
-    /// Set by [`Trainer::new`]: `init_from`'s file name and checksum (no machine's path).
+    /// Set by [`Trainer::new`](super::Trainer::new): `init_from`'s file name and checksum (no machine's path).
     pub init_source: Option<String>,
-    /// Processes sharing each batch (data-parallel, [`Trainer::new_parallel`]); 1: one process.
+    /// Processes sharing each batch (data-parallel, [`Trainer::new_parallel`](super::Trainer::new_parallel)); 1: one process.
     pub ranks: usize,
     /// With several ranks: each rank's batch norm uses its own share's statistics (and the
     /// running statistics are averaged over the ranks after each step) instead of the whole
