@@ -130,17 +130,6 @@ pub fn quantize(model: &MobileF32Model, maxima: &MobileMaxima, meta: &[(String, 
     let s_fc1 = scale_of(maxima.fc1);
     hidden_tensors(&mut tensors, "fc1", &model.fc1, s_in, s_fc1)?;
     head_tensors(&mut tensors, &model.fc2, s_fc1);
-    let c = &model.config;
-    let list = |v: &[usize]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
-    let config = format!(
-        "{{\"arch\":\"mobile\",\"input\":{},\"convs\":[{}],\"pool_after\":[{}],\"fc\":{},\"outputs\":{},\"dropout\":{}}}",
-        c.input,
-        list(&c.convs),
-        list(&c.pool_after),
-        c.fc,
-        c.outputs,
-        c.dropout
-    );
     let rule = "per tensor the largest over the calibration inputs of each input's 0.999 quantile, / 127";
-    Ok(file_bytes(&tensors, config, rule, meta))
+    Ok(file_bytes(&tensors, &model.config, rule, meta))
 }

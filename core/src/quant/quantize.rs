@@ -8,6 +8,8 @@ use crate::infer::f32::{forward, F32Model, FLayer};
 use crate::infer::int8::FORMAT;
 use crate::infer::{Kernels, Plan, Precision};
 use crate::kernels::nhwc::requant::{quantize_value, Requant};
+use crate::model::config::Arch;
+use crate::model::NetConfig;
 use std::prelude::v1::*;
 
 /// Inputs are normalised to [-1, 1]: scale 1/127.
@@ -81,18 +83,7 @@ pub fn quantize(model: &F32Model, maxima: &[f32], meta: &[(String, String)]) -> 
         in_scale = out_scale;
     }
     head_tensors(&mut tensors, &model.fc2, in_scale);
-    let c = &model.config;
-    let list = |v: &[usize]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
-    let config = format!(
-        "{{\"input\":{},\"convs\":[{}],\"pool_after\":[{}],\"fc\":{},\"outputs\":{},\"dropout\":{}}}",
-        c.input,
-        list(&c.convs),
-        list(&c.pool_after),
-        c.fc,
-        c.outputs,
-        c.dropout
-    );
-    Ok(file_bytes(&tensors, config, "max |activation| per layer over the calibration inputs / 127", meta))
+    Ok(file_bytes(&tensors, &model.config, "max |activation| per layer over the calibration inputs / 127", meta))
 }
 
 /// A tensor list entry: name, dtype, shape, little-endian bytes.
@@ -142,12 +133,33 @@ pub(crate) fn head_tensors(tensors: &mut Vec<Entry>, l: &FLayer, s_in: f32) {
     tensors.push(("fc2.weight_scale".into(), Dtype::F32, vec![l.rows], le(&q.weight_scale, f32::to_le_bytes)));
 }
 
-/// The int8 file: `tensors`, the format tag, `config`, the calibration rule, the rounding, then
-/// `meta` (its own `format` and `config` entries ignored).
-pub(crate) fn file_bytes(tensors: &[Entry], config: String, calibration: &str, meta: &[(String, String)]) -> Vec<u8> {
+/// The `config` metadata of an int8 file (`"arch"` written only for a non-plain network, so the
+/// plain network's files read as they always have).
+fn config_text(c: &NetConfig) -> String {
+    let list = |v: &[usize]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",");
+    let arch = if c.arch == Arch::Plain { String::new() } else { format!("\"arch\":\"{}\",", c.arch.name()) };
+    format!(
+        "{{{arch}\"input\":{},\"convs\":[{}],\"pool_after\":[{}],\"fc\":{},\"outputs\":{},\"dropout\":{}}}",
+        c.input,
+        list(&c.convs),
+        list(&c.pool_after),
+        c.fc,
+        c.outputs,
+        c.dropout
+    )
+}
+
+/// The int8 file: `tensors`, the format tag, the network's `config`, the calibration rule, the
+/// rounding, then `meta` (its own `format` and `config` entries ignored).
+pub(crate) fn file_bytes(
+    tensors: &[Entry],
+    config: &NetConfig,
+    calibration: &str,
+    meta: &[(String, String)],
+) -> Vec<u8> {
     let mut metadata = vec![
         ("format".to_string(), FORMAT.to_string()),
-        ("config".to_string(), config),
+        ("config".to_string(), config_text(config)),
         ("calibration".to_string(), calibration.to_string()),
         ("rounding".to_string(), "half away from zero".to_string()),
     ];
