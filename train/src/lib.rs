@@ -20,6 +20,7 @@ pub mod error;
 pub mod estimator;
 pub mod eval;
 pub mod image_io;
+pub mod import;
 pub mod limits;
 pub mod orb;
 pub mod peak;

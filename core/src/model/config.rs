@@ -112,6 +112,13 @@ impl NetConfig {
         }
     }
 
+    /// Preset `wide`: the compact network's layout with wider late layers (32, 32, 64, 64, 96,
+    /// 96, 192, 192 filters) and FC1 of 512, the network of the bundled `wide-regression` model
+    /// (grown from the compact one by `homnet train --convs ... --fc 512 --init-from`).
+    pub fn wide() -> NetConfig {
+        NetConfig { convs: Widths::of(&[32, 32, 64, 64, 96, 96, 192, 192]), fc: 512, ..NetConfig::compact() }
+    }
+
     /// Preset `mobile`, for boards: a 3x3 stem of 16 filters at stride 2, then eight
     /// depthwise-separable layers (32, 64, 64, 128, 128, 256, 256, 256 pointwise filters; stride
     /// 2 at layers 3, 5, 7 and 9; residual connections at 4, 6 and 8), 4x4x256 features, FC 128:
@@ -128,15 +135,16 @@ impl NetConfig {
         }
     }
 
-    /// A preset by name: "paper", "compact" or "mobile".
+    /// A preset by name: "paper", "compact", "wide" or "mobile".
     pub fn by_name(name: &str) -> Result<NetConfig> {
         match name {
             "paper" => Ok(NetConfig::paper()),
             "compact" => Ok(NetConfig::compact()),
+            "wide" => Ok(NetConfig::wide()),
             "mobile" => Ok(NetConfig::mobile()),
             other => Err(Error::InvalidArgument {
                 op: "NetConfig::by_name",
-                detail: format!("unknown preset '{other}' (paper, compact, mobile)"),
+                detail: format!("unknown preset '{other}' (paper, compact, wide, mobile)"),
             }),
         }
     }

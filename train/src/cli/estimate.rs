@@ -114,10 +114,7 @@ pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Opt
     let e = est::estimate_stages_averaged(&c.stages, &passes, &ia, &ib, fit, &variants)?;
     let gt_error = truth.as_ref().map(|t| crate::truth::corner_error(&e.a_to_b, t, ia.width, ia.height)).transpose()?;
     if opts.json {
-        let mut v = serde_json::json!({"h": e.a_to_b.0, "offsets": e.offsets});
-        if let Some(c) = e.confidence {
-            v["confidence"] = serde_json::json!(c);
-        }
+        let mut v = estimate_json(&e);
         if let Some(g) = gt_error {
             v["gt_corner_error"] = serde_json::json!(g);
         }
@@ -141,8 +138,19 @@ pub fn estimate(model: &Path, stages: &[PathBuf], a: &Path, b: &Path, opts: &Opt
     Ok(())
 }
 
-/// The estimate as JSON: the matrix, the offsets at A's corners, the route, the verdict and its
-/// evidence.
+/// A model's or cascade's estimate as `homnet estimate --model ... --json` prints it: the A -> B
+/// matrix (row-major), the offsets at A's corners, and the corners' confidences where the head
+/// gives them (the Python package returns the same).
+pub fn estimate_json(e: &crate::predict::estimate::Estimate) -> serde_json::Value {
+    let mut v = serde_json::json!({"h": e.a_to_b.0, "offsets": e.offsets});
+    if let Some(c) = e.confidence {
+        v["confidence"] = serde_json::json!(c);
+    }
+    v
+}
+
+/// The default estimator's estimate as JSON: the matrix, the offsets at A's corners, the route,
+/// the verdict and its evidence.
 pub fn alignment_json(al: &crate::align::Alignment, a: &data::GrayImage) -> Result<serde_json::Value> {
     let b_to_a = al.a_to_b.inverse()?;
     let (w, h) = (a.width as f64, a.height as f64);

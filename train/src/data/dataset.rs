@@ -98,10 +98,7 @@ pub fn write_dataset(
             let count = CHUNK.min(n - start);
             let pairs: Vec<Pair> = gen.batch(start as u64, count)?;
             for (i, pair) in pairs.iter().enumerate() {
-                let dst = &mut bytes[i * 2 * p * p..(i + 1) * 2 * p * p];
-                for (d, &v) in dst.iter_mut().zip(pair.a.iter().chain(&pair.b)) {
-                    *d = crate::image_io::to_u8(v);
-                }
+                pair_bytes(pair, &mut bytes[i * 2 * p * p..(i + 1) * 2 * p * p]);
                 offsets.extend_from_slice(&pair.offsets);
                 corners.extend(pair.corners.iter().flatten());
             }
@@ -112,6 +109,16 @@ pub fn write_dataset(
         w.put(&tail)?;
         Ok(())
     })
+}
+
+/// A pair's two patches as a data set stores them: A's pixels then B's, each value in [0, 1] as
+/// u8 (`image_io::to_u8`), into `dst` of 2 P^2 bytes. The one conversion `write_dataset` and the
+/// Python package's generator share, so both give the same bytes.
+pub fn pair_bytes(pair: &Pair, dst: &mut [u8]) {
+    debug_assert_eq!(dst.len(), pair.a.len() + pair.b.len());
+    for (d, &v) in dst.iter_mut().zip(pair.a.iter().chain(&pair.b)) {
+        *d = crate::image_io::to_u8(v);
+    }
 }
 
 /// A data set read back into memory.

@@ -253,7 +253,7 @@ impl Model {
     /// the rayon pool; with fewer pairs than threads (`homnet estimate` on one pair), each pass
     /// spreads its conv layers over the threads left. The same bits either way: both engines'
     /// exact mode is thread-count independent.
-    fn raw_outputs(&self, x: &Tensor) -> Result<Vec<f32>> {
+    pub fn raw_outputs(&self, x: &Tensor) -> Result<Vec<f32>> {
         use rayon::prelude::*;
         if x.shape().first() == Some(&0) {
             return Ok(Vec::new());
