@@ -6,6 +6,9 @@
 #   firmware-sim/run-qemu.sh cortex-m7
 #
 # HOMNET_FW_MODEL may name a mobile int8 file (infer::mobile_int8); per layer its dw<n>/out<n> tensors.
+# It may also list a cascade's int8 stages separated by ':' (stage 1 first; cortex-m7): the board
+# then runs the whole cascade (homnet_firmware_sim::run_cascade) and prints its instructions per
+# pair and per stage.
 # Needs: rustup targets thumbv7em-none-eabihf / aarch64-unknown-none, qemu-system-arm (Debian's
 # qemu-system-arm package has qemu-system-aarch64 too). Model and pairs: firmware-sim/assets/
 # (or HOMNET_FW_MODEL / HOMNET_FW_PAIRS).
@@ -47,7 +50,7 @@ export HOMNET_FW_MODEL="$model" HOMNET_FW_PAIRS="$pairs"
 elf="$here/boards/$board/target/$target/release/homnet-fw-$board"
 out="$(mktemp)"; ref="$(mktemp)"; trap 'rm -f "$out" "$ref"' EXIT
 timeout 900 "${qemu[@]}" -kernel "$elf" 2>&1 | tr -d '\r' > "$out"
-(cd "$root" && cargo run --release --quiet -p homnet-firmware-sim --bin host-reference -- "$model" "$pairs") > "$ref"
+(cd "$root" && cargo run --release --quiet -p homnet-firmware-sim --bin host-reference -- "${model//:/,}" "$pairs") > "$ref"
 if ! diff <(grep -E '^(kernel_check|pair|arena_bytes)' "$out") "$ref"; then
   echo "run-qemu.sh: $board and the host disagree (above: < board, > host)" >&2
   exit 1
@@ -64,4 +67,8 @@ ticks="$(grep -m1 "^$tick_name" "$out" | awk '{print $2}')"
 echo "board $board: outputs equal the host int8 engine bit for bit ($(grep -c '^pair' "$ref") pairs)"
 echo "board $board: flash ${flash} bytes, static RAM ${ram} bytes (arena $(grep '^arena_bytes' "$ref" | awk '{print $2}'), heap used $(grep '^heap_used' "$out" | awk '{print $2}'))"
 echo "board $board: ${ticks} timer ticks per inference = $((ticks * per_tick)) instructions (qemu -icount shift=0: 1 instruction = 1 ns; ${per_tick} ns per tick)"
-echo "board $board: per layer (first pair; timer ticks x ${per_tick} = instructions): $(grep "^layer_$tick_name" "$out" | awk -v k="$per_tick" '{printf "%s %d, ", $2, $3 * k}' | sed 's/, $//')"
+if grep -q "^stage_$tick_name" "$out"; then
+  echo "board $board: per stage (first pair; timer ticks x ${per_tick} = instructions): $(grep "^stage_$tick_name" "$out" | awk -v k="$per_tick" 'NR <= 4 && !seen[$2]++ {printf "stage %s %d, ", $2, $3 * k}' | sed 's/, $//')"
+else
+  echo "board $board: per layer (first pair; timer ticks x ${per_tick} = instructions): $(grep "^layer_$tick_name" "$out" | awk -v k="$per_tick" '{printf "%s %d, ", $2, $3 * k}' | sed 's/, $//')"
+fi

@@ -339,6 +339,176 @@ fn run_mobile(
     Ok(())
 }
 
+/// Most stages [`run_cascade`] takes.
+pub const MAX_STAGES: usize = 4;
+
+/// A cascade stage read in place: its network and plan, its target scale and rho.
+struct Stage<'a> {
+    net: StageNet<'a>,
+    scale: f32,
+    rho: f32,
+    side: usize,
+    arena_bytes: usize,
+}
+
+#[allow(clippy::large_enum_variant)] // held one at a time (see `run_cascade`)
+enum StageNet<'a> {
+    Plain(Int8Model<'a>, Plan),
+    Mobile(MobileInt8Model<'a>, MobilePlan),
+}
+
+impl<'a> Stage<'a> {
+    fn read(k: usize, bytes: &'a [u8]) -> Result<Stage<'a>, String> {
+        let cfg = config_of(bytes).map_err(|e| format!("stage {}: {e}", k + 1))?;
+        fn bad(k: usize) -> impl Fn(&dyn core::fmt::Display) -> String {
+            move |e| format!("stage {}: {e}", k + 1)
+        }
+        let net = if cfg.arch == Arch::Mobile {
+            let m = MobileInt8Model::from_bytes(bytes).map_err(|e| bad(k)(&e))?;
+            let plan = MobilePlan::for_precision(&m.config, Precision::Int8).map_err(|e| bad(k)(&e))?;
+            StageNet::Mobile(m, plan)
+        } else {
+            let m = Int8Model::from_bytes(bytes).map_err(|e| bad(k)(&e))?;
+            let plan = Plan::new(&m.config, Precision::Int8).map_err(|e| bad(k)(&e))?;
+            StageNet::Plain(m, plan)
+        };
+        if cfg.outputs != 8 {
+            return Err(format!(
+                "stage {}: a cascade stage regresses 8 offsets; this one has {} outputs",
+                k + 1,
+                cfg.outputs
+            ));
+        }
+        let arena_bytes = match &net {
+            StageNet::Plain(_, p) => p.arena_bytes,
+            StageNet::Mobile(_, p) => p.arena_bytes,
+        };
+        let mut buf = [0u8; 32];
+        let rho = match homnet_core::format::scan::Header::parse(bytes).map(|h| h.meta("rho", &mut buf)) {
+            Ok(Ok(Some(v))) => v.parse::<f32>().ok().filter(|r| *r > 0.0 && r.is_finite()),
+            _ => None,
+        }
+        .ok_or_else(|| format!("stage {}: metadata 'rho' missing or invalid", k + 1))?;
+        Ok(Stage { net, scale: target_scale(bytes), rho, side: cfg.input, arena_bytes })
+    }
+
+    fn forward(&self, input: &[f32], arena: &mut [u8], out: &mut [f32; 8]) -> homnet_core::Result<()> {
+        match &self.net {
+            StageNet::Plain(m, plan) => homnet_core::infer::int8::forward(m, plan, input, arena, out, Kernels::Fast),
+            StageNet::Mobile(m, plan) => mobile_int8::forward(m, plan, input, arena, out, Kernels::Fast),
+        }
+    }
+}
+
+/// Arena bytes a cascade's stages need (the largest stage's; they run one after another).
+pub fn cascade_arena_bytes(models: &[&[u8]]) -> Result<usize, String> {
+    let mut most = 0;
+    for (k, m) in models.iter().enumerate() {
+        most = most.max(arena_bytes(m).map_err(|e| format!("stage {}: {e}", k + 1))?);
+    }
+    Ok(most)
+}
+
+/// Every pair through a cascade of int8 stages (compact or mobile, each read in place; 1 to
+/// [`MAX_STAGES`]), as the host's cascades run them (`homnet_core::geometry::refine`): stage 1 on
+/// A and B, each later stage on A warped by the estimate so far; a stage's offsets are its
+/// outputs times its target scale clamped to its rho, and the cascade's answer the estimate read
+/// back at the corners, clamped to stage 1's rho. Lines: `pair <i> <8 offsets, hex> | <decimal>`
+/// (the cascade's offsets), then `arena_bytes <n>`; with a `clock`, per pair `<clock> <ticks>` for
+/// the whole cascade and `stage_<clock> <k> <ticks>` per stage (the warp included). `a` is
+/// scratch for one patch as values in [0, 1] (P x P floats), `input` for one pair's network input
+/// (2 x P x P). Allocates nothing (error messages apart).
+pub fn run_cascade(
+    models: &[&[u8]],
+    pairs: &[u8],
+    arena: &mut [u8],
+    a: &mut [f32],
+    input: &mut [f32],
+    emit: &mut dyn FnMut(&str),
+    mut clock: Option<Clock<'_>>,
+) -> Result<(), String> {
+    use core::fmt::Write;
+    use homnet_core::geometry::refine;
+    use homnet_core::model::heads::{normalize_input, u8_to_unit};
+    if models.is_empty() || models.len() > MAX_STAGES {
+        return Err(format!("a cascade of {} stages: 1 to {MAX_STAGES} are run", models.len()));
+    }
+    homnet_core::kernels::nhwc::dots_int8::self_check()
+        .map_err(|(r, c, k)| format!("kernel_check: fast and portable int8 kernels differ on {r}x{c}x{k}"))?;
+    emit("kernel_check ok");
+    // Each stage is checked once here, then read again (in place, from its header) where it
+    // runs: one stage's tables and plan (up to about 7 KB) on the stack at a time.
+    let (mut side, mut rho1, mut need) = (0, 0.0f32, 0);
+    for (k, m) in models.iter().enumerate() {
+        let s = Stage::read(k, m)?;
+        if k == 0 {
+            (side, rho1) = (s.side, s.rho);
+        } else if s.side != side {
+            return Err(format!("stage {} takes another input side than stage 1 ({side})", k + 1));
+        }
+        need = need.max(s.arena_bytes);
+    }
+    if arena.len() < need {
+        return Err(format!("the arena has {} bytes; the stages need {need}", arena.len()));
+    }
+    let pp = side * side;
+    let per = 2 * pp;
+    if a.len() < pp {
+        return Err(format!("the patch scratch holds {} floats, {pp} are needed", a.len()));
+    }
+    let n = pair_count(pairs, per, input.len())?;
+    for i in 0..n {
+        let pair = &pairs[4 + i * per..4 + (i + 1) * per];
+        for (d, &s) in a[..pp].iter_mut().zip(&pair[..pp]) {
+            *d = u8_to_unit(s);
+        }
+        for (d, &s) in input[pp..per].iter_mut().zip(&pair[pp..]) {
+            *d = pixel_to_input(s);
+        }
+        let mut estimate = None;
+        let mut last = [0.0f32; 8];
+        // Per stage: the clock before the warp and after the estimate (reading the stage's
+        // header in place is not counted).
+        let mut ticks = [(0u64, 0u64); MAX_STAGES];
+        for (k, m) in models.iter().enumerate() {
+            let stage = Stage::read(k, m)?;
+            let t0 = clock.as_mut().map_or(0, |c| (c.read)());
+            refine::stage_a(&a[..pp], side, estimate.as_ref(), &mut input[..pp])
+                .map_err(|e| format!("pair {i}: {e}"))?;
+            for v in &mut input[..pp] {
+                *v = normalize_input(*v);
+            }
+            let mut out = [0.0f32; 8];
+            stage.forward(&input[..per], arena, &mut out).map_err(|e| format!("pair {i}, stage {}: {e}", k + 1))?;
+            last = out.map(|v| (v * stage.scale).clamp(-stage.rho, stage.rho));
+            estimate = Some(refine::refined(estimate.as_ref(), &last, side).map_err(|e| format!("pair {i}: {e}"))?);
+            ticks[k] = (t0, clock.as_mut().map_or(0, |c| (c.read)()));
+        }
+        let offsets = match &estimate {
+            Some(h) if models.len() > 1 => {
+                refine::estimate_offsets(h, side, rho1 as f64).map_err(|e| format!("pair {i}: {e}"))?
+            }
+            _ => last,
+        };
+        if let Some(c) = clock.as_ref() {
+            let total: u64 = ticks[..models.len()].iter().map(|(t0, t1)| t1 - t0).sum();
+            let mut line = Line::new();
+            let _ = write!(line, "{} {}", c.name, total);
+            emit(line.as_str());
+            for (k, (t0, t1)) in ticks[..models.len()].iter().enumerate() {
+                let mut line = Line::new();
+                let _ = write!(line, "stage_{} {} {}", c.name, k + 1, t1 - t0);
+                emit(line.as_str());
+            }
+        }
+        emit_pair(emit, i, &offsets, 1.0);
+    }
+    let mut line = Line::new();
+    let _ = write!(line, "arena_bytes {need}");
+    emit(line.as_str());
+    Ok(())
+}
+
 /// `input`, `conv1` .. `conv8`, `fc1`, `fc2` without allocating (`Point::name` formats).
 fn point_name(p: Point) -> &'static str {
     const CONVS: [&str; 12] =

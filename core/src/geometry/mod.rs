@@ -21,6 +21,7 @@ pub mod error;
 pub mod four_point;
 pub mod homography;
 pub mod ransac;
+pub mod refine;
 pub mod warp;
 
 pub use dlt::{find_homography_dlt, find_homography_least_squares};

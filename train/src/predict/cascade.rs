@@ -9,9 +9,8 @@
 //! does not is refused, naming the stage.
 
 use super::model::{load_model, Model};
-use super::warp::{compose_refinement, warp_a_by_estimate};
 use crate::error::{Error, Result};
-use homnet_core::geometry::{a_to_b_from_offsets, offsets_from_b_to_a, patch_corners, Homography};
+use homnet_core::geometry::{refine, Homography};
 use homnet_core::model::heads::push_pair_input;
 use homnet_core::Tensor;
 use std::path::PathBuf;
@@ -113,30 +112,18 @@ pub fn predict_stages(stages: &[Model], a: &[f32], b: &[f32], n: usize, passes: 
             b.len()
         )));
     }
-    let corners = patch_corners(0.0, 0.0, side as f64);
     let mut estimates: Vec<Option<Homography>> = vec![None; n];
-    let mut warped = vec![0.0f32; pp];
+    let mut stage_a = vec![0.0f32; pp];
     let mut last = vec![[0.0f32; 8]; n];
     for &stage in passes {
         let mut data = Vec::with_capacity(n * 2 * pp);
         for (j, h) in estimates.iter().enumerate() {
-            let aj = &a[j * pp..(j + 1) * pp];
-            let src: &[f32] = match h {
-                None => aj,
-                Some(h) => {
-                    warp_a_by_estimate(aj, side, h, &mut warped)?;
-                    &warped
-                }
-            };
-            push_pair_input(src, &b[j * pp..(j + 1) * pp], &mut data);
+            refine::stage_a(&a[j * pp..(j + 1) * pp], side, h.as_ref(), &mut stage_a)?;
+            push_pair_input(&stage_a, &b[j * pp..(j + 1) * pp], &mut data);
         }
         let pred = stages[stage].predict(Tensor::new(&[n, 2, side, side], data)?)?;
         for (h, p) in estimates.iter_mut().zip(&pred) {
-            let step = a_to_b_from_offsets(&corners, &p.map(|v| v as f64))?;
-            *h = Some(match h {
-                None => step,
-                Some(prev) => compose_refinement(&step, prev)?,
-            });
+            *h = Some(refine::refined(h.as_ref(), p, side)?);
         }
         last = pred;
     }
@@ -146,10 +133,6 @@ pub fn predict_stages(stages: &[Model], a: &[f32], b: &[f32], n: usize, passes: 
     let rho = stages[0].rho as f64;
     estimates
         .iter()
-        .map(|h| {
-            let h = h.as_ref().expect("at least one pass ran");
-            let d = offsets_from_b_to_a(&h.inverse()?, &corners)?;
-            Ok(d.map(|v| if v.is_finite() { v.clamp(-rho, rho) as f32 } else { 0.0 }))
-        })
+        .map(|h| Ok(refine::estimate_offsets(h.as_ref().expect("at least one pass ran"), side, rho)?))
         .collect()
 }

@@ -8,7 +8,7 @@ use homnet_core::geometry::Homography;
 /// The input of one refinement step: A warped into B's frame by the current A-to-B estimate
 /// `h` of the network's input, A'(x) = A(H_ba(x)) (values as given; 0 outside A).
 pub fn warp_a_by_estimate(a: &[f32], side: usize, h: &Homography, out: &mut [f32]) -> Result<()> {
-    Ok(warp_inverse_f32(a, side, side, &h.inverse()?, out, side, side)?)
+    Ok(homnet_core::geometry::refine::stage_a(a, side, Some(h), out)?)
 }
 
 /// The estimate after one refinement step: the residual A' -> B composed after `h`.
