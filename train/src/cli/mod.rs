@@ -104,8 +104,8 @@ pub struct TrainArgs {
     /// Continue from the newest checkpoint in --out (same configuration; --iterations may grow).
     #[arg(long)]
     pub resume: bool,
-    /// Network: paper (34.2 M parameters), compact (1.41 M) or mobile (0.73 M; depthwise-separable,
-    /// for boards; the forward engines do not take it yet).
+    /// Network: paper (34.2 M parameters), compact (1.41 M), wide (the bundled wide model's
+    /// network) or mobile (0.73 M; depthwise-separable, for boards).
     #[arg(long, default_value = "paper")]
     pub preset: String,
     /// regression (8 outputs, L2) or classification (8 x bins, cross-entropy).
