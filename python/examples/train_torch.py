@@ -1,7 +1,7 @@
 """Train a HomographyNet in PyTorch on homnet's pair generator, export it to homnet, quantise it
 to int8 and run it on homnet's int8 engine, printing the corner error at every step.
 
-    python python/examples/train_torch.py --iterations 300 --out /tmp/torch-run
+    python python/examples/train_torch.py --iterations 300 --out torch-run
 
 By default the network starts from the bundled compact model (models/compact-regression.safetensors,
 loaded into PyTorch by homnet.torch.load) and is fine-tuned with Adam; --from-scratch starts
