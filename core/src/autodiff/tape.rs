@@ -784,7 +784,7 @@ fn fusion_default() -> bool {
         static OFF: AtomicU8 = AtomicU8::new(0); // 0 unknown, 1 on, 2 off
         match OFF.load(Ordering::Relaxed) {
             0 => {
-                let off = std::env::var_os("HOMNET_NO_FUSION").is_some();
+                let off = crate::kernels::simd::env_set(c"HOMNET_NO_FUSION");
                 OFF.store(if off { 2 } else { 1 }, Ordering::Relaxed);
                 !off
             }

@@ -47,7 +47,7 @@ pub fn available() -> bool {
         static OFF: AtomicU8 = AtomicU8::new(0); // 0 unknown, 1 on, 2 off
         let off = match OFF.load(Ordering::Relaxed) {
             0 => {
-                let off = std::env::var_os("HOMNET_NO_WINOGRAD").is_some();
+                let off = crate::kernels::simd::env_set(c"HOMNET_NO_WINOGRAD");
                 OFF.store(if off { 2 } else { 1 }, Ordering::Relaxed);
                 off
             }

@@ -91,7 +91,7 @@ fn cached(slot: usize, detect: impl Fn() -> bool) -> bool {
             1 => false,
             2 => true,
             _ => {
-                let ok = detect() && std::env::var_os("HOMNET_NO_SIMD").is_none();
+                let ok = detect() && !env_set(c"HOMNET_NO_SIMD");
                 slot.store(if ok { 2 } else { 1 }, Ordering::Relaxed);
                 ok
             }
@@ -101,6 +101,28 @@ fn cached(slot: usize, detect: impl Fn() -> bool) -> bool {
     {
         let _ = slot;
         detect()
+    }
+}
+
+/// True if the environment variable `name` is set, to anything. On Unix it asks the C library
+/// directly, so the first kernel query of a process allocates nothing even when the variable is
+/// set (`std::env::var_os` copies the value into a new `OsString`): the C ABI's and the engines'
+/// no-allocation promise holds with `HOMNET_NO_SIMD=1` too.
+#[cfg(feature = "std")]
+pub(crate) fn env_set(name: &core::ffi::CStr) -> bool {
+    #[cfg(unix)]
+    {
+        extern "C" {
+            fn getenv(name: *const core::ffi::c_char) -> *const core::ffi::c_char;
+        }
+        // SAFETY: `name` is NUL-terminated; the result is only compared with null, never read.
+        // Like std's own reads, this relies on no thread calling `setenv` meanwhile, which
+        // `std::env::set_var`'s contract already forbids.
+        unsafe { !getenv(name.as_ptr()).is_null() }
+    }
+    #[cfg(not(unix))]
+    {
+        name.to_str().is_ok_and(|n| std::env::var_os(n).is_some())
     }
 }
 
