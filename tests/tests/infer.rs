@@ -183,7 +183,8 @@ fn the_cost_model_picks_the_measured_kernels() {
     assert!(e.to_string().contains("winograd kernel cannot run"), "{e}");
     assert!(m.force_conv(8, ConvKernel::Dots).unwrap_err().to_string().contains("out of range"));
     let detected = CpuKernels::detect();
-    assert_eq!(m.conv_kernels()[1], choose_kernel(&conv_geometry(&cfg)[1], detected), "from_file uses the model");
+    homnet_core::infer::tune::choose(&mut m, homnet_core::infer::tune::KernelChoice::Static).unwrap();
+    assert_eq!(m.conv_kernels()[1], choose_kernel(&conv_geometry(&cfg)[1], detected), "the static choice is the model's");
     // Where the channel kernel runs, every conv reads its input in place (conv1's 2 channels
     // through their own kernel).
     let m = Int8Model::from_file(&file).unwrap();
@@ -191,6 +192,68 @@ fn the_cost_model_picks_the_measured_kernels() {
     for (i, k) in m.conv_kernels().iter().enumerate() {
         assert_eq!(in_place[i], *k == ConvKernel::Channels, "conv{}", i + 1);
     }
+}
+
+/// Kernel choice by measurement: each layer runs the fastest of the kernels this CPU can run on
+/// it, timed at load (every usable kernel timed, none dropped), and keeps the reference's bits
+/// on 1 and 2 threads; asked again with the same shapes and thread count the process remembers
+/// the choice, another thread count is timed anew; the static choice is the cost model's.
+#[test]
+fn the_measured_kernel_choice_times_every_usable_kernel_and_keeps_the_bits() {
+    use homnet_core::infer::int8::{choose_kernel, CpuKernels};
+    use homnet_core::infer::tune::{choose, KernelChoice};
+    if KernelChoice::from_env() == KernelChoice::Static {
+        eprintln!("SKIPPED: HOMNET_KERNEL_CHOICE=static asks for no measured choice");
+        return;
+    }
+    let cfg = NetConfig::compact();
+    let (_, _, bytes) = random_model(&cfg, 21);
+    let fm = engine_f32::F32Model::from_weights_file(&SafeTensors::parse(&bytes).unwrap()).unwrap();
+    let qbytes = quantize(&fm, &calibrate(&fm, &inputs(&cfg, 2, 5)).unwrap(), &[]).unwrap();
+    let file = SafeTensors::parse(&qbytes).unwrap();
+    let mut m = Int8Model::from_file(&file).unwrap();
+    let loaded = m.conv_kernels();
+    let got = choose(&mut m, KernelChoice::Measured).unwrap();
+    let geo = conv_geometry(&cfg);
+    let mut timed = 0;
+    for (i, (c, g)) in got.iter().zip(&geo).enumerate() {
+        let usable: Vec<ConvKernel> = ConvKernel::ALL.into_iter().filter(|k| k.usable(g)).collect();
+        assert_eq!(c.kernel, loaded[i], "conv{}: the load's choice is remembered", i + 1);
+        assert_eq!(m.conv_kernels()[i], c.kernel, "conv{}", i + 1);
+        assert!(c.dropped.is_empty(), "conv{}: {:?} dropped", i + 1, c.dropped);
+        if usable.len() < 2 {
+            assert_eq!((c.how, c.kernel), ("only", usable[0]), "conv{}", i + 1);
+            continue;
+        }
+        timed += 1;
+        assert_eq!(c.how, "remembered", "conv{}: timed once, at load", i + 1);
+        let kinds: Vec<ConvKernel> = c.micros.iter().map(|&(k, _)| k).collect();
+        assert_eq!(kinds, usable, "conv{}: every usable kernel timed", i + 1);
+        assert!(c.micros.iter().all(|&(_, us)| us.is_finite() && us > 0.0), "conv{}: {:?}", i + 1, c.micros);
+        let fastest = c.micros.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap().0;
+        assert_eq!(c.kernel, fastest, "conv{}: the least time wins ({:?})", i + 1, c.micros);
+    }
+    let pq = Plan::for_workers(&cfg, Precision::Int8, 2).unwrap();
+    let mut aq = vec![0xA5u8; pq.arena_bytes];
+    for x in inputs(&cfg, 2, 17) {
+        let (mut yr, mut yk) = (vec![f32::NAN; 8], vec![f32::NAN; 8]);
+        int8::forward(&m, &pq, &x, &mut aq, &mut yr, Kernels::Reference).unwrap();
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| int8::forward(&m, &pq, &x, &mut aq, &mut yk, Kernels::Fast)).unwrap();
+            assert_eq!(bits(&yr), bits(&yk), "{:?}, {threads} threads", m.conv_kernels());
+        }
+    }
+    // Another thread count: timed again.
+    let other = rayon::ThreadPoolBuilder::new().num_threads(rayon::current_num_threads() + 1).build().unwrap();
+    let again = other.install(|| choose(&mut m, KernelChoice::Measured)).unwrap();
+    assert_eq!(again.iter().filter(|c| c.how == "measured").count(), timed);
+    let fixed = choose(&mut m, KernelChoice::Static).unwrap();
+    for (c, g) in fixed.iter().zip(&geo) {
+        assert_eq!((c.how, c.kernel), ("static", choose_kernel(g, CpuKernels::detect())));
+        assert!(c.micros.is_empty());
+    }
+    assert_eq!(m.conv_kernels(), fixed.iter().map(|c| c.kernel).collect::<Vec<_>>());
 }
 
 /// The f32 fast mode (FMA, another summation order, where AVX-512F exists) stays within rounding

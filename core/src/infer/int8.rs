@@ -336,14 +336,21 @@ fn layers<'a>(f: &dyn Source<'a>, config: NetConfig) -> core::result::Result<Int
 impl<'a> Int8Model<'a> {
     /// Reads and validates a `homnet-int8` file (version 2, or 1 unchecked): format, checksum, config, every tensor's dtype and
     /// shape against the config, requantisation parameters in range; chooses each conv's fast
-    /// kernel for this CPU (re-laying its weights where the kernel needs it).
+    /// kernel for this CPU (re-laying its weights where the kernel needs it): on std builds by
+    /// timing the candidates ([`super::tune`]; `HOMNET_KERNEL_CHOICE=static` for the cost
+    /// model), without std by the cost model ([`FastConv::choose`]).
     pub fn from_file(f: &SafeTensors<'a>) -> Result<Int8Model<'a>> {
         let bad = |detail: String| Error::InvalidArgument { op: "Int8Model", detail };
         crate::format::check_format(f.meta("format"), FORMAT, f.checked)?;
         let config = parse_net_config(f.meta("config").ok_or_else(|| bad("metadata 'config' is missing".into()))?)?;
         let mut m = layers(f, config).map_err(|e| bad(format!("{e}")))?;
-        let geo = conv_geometry(&m.config);
-        m.fast_convs = geo.iter().zip(m.convs.iter()).map(|(g, l)| FastConv::choose(l.weights, g)).collect();
+        #[cfg(feature = "std")]
+        super::tune::choose(&mut m, super::tune::KernelChoice::from_env())?;
+        #[cfg(not(feature = "std"))]
+        {
+            let geo = conv_geometry(&m.config);
+            m.fast_convs = geo.iter().zip(m.convs.iter()).map(|(g, l)| FastConv::choose(l.weights, g)).collect();
+        }
         Ok(m)
     }
 

@@ -16,6 +16,8 @@ pub mod mobile;
 pub mod mobile_int8;
 pub mod plan;
 pub mod trace;
+#[cfg(feature = "std")]
+pub mod tune;
 
 pub use plan::{Plan, Precision};
 

@@ -103,7 +103,9 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         let inputs = synthetic_inputs(cfg.input, 4, 3);
         let q = quantize(&fm, &calibrate(&fm, &inputs)?, &[])?;
         let qf = SafeTensors::parse(&q)?;
-        let qm = Int8Model::from_file(&qf)?;
+        let mut qm = Int8Model::from_file(&qf)?;
+        // What the load chose (timed there; asked again, the process remembers it).
+        let choice = homnet_core::infer::tune::choose(&mut qm, homnet_core::infer::tune::KernelChoice::from_env())?;
         let preset = name.clone();
         let mut out = vec![0.0f32; cfg.outputs];
         let pf = Plan::for_workers(&cfg, Precision::F32, threads)?;
@@ -129,7 +131,15 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
         });
         let pq = Plan::for_workers(&cfg, Precision::Int8, threads)?;
         let mut arena = vec![0u8; pq.arena_bytes];
+        for (i, c) in choice.iter().enumerate() {
+            let micros: serde_json::Map<String, serde_json::Value> =
+                c.micros.iter().map(|(k, us)| (k.name().to_string(), json!(round(*us)))).collect();
+            emit(json!({"bench": "int8_kernel_choice", "preset": preset, "layer": i + 1, "kernel": c.kernel.name(),
+                        "how": c.how, "cost_model": c.static_kernel.name(), "us": micros,
+                        "dropped": c.dropped.iter().map(|k| k.name()).collect::<Vec<_>>(), "threads": threads}));
+        }
         emit(json!({"bench": "int8_kernels", "preset": preset,
+                    "choice": homnet_core::infer::tune::KernelChoice::from_env().name(),
                     "convs": qm.conv_kernels().iter().map(|k| k.name()).collect::<Vec<_>>(),
                     "input": qm.conv_reads_in_place().iter().map(|&d| if d { "in place" } else { "im2col" }).collect::<Vec<_>>()}));
         let t_int8 = time_median(reps, &mut || {

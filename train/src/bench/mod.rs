@@ -48,7 +48,14 @@ fn time_median(reps: usize, f: &mut dyn FnMut()) -> f64 {
     )
 }
 
-fn emit(v: serde_json::Value) {
+/// Prints one bench line, with the CPU's vendor, family and model (`cpu_id`: "AuthenticAMD
+/// 25/17"), so that every line read on its own names the machine it was measured on.
+fn emit(mut v: serde_json::Value) {
+    static CPU: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    let cpu = CPU.get_or_init(|| cpu_id(&std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default()).to_string());
+    if let Some(o) = v.as_object_mut() {
+        o.entry("cpu_id").or_insert_with(|| json!(cpu));
+    }
     println!("{v}");
 }
 
@@ -106,6 +113,15 @@ pub struct CpuId {
     pub family: Option<u32>,
     /// `model` (x86) or `CPU part` (Arm, hexadecimal in the file).
     pub model: Option<u32>,
+}
+
+impl std::fmt::Display for CpuId {
+    /// `vendor family/model`, e.g. `AuthenticAMD 25/17` (Arm: `0x41 8/3331`); `unknown` for a
+    /// missing part.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = |v: Option<u32>| v.map_or_else(|| "unknown".to_string(), |v| v.to_string());
+        write!(f, "{} {}/{}", self.vendor.as_deref().unwrap_or("unknown"), n(self.family), n(self.model))
+    }
 }
 
 /// [`CpuId`] from the text of `/proc/cpuinfo`.
@@ -476,5 +492,7 @@ mod tests {
         let arm = "processor\t: 0\nCPU implementer\t: 0x41\nCPU architecture: 8\nCPU part\t: 0xd03\n";
         assert_eq!(cpu_id(arm), CpuId { vendor: Some("0x41".into()), family: Some(8), model: Some(0xd03) });
         assert_eq!(cpu_id(""), CpuId { vendor: None, family: None, model: None });
+        assert_eq!(cpu_id(zen4).to_string(), "AuthenticAMD 25/17");
+        assert_eq!(cpu_id("").to_string(), "unknown unknown/unknown");
     }
 }
