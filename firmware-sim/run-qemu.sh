@@ -69,6 +69,5 @@ echo "board $board: flash ${flash} bytes, static RAM ${ram} bytes (arena $(grep 
 echo "board $board: ${ticks} timer ticks per inference = $((ticks * per_tick)) instructions (qemu -icount shift=0: 1 instruction = 1 ns; ${per_tick} ns per tick)"
 if grep -q "^stage_$tick_name" "$out"; then
   echo "board $board: per stage (first pair; timer ticks x ${per_tick} = instructions): $(grep "^stage_$tick_name" "$out" | awk -v k="$per_tick" 'NR <= 4 && !seen[$2]++ {printf "stage %s %d, ", $2, $3 * k}' | sed 's/, $//')"
-else
-  echo "board $board: per layer (first pair; timer ticks x ${per_tick} = instructions): $(grep "^layer_$tick_name" "$out" | awk -v k="$per_tick" '{printf "%s %d, ", $2, $3 * k}' | sed 's/, $//')"
 fi
+echo "board $board: per layer (first pair; timer ticks x ${per_tick} = instructions): $(grep "^layer_$tick_name" "$out" | awk -v k="$per_tick" '{printf "%s %d, ", $2, $3 * k}' | sed 's/, $//')"

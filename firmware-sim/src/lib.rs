@@ -170,10 +170,7 @@ pub fn run(
     load: Load,
 ) -> Result<(), String> {
     use core::fmt::Write;
-    // The fast int8 kernel against the portable one, on this target.
-    homnet_core::kernels::nhwc::dots_int8::self_check()
-        .map_err(|(r, c, k)| format!("kernel_check: fast and portable int8 kernels differ on {r}x{c}x{k}"))?;
-    emit("kernel_check ok");
+    kernel_check(emit)?;
     if config_of(model)?.arch == Arch::Mobile {
         return run_mobile(model, pairs, arena, input, emit, clock);
     }
@@ -339,6 +336,18 @@ fn run_mobile(
     Ok(())
 }
 
+/// The fast int8 kernels against the portable ones, on this target: the dot kernel and the
+/// SMLAD pointwise kernel (its plain-Rust twin where the core has no DSP extension).
+fn kernel_check(emit: &mut dyn FnMut(&str)) -> Result<(), String> {
+    homnet_core::kernels::nhwc::dots_int8::self_check()
+        .map_err(|(r, c, k)| format!("kernel_check: fast and portable int8 kernels differ on {r}x{c}x{k}"))?;
+    homnet_core::kernels::nhwc::quads_int8::self_check().map_err(|(r, n, k)| {
+        format!("kernel_check: the pointwise kernel differs from the portable one on {r} rows x {n} pixels x {k}")
+    })?;
+    emit("kernel_check ok");
+    Ok(())
+}
+
 /// Most stages [`run_cascade`] takes.
 pub const MAX_STAGES: usize = 4;
 
@@ -392,10 +401,28 @@ impl<'a> Stage<'a> {
         Ok(Stage { net, scale: target_scale(bytes), rho, side: cfg.input, arena_bytes })
     }
 
-    fn forward(&self, input: &[f32], arena: &mut [u8], out: &mut [f32; 8]) -> homnet_core::Result<()> {
+    /// The stage's network on `input`; `mark` is called with each layer's name as its output
+    /// leaves it (the engines' traces).
+    fn forward(
+        &self,
+        input: &[f32],
+        arena: &mut [u8],
+        out: &mut [f32; 8],
+        mark: &mut dyn FnMut(&'static str),
+    ) -> homnet_core::Result<()> {
         match &self.net {
-            StageNet::Plain(m, plan) => homnet_core::infer::int8::forward(m, plan, input, arena, out, Kernels::Fast),
-            StageNet::Mobile(m, plan) => mobile_int8::forward(m, plan, input, arena, out, Kernels::Fast),
+            StageNet::Plain(m, plan) => {
+                homnet_core::infer::int8::forward_traced(m, plan, input, arena, out, Kernels::Fast, &mut |t| {
+                    mark(point_name(t.point))
+                })
+            }
+            StageNet::Mobile(m, plan) => {
+                let mut k = 0;
+                mobile_int8::forward_traced(m, plan, input, arena, out, Kernels::Fast, &mut |_, _, _, _| {
+                    k += 1;
+                    mark(plan.regions.get(k).map_or("layer", |r| r.name));
+                })
+            }
         }
     }
 }
@@ -415,7 +442,9 @@ pub fn cascade_arena_bytes(models: &[&[u8]]) -> Result<usize, String> {
 /// outputs times its target scale clamped to its rho, and the cascade's answer the estimate read
 /// back at the corners, clamped to stage 1's rho. Lines: `pair <i> <8 offsets, hex> | <decimal>`
 /// (the cascade's offsets), then `arena_bytes <n>`; with a `clock`, per pair `<clock> <ticks>` for
-/// the whole cascade and `stage_<clock> <k> <ticks>` per stage (the warp included). `a` is
+/// the whole cascade and `stage_<clock> <k> <ticks>` per stage (the warp included), and for the
+/// first pair `layer_<clock> s<k>.<name> <ticks>` per stage and layer (`warp`, the layers,
+/// `refine`, or `fc2+refine` after a mobile stage, whose trace ends at FC1). `a` is
 /// scratch for one patch as values in [0, 1] (P x P floats), `input` for one pair's network input
 /// (2 x P x P). Allocates nothing (error messages apart).
 pub fn run_cascade(
@@ -433,9 +462,7 @@ pub fn run_cascade(
     if models.is_empty() || models.len() > MAX_STAGES {
         return Err(format!("a cascade of {} stages: 1 to {MAX_STAGES} are run", models.len()));
     }
-    homnet_core::kernels::nhwc::dots_int8::self_check()
-        .map_err(|(r, c, k)| format!("kernel_check: fast and portable int8 kernels differ on {r}x{c}x{k}"))?;
-    emit("kernel_check ok");
+    kernel_check(emit)?;
     // Each stage is checked once here, then read again (in place, from its header) where it
     // runs: one stage's tables and plan (up to about 7 KB) on the stack at a time.
     let (mut side, mut rho1, mut need) = (0, 0.0f32, 0);
@@ -478,11 +505,36 @@ pub fn run_cascade(
             for v in &mut input[..pp] {
                 *v = normalize_input(*v);
             }
+            // The first pair's readings: after the warp, then as each layer's output leaves it.
+            let mut marks = [("", 0u64); 48];
+            let mut n_marks = 0;
+            let mut mark = |name: &'static str| {
+                if let Some(c) = clock.as_mut().filter(|_| i == 0 && n_marks < marks.len()) {
+                    marks[n_marks] = (name, (c.read)());
+                    n_marks += 1;
+                }
+            };
+            mark("warp");
             let mut out = [0.0f32; 8];
-            stage.forward(&input[..per], arena, &mut out).map_err(|e| format!("pair {i}, stage {}: {e}", k + 1))?;
+            stage
+                .forward(&input[..per], arena, &mut out, &mut mark)
+                .map_err(|e| format!("pair {i}, stage {}: {e}", k + 1))?;
             last = out.map(|v| (v * stage.scale).clamp(-stage.rho, stage.rho));
             estimate = Some(refine::refined(estimate.as_ref(), &last, side).map_err(|e| format!("pair {i}: {e}"))?);
             ticks[k] = (t0, clock.as_mut().map_or(0, |c| (c.read)()));
+            // Per layer, the first pair: `layer_<clock> s<k>.<name> <ticks>`, the warp (and
+            // the input's normalisation) first, the refinement of the estimate last.
+            if let Some(c) = clock.as_ref().filter(|_| i == 0) {
+                let mut at = t0;
+                // (The mobile engine's trace ends at FC1: its FC2 is counted with the refinement.)
+                let rest = if matches!(stage.net, StageNet::Mobile(..)) { "fc2+refine" } else { "refine" };
+                for (name, t) in marks[..n_marks].iter().copied().chain([(rest, ticks[k].1)]) {
+                    let mut line = Line::new();
+                    let _ = write!(line, "layer_{} s{}.{} {}", c.name, k + 1, name, t - at);
+                    emit(line.as_str());
+                    at = t;
+                }
+            }
         }
         let offsets = match &estimate {
             Some(h) if models.len() > 1 => {

@@ -184,7 +184,11 @@ fn the_cost_model_picks_the_measured_kernels() {
     assert!(m.force_conv(8, ConvKernel::Dots).unwrap_err().to_string().contains("out of range"));
     let detected = CpuKernels::detect();
     homnet_core::infer::tune::choose(&mut m, homnet_core::infer::tune::KernelChoice::Static).unwrap();
-    assert_eq!(m.conv_kernels()[1], choose_kernel(&conv_geometry(&cfg)[1], detected), "the static choice is the model's");
+    assert_eq!(
+        m.conv_kernels()[1],
+        choose_kernel(&conv_geometry(&cfg)[1], detected),
+        "the static choice is the model's"
+    );
     // Where the channel kernel runs, every conv reads its input in place (conv1's 2 channels
     // through their own kernel).
     let m = Int8Model::from_file(&file).unwrap();

@@ -483,6 +483,129 @@ fn conv_on_homographynet_shapes() {
     }
 }
 
+/// The SMLAD pointwise kernel (`quads_int8`, its instructions emulated in plain Rust here, the
+/// same indexing as on the board) against the int8 dot-product reference on zero-padded
+/// columns: any pixel count (groups of 4 and a partial last group), `k` not a multiple of 4,
+/// pixels `stride` apart, weight padding past `k` that must meet zeros; outputs start poisoned.
+#[test]
+fn smlad_pointwise_kernel_equals_the_int8_reference() {
+    use homnet_core::kernels::nhwc::dots_int8::dots_reference;
+    use homnet_core::kernels::nhwc::quads_int8::{expand, scratch_len, self_check, sums};
+    assert_eq!(self_check(), Ok(()));
+    let mut rng = Rng::new(5);
+    let byte = |rng: &mut Rng| match rng.below(6) {
+        0 => 127i8,
+        1 => -127,
+        _ => (rng.below(255) as i32 - 127) as i8,
+    };
+    for &(rows, n, k, stride) in &[
+        (1usize, 1usize, 1usize, 1usize),
+        (3, 4, 16, 16),
+        (5, 7, 18, 32),
+        (2, 5, 64, 64),
+        (4, 9, 33, 40),
+        (16, 64, 16, 16),
+        (7, 3, 256, 256),
+    ] {
+        let kp = k.next_multiple_of(32);
+        let w: Vec<i8> = (0..rows * kp).map(|_| byte(&mut rng)).collect();
+        let x: Vec<i8> = (0..n * stride).map(|_| byte(&mut rng)).collect();
+        let mut padded = vec![0i8; n * kp];
+        let mut wz = w.clone();
+        for j in 0..n {
+            padded[j * kp..j * kp + k].copy_from_slice(&x[j * stride..j * stride + k]);
+        }
+        for r in 0..rows {
+            wz[r * kp + k..(r + 1) * kp].fill(0);
+        }
+        let mut want = vec![0i32; rows * n];
+        dots_reference(&wz, rows, &padded, n, kp, &mut want);
+        let mut s = vec![0xDEAD_BEEF_DEAD_BEEFu64; scratch_len(n, k)];
+        expand(&x, stride, k, n, &mut s);
+        let mut got = vec![i32::MIN; rows * n];
+        sums(&w, rows, kp, k, &s, n, &mut got);
+        assert_eq!(got, want, "{rows} rows, {n} pixels, k {k}, stride {stride}");
+    }
+}
+
+/// The SMLABB/SMLATT depthwise kernel (`depthwise_int8::row_sums`, its instructions emulated in
+/// plain Rust here) against the plain 3x3 depthwise sum with padding 1, stride 1 and 2, odd and
+/// even sides, every output row (the borders' skipped taps); the outputs start poisoned.
+#[test]
+fn smlad_depthwise_kernel_equals_the_int8_reference() {
+    use homnet_core::kernels::nhwc::depthwise_int8::row_sums;
+    let mut rng = Rng::new(13);
+    for &(si, c, stride) in &[(1usize, 4usize, 1usize), (5, 8, 1), (6, 4, 2), (7, 12, 2), (16, 32, 1), (8, 256, 2)] {
+        let so = si.div_ceil(stride);
+        let byte = |rng: &mut Rng| (rng.below(255) as i32 - 127) as i8;
+        let x: Vec<i8> = (0..si * si * c).map(|_| byte(&mut rng)).collect();
+        let taps: Vec<i8> = (0..9 * c).map(|_| byte(&mut rng)).collect();
+        let bias: Vec<i32> = (0..c).map(|_| rng.below(20001) as i32 - 10000).collect();
+        for oy in 0..so {
+            let mut got = vec![i32::MIN; so * c];
+            row_sums(&x, si, c, stride, &taps, &bias, oy, so, &mut got);
+            for ox in 0..so {
+                for ch in 0..c {
+                    let mut want = bias[ch];
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            let (iy, ix) = ((oy * stride + ky) as isize - 1, (ox * stride + kx) as isize - 1);
+                            if iy >= 0 && ix >= 0 && (iy as usize) < si && (ix as usize) < si {
+                                let v = x[(iy as usize * si + ix as usize) * c + ch] as i32;
+                                want += v * taps[(ky * 3 + kx) * c + ch] as i32;
+                            }
+                        }
+                    }
+                    assert_eq!(
+                        got[ox * c + ch],
+                        want,
+                        "side {si}, {c} channels, stride {stride}, pixel ({oy}, {ox}), channel {ch}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// The 32-bit requantisation of the Arm cores (`requantize_relu_narrow`: the product's high word
+/// alone for shifts of 33 or more) gives `requantize`'s bits for every shift 1..=62, multipliers
+/// from 0 to 2^31 - 1 and sums from i32::MIN to i32::MAX (the bias add saturating), checked on
+/// the host where both run.
+#[test]
+fn narrow_requantisation_equals_the_reference_for_every_shift() {
+    use homnet_core::kernels::nhwc::dots_int8::{requantize, requantize_relu_narrow};
+    use homnet_core::kernels::nhwc::requant::Requant;
+    let mut rng = Rng::new(9);
+    let c = 62;
+    for round in 0..200 {
+        let rq: Vec<Requant> = (0..c)
+            .map(|i| {
+                let multiplier = match (round + i) % 4 {
+                    0 => i32::MAX,
+                    1 => 0,
+                    _ => (rng.next_u64() >> 33) as i32,
+                };
+                Requant { multiplier, shift: 1 + i as u32 }
+            })
+            .collect();
+        let bias: Vec<i32> = (0..c).map(|_| (rng.next_u64() as i32) >> (rng.below(32) as u32)).collect();
+        let acc: Vec<i32> = (0..4 * c)
+            .map(|j| match j % 7 {
+                0 => i32::MAX,
+                1 => i32::MIN,
+                _ => (rng.next_u64() as i32) >> (rng.below(32) as u32),
+            })
+            .collect();
+        let mut want = vec![0i8; acc.len()];
+        for (a, o) in acc.chunks_exact(c).zip(want.chunks_exact_mut(c)) {
+            requantize(a, &bias, &rq, true, o);
+        }
+        let mut got = vec![-1i8; acc.len()];
+        requantize_relu_narrow(&acc, c, &bias, &rq, &mut got);
+        assert_eq!(got, want, "round {round}");
+    }
+}
+
 /// Equal as numbers (so 0.0 and -0.0 agree: a `+=` into +0.0 turns a -0.0 into +0.0, a store
 /// keeps it), no NaN anywhere.
 fn assert_same_values(what: &str, got: &[f32], want: &[f32]) {

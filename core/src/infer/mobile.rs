@@ -148,7 +148,7 @@ pub struct MobilePlan {
     pub precision: Precision,
     /// Per tensor, its region (in pass order: the input `input`, then per layer `dw<n>` (not the
     /// stem) and `out<n>`, then `fc1`), then the `cols` scratch and, for int8, `params` and `acc`.
-    pub regions: List<Region, { MAX_TENSORS + 3 }>,
+    pub regions: List<Region, { MAX_TENSORS + 4 }>,
     /// Elements of each tensor (same order as `regions`, without `cols`).
     pub elements: List<usize, MAX_TENSORS>,
     /// Bytes the caller must provide (the regions plus up to 63 bytes to align the start).
@@ -227,7 +227,7 @@ impl MobilePlan {
             Precision::F32 => 4,
             Precision::Int8 => 1,
         };
-        let mut regions: List<Region, { MAX_TENSORS + 3 }> = List::new();
+        let mut regions: List<Region, { MAX_TENSORS + 4 }> = List::new();
         let mut elements: List<usize, MAX_TENSORS> = List::new();
         let mut end = 0usize;
         for &(name, n, first, last) in tensors.iter() {
@@ -269,6 +269,20 @@ impl MobilePlan {
             let bytes = (acc * 4).div_ceil(ALIGN) * ALIGN;
             let placed = regions.push(Region { name: "acc", offset: end, bytes, first_layer: 0, last_layer: step });
             debug_assert!(placed, "two more regions than tensors");
+            end += bytes;
+            // One output row's inputs laid out for the SMLAD pointwise kernel
+            // (`kernels::nhwc::quads_int8`, used on Arm cores with the DSP extension; planned on
+            // every target so that every target's plan is the board's).
+            let entries = cfg
+                .mobile_layers()
+                .map(|l| {
+                    crate::kernels::nhwc::quads_int8::scratch_len(l.side_out, if l.stem { 9 * l.cin } else { l.cin })
+                })
+                .max()
+                .unwrap_or(0);
+            let bytes = (entries * 8).div_ceil(ALIGN) * ALIGN;
+            let placed = regions.push(Region { name: "quads", offset: end, bytes, first_layer: 0, last_layer: step });
+            debug_assert!(placed, "one more region than tensors");
             end += bytes;
         }
         Ok(MobilePlan { config: *cfg, precision, regions, elements, arena_bytes: end + ALIGN - 1 })
@@ -490,7 +504,7 @@ pub(super) fn stem_columns<T: Copy + Default>(
 
 /// Row `oy`'s `so` pixels of `cin` channels copied into rows of `kp` (zero padding columns), for
 /// a pointwise conv whose channels are not a multiple of the kernels' lanes.
-pub(super) fn padded_pixels<T: Copy + Default>(src: &[T], so: usize, oy: usize, cin: usize, kp: usize, c: &mut [T]) {
+fn padded_pixels<T: Copy + Default>(src: &[T], so: usize, oy: usize, cin: usize, kp: usize, c: &mut [T]) {
     c.fill(T::default());
     for ox in 0..so {
         let from = (oy * so + ox) * cin;

@@ -19,7 +19,7 @@
 
 use super::int8::{layer, QLayer};
 use super::load::{open_in_place, LoadError, LoadErrorKind, Name, Source};
-use super::mobile::{check_call, padded_pixels, stem_columns, MobilePlan};
+use super::mobile::{check_call, stem_columns, MobilePlan};
 use super::plan::{Precision, Region, ALIGN};
 use super::Kernels;
 use crate::error::{Error, Result};
@@ -237,6 +237,10 @@ pub fn forward_traced(
     let rq: &mut [Requant] =
         unsafe { core::slice::from_raw_parts_mut(base.add(params.offset + 4 * r) as *mut Requant, r) };
     let taps = bytes_of(base, &Region { offset: params.offset + 12 * r, ..*params }, 9 * r);
+    let quads_r = plan.region("quads").expect("int8 plans have one");
+    // SAFETY: as `ints_of` (64-byte aligned, so 8-byte aligned too); any bits are a valid u64.
+    let quads: &mut [u64] =
+        unsafe { core::slice::from_raw_parts_mut(base.add(quads_r.offset) as *mut u64, quads_r.bytes / 8) };
     let mut tables = Tables { bias, rq };
     let dot = |w: &[i8], rows: usize, x: &[i8], n: usize, kp: usize, y: &mut [i32]| match kernels {
         Kernels::Reference => dots_reference(w, rows, x, n, kp, y),
@@ -295,13 +299,12 @@ pub fn forward_traced(
             if s.stem {
                 let c = &mut cols[..so * kp];
                 stem_columns(src, si, &s, oy, kp, c);
-                dot(conv.weights, s.cout, c, so, kp, a);
-            } else if kp == s.cin {
-                dot(conv.weights, s.cout, &src[oy * so * s.cin..(oy + 1) * so * s.cin], so, kp, a);
+                let g = Point { rows: s.cout, kp, k: 9 * s.cin, stride: kp, n: so };
+                pointwise(kernels, conv.weights, &g, c, &mut [], quads, a);
             } else {
-                let c = &mut cols[..so * kp];
-                padded_pixels(src, so, oy, s.cin, kp, c);
-                dot(conv.weights, s.cout, c, so, kp, a);
+                let x = &src[oy * so * s.cin..(oy + 1) * so * s.cin];
+                let g = Point { rows: s.cout, kp, k: s.cin, stride: s.cin, n: so };
+                pointwise(kernels, conv.weights, &g, x, cols, quads, a);
             }
             epilogue(a, s.cout, &tables, yr);
             if let Some(rq) = &l.skip {
@@ -336,6 +339,45 @@ pub fn forward_traced(
     Ok(())
 }
 
+/// The shape of one row's pointwise products: `rows` outputs of `k` inputs each (weights
+/// padded to `kp` columns), `n` pixels `stride` bytes apart.
+struct Point {
+    rows: usize,
+    kp: usize,
+    k: usize,
+    stride: usize,
+    n: usize,
+}
+
+/// The pointwise products of one row of pixels into `y` (\[n\]\[rows\]): on an Arm core with the
+/// DSP extension the SMLAD kernel over the inputs laid out once in `quads`
+/// ([`crate::kernels::nhwc::quads_int8`]; only `k` of each pixel's inputs read), elsewhere the
+/// dot kernel on columns padded to `kp` (copied into `pad` where the pixels are not `kp` apart).
+fn pointwise(kernels: Kernels, w: &[i8], g: &Point, x: &[i8], pad: &mut [i8], quads: &mut [u64], y: &mut [i32]) {
+    let Point { rows, kp, k, stride, n } = *g;
+    #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
+    if kernels != Kernels::Reference {
+        crate::kernels::nhwc::quads_int8::expand(x, stride, k, n, quads);
+        crate::kernels::nhwc::quads_int8::sums(w, rows, kp, k, quads, n, y);
+        return;
+    }
+    let _ = quads;
+    let c: &[i8] = if stride == kp {
+        &x[..n * kp]
+    } else {
+        let c = &mut pad[..n * kp];
+        for j in 0..n {
+            c[j * kp..j * kp + k].copy_from_slice(&x[j * stride..j * stride + k]);
+            c[j * kp + k..(j + 1) * kp].fill(0);
+        }
+        c
+    };
+    match kernels {
+        Kernels::Reference => dots_reference(w, rows, c, n, kp, y),
+        Kernels::Fast | Kernels::FastFma => dots(w, rows, c, n, kp, y),
+    }
+}
+
 /// A depthwise layer as the pass runs it: taps \[9\]\[c\], bias and requantisation per channel.
 struct Depthwise<'w> {
     taps: &'w [i8],
@@ -360,6 +402,15 @@ fn depthwise_rows(
 ) {
     let zero = [0i32; 256];
     let row = &mut acc[..so * c];
+    #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
+    if c.is_multiple_of(4) && c <= zero.len() {
+        // The SMLABB/SMLATT kernel: 4 channels' sums in registers across the taps.
+        for oy in 0..so {
+            crate::kernels::nhwc::depthwise_int8::row_sums(x, si, c, stride, l.taps, l.bias, oy, so, row);
+            requantize_pixels(row, c, &zero[..c], l.rq, true, &mut y[oy * so * c..(oy + 1) * so * c]);
+        }
+        return;
+    }
     for oy in 0..so {
         for px in row.chunks_exact_mut(c) {
             px.copy_from_slice(l.bias);

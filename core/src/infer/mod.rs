@@ -16,9 +16,10 @@ pub mod mobile;
 pub mod mobile_int8;
 pub mod plan;
 pub mod trace;
-#[cfg(feature = "std")]
-pub mod tune;
 
+/// Kernel choice by measurement ([`int8::tune`]).
+#[cfg(feature = "std")]
+pub use int8::tune;
 pub use plan::{Plan, Precision};
 
 /// Which kernels to run: the plain loops on the calling thread (the specification), the fastest

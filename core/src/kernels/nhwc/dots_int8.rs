@@ -132,8 +132,40 @@ pub fn requantize_pixels(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant
             return;
         }
     }
+    #[cfg(target_arch = "arm")]
+    if relu && requant.iter().all(|r| r.multiplier >= 0 && (1..=62).contains(&r.shift)) {
+        return requantize_relu_narrow(acc, c, bias, requant, out);
+    }
     for (a, o) in acc.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
         requantize(a, bias, requant, relu, o);
+    }
+}
+
+/// [`requantize`] with ReLU for `acc.len() / c` pixels, for parameters in the engine's range
+/// (multiplier >= 0, shift 1..=62), in 32-bit steps where it can (the Arm cores' path in
+/// [`requantize_pixels`]; the bits of [`requantize`], which a test checks for every shift).
+///
+/// With x = max(acc + bias, 0) < 2^31 and m < 2^31, the product is below 2^62. For a shift s
+/// of 33 or more the rounding term 2^(s-1) only adds 2^(s-33) to the product's high word h, and
+/// the low word cannot carry across a multiple of 2^s: `(x m + 2^(s-1)) >> s` equals
+/// `(h + 2^(s-33)) >> (s - 32)`, one 32 x 32 -> 64 multiply, an add and a shift, against a
+/// 64-bit add and a variable 64-bit shift (about 10 instructions on a 32-bit core). Smaller
+/// shifts take the 64-bit path.
+pub fn requantize_relu_narrow(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant], out: &mut [i8]) {
+    assert!(c > 0 && acc.len().is_multiple_of(c) && out.len() >= acc.len() && bias.len() >= c && requant.len() >= c);
+    let (bias, requant) = (&bias[..c], &requant[..c]);
+    for (ap, op) in acc.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
+        for (((o, &a), &b), rq) in op.iter_mut().zip(ap).zip(bias).zip(requant) {
+            let x = a.saturating_add(b).max(0) as u32 as u64;
+            let p = x * rq.multiplier as u32 as u64;
+            let y = if rq.shift >= 33 {
+                let h = (p >> 32) as u32;
+                (h + (1u32 << (rq.shift - 33))) >> (rq.shift - 32)
+            } else {
+                ((p + (1u64 << (rq.shift - 1))) >> rq.shift).min(127) as u32
+            };
+            *o = y.min(127) as i8;
+        }
     }
 }
 

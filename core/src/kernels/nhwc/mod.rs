@@ -24,9 +24,12 @@
 
 pub mod channels_f32;
 pub mod channels_int8;
+pub mod depthwise_int8;
 pub mod dots_f32;
 pub mod dots_int8;
+pub mod dsp;
 pub mod gemv_f32;
+pub mod quads_int8;
 pub mod requant;
 pub mod rows;
 pub mod taps;
