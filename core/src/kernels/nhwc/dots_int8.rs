@@ -458,37 +458,7 @@ mod vnni {
 
 #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
 mod dsp {
-    use core::arch::asm;
-
-    /// Bytes 0 and 2 of `v`, sign-extended to the two halfwords.
-    #[inline(always)]
-    fn even(v: u32) -> u32 {
-        let r: u32;
-        // SAFETY: a register-only DSP instruction (the `arm-dsp` feature promises the extension).
-        unsafe { asm!("sxtb16 {r}, {v}", r = lateout(reg) r, v = in(reg) v, options(pure, nomem, nostack)) };
-        r
-    }
-
-    /// Bytes 1 and 3 of `v`, sign-extended to the two halfwords.
-    #[inline(always)]
-    fn odd(v: u32) -> u32 {
-        let r: u32;
-        // SAFETY: as above.
-        unsafe { asm!("sxtb16 {r}, {v}, ror #8", r = lateout(reg) r, v = in(reg) v, options(pure, nomem, nostack)) };
-        r
-    }
-
-    /// acc + a.lo * b.lo + a.hi * b.hi (signed halfwords; exact here, see the module docs).
-    #[inline(always)]
-    fn smlad(a: u32, b: u32, acc: i32) -> i32 {
-        let r: i32;
-        // SAFETY: as above. SMLAD only sets the Q flag on overflow, which no sum here reaches.
-        unsafe {
-            asm!("smlad {r}, {a}, {b}, {c}", r = lateout(reg) r, a = in(reg) a, b = in(reg) b, c = in(reg) acc,
-                 options(pure, nomem, nostack))
-        };
-        r
-    }
+    use super::super::dsp::{even, odd, smlad};
 
     /// Four bytes as one little-endian word (`c` is a chunk of exactly 4).
     #[inline(always)]
@@ -611,29 +581,35 @@ mod neon {
     }
 }
 
+/// Fills `out` with pseudo-random int8 values in -127..=127, the extremes often (xorshift32 from
+/// `state`): the boards' kernel self-checks' data.
+pub(crate) fn check_bytes(state: &mut u32, out: &mut [i8]) {
+    let mut next = || {
+        *state ^= *state << 13;
+        *state ^= *state >> 17;
+        *state ^= *state << 5;
+        *state
+    };
+    for v in out {
+        *v = match next() % 8 {
+            0 => 127,
+            1 => -127,
+            _ => ((next() % 255) as i32 - 127) as i8,
+        };
+    }
+}
+
 /// Compares [`dots`] with [`dots_reference`] on pseudo-random data of several shapes (the
 /// boards run this at start, where the host's unit tests cannot run). Returns the first
 /// mismatching shape.
 pub fn self_check() -> Result<(), (usize, usize, usize)> {
     let mut state = 0x2545_F491u32;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 17;
-        state ^= state << 5;
-        state
-    };
     let mut w = [0i8; 7 * 160];
     let mut x = [0i8; 5 * 160];
     let (mut a, mut b) = ([0i32; 35], [0i32; 35]);
     for &(rows, cols, k_pad) in &[(1, 1, 32), (2, 2, 64), (7, 5, 160), (4, 3, 96), (3, 1, 128)] {
-        for v in w.iter_mut().chain(x.iter_mut()) {
-            // -127..=127, with the extremes often.
-            *v = match next() % 8 {
-                0 => 127,
-                1 => -127,
-                _ => ((next() % 255) as i32 - 127) as i8,
-            };
-        }
+        check_bytes(&mut state, &mut w);
+        check_bytes(&mut state, &mut x);
         // Signed x, then the same made non-negative (activations after ReLU: the kernels that
         // multiply unsigned x, AVX2 `vpmaddubsw` and VNNI `vpdpbusd`).
         for pass in 0..2 {

@@ -128,16 +128,10 @@ pub fn sums(w: &[i8], rows: usize, k_pad: usize, k: usize, s: &[u64], n: usize, 
 }
 
 /// Compares [`expand`] + [`sums`] with [`super::dots_int8::dots_reference`] on pseudo-random
-/// data of several shapes, pixel counts that are not multiples of 4 and `k` that is not
-/// included (the boards run this at start). Returns the first mismatching (rows, pixels, k).
+/// data of several shapes, pixel counts and `k` that are not multiples of 4 (the boards run
+/// this at start). Returns the first mismatching (rows, pixels, k).
 pub fn self_check() -> Result<(), (usize, usize, usize)> {
     let mut state = 0x9E37_79B9u32;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 17;
-        state ^= state << 5;
-        state
-    };
     const KP: usize = 64;
     let mut w = [0i8; 5 * KP];
     let mut x = [0i8; 8 * KP];
@@ -145,13 +139,8 @@ pub fn self_check() -> Result<(), (usize, usize, usize)> {
     let mut s = [0u64; 2 * KP];
     let (mut a, mut b) = ([0i32; 35], [0i32; 35]);
     for &(rows, n, k) in &[(1, 1, 4), (3, 4, 16), (5, 7, 18), (2, 5, 64), (4, 8, 33)] {
-        for v in w.iter_mut().chain(x.iter_mut()) {
-            *v = match next() % 8 {
-                0 => 127,
-                1 => -127,
-                _ => ((next() % 255) as i32 - 127) as i8,
-            };
-        }
+        super::dots_int8::check_bytes(&mut state, &mut w);
+        super::dots_int8::check_bytes(&mut state, &mut x);
         // The reference on the same pixels zero-padded to KP columns, the weights' padding
         // left non-zero past k (it must meet zeros).
         padded.fill(0);
