@@ -60,7 +60,11 @@ fn forward_passes_allocate_nothing() {
     let inputs = homnet_train::bench::synthetic_inputs(32, 4, 2);
     let q = quantize(&fm, &calibrate(&fm, &inputs).unwrap(), &[]).unwrap();
     let qf = SafeTensors::parse(&q).unwrap();
+    // Loading times the int8 kernels on rayon's global pool (`infer::int8::tune`), which starts
+    // its workers; a job run on every worker waits until each has started (a worker starting
+    // up allocates), so none of that falls in the watched windows below.
     let qm = Int8Model::from_file(&qf).unwrap();
+    rayon::broadcast(|_| ());
     let (pf, pq) = (Plan::new(&cfg, Precision::F32).unwrap(), Plan::new(&cfg, Precision::Int8).unwrap());
     let (mut af, mut aq) = (vec![0u8; pf.arena_bytes], vec![0u8; pq.arena_bytes]);
     let mut out = [0.0f32; 8];
