@@ -336,11 +336,15 @@ fn run_mobile(
     Ok(())
 }
 
-/// The fast int8 kernels against the portable ones, on this target: the dot kernel and the
-/// SMLAD pointwise kernel (its plain-Rust twin where the core has no DSP extension).
+/// The fast int8 kernels against the portable ones, on this target: the dot kernel, and on Arm
+/// cores with the DSP extension the SMLAD pointwise kernel.
 fn kernel_check(emit: &mut dyn FnMut(&str)) -> Result<(), String> {
     homnet_core::kernels::nhwc::dots_int8::self_check()
         .map_err(|(r, c, k)| format!("kernel_check: fast and portable int8 kernels differ on {r}x{c}x{k}"))?;
+    // The SMLAD pointwise kernel runs only on Arm cores with the DSP extension; elsewhere its
+    // plain-Rust twin is the host tests' (built for the x86-vnni profile's AVX-512 flags it
+    // vectorises into scatters, which the Bochs model does not decode).
+    #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
     homnet_core::kernels::nhwc::quads_int8::self_check().map_err(|(r, n, k)| {
         format!("kernel_check: the pointwise kernel differs from the portable one on {r} rows x {n} pixels x {k}")
     })?;
