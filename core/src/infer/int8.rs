@@ -685,29 +685,34 @@ pub mod tune {
             micros: Vec::new(),
             dropped: Vec::new(),
         };
-        let mut found: Vec<Option<LayerChoice>> = vec![None; geo.len()];
-        let threads = crate::kernels::par::threads();
-        let pool_first = m.convs.iter().map(|l| l.multiplier.map(|w| (0..l.rows).all(|c| w.i32_at(c) >= 0)));
-        let keys: Vec<Key> = geo.iter().zip(pool_first).map(|(g, p)| (*g, p.unwrap_or(false), threads)).collect();
-        for (i, slot) in found.iter_mut().enumerate() {
-            if how == KernelChoice::Static {
-                *slot = Some(fixed(statics[i], "static", i));
-            } else if candidates[i].len() < 2 {
-                *slot = Some(fixed(statics[i], "only", i));
-            } else if let Some((_, c)) = remembered().iter().find(|(k, _)| *k == keys[i]) {
-                *slot = Some(LayerChoice { how: "remembered", ..c.clone() });
-            }
-        }
+        let mut found: Vec<Option<LayerChoice>> = (0..geo.len())
+            .map(|i| match how {
+                KernelChoice::Static => Some(fixed(statics[i], "static", i)),
+                KernelChoice::Measured if candidates[i].len() < 2 => Some(fixed(statics[i], "only", i)),
+                KernelChoice::Measured => None,
+            })
+            .collect();
         if found.iter().any(Option::is_none) {
-            let timed = time_layers(m, &geo, &candidates, &found)?;
-            for (i, t) in timed.into_iter().enumerate() {
-                if found[i].is_none() {
-                    let (micros, dropped) = t;
-                    let kernel =
-                        micros.iter().min_by(|a, b| a.1.total_cmp(&b.1)).map(|&(k, _)| k).unwrap_or(statics[i]);
-                    let c = LayerChoice { kernel, how: "measured", static_kernel: statics[i], micros, dropped };
-                    remembered().push((keys[i], c.clone()));
-                    found[i] = Some(c);
+            // Only where something is to be timed: asking rayon for its thread count starts its
+            // global pool.
+            let threads = crate::kernels::par::threads();
+            let pool_first = m.convs.iter().map(|l| l.multiplier.map(|w| (0..l.rows).all(|c| w.i32_at(c) >= 0)));
+            let keys: Vec<Key> = geo.iter().zip(pool_first).map(|(g, p)| (*g, p.unwrap_or(false), threads)).collect();
+            for (slot, key) in found.iter_mut().zip(&keys).filter(|(s, _)| s.is_none()) {
+                if let Some((_, c)) = remembered().iter().find(|(k, _)| k == key) {
+                    *slot = Some(LayerChoice { how: "remembered", ..c.clone() });
+                }
+            }
+            if found.iter().any(Option::is_none) {
+                let timed = time_layers(m, &geo, &candidates, &found)?;
+                for (i, (micros, dropped)) in timed.into_iter().enumerate() {
+                    if found[i].is_none() {
+                        let kernel =
+                            micros.iter().min_by(|a, b| a.1.total_cmp(&b.1)).map(|&(k, _)| k).unwrap_or(statics[i]);
+                        let c = LayerChoice { kernel, how: "measured", static_kernel: statics[i], micros, dropped };
+                        remembered().push((keys[i], c.clone()));
+                        found[i] = Some(c);
+                    }
                 }
             }
         }

@@ -504,7 +504,7 @@ pub(super) fn stem_columns<T: Copy + Default>(
 
 /// Row `oy`'s `so` pixels of `cin` channels copied into rows of `kp` (zero padding columns), for
 /// a pointwise conv whose channels are not a multiple of the kernels' lanes.
-fn padded_pixels<T: Copy + Default>(src: &[T], so: usize, oy: usize, cin: usize, kp: usize, c: &mut [T]) {
+pub(super) fn padded_pixels<T: Copy + Default>(src: &[T], so: usize, oy: usize, cin: usize, kp: usize, c: &mut [T]) {
     c.fill(T::default());
     for ox in 0..so {
         let from = (oy * so + ox) * cin;

@@ -19,7 +19,7 @@
 
 use super::int8::{layer, QLayer};
 use super::load::{open_in_place, LoadError, LoadErrorKind, Name, Source};
-use super::mobile::{check_call, stem_columns, MobilePlan};
+use super::mobile::{check_call, padded_pixels, stem_columns, MobilePlan};
 use super::plan::{Precision, Region, ALIGN};
 use super::Kernels;
 use crate::error::{Error, Result};
@@ -299,11 +299,11 @@ pub fn forward_traced(
             if s.stem {
                 let c = &mut cols[..so * kp];
                 stem_columns(src, si, &s, oy, kp, c);
-                let g = Point { rows: s.cout, kp, k: 9 * s.cin, stride: kp, n: so };
+                let g = RowShape { rows: s.cout, kp, k: 9 * s.cin, stride: kp, n: so };
                 pointwise(kernels, conv.weights, &g, c, &mut [], quads, a);
             } else {
                 let x = &src[oy * so * s.cin..(oy + 1) * so * s.cin];
-                let g = Point { rows: s.cout, kp, k: s.cin, stride: s.cin, n: so };
+                let g = RowShape { rows: s.cout, kp, k: s.cin, stride: s.cin, n: so };
                 pointwise(kernels, conv.weights, &g, x, cols, quads, a);
             }
             epilogue(a, s.cout, &tables, yr);
@@ -340,8 +340,9 @@ pub fn forward_traced(
 }
 
 /// The shape of one row's pointwise products: `rows` outputs of `k` inputs each (weights
-/// padded to `kp` columns), `n` pixels `stride` bytes apart.
-struct Point {
+/// padded to `kp` columns), `n` pixels `stride` bytes apart (`kp` for the stem's columns, `k`
+/// for a layer's input pixels).
+struct RowShape {
     rows: usize,
     kp: usize,
     k: usize,
@@ -352,9 +353,9 @@ struct Point {
 /// The pointwise products of one row of pixels into `y` (\[n\]\[rows\]): on an Arm core with the
 /// DSP extension the SMLAD kernel over the inputs laid out once in `quads`
 /// ([`crate::kernels::nhwc::quads_int8`]; only `k` of each pixel's inputs read), elsewhere the
-/// dot kernel on columns padded to `kp` (copied into `pad` where the pixels are not `kp` apart).
-fn pointwise(kernels: Kernels, w: &[i8], g: &Point, x: &[i8], pad: &mut [i8], quads: &mut [u64], y: &mut [i32]) {
-    let Point { rows, kp, k, stride, n } = *g;
+/// dot kernel on columns padded to `kp` (copied into `pad` by `padded_pixels` where the pixels are not `kp` apart).
+fn pointwise(kernels: Kernels, w: &[i8], g: &RowShape, x: &[i8], pad: &mut [i8], quads: &mut [u64], y: &mut [i32]) {
+    let RowShape { rows, kp, k, stride, n } = *g;
     #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
     if kernels != Kernels::Reference {
         crate::kernels::nhwc::quads_int8::expand(x, stride, k, n, quads);
@@ -365,11 +366,9 @@ fn pointwise(kernels: Kernels, w: &[i8], g: &Point, x: &[i8], pad: &mut [i8], qu
     let c: &[i8] = if stride == kp {
         &x[..n * kp]
     } else {
+        debug_assert_eq!(stride, k, "pixels are kp or k apart");
         let c = &mut pad[..n * kp];
-        for j in 0..n {
-            c[j * kp..j * kp + k].copy_from_slice(&x[j * stride..j * stride + k]);
-            c[j * kp + k..(j + 1) * kp].fill(0);
-        }
+        padded_pixels(x, n, 0, k, kp, c);
         c
     };
     match kernels {

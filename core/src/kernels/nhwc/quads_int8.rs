@@ -13,9 +13,10 @@
 //! the kernel: per group of 4 pixels and per 4 inputs, one 8-byte entry per pixel, its `even`
 //! word and its `odd` word. [`sums`] then reads one weight word (4 inputs of one output
 //! channel), extends it (2 instructions), and runs it against the group's 4 pixels with 4
-//! double-word loads and 8 `SMLAD`s: 15 instructions for 16 multiply-adds, with few enough
-//! values live (2 pointers and a count, 4 sums, 4 words) that nothing spills; two such steps
-//! per loop turn. The inputs are read only to
+//! double-word loads and 8 `SMLAD`s: 15 instructions for 16 multiply-adds by design; two such
+//! steps per loop turn. As compiled for the Cortex-M7 profile (its disassembly, 2026-12-21) a
+//! turn is 38 instructions for 32 multiply-adds: 6 of its 8 entries loaded by `LDRD`, the
+//! other 2 by two `LDR`s each, and one sum spilled and reloaded. The inputs are read only to
 //! `k` rounded up to 4, not to the padded width (a 16-channel layer's weights are padded to 32
 //! columns), and the missing pixels of a last group, and the inputs past `k`, are zeros.
 //!
