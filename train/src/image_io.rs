@@ -6,11 +6,11 @@
 //!   on the 8-bit sRGB values, scaled to [0, 1]. Gray files are used as they are.
 //! - Resize: to exactly width x height (aspect not kept, as the paper did with MS-COCO) with the
 //!   `image` crate's separable triangle filter, whose support widens with the downscale factor:
-//!   an area-weighted anti-aliasing filter.
+//!   an area-weighted anti-aliasing filter (computed by `crate::resize`, the crate's bits).
 
 use crate::error::{Error, Result};
 use crate::limits;
-use image::{imageops::FilterType, DynamicImage, ImageBuffer, ImageReader, Luma};
+use image::{DynamicImage, ImageReader};
 use std::path::{Path, PathBuf};
 
 /// A grayscale image, row-major, values in [0, 1].
@@ -56,11 +56,7 @@ impl GrayImage {
         if width == self.width && height == self.height {
             return Ok(self.clone());
         }
-        let buf: ImageBuffer<Luma<f32>, Vec<f32>> =
-            ImageBuffer::from_raw(self.width as u32, self.height as u32, self.data.clone())
-                .expect("size checked at construction");
-        let out = image::imageops::resize(&buf, width as u32, height as u32, FilterType::Triangle);
-        let data = out.into_raw().into_iter().map(|v| v.clamp(0.0, 1.0)).collect();
+        let data = crate::resize::triangle(&self.data, self.width, self.height, width, height);
         GrayImage::new(width, height, data)
     }
 

@@ -28,6 +28,7 @@ pub mod plot;
 pub mod predict;
 pub mod provenance;
 pub mod quantize;
+pub mod resize;
 pub mod symmetry;
 pub mod trace;
 pub mod trainer;

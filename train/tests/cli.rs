@@ -465,3 +465,58 @@ fn the_default_estimator_from_the_command_line() {
         homnet().current_dir(&root).arg("estimate").arg(&a_path).arg(dir.path().join("nope.png")).output().unwrap();
     assert!(!run.status.success() && String::from_utf8_lossy(&run.stderr).contains("nope.png"));
 }
+
+/// `homnet bench pairs` times what users call on real pairs: a line per method and round (the
+/// order rotating), a summary per method, every line naming the CPU; the batched cascade gives
+/// the batch-1 cascade's answers (the same corner error); an unknown method is refused by name.
+#[test]
+fn bench_pairs_times_each_method_on_every_pair_and_the_batched_cascade_agrees() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let moved = dir.path().join("moved");
+    let run = homnet()
+        .arg("moved-pairs")
+        .arg("--images")
+        .arg(root.join("data/cc0/chelsea.png"))
+        .arg("--out")
+        .arg(&moved)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let run = homnet()
+        .current_dir(&root)
+        .args(["bench", "pairs", "--rounds", "2", "--batch", "4", "--threads", "1"])
+        .args(["--methods", "cascade-int8,cascade-int8-batched,orb", "--dir"])
+        .arg(&moved)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let lines: Vec<serde_json::Value> =
+        String::from_utf8(run.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines[0]["bench"], "machine");
+    assert!(lines.iter().all(|l| l["cpu_id"].as_str().is_some_and(|s| !s.is_empty())));
+    let input = lines.iter().find(|l| l["bench"] == "pairs_input").unwrap();
+    assert_eq!(input["pairs"], 6);
+    let rounds: Vec<&serde_json::Value> = lines.iter().filter(|l| l["bench"] == "pairs").collect();
+    let order: Vec<&str> = rounds.iter().map(|l| l["method"].as_str().unwrap()).collect();
+    assert_eq!(
+        order,
+        ["cascade-int8", "cascade-int8-batched", "orb", "cascade-int8-batched", "orb", "cascade-int8"],
+        "the order rotates by round"
+    );
+    for l in &rounds {
+        assert_eq!(l["pairs"], 6);
+        assert!(l["ms_per_pair"].as_f64().unwrap() > 0.0, "{l}");
+        assert!(l["corner_error_px"].as_f64().unwrap().is_finite(), "{l}");
+    }
+    let err = |m: &str| {
+        lines.iter().find(|l| l["bench"] == "pairs_summary" && l["method"] == m).unwrap()["corner_error_px"]
+            .as_f64()
+            .unwrap()
+    };
+    assert_eq!(err("cascade-int8"), err("cascade-int8-batched"));
+    assert_eq!(rounds.iter().find(|l| l["method"] == "cascade-int8-batched").unwrap()["batch"], 4);
+    let run = homnet().args(["bench", "pairs", "--methods", "sift", "--dir"]).arg(&moved).output().unwrap();
+    let e = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && e.contains("\"sift\"") && e.contains("cascade-int8-batched"), "{e}");
+}

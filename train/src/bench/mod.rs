@@ -18,7 +18,9 @@ use serde_json::json;
 use std::time::Instant;
 
 mod infer;
+mod pairs;
 pub use infer::{infer_bench, int8_convs_bench, random_weights, synthetic_inputs};
+pub use pairs::{pairs_bench, PairsBench, METHODS as PAIR_METHODS};
 
 /// The median of `v` (the mean of the middle two for an even count; NaN for none).
 pub fn median(mut v: Vec<f64>) -> f64 {

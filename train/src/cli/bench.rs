@@ -12,6 +12,7 @@ pub fn bench(what: BenchWhat) -> Result<()> {
         | BenchWhat::Int8Convs(EngineBench { threads, .. })
         | BenchWhat::Gemm { threads, .. }
         | BenchWhat::Peak { threads }
+        | BenchWhat::Pairs { threads, .. }
         | BenchWhat::Data { threads, .. } => *threads,
     };
     crate::bench::machine(thread_pool(threads)?.current_num_threads());
@@ -40,6 +41,23 @@ pub fn bench(what: BenchWhat) -> Result<()> {
             crate::bench::peak(p.current_num_threads());
             Ok(())
         }
+        BenchWhat::Pairs { threads, dir, rounds, batch, cascade, board, methods } => {
+            let pool = thread_pool(threads)?;
+            let find_all = |rels: &[&str]| rels.iter().map(|r| crate::bundled::find(r)).collect::<Result<Vec<_>>>();
+            let wants = |m: &str| methods.is_empty() || methods.iter().any(|x| x.starts_with(m));
+            let cascade = if cascade.is_empty() && wants("cascade") { find_all(&BUNDLED_INT8)? } else { cascade };
+            let board = if board.is_empty() && wants("board") { find_all(&BOARD_INT8)? } else { board };
+            let cfg = crate::bench::PairsBench {
+                pairs: crate::eval::real_pairs::find_pairs(&dir)?,
+                rounds,
+                batch,
+                cascade,
+                board,
+                methods,
+                threads: pool.current_num_threads(),
+            };
+            pool.install(|| crate::bench::pairs_bench(&cfg))
+        }
         BenchWhat::Data { threads, images, pairs, reps, augment } => {
             let images = if images.is_empty() { vec![crate::bundled::find(crate::bundled::IMAGES)?] } else { images };
             let (imgs, _) = load_images(&images, &Preset::PAPER_TRAIN)?;
@@ -48,6 +66,19 @@ pub fn bench(what: BenchWhat) -> Result<()> {
         }
     }
 }
+
+/// The bundled int8 cascade, stage 1 first (relative to a homnet checkout).
+const BUNDLED_INT8: [&str; 3] = [
+    "models/compact-regression.int8.safetensors",
+    "models/compact-regression-stage2.int8.safetensors",
+    "models/compact-regression-stage3.int8.safetensors",
+];
+
+/// The int8 cascade the Cortex-M7 profile runs (firmware-sim), stage 1 first.
+const BOARD_INT8: [&str; 2] = [
+    "models/mobile-training/mob3-r32-model.int8.safetensors",
+    "models/mobile-training/mob3-s2c-model.int8.safetensors",
+];
 
 /// The `--presets` names as configurations (an error names an unknown one).
 fn presets_by_name(names: &[String]) -> Result<Vec<homnet_core::model::NetConfig>> {

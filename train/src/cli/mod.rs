@@ -576,6 +576,36 @@ pub enum BenchWhat {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// Time per pair of what users call (the bundled int8 cascade at batch 1 and batched, the
+    /// default real-pair estimator, the board cascade, ORB + RANSAC) on real pairs of full-size
+    /// photographs, with each method's corner error on them; docs/bench/vs_opencv.sh sets
+    /// OpenCV's SIFT and ORB beside it.
+    Pairs {
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Real pairs in the Oxford layout (a scene folder with img1.*, img2.*, H1to2p, or a
+        /// folder of them), e.g. ../shared/data/homogr.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Rounds over every method (medians over rounds in the summary lines).
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
+        /// Pairs per call of the batched cascade.
+        #[arg(long, default_value_t = 16)]
+        batch: usize,
+        /// The cascade's stage files, comma-separated (default: the bundled int8 cascade).
+        #[arg(long, value_delimiter = ',')]
+        cascade: Vec<PathBuf>,
+        /// The board cascade's stage files, comma-separated (default: the mobile cascade the
+        /// Cortex-M7 profile runs, models/mobile-training/mob3-r32 and mob3-s2c, int8).
+        #[arg(long, value_delimiter = ',')]
+        board: Vec<PathBuf>,
+        /// Methods to run, comma-separated (default: all: cascade-int8, cascade-int8-batched,
+        /// default, board-cascade-int8, orb).
+        #[arg(long, value_delimiter = ',')]
+        methods: Vec<String>,
+    },
     /// Pair-generator throughput (pairs/s) for paper-train.
     Data {
         /// Worker threads (default: all cores).

@@ -103,6 +103,35 @@ impl Cascade {
 
 /// [`Cascade::predict`] over stages held elsewhere (`passes` index into `stages`).
 pub fn predict_stages(stages: &[Model], a: &[f32], b: &[f32], n: usize, passes: &[usize]) -> Result<Vec<[f32; 8]>> {
+    let (estimates, last) = run_stages(stages, a, b, n, passes)?;
+    if passes.len() <= 1 {
+        return Ok(last);
+    }
+    let (side, rho) = (stages[0].config.input, stages[0].rho as f64);
+    estimates
+        .iter()
+        .map(|h| Ok(refine::estimate_offsets(h.as_ref().expect("at least one pass ran"), side, rho)?))
+        .collect()
+}
+
+/// The cascade's A-to-B estimates of `n` pairs of network inputs (as [`predict_stages`] runs
+/// them, one batch per pass), in input pixels and not clamped: what `estimate_stages`
+/// (`crate::predict::estimate`) computes one pair at a time.
+pub fn predict_homographies(
+    stages: &[Model],
+    a: &[f32],
+    b: &[f32],
+    n: usize,
+    passes: &[usize],
+) -> Result<Vec<Homography>> {
+    let (estimates, _) = run_stages(stages, a, b, n, passes)?;
+    estimates.into_iter().map(|h| h.ok_or_else(|| Error::Config("no stage to run".into()))).collect()
+}
+
+/// Every pass of the cascade on the batch: the estimates so far and the last pass's outputs.
+type StagesRun = (Vec<Option<Homography>>, Vec<[f32; 8]>);
+
+fn run_stages(stages: &[Model], a: &[f32], b: &[f32], n: usize, passes: &[usize]) -> Result<StagesRun> {
     let side = stages[0].config.input;
     let pp = side * side;
     if a.len() != n * pp || b.len() != n * pp {
@@ -127,12 +156,5 @@ pub fn predict_stages(stages: &[Model], a: &[f32], b: &[f32], n: usize, passes: 
         }
         last = pred;
     }
-    if passes.len() <= 1 {
-        return Ok(last);
-    }
-    let rho = stages[0].rho as f64;
-    estimates
-        .iter()
-        .map(|h| Ok(refine::estimate_offsets(h.as_ref().expect("at least one pass ran"), side, rho)?))
-        .collect()
+    Ok((estimates, last))
 }

@@ -46,16 +46,15 @@ pub fn to_network_input(img: &GrayImage, side: usize, fit: Fit) -> Result<(GrayI
             ((img.width - m) / 2, (img.height - m) / 2, m, m)
         }
     };
-    let cropped = if (w, h) == (img.width, img.height) {
-        img.clone()
+    let input = if (w, h) == (img.width, img.height) {
+        img.resized(side, side)?
     } else {
         let mut data = Vec::with_capacity(w * h);
         for y in oy..oy + h {
             data.extend_from_slice(&img.data[y * img.width + ox..y * img.width + ox + w]);
         }
-        GrayImage::new(w, h, data)?
+        GrayImage::new(w, h, data)?.resized(side, side)?
     };
-    let input = cropped.resized(side, side)?;
     let (sx, sy) = (side as f64 / w as f64, side as f64 / h as f64);
     let n = Homography([sx, 0.0, sx * (0.5 - ox as f64) - 0.5, 0.0, sy, sy * (0.5 - oy as f64) - 0.5, 0.0, 0.0, 1.0]);
     Ok((input, n))
@@ -128,8 +127,11 @@ pub fn estimate_stages_averaged(
     variants: &[Variant],
 ) -> Result<Estimate> {
     let side = stages[0].config.input;
-    let (ia, na) = to_network_input(a, side, fit).map_err(|e| Error::Config(format!("image A: {e}")))?;
-    let (ib, nb) = to_network_input(b, side, fit).map_err(|e| Error::Config(format!("image B: {e}")))?;
+    // The two resizes are independent (and, for full-size photographs, cost more than the
+    // network): one per thread where there are two.
+    let (ra, rb) = rayon::join(|| to_network_input(a, side, fit), || to_network_input(b, side, fit));
+    let (ia, na) = ra.map_err(|e| Error::Config(format!("image A: {e}")))?;
+    let (ib, nb) = rb.map_err(|e| Error::Config(format!("image B: {e}")))?;
     if variants.first() != Some(&Variant::IDENTITY) {
         return Err(Error::Config("symmetries: the first variant must be the pair as given".into()));
     }
