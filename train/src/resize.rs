@@ -3,7 +3,7 @@
 //! same f32 weights, normalised the same way, each output summed over its taps in the same
 //! order, a multiply then an add) so that its bits are the crate's, but with the vertical pass
 //! run over whole rows (one multiply-add per column and tap, vectorised) instead of one generic
-//! four-channel pixel at a time. [`reference`] is the crate's own call, kept for the tests
+//! four-channel pixel at a time. [`reference()`] is the crate's own call, kept for the tests
 //! (`tests::equals_the_image_crate_bit_for_bit`).
 //!
 //! The filter: output pixel o of an axis of n -> m pixels has its centre at c = (o + 0.5) n / m
