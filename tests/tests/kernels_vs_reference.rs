@@ -570,7 +570,7 @@ fn smlad_depthwise_kernel_equals_the_int8_reference() {
 /// The 32-bit requantisation of the Arm cores (`requantize_relu_narrow`: the product's high word
 /// alone for shifts of 33 or more) gives `requantize`'s bits for every shift 1..=62, multipliers
 /// from 0 to 2^31 - 1 and sums from i32::MIN to i32::MAX (the bias add saturating), checked on
-/// the host where both run.
+/// the host where both run; with every shift at 33 or more it takes its channel-by-channel loop.
 #[test]
 fn narrow_requantisation_equals_the_reference_for_every_shift() {
     use homnet_core::kernels::nhwc::dots_int8::{requantize, requantize_relu_narrow};
@@ -585,7 +585,10 @@ fn narrow_requantisation_equals_the_reference_for_every_shift() {
                     1 => 0,
                     _ => (rng.next_u64() >> 33) as i32,
                 };
-                Requant { multiplier, shift: 1 + i as u32 }
+                // Every other round, shifts 33..=62 only (the channel-by-channel loop); else
+                // one channel per shift 1..=62.
+                let shift = if round % 2 == 1 { 33 + (i as u32 % 30) } else { 1 + i as u32 };
+                Requant { multiplier, shift }
             })
             .collect();
         let bias: Vec<i32> = (0..c).map(|_| (rng.next_u64() as i32) >> (rng.below(32) as u32)).collect();

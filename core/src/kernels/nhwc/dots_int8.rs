@@ -152,22 +152,32 @@ pub fn requantize_pixels(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant
 /// `(h + 2^(s-33)) >> (s - 32)`, one 32 x 32 -> 64 multiply, an add and a shift, against a
 /// 64-bit add and a variable 64-bit shift (about 10 instructions on a 32-bit core). Smaller
 /// shifts take the 64-bit path.
+///
+/// The loop runs channel by channel, each channel's bias, multiplier and shift held in
+/// registers across the pixels and its branch taken once per channel: for a shift of 33 or more
+/// (the usual case: a Q31 multiplier and a scale below 1/2) a load, the saturating add, the
+/// ReLU, one multiply, an add, a shift, the clamp and a store per value. (The per-value loop,
+/// both branches if-converted by the compiler, took about 41 instructions per value on the
+/// Cortex-M7 profile.)
 pub fn requantize_relu_narrow(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant], out: &mut [i8]) {
     assert!(c > 0 && acc.len().is_multiple_of(c) && out.len() >= acc.len() && bias.len() >= c && requant.len() >= c);
-    let (bias, requant) = (&bias[..c], &requant[..c]);
-    for (ap, op) in acc.chunks_exact(c).zip(out.chunks_exact_mut(c)) {
-        for (((o, &a), &b), rq) in op.iter_mut().zip(ap).zip(bias).zip(requant) {
-            let x = a.saturating_add(b).max(0) as u32 as u64;
-            let p = x * rq.multiplier as u32 as u64;
-            // Each branch clamps in its own width (one 64-bit clamp after both cost 4.6 M more
-            // instructions per two-stage mobile cascade on the Cortex-M7 profile: 164.9 M, 160.3 M).
-            let y = if rq.shift >= 33 {
-                let h = (p >> 32) as u32;
-                ((h + (1u32 << (rq.shift - 33))) >> (rq.shift - 32)).min(127)
-            } else {
-                ((p + (1u64 << (rq.shift - 1))) >> rq.shift).min(127) as u32
-            };
-            *o = y as i8;
+    let out = &mut out[..acc.len()];
+    for (j, (&b, rq)) in bias[..c].iter().zip(&requant[..c]).enumerate() {
+        let m = rq.multiplier as u32 as u64;
+        let values = out[j..].iter_mut().step_by(c).zip(acc[j..].iter().step_by(c));
+        if rq.shift >= 33 {
+            let s = rq.shift - 32;
+            let round = 1u32 << (s - 1);
+            for (o, &a) in values {
+                let h = ((a.saturating_add(b).max(0) as u32 as u64 * m) >> 32) as u32;
+                *o = ((h + round) >> s).min(127) as i8;
+            }
+        } else {
+            let round = 1u64 << (rq.shift - 1);
+            for (o, &a) in values {
+                let p = a.saturating_add(b).max(0) as u32 as u64 * m;
+                *o = ((p + round) >> rq.shift).min(127) as i8;
+            }
         }
     }
 }
