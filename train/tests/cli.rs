@@ -520,3 +520,26 @@ fn bench_pairs_times_each_method_on_every_pair_and_the_batched_cascade_agrees() 
     let e = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && e.contains("\"sift\"") && e.contains("cascade-int8-batched"), "{e}");
 }
+
+/// `HOMNET_NO_AVX512=1` runs an AVX-512 CPU as an AVX2-only one: the machine line says so and
+/// no mobile layer names a VNNI kernel (the figures of `bench infer --presets mobile` are then
+/// those of the AVX2 kernels).
+#[test]
+fn no_avx512_switch_leaves_the_avx2_kernels() {
+    let run = homnet()
+        .args(["bench", "infer", "--presets", "mobile", "--reps", "1", "--threads", "1"])
+        .env("HOMNET_NO_AVX512", "1")
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let lines: Vec<serde_json::Value> =
+        String::from_utf8(run.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let k = &lines[0]["homnet_kernels"];
+    assert_eq!((k["avx512"].as_bool(), k["int8_vnni"].as_bool()), (Some(false), Some(false)), "{k}");
+    let mobile = lines.iter().find(|l| l["bench"] == "mobile_kernels").unwrap();
+    let text = mobile["int8"].to_string();
+    assert!(!text.contains("vnni"), "{text}");
+    if k["avx2"].as_bool() == Some(true) {
+        assert!(text.contains("avx2"), "{text}");
+    }
+}

@@ -51,7 +51,8 @@ fn detect(isa: Isa) -> bool {
     }
 }
 
-/// True if this CPU can run `isa`'s micro-kernel (and `HOMNET_NO_SIMD` is not set, on std).
+/// True if this CPU can run `isa`'s micro-kernel (and `HOMNET_NO_SIMD` is not set, nor
+/// `HOMNET_NO_AVX512` for AVX-512, on std).
 pub fn available(isa: Isa) -> bool {
     cached(isa as usize, || detect(isa))
 }
@@ -80,18 +81,22 @@ pub fn vnni_available() -> bool {
     cached(2, detect)
 }
 
-/// A detection result, computed once per slot on std (where `HOMNET_NO_SIMD` forces false).
+/// A detection result, computed once per slot on std (where `HOMNET_NO_SIMD` forces false, and
+/// `HOMNET_NO_AVX512` forces the AVX-512 F and VNNI slots false).
 fn cached(slot: usize, detect: impl Fn() -> bool) -> bool {
     #[cfg(feature = "std")]
     {
         use core::sync::atomic::{AtomicU8, Ordering};
         static CACHE: [AtomicU8; 3] = [AtomicU8::new(0), AtomicU8::new(0), AtomicU8::new(0)]; // 0 unknown, 1 no, 2 yes
+        let slot_index = slot;
         let slot = &CACHE[slot];
         match slot.load(Ordering::Relaxed) {
             1 => false,
             2 => true,
             _ => {
-                let ok = detect() && !env_set(c"HOMNET_NO_SIMD");
+                // Slots 1 and 2 are AVX-512 F and VNNI: `HOMNET_NO_AVX512` leaves AVX2 alone, so
+                // an AVX-512 CPU runs (and measures) the AVX2-only CPUs' kernels.
+                let ok = detect() && !env_set(c"HOMNET_NO_SIMD") && !(slot_index != 0 && env_set(c"HOMNET_NO_AVX512"));
                 slot.store(if ok { 2 } else { 1 }, Ordering::Relaxed);
                 ok
             }
