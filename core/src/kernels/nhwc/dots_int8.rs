@@ -156,9 +156,9 @@ pub fn requantize_pixels(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant
 /// The loop runs channel by channel, each channel's bias, multiplier and shift held in
 /// registers across the pixels and its branch taken once per channel: for a shift of 33 or more
 /// (the usual case: a Q31 multiplier and a scale below 1/2) a load, the saturating add, the
-/// ReLU, one multiply, an add, a shift, the clamp and a store per value. (The per-value loop,
-/// both branches if-converted by the compiler, took about 41 instructions per value on the
-/// Cortex-M7 profile.)
+/// ReLU, one multiply, an add, a shift, the clamp and a store per value (measured on the
+/// Cortex-M7 profile against the per-value branch: about 3.7 instructions less per value, dw2's
+/// 65,536 values 5.47 M -> 5.23 M instructions).
 pub fn requantize_relu_narrow(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant], out: &mut [i8]) {
     assert!(c > 0 && acc.len().is_multiple_of(c) && out.len() >= acc.len() && bias.len() >= c && requant.len() >= c);
     let out = &mut out[..acc.len()];
