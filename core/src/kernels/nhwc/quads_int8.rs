@@ -95,7 +95,9 @@ pub fn sums(w: &[i8], rows: usize, k_pad: usize, k: usize, s: &[u64], n: usize, 
     for (g, group) in s.chunks_exact(k4).enumerate() {
         let live = (n - 4 * g).min(4);
         for r in 0..rows {
-            let wr = &w[r * k_pad..r * k_pad + k4];
+            // SAFETY: r < rows and k4 <= k_pad, so the row lies inside w (w.len() >= rows k_pad,
+            // asserted above); unchecked, as the bounds check cost the board per row and group.
+            let wr = unsafe { w.get_unchecked(r * k_pad..r * k_pad + k4) };
             let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
             let (mut wq, mut gq) = (wr.chunks_exact(8), group.chunks_exact(8));
             for (c, q) in (&mut wq).zip(&mut gq) {
@@ -121,8 +123,20 @@ pub fn sums(w: &[i8], rows: usize, k_pad: usize, k: usize, s: &[u64], n: usize, 
                 a3 = step(ve, vo, *e3, a3);
             }
             let base = 4 * g * rows + r;
-            for (p, a) in [a0, a1, a2, a3].into_iter().enumerate().take(live) {
-                out[base + p * rows] = a;
+            if live == 4 {
+                // SAFETY: 4 g + 4 <= n, so base + 3 rows = (4 g + 3) rows + r < n rows <=
+                // out.len() (asserted above). The four checked stores cost about 20 instructions
+                // per 4 sums on the Cortex-M7 profile.
+                unsafe {
+                    *out.get_unchecked_mut(base) = a0;
+                    *out.get_unchecked_mut(base + rows) = a1;
+                    *out.get_unchecked_mut(base + 2 * rows) = a2;
+                    *out.get_unchecked_mut(base + 3 * rows) = a3;
+                }
+            } else {
+                for (p, a) in [a0, a1, a2, a3].into_iter().enumerate().take(live) {
+                    out[base + p * rows] = a;
+                }
             }
         }
     }
