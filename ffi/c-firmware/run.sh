@@ -9,17 +9,36 @@
 #
 # Needs: gcc, gcc-arm-none-eabi, qemu-system-arm, the thumbv7em-none-eabihf Rust target. Model
 # and pairs: HOMNET_FW_MODEL / HOMNET_FW_PAIRS (default: the bundled int8 stage 1 and
-# firmware-sim/assets/pairs.bin).
+# firmware-sim/assets/pairs.bin). HOMNET_FW_MODEL=s1:s2[:s3] embeds a cascade of up to three
+# int8 stage files (the board's mobile stages: every prefix of the cascade is estimated); with
+# a model given, only the host / board comparison runs (the f32 and aligner checks below are
+# the bundled compact models').
+#
+#   HOMNET_FW_MODEL=models/mobile-training/mob3-r32-model.int8.safetensors:models/mobile-training/mob3-s2c-model.int8.safetensors \
+#       ffi/c-firmware/run.sh
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
-model="${HOMNET_FW_MODEL:-$root/models/compact-regression.int8.safetensors}"
-pairs="${HOMNET_FW_PAIRS:-$root/firmware-sim/assets/pairs.bin}"
+given_model="${HOMNET_FW_MODEL:-}"
+IFS=: read -r -a models <<< "${HOMNET_FW_MODEL:-$root/models/compact-regression.int8.safetensors}"
+if [ ${#models[@]} -gt 3 ]; then
+    echo "c-firmware: HOMNET_FW_MODEL names ${#models[@]} stage files; the example embeds at most 3" >&2
+    exit 1
+fi
+# Absolute paths for the assembler's .incbin (relative ones are the caller's).
+abs() { (cd "$(dirname "$1")" && echo "$PWD/$(basename "$1")"); }
+for k in "${!models[@]}"; do
+    [ -f "${models[$k]}" ] || { echo "c-firmware: no model file '${models[$k]}' (HOMNET_FW_MODEL)" >&2; exit 1; }
+    models[$k]="$(abs "${models[$k]}")"
+done
+pairs="$(abs "${HOMNET_FW_PAIRS:-$root/firmware-sim/assets/pairs.bin}")"
 out="$(mktemp -d)"; trap 'rm -rf "$out"' EXIT
 cd "$root"
 cargo build --release --quiet -p homnet-ffi
 cargo build --release --quiet -p homnet-ffi --no-default-features --features bare-metal,arm-dsp --target thumbv7em-none-eabihf
-defs=(-I "$root/ffi/include" "-DHOMNET_MODEL_PATH=\"$model\"" "-DHOMNET_PAIRS_PATH=\"$pairs\"")
+defs=(-I "$root/ffi/include" "-DHOMNET_MODEL_PATH=\"${models[0]}\"" "-DHOMNET_PAIRS_PATH=\"$pairs\"")
+if [ ${#models[@]} -ge 2 ]; then defs+=("-DHOMNET_MODEL2_PATH=\"${models[1]}\""); fi
+if [ ${#models[@]} -ge 3 ]; then defs+=("-DHOMNET_MODEL3_PATH=\"${models[2]}\""); fi
 warn=(-std=c11 -O2 -Wall -Wextra -Werror)
 gcc "${warn[@]}" "${defs[@]}" "$here/main.c" "$here/host.c" "$here/assets.S" \
     "$root/target/release/libhomnet_ffi.a" -lpthread -ldl -lm -o "$out/host"
@@ -36,6 +55,15 @@ if ! diff "$out/board.txt" "$out/host.txt"; then
 fi
 grep -q '^done$' "$out/host.txt" || { echo "c-firmware: the example did not finish" >&2; cat "$out/host.txt" >&2; exit 1; }
 cat "$out/host.txt"
+read -r text data bss _ < <(arm-none-eabi-size "$out/board.elf" | tail -1)
+summary() {
+    echo "c-firmware: host and Cortex-M7 agree bit for bit ($(grep -c '^pair' "$out/host.txt") estimates, ${#models[@]} stage file(s))"
+    echo "c-firmware: flash $((text + data)) bytes, static RAM $((data + bss)) bytes (profile: 2 MB flash, 1 MB RAM)"
+}
+if [ -n "$given_model" ]; then
+    summary
+    exit 0
+fi
 # The f32 engine from C (host only: the f32 model does not fit the board's flash) against
 # homnet-core's f32 engine, bit for bit.
 f32s=("$root/models/compact-regression.safetensors" "$root/models/compact-regression-stage2.safetensors"
@@ -60,6 +88,4 @@ if ! diff "$out/align_host.txt" "$out/align_reference.txt"; then
 fi
 cat "$out/align_host.txt"
 echo "c-firmware: the default estimator from C equals homnet-train's Aligner bit for bit"
-read -r text data bss _ < <(arm-none-eabi-size "$out/board.elf" | tail -1)
-echo "c-firmware: host and Cortex-M7 agree bit for bit ($(grep -c '^pair' "$out/host.txt") estimates)"
-echo "c-firmware: flash $((text + data)) bytes, static RAM $((data + bss)) bytes (profile: 2 MB flash, 1 MB RAM)"
+summary

@@ -8,9 +8,10 @@
 #include <stddef.h>
 #include <stdint.h>
 
-// 8-byte words of a `homnet_model` handle (4 KiB; a compile-time check holds the handle's
-// contents to it on every target).
-#define HOMNET_MODEL_WORDS 512
+// 8-byte words of a `homnet_model` handle (8 KiB: a mobile int8 network's layer table takes
+// about 4.9 KB of it, its plan 2.5 KB; a compile-time check holds the handle's contents to it
+// on every target).
+#define HOMNET_MODEL_WORDS 1024
 
 // Most stages of one cascade.
 #define HOMNET_MAX_STAGES 8
@@ -148,8 +149,9 @@ struct homnet_alignment {
 extern "C" {
 #endif // __cplusplus
 
-// Loads an int8 model (a `homnet-int8` file) from `file_len` bytes at `file` into `model`.
-// Everything is checked (layout, checksum, format, configuration, every tensor, the head's
+// Loads an int8 model (a `homnet-int8` file of any preset: the plain ones or the board's
+// `mobile` network, as `homnet quantize` writes them) from `file_len` bytes at `file` into
+// `model`. Everything is checked (layout, checksum, format, configuration, every tensor, the head's
 // metadata); nothing is copied: `file` must stay valid and unchanged while `model` is used.
 // On failure `model` is left marked unfilled.
 //

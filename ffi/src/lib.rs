@@ -51,7 +51,10 @@ use homnet_core::format::scan::Header;
 use homnet_core::infer::cascade::{self, Stage, StageNet};
 use homnet_core::infer::f32::F32Layers;
 use homnet_core::infer::int8::{Int8Model, LoadError, LoadErrorKind};
+use homnet_core::infer::mobile::MobilePlan;
+use homnet_core::infer::mobile_int8::MobileInt8Model;
 use homnet_core::infer::{Kernels, Plan, Precision};
+use homnet_core::model::config::{parse_net_config_bytes, Arch};
 use homnet_core::model::heads::u8_to_unit;
 
 /// What a call did: `HOMNET_STATUS_OK`, or why not.
@@ -97,9 +100,10 @@ pub enum homnet_status {
     NoEstimate = 15,
 }
 
-/// 8-byte words of a `homnet_model` handle (4 KiB; a compile-time check holds the handle's
-/// contents to it on every target).
-pub const HOMNET_MODEL_WORDS: usize = 512;
+/// 8-byte words of a `homnet_model` handle (8 KiB: a mobile int8 network's layer table takes
+/// about 4.9 KB of it, its plan 2.5 KB; a compile-time check holds the handle's contents to it
+/// on every target).
+pub const HOMNET_MODEL_WORDS: usize = 1024;
 /// Most stages of one cascade.
 pub const HOMNET_MAX_STAGES: usize = 8;
 
@@ -122,7 +126,7 @@ pub struct homnet_estimate {
     pub a_to_b: [f64; 9],
 }
 
-const MAGIC: u64 = 0x686f_6d6e_6574_0001; // "homnet" + version 1
+const MAGIC: u64 = 0x686f_6d6e_6574_0002; // "homnet" + version 2 (the 8 KiB handle)
 
 /// What a handle holds. `magic` first, so an unfilled handle is recognised before anything
 /// else of it is read.
@@ -130,23 +134,50 @@ const MAGIC: u64 = 0x686f_6d6e_6574_0001; // "homnet" + version 1
 struct Loaded {
     magic: u64,
     net: Net,
-    plan: Plan,
+    plan: Planned,
     target_scale: f32,
     rho: f32,
 }
 
-/// The network of a handle: int8 over the file's bytes, or f32 folded into caller memory.
-/// Held inline in the caller's handle (no allocation), so the variants' sizes differ.
+/// The network of a handle: int8 over the file's bytes (a plain preset or the mobile one), or
+/// f32 folded into caller memory. Held inline in the caller's handle (no allocation), so the
+/// variants' sizes differ.
 #[allow(clippy::large_enum_variant)]
 enum Net {
     Int8(Int8Model<'static>),
+    MobileInt8(MobileInt8Model<'static>),
     F32(F32Layers<'static>),
+}
+
+/// The arena layout of a handle's network: the plain presets' plan or the mobile preset's.
+/// Held inline in the handle, as [`Net`].
+#[allow(clippy::large_enum_variant)]
+enum Planned {
+    Plain(Plan),
+    Mobile(MobilePlan),
+}
+
+impl Planned {
+    fn arena_bytes(&self) -> usize {
+        match self {
+            Planned::Plain(p) => p.arena_bytes,
+            Planned::Mobile(p) => p.arena_bytes,
+        }
+    }
+
+    fn precision(&self) -> Precision {
+        match self {
+            Planned::Plain(p) => p.precision,
+            Planned::Mobile(p) => p.precision,
+        }
+    }
 }
 
 impl Loaded {
     fn config(&self) -> &homnet_core::model::NetConfig {
         match &self.net {
             Net::Int8(m) => &m.config,
+            Net::MobileInt8(m) => &m.config,
             Net::F32(m) => &m.config,
         }
     }
@@ -182,7 +213,24 @@ fn positive(h: &Header<'_>, key: &str) -> Result<Option<f32>, Refusal> {
     }
 }
 
+/// Whether an int8 file holds the mobile preset (its configuration read from the header in
+/// place; a file whose configuration cannot be read is left to the plain loader, which names
+/// what is wrong).
+fn is_mobile(file: &[u8]) -> bool {
+    let mut buf = [0u8; 1024];
+    match Header::parse(file)
+        .map(|h| h.meta("config", &mut buf).ok().flatten().map(|t| parse_net_config_bytes(t.as_bytes())))
+    {
+        Ok(Some(Ok(cfg))) => cfg.arch == Arch::Mobile,
+        _ => false,
+    }
+}
+
 fn load(file: &'static [u8]) -> Result<Loaded, Refusal> {
+    if is_mobile(file) {
+        let model = MobileInt8Model::from_bytes(file).map_err(|e| (status_of(&e), e.detail))?;
+        return finish(Net::MobileInt8(model), file, Precision::Int8);
+    }
     let model = Int8Model::from_bytes(file).map_err(|e| (status_of(&e), e.detail))?;
     finish(Net::Int8(model), file, Precision::Int8)
 }
@@ -196,6 +244,7 @@ fn load_f32(file: &'static [u8], storage: &'static mut [f32]) -> Result<Loaded, 
 fn finish(net: Net, file: &'static [u8], precision: Precision) -> Result<Loaded, Refusal> {
     let config = match &net {
         Net::Int8(m) => m.config,
+        Net::MobileInt8(m) => m.config,
         Net::F32(m) => m.config,
     };
     // The loader checked the header; read the head's metadata from it.
@@ -213,7 +262,11 @@ fn finish(net: Net, file: &'static [u8], precision: Precision) -> Result<Loaded,
         return Err((homnet_status::NotRegression, "metadata 'rho' exceeds a quarter of the input side"));
     }
     let target_scale = positive(&h, "target_scale")?.unwrap_or(rho);
-    let plan = Plan::new(&config, precision).map_err(|_| (homnet_status::Config, "the network cannot be planned"))?;
+    let cannot = |_| (homnet_status::Config, "the network cannot be planned");
+    let plan = match &net {
+        Net::MobileInt8(_) => Planned::Mobile(MobilePlan::for_precision(&config, precision).map_err(cannot)?),
+        _ => Planned::Plain(Plan::new(&config, precision).map_err(cannot)?),
+    };
     Ok(Loaded { magic: MAGIC, net, plan, target_scale, rho })
 }
 
@@ -236,8 +289,9 @@ unsafe fn loaded<'h>(m: *const homnet_model) -> Result<&'h Loaded, homnet_status
     Ok(unsafe { &*p })
 }
 
-/// Loads an int8 model (a `homnet-int8` file) from `file_len` bytes at `file` into `model`.
-/// Everything is checked (layout, checksum, format, configuration, every tensor, the head's
+/// Loads an int8 model (a `homnet-int8` file of any preset: the plain ones or the board's
+/// `mobile` network, as `homnet quantize` writes them) from `file_len` bytes at `file` into
+/// `model`. Everything is checked (layout, checksum, format, configuration, every tensor, the head's
 /// metadata); nothing is copied: `file` must stay valid and unchanged while `model` is used.
 /// On failure `model` is left marked unfilled.
 ///
@@ -452,7 +506,7 @@ fn scratch_floats(side: usize) -> usize {
 
 fn arena_bytes_for(l: &Loaded) -> usize {
     // The plan's arena (it aligns its own start), then the f32 scratch, 4-byte aligned.
-    l.plan.arena_bytes + 3 + 4 * scratch_floats(l.config().input)
+    l.plan.arena_bytes() + 3 + 4 * scratch_floats(l.config().input)
 }
 
 /// Bytes of working memory one `homnet_estimate` with this model (or a cascade of stages of
@@ -510,6 +564,7 @@ pub unsafe extern "C" fn homnet_estimate(
     fn stage(l: &Loaded) -> Stage<'_, 'static> {
         let net = match &l.net {
             Net::Int8(m) => StageNet::Int8(m),
+            Net::MobileInt8(m) => StageNet::MobileInt8(m),
             Net::F32(m) => StageNet::F32Layers(m),
         };
         Stage { net, target_scale: l.target_scale, rho: l.rho }
@@ -521,7 +576,7 @@ pub unsafe extern "C" fn homnet_estimate(
             Ok(l) => l,
             Err(s) => return s,
         };
-        if l.config() != first.config() || l.plan.precision != first.plan.precision {
+        if l.config() != first.config() || l.plan.precision() != first.plan.precision() {
             return homnet_status::Stages;
         }
         list[k] = stage(l);
@@ -539,7 +594,7 @@ pub unsafe extern "C" fn homnet_estimate(
     // SAFETY: the caller's promises on a, b (span bytes each) and the arena.
     let (pa, pb) = unsafe { (core::slice::from_raw_parts(a, span), core::slice::from_raw_parts(b, span)) };
     let mem = unsafe { core::slice::from_raw_parts_mut(arena, arena_len) };
-    let (engine, rest) = mem.split_at_mut(first.plan.arena_bytes);
+    let (engine, rest) = mem.split_at_mut(first.plan.arena_bytes());
     let skip = rest.as_ptr().align_offset(4).min(3);
     let floats = scratch_floats(side);
     // SAFETY: 4-byte aligned after `skip`, 4 * floats bytes inside `rest` (arena_bytes_for
@@ -553,7 +608,13 @@ pub unsafe extern "C" fn homnet_estimate(
             ib[y * side + x] = u8_to_unit(pb[y * stride + x]);
         }
     }
-    match cascade::forward(&list[..stage_count], &first.plan, ia, ib, work, engine, Kernels::Fast) {
+    let run = match &first.plan {
+        Planned::Plain(plan) => cascade::forward(&list[..stage_count], plan, ia, ib, work, engine, Kernels::Fast),
+        Planned::Mobile(plan) => {
+            cascade::forward_mobile(&list[..stage_count], plan, ia, ib, work, engine, Kernels::Fast)
+        }
+    };
+    match run {
         Ok((offsets, h)) => {
             // SAFETY: checked non-null; writable by the caller's promise.
             unsafe { *out = homnet_estimate { offsets, a_to_b: h.0 } };

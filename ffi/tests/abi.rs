@@ -1,5 +1,6 @@
 //! The C ABI from Rust: the bundled int8 models (one network and the three-stage cascade) give
-//! the core engine's bits on the firmware's test pairs; loading and estimating allocate
+//! the core engine's bits on the firmware's test pairs, the mobile preset's stages the host
+//! cascade's; loading and estimating allocate
 //! nothing; every bad input is its own status.
 
 use homnet_core::format::safetensors::SafeTensors;
@@ -171,6 +172,65 @@ fn bundled_models_give_the_core_engines_bits_and_allocate_nothing() {
         estimate(&refs, &pad(a), &pad(b), 135, &mut arena[..bytes]).unwrap(),
         estimate(&refs, a, b, 128, &mut arena[..bytes]).unwrap()
     );
+}
+
+/// The mobile preset's int8 stages (the board network's stages 1, 2 and 3) through the C ABI
+/// give homnet-train's host cascade bit for bit (offsets and matrix) on the firmware's pairs;
+/// loading and estimating allocate nothing; mobile and compact stages do not mix.
+#[test]
+fn mobile_int8_stages_give_the_host_cascades_bits_and_allocate_nothing() {
+    let _one = WATCH.lock().unwrap_or_else(|e| e.into_inner());
+    let rel = ["mob3-r32", "mob3-s2c", "mob3-s3"].map(|s| format!("models/mobile-training/{s}-model.int8.safetensors"));
+    let files: Vec<Vec<u8>> = rel.iter().map(|r| repo(r)).collect();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let host = homnet_train::predict::cascade::Cascade::load(&rel.map(|r| root.join(r))).unwrap();
+    let mut handles: Vec<Box<homnet_model>> = Vec::new();
+    for f in &files {
+        let mut h = empty_handle();
+        // SAFETY: valid buffers; the files outlive the handles.
+        let (s, n) = counted(|| unsafe { homnet_model_load(f.as_ptr(), f.len(), &mut *h) });
+        assert_eq!((s, n), (homnet_status::Ok, 0), "loading allocated {n} times");
+        handles.push(h);
+    }
+    let (mut side, mut bytes) = (0, 0);
+    // SAFETY: valid handles and outputs.
+    unsafe {
+        assert_eq!(homnet_input_side(&*handles[0], &mut side), homnet_status::Ok);
+        assert_eq!(homnet_arena_bytes(&*handles[0], &mut bytes), homnet_status::Ok);
+    }
+    assert_eq!(side, 128);
+    let mut arena = vec![0x5Au8; bytes + 1];
+    for (i, (a, b)) in pairs().iter().enumerate() {
+        let ua: Vec<f32> = a.iter().map(|&v| u8_to_unit(v)).collect();
+        let ub: Vec<f32> = b.iter().map(|&v| u8_to_unit(v)).collect();
+        for n in [1, 2, 3] {
+            let refs: Vec<&homnet_model> = handles[..n].iter().map(|h| &**h).collect();
+            let off = i % 2;
+            let (got, allocs) = estimate_counted(&refs, a, b, 128, &mut arena[off..off + bytes]);
+            assert_eq!(allocs, 0, "homnet_estimate allocated {allocs} times");
+            let got = got.unwrap();
+            let passes: Vec<usize> = (0..n).collect();
+            let d = host.predict(&ua, &ub, 1, &passes).unwrap()[0];
+            let h =
+                homnet_train::predict::cascade::predict_homographies(&host.stages, &ua, &ub, 1, &passes).unwrap()[0];
+            assert_eq!(got.offsets.map(f32::to_bits), d.map(f32::to_bits), "pair {i}, {n} mobile stages: offsets");
+            assert_eq!(got.a_to_b.map(f64::to_bits), h.0.map(f64::to_bits), "pair {i}, {n} mobile stages: matrix");
+        }
+    }
+    // A mobile stage after a compact one (or before it) is refused as a cascade of other networks.
+    let compact = stage_files();
+    let (s, hc) = load(&compact[0]);
+    assert_eq!(s, homnet_status::Ok);
+    let mut big = vec![0u8; bytes.max(64 << 20)];
+    let (a, b) = &pairs()[0];
+    assert_eq!(estimate(&[&*hc, &*handles[1]], a, b, 128, &mut big), Err(homnet_status::Stages));
+    assert_eq!(estimate(&[&*handles[0], &*hc], a, b, 128, &mut big), Err(homnet_status::Stages));
+    // A truncated or corrupted mobile file is refused at load with its own status.
+    assert_ne!(load(&files[0][..files[0].len() / 2]).0, homnet_status::Ok);
+    let mut bad = files[0].clone();
+    let last = bad.len() - 1;
+    bad[last] ^= 0x40;
+    assert_eq!(load(&bad).0, homnet_status::Checksum);
 }
 
 /// Loads an f32 weights file into fresh storage (`off` bytes into it: any alignment).

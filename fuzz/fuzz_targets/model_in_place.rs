@@ -1,12 +1,14 @@
 //! The allocation-free readers and the C ABI on arbitrary bytes (as given, and resealed with a
 //! matching checksum): `format::scan` and `Int8Model::from_bytes` agree with the full reader on
 //! every file (both accept it, with the same network, or both refuse it); `homnet_model_load`
-//! returns a status, never panics; a small model that loads also estimates through the ABI.
+//! returns a status, never panics, and loads only what an in-place reader (the plain presets'
+//! or the mobile one's) accepts; a small model that loads also estimates through the ABI.
 #![no_main]
 
 use homnet_core::format::safetensors::SafeTensors;
 use homnet_core::format::scan::Header;
 use homnet_core::infer::int8::Int8Model;
+use homnet_core::infer::mobile_int8::MobileInt8Model;
 use homnet_ffi::{homnet_arena_bytes, homnet_estimate, homnet_model, homnet_model_load, homnet_status, HOMNET_MODEL_WORDS};
 use libfuzzer_sys::fuzz_target;
 
@@ -39,7 +41,9 @@ fn check(data: &[u8]) {
     if s != homnet_status::Ok {
         return;
     }
-    let cfg = b.expect("the ABI loaded what from_bytes refused");
+    let cfg = b
+        .or_else(|| MobileInt8Model::from_bytes(data).ok().map(|m| m.config))
+        .expect("the ABI loaded what both in-place readers refused");
     if cfg.input > 64 || cfg.convs.iter().any(|&c| c > 64) || cfg.fc > 256 {
         return;
     }

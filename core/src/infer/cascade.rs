@@ -6,14 +6,20 @@
 //! the two equal.
 //!
 //! Every stage must have the plan's network and precision. Offsets follow the label
-//! convention of every pair (`d_i = H_ba(c_i) - c_i`), in pixels of the network input.
+//! convention of every pair (`d_i = H_ba(c_i) - c_i`), in pixels of the network input. The
+//! steps between stages are `geometry::refine`'s, the same the host's cascades and the
+//! firmware's take. The plain presets run on a [`Plan`] ([`forward`]), the mobile preset's int8
+//! stages on a [`MobilePlan`] ([`forward_mobile`]).
 
 use super::f32::{self as ef32, F32Layers, F32Model};
 use super::int8::{self as ei8, Int8Model};
+use super::mobile::MobilePlan;
+use super::mobile_int8::{self as mi8, MobileInt8Model};
 use super::{Kernels, Plan, Precision};
 use crate::error::{Error, Result};
-use crate::geometry::{a_to_b_from_offsets, offsets_from_b_to_a, patch_corners, warp::warp_inverse_f32, Homography};
+use crate::geometry::{refine, Homography};
 use crate::model::heads::{pair_input_into, regression_offset};
+use crate::model::NetConfig;
 use std::prelude::v1::*;
 
 /// One stage's network.
@@ -25,6 +31,8 @@ pub enum StageNet<'m, 'a> {
     F32Layers(&'m F32Layers<'a>),
     /// An int8 engine model.
     Int8(&'m Int8Model<'a>),
+    /// A mobile-preset int8 model (`infer::mobile_int8`), run by [`forward_mobile`].
+    MobileInt8(&'m MobileInt8Model<'a>),
 }
 
 /// One regression stage: its network and how its outputs become offsets.
@@ -60,18 +68,19 @@ impl<'m, 'a> Stage<'m, 'a> {
         Ok(Stage { net, target_scale, rho })
     }
 
-    fn config(&self) -> &crate::model::NetConfig {
+    fn config(&self) -> &NetConfig {
         match self.net {
             StageNet::F32(m) => &m.config,
             StageNet::F32Layers(m) => &m.config,
             StageNet::Int8(m) => &m.config,
+            StageNet::MobileInt8(m) => &m.config,
         }
     }
 
     fn precision(&self) -> Precision {
         match self.net {
             StageNet::F32(_) | StageNet::F32Layers(_) => Precision::F32,
-            StageNet::Int8(_) => Precision::Int8,
+            StageNet::Int8(_) | StageNet::MobileInt8(_) => Precision::Int8,
         }
     }
 }
@@ -84,11 +93,20 @@ pub fn scratch_floats(side: usize) -> usize {
 
 /// Checks that every stage runs on `plan`, naming the first one that does not.
 pub fn check_stages(stages: &[Stage], plan: &Plan) -> Result<()> {
+    check_against(stages, plan.precision, &plan.config)
+}
+
+/// Checks that every stage runs on the mobile `plan`, naming the first one that does not.
+pub fn check_mobile_stages(stages: &[Stage], plan: &MobilePlan) -> Result<()> {
+    check_against(stages, plan.precision, &plan.config)
+}
+
+fn check_against(stages: &[Stage], precision: Precision, config: &NetConfig) -> Result<()> {
     if stages.is_empty() {
         return Err(Error::Empty { op: "cascade", what: "the list of stages" });
     }
     for (k, s) in stages.iter().enumerate() {
-        if s.precision() != plan.precision || *s.config() != plan.config {
+        if s.precision() != precision || s.config() != config {
             return Err(Error::InvalidArgument {
                 op: "cascade",
                 detail: format!(
@@ -96,8 +114,8 @@ pub fn check_stages(stages: &[Stage], plan: &Plan) -> Result<()> {
                     k + 1,
                     s.precision(),
                     s.config(),
-                    plan.precision,
-                    plan.config
+                    precision,
+                    config
                 ),
             });
         }
@@ -119,7 +137,51 @@ pub fn forward(
     kernels: Kernels,
 ) -> Result<([f32; 8], Homography)> {
     check_stages(stages, plan)?;
-    let side = plan.config.input;
+    run(stages, plan.config.input, a, b, scratch, &mut |s, input, out| match s.net {
+        StageNet::F32(m) => ef32::forward(m, plan, input, arena, out, None, kernels),
+        StageNet::F32Layers(m) => ef32::forward_layers(m, plan, input, arena, out, kernels),
+        StageNet::Int8(m) => ei8::forward(m, plan, input, arena, out, kernels),
+        StageNet::MobileInt8(_) => Err(Error::InvalidArgument {
+            op: "cascade",
+            detail: "a mobile stage runs on a mobile plan (cascade::forward_mobile)".into(),
+        }),
+    })
+}
+
+/// [`forward`] for stages of the mobile preset in int8 ([`StageNet::MobileInt8`]) on their
+/// [`MobilePlan`]: the same steps between stages, the same arguments.
+pub fn forward_mobile(
+    stages: &[Stage],
+    plan: &MobilePlan,
+    a: &[f32],
+    b: &[f32],
+    scratch: &mut [f32],
+    arena: &mut [u8],
+    kernels: Kernels,
+) -> Result<([f32; 8], Homography)> {
+    check_mobile_stages(stages, plan)?;
+    run(stages, plan.config.input, a, b, scratch, &mut |s, input, out| match s.net {
+        StageNet::MobileInt8(m) => mi8::forward(m, plan, input, arena, out, kernels),
+        _ => Err(Error::InvalidArgument {
+            op: "cascade",
+            detail: "a stage of a plain preset runs on its own plan (cascade::forward)".into(),
+        }),
+    })
+}
+
+/// The network of one stage: its normalised input \[2\]\[side\]\[side\] to its head's 8 outputs.
+type RunStage<'f> = dyn FnMut(&Stage, &[f32], &mut [f32]) -> Result<()> + 'f;
+
+/// The stages in order on one pair (checked against the plan by the caller), the steps between
+/// them `geometry::refine`'s.
+fn run(
+    stages: &[Stage],
+    side: usize,
+    a: &[f32],
+    b: &[f32],
+    scratch: &mut [f32],
+    net: &mut RunStage<'_>,
+) -> Result<([f32; 8], Homography)> {
     let pp = side * side;
     if a.len() != pp || b.len() != pp || scratch.len() < scratch_floats(side) {
         return Err(Error::Shape {
@@ -128,40 +190,21 @@ pub fn forward(
             got: format!("{}, {} and {}", a.len(), b.len(), scratch.len()),
         });
     }
-    let (warped, rest) = scratch.split_at_mut(pp);
+    let (stage_a, rest) = scratch.split_at_mut(pp);
     let (input, rest) = rest.split_at_mut(2 * pp);
     let out = &mut rest[..8];
-    let corners = patch_corners(0.0, 0.0, side as f64);
     let mut estimate: Option<Homography> = None;
     let mut offsets = [0.0f32; 8];
     for s in stages {
-        let src: &[f32] = match &estimate {
-            None => a,
-            Some(h) => {
-                warp_inverse_f32(a, side, side, &h.inverse()?, warped, side, side)?;
-                warped
-            }
-        };
-        pair_input_into(src, b, input);
-        match s.net {
-            StageNet::F32(m) => ef32::forward(m, plan, input, arena, out, None, kernels)?,
-            StageNet::F32Layers(m) => ef32::forward_layers(m, plan, input, arena, out, kernels)?,
-            StageNet::Int8(m) => ei8::forward(m, plan, input, arena, out, kernels)?,
-        }
-        let d: [f64; 8] =
-            core::array::from_fn(|k| regression_offset(out[k], s.target_scale).clamp(-s.rho, s.rho) as f64);
-        let step = a_to_b_from_offsets(&corners, &d)?;
-        estimate = Some(match estimate {
-            None => step,
-            Some(prev) => step.then_after(&prev).normalized_h33()?,
-        });
-        offsets = d.map(|v| v as f32);
+        refine::stage_a(a, side, estimate.as_ref(), stage_a)?;
+        pair_input_into(stage_a, b, input);
+        net(s, input, out)?;
+        offsets = core::array::from_fn(|k| regression_offset(out[k], s.target_scale).clamp(-s.rho, s.rho));
+        estimate = Some(refine::refined(estimate.as_ref(), &offsets, side)?);
     }
-    let h = estimate.expect("at least one stage ran");
+    let h = estimate.ok_or(Error::Empty { op: "cascade", what: "the list of stages" })?;
     if stages.len() > 1 {
-        let rho = stages[0].rho as f64;
-        let d = offsets_from_b_to_a(&h.inverse()?, &corners)?;
-        offsets = d.map(|v| if v.is_finite() { v.clamp(-rho, rho) as f32 } else { 0.0 });
+        offsets = refine::estimate_offsets(&h, side, stages[0].rho as f64)?;
     }
     Ok((offsets, h))
 }
