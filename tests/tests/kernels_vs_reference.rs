@@ -530,10 +530,11 @@ fn smlad_pointwise_kernel_equals_the_int8_reference() {
 
 /// The SMLABB/SMLATT depthwise kernel (`depthwise_int8::row_sums`, its instructions emulated in
 /// plain Rust here) against the plain 3x3 depthwise sum with padding 1, stride 1 and 2, odd and
-/// even sides, every output row (the borders' skipped taps); the outputs start poisoned.
+/// even sides, every output row (the borders' skipped taps), its taps in the grouped layout;
+/// the outputs start poisoned.
 #[test]
 fn smlad_depthwise_kernel_equals_the_int8_reference() {
-    use homnet_core::kernels::nhwc::depthwise_int8::row_sums;
+    use homnet_core::kernels::nhwc::depthwise_int8::{grouped_index, row_sums};
     let mut rng = Rng::new(13);
     for &(si, c, stride) in &[(1usize, 4usize, 1usize), (5, 8, 1), (6, 4, 2), (7, 12, 2), (16, 32, 1), (8, 256, 2)] {
         let so = si.div_ceil(stride);
@@ -541,9 +542,16 @@ fn smlad_depthwise_kernel_equals_the_int8_reference() {
         let x: Vec<i8> = (0..si * si * c).map(|_| byte(&mut rng)).collect();
         let taps: Vec<i8> = (0..9 * c).map(|_| byte(&mut rng)).collect();
         let bias: Vec<i32> = (0..c).map(|_| rng.below(20001) as i32 - 10000).collect();
+        // The kernel's layout: 4 channels' 9 taps together.
+        let mut grouped = vec![0i8; 9 * c];
+        for ch in 0..c {
+            for k in 0..9 {
+                grouped[grouped_index(k, ch)] = taps[k * c + ch];
+            }
+        }
         for oy in 0..so {
             let mut got = vec![i32::MIN; so * c];
-            row_sums(&x, si, c, stride, &taps, &bias, oy, so, &mut got);
+            row_sums(&x, si, c, stride, &grouped, &bias, oy, so, &mut got);
             for ox in 0..so {
                 for ch in 0..c {
                     let mut want = bias[ch];

@@ -24,6 +24,7 @@ use super::plan::{Precision, Region, ALIGN};
 use super::Kernels;
 use crate::error::{Error, Result};
 use crate::format::safetensors::{Dtype, SafeTensors, Words};
+use crate::kernels::nhwc::depthwise_int8;
 use crate::kernels::nhwc::dots_int8::{dots, dots_reference, requantize, requantize_pixels};
 use crate::kernels::nhwc::padded;
 use crate::kernels::nhwc::requant::{quantize_pair_interleaved, Requant};
@@ -273,9 +274,12 @@ pub fn forward_traced(
                 let y = bytes_of(base, rd, nd);
                 let c = s.cin;
                 tables.load(dw);
+                // The SMLABB kernel reads the taps group by group, every other loop tap by tap.
+                let grouped = !matches!(kernels, Kernels::Reference) && dsp_depthwise(c);
                 for ch in 0..c {
                     for k in 0..9 {
-                        taps[k * c + ch] = dw.weights[ch * dw.k_pad + k];
+                        let at = if grouped { depthwise_int8::grouped_index(k, ch) } else { k * c + ch };
+                        taps[at] = dw.weights[ch * dw.k_pad + k];
                     }
                 }
                 let w = Depthwise { taps: &taps[..9 * c], bias: &tables.bias[..c], rq: &tables.rq[..c] };
@@ -377,7 +381,15 @@ fn pointwise(kernels: Kernels, w: &[i8], g: &RowShape, x: &[i8], pad: &mut [i8],
     }
 }
 
-/// A depthwise layer as the pass runs it: taps \[9\]\[c\], bias and requantisation per channel.
+/// Whether the fast pass runs a depthwise layer of `c` channels on the SMLABB / SMLATT kernel
+/// (`kernels::nhwc::depthwise_int8`, taps grouped by 4 channels): on Arm cores with the DSP
+/// extension, for the channel counts it takes.
+fn dsp_depthwise(c: usize) -> bool {
+    cfg!(all(target_arch = "arm", feature = "arm-dsp")) && c.is_multiple_of(4) && c <= 256
+}
+
+/// A depthwise layer as the pass runs it: taps \[9\]\[c\] (grouped \[c / 4\]\[9\]\[4\] where
+/// [`dsp_depthwise`] holds), bias and requantisation per channel.
 struct Depthwise<'w> {
     taps: &'w [i8],
     bias: &'w [i32],
@@ -401,11 +413,10 @@ fn depthwise_rows(
 ) {
     let zero = [0i32; 256];
     let row = &mut acc[..so * c];
-    #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
-    if c.is_multiple_of(4) && c <= zero.len() {
+    if dsp_depthwise(c) {
         // The SMLABB/SMLATT kernel: 4 channels' sums in registers across the taps.
         for oy in 0..so {
-            crate::kernels::nhwc::depthwise_int8::row_sums(x, si, c, stride, l.taps, l.bias, oy, so, row);
+            depthwise_int8::row_sums(x, si, c, stride, l.taps, l.bias, oy, so, row);
             requantize_pixels(row, c, &zero[..c], l.rq, true, &mut y[oy * so * c..(oy + 1) * so * c]);
         }
         return;

@@ -8,11 +8,23 @@
 //! multiply-add for the portable row-at-a-time loop (which keeps the sums in memory). The taps
 //! outside the image (padding 1) are skipped, not multiplied by zero.
 //!
+//! The taps are laid out group by group (\[c / 4\]\[9\]\[4\], [`grouped_index`]): a group's 9
+//! weight words are one pointer's constant offsets, and the input's taps three row pointers'
+//! offsets 0, c and 2c, so that a group's addresses fit the core's registers (with the taps
+//! \[9\]\[c\] the compiler kept 18 pointers, most of them on the stack).
+//!
 //! Integer sums are exact in any order: the bits of the plain depthwise loop
 //! (tests/tests/kernels_vs_reference.rs on the host, where the instructions are emulated in
 //! plain Rust, [`super::dsp`]; the Cortex-M7 profile's bit-for-bit run on the board).
 
 use super::dsp::{even, odd, smlabb, smlatt};
+
+/// Where tap `k` (ky * 3 + kx) of channel `ch` lies in the grouped layout \[c / 4\]\[9\]\[4\]
+/// that [`row_sums`] reads (`c` a multiple of 4).
+#[inline]
+pub fn grouped_index(k: usize, ch: usize) -> usize {
+    (ch / 4) * 36 + k * 4 + ch % 4
+}
 
 /// The taps `k` of a 3x3 window at `start * stride - 1 + k` that fall inside `0..side`.
 fn inside(start: usize, stride: usize, side: usize) -> core::ops::Range<usize> {
@@ -22,50 +34,88 @@ fn inside(start: usize, stride: usize, side: usize) -> core::ops::Range<usize> {
     lo..hi.max(lo)
 }
 
-/// One output pixel's sums, 4 channels at a time, over `nky` x `nkx` taps: `p` is the input at
-/// the first tap's pixel, channel 0, rows `si * c` bytes apart; `t` the first tap's weights,
-/// tap rows `3 * c` apart. With `nky = nkx = 3` (every pixel off the border) the tap loops
-/// unroll, each tap a load of 4 inputs and of 4 weights, 4 `SXTB16`s and 4 multiply-accumulates.
+/// One tap's 4 products into the 4 sums: `xw` 4 input channels, `tw` their 4 weights.
+#[inline(always)]
+fn tap4(xw: u32, tw: u32, a: &mut [i32; 4]) {
+    let (xe, te) = (even(xw), even(tw));
+    a[0] = smlabb(xe, te, a[0]);
+    a[2] = smlatt(xe, te, a[2]);
+    let (xo, to) = (odd(xw), odd(tw));
+    a[1] = smlabb(xo, to, a[1]);
+    a[3] = smlatt(xo, to, a[3]);
+}
+
+/// An output pixel off the border: all 9 taps. `p` is the input at the window's top-left
+/// pixel, channel 0, rows `rs` bytes apart; `t` the grouped taps; `out` receives the `c` sums,
+/// each starting at its channel's `bias`.
 ///
 /// # Safety
-/// Every tap's 4-byte reads, for every group of 4 of the `c` channels, lie inside the input and
-/// the taps; `bias` and `out` hold `c` values.
+/// The window's 3 x 3 pixels of `c` channels lie inside the input; `t` holds 9 `c` bytes.
+#[inline(always)]
+unsafe fn pixel9(p: *const i8, t: *const i8, c: usize, rs: usize, bias: &[i32], out: &mut [i32]) {
+    // SAFETY (every read): the caller's promise; group g reads channels 4 g .. 4 g + 3 < c of
+    // the window's pixels and its own 36 tap bytes.
+    let (mut r0, mut r1, mut r2) = (p, unsafe { p.add(rs) }, unsafe { p.add(2 * rs) });
+    let mut w = t as *const u32;
+    let rd = |q: *const i8| unsafe { (q as *const u32).read_unaligned() };
+    for (o, b) in out[..c].chunks_exact_mut(4).zip(bias[..c].chunks_exact(4)) {
+        let mut a = [b[0], b[1], b[2], b[3]];
+        let wt = |k: usize| unsafe { w.add(k).read_unaligned() };
+        tap4(rd(r0), wt(0), &mut a);
+        tap4(rd(r0.wrapping_add(c)), wt(1), &mut a);
+        tap4(rd(r0.wrapping_add(2 * c)), wt(2), &mut a);
+        tap4(rd(r1), wt(3), &mut a);
+        tap4(rd(r1.wrapping_add(c)), wt(4), &mut a);
+        tap4(rd(r1.wrapping_add(2 * c)), wt(5), &mut a);
+        tap4(rd(r2), wt(6), &mut a);
+        tap4(rd(r2.wrapping_add(c)), wt(7), &mut a);
+        tap4(rd(r2.wrapping_add(2 * c)), wt(8), &mut a);
+        o.copy_from_slice(&a);
+        (r0, r1, r2, w) = (r0.wrapping_add(4), r1.wrapping_add(4), r2.wrapping_add(4), w.wrapping_add(9));
+    }
+}
+
+/// A border pixel: the `nky` x `nkx` taps inside the image, the first of them tap `k0`. `p` is
+/// the input at that tap's pixel, rows `rs` bytes apart; `t` the grouped taps; `bias` and
+/// `out` as for [`pixel9`].
+///
+/// # Safety
+/// As [`pixel9`], for the taps inside the image.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn pixel(
+unsafe fn pixel_border(
     p: *const i8,
     t: *const i8,
     c: usize,
-    si: usize,
+    rs: usize,
+    k0: usize,
     nky: usize,
     nkx: usize,
     bias: &[i32],
     out: &mut [i32],
 ) {
-    let (x_skip, t_skip) = ((si - nkx) * c, (3 - nkx) * c);
-    for ((g, o), b) in out[..c].chunks_exact_mut(4).enumerate().zip(bias[..c].chunks_exact(4)) {
-        // SAFETY (every read): the caller's promise; 4 g + 3 < c.
-        let (mut pp, mut tt) = unsafe { (p.add(4 * g), t.add(4 * g)) };
-        let (mut a0, mut a1, mut a2, mut a3) = (b[0], b[1], b[2], b[3]);
-        for _ in 0..nky {
-            for _ in 0..nkx {
-                let (xw, tw) = unsafe { ((pp as *const u32).read_unaligned(), (tt as *const u32).read_unaligned()) };
-                let (xe, xo, te, to) = (even(xw), odd(xw), even(tw), odd(tw));
-                a0 = smlabb(xe, te, a0);
-                a2 = smlatt(xe, te, a2);
-                a1 = smlabb(xo, to, a1);
-                a3 = smlatt(xo, to, a3);
-                (pp, tt) = (pp.wrapping_add(c), tt.wrapping_add(c));
+    for (g, (o, b)) in out[..c].chunks_exact_mut(4).zip(bias[..c].chunks_exact(4)).enumerate() {
+        let mut a = [b[0], b[1], b[2], b[3]];
+        for i in 0..nky {
+            for j in 0..nkx {
+                // SAFETY: the caller's promise: pixel (i, j) of the window inside the image,
+                // tap k0 + 3 i + j < 9, channels 4 g .. 4 g + 3 < c.
+                let (xw, tw) = unsafe {
+                    (
+                        (p.add(i * rs + j * c + 4 * g) as *const u32).read_unaligned(),
+                        (t.add(36 * g + 4 * (k0 + 3 * i + j)) as *const u32).read_unaligned(),
+                    )
+                };
+                tap4(xw, tw, &mut a);
             }
-            (pp, tt) = (pp.wrapping_add(x_skip), tt.wrapping_add(t_skip));
         }
-        o.copy_from_slice(&[a0, a1, a2, a3]);
+        o.copy_from_slice(&a);
     }
 }
 
 /// Output row `oy` of a 3x3 depthwise convolution with padding 1: `x` \[si\]\[si\]\[c\] int8,
-/// `taps` \[9\]\[c\] (tap ky * 3 + kx, then channel), `row` \[so\]\[c\] receives each channel's
-/// bias plus its products over the taps inside the image.
+/// `taps` the grouped layout \[c / 4\]\[9\]\[4\] ([`grouped_index`]), `row` \[so\]\[c\] receives
+/// each channel's bias plus its products over the taps inside the image.
 ///
 /// # Panics
 /// If `c` is not a multiple of 4, `stride` is 0, or a slice is too short for the shapes.
@@ -85,20 +135,21 @@ pub fn row_sums(
     assert!(bias.len() >= c && row.len() >= so * c && (so == 0 || (so - 1) * stride < si));
     let rows = inside(oy, stride, si);
     let iy = oy * stride + rows.start - 1;
+    let rs = si * c;
     for (ox, out) in row[..so * c].chunks_exact_mut(c).enumerate() {
         let cols = inside(ox, stride, si);
         let ix = ox * stride + cols.start - 1;
         let (nky, nkx) = (rows.len(), cols.len());
         let xp = x[(iy * si + ix) * c..].as_ptr();
-        let tp = taps[(rows.start * 3 + cols.start) * c..].as_ptr();
         // SAFETY: the taps read are those inside the image (`inside`): input pixels (iy + i,
-        // ix + j) for i < nky, j < nkx, all < si; tap rows.start + i, cols.start + j < 3; and
-        // 4-byte groups of channels below c. Slices' lengths asserted above.
+        // ix + j) for i < nky, j < nkx, all < si; tap rows.start + i, cols.start + j < 3 of
+        // each group's 36 bytes; and 4-byte groups of channels below c. Slices' lengths
+        // asserted above.
         unsafe {
             if nky == 3 && nkx == 3 {
-                pixel(xp, tp, c, si, 3, 3, bias, out);
+                pixel9(xp, taps.as_ptr(), c, rs, bias, out);
             } else {
-                pixel(xp, tp, c, si, nky, nkx, bias, out);
+                pixel_border(xp, taps.as_ptr(), c, rs, rows.start * 3 + cols.start, nky, nkx, bias, out);
             }
         }
     }

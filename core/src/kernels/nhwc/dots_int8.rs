@@ -162,21 +162,33 @@ pub fn requantize_pixels(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant
 pub fn requantize_relu_narrow(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant], out: &mut [i8]) {
     assert!(c > 0 && acc.len().is_multiple_of(c) && out.len() >= acc.len() && bias.len() >= c && requant.len() >= c);
     let out = &mut out[..acc.len()];
+    let pixels = acc.len() / c;
     for (j, (&b, rq)) in bias[..c].iter().zip(&requant[..c]).enumerate() {
         let m = rq.multiplier as u32 as u64;
-        let values = out[j..].iter_mut().step_by(c).zip(acc[j..].iter().step_by(c));
+        // Channel j of every pixel, `c` values apart: walked by two pointers (the iterators'
+        // strides kept two counters and spilled four values on the Cortex-M7).
+        let (mut pa, mut po) = (acc[j..].as_ptr(), out[j..].as_mut_ptr());
         if rq.shift >= 33 {
             let s = rq.shift - 32;
             let round = 1u32 << (s - 1);
-            for (o, &a) in values {
-                let h = ((a.saturating_add(b).max(0) as u32 as u64 * m) >> 32) as u32;
-                *o = ((h + round) >> s).min(127) as i8;
+            for _ in 0..pixels {
+                // SAFETY: pixel p's channel j < c is at p c + j < pixels c = acc.len() <=
+                // out.len(); the pointers move on by c after each read and write.
+                unsafe {
+                    let h = (((*pa).saturating_add(b).max(0) as u32 as u64 * m) >> 32) as u32;
+                    *po = ((h + round) >> s).min(127) as i8;
+                    (pa, po) = (pa.wrapping_add(c), po.wrapping_add(c));
+                }
             }
         } else {
             let round = 1u64 << (rq.shift - 1);
-            for (o, &a) in values {
-                let p = a.saturating_add(b).max(0) as u32 as u64 * m;
-                *o = ((p + round) >> rq.shift).min(127) as i8;
+            for _ in 0..pixels {
+                // SAFETY: as above.
+                unsafe {
+                    let p = (*pa).saturating_add(b).max(0) as u32 as u64 * m;
+                    *po = ((p + round) >> rq.shift).min(127) as i8;
+                    (pa, po) = (pa.wrapping_add(c), po.wrapping_add(c));
+                }
             }
         }
     }
