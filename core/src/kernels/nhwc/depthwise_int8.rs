@@ -1,6 +1,6 @@
 //! The int8 3x3 depthwise sums for cores with 16-bit multiply-accumulates (Arm `SMLABB` /
 //! `SMLATT`, the Cortex-M4/M7 DSP extension): four channels of one output pixel at a time, their
-//! sums in registers across the 9 taps.
+//! sums in registers across the 9 taps; a row's inner windows group by group ([`row_sums`]).
 //!
 //! Per tap, one word of 4 input channels and one of the tap's 4 weights, each split by `SXTB16`
 //! into channels (0, 2) and (1, 3) as halfwords, then one multiply-accumulate per channel: 10
@@ -10,14 +10,15 @@
 //!
 //! The taps are laid out group by group (\[c / 4\]\[9\]\[4\], [`grouped_index`]): a group's 9
 //! weight words are one pointer's constant offsets, and the input's taps three row pointers'
-//! offsets 0, c and 2c, so that a group's addresses fit the core's registers (with the taps
-//! \[9\]\[c\] the compiler kept 18 pointers, most of them on the stack).
+//! offsets 0, c and 2c ([`super::dsp::load3`]), so that a group's addresses fit the core's
+//! registers (with the taps \[9\]\[c\] the compiler kept 18 pointers, most of them on the
+//! stack).
 //!
 //! Integer sums are exact in any order: the bits of the plain depthwise loop
 //! (tests/tests/kernels_vs_reference.rs on the host, where the instructions are emulated in
 //! plain Rust, [`super::dsp`]; the Cortex-M7 profile's bit-for-bit run on the board).
 
-use super::dsp::{even, odd, smlabb, smlatt};
+use super::dsp::{even, load3, odd, smlabb, smlatt};
 
 /// Where tap `k` (ky * 3 + kx) of channel `ch` lies in the grouped layout \[c / 4\]\[9\]\[4\]
 /// that [`row_sums`] reads (`c` a multiple of 4).
@@ -45,42 +46,46 @@ fn tap4(xw: u32, tw: u32, a: &mut [i32; 4]) {
     a[3] = smlatt(xo, to, a[3]);
 }
 
-/// An output pixel off the border: all 9 taps. `p` is the input at the window's top-left
-/// pixel, channel 0, rows `rs` bytes apart; `t` the grouped taps; `out` receives the `c` sums,
-/// each starting at its channel's `bias`.
+/// A run of `n` output pixels off the border, one group of 4 channels at a time across the run
+/// (the group's weights, bias and the run's row pointers set up once per group, not per pixel):
+/// `p` is the input at the first window's top-left pixel, channel 0, rows `rs` bytes apart,
+/// windows `sc` bytes apart (stride x c); `t` the grouped taps; `out` receives the run's `n` x
+/// `c` sums, each starting at its channel's `bias`.
 ///
 /// # Safety
-/// The window's 3 x 3 pixels of `c` channels lie inside the input; `t` holds 9 `c` bytes.
+/// Every window's 3 x 3 pixels of `c` channels lie inside the input; `t` holds 9 `c` bytes.
 #[inline(always)]
-unsafe fn pixel9(p: *const i8, t: *const i8, c: usize, rs: usize, bias: &[i32], out: &mut [i32]) {
-    // SAFETY (every read): the caller's promise; group g reads channels 4 g .. 4 g + 3 < c of
-    // the window's pixels and its own 36 tap bytes.
-    let (mut r0, mut r1, mut r2) = (p, unsafe { p.add(rs) }, unsafe { p.add(2 * rs) });
-    let mut w = t as *const u32;
-    let rd = |q: *const i8| unsafe { (q as *const u32).read_unaligned() };
-    for (o, b) in out[..c].chunks_exact_mut(4).zip(bias[..c].chunks_exact(4)) {
-        let mut a = [b[0], b[1], b[2], b[3]];
+#[allow(clippy::too_many_arguments)]
+unsafe fn run9(p: *const i8, t: *const i8, c: usize, rs: usize, sc: usize, n: usize, bias: &[i32], out: &mut [i32]) {
+    assert!(out.len() >= n * c && bias.len() >= c);
+    for g in 0..c / 4 {
+        // SAFETY (every read and write): the caller's promise; group g reads channels 4 g ..
+        // 4 g + 3 < c of each window's pixels and its own 36 tap bytes, and writes the run's
+        // sums of those channels, inside `out` (asserted).
+        let (mut r0, w, mut o) = unsafe { (p.add(4 * g), (t as *const u32).add(9 * g), out.as_mut_ptr().add(4 * g)) };
+        let b = [bias[4 * g], bias[4 * g + 1], bias[4 * g + 2], bias[4 * g + 3]];
         let wt = |k: usize| unsafe { w.add(k).read_unaligned() };
-        tap4(rd(r0), wt(0), &mut a);
-        tap4(rd(r0.wrapping_add(c)), wt(1), &mut a);
-        tap4(rd(r0.wrapping_add(2 * c)), wt(2), &mut a);
-        tap4(rd(r1), wt(3), &mut a);
-        tap4(rd(r1.wrapping_add(c)), wt(4), &mut a);
-        tap4(rd(r1.wrapping_add(2 * c)), wt(5), &mut a);
-        tap4(rd(r2), wt(6), &mut a);
-        tap4(rd(r2.wrapping_add(c)), wt(7), &mut a);
-        tap4(rd(r2.wrapping_add(2 * c)), wt(8), &mut a);
-        o.copy_from_slice(&a);
-        (r0, r1, r2, w) = (r0.wrapping_add(4), r1.wrapping_add(4), r2.wrapping_add(4), w.wrapping_add(9));
+        for _ in 0..n {
+            let mut a = b;
+            for (ky, r) in [r0, r0.wrapping_add(rs), r0.wrapping_add(2 * rs)].into_iter().enumerate() {
+                // SAFETY: the window's row ky, inside the input (the caller's promise).
+                let (x0, x1, x2) = unsafe { load3(r, c) };
+                tap4(x0, wt(3 * ky), &mut a);
+                tap4(x1, wt(3 * ky + 1), &mut a);
+                tap4(x2, wt(3 * ky + 2), &mut a);
+            }
+            unsafe { (o as *mut [i32; 4]).write_unaligned(a) };
+            (r0, o) = (r0.wrapping_add(sc), o.wrapping_add(c));
+        }
     }
 }
 
 /// A border pixel: the `nky` x `nkx` taps inside the image, the first of them tap `k0`. `p` is
 /// the input at that tap's pixel, rows `rs` bytes apart; `t` the grouped taps; `bias` and
-/// `out` as for [`pixel9`].
+/// `out` as for [`run9`].
 ///
 /// # Safety
-/// As [`pixel9`], for the taps inside the image.
+/// As [`run9`], for the taps inside the image.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn pixel_border(
@@ -136,7 +141,17 @@ pub fn row_sums(
     let rows = inside(oy, stride, si);
     let iy = oy * stride + rows.start - 1;
     let rs = si * c;
+    // The columns whose window lies inside the image: 1 ..= (si - 2) / stride (none when si < 3).
+    let (lo, hi) = if rows.len() == 3 && si >= 3 { (1, ((si - 2) / stride + 1).min(so)) } else { (0, 0) };
+    if lo < hi {
+        let xp = x[(iy * si + lo * stride - 1) * c..].as_ptr();
+        // SAFETY: windows lo..hi of row oy are inside the image (above), the taps 9 c bytes.
+        unsafe { run9(xp, taps.as_ptr(), c, rs, stride * c, hi - lo, bias, &mut row[lo * c..hi * c]) };
+    }
     for (ox, out) in row[..so * c].chunks_exact_mut(c).enumerate() {
+        if (lo..hi).contains(&ox) {
+            continue;
+        }
         let cols = inside(ox, stride, si);
         let ix = ox * stride + cols.start - 1;
         let (nky, nkx) = (rows.len(), cols.len());
@@ -145,12 +160,6 @@ pub fn row_sums(
         // ix + j) for i < nky, j < nkx, all < si; tap rows.start + i, cols.start + j < 3 of
         // each group's 36 bytes; and 4-byte groups of channels below c. Slices' lengths
         // asserted above.
-        unsafe {
-            if nky == 3 && nkx == 3 {
-                pixel9(xp, taps.as_ptr(), c, rs, bias, out);
-            } else {
-                pixel_border(xp, taps.as_ptr(), c, rs, rows.start * 3 + cols.start, nky, nkx, bias, out);
-            }
-        }
+        unsafe { pixel_border(xp, taps.as_ptr(), c, rs, rows.start * 3 + cols.start, nky, nkx, bias, out) };
     }
 }

@@ -1,5 +1,5 @@
 //! The Arm DSP-extension instructions the int8 kernels for Cortex-M4/M7-class cores use
-//! (`SXTB16`, `SMLAD`, `SMLABB`, `SMLATT`), as inline assembly where the `arm-dsp` feature says
+//! (`SXTB16`, `SMLAD`, `SMLABB`, `SMLATT`, and a row of three `LDR`s), as inline assembly where the `arm-dsp` feature says
 //! the core has them, else as plain Rust with the same results, so that the kernels built on
 //! them ([`super::quads_int8`], [`super::depthwise_int8`]) run, and are tested, on any host.
 
@@ -61,6 +61,24 @@ mod ops {
         };
         r
     }
+
+    /// The words at `p`, `p + c` and `p + 2 c` (three `LDR`s off one base and one offset
+    /// register, so the compiler keeps one pointer per row of taps instead of one per tap).
+    ///
+    /// # Safety
+    /// The three 4-byte reads are inside one allocation; `p + c` and `p + 2 c` are 4-byte
+    /// aligned or the core allows unaligned `LDR` (the Cortex-M4/M7 do).
+    #[inline(always)]
+    pub unsafe fn load3(p: *const i8, c: usize) -> (u32, u32, u32) {
+        let (a, b, d): (u32, u32, u32);
+        // SAFETY: the caller's promise.
+        unsafe {
+            asm!("ldr {a}, [{p}]", "ldr {b}, [{p}, {c}]", "ldr {d}, [{p}, {c}, lsl #1]",
+                 a = out(reg) a, b = out(reg) b, d = out(reg) d, p = in(reg) p, c = in(reg) c,
+                 options(pure, readonly, nostack, preserves_flags))
+        };
+        (a, b, d)
+    }
 }
 
 /// The same instructions in plain Rust.
@@ -104,6 +122,22 @@ mod ops {
     pub fn smlatt(a: u32, b: u32, acc: i32) -> i32 {
         acc.wrapping_add(halves(a).1 * halves(b).1)
     }
+
+    /// The words at `p`, `p + c` and `p + 2 c`, read unaligned.
+    ///
+    /// # Safety
+    /// The three 4-byte reads are inside one allocation.
+    #[inline(always)]
+    pub unsafe fn load3(p: *const i8, c: usize) -> (u32, u32, u32) {
+        // SAFETY: the caller's promise.
+        unsafe {
+            (
+                (p as *const u32).read_unaligned(),
+                (p.add(c) as *const u32).read_unaligned(),
+                (p.add(2 * c) as *const u32).read_unaligned(),
+            )
+        }
+    }
 }
 
-pub use ops::{even, odd, smlabb, smlad, smlatt};
+pub use ops::{even, load3, odd, smlabb, smlad, smlatt};
