@@ -474,6 +474,11 @@ pub(super) fn check_call(
 /// The stem's im2col rows for output row `oy`: per output pixel its 3x3 window of `l.cin`
 /// channels in (ky, kx, cin) order, `kp` columns a pixel, zero outside the image and in the
 /// padding columns.
+///
+/// A window row's taps inside the image are one contiguous run of the input (NHWC), copied at
+/// once; a whole row of the stem's two channels is a copy of 6 values, which the compiler
+/// inlines (a copy per tap called `memcpy` 9 times a pixel: about 600 instructions a pixel on
+/// the Cortex-M7).
 pub(super) fn stem_columns<T: Copy + Default>(
     src: &[T],
     si: usize,
@@ -483,20 +488,28 @@ pub(super) fn stem_columns<T: Copy + Default>(
     c: &mut [T],
 ) {
     c.fill(T::default());
+    let cin = l.cin;
     for ox in 0..l.side_out {
+        // The window's columns ox * stride - 1 + kx, kx in lo..hi, inside 0..si.
+        let x0 = ox * l.stride;
+        let lo = usize::from(x0 == 0);
+        let hi = (si + 1).saturating_sub(x0).min(3);
+        if lo >= hi {
+            continue;
+        }
+        let n = (hi - lo) * cin;
         for ky in 0..3 {
             let iy = (oy * l.stride + ky) as isize - 1;
             if iy < 0 || iy >= si as isize {
                 continue;
             }
-            for kx in 0..3 {
-                let ix = (ox * l.stride + kx) as isize - 1;
-                if ix < 0 || ix >= si as isize {
-                    continue;
-                }
-                let from = (iy as usize * si + ix as usize) * l.cin;
-                let to = ox * kp + (ky * 3 + kx) * l.cin;
-                c[to..to + l.cin].copy_from_slice(&src[from..from + l.cin]);
+            let from = (iy as usize * si + x0 + lo - 1) * cin;
+            let to = ox * kp + (ky * 3 + lo) * cin;
+            let (s, d) = (&src[from..from + n], &mut c[to..to + n]);
+            if n == 6 {
+                d[..6].copy_from_slice(&s[..6]);
+            } else {
+                d.copy_from_slice(s);
             }
         }
     }

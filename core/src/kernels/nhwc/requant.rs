@@ -98,10 +98,11 @@ pub fn quantize_value(v: f32, scale: f32, lo: i32, hi: i32) -> i32 {
     if q <= lo as f32 {
         return lo;
     }
+    // Here lo < q < hi, so the truncation t and the rounded t +- 1 lie in [lo, hi]: 32-bit
+    // integers throughout (the clamp of the 64-bit version changed nothing).
     let t = q as i32;
     let frac = q - t as f32;
-    let r = t as i64 + (frac >= 0.5) as i64 - (frac <= -0.5) as i64;
-    r.clamp(lo as i64, hi as i64) as i32
+    t + i32::from(frac >= 0.5) - i32::from(frac <= -0.5)
 }
 
 /// The int8 engine's input: `out[2 i] = q(a[i])`, `out[2 i + 1] = q(b[i])` with
