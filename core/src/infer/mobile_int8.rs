@@ -297,6 +297,10 @@ pub fn forward_traced(
         let conv = &l.conv;
         tables.load(conv);
         let kp = conv.k_pad;
+        // The residual input's rescale, `rq.apply(a)`, for each of the 256 int8 codes, once per
+        // layer: a table lookup per value instead of a 64-bit multiply and rounding shift.
+        let skip: Option<[i32; 256]> =
+            l.skip.as_ref().map(|rq| core::array::from_fn(|a| rq.apply(a as u8 as i8 as i32)));
         for oy in 0..so {
             let a = &mut acc[..so * s.cout];
             let yr = &mut y[oy * so * s.cout..(oy + 1) * so * s.cout];
@@ -311,11 +315,11 @@ pub fn forward_traced(
                 pointwise(kernels, conv.weights, &g, x, cols, quads, a);
             }
             epilogue(a, s.cout, &tables, yr);
-            if let Some(rq) = &l.skip {
-                // `x` is the layer's input (the plan kept it live through this step), >= 0.
+            if let Some(skip) = &skip {
+                // `x` is the layer's input (the plan kept it live through this step).
                 let xr = &x[oy * so * s.cout..(oy + 1) * so * s.cout];
                 for (v, &a) in yr.iter_mut().zip(xr) {
-                    *v = (*v as i32 + rq.apply(a as i32)).min(127) as i8;
+                    *v = (*v as i32 + skip[a as u8 as usize]).min(127) as i8;
                 }
             }
         }
