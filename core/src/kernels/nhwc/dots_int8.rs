@@ -170,13 +170,18 @@ pub fn requantize_relu_narrow(acc: &[i32], c: usize, bias: &[i32], requant: &[Re
         let (mut pa, mut po) = (acc[j..].as_ptr(), out[j..].as_mut_ptr());
         if rq.shift >= 33 {
             let s = rq.shift - 32;
-            let round = 1u32 << (s - 1);
+            let round = 1i32 << (s - 1);
+            let m = rq.multiplier as i64;
             for _ in 0..pixels {
                 // SAFETY: pixel p's channel j < c is at p c + j < pixels c = acc.len() <=
                 // out.len(); the pointers move on by c after each read and write.
                 unsafe {
-                    let h = (((*pa).saturating_add(b).max(0) as u32 as u64 * m) >> 32) as u32;
-                    *po = ((h + round) >> s).min(127) as i8;
+                    // The ReLU after the product, as one clamp to [0, 127] (`USAT` on Arm): a
+                    // negative sum x gives a high word h <= -1 (or 0 when m = 0), and
+                    // (h + round) >> s <= 0 as round < 2^s, so the clamp gives max(x, 0)'s 0;
+                    // for x >= 0 the signed product's high word is the unsigned one.
+                    let h = (((*pa).saturating_add(b) as i64 * m) >> 32) as i32;
+                    *po = ((h + round) >> s).clamp(0, 127) as i8;
                     (pa, po) = (pa.wrapping_add(c), po.wrapping_add(c));
                 }
             }
