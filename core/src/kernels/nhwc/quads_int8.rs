@@ -82,6 +82,76 @@ fn step(ve: u32, vo: u32, e: u64, acc: i32) -> i32 {
     smlad(ve, e as u32, smlad(vo, (e >> 32) as u32, acc))
 }
 
+/// `turns` loop turns of [`sums`] (2 weight words of a row against a group's 8 entries each)
+/// from zero sums, in assembly: the compiled Rust loop took 46 instructions a turn on the
+/// Cortex-M7 profile (register moves, two sums spilled, entries loaded by pairs of `LDR`s), this
+/// one 32 (per weight word a load, two `SXTB16`s, four post-indexed `LDRD`s of entries and
+/// eight `SMLAD`s; the sums wrap as the Rust `step`'s do, and integer sums are exact in any
+/// order, so the bits are the same; the board's `self_check` and its bit-for-bit runs hold it
+/// to the reference).
+///
+/// # Safety
+/// `w` holds `8 turns` readable bytes and `q` `8 turns` readable, 4-byte aligned entries.
+#[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
+#[inline(always)]
+unsafe fn dsp_turns(w: *const i8, q: *const u64, turns: usize) -> [i32; 4] {
+    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
+    if turns == 0 {
+        return [a0, a1, a2, a3];
+    }
+    // SAFETY: the caller's promise on the reads; registers only otherwise.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "ldr {w}, [{pw}], #4",
+            "sxtb16 {we}, {w}",
+            "sxtb16 {w}, {w}, ror #8",
+            "ldrd {lo}, {hi}, [{pq}], #8",
+            "smlad {a0}, {we}, {lo}, {a0}",
+            "smlad {a0}, {w}, {hi}, {a0}",
+            "ldrd {lo}, {hi}, [{pq}], #8",
+            "smlad {a1}, {we}, {lo}, {a1}",
+            "smlad {a1}, {w}, {hi}, {a1}",
+            "ldrd {lo}, {hi}, [{pq}], #8",
+            "smlad {a2}, {we}, {lo}, {a2}",
+            "smlad {a2}, {w}, {hi}, {a2}",
+            "ldrd {lo}, {hi}, [{pq}], #8",
+            "smlad {a3}, {we}, {lo}, {a3}",
+            "smlad {a3}, {w}, {hi}, {a3}",
+            "ldr {w}, [{pw}], #4",
+            "sxtb16 {we}, {w}",
+            "sxtb16 {w}, {w}, ror #8",
+            "ldrd {lo}, {hi}, [{pq}], #8",
+            "smlad {a0}, {we}, {lo}, {a0}",
+            "smlad {a0}, {w}, {hi}, {a0}",
+            "ldrd {lo}, {hi}, [{pq}], #8",
+            "smlad {a1}, {we}, {lo}, {a1}",
+            "smlad {a1}, {w}, {hi}, {a1}",
+            "ldrd {lo}, {hi}, [{pq}], #8",
+            "smlad {a2}, {we}, {lo}, {a2}",
+            "smlad {a2}, {w}, {hi}, {a2}",
+            "ldrd {lo}, {hi}, [{pq}], #8",
+            "smlad {a3}, {we}, {lo}, {a3}",
+            "smlad {a3}, {w}, {hi}, {a3}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            w = out(reg) _,
+            we = out(reg) _,
+            lo = out(reg) _,
+            hi = out(reg) _,
+            pw = inout(reg) w => _,
+            pq = inout(reg) q => _,
+            n = inout(reg) turns => _,
+            a0 = inout(reg) a0,
+            a1 = inout(reg) a1,
+            a2 = inout(reg) a2,
+            a3 = inout(reg) a3,
+            options(nostack, readonly),
+        );
+    }
+    [a0, a1, a2, a3]
+}
+
 /// `out[j * rows + r] = sum over i < k of w[r * k_pad + i] * x_j[i]` for the `n` pixels
 /// [`expand`] laid out in `s` (with the same `k`); weight columns from `k` rounded up to 4
 /// are not read (any in `k..` meet zeros). Two steps of 4 inputs per loop turn.
@@ -98,8 +168,17 @@ pub fn sums(w: &[i8], rows: usize, k_pad: usize, k: usize, s: &[u64], n: usize, 
             // SAFETY: r < rows and k4 <= k_pad, so the row lies inside w (w.len() >= rows k_pad,
             // asserted above); unchecked, as the bounds check cost the board per row and group.
             let wr = unsafe { w.get_unchecked(r * k_pad..r * k_pad + k4) };
-            let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
-            let (mut wq, mut gq) = (wr.chunks_exact(8), group.chunks_exact(8));
+            // On the DSP cores the whole turns in assembly (`dsp_turns`), the remainder below.
+            #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
+            let (done, [mut a0, mut a1, mut a2, mut a3]) = {
+                let turns = wr.len() / 8;
+                // SAFETY: `turns` turns read 8 turns bytes of the row and 8 turns entries of
+                // the group (group.len() = wr.len() = k4), the entries 8-byte aligned.
+                (8 * turns, unsafe { dsp_turns(wr.as_ptr(), group.as_ptr(), turns) })
+            };
+            #[cfg(not(all(target_arch = "arm", feature = "arm-dsp")))]
+            let (done, [mut a0, mut a1, mut a2, mut a3]) = (0, [0i32; 4]);
+            let (mut wq, mut gq) = (wr[done..].chunks_exact(8), group[done..].chunks_exact(8));
             for (c, q) in (&mut wq).zip(&mut gq) {
                 let v = word(&c[..4]);
                 let (ve, vo) = (even(v), odd(v));
