@@ -115,6 +115,52 @@ fn pairs() -> Vec<(Vec<u8>, Vec<u8>)> {
         .collect()
 }
 
+/// Each int8 file loaded into its own handle (no allocation), and the arena bytes one estimate
+/// with them needs (their input side checked to be 128).
+fn load_all(files: &[Vec<u8>]) -> (Vec<Box<homnet_model>>, usize) {
+    let mut handles: Vec<Box<homnet_model>> = Vec::new();
+    for f in files {
+        let mut h = empty_handle();
+        // SAFETY: valid buffers; the files outlive the handles.
+        let (s, n) = counted(|| unsafe { homnet_model_load(f.as_ptr(), f.len(), &mut *h) });
+        assert_eq!((s, n), (homnet_status::Ok, 0), "loading allocated {n} times");
+        handles.push(h);
+    }
+    let (mut side, mut bytes) = (0, 0);
+    // SAFETY: valid handles and outputs.
+    unsafe {
+        assert_eq!(homnet_input_side(&*handles[0], &mut side), homnet_status::Ok);
+        assert_eq!(homnet_arena_bytes(&*handles[0], &mut bytes), homnet_status::Ok);
+    }
+    assert_eq!(side, 128);
+    (handles, bytes)
+}
+
+/// Every firmware pair through the ABI with the first 1, 2 and 3 of `handles` as the cascade,
+/// the arena one byte in on odd pairs (any alignment), checking that no estimate allocates and
+/// that each equals `want(pair A, pair B as [0, 1] values, stages)` bit for bit.
+fn each_estimate_equals(
+    what: &str,
+    handles: &[&homnet_model],
+    arena: &mut [u8],
+    bytes: usize,
+    mut want: impl FnMut(&[f32], &[f32], usize) -> ([f32; 8], [f64; 9]),
+) {
+    for (i, (a, b)) in pairs().iter().enumerate() {
+        let ua: Vec<f32> = a.iter().map(|&v| u8_to_unit(v)).collect();
+        let ub: Vec<f32> = b.iter().map(|&v| u8_to_unit(v)).collect();
+        for n in [1, 2, 3] {
+            let off = i % 2;
+            let (got, allocs) = estimate_counted(&handles[..n], a, b, 128, &mut arena[off..off + bytes]);
+            assert_eq!(allocs, 0, "homnet_estimate allocated {allocs} times");
+            let got = got.unwrap();
+            let (d, h) = want(&ua, &ub, n);
+            assert_eq!(got.offsets.map(f32::to_bits), d.map(f32::to_bits), "pair {i}, {n} {what}: offsets");
+            assert_eq!(got.a_to_b.map(f64::to_bits), h.map(f64::to_bits), "pair {i}, {n} {what}: matrix");
+        }
+    }
+}
+
 #[test]
 fn bundled_models_give_the_core_engines_bits_and_allocate_nothing() {
     let _one = WATCH.lock().unwrap_or_else(|e| e.into_inner());
@@ -131,39 +177,14 @@ fn bundled_models_give_the_core_engines_bits_and_allocate_nothing() {
     let mut core_arena = vec![0u8; plan.arena_bytes];
     let mut scratch = vec![0.0f32; cascade::scratch_floats(128)];
 
-    let mut handles: Vec<Box<homnet_model>> = Vec::new();
-    for f in &files {
-        let mut h = empty_handle();
-        // SAFETY: valid buffers; the files outlive the handles.
-        let (s, n) = counted(|| unsafe { homnet_model_load(f.as_ptr(), f.len(), &mut *h) });
-        assert_eq!((s, n), (homnet_status::Ok, 0), "loading allocated {n} times");
-        handles.push(h);
-    }
-    let mut side = 0;
-    let mut bytes = 0;
-    // SAFETY: valid handles and outputs.
-    unsafe {
-        assert_eq!(homnet_input_side(&*handles[0], &mut side), homnet_status::Ok);
-        assert_eq!(homnet_arena_bytes(&*handles[0], &mut bytes), homnet_status::Ok);
-    }
-    assert_eq!(side, 128);
+    let (handles, bytes) = load_all(&files);
     let mut arena = vec![0xA5u8; bytes + 1];
-    for (i, (a, b)) in pairs().iter().enumerate() {
-        let ua: Vec<f32> = a.iter().map(|&v| u8_to_unit(v)).collect();
-        let ub: Vec<f32> = b.iter().map(|&v| u8_to_unit(v)).collect();
-        for n in [1, 2, 3] {
-            let refs: Vec<&homnet_model> = handles[..n].iter().map(|h| &**h).collect();
-            // Any alignment of the caller's arena: start it one byte in on odd pairs.
-            let off = i % 2;
-            let (got, allocs) = estimate_counted(&refs, a, b, 128, &mut arena[off..off + bytes]);
-            assert_eq!(allocs, 0, "homnet_estimate allocated {allocs} times");
-            let got = got.unwrap();
-            let (d, h) =
-                cascade::forward(&stages[..n], &plan, &ua, &ub, &mut scratch, &mut core_arena, Kernels::Fast).unwrap();
-            assert_eq!(got.offsets.map(f32::to_bits), d.map(f32::to_bits), "pair {i}, {n} stages: offsets");
-            assert_eq!(got.a_to_b.map(f64::to_bits), h.0.map(f64::to_bits), "pair {i}, {n} stages: matrix");
-        }
-    }
+    let refs: Vec<&homnet_model> = handles.iter().map(|h| &**h).collect();
+    each_estimate_equals("stages", &refs, &mut arena, bytes, |ua, ub, n| {
+        let (d, h) =
+            cascade::forward(&stages[..n], &plan, ua, ub, &mut scratch, &mut core_arena, Kernels::Fast).unwrap();
+        (d, h.0)
+    });
     // A row stride: the same pixels with 7 bytes of padding per row.
     let (a, b) = &pairs()[0];
     let pad = |img: &[u8]| -> Vec<u8> { img.chunks(128).flat_map(|r| r.iter().copied().chain([0xEE; 7])).collect() };
@@ -184,39 +205,15 @@ fn mobile_int8_stages_give_the_host_cascades_bits_and_allocate_nothing() {
     let files: Vec<Vec<u8>> = rel.iter().map(|r| repo(r)).collect();
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let host = homnet_train::predict::cascade::Cascade::load(&rel.map(|r| root.join(r))).unwrap();
-    let mut handles: Vec<Box<homnet_model>> = Vec::new();
-    for f in &files {
-        let mut h = empty_handle();
-        // SAFETY: valid buffers; the files outlive the handles.
-        let (s, n) = counted(|| unsafe { homnet_model_load(f.as_ptr(), f.len(), &mut *h) });
-        assert_eq!((s, n), (homnet_status::Ok, 0), "loading allocated {n} times");
-        handles.push(h);
-    }
-    let (mut side, mut bytes) = (0, 0);
-    // SAFETY: valid handles and outputs.
-    unsafe {
-        assert_eq!(homnet_input_side(&*handles[0], &mut side), homnet_status::Ok);
-        assert_eq!(homnet_arena_bytes(&*handles[0], &mut bytes), homnet_status::Ok);
-    }
-    assert_eq!(side, 128);
+    let (handles, bytes) = load_all(&files);
     let mut arena = vec![0x5Au8; bytes + 1];
-    for (i, (a, b)) in pairs().iter().enumerate() {
-        let ua: Vec<f32> = a.iter().map(|&v| u8_to_unit(v)).collect();
-        let ub: Vec<f32> = b.iter().map(|&v| u8_to_unit(v)).collect();
-        for n in [1, 2, 3] {
-            let refs: Vec<&homnet_model> = handles[..n].iter().map(|h| &**h).collect();
-            let off = i % 2;
-            let (got, allocs) = estimate_counted(&refs, a, b, 128, &mut arena[off..off + bytes]);
-            assert_eq!(allocs, 0, "homnet_estimate allocated {allocs} times");
-            let got = got.unwrap();
-            let passes: Vec<usize> = (0..n).collect();
-            let d = host.predict(&ua, &ub, 1, &passes).unwrap()[0];
-            let h =
-                homnet_train::predict::cascade::predict_homographies(&host.stages, &ua, &ub, 1, &passes).unwrap()[0];
-            assert_eq!(got.offsets.map(f32::to_bits), d.map(f32::to_bits), "pair {i}, {n} mobile stages: offsets");
-            assert_eq!(got.a_to_b.map(f64::to_bits), h.0.map(f64::to_bits), "pair {i}, {n} mobile stages: matrix");
-        }
-    }
+    let refs: Vec<&homnet_model> = handles.iter().map(|h| &**h).collect();
+    each_estimate_equals("mobile stages", &refs, &mut arena, bytes, |ua, ub, n| {
+        let passes: Vec<usize> = (0..n).collect();
+        let d = host.predict(ua, ub, 1, &passes).unwrap()[0];
+        let h = homnet_train::predict::cascade::predict_homographies(&host.stages, ua, ub, 1, &passes).unwrap()[0];
+        (d, h.0)
+    });
     // A mobile stage after a compact one (or before it) is refused as a cascade of other networks.
     let compact = stage_files();
     let (s, hc) = load(&compact[0]);
@@ -276,21 +273,12 @@ fn bundled_f32_models_give_the_f32_engines_bits_and_allocate_nothing() {
     // SAFETY: a valid handle and output.
     assert_eq!(unsafe { homnet_arena_bytes(&*loaded[0].0, &mut bytes) }, homnet_status::Ok);
     let mut arena = vec![0u8; bytes + 1];
-    for (i, (a, b)) in pairs().iter().enumerate() {
-        let ua: Vec<f32> = a.iter().map(|&v| u8_to_unit(v)).collect();
-        let ub: Vec<f32> = b.iter().map(|&v| u8_to_unit(v)).collect();
-        for n in [1, 2, 3] {
-            let refs: Vec<&homnet_model> = loaded[..n].iter().map(|(h, _)| &**h).collect();
-            let off = i % 2;
-            let (got, allocs) = estimate_counted(&refs, a, b, 128, &mut arena[off..off + bytes]);
-            assert_eq!(allocs, 0, "homnet_estimate allocated {allocs} times");
-            let got = got.unwrap();
-            let (d, h) =
-                cascade::forward(&stages[..n], &plan, &ua, &ub, &mut scratch, &mut core_arena, Kernels::Fast).unwrap();
-            assert_eq!(got.offsets.map(f32::to_bits), d.map(f32::to_bits), "pair {i}, {n} f32 stages: offsets");
-            assert_eq!(got.a_to_b.map(f64::to_bits), h.0.map(f64::to_bits), "pair {i}, {n} f32 stages: matrix");
-        }
-    }
+    let refs: Vec<&homnet_model> = loaded.iter().map(|(h, _)| &**h).collect();
+    each_estimate_equals("f32 stages", &refs, &mut arena, bytes, |ua, ub, n| {
+        let (d, h) =
+            cascade::forward(&stages[..n], &plan, ua, ub, &mut scratch, &mut core_arena, Kernels::Fast).unwrap();
+        (d, h.0)
+    });
     // f32 and int8 stages of the same network do not make one cascade.
     let int8 = stage_files();
     let (s, h8) = load(&int8[1]);

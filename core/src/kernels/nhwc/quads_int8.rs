@@ -82,6 +82,31 @@ fn step(ve: u32, vo: u32, e: u64, acc: i32) -> i32 {
     smlad(ve, e as u32, smlad(vo, (e >> 32) as u32, acc))
 }
 
+/// One weight word of [`dsp_turns`]: loaded, extended (even into `we`, odd in place), then
+/// against the 4 pixel entries (even word `lo`, odd word `hi`) into the 4 sums.
+#[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
+macro_rules! word_step {
+    () => {
+        concat!(
+            "ldr {w}, [{pw}], #4\n",
+            "sxtb16 {we}, {w}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "ldrd {lo}, {hi}, [{pq}], #8\n",
+            "smlad {a0}, {we}, {lo}, {a0}\n",
+            "smlad {a0}, {w}, {hi}, {a0}\n",
+            "ldrd {lo}, {hi}, [{pq}], #8\n",
+            "smlad {a1}, {we}, {lo}, {a1}\n",
+            "smlad {a1}, {w}, {hi}, {a1}\n",
+            "ldrd {lo}, {hi}, [{pq}], #8\n",
+            "smlad {a2}, {we}, {lo}, {a2}\n",
+            "smlad {a2}, {w}, {hi}, {a2}\n",
+            "ldrd {lo}, {hi}, [{pq}], #8\n",
+            "smlad {a3}, {we}, {lo}, {a3}\n",
+            "smlad {a3}, {w}, {hi}, {a3}\n",
+        )
+    };
+}
+
 /// `turns` loop turns of [`sums`] (2 weight words of a row against a group's 8 entries each)
 /// from zero sums, in assembly: the compiled Rust loop took 46 instructions a turn on the
 /// Cortex-M7 profile (register moves, two sums spilled, entries loaded by pairs of `LDR`s), this
@@ -103,36 +128,8 @@ unsafe fn dsp_turns(w: *const i8, q: *const u64, turns: usize) -> [i32; 4] {
     unsafe {
         core::arch::asm!(
             "2:",
-            "ldr {w}, [{pw}], #4",
-            "sxtb16 {we}, {w}",
-            "sxtb16 {w}, {w}, ror #8",
-            "ldrd {lo}, {hi}, [{pq}], #8",
-            "smlad {a0}, {we}, {lo}, {a0}",
-            "smlad {a0}, {w}, {hi}, {a0}",
-            "ldrd {lo}, {hi}, [{pq}], #8",
-            "smlad {a1}, {we}, {lo}, {a1}",
-            "smlad {a1}, {w}, {hi}, {a1}",
-            "ldrd {lo}, {hi}, [{pq}], #8",
-            "smlad {a2}, {we}, {lo}, {a2}",
-            "smlad {a2}, {w}, {hi}, {a2}",
-            "ldrd {lo}, {hi}, [{pq}], #8",
-            "smlad {a3}, {we}, {lo}, {a3}",
-            "smlad {a3}, {w}, {hi}, {a3}",
-            "ldr {w}, [{pw}], #4",
-            "sxtb16 {we}, {w}",
-            "sxtb16 {w}, {w}, ror #8",
-            "ldrd {lo}, {hi}, [{pq}], #8",
-            "smlad {a0}, {we}, {lo}, {a0}",
-            "smlad {a0}, {w}, {hi}, {a0}",
-            "ldrd {lo}, {hi}, [{pq}], #8",
-            "smlad {a1}, {we}, {lo}, {a1}",
-            "smlad {a1}, {w}, {hi}, {a1}",
-            "ldrd {lo}, {hi}, [{pq}], #8",
-            "smlad {a2}, {we}, {lo}, {a2}",
-            "smlad {a2}, {w}, {hi}, {a2}",
-            "ldrd {lo}, {hi}, [{pq}], #8",
-            "smlad {a3}, {we}, {lo}, {a3}",
-            "smlad {a3}, {w}, {hi}, {a3}",
+            word_step!(),
+            word_step!(),
             "subs {n}, {n}, #1",
             "bne 2b",
             w = out(reg) _,
