@@ -2,8 +2,8 @@
 //!
 //! A C ABI over homnet-core's int8 and f32 engines, for firmware (STM32Cube, Zephyr, a vendor
 //! SDK) and for any C program: load a model from a byte buffer the caller keeps (on a board,
-//! flash): an int8 file read in place, or an f32 weights file folded into memory the caller
-//! gives ([`homnet_f32_storage_bytes`], [`homnet_f32_model_load`]); ask how many bytes of
+//! flash): an int8 file read in place (the plain presets or the board's `mobile` network), or
+//! an f32 weights file folded into memory the caller gives ([`homnet_f32_storage_bytes`], [`homnet_f32_model_load`]); ask how many bytes of
 //! working memory one estimate needs, and estimate the homography between two 8-bit grey images
 //! with one network or a cascade, into memory the caller owns.
 //!
