@@ -348,6 +348,10 @@ fn kernel_check(emit: &mut dyn FnMut(&str)) -> Result<(), String> {
     homnet_core::kernels::nhwc::quads_int8::self_check().map_err(|(r, n, k)| {
         format!("kernel_check: the pointwise kernel differs from the portable one on {r} rows x {n} pixels x {k}")
     })?;
+    #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
+    homnet_core::kernels::nhwc::depthwise_int8::self_check().map_err(|(side, c, stride)| {
+        format!("kernel_check: the depthwise kernel differs from the plain sum on side {side}, {c} channels, stride {stride}")
+    })?;
     emit("kernel_check ok");
     Ok(())
 }

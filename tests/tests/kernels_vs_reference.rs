@@ -534,7 +534,8 @@ fn smlad_pointwise_kernel_equals_the_int8_reference() {
 /// the outputs start poisoned.
 #[test]
 fn smlad_depthwise_kernel_equals_the_int8_reference() {
-    use homnet_core::kernels::nhwc::depthwise_int8::{grouped_index, row_sums};
+    use homnet_core::kernels::nhwc::depthwise_int8::{grouped_index, row_sums, self_check};
+    assert_eq!(self_check(), Ok(()));
     let mut rng = Rng::new(13);
     for &(si, c, stride) in &[(1usize, 4usize, 1usize), (5, 8, 1), (6, 4, 2), (7, 12, 2), (16, 32, 1), (8, 256, 2)] {
         let so = si.div_ceil(stride);

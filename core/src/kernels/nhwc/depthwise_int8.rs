@@ -163,3 +163,49 @@ pub fn row_sums(
         unsafe { pixel_border(xp, taps.as_ptr(), c, rs, rows.start * 3 + cols.start, nky, nkx, bias, out) };
     }
 }
+
+/// Compares [`row_sums`] with the plain 3x3 depthwise sum (padding 1, the taps in the grouped
+/// layout) on pseudo-random data: strides 1 and 2, odd and even sides, every output row, so
+/// the inner runs and the border pixels (the boards run this at start, beside the pointwise
+/// kernel's check). Returns the first mismatching (side, channels, stride).
+pub fn self_check() -> Result<(), (usize, usize, usize)> {
+    const SIDE: usize = 7;
+    const C: usize = 8;
+    let mut state = 0x2545_F491u32;
+    let mut x = [0i8; SIDE * SIDE * C];
+    let mut taps = [0i8; 9 * C];
+    let mut grouped = [0i8; 9 * C];
+    let mut row = [0i32; SIDE * C];
+    for &(si, stride) in &[(SIDE, 1usize), (SIDE, 2), (6, 1), (6, 2), (3, 1), (1, 1)] {
+        super::dots_int8::check_bytes(&mut state, &mut x);
+        super::dots_int8::check_bytes(&mut state, &mut taps);
+        for ch in 0..C {
+            for k in 0..9 {
+                grouped[grouped_index(k, ch)] = taps[k * C + ch];
+            }
+        }
+        let bias: [i32; C] = core::array::from_fn(|ch| ch as i32 * 1000 - 3500);
+        let so = si.div_ceil(stride);
+        for oy in 0..so {
+            row_sums(&x[..si * si * C], si, C, stride, &grouped, &bias, oy, so, &mut row[..so * C]);
+            for ox in 0..so {
+                for ch in 0..C {
+                    let mut want = bias[ch];
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            let (iy, ix) = ((oy * stride + ky) as isize - 1, (ox * stride + kx) as isize - 1);
+                            if iy >= 0 && ix >= 0 && (iy as usize) < si && (ix as usize) < si {
+                                let v = x[(iy as usize * si + ix as usize) * C + ch] as i32;
+                                want += v * taps[(ky * 3 + kx) * C + ch] as i32;
+                            }
+                        }
+                    }
+                    if row[ox * C + ch] != want {
+                        return Err((si, C, stride));
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
