@@ -534,7 +534,7 @@ fn smlad_pointwise_kernel_equals_the_int8_reference() {
 /// the outputs start poisoned.
 #[test]
 fn smlad_depthwise_kernel_equals_the_int8_reference() {
-    use homnet_core::kernels::nhwc::depthwise_int8::{grouped_index, row_sums, self_check};
+    use homnet_core::kernels::nhwc::depthwise_int8::{grouped_index, reference_sum, row_sums, self_check};
     assert_eq!(self_check(), Ok(()));
     let mut rng = Rng::new(13);
     for &(si, c, stride) in &[(1usize, 4usize, 1usize), (5, 8, 1), (6, 4, 2), (7, 12, 2), (16, 32, 1), (8, 256, 2)] {
@@ -555,16 +555,7 @@ fn smlad_depthwise_kernel_equals_the_int8_reference() {
             row_sums(&x, si, c, stride, &grouped, &bias, oy, so, &mut got);
             for ox in 0..so {
                 for ch in 0..c {
-                    let mut want = bias[ch];
-                    for ky in 0..3 {
-                        for kx in 0..3 {
-                            let (iy, ix) = ((oy * stride + ky) as isize - 1, (ox * stride + kx) as isize - 1);
-                            if iy >= 0 && ix >= 0 && (iy as usize) < si && (ix as usize) < si {
-                                let v = x[(iy as usize * si + ix as usize) * c + ch] as i32;
-                                want += v * taps[(ky * 3 + kx) * c + ch] as i32;
-                            }
-                        }
-                    }
+                    let want = bias[ch] + reference_sum(&x, si, c, stride, &taps, (oy, ox, ch));
                     assert_eq!(
                         got[ox * c + ch],
                         want,

@@ -164,6 +164,29 @@ pub fn row_sums(
     }
 }
 
+/// The plain 3x3 depthwise sum with padding 1 of output pixel (`oy`, `ox`), channel `ch`: `x`
+/// \[si\]\[si\]\[c\], `taps` \[9\]\[c\] (tap ky * 3 + kx, then channel), the taps outside the
+/// image left out; without the bias. The reference [`row_sums`] is held to.
+pub fn reference_sum(
+    x: &[i8],
+    si: usize,
+    c: usize,
+    stride: usize,
+    taps: &[i8],
+    (oy, ox, ch): (usize, usize, usize),
+) -> i32 {
+    let mut sum = 0i32;
+    for ky in 0..3 {
+        for kx in 0..3 {
+            let (iy, ix) = ((oy * stride + ky) as isize - 1, (ox * stride + kx) as isize - 1);
+            if iy >= 0 && ix >= 0 && (iy as usize) < si && (ix as usize) < si {
+                sum += x[(iy as usize * si + ix as usize) * c + ch] as i32 * taps[(ky * 3 + kx) * c + ch] as i32;
+            }
+        }
+    }
+    sum
+}
+
 /// Compares [`row_sums`] with the plain 3x3 depthwise sum (padding 1, the taps in the grouped
 /// layout) on pseudo-random data: strides 1 and 2, odd and even sides, every output row, so
 /// the inner runs and the border pixels (the boards run this at start, beside the pointwise
@@ -190,16 +213,7 @@ pub fn self_check() -> Result<(), (usize, usize, usize)> {
             row_sums(&x[..si * si * C], si, C, stride, &grouped, &bias, oy, so, &mut row[..so * C]);
             for ox in 0..so {
                 for ch in 0..C {
-                    let mut want = bias[ch];
-                    for ky in 0..3 {
-                        for kx in 0..3 {
-                            let (iy, ix) = ((oy * stride + ky) as isize - 1, (ox * stride + kx) as isize - 1);
-                            if iy >= 0 && ix >= 0 && (iy as usize) < si && (ix as usize) < si {
-                                let v = x[(iy as usize * si + ix as usize) * C + ch] as i32;
-                                want += v * taps[(ky * 3 + kx) * C + ch] as i32;
-                            }
-                        }
-                    }
+                    let want = bias[ch] + reference_sum(&x, si, C, stride, &taps, (oy, ox, ch));
                     if row[ox * C + ch] != want {
                         return Err((si, C, stride));
                     }
