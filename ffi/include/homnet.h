@@ -151,8 +151,8 @@ extern "C" {
 
 // Loads an int8 model (a `homnet-int8` file of any preset: the plain ones or the board's
 // `mobile` network, as `homnet quantize` writes them) from `file_len` bytes at `file` into
-// `model`. Everything is checked (layout, checksum, format, configuration, every tensor, the head's
-// metadata); nothing is copied: `file` must stay valid and unchanged while `model` is used.
+// `model`. Everything is checked (layout, checksum, format, configuration, every tensor, the
+// head's metadata); nothing is copied: `file` must stay valid and unchanged while `model` is used.
 // On failure `model` is left marked unfilled.
 //
 // # Safety

@@ -3,8 +3,8 @@
 //! A C ABI over homnet-core's int8 and f32 engines, for firmware (STM32Cube, Zephyr, a vendor
 //! SDK) and for any C program: load a model from a byte buffer the caller keeps (on a board,
 //! flash): an int8 file read in place (the plain presets or the board's `mobile` network), or
-//! an f32 weights file folded into memory the caller gives ([`homnet_f32_storage_bytes`], [`homnet_f32_model_load`]); ask how many bytes of
-//! working memory one estimate needs, and estimate the homography between two 8-bit grey images
+//! an f32 weights file folded into memory the caller gives ([`homnet_f32_storage_bytes`],
+//! [`homnet_f32_model_load`]); ask how many bytes of working memory one estimate needs, and estimate the homography between two 8-bit grey images
 //! with one network or a cascade, into memory the caller owns.
 //!
 //! Hosted builds also offer the **default estimator for two photographs** ([`aligner`], the
@@ -51,10 +51,11 @@ use homnet_core::format::scan::Header;
 use homnet_core::infer::cascade::{self, Stage, StageNet};
 use homnet_core::infer::f32::F32Layers;
 use homnet_core::infer::int8::{Int8Model, LoadError, LoadErrorKind};
+use homnet_core::infer::load::header_config;
 use homnet_core::infer::mobile::MobilePlan;
 use homnet_core::infer::mobile_int8::MobileInt8Model;
 use homnet_core::infer::{Kernels, Plan, Precision};
-use homnet_core::model::config::{parse_net_config_bytes, Arch};
+use homnet_core::model::config::Arch;
 use homnet_core::model::heads::u8_to_unit;
 
 /// What a call did: `HOMNET_STATUS_OK`, or why not.
@@ -213,21 +214,10 @@ fn positive(h: &Header<'_>, key: &str) -> Result<Option<f32>, Refusal> {
     }
 }
 
-/// Whether an int8 file holds the mobile preset (its configuration read from the header in
-/// place; a file whose configuration cannot be read is left to the plain loader, which names
-/// what is wrong).
-fn is_mobile(file: &[u8]) -> bool {
-    let mut buf = [0u8; 1024];
-    match Header::parse(file)
-        .map(|h| h.meta("config", &mut buf).ok().flatten().map(|t| parse_net_config_bytes(t.as_bytes())))
-    {
-        Ok(Some(Ok(cfg))) => cfg.arch == Arch::Mobile,
-        _ => false,
-    }
-}
-
 fn load(file: &'static [u8]) -> Result<Loaded, Refusal> {
-    if is_mobile(file) {
+    // A file whose configuration cannot be read is left to the plain loader, which names what
+    // is wrong.
+    if header_config(file).is_ok_and(|c| c.arch == Arch::Mobile) {
         let model = MobileInt8Model::from_bytes(file).map_err(|e| (status_of(&e), e.detail))?;
         return finish(Net::MobileInt8(model), file, Precision::Int8);
     }
@@ -291,8 +281,8 @@ unsafe fn loaded<'h>(m: *const homnet_model) -> Result<&'h Loaded, homnet_status
 
 /// Loads an int8 model (a `homnet-int8` file of any preset: the plain ones or the board's
 /// `mobile` network, as `homnet quantize` writes them) from `file_len` bytes at `file` into
-/// `model`. Everything is checked (layout, checksum, format, configuration, every tensor, the head's
-/// metadata); nothing is copied: `file` must stay valid and unchanged while `model` is used.
+/// `model`. Everything is checked (layout, checksum, format, configuration, every tensor, the
+/// head's metadata); nothing is copied: `file` must stay valid and unchanged while `model` is used.
 /// On failure `model` is left marked unfilled.
 ///
 /// # Safety

@@ -25,7 +25,7 @@ use homnet_core::infer::mobile::MobilePlan;
 use homnet_core::infer::mobile_int8::{self, MobileInt8Model};
 use homnet_core::infer::trace::Point;
 use homnet_core::infer::{Plan, Precision};
-use homnet_core::model::config::{parse_net_config_bytes, Arch};
+use homnet_core::model::config::Arch;
 use homnet_core::model::NetConfig;
 
 /// A bump allocator over a static buffer, for the boards' `#[global_allocator]`: the model's
@@ -80,14 +80,7 @@ pub fn pixel_to_input(p: u8) -> f32 {
 
 /// The network an int8 file holds, read from its header in place (no allocation).
 fn config_of(model: &[u8]) -> Result<NetConfig, String> {
-    let h = homnet_core::format::scan::Header::parse(model).map_err(|f| format!("model: {}", f.0))?;
-    let mut buf = [0u8; 512];
-    let text = match h.meta("config", &mut buf) {
-        Ok(Some(t)) => t,
-        Ok(None) => return Err("model: metadata 'config' is missing".into()),
-        Err(f) => return Err(format!("model: metadata 'config': {}", f.0)),
-    };
-    parse_net_config_bytes(text.as_bytes()).map_err(|f| format!("model: config: {}", f.0))
+    homnet_core::infer::load::header_config(model).map_err(|e| format!("model: {e}"))
 }
 
 /// Arena bytes the embedded model needs (for sizing the static arena; the build checks it).

@@ -96,11 +96,6 @@ pub fn check_stages(stages: &[Stage], plan: &Plan) -> Result<()> {
     check_against(stages, plan.precision, &plan.config)
 }
 
-/// Checks that every stage runs on the mobile `plan`, naming the first one that does not.
-pub fn check_mobile_stages(stages: &[Stage], plan: &MobilePlan) -> Result<()> {
-    check_against(stages, plan.precision, &plan.config)
-}
-
 fn check_against(stages: &[Stage], precision: Precision, config: &NetConfig) -> Result<()> {
     if stages.is_empty() {
         return Err(Error::Empty { op: "cascade", what: "the list of stages" });
@@ -159,7 +154,7 @@ pub fn forward_mobile(
     arena: &mut [u8],
     kernels: Kernels,
 ) -> Result<([f32; 8], Homography)> {
-    check_mobile_stages(stages, plan)?;
+    check_against(stages, plan.precision, &plan.config)?;
     run(stages, plan.config.input, a, b, scratch, &mut |s, input, out| match s.net {
         StageNet::MobileInt8(m) => mi8::forward(m, plan, input, arena, out, kernels),
         _ => Err(Error::InvalidArgument {

@@ -128,6 +128,29 @@ impl<'a> Source<'a> for Header<'a> {
     }
 }
 
+/// The network configuration in a homnet file's header (metadata `config`), read in place
+/// without allocating and without the loaders' checksum and tensor checks: which reader the
+/// file needs (`Arch::Plain`: `infer::int8`, `Arch::Mobile`: `infer::mobile_int8`) and what
+/// its plan is, before it is loaded.
+pub fn header_config(bytes: &[u8]) -> core::result::Result<NetConfig, LoadError> {
+    config_of(&Header::parse(bytes).map_err(|f| load_error(LoadErrorKind::Layout, f.0))?)
+}
+
+/// The configuration in a parsed header.
+fn config_of(h: &Header<'_>) -> core::result::Result<NetConfig, LoadError> {
+    let mut buf = [0u8; 512];
+    let name = Name::of(format_args!("config"));
+    let text = h
+        .meta("config", &mut buf)
+        .map_err(|f| LoadError { kind: LoadErrorKind::Config, detail: f.0, name })?
+        .ok_or(LoadError { kind: LoadErrorKind::Config, detail: "missing", name })?;
+    crate::model::config::parse_net_config_bytes(text.as_bytes()).map_err(|f| LoadError {
+        kind: LoadErrorKind::Config,
+        detail: f.0,
+        name,
+    })
+}
+
 /// The in-place loaders' common first steps: the header's layout, the checksum, the format tag
 /// (`tag`; `not_tag` is the error's sentence otherwise) and the network configuration.
 pub(crate) fn open_in_place<'a>(
@@ -158,15 +181,7 @@ pub(crate) fn open_in_place<'a>(
         }
         FormatStatus::Other => return Err(load_error(LoadErrorKind::Format, not_tag)),
     }
-    let text = h
-        .meta("config", &mut buf)
-        .map_err(|f| LoadError { kind: LoadErrorKind::Config, detail: f.0, name: key("config") })?
-        .ok_or(LoadError { kind: LoadErrorKind::Config, detail: "missing", name: key("config") })?;
-    let config = crate::model::config::parse_net_config_bytes(text.as_bytes()).map_err(|f| LoadError {
-        kind: LoadErrorKind::Config,
-        detail: f.0,
-        name: key("config"),
-    })?;
+    let config = config_of(&h)?;
     // The in-place f32 loader reads the plain network only; an int8 file's readers check the
     // architecture themselves (infer::int8 the plain one, infer::mobile_int8 the mobile one).
     if config.arch != crate::model::config::Arch::Plain && tag == crate::format::WEIGHTS {

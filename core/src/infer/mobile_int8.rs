@@ -464,28 +464,14 @@ fn depthwise_rows(
 }
 
 /// 3x3 depthwise convolution, padding 1, in int8: `x` \[si\]\[si\]\[c\] to `y` \[so\]\[so\]\[c\]; per
-/// output value the bias, then the taps in order (ky, kx) in int32, then the channel's
-/// requantisation, ReLU and the clamp to 127 (`requantize`'s arithmetic).
+/// output value the bias plus the taps' plain sum (`depthwise_int8::reference_sum`) in int32,
+/// then the channel's requantisation, ReLU and the clamp to 127 (`requantize`'s arithmetic).
 fn depthwise(x: &[i8], si: usize, c: usize, stride: usize, l: &Depthwise<'_>, y: &mut [i8], so: usize) {
     for oy in 0..so {
         for ox in 0..so {
             let o = &mut y[(oy * so + ox) * c..][..c];
             for ch in 0..c {
-                let mut a = l.bias[ch];
-                for ky in 0..3 {
-                    let iy = (oy * stride + ky) as isize - 1;
-                    if iy < 0 || iy >= si as isize {
-                        continue;
-                    }
-                    for kx in 0..3 {
-                        let ix = (ox * stride + kx) as isize - 1;
-                        if ix < 0 || ix >= si as isize {
-                            continue;
-                        }
-                        let v = x[(iy as usize * si + ix as usize) * c + ch] as i32;
-                        a = a.wrapping_add(v * l.taps[(ky * 3 + kx) * c + ch] as i32);
-                    }
-                }
+                let a = l.bias[ch].wrapping_add(depthwise_int8::reference_sum(x, si, c, stride, l.taps, (oy, ox, ch)));
                 requantize(&[a], &[0], &l.rq[ch..ch + 1], true, &mut o[ch..ch + 1]);
             }
         }

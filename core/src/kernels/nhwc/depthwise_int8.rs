@@ -166,7 +166,8 @@ pub fn row_sums(
 
 /// The plain 3x3 depthwise sum with padding 1 of output pixel (`oy`, `ox`), channel `ch`: `x`
 /// \[si\]\[si\]\[c\], `taps` \[9\]\[c\] (tap ky * 3 + kx, then channel), the taps outside the
-/// image left out; without the bias. The reference [`row_sums`] is held to.
+/// image left out; without the bias (|sum| <= 9 x 128 x 128, no overflow). The reference
+/// [`row_sums`] is held to, and the sum of the mobile engine's plain depthwise path.
 pub fn reference_sum(
     x: &[i8],
     si: usize,

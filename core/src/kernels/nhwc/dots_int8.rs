@@ -154,17 +154,16 @@ pub fn requantize_pixels(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant
 /// shifts take the 64-bit path.
 ///
 /// The loop runs channel by channel, each channel's bias, multiplier and shift held in
-/// registers across the pixels and its branch taken once per channel: for a shift of 33 or more
-/// (the usual case: a Q31 multiplier and a scale below 1/2) a load, the saturating add, the
-/// ReLU, one multiply, an add, a shift, the clamp and a store per value (measured on the
-/// Cortex-M7 profile against the per-value branch: about 3.7 instructions less per value, dw2's
-/// 65,536 values 5.47 M -> 5.23 M instructions).
+/// registers across the pixels and its branch taken once per channel (measured on the
+/// Cortex-M7 profile against a branch per value: about 3.7 instructions less per value, dw2's
+/// 65,536 values 5.47 M -> 5.23 M instructions): for a shift of 33 or more (the usual case: a
+/// Q31 multiplier and a scale below 1/2) a load, the saturating add, one multiply, an add, a
+/// shift, the clamp to [0, 127] (which is also the ReLU) and a store per value.
 pub fn requantize_relu_narrow(acc: &[i32], c: usize, bias: &[i32], requant: &[Requant], out: &mut [i8]) {
     assert!(c > 0 && acc.len().is_multiple_of(c) && out.len() >= acc.len() && bias.len() >= c && requant.len() >= c);
     let out = &mut out[..acc.len()];
     let pixels = acc.len() / c;
     for (j, (&b, rq)) in bias[..c].iter().zip(&requant[..c]).enumerate() {
-        let m = rq.multiplier as u32 as u64;
         // Channel j of every pixel, `c` values apart: walked by two pointers (the iterators'
         // strides kept two counters and spilled four values on the Cortex-M7).
         let (mut pa, mut po) = (acc[j..].as_ptr(), out[j..].as_mut_ptr());
@@ -186,7 +185,7 @@ pub fn requantize_relu_narrow(acc: &[i32], c: usize, bias: &[i32], requant: &[Re
                 }
             }
         } else {
-            let round = 1u64 << (rq.shift - 1);
+            let (round, m) = (1u64 << (rq.shift - 1), rq.multiplier as u32 as u64);
             for _ in 0..pixels {
                 // SAFETY: as above.
                 unsafe {

@@ -1,7 +1,8 @@
 //! The Arm DSP-extension instructions the int8 kernels for Cortex-M4/M7-class cores use
-//! (`SXTB16`, `SMLAD`, `SMLABB`, `SMLATT`, and a row of three `LDR`s), as inline assembly where the `arm-dsp` feature says
-//! the core has them, else as plain Rust with the same results, so that the kernels built on
-//! them ([`super::quads_int8`], [`super::depthwise_int8`]) run, and are tested, on any host.
+//! (`SXTB16`, `SMLAD`, `SMLABB`, `SMLATT`, and a row of three `LDR`s), as inline assembly where
+//! the `arm-dsp` feature says the core has them, else as plain Rust with the same results, so
+//! that the kernels built on them ([`super::quads_int8`], [`super::depthwise_int8`]) run, and
+//! are tested, on any host.
 
 #[cfg(all(target_arch = "arm", feature = "arm-dsp"))]
 mod ops {

@@ -88,16 +88,15 @@ fn cached(slot: usize, detect: impl Fn() -> bool) -> bool {
     {
         use core::sync::atomic::{AtomicU8, Ordering};
         static CACHE: [AtomicU8; 3] = [AtomicU8::new(0), AtomicU8::new(0), AtomicU8::new(0)]; // 0 unknown, 1 no, 2 yes
-        let slot_index = slot;
-        let slot = &CACHE[slot];
-        match slot.load(Ordering::Relaxed) {
+        let cell = &CACHE[slot];
+        match cell.load(Ordering::Relaxed) {
             1 => false,
             2 => true,
             _ => {
                 // Slots 1 and 2 are AVX-512 F and VNNI: `HOMNET_NO_AVX512` leaves AVX2 alone, so
                 // an AVX-512 CPU runs (and measures) the AVX2-only CPUs' kernels.
-                let ok = detect() && !env_set(c"HOMNET_NO_SIMD") && !(slot_index != 0 && env_set(c"HOMNET_NO_AVX512"));
-                slot.store(if ok { 2 } else { 1 }, Ordering::Relaxed);
+                let ok = detect() && !env_set(c"HOMNET_NO_SIMD") && !(slot != 0 && env_set(c"HOMNET_NO_AVX512"));
+                cell.store(if ok { 2 } else { 1 }, Ordering::Relaxed);
                 ok
             }
         }
