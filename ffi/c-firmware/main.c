@@ -21,7 +21,7 @@ extern const uint8_t homnet_model2_file[], homnet_model2_file_end[];
 extern const uint8_t homnet_model3_file[], homnet_model3_file_end[];
 extern const uint8_t homnet_pairs_file[], homnet_pairs_file_end[];
 
-#define ARENA_CAPACITY (680u * 1024u)
+#define ARENA_CAPACITY (520u * 1024u)
 static uint8_t arena[ARENA_CAPACITY];
 static struct homnet_model handles[3];
 

@@ -39,7 +39,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let a: Vec<f32> = p[..per].iter().map(|&v| u8_to_unit(v)).collect();
         let b: Vec<f32> = p[per..2 * per].iter().map(|&v| u8_to_unit(v)).collect();
         for n in 1..=3 {
-            let (d, h) = cascade::forward(&stages[..n], &plan, &a, &b, &mut scratch, &mut arena, Kernels::Fast)?;
+            let (d, h) = cascade::forward(
+                &stages[..n],
+                &plan,
+                cascade::Pair::Unit { a: &a, b: &b },
+                &mut scratch,
+                &mut arena,
+                Kernels::Fast,
+            )?;
             let mut line = format!("pair {i} stages {n} offsets");
             d.iter().for_each(|v| line += &format!(" {:08x}", v.to_bits()));
             line += " h";

@@ -56,7 +56,6 @@ use homnet_core::infer::mobile::MobilePlan;
 use homnet_core::infer::mobile_int8::MobileInt8Model;
 use homnet_core::infer::{Kernels, Plan, Precision};
 use homnet_core::model::config::Arch;
-use homnet_core::model::heads::u8_to_unit;
 
 /// What a call did: `HOMNET_STATUS_OK`, or why not.
 #[repr(C)]
@@ -488,15 +487,10 @@ pub unsafe extern "C" fn homnet_input_side(model: *const homnet_model, side: *mu
     }
 }
 
-/// Floats of the engine's f32 scratch after the plan's arena: the two images as [0, 1] values
-/// and the cascade's warped A, network input and outputs.
-fn scratch_floats(side: usize) -> usize {
-    2 * side * side + cascade::scratch_floats(side)
-}
-
 fn arena_bytes_for(l: &Loaded) -> usize {
-    // The plan's arena (it aligns its own start), then the f32 scratch, 4-byte aligned.
-    l.plan.arena_bytes() + 3 + 4 * scratch_floats(l.config().input)
+    // The plan's arena (it aligns its own start), then the cascade's f32 scratch (the network
+    // input, A as values; the images are read where the caller has them), 4-byte aligned.
+    l.plan.arena_bytes() + 3 + 4 * cascade::scratch_floats(l.config().input)
 }
 
 /// Bytes of working memory one `homnet_estimate` with this model (or a cascade of stages of
@@ -586,23 +580,14 @@ pub unsafe extern "C" fn homnet_estimate(
     let mem = unsafe { core::slice::from_raw_parts_mut(arena, arena_len) };
     let (engine, rest) = mem.split_at_mut(first.plan.arena_bytes());
     let skip = rest.as_ptr().align_offset(4).min(3);
-    let floats = scratch_floats(side);
+    let floats = cascade::scratch_floats(side);
     // SAFETY: 4-byte aligned after `skip`, 4 * floats bytes inside `rest` (arena_bytes_for
     // counted them), any bit pattern is a valid f32.
-    let scratch: &mut [f32] = unsafe { core::slice::from_raw_parts_mut(rest[skip..].as_mut_ptr() as *mut f32, floats) };
-    let (ia, rest) = scratch.split_at_mut(side * side);
-    let (ib, work) = rest.split_at_mut(side * side);
-    for y in 0..side {
-        for x in 0..side {
-            ia[y * side + x] = u8_to_unit(pa[y * stride + x]);
-            ib[y * side + x] = u8_to_unit(pb[y * stride + x]);
-        }
-    }
+    let work: &mut [f32] = unsafe { core::slice::from_raw_parts_mut(rest[skip..].as_mut_ptr() as *mut f32, floats) };
+    let pair = cascade::Pair::Gray { a: pa, b: pb, stride };
     let run = match &first.plan {
-        Planned::Plain(plan) => cascade::forward(&list[..stage_count], plan, ia, ib, work, engine, Kernels::Fast),
-        Planned::Mobile(plan) => {
-            cascade::forward_mobile(&list[..stage_count], plan, ia, ib, work, engine, Kernels::Fast)
-        }
+        Planned::Plain(plan) => cascade::forward(&list[..stage_count], plan, pair, work, engine, Kernels::Fast),
+        Planned::Mobile(plan) => cascade::forward_mobile(&list[..stage_count], plan, pair, work, engine, Kernels::Fast),
     };
     match run {
         Ok((offsets, h)) => {

@@ -181,8 +181,15 @@ fn bundled_models_give_the_core_engines_bits_and_allocate_nothing() {
     let mut arena = vec![0xA5u8; bytes + 1];
     let refs: Vec<&homnet_model> = handles.iter().map(|h| &**h).collect();
     each_estimate_equals("stages", &refs, &mut arena, bytes, |ua, ub, n| {
-        let (d, h) =
-            cascade::forward(&stages[..n], &plan, ua, ub, &mut scratch, &mut core_arena, Kernels::Fast).unwrap();
+        let (d, h) = cascade::forward(
+            &stages[..n],
+            &plan,
+            cascade::Pair::Unit { a: ua, b: ub },
+            &mut scratch,
+            &mut core_arena,
+            Kernels::Fast,
+        )
+        .unwrap();
         (d, h.0)
     });
     // A row stride: the same pixels with 7 bytes of padding per row.
@@ -275,8 +282,15 @@ fn bundled_f32_models_give_the_f32_engines_bits_and_allocate_nothing() {
     let mut arena = vec![0u8; bytes + 1];
     let refs: Vec<&homnet_model> = loaded.iter().map(|(h, _)| &**h).collect();
     each_estimate_equals("f32 stages", &refs, &mut arena, bytes, |ua, ub, n| {
-        let (d, h) =
-            cascade::forward(&stages[..n], &plan, ua, ub, &mut scratch, &mut core_arena, Kernels::Fast).unwrap();
+        let (d, h) = cascade::forward(
+            &stages[..n],
+            &plan,
+            cascade::Pair::Unit { a: ua, b: ub },
+            &mut scratch,
+            &mut core_arena,
+            Kernels::Fast,
+        )
+        .unwrap();
         (d, h.0)
     });
     // f32 and int8 stages of the same network do not make one cascade.

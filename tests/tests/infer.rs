@@ -453,7 +453,15 @@ fn the_engine_cascade_equals_the_training_side_cascade() {
             })
             .collect();
         for (j, (pa, pb)) in pairs.iter().enumerate() {
-            let (got, _) = cascade::forward(&stages, &plan, pa, pb, &mut scratch, &mut arena, Kernels::Fast).unwrap();
+            let (got, _) = cascade::forward(
+                &stages,
+                &plan,
+                cascade::Pair::Unit { a: pa, b: pb },
+                &mut scratch,
+                &mut arena,
+                Kernels::Fast,
+            )
+            .unwrap();
             match precision {
                 Precision::Int8 => assert_eq!(bits(&got), bits(&want[j]), "pair {j}: int8 cascade"),
                 Precision::F32 => {
@@ -462,6 +470,26 @@ fn the_engine_cascade_equals_the_training_side_cascade() {
                     }
                 }
             }
+        }
+        // 8-bit patches read in place (rows 5 bytes apart beyond the side) give the bits of the
+        // same pixels as [0, 1] values; a short row stride or image is refused, naming it.
+        let gray = |v: &[f32]| -> Vec<u8> {
+            v.chunks(p).flat_map(|r| r.iter().map(|&x| (x * 255.0).round() as u8).chain([0xEE; 5])).collect()
+        };
+        for (pa, pb) in &pairs[..2] {
+            let (ga, gb) = (gray(pa), gray(pb));
+            let unit = |g: &[u8]| -> Vec<f32> {
+                g.chunks(p + 5).flat_map(|r| r[..p].iter().map(|&x| homnet_core::model::heads::u8_to_unit(x))).collect()
+            };
+            let (ua, ub) = (unit(&ga), unit(&gb));
+            let mut run = |pair| cascade::forward(&stages, &plan, pair, &mut scratch, &mut arena, Kernels::Fast);
+            let from_units = run(cascade::Pair::Unit { a: &ua, b: &ub }).unwrap();
+            let from_gray = run(cascade::Pair::Gray { a: &ga, b: &gb, stride: p + 5 }).unwrap();
+            assert_eq!(bits(&from_gray.0), bits(&from_units.0), "{precision:?}: 8-bit pair");
+            let short = run(cascade::Pair::Gray { a: &ga, b: &gb, stride: p - 1 }).unwrap_err().to_string();
+            assert!(short.contains("stride"), "{short}");
+            let cut = run(cascade::Pair::Gray { a: &ga[..p * p], b: &gb, stride: p + 5 }).unwrap_err().to_string();
+            assert!(cut.contains("bytes each"), "{cut}");
         }
         // The later stage changes the answer (the cascade is not stage 1 alone).
         let first = Cascade::load(&paths[..1]).unwrap().predict(&a, &b, pairs.len(), &[0]).unwrap();

@@ -18,7 +18,7 @@ use super::mobile_int8::{self as mi8, MobileInt8Model};
 use super::{Kernels, Plan, Precision};
 use crate::error::{Error, Result};
 use crate::geometry::{refine, Homography};
-use crate::model::heads::{pair_input_into, regression_offset};
+use crate::model::heads::{normalize_input, regression_offset, u8_to_unit};
 use crate::model::NetConfig;
 use std::prelude::v1::*;
 
@@ -86,9 +86,63 @@ impl<'m, 'a> Stage<'m, 'a> {
 }
 
 /// f32 values of scratch a cascade pass needs beside the plan's arena, for input side `side`:
-/// the warped A, the network input and the head's 8 outputs.
+/// the network input (each stage's A, warped, goes straight into its first plane; B's plane is
+/// made once), the head's 8 outputs and, for a [`Pair::Gray`], A as values in [0, 1].
 pub fn scratch_floats(side: usize) -> usize {
     3 * side * side + 8
+}
+
+/// The two input-sized patches (side x side) a cascade pass reads.
+#[derive(Debug, Clone, Copy)]
+pub enum Pair<'i> {
+    /// Values in [0, 1], rows packed (`side * side` each).
+    Unit {
+        /// Patch A.
+        a: &'i [f32],
+        /// Patch B.
+        b: &'i [f32],
+    },
+    /// 8-bit grey pixels (each [`u8_to_unit`]), rows `stride` bytes apart: read where they are,
+    /// so the caller keeps no f32 copy of either image (A becomes values once, in the scratch).
+    Gray {
+        /// Patch A.
+        a: &'i [u8],
+        /// Patch B.
+        b: &'i [u8],
+        /// Bytes from one row to the next (at least `side`).
+        stride: usize,
+    },
+}
+
+impl Pair<'_> {
+    /// Checks the patches' lengths for input side `side`, naming what is wrong (allocates
+    /// only for the error).
+    fn check(&self, side: usize) -> Result<()> {
+        let pp = side * side;
+        let (fits, la, lb) = match *self {
+            Pair::Unit { a, b } => (a.len() == pp && b.len() == pp, a.len(), b.len()),
+            Pair::Gray { a, b, stride } => {
+                if stride < side {
+                    return Err(Error::InvalidArgument {
+                        op: "cascade",
+                        detail: format!("row stride {stride} is below the input side {side}"),
+                    });
+                }
+                let span = side.checked_sub(1).map_or(0, |r| r * stride + side);
+                (a.len() >= span && b.len() >= span, a.len(), b.len())
+            }
+        };
+        if fits {
+            return Ok(());
+        }
+        let expected = match *self {
+            Pair::Unit { .. } => format!("A and B of {pp} values each"),
+            Pair::Gray { stride, .. } => {
+                format!("A and B of at least {} bytes each (stride {stride})", (side - 1) * stride + side)
+            }
+        };
+        Err(Error::Shape { op: "cascade", expected, got: format!("{la} and {lb}") })
+    }
 }
 
 /// Checks that every stage runs on `plan`, naming the first one that does not.
@@ -118,21 +172,19 @@ fn check_against(stages: &[Stage], precision: Precision, config: &NetConfig) -> 
     Ok(())
 }
 
-/// The cascade's A-to-B estimate for one pair: `a` and `b` are the input-sized patches with
-/// values in [0, 1] (\[side\]\[side\] each); returns the offsets (label convention, input pixels,
-/// each clamped to stage 1's rho) and the homography. `scratch` holds at least
-/// [`scratch_floats`] values; `arena` is the plan's.
+/// The cascade's A-to-B estimate for one pair of input-sized patches; returns the offsets
+/// (label convention, input pixels, each clamped to stage 1's rho) and the homography.
+/// `scratch` holds at least [`scratch_floats`] values; `arena` is the plan's.
 pub fn forward(
     stages: &[Stage],
     plan: &Plan,
-    a: &[f32],
-    b: &[f32],
+    pair: Pair<'_>,
     scratch: &mut [f32],
     arena: &mut [u8],
     kernels: Kernels,
 ) -> Result<([f32; 8], Homography)> {
     check_stages(stages, plan)?;
-    run(stages, plan.config.input, a, b, scratch, &mut |s, input, out| match s.net {
+    run(stages, plan.config.input, pair, scratch, &mut |s, input, out| match s.net {
         StageNet::F32(m) => ef32::forward(m, plan, input, arena, out, None, kernels),
         StageNet::F32Layers(m) => ef32::forward_layers(m, plan, input, arena, out, kernels),
         StageNet::Int8(m) => ei8::forward(m, plan, input, arena, out, kernels),
@@ -148,14 +200,13 @@ pub fn forward(
 pub fn forward_mobile(
     stages: &[Stage],
     plan: &MobilePlan,
-    a: &[f32],
-    b: &[f32],
+    pair: Pair<'_>,
     scratch: &mut [f32],
     arena: &mut [u8],
     kernels: Kernels,
 ) -> Result<([f32; 8], Homography)> {
     check_against(stages, plan.precision, &plan.config)?;
-    run(stages, plan.config.input, a, b, scratch, &mut |s, input, out| match s.net {
+    run(stages, plan.config.input, pair, scratch, &mut |s, input, out| match s.net {
         StageNet::MobileInt8(m) => mi8::forward(m, plan, input, arena, out, kernels),
         _ => Err(Error::InvalidArgument {
             op: "cascade",
@@ -172,27 +223,49 @@ type RunStage<'f> = dyn FnMut(&Stage, &[f32], &mut [f32]) -> Result<()> + 'f;
 fn run(
     stages: &[Stage],
     side: usize,
-    a: &[f32],
-    b: &[f32],
+    pair: Pair<'_>,
     scratch: &mut [f32],
     net: &mut RunStage<'_>,
 ) -> Result<([f32; 8], Homography)> {
     let pp = side * side;
-    if a.len() != pp || b.len() != pp || scratch.len() < scratch_floats(side) {
+    pair.check(side)?;
+    if scratch.len() < scratch_floats(side) {
         return Err(Error::Shape {
             op: "cascade",
-            expected: format!("A and B of {pp} values and {} of scratch", scratch_floats(side)),
-            got: format!("{}, {} and {}", a.len(), b.len(), scratch.len()),
+            expected: format!("{} values of scratch", scratch_floats(side)),
+            got: format!("{}", scratch.len()),
         });
     }
-    let (stage_a, rest) = scratch.split_at_mut(pp);
-    let (input, rest) = rest.split_at_mut(2 * pp);
-    let out = &mut rest[..8];
+    let (input, rest) = scratch.split_at_mut(2 * pp);
+    let (out, rest) = rest.split_at_mut(8);
+    // B's plane of the input once (no stage changes it); A as values, where stages warp it from.
+    let plane_b = &mut input[pp..];
+    let a: &[f32] = match pair {
+        Pair::Unit { a, b } => {
+            for (o, &v) in plane_b.iter_mut().zip(b) {
+                *o = normalize_input(v);
+            }
+            a
+        }
+        Pair::Gray { a, b, stride } => {
+            let unit_a = &mut rest[..pp];
+            for y in 0..side {
+                for x in 0..side {
+                    unit_a[y * side + x] = u8_to_unit(a[y * stride + x]);
+                    plane_b[y * side + x] = normalize_input(u8_to_unit(b[y * stride + x]));
+                }
+            }
+            unit_a
+        }
+    };
     let mut estimate: Option<Homography> = None;
     let mut offsets = [0.0f32; 8];
     for s in stages {
-        refine::stage_a(a, side, estimate.as_ref(), stage_a)?;
-        pair_input_into(stage_a, b, input);
+        let plane_a = &mut input[..pp];
+        refine::stage_a(a, side, estimate.as_ref(), plane_a)?;
+        for v in plane_a.iter_mut() {
+            *v = normalize_input(*v);
+        }
         net(s, input, out)?;
         offsets = core::array::from_fn(|k| regression_offset(out[k], s.target_scale).clamp(-s.rho, s.rho));
         estimate = Some(refine::refined(estimate.as_ref(), &offsets, side)?);
