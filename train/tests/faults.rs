@@ -89,6 +89,20 @@ fn sigkill_at_random_moments_then_resume_gives_the_same_bits() {
     }
     assert!(kills >= 1, "the run was never interrupted; the test proved nothing");
     assert_eq!(tensor_bytes(&weights(&straight)), tensor_bytes(&weights(&killed)), "{kills} kills changed the result");
+    // The log holds each iteration once, with the straight run's losses (lines of iterations
+    // after a kill's last checkpoint were dropped at the resume, and ran again).
+    let log = |d: &Path| -> Vec<(u64, String)> {
+        std::fs::read_to_string(d.join("metrics.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let v: serde_json::Value = serde_json::from_str(l).unwrap();
+                (v["iteration"].as_u64().unwrap(), v["loss"].to_string())
+            })
+            .collect()
+    };
+    assert_eq!(log(&killed), log(&straight), "{kills} kills: the metrics logs differ");
+    assert_eq!(log(&straight).len(), 12);
 }
 
 /// A disk that fills up while a checkpoint is written (simulated with a file-size limit, the

@@ -159,10 +159,23 @@ fn resume_is_bit_for_bit_and_checkpoints_rotate() {
     .unwrap();
     first.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
     drop(first);
+    // As if the process had gone on past its last checkpoint and been killed: a log line of
+    // iteration 4, which the resume drops (iteration 4 runs again).
+    let log_path = split_dir.path().join("metrics.jsonl");
+    let mut text = std::fs::read_to_string(&log_path).unwrap();
+    text.push_str("{\"iteration\":4,\"loss\":1.5}\n");
+    std::fs::write(&log_path, text).unwrap();
     let mut second = Trainer::new(tiny(), imgs.clone(), Some(imgs.clone()), split_dir.path(), true).unwrap();
-    assert_eq!(second.iteration(), 3);
+    assert_eq!((second.iteration(), second.log_lines_dropped()), (3, 1));
     second.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();
     assert_eq!(weights_of(&straight), weights_of(&second), "n + resume + n differs from 2n");
+    let losses = |t: &str| -> Vec<(u64, String)> {
+        t.lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .map(|v| (v["iteration"].as_u64().unwrap(), v["loss"].to_string()))
+            .collect()
+    };
+    assert_eq!(losses(&std::fs::read_to_string(&log_path).unwrap()), losses(&log), "the resumed run's log");
 
     // The final weights file reads back into the same numbers.
     let file = checkpoint::read_tensors(out.weights.as_ref().unwrap(), checkpoint::WEIGHTS_FORMAT).unwrap();
@@ -354,8 +367,21 @@ fn init_from_copies_matching_tensors() {
     let weights = out.weights.unwrap();
     let dir = tempfile::tempdir().unwrap();
     let cfg = TrainConfig { init_from: Some(weights.clone()), val_every: 0, ..tiny() };
-    let second = Trainer::new(cfg, imgs.clone(), None, dir.path(), false).unwrap();
+    let mut second = Trainer::new(cfg, imgs.clone(), None, dir.path(), false).unwrap();
     assert_eq!(weights_of(&first), weights_of(&second), "every tensor copied");
+    // A resume (no --init-from: the weights come from the checkpoint) keeps where the run began
+    // in config.json.
+    let stop_now = AtomicBool::new(true);
+    second.run(&stop_now, &meta, &mut |_, _, _, _| {}).unwrap();
+    let start = |d: &Path| -> serde_json::Value {
+        serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(d.join("config.json")).unwrap()).unwrap()
+            ["init_from"]
+            .clone()
+    };
+    let began = start(dir.path());
+    assert!(began.as_str().is_some_and(|s| s.contains("crc32")), "{began}");
+    drop(Trainer::new(TrainConfig { val_every: 0, ..tiny() }, imgs.clone(), None, dir.path(), true).unwrap());
+    assert_eq!(start(dir.path()), began);
     let cls = TrainConfig {
         net: NetConfig { outputs: 8 * 21, ..tiny().net },
         head: Head::Classification { bins: 21 },

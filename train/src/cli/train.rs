@@ -114,6 +114,13 @@ fn train_on(a: &TrainArgs, job: Option<&super::ranks::Job>) -> Result<()> {
         if trainer.iteration() > 0 && !quiet {
             eprintln!("homnet: resuming at iteration {}", trainer.iteration());
         }
+        if trainer.log_lines_dropped() > 0 && !quiet {
+            eprintln!(
+                "homnet: dropped {} lines of metrics.jsonl after iteration {} (those iterations run again, to the same bits)",
+                trainer.log_lines_dropped(),
+                trainer.iteration()
+            );
+        }
         let bar = match quiet {
             false => progress_bar(cfg.iterations, "{spinner} [{bar:30}] {pos}/{len} it  {msg}  ETA {eta}"),
             true => indicatif::ProgressBar::hidden(),

@@ -64,6 +64,7 @@ pub struct Trainer {
     iteration: u64,
     peers: Option<Arc<dyn Collective>>,
     exchange: Exchange,
+    log_dropped: usize,
 }
 
 /// Time and bytes a data-parallel run spent exchanging with the other ranks.
@@ -182,8 +183,19 @@ impl Trainer {
                         last.display()
                     )));
                 }
+                // A resume is not given --init-from (the weights come from the checkpoint):
+                // where the run began stays as the checkpoint recorded it.
+                if cfg.init_source.is_none() && cfg.init_from.is_none() {
+                    cfg.init_source = recorded_start(&saved);
+                }
             }
         }
+        // Log lines of iterations after the checkpoint (a run killed or stopped past it) are
+        // dropped: those iterations run again, to the same bits.
+        let log_dropped = match lead && resume {
+            true => trim_log(&out_dir.join("metrics.jsonl"), iteration)?,
+            false => 0,
+        };
         if lead {
             std::fs::write(out_dir.join("config.json"), cfg.to_json())
                 .map_err(|e| Error::io(out_dir.join("config.json"), e))?;
@@ -199,7 +211,14 @@ impl Trainer {
             iteration,
             peers,
             exchange: Exchange::default(),
+            log_dropped,
         })
+    }
+
+    /// Lines of metrics.jsonl dropped at a resume: iterations after the checkpoint, which
+    /// run again.
+    pub fn log_lines_dropped(&self) -> usize {
+        self.log_dropped
     }
 
     /// This process's rank (0 without peers).
@@ -447,6 +466,39 @@ impl Trainer {
 }
 
 /// True if two `to_json` configurations differ at most in `iterations`.
+/// The `init_from` a saved configuration JSON records (None if it has none).
+fn recorded_start(saved: &str) -> Option<String> {
+    let v: serde_json::Value = serde_json::from_str(saved).ok()?;
+    v.get("init_from")?.as_str().map(str::to_string)
+}
+
+/// Drops the lines of the metrics log at `path` whose iteration is after `iteration`
+/// (rewritten atomically; lines that are not a record with an iteration are kept); returns
+/// how many were dropped. A missing log is none.
+fn trim_log(path: &Path, iteration: u64) -> Result<usize> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(Error::io(path, e)),
+    };
+    let after = |line: &str| {
+        serde_json::from_str::<serde_json::Value>(line)
+            .ok()
+            .and_then(|v| v.get("iteration").and_then(|i| i.as_u64()))
+            .is_some_and(|i| i > iteration)
+    };
+    let dropped = text.lines().filter(|l| after(l)).count();
+    if dropped > 0 {
+        crate::atomic::write_atomically(path, |w, tmp| {
+            for line in text.lines().filter(|l| !after(l)) {
+                writeln!(w, "{line}").map_err(|e| Error::io(tmp, e))?;
+            }
+            Ok(())
+        })?;
+    }
+    Ok(dropped)
+}
+
 fn same_run(a: &str, b: &str) -> bool {
     let strip = |s: &str| -> Option<serde_json::Value> {
         let mut v: serde_json::Value = serde_json::from_str(s).ok()?;
