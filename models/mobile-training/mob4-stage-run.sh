@@ -2,9 +2,10 @@
 # Stages 2 and 3 of the mob4 board cascade (docs/training.md, "The mobile preset"), trained on
 # residual pairs after the earlier stages, from the repository's root with the shared data beside
 # it (../shared/data) and `target/release/homnet` built (or HOMNET=path). STAGE=2 or 3 (required),
-# THREADS (default 1). RESUME=1 continues runs/mob4-s<STAGE>, first restoring it from the committed
-# checkpoint (models/mobile-training/mob4-s<STAGE>-checkpoint-*.safetensors, its config and log up
-# to that iteration) when runs/mob4-s<STAGE> has none.
+# THREADS (default 1), ITERATIONS (the cosine's length too; default 8000), CLIP=1 for
+# --clip-residuals (run name mob4-s<STAGE>c). RESUME=1 continues runs/<name>, first restoring it
+# from the committed checkpoint (models/mobile-training/<name>-checkpoint-*.safetensors, its
+# config and log up to that iteration) when runs/<name> has none.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 M=models/mobile-training
@@ -15,18 +16,22 @@ case "$S" in
        INIT=$M/mob4-s2-model.safetensors ;;
     *) echo "STAGE must be 2 or 3, not $S" >&2; exit 2 ;;
 esac
-OUT=runs/mob4-s$S
+NAME=mob4-s$S
+CLIPFLAG=""
+if [ "${CLIP:-0}" = 1 ]; then NAME=${NAME}c; CLIPFLAG="--clip-residuals"; fi
+OUT=runs/$NAME
+N=${ITERATIONS:-8000}
 if [ "${RESUME:-0}" = 1 ] && ! ls $OUT/checkpoint-*.safetensors > /dev/null 2>&1; then
     mkdir -p $OUT
-    ck=$(ls $M/mob4-s$S-checkpoint-*.safetensors | tail -1)
-    cp "$ck" "$OUT/${ck##*/mob4-s$S-}"
-    cp $M/mob4-s$S-config.json $OUT/config.json
-    cp $M/mob4-s$S-metrics.jsonl $OUT/metrics.jsonl
+    ck=$(ls $M/$NAME-checkpoint-*.safetensors | tail -1)
+    cp "$ck" "$OUT/${ck##*/$NAME-}"
+    cp $M/$NAME-config.json $OUT/config.json
+    cp $M/$NAME-metrics.jsonl $OUT/metrics.jsonl
 fi
 VT=$(ls ../shared/data/bsds500/val/* | grep -v -F -f <(sed 's/^/\//' data/splits/bsds500-val-dev.txt) | sed 's/^/--images /' | tr '\n' ' ')
 VD=$(sed 's|^|--val-images ../shared/data/bsds500/val/|' data/splits/bsds500-val-dev.txt | tr '\n' ' ')
 if [ "${RESUME:-0}" = 1 ]; then EXTRA="--resume"; else EXTRA="--init-from $INIT"; fi
 exec ${HOMNET:-target/release/homnet} train --images ../shared/data/bsds500/train $VT $VD --preset mobile \
   --convs 16,32,64,64,128,128,256,256,64 --batch 32 --dropout 0 --checkpoint-every 250 --keep 2 --val-pairs 300 \
-  --threads ${THREADS:-1} --val-every 500 --out $OUT --rho 32 --iterations 8000 --optimizer adam --lr 0.0003 \
-  --cosine 8000 --warmup 300 --lr-floor 0.03 --seed $SEED --real-photo $STAGES $EXTRA
+  --threads ${THREADS:-1} --val-every 500 --out $OUT --rho 32 --iterations $N --optimizer adam --lr 0.0003 \
+  --cosine $N --warmup 300 --lr-floor 0.03 --seed $SEED --real-photo $STAGES $CLIPFLAG $EXTRA

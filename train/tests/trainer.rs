@@ -480,6 +480,31 @@ fn a_later_stage_trains_on_residual_pairs_and_cascades_refuse_mismatched_stages(
         val_every: 0,
         ..tiny()
     };
+    // --clip-residuals: the same pairs, each label clamped to [-rho, rho] (this stage 1 is barely
+    // trained, so some residuals are beyond it); recorded in the config; refused for a stage 1.
+    {
+        use homnet_train::data::{stage_errors, PairGenerator};
+        let cfg = tiny();
+        let r = Arc::new(stage_errors::residuals_after(&[stage1.clone()], imgs.clone(), cfg.data, 5, 40).unwrap());
+        let gen =
+            || PairGenerator::new(imgs.clone(), cfg.data, 3, Default::default()).unwrap().with_residuals(r.clone());
+        let (plain, clipped) = (gen().batch(0, 24).unwrap(), gen().with_clipped_residuals(true).batch(0, 24).unwrap());
+        let rho = cfg.data.rho as f32;
+        assert!(plain.iter().flat_map(|p| p.offsets).any(|v| v.abs() > rho), "no residual beyond rho: nothing to clip");
+        for (p, c) in plain.iter().zip(&clipped) {
+            assert_eq!(p.a, c.a);
+            assert_eq!(p.offsets.map(|v| v.clamp(-rho, rho)), c.offsets);
+        }
+        let clip_dir = tempfile::tempdir().unwrap();
+        let t =
+            Trainer::new(TrainConfig { clip_residuals: true, ..later() }, imgs.clone(), None, clip_dir.path(), false);
+        drop(t.unwrap());
+        let config = std::fs::read_to_string(clip_dir.path().join("config.json")).unwrap();
+        assert!(config.contains("\"clip_residuals\":true"), "{config}");
+        let e =
+            Trainer::new(TrainConfig { clip_residuals: true, ..tiny() }, imgs.clone(), None, clip_dir.path(), false);
+        assert!(e.is_err_and(|e| e.to_string().contains("--stage-of")));
+    }
     let dir = tempfile::tempdir().unwrap();
     let mut straight = Trainer::new(later(), imgs.clone(), None, dir.path(), false).unwrap();
     let out = straight.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap();

@@ -83,6 +83,7 @@ fn train_on(a: &TrainArgs, job: Option<&super::ranks::Job>) -> Result<()> {
         init_from: a.init_from.clone(),
         stage_of: a.stage_of.clone(),
         residual_pairs: a.residual_pairs,
+        clip_residuals: a.clip_residuals,
         stage_source: None,
         init_source: None,
         ranks: job.map_or(1, |j| j.world.size()),

@@ -116,6 +116,8 @@ pub struct PairGenerator {
     residuals: Option<Arc<Residuals>>,
     /// Each pair shown as a random one of the square's eight symmetries.
     symmetry_augment: bool,
+    /// Residual labels clamped to [-rho, rho] (with `residuals`).
+    clip_residuals: bool,
 }
 
 impl std::fmt::Debug for PairGenerator {
@@ -127,6 +129,7 @@ impl std::fmt::Debug for PairGenerator {
             .field("augment", &self.augment)
             .field("residuals", &self.residuals.as_ref().map(|r| (r.rows.len(), &r.source)))
             .field("symmetry_augment", &self.symmetry_augment)
+            .field("clip_residuals", &self.clip_residuals)
             .finish()
     }
 }
@@ -148,7 +151,15 @@ impl PairGenerator {
                 g.width, g.height, preset.name, preset.width, preset.height
             )));
         }
-        Ok(PairGenerator { images, preset, seed, augment, residuals: None, symmetry_augment: false })
+        Ok(PairGenerator {
+            images,
+            preset,
+            seed,
+            augment,
+            residuals: None,
+            symmetry_augment: false,
+            clip_residuals: false,
+        })
     }
 
     /// The same generator making pairs for a later cascade stage: each pair's A is warped by an
@@ -156,6 +167,13 @@ impl PairGenerator {
     /// (`data::residuals`). Pair i stays a function of (seed, i).
     pub fn with_residuals(mut self, residuals: Arc<Residuals>) -> PairGenerator {
         self.residuals = Some(residuals);
+        self
+    }
+
+    /// With residuals: each label clamped to [-rho, rho], as a later stage's outputs are when it
+    /// runs (an earlier estimate far off can make a residual of thousands of pixels).
+    pub fn with_clipped_residuals(mut self, clip: bool) -> PairGenerator {
+        self.clip_residuals = clip;
         self
     }
 
@@ -208,7 +226,13 @@ impl PairGenerator {
         let mut b = vec![0.0f32; size * size];
         warp_window(img, &b_to_a, x, y, size, &mut b);
         let label = match &self.residuals {
-            Some(r) => r.apply(&mut a, size, &d, p.rho as f64, &mut rng.split(3))?,
+            Some(r) => {
+                let label = r.apply(&mut a, size, &d, p.rho as f64, &mut rng.split(3))?;
+                match self.clip_residuals {
+                    true => label.map(|v| v.clamp(-p.rho as f64, p.rho as f64)),
+                    false => label,
+                }
+            }
             None => d,
         };
         let mut ra = rng.split(1);

@@ -103,6 +103,9 @@ pub struct TrainConfig {
     pub stage_of: Vec<PathBuf>,
     /// Training pairs on which the earlier stages' errors are measured at start-up.
     pub residual_pairs: usize,
+    /// A later stage's training labels clamped to [-rho, rho] (its outputs are, when it runs);
+    /// validation keeps the true residuals.
+    pub clip_residuals: bool,
     /// Set by [`Trainer::new`](super::Trainer::new): the earlier stages' file names and checksums (recorded in the
     /// config, so a resume with other stage files is refused).
     pub stage_source: Option<String>,
@@ -146,6 +149,7 @@ impl TrainConfig {
             init_from: None,
             stage_of: Vec::new(),
             residual_pairs: 2048,
+            clip_residuals: false,
             stage_source: None,
             init_source: None,
             ranks: 1,
@@ -209,6 +213,9 @@ impl TrainConfig {
         if !self.stage_of.is_empty() && self.residual_pairs == 0 {
             return bad("a later stage needs --residual-pairs of at least 1".into());
         }
+        if self.clip_residuals && self.stage_of.is_empty() {
+            return bad("--clip-residuals clamps a later stage's labels: it needs --stage-of".into());
+        }
         if self.ranks == 0 || !self.batch.is_multiple_of(self.ranks) {
             return bad(format!("the batch {} does not split evenly over {} ranks", self.batch, self.ranks));
         }
@@ -250,6 +257,9 @@ impl TrainConfig {
         }
         if self.symmetry_augment {
             v["symmetry_augment"] = true.into();
+        }
+        if self.clip_residuals {
+            v["clip_residuals"] = true.into();
         }
         if self.ranks > 1 {
             v["ranks"] = self.ranks.into();

@@ -157,7 +157,7 @@ impl Trainer {
                 );
             }
             cfg.stage_source = Some(r.source.clone());
-            gen = gen.with_residuals(r.clone());
+            gen = gen.with_residuals(r.clone()).with_clipped_residuals(cfg.clip_residuals);
             Some(r)
         };
         let val = match (&val_images, cfg.val_every) {
