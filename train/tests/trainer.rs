@@ -485,11 +485,13 @@ fn a_later_stage_trains_on_residual_pairs_and_cascades_refuse_mismatched_stages(
     {
         use homnet_train::data::{stage_errors, PairGenerator};
         let cfg = tiny();
-        let r = Arc::new(stage_errors::residuals_after(&[stage1.clone()], imgs.clone(), cfg.data, 5, 40).unwrap());
+        let r = Arc::new(
+            stage_errors::residuals_after(std::slice::from_ref(&stage1), imgs.clone(), cfg.data, 5, 40).unwrap(),
+        );
         let gen =
             || PairGenerator::new(imgs.clone(), cfg.data, 3, Default::default()).unwrap().with_residuals(r.clone());
         let (plain, clipped) = (gen().batch(0, 24).unwrap(), gen().with_clipped_residuals(true).batch(0, 24).unwrap());
-        let rho = cfg.data.rho as f32;
+        let rho = cfg.data.rho;
         assert!(plain.iter().flat_map(|p| p.offsets).any(|v| v.abs() > rho), "no residual beyond rho: nothing to clip");
         for (p, c) in plain.iter().zip(&clipped) {
             assert_eq!(p.a, c.a);
