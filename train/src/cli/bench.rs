@@ -74,11 +74,10 @@ const BUNDLED_INT8: [&str; 3] = [
     "models/compact-regression-stage3.int8.safetensors",
 ];
 
-/// The bundled board cascade, int8 (what the Cortex-M7 profile runs), stage 1 first.
-const BOARD_INT8: [&str; 3] = [
-    "models/board-regression.int8.safetensors",
-    "models/board-regression-stage2.int8.safetensors",
-    "models/board-regression-stage3.int8.safetensors",
+/// The int8 cascade the Cortex-M7 profile runs (firmware-sim), stage 1 first.
+const BOARD_INT8: [&str; 2] = [
+    "models/mobile-training/mob3-r32-model.int8.safetensors",
+    "models/mobile-training/mob3-s2c-model.int8.safetensors",
 ];
 
 /// The `--presets` names as configurations (an error names an unknown one).
