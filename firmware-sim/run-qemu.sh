@@ -5,6 +5,9 @@
 #
 #   firmware-sim/run-qemu.sh cortex-m7
 #
+# On cortex-m7 the default model is the bundled board cascade, all three int8 stages
+# (models/board-regression{,-stage2,-stage3}.int8.safetensors); the compact network runs with
+# HOMNET_FW_MODEL=models/compact-regression.int8.safetensors.
 # HOMNET_FW_MODEL may name a mobile int8 file (infer::mobile_int8); per layer its dw<n>/out<n> tensors.
 # It may also list a cascade's int8 stages separated by ':' (stage 1 first; cortex-m7): the board
 # then runs the whole cascade (homnet_firmware_sim::run_cascade) and prints its instructions per
@@ -21,7 +24,8 @@ pairs="${HOMNET_FW_PAIRS:-$here/assets/pairs.bin}"
 case "$board" in
   cortex-m7)
     target=thumbv7em-none-eabihf
-    model="${HOMNET_FW_MODEL:-$root/models/compact-regression.int8.safetensors}"
+    board_cascade="$root/models/board-regression.int8.safetensors:$root/models/board-regression-stage2.int8.safetensors:$root/models/board-regression-stage3.int8.safetensors"
+    model="${HOMNET_FW_MODEL:-$board_cascade}"
     qemu=(qemu-system-arm -cpu cortex-m7 -machine mps2-an500 -nographic
           -semihosting-config enable=on,target=native -icount shift=0)
     per_tick=40   # 25 MHz SysTick, 1 instruction = 1 ns

@@ -136,6 +136,19 @@ fn load_all(files: &[Vec<u8>]) -> (Vec<Box<homnet_model>>, usize) {
     (handles, bytes)
 }
 
+/// homnet-core's cascade on one pair of [0, 1] patches: offsets and the A -> B matrix.
+fn core_cascade(
+    stages: &[Stage],
+    plan: &Plan,
+    a: &[f32],
+    b: &[f32],
+    scratch: &mut [f32],
+    arena: &mut [u8],
+) -> ([f32; 8], [f64; 9]) {
+    let (d, h) = cascade::forward(stages, plan, cascade::Pair::Unit { a, b }, scratch, arena, Kernels::Fast).unwrap();
+    (d, h.0)
+}
+
 /// Every firmware pair through the ABI with the first 1, 2 and 3 of `handles` as the cascade,
 /// the arena one byte in on odd pairs (any alignment), checking that no estimate allocates and
 /// that each equals `want(pair A, pair B as [0, 1] values, stages)` bit for bit.
@@ -181,16 +194,7 @@ fn bundled_models_give_the_core_engines_bits_and_allocate_nothing() {
     let mut arena = vec![0xA5u8; bytes + 1];
     let refs: Vec<&homnet_model> = handles.iter().map(|h| &**h).collect();
     each_estimate_equals("stages", &refs, &mut arena, bytes, |ua, ub, n| {
-        let (d, h) = cascade::forward(
-            &stages[..n],
-            &plan,
-            cascade::Pair::Unit { a: ua, b: ub },
-            &mut scratch,
-            &mut core_arena,
-            Kernels::Fast,
-        )
-        .unwrap();
-        (d, h.0)
+        core_cascade(&stages[..n], &plan, ua, ub, &mut scratch, &mut core_arena)
     });
     // A row stride: the same pixels with 7 bytes of padding per row.
     let (a, b) = &pairs()[0];
@@ -202,13 +206,14 @@ fn bundled_models_give_the_core_engines_bits_and_allocate_nothing() {
     );
 }
 
-/// The mobile preset's int8 stages (the board network's stages 1, 2 and 3) through the C ABI
+/// The bundled board cascade's int8 stages (the mobile preset) through the C ABI
 /// give homnet-train's host cascade bit for bit (offsets and matrix) on the firmware's pairs;
 /// loading and estimating allocate nothing; mobile and compact stages do not mix.
 #[test]
 fn mobile_int8_stages_give_the_host_cascades_bits_and_allocate_nothing() {
     let _one = WATCH.lock().unwrap_or_else(|e| e.into_inner());
-    let rel = ["mob3-r32", "mob3-s2c", "mob3-s3"].map(|s| format!("models/mobile-training/{s}-model.int8.safetensors"));
+    let rel = ["board-regression", "board-regression-stage2", "board-regression-stage3"]
+        .map(|s| format!("models/{s}.int8.safetensors"));
     let files: Vec<Vec<u8>> = rel.iter().map(|r| repo(r)).collect();
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let host = homnet_train::predict::cascade::Cascade::load(&rel.map(|r| root.join(r))).unwrap();
@@ -282,16 +287,7 @@ fn bundled_f32_models_give_the_f32_engines_bits_and_allocate_nothing() {
     let mut arena = vec![0u8; bytes + 1];
     let refs: Vec<&homnet_model> = loaded.iter().map(|(h, _)| &**h).collect();
     each_estimate_equals("f32 stages", &refs, &mut arena, bytes, |ua, ub, n| {
-        let (d, h) = cascade::forward(
-            &stages[..n],
-            &plan,
-            cascade::Pair::Unit { a: ua, b: ub },
-            &mut scratch,
-            &mut core_arena,
-            Kernels::Fast,
-        )
-        .unwrap();
-        (d, h.0)
+        core_cascade(&stages[..n], &plan, ua, ub, &mut scratch, &mut core_arena)
     });
     // f32 and int8 stages of the same network do not make one cascade.
     let int8 = stage_files();

@@ -3,7 +3,9 @@
 # residual pairs after the earlier stages, from the repository's root with the shared data beside
 # it (../shared/data) and `target/release/homnet` built (or HOMNET=path). STAGE=2 or 3 (required),
 # THREADS (default 1), ITERATIONS (the cosine's length too; default 8000), CLIP=1 for
-# --clip-residuals (run name mob4-s<STAGE>c). RESUME=1 continues runs/<name>, first restoring it
+# --clip-residuals (run name mob4-s<STAGE>c; NAME overrides it), S2 the stage-2 run stage 3
+# follows (default mob4-s2).
+# RESUME=1 continues runs/<name>, first restoring it
 # from the committed checkpoint (models/mobile-training/<name>-checkpoint-*.safetensors, its
 # config and log up to that iteration) when runs/<name> has none.
 set -euo pipefail
@@ -12,13 +14,15 @@ M=models/mobile-training
 S=${STAGE:?STAGE=2 or STAGE=3}
 case "$S" in
     2) SEED=86; STAGES="--stage-of $M/mob4-r32-model.safetensors"; INIT=$M/mob4-r32-model.safetensors ;;
-    3) SEED=87; STAGES="--stage-of $M/mob4-r32-model.safetensors --stage-of $M/mob4-s2-model.safetensors"
-       INIT=$M/mob4-s2-model.safetensors ;;
+    3) SEED=87; S2=${S2:-mob4-s2}
+       STAGES="--stage-of $M/mob4-r32-model.safetensors --stage-of $M/$S2-model.safetensors"
+       INIT=$M/$S2-model.safetensors ;;
     *) echo "STAGE must be 2 or 3, not $S" >&2; exit 2 ;;
 esac
-NAME=mob4-s$S
+DEFAULT=mob4-s$S
 CLIPFLAG=""
-if [ "${CLIP:-0}" = 1 ]; then NAME=${NAME}c; CLIPFLAG="--clip-residuals"; fi
+if [ "${CLIP:-0}" = 1 ]; then DEFAULT=${DEFAULT}c; CLIPFLAG="--clip-residuals"; fi
+NAME=${NAME:-$DEFAULT}
 OUT=runs/$NAME
 N=${ITERATIONS:-8000}
 if [ "${RESUME:-0}" = 1 ] && ! ls $OUT/checkpoint-*.safetensors > /dev/null 2>&1; then

@@ -82,7 +82,7 @@ def test_a_homnet_file_loads_into_the_module_and_agrees(models, photos):
         theirs = m(torch.from_numpy(x)).numpy()
     close(theirs, homnet.Model(path).forward(x))
     # The mobile network as well (the board's).
-    mob = models / "mobile-training" / "mob3-r32-model.safetensors"
+    mob = models / "board-regression.safetensors"
     with torch.no_grad():
         theirs = ht.load(mob)(torch.from_numpy(x)).numpy()
     close(theirs, homnet.Model(mob).forward(x))

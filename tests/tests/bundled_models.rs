@@ -112,6 +112,50 @@ fn the_third_stage_and_the_classification_head() {
     assert!((q.mace - f.mace).abs() < 0.01 * f.mace, "classification int8 {:.2} against f32 {:.2}", q.mace, f.mace);
 }
 
+/// The bundled board cascade (the mobile preset's three stages, f32 and int8): each stage
+/// improves on the ones before it, every stage beats the identity by a wide margin, and the int8
+/// cascade stays close to the f32 one (figures on the 5,000-pair paper-test set in
+/// models/README.md).
+#[test]
+fn the_board_cascade_improves_stage_by_stage_and_int8_tracks_f32() {
+    use homnet_train::predict::cascade::Cascade;
+    let dir = tempfile::tempdir().unwrap();
+    let ds = small_test_set(dir.path());
+    let identity = eval::identity(&ds).unwrap().mace;
+    let mut full = Vec::new();
+    for suffix in ["", ".int8"] {
+        let file = |stage: &str| repo().join(format!("models/board-regression{stage}{suffix}.safetensors"));
+        let files = [file(""), file("-stage2"), file("-stage3")];
+        let mace: Vec<f64> = (1..=3)
+            .map(|k| eval::cascade(&mut Cascade::load(&files[..k]).unwrap(), &ds, 0, &|_| {}).unwrap().mace)
+            .collect();
+        println!("board-regression{suffix}: identity {identity:.2} px, stages 1 / 1-2 / 1-3: {mace:.2?} px");
+        // Stage 1 alone: 2.0x better than the identity here when this test was written (2.6x on
+        // the 5,000-pair paper-test set); each later stage took 26-28% off here (31-32% there).
+        assert!(
+            mace[0] < identity / 1.7,
+            "board stage 1{suffix}: {:.2} px against the identity's {identity:.2}",
+            mace[0]
+        );
+        assert!(mace[1] < 0.85 * mace[0], "board stage 2{suffix}: {:.2} px after stage 1's {:.2}", mace[1], mace[0]);
+        assert!(mace[2] < 0.9 * mace[1], "board stage 3{suffix}: {:.2} px after two stages' {:.2}", mace[2], mace[1]);
+        full.push(mace[2]);
+    }
+    let gap = (full[1] - full[0]).abs() / full[0];
+    assert!(
+        gap < BOARD_INT8_GAP,
+        "board cascade: int8 {:.3} px against f32 {:.3} ({:.2}% apart)",
+        full[1],
+        full[0],
+        100.0 * gap
+    );
+}
+
+/// How far the board cascade's int8 MACE may be from its f32 one on the small set: the board's
+/// bound, 2% (1.2% apart on the 5,000-pair paper-test set; under 0.1% here when this test was
+/// written).
+const BOARD_INT8_GAP: f64 = 0.02;
+
 /// `estimate` (one network, and the bundled two-stage cascade through the cascade code) reports
 /// the homography that maps A's pixels to B's, and offsets in the label convention: on pairs with
 /// a known homography its answer is far closer to the truth than to the inverse. (`--refine`, the

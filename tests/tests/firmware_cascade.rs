@@ -73,11 +73,18 @@ fn the_compact_cascade_on_the_board_runner_equals_the_hosts() {
 }
 
 #[test]
-fn a_mobile_cascade_on_the_board_runner_equals_the_hosts() {
-    let s1 = root().join("models/mobile-training/mob3-r32-model.int8.safetensors");
-    let stages = vec![s1.clone(), s1];
+fn the_bundled_board_cascade_on_the_board_runner_equals_the_hosts() {
+    let m = root().join("models");
+    let stages: Vec<PathBuf> = ["board-regression", "board-regression-stage2", "board-regression-stage3"]
+        .iter()
+        .map(|s| m.join(format!("{s}.int8.safetensors")))
+        .collect();
     let p = pairs();
-    assert_eq!(board_offsets(&stages, &p), host_offsets(&stages, &p));
+    for k in 1..=3 {
+        let (board, host) = (board_offsets(&stages[..k], &p), host_offsets(&stages[..k], &p));
+        assert_eq!(board.len(), 3);
+        assert_eq!(board, host, "{k} board stages");
+    }
 }
 
 #[test]

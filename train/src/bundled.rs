@@ -16,6 +16,19 @@ pub const STAGE2: &str = "models/compact-regression-stage2.safetensors";
 /// The bundled cascade's third stage (after [`STAGE2`]), relative to the root.
 pub const STAGE3: &str = "models/compact-regression-stage3.safetensors";
 
+/// The bundled board cascade's int8 stages (the mobile preset; what the Cortex-M7 profile
+/// runs), relative to the root, stage 1 first.
+pub const BOARD: [&str; 3] = [
+    "models/board-regression.int8.safetensors",
+    "models/board-regression-stage2.int8.safetensors",
+    "models/board-regression-stage3.int8.safetensors",
+];
+
+/// The bundled board cascade's stage files, if all are found.
+pub fn board_stages() -> Option<Vec<PathBuf>> {
+    BOARD.iter().map(|rel| find(rel).ok()).collect()
+}
+
 /// The bundled cascade's later stages, in order, as far as they are found (stage 3 only with
 /// stage 2).
 pub fn later_stages() -> Vec<PathBuf> {

@@ -23,6 +23,8 @@ pub struct DemoOptions {
     pub model: PathBuf,
     /// Later cascade stages after `model` (none: the model alone); scored beside it.
     pub stages: Vec<PathBuf>,
+    /// Another cascade scored beside them (the bundled board cascade by default; empty: none).
+    pub board: Vec<PathBuf>,
     /// Output directory.
     pub out: PathBuf,
     /// Test pairs.
@@ -41,6 +43,7 @@ impl DemoOptions {
             images: crate::bundled::find(crate::bundled::IMAGES)?,
             model: crate::bundled::find(crate::bundled::MODEL)?,
             stages: crate::bundled::later_stages(),
+            board: crate::bundled::board_stages().unwrap_or_default(),
             out: PathBuf::from("homnet-demo"),
             pairs: 200,
             seed: 0,
@@ -49,7 +52,8 @@ impl DemoOptions {
     }
 }
 
-/// Runs the demo; returns the scores (model, identity, orb) and writes `opts.out`.
+/// Runs the demo; returns the scores (model, its cascade, the board cascade, orb, identity:
+/// those given) and writes `opts.out`.
 pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
     let mut model = crate::predict::load_model(&opts.model)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
@@ -81,6 +85,10 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
         cascade = Some(c);
     }
     let pictured = scores.len() - 1;
+    if !opts.board.is_empty() {
+        let mut c = crate::predict::cascade::Cascade::load(&opts.board)?;
+        scores.push(eval::cascade(&mut c, &ds, 0, &|_| {})?);
+    }
     scores.extend([orb, id]);
     let bars: Vec<crate::plot::Bar> = scores.iter().map(|s| (s.name.clone(), s.mace, s.paper_row)).collect();
     crate::plot::plot_mace_bars(
@@ -140,6 +148,12 @@ pub fn run(opts: &DemoOptions, log: &dyn Fn(&str)) -> Result<Vec<Score>> {
         opts.seed,
         p / side
     ));
+    if !opts.board.is_empty() {
+        md.push_str(&format!(
+            "Also scored: the board cascade `{}` (int8, what the Cortex-M7 profile runs; docs/embedded.md).\n\n",
+            opts.board.iter().map(|s| shown(s)).collect::<Vec<_>>().join("`, `")
+        ));
+    }
     md.push_str("| method | MACE (px) | median | p90 | ms/pair | the paper's MACE |\n|---|---:|---:|---:|---:|---:|\n");
     for s in &scores {
         let paper = s

@@ -19,7 +19,11 @@ fn main() {
     // One model, or a cascade's stages separated by ':' (stage 1 first).
     let models: Vec<PathBuf> = match std::env::var("HOMNET_FW_MODEL") {
         Ok(v) => v.split(':').filter(|s| !s.is_empty()).map(PathBuf::from).collect(),
-        Err(_) => vec![dir.join("../../../models/compact-regression.int8.safetensors")],
+        // The bundled board cascade (what run-qemu.sh runs by default).
+        Err(_) => ["board-regression", "board-regression-stage2", "board-regression-stage3"]
+            .iter()
+            .map(|s| dir.join(format!("../../../models/{s}.int8.safetensors")))
+            .collect(),
     };
     let pairs = std::env::var("HOMNET_FW_PAIRS").map(PathBuf::from).unwrap_or(assets.join("pairs.bin"));
     for p in models.iter().chain([&pairs]) {

@@ -46,7 +46,7 @@ pub fn bench(what: BenchWhat) -> Result<()> {
             let find_all = |rels: &[&str]| rels.iter().map(|r| crate::bundled::find(r)).collect::<Result<Vec<_>>>();
             let wants = |m: &str| methods.is_empty() || methods.iter().any(|x| x.starts_with(m));
             let cascade = if cascade.is_empty() && wants("cascade") { find_all(&BUNDLED_INT8)? } else { cascade };
-            let board = if board.is_empty() && wants("board") { find_all(&BOARD_INT8)? } else { board };
+            let board = if board.is_empty() && wants("board") { find_all(&crate::bundled::BOARD)? } else { board };
             let cfg = crate::bench::PairsBench {
                 pairs: crate::eval::real_pairs::find_pairs(&dir)?,
                 rounds,
@@ -72,12 +72,6 @@ const BUNDLED_INT8: [&str; 3] = [
     "models/compact-regression.int8.safetensors",
     "models/compact-regression-stage2.int8.safetensors",
     "models/compact-regression-stage3.int8.safetensors",
-];
-
-/// The int8 cascade the Cortex-M7 profile runs (firmware-sim), stage 1 first.
-const BOARD_INT8: [&str; 2] = [
-    "models/mobile-training/mob3-r32-model.int8.safetensors",
-    "models/mobile-training/mob3-s2c-model.int8.safetensors",
 ];
 
 /// The `--presets` names as configurations (an error names an unknown one).

@@ -603,8 +603,9 @@ pub enum BenchWhat {
         /// The cascade's stage files, comma-separated (default: the bundled int8 cascade).
         #[arg(long, value_delimiter = ',')]
         cascade: Vec<PathBuf>,
-        /// The board cascade's stage files, comma-separated (default: the mobile cascade the
-        /// Cortex-M7 profile runs, models/mobile-training/mob3-r32 and mob3-s2c, int8).
+        /// The board cascade's stage files, comma-separated (default: the bundled board
+        /// cascade, models/board-regression{,-stage2,-stage3}.int8.safetensors, which the
+        /// Cortex-M7 profile runs).
         #[arg(long, value_delimiter = ',')]
         board: Vec<PathBuf>,
         /// Methods to run, comma-separated (default: all: cascade-int8, cascade-int8-batched,

@@ -19,15 +19,17 @@ pub fn demo(
         Some(p) => Ok(p),
         None => bundled::find(rel),
     };
-    // The bundled cascade's later stages go with the bundled model only.
-    let stages = match (&model, stage.is_empty()) {
-        (None, true) => bundled::later_stages(),
-        _ => stage,
+    // The bundled cascade's later stages, and the board cascade beside it, go with the bundled
+    // model only.
+    let (stages, board) = match (&model, stage.is_empty()) {
+        (None, true) => (bundled::later_stages(), bundled::board_stages().unwrap_or_default()),
+        _ => (stage, Vec::new()),
     };
     let opts = crate::demo::DemoOptions {
         images: find(images, bundled::IMAGES)?,
         model: find(model, bundled::MODEL)?,
         stages,
+        board,
         out,
         pairs,
         seed,
