@@ -57,34 +57,28 @@ fn pairs() -> Vec<u8> {
     std::fs::read(root().join("firmware-sim/assets/pairs.bin")).unwrap()
 }
 
-#[test]
-fn the_compact_cascade_on_the_board_runner_equals_the_hosts() {
+/// A bundled three-stage int8 cascade (`stem`, `stem-stage2`, `stem-stage3`): the board runner
+/// gives the host's offsets bit for bit with 1, 2 and 3 of its stages.
+fn every_prefix_equals_the_hosts(stem: &str) {
     let m = root().join("models");
-    let stages: Vec<PathBuf> = ["compact-regression", "compact-regression-stage2", "compact-regression-stage3"]
-        .iter()
-        .map(|s| m.join(format!("{s}.int8.safetensors")))
-        .collect();
+    let stages: Vec<PathBuf> =
+        ["", "-stage2", "-stage3"].iter().map(|s| m.join(format!("{stem}{s}.int8.safetensors"))).collect();
     let p = pairs();
     for k in 1..=3 {
         let (board, host) = (board_offsets(&stages[..k], &p), host_offsets(&stages[..k], &p));
         assert_eq!(board.len(), 3);
-        assert_eq!(board, host, "{k} stages");
+        assert_eq!(board, host, "{stem}: {k} stages");
     }
 }
 
 #[test]
+fn the_compact_cascade_on_the_board_runner_equals_the_hosts() {
+    every_prefix_equals_the_hosts("compact-regression");
+}
+
+#[test]
 fn the_bundled_board_cascade_on_the_board_runner_equals_the_hosts() {
-    let m = root().join("models");
-    let stages: Vec<PathBuf> = ["board-regression", "board-regression-stage2", "board-regression-stage3"]
-        .iter()
-        .map(|s| m.join(format!("{s}.int8.safetensors")))
-        .collect();
-    let p = pairs();
-    for k in 1..=3 {
-        let (board, host) = (board_offsets(&stages[..k], &p), host_offsets(&stages[..k], &p));
-        assert_eq!(board.len(), 3);
-        assert_eq!(board, host, "{k} board stages");
-    }
+    every_prefix_equals_the_hosts("board-regression");
 }
 
 #[test]
