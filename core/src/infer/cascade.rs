@@ -119,29 +119,24 @@ impl Pair<'_> {
     /// only for the error).
     fn check(&self, side: usize) -> Result<()> {
         let pp = side * side;
-        let (fits, la, lb) = match *self {
-            Pair::Unit { a, b } => (a.len() == pp && b.len() == pp, a.len(), b.len()),
+        let (a, b, need) = match *self {
+            Pair::Unit { a, b } if a.len() == pp && b.len() == pp => return Ok(()),
+            Pair::Unit { a, b } => (a.len(), b.len(), format!("{pp} values each")),
+            Pair::Gray { stride, .. } if stride < side => {
+                return Err(Error::InvalidArgument {
+                    op: "cascade",
+                    detail: format!("row stride {stride} is below the input side {side}"),
+                });
+            }
             Pair::Gray { a, b, stride } => {
-                if stride < side {
-                    return Err(Error::InvalidArgument {
-                        op: "cascade",
-                        detail: format!("row stride {stride} is below the input side {side}"),
-                    });
-                }
                 let span = side.checked_sub(1).map_or(0, |r| r * stride + side);
-                (a.len() >= span && b.len() >= span, a.len(), b.len())
+                if a.len() >= span && b.len() >= span {
+                    return Ok(());
+                }
+                (a.len(), b.len(), format!("at least {span} bytes each (stride {stride})"))
             }
         };
-        if fits {
-            return Ok(());
-        }
-        let expected = match *self {
-            Pair::Unit { .. } => format!("A and B of {pp} values each"),
-            Pair::Gray { stride, .. } => {
-                format!("A and B of at least {} bytes each (stride {stride})", (side - 1) * stride + side)
-            }
-        };
-        Err(Error::Shape { op: "cascade", expected, got: format!("{la} and {lb}") })
+        Err(Error::Shape { op: "cascade", expected: format!("A and B of {need}"), got: format!("{a} and {b}") })
     }
 }
 
