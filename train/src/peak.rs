@@ -16,14 +16,16 @@ pub enum Isa {
 }
 
 impl Isa {
-    /// The widest this CPU has.
+    /// The widest this CPU has that the engine runs (`HOMNET_NO_AVX512` / `HOMNET_NO_SIMD`
+    /// switch the wide ones off here too, so a peak is the one the engine's kernels see).
     pub fn detect() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::is_x86_feature_detected!("avx512f") {
+            use homnet_core::kernels::simd::{available, Isa as Simd};
+            if std::is_x86_feature_detected!("avx512f") && available(Simd::Avx512) {
                 return Isa::Avx512;
             }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") && available(Simd::Avx2) {
                 return Isa::Avx2Fma;
             }
         }
@@ -139,13 +141,15 @@ fn vnni_loop(iters: u64) -> i32 {
 }
 
 /// Giga int8 operations per second (a multiply-add counts 2) of `threads` threads running
-/// `vpdpbusd` chains at once, best of 3; None without AVX-512 VNNI.
+/// `vpdpbusd` chains at once, best of 3; None without AVX-512 VNNI (or with the engine's
+/// switches off it).
 pub fn vnni_peak(threads: usize) -> Option<f64> {
     #[cfg(target_arch = "x86_64")]
     {
         if !(std::is_x86_feature_detected!("avx512f")
             && std::is_x86_feature_detected!("avx512bw")
-            && std::is_x86_feature_detected!("avx512vnni"))
+            && std::is_x86_feature_detected!("avx512vnni")
+            && homnet_core::kernels::simd::vnni_available())
         {
             return None;
         }
@@ -174,5 +178,70 @@ pub fn vnni_peak(threads: usize) -> Option<f64> {
     {
         let _ = threads;
         None
+    }
+}
+
+/// Bytes the paper preset's FC1 weights take in int8 (32,768 inputs x 1,024 outputs), the
+/// buffer [`read_rate`] is quoted for by `homnet bench peak`; four times it in f32.
+pub const PAPER_FC1_INT8_BYTES: usize = 32_768 * 1_024;
+
+/// Sums one thread's share of the buffer in eight independent chains (so the loads, not the
+/// adds, bound it).
+fn read_share(words: &[u64]) -> u64 {
+    let mut acc = [0u64; 8];
+    let chunks = words.chunks_exact(8);
+    let tail = chunks.remainder().iter().fold(0u64, |s, &w| s.wrapping_add(w));
+    for c in chunks {
+        for (a, &w) in acc.iter_mut().zip(c) {
+            *a = a.wrapping_add(w);
+        }
+    }
+    acc.iter().fold(tail, |s, &a| s.wrapping_add(a))
+}
+
+/// GB/s (1e9 bytes) of `threads` threads reading one buffer of `bytes` bytes together, each a
+/// contiguous share, the whole buffer read once per pass; the best of 7 passes after one
+/// untimed pass. The buffer is read again and again, as an inference reads its FC weights
+/// once per pair: what of it the last-level cache keeps between passes counts, as it does for
+/// the network.
+pub fn read_rate(bytes: usize, threads: usize) -> f64 {
+    let words: Vec<u64> = (0..bytes.div_ceil(8).max(8)).map(|i| i as u64).collect();
+    let per = words.len().div_ceil(threads.max(1)).next_multiple_of(8);
+    let pass = || {
+        std::thread::scope(|s| {
+            let hs: Vec<_> = words.chunks(per).map(|c| s.spawn(move || read_share(c))).collect();
+            hs.into_iter().fold(0u64, |a, h| a.wrapping_add(h.join().expect("read thread")))
+        })
+    };
+    std::hint::black_box(pass());
+    let mut best = f64::INFINITY;
+    for _ in 0..7 {
+        let t = Instant::now();
+        std::hint::black_box(pass());
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    (words.len() * 8) as f64 / best / 1e9
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_share_sums_every_word_of_its_slice() {
+        let words: Vec<u64> = (1..=20).collect();
+        assert_eq!(read_share(&words[..16]), (1..=16).sum::<u64>());
+        // A tail shorter than a chunk counts too.
+        assert_eq!(read_share(&words), (1..=20).sum::<u64>());
+        assert_eq!(read_share(&words[..3]), 6);
+        assert_eq!(read_share(&[]), 0);
+    }
+
+    #[test]
+    fn the_read_rate_is_finite_and_positive_on_one_and_two_threads() {
+        for t in [1, 2] {
+            let r = read_rate(1 << 20, t);
+            assert!(r.is_finite() && r > 0.0, "{t} threads: {r}");
+        }
     }
 }

@@ -543,3 +543,58 @@ fn no_avx512_switch_leaves_the_avx2_kernels() {
         assert!(text.contains("avx2"), "{text}");
     }
 }
+
+/// `homnet bench infer` holds each pass to this machine's limit, measured in the same run: the
+/// direct convs' operations at the measured peak plus the FC weights at the measured read rate
+/// (`infer_floor`). The compact preset's counts, by hand: 3x3 convs (side, cin, cout) of
+/// (128, 2, 32), (64, 32, 32), (32, 32, 64), (32, 64, 64), (16, 64, 64) twice, (8, 64, 128),
+/// (8, 128, 128); FC 8192 -> 128 -> 8. Without VNNI (`HOMNET_NO_AVX512`) no int8 floor is
+/// claimed (no int8 peak is measured), the f32 one still is.
+#[test]
+fn bench_infer_states_the_floor_it_measured() {
+    let convs: [(f64, f64, f64); 8] = [
+        (128.0, 2.0, 32.0),
+        (64.0, 32.0, 32.0),
+        (32.0, 32.0, 64.0),
+        (32.0, 64.0, 64.0),
+        (16.0, 64.0, 64.0),
+        (16.0, 64.0, 64.0),
+        (8.0, 64.0, 128.0),
+        (8.0, 128.0, 128.0),
+    ];
+    let ops: f64 = convs.iter().map(|(s, ci, co)| 2.0 * s * s * 9.0 * ci * co).sum();
+    for no_avx512 in [false, true] {
+        let mut cmd = homnet();
+        cmd.args(["bench", "infer", "--presets", "compact", "--reps", "1", "--threads", "1"]);
+        if no_avx512 {
+            cmd.env("HOMNET_NO_AVX512", "1");
+        }
+        let run = cmd.output().unwrap();
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let lines: Vec<serde_json::Value> =
+            String::from_utf8(run.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let vnni = lines[0]["homnet_kernels"]["int8_vnni"].as_bool() == Some(true);
+        let floors: Vec<&serde_json::Value> = lines.iter().filter(|l| l["bench"] == "infer_floor").collect();
+        let f32_line = floors.iter().find(|l| l["precision"] == "f32").expect("an f32 floor");
+        let int8_line = floors.iter().find(|l| l["precision"] == "int8");
+        assert_eq!(int8_line.is_some(), vnni, "int8 floor only with VNNI: {floors:?}");
+        for (line, fc_bytes) in
+            [(Some(*f32_line), 4 * (8192 * 128 + 128 * 8)), (int8_line.copied(), 8192 * 128 + 128 * 8)]
+        {
+            let Some(line) = line else { continue };
+            let f = &line["floor"];
+            let num = |k: &str| f[k].as_f64().unwrap_or_else(|| panic!("{k} in {f}"));
+            assert_eq!(num("conv_ops"), ops, "{f}");
+            assert_eq!(f["fc_weight_bytes"].as_u64(), Some(fc_bytes as u64), "{f}");
+            assert!(num("peak_gops") > 0.0 && num("read_gb_per_s") > 0.0, "{f}");
+            assert!((num("compute_ms") - ops / num("peak_gops") / 1e6).abs() < 0.02, "{f}");
+            assert!((num("memory_ms") - fc_bytes as f64 / num("read_gb_per_s") / 1e6).abs() < 0.02, "{f}");
+            assert!((num("floor_ms") - num("compute_ms") - num("memory_ms")).abs() < 0.02, "{f}");
+            let ms = line["ms"].as_f64().unwrap();
+            assert!(
+                (num("pass_over_floor") - ms / num("floor_ms")).abs() < 0.05 * num("pass_over_floor") + 0.02,
+                "{line}"
+            );
+        }
+    }
+}

@@ -205,11 +205,81 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
                         .expect("int8 forward")
                 })
             };
+            let fc1_ms = layers.iter().find(|l| l["layer"] == "fc1").and_then(|l| l["ms"].as_f64());
             emit(json!({"bench": "infer_layers", "preset": preset, "precision": prec, "kernels": name,
                         "threads": threads, "reps": reps, "layers": layers}));
+            // The limit the pass is held to: the direct convs' operations at this machine's
+            // peak plus the FC weights at its read rate, both measured now on as many threads.
+            let (wanted, ms) = match (prec, name) {
+                ("int8", "fast") => (true, t_int8),
+                ("f32", "fast-fma") => (true, t_f32_fma),
+                _ => (false, 0.0),
+            };
+            if wanted {
+                let fc_bytes = if prec == "int8" {
+                    qm.fc1.weights.len() + qm.fc2.weights.len()
+                } else {
+                    4 * (cfg.fc * cfg.flat_features() + cfg.outputs * cfg.fc)
+                };
+                // (int8 without VNNI: no measured int8 peak, so no floor.)
+                if let Some(f) = floor(prec, conv_ops(&pq.geometry), fc_bytes, threads) {
+                    emit(json!({"bench": "infer_floor", "preset": preset, "precision": prec, "kernels": name,
+                                "threads": threads, "ms": round(ms * 1e3), "fc1_ms": fc1_ms, "floor": f.json(ms)}));
+                }
+            }
         }
     }
     Ok(())
+}
+
+/// Operations (a multiply-add counts 2) of a network's 3x3 convs computed directly (no
+/// Winograd): 2 side^2 cout 9 cin per layer.
+fn conv_ops(geometry: &[homnet_core::kernels::nhwc::ConvGeom]) -> f64 {
+    geometry.iter().map(|g| 2.0 * (g.side * g.side * g.cout * g.k) as f64).sum()
+}
+
+/// A forward pass's limit on this machine: its convs at the measured peak (VNNI for int8, FMA
+/// for f32) and its FC weights read at the measured rate.
+struct Floor {
+    conv_gops: f64,
+    peak_gops: f64,
+    fc_bytes: usize,
+    read_gb_per_s: f64,
+}
+
+impl Floor {
+    fn compute_ms(&self) -> f64 {
+        self.conv_gops / self.peak_gops * 1e3
+    }
+
+    fn memory_ms(&self) -> f64 {
+        self.fc_bytes as f64 / self.read_gb_per_s / 1e6
+    }
+
+    /// The floor's parts and the measured pass (`s` seconds) against it.
+    fn json(&self, s: f64) -> serde_json::Value {
+        let floor = self.compute_ms() + self.memory_ms();
+        json!({"conv_ops": (self.conv_gops * 1e9).round() as u64, "conv_ops_counted": "direct 3x3 (Winograd multiplies fewer)",
+               "peak_gops": round(self.peak_gops), "compute_ms": round(self.compute_ms()),
+               "fc_weight_bytes": self.fc_bytes, "read_gb_per_s": round(self.read_gb_per_s),
+               "memory_ms": round(self.memory_ms()), "floor_ms": round(floor),
+               "pass_over_floor": round(s * 1e3 / floor)})
+    }
+}
+
+/// [`Floor`] measured now on `threads` threads (the peaks once per process: `bench infer` runs
+/// on one thread count); None for int8 on a CPU without AVX-512 VNNI (no int8 peak measured).
+fn floor(precision: &str, conv_ops: f64, fc_bytes: usize, threads: usize) -> Option<Floor> {
+    use std::sync::OnceLock;
+    static PEAKS: OnceLock<(f64, Option<f64>)> = OnceLock::new();
+    let (fma, vnni) = *PEAKS.get_or_init(|| (crate::peak::fma_peak(threads), crate::peak::vnni_peak(threads)));
+    let peak = if precision == "int8" { vnni? } else { fma };
+    Some(Floor {
+        conv_gops: conv_ops / 1e9,
+        peak_gops: peak,
+        fc_bytes,
+        read_gb_per_s: crate::peak::read_rate(fc_bytes, threads),
+    })
 }
 
 /// [`infer_bench`] for a mobile network: batch-1 latency of its f32 and int8 engines (fast on

@@ -159,6 +159,17 @@ pub fn peak(threads: usize) {
             emit(json!({"bench": "peak_int8", "isa": "avx512vnni", "threads": t, "int8_gops": round(g)}));
         }
     }
+    // The memory side of the limit: the rate at which 1 and N threads read a buffer of the
+    // paper preset's FC1 weights again and again (int8 32 MiB, f32 128 MiB), as an inference
+    // does once per pair.
+    for (precision, bytes) in
+        [("int8", crate::peak::PAPER_FC1_INT8_BYTES), ("f32", 4 * crate::peak::PAPER_FC1_INT8_BYTES)]
+    {
+        for t in if threads > 1 { vec![1, threads] } else { vec![1] } {
+            emit(json!({"bench": "peak_read", "buffer": format!("paper fc1 {precision}"), "bytes": bytes,
+                        "threads": t, "gb_per_s": round(crate::peak::read_rate(bytes, t))}));
+        }
+    }
     let amx = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default().split_whitespace().any(|f| f == "amx_int8");
     if amx {
         // AMX tiles are not used by homnet (their intrinsics are not stable, and Linux needs a
