@@ -11,6 +11,14 @@
 //! operations on 4 x 2 tiles of (row, column) pairs with the eight lanes in one register, which
 //! only changes which outputs are in flight at once. On Zen-class cores a separate multiply and
 //! add run on different pipes, so leaving out FMA costs no throughput there.
+//!
+//! The AVX-512 kernel keeps that order too: a zmm register holds the eight lanes of two
+//! columns (one per 256-bit half) against one row's eight weights broadcast to both halves, so
+//! each instruction does two columns' work of the AVX2 kernel's; every half is reduced as the
+//! AVX2 kernel reduces its register. Which of the two runs a layer shape is chosen by timing
+//! both on the first calls of that shape in the process ([`DotsKernel`], std builds;
+//! `HOMNET_KERNEL_CHOICE=static` keeps AVX2, as builds without std always do): the bits are the
+//! same, so the choice moves only the time.
 
 /// Lanes of partial sums per dot product; `k_pad` must be a multiple of it.
 pub const LANES: usize = 8;
@@ -32,19 +40,210 @@ pub fn dots_reference(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usi
     }
 }
 
-/// The same bits as [`dots_reference`], with the AVX2 kernel where the CPU has it.
+/// A kernel that computes [`dots`] (all give [`dots_reference`]'s bits).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DotsKernel {
+    /// [`dots_reference`] itself.
+    Portable,
+    /// 4 x 2 tiles of 256-bit registers.
+    Avx2,
+    /// 4 x 8 tiles, two columns per 512-bit register.
+    Avx512,
+}
+
+impl DotsKernel {
+    /// The name in `homnet bench` output.
+    pub fn name(self) -> &'static str {
+        match self {
+            DotsKernel::Portable => "portable",
+            DotsKernel::Avx2 => "avx2",
+            DotsKernel::Avx512 => "avx512",
+        }
+    }
+
+    /// True if this machine runs the kernel (and the engine's switches allow it).
+    pub fn available(self) -> bool {
+        use crate::kernels::simd::{available, Isa};
+        match self {
+            DotsKernel::Portable => true,
+            DotsKernel::Avx2 => cfg!(target_arch = "x86_64") && available(Isa::Avx2),
+            DotsKernel::Avx512 => cfg!(target_arch = "x86_64") && available(Isa::Avx512),
+        }
+    }
+
+    #[cfg_attr(not(feature = "std"), allow(dead_code))]
+    fn code(self) -> u8 {
+        match self {
+            DotsKernel::Portable => 1,
+            DotsKernel::Avx2 => 2,
+            DotsKernel::Avx512 => 3,
+        }
+    }
+
+    #[cfg_attr(not(feature = "std"), allow(dead_code))]
+    fn from_code(c: u8) -> Option<DotsKernel> {
+        [DotsKernel::Portable, DotsKernel::Avx2, DotsKernel::Avx512].into_iter().find(|k| k.code() == c)
+    }
+}
+
+/// The same bits as [`dots_reference`], on the fastest kernel this CPU runs for the shape
+/// (rows, k_pad): AVX2, or AVX-512 where it measured faster ([`chosen`]).
 pub fn dots(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
     assert!(k_pad.is_multiple_of(LANES));
     assert!(w.len() >= rows * k_pad && x.len() >= cols * k_pad && out.len() >= rows * cols && bias.len() >= rows);
-    #[cfg(target_arch = "x86_64")]
+    if !DotsKernel::Avx2.available() {
+        return dots_reference(w, rows, x, cols, k_pad, bias, out);
+    }
+    if !DotsKernel::Avx512.available() {
+        dots_with(DotsKernel::Avx2, w, rows, x, cols, k_pad, bias, out);
+        return;
+    }
+    #[cfg(feature = "std")]
     {
-        if crate::kernels::simd::available(crate::kernels::simd::Isa::Avx2) {
-            // SAFETY: AVX2 is available (checked above); sizes asserted above.
-            unsafe { avx2::dots(w, rows, x, cols, k_pad, bias, out) };
+        measured::dots(w, rows, x, cols, k_pad, bias, out);
+    }
+    #[cfg(not(feature = "std"))]
+    dots_with(DotsKernel::Avx2, w, rows, x, cols, k_pad, bias, out);
+}
+
+/// [`dots`] on `kernel`; false (and `out` untouched) if this machine cannot run it.
+///
+/// # Panics
+/// As [`dots`], on short slices or a `k_pad` that is not a multiple of [`LANES`].
+#[allow(clippy::too_many_arguments)]
+pub fn dots_with(
+    kernel: DotsKernel,
+    w: &[f32],
+    rows: usize,
+    x: &[f32],
+    cols: usize,
+    k_pad: usize,
+    bias: &[f32],
+    out: &mut [f32],
+) -> bool {
+    assert!(k_pad.is_multiple_of(LANES));
+    assert!(w.len() >= rows * k_pad && x.len() >= cols * k_pad && out.len() >= rows * cols && bias.len() >= rows);
+    if !kernel.available() {
+        return false;
+    }
+    match kernel {
+        DotsKernel::Portable => dots_reference(w, rows, x, cols, k_pad, bias, out),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX2 is available (checked above); sizes asserted above.
+        DotsKernel::Avx2 => unsafe { avx2::dots(w, rows, x, cols, k_pad, bias, out) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX-512F is available (checked above); sizes asserted above.
+        DotsKernel::Avx512 => unsafe { avx512::dots(w, rows, x, cols, k_pad, bias, out) },
+        #[allow(unreachable_patterns)]
+        _ => return false,
+    }
+    true
+}
+
+/// The kernel [`dots`] runs for shape (rows, k_pad) from now on in this process: the measured
+/// one once that shape has been timed, else (not yet seen, being timed, or
+/// `HOMNET_KERNEL_CHOICE=static`) the static choice, AVX2 where the CPU has it.
+pub fn chosen(rows: usize, k_pad: usize) -> DotsKernel {
+    if !DotsKernel::Avx2.available() {
+        return DotsKernel::Portable;
+    }
+    #[cfg(feature = "std")]
+    if let Some(k) = measured::lookup(rows, k_pad) {
+        return k;
+    }
+    let _ = (rows, k_pad);
+    DotsKernel::Avx2
+}
+
+#[cfg(feature = "std")]
+mod measured {
+    //! The per-shape choice between the AVX2 and AVX-512 kernels, by timing both on the first
+    //! calls of a shape in the process: calls alternate between the two kernels until each has
+    //! run [`TIMED_CALLS`] times (every call computes its own outputs once, on one of them: the
+    //! bits are the same, so the timing costs nothing but the slower kernel's share), each
+    //! kernel's least time per column is kept, and from then on the faster one runs. Kept in a
+    //! fixed table of atomics, so that no call allocates (the planned engines' promise); shapes
+    //! beyond the table's [`SLOTS`] keep the static choice.
+
+    use super::DotsKernel;
+    use core::sync::atomic::{AtomicU32, AtomicU64, AtomicU8, Ordering};
+    use std::time::Instant;
+
+    /// Timed calls per kernel before the choice is made.
+    pub const TIMED_CALLS: u32 = 8;
+    /// Shapes remembered per process.
+    pub const SLOTS: usize = 64;
+
+    static KEYS: [AtomicU64; SLOTS] = [const { AtomicU64::new(0) }; SLOTS];
+    static KINDS: [AtomicU8; SLOTS] = [const { AtomicU8::new(0) }; SLOTS];
+    static CALLS: [AtomicU32; SLOTS] = [const { AtomicU32::new(0) }; SLOTS];
+    /// Per slot, the AVX2 and the AVX-512 kernel's least picoseconds per column so far.
+    static BEST: [[AtomicU64; 2]; SLOTS] = [const { [AtomicU64::new(u64::MAX), AtomicU64::new(u64::MAX)] }; SLOTS];
+
+    fn key(rows: usize, k_pad: usize) -> u64 {
+        ((rows as u64) << 32) | k_pad as u64
+    }
+
+    /// The slot of a shape, claiming a free one if it has none; None when the table is full.
+    fn slot(rows: usize, k_pad: usize) -> Option<usize> {
+        let k = key(rows, k_pad);
+        for (i, s) in KEYS.iter().enumerate() {
+            match s.compare_exchange(0, k, Ordering::AcqRel, Ordering::Acquire) {
+                Ok(_) => return Some(i),
+                Err(held) if held == k => return Some(i),
+                Err(_) => {}
+            }
+        }
+        None
+    }
+
+    /// The measured kernel of a shape, once it has been chosen.
+    pub fn lookup(rows: usize, k_pad: usize) -> Option<DotsKernel> {
+        let k = key(rows, k_pad);
+        let i = KEYS.iter().position(|s| s.load(Ordering::Acquire) == k)?;
+        DotsKernel::from_code(KINDS[i].load(Ordering::Acquire))
+    }
+
+    /// Every shape chosen so far, with its kernel: (rows, k_pad, kernel).
+    pub fn table() -> impl Iterator<Item = (usize, usize, DotsKernel)> {
+        KEYS.iter().zip(&KINDS).filter_map(|(k, c)| {
+            let (k, c) = (k.load(Ordering::Acquire), c.load(Ordering::Acquire));
+            DotsKernel::from_code(c).map(|kind| ((k >> 32) as usize, (k & 0xffff_ffff) as usize, kind))
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn dots(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
+        let stat = || crate::kernels::simd::env_is(c"HOMNET_KERNEL_CHOICE", "static");
+        let Some(i) = (if stat() { None } else { slot(rows, k_pad) }) else {
+            super::dots_with(DotsKernel::Avx2, w, rows, x, cols, k_pad, bias, out);
+            return;
+        };
+        if let Some(kind) = DotsKernel::from_code(KINDS[i].load(Ordering::Acquire)) {
+            super::dots_with(kind, w, rows, x, cols, k_pad, bias, out);
             return;
         }
+        let n = CALLS[i].fetch_add(1, Ordering::AcqRel);
+        let kinds = [DotsKernel::Avx2, DotsKernel::Avx512];
+        let which = (n % 2) as usize;
+        let t = Instant::now();
+        super::dots_with(kinds[which], w, rows, x, cols, k_pad, bias, out);
+        let per_col = (t.elapsed().as_nanos() as u64).saturating_mul(1000) / cols.max(1) as u64;
+        BEST[i][which].fetch_min(per_col, Ordering::AcqRel);
+        if n + 1 == 2 * TIMED_CALLS {
+            let (a, b) = (BEST[i][0].load(Ordering::Acquire), BEST[i][1].load(Ordering::Acquire));
+            KINDS[i].store(if b < a { DotsKernel::Avx512 } else { DotsKernel::Avx2 }.code(), Ordering::Release);
+        }
     }
-    dots_reference(w, rows, x, cols, k_pad, bias, out)
+}
+
+/// Every (rows, k_pad) shape whose kernel was timed in this process, with the kernel kept
+/// (std builds; empty without std).
+pub fn measured_choices() -> impl Iterator<Item = (usize, usize, DotsKernel)> {
+    #[cfg(feature = "std")]
+    return measured::table();
+    #[cfg(not(feature = "std"))]
+    core::iter::empty()
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -54,7 +253,7 @@ mod avx2 {
     /// ((s0 + s4) + (s1 + s5)) + ((s2 + s6) + (s3 + s7)) of the eight lanes.
     #[inline]
     #[target_feature(enable = "avx2")]
-    fn reduce(v: __m256) -> f32 {
+    pub(super) fn reduce(v: __m256) -> f32 {
         let u = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
         // [u0 + u1, u1 + u0, u2 + u3, u3 + u2]: addition is commutative, so lanes 0 and 2 hold
         // exactly (s0 + s4) + (s1 + s5) and (s2 + s6) + (s3 + s7).
@@ -108,6 +307,111 @@ mod avx2 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use core::arch::x86_64::*;
+
+    /// Eight floats at `p`, in both 256-bit halves.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn both_halves(p: *const f32) -> __m512 {
+        // SAFETY: the caller's promise: 8 floats at p.
+        _mm512_castpd_ps(_mm512_broadcast_f64x4(_mm256_castps_pd(unsafe { _mm256_loadu_ps(p) })))
+    }
+
+    /// Eight floats at `lo` in the low half, eight at `hi` in the high half.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn halves(lo: *const f32, hi: *const f32) -> __m512 {
+        // SAFETY: the caller's promise: 8 floats at each.
+        let (l, h) = unsafe { (_mm256_loadu_ps(lo), _mm256_loadu_ps(hi)) };
+        _mm512_castpd_ps(_mm512_insertf64x4(_mm512_castpd256_pd512(_mm256_castps_pd(l)), _mm256_castps_pd(h), 1))
+    }
+
+    /// An R-row x P-column-pair tile over columns c .. c + cn (cn is 2P or 2P - 1: an odd last
+    /// column is computed twice, in both halves, and stored once).
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile<const R: usize, const P: usize>(
+        w: &[f32],
+        x: &[f32],
+        (rows, k_pad): (usize, usize),
+        (r, c, cn): (usize, usize, usize),
+        bias: &[f32],
+        out: &mut [f32],
+    ) {
+        let (wp, xp) = (w[r * k_pad..(r + R) * k_pad].as_ptr(), x[c * k_pad..(c + cn) * k_pad].as_ptr());
+        let second = |p: usize| if 2 * p + 1 < cn { 2 * p + 1 } else { 2 * p };
+        let mut acc = [[_mm512_setzero_ps(); P]; R];
+        let mut k = 0;
+        while k < k_pad {
+            let mut xv = [_mm512_setzero_ps(); P];
+            for (p, v) in xv.iter_mut().enumerate() {
+                // SAFETY: columns 2p and second(p) < cn, k + 8 <= k_pad: inside the sliced columns.
+                *v = unsafe { halves(xp.add(2 * p * k_pad + k), xp.add(second(p) * k_pad + k)) };
+            }
+            for (i, a) in acc.iter_mut().enumerate() {
+                // SAFETY: i < R and k + 8 <= k_pad: inside the R rows sliced above.
+                let wv = unsafe { both_halves(wp.add(i * k_pad + k)) };
+                for (aj, &xj) in a.iter_mut().zip(&xv) {
+                    *aj = _mm512_add_ps(*aj, _mm512_mul_ps(wv, xj));
+                }
+            }
+            k += 8;
+        }
+        for (i, a) in acc.iter().enumerate() {
+            for (p, &v) in a.iter().enumerate() {
+                let lo = _mm512_castps512_ps256(v);
+                let hi = _mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(v), 1));
+                out[(c + 2 * p) * rows + r + i] = super::avx2::reduce(lo) + bias[r + i];
+                if 2 * p + 1 < cn {
+                    out[(c + 2 * p + 1) * rows + r + i] = super::avx2::reduce(hi) + bias[r + i];
+                }
+            }
+        }
+    }
+
+    /// 4 x 8 tiles (4 column pairs), then the edges with smaller tiles of the same kind.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn dots(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
+        let dims = (rows, k_pad);
+        let mut c = 0;
+        while c < cols {
+            let cn = (cols - c).min(8);
+            let mut r = 0;
+            while r < rows {
+                let rn = (rows - r).min(4);
+                let at = (r, c, cn);
+                // SAFETY (every tile): AVX-512F is enabled here; rows r..r + rn <= rows and
+                // columns c..c + cn <= cols lie inside the slices.
+                unsafe {
+                    match (rn, cn.div_ceil(2)) {
+                        (4, 4) => tile::<4, 4>(w, x, dims, at, bias, out),
+                        (4, 3) => tile::<4, 3>(w, x, dims, at, bias, out),
+                        (4, 2) => tile::<4, 2>(w, x, dims, at, bias, out),
+                        (4, _) => tile::<4, 1>(w, x, dims, at, bias, out),
+                        (3, 4) => tile::<3, 4>(w, x, dims, at, bias, out),
+                        (3, 3) => tile::<3, 3>(w, x, dims, at, bias, out),
+                        (3, 2) => tile::<3, 2>(w, x, dims, at, bias, out),
+                        (3, _) => tile::<3, 1>(w, x, dims, at, bias, out),
+                        (2, 4) => tile::<2, 4>(w, x, dims, at, bias, out),
+                        (2, 3) => tile::<2, 3>(w, x, dims, at, bias, out),
+                        (2, 2) => tile::<2, 2>(w, x, dims, at, bias, out),
+                        (2, _) => tile::<2, 1>(w, x, dims, at, bias, out),
+                        (_, 4) => tile::<1, 4>(w, x, dims, at, bias, out),
+                        (_, 3) => tile::<1, 3>(w, x, dims, at, bias, out),
+                        (_, 2) => tile::<1, 2>(w, x, dims, at, bias, out),
+                        _ => tile::<1, 1>(w, x, dims, at, bias, out),
+                    }
+                }
+                r += rn;
+            }
+            c += cn;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -127,9 +431,71 @@ mod tests {
             let (mut a, mut b) = (vec![f32::NAN; rows * cols], vec![0.0; rows * cols]);
             dots_reference(&w, rows, &x, cols, k_pad, &bias, &mut a);
             dots(&w, rows, &x, cols, k_pad, &bias, &mut b);
-            let (a, b): (Vec<u32>, Vec<u32>) =
-                (a.iter().map(|v| v.to_bits()).collect(), b.iter().map(|v| v.to_bits()).collect());
-            assert_eq!(a, b, "{rows}x{cols}x{k_pad}");
+            let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
+            assert_eq!(bits(&a), bits(&b), "{rows}x{cols}x{k_pad}");
+            for kernel in [DotsKernel::Portable, DotsKernel::Avx2, DotsKernel::Avx512] {
+                let mut c = vec![f32::NAN; rows * cols];
+                if dots_with(kernel, &w, rows, &x, cols, k_pad, &bias, &mut c) {
+                    assert_eq!(bits(&a), bits(&c), "{} {rows}x{cols}x{k_pad}", kernel.name());
+                }
+            }
+        }
+    }
+
+    /// The AVX-512 kernel on every tile shape of its edges (1-4 rows, 1-8 columns, odd and
+    /// even), against the reference bit for bit.
+    #[test]
+    fn the_avx512_kernel_equals_the_reference_on_every_edge_tile() {
+        if crate::kernels::skipped("the AVX-512 f32 dots", DotsKernel::Avx512.available(), "AVX-512F") {
+            return;
+        }
+        let mut rng = Rng::new(12);
+        for rows in 1..=9 {
+            for cols in 1..=17 {
+                let k_pad = 8 * (1 + (rows + cols) % 5);
+                let w: Vec<f32> = (0..rows * k_pad).map(|_| rng.range(-1.0, 1.0)).collect();
+                let x: Vec<f32> = (0..cols * k_pad).map(|i| rng.range(-1.0, 1.0) * [1.0, 1e4, 1e-4][i % 3]).collect();
+                let bias: Vec<f32> = (0..rows).map(|_| rng.range(-2.0, 2.0)).collect();
+                let (mut a, mut b) = (vec![0.0; rows * cols], vec![f32::NAN; rows * cols]);
+                dots_reference(&w, rows, &x, cols, k_pad, &bias, &mut a);
+                assert!(dots_with(DotsKernel::Avx512, &w, rows, &x, cols, k_pad, &bias, &mut b));
+                let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
+                assert_eq!(bits(&a), bits(&b), "{rows}x{cols}x{k_pad}");
+            }
+        }
+    }
+
+    /// The measured choice times a shape on its first calls and then keeps its kernel, and
+    /// `dots` keeps the reference's bits throughout.
+    #[cfg(feature = "std")]
+    #[test]
+    fn a_shape_is_timed_once_and_its_kernel_kept() {
+        let (rows, cols, k_pad) = (12, 40, 200);
+        let mut rng = Rng::new(13);
+        let w: Vec<f32> = (0..rows * k_pad).map(|_| rng.range(-1.0, 1.0)).collect();
+        let x: Vec<f32> = (0..cols * k_pad).map(|_| rng.range(-1.0, 1.0)).collect();
+        let bias = vec![0.25; rows];
+        let mut a = vec![0.0; rows * cols];
+        dots_reference(&w, rows, &x, cols, k_pad, &bias, &mut a);
+        // The calls that time the two kernels, and more after the choice: all the same bits.
+        for call in 0..2 * measured::TIMED_CALLS + 3 {
+            if call < 2 * measured::TIMED_CALLS {
+                assert!(measured_choices().all(|(r, k, _)| (r, k) != (rows, k_pad)), "chosen before call {call}");
+            }
+            let mut b = vec![f32::NAN; rows * cols];
+            dots(&w, rows, &x, cols, k_pad, &bias, &mut b);
+            let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
+            assert_eq!(bits(&a), bits(&b), "call {call}");
+        }
+        let timed = measured_choices().find(|&(r, k, _)| (r, k) == (rows, k_pad));
+        let both = DotsKernel::Avx512.available() && DotsKernel::Avx2.available();
+        let stat = std::env::var("HOMNET_KERNEL_CHOICE").is_ok_and(|v| v == "static");
+        if both && !stat {
+            let (_, _, kind) = timed.expect("the shape was timed");
+            assert!(matches!(kind, DotsKernel::Avx2 | DotsKernel::Avx512));
+            assert_eq!(chosen(rows, k_pad), kind);
+        } else {
+            assert!(timed.is_none());
         }
     }
 

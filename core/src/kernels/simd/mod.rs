@@ -130,6 +130,28 @@ pub(crate) fn env_set(name: &core::ffi::CStr) -> bool {
     }
 }
 
+/// True if the environment variable `name` is set to exactly `value` (without allocating on
+/// Unix, as [`env_set`]).
+#[cfg(feature = "std")]
+pub(crate) fn env_is(name: &core::ffi::CStr, value: &str) -> bool {
+    #[cfg(unix)]
+    {
+        extern "C" {
+            fn getenv(name: *const core::ffi::c_char) -> *const core::ffi::c_char;
+        }
+        // SAFETY: as in `env_set`; a non-null result is a NUL-terminated string the C library
+        // owns, read here before any other call of ours can change the environment.
+        unsafe {
+            let v = getenv(name.as_ptr());
+            !v.is_null() && core::ffi::CStr::from_ptr(v).to_bytes() == value.as_bytes()
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        name.to_str().is_ok_and(|n| std::env::var_os(n).is_some_and(|v| v == value))
+    }
+}
+
 /// The widest available ISA, if any.
 pub fn best() -> Option<Isa> {
     [Isa::Avx512, Isa::Avx2].into_iter().find(|&i| available(i))
