@@ -305,7 +305,7 @@ fn mobile_infer_bench(preset: &str, bytes: &[u8], reps: usize) -> crate::error::
     let mut out = vec![0.0f32; cfg.outputs];
     emit(json!({"bench": "mobile_kernels", "preset": preset,
                 "int8": qm.layer_kernels().into_iter().map(|(l, k)| json!({"layer": l, "kernel": k})).collect::<Vec<_>>(),
-                "f32": "depthwise portable + dots_f32 (AVX2 where the CPU has it)"}));
+                "f32": "depthwise portable + dots_f32 (AVX2, or AVX-512 per shape where it timed faster)"}));
     // The mobile engines run on the calling thread (no parallel split yet).
     for (prec, kernels) in
         [("f32", Kernels::Fast), ("f32", Kernels::Reference), ("int8", Kernels::Fast), ("int8", Kernels::Reference)]
