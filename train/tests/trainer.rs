@@ -561,3 +561,80 @@ fn the_reference_safetensors_reader_reads_homnets_files() {
         }
     }
 }
+
+/// Distillation (`--teacher`): the regression target is (1 - w) label + w teacher's offsets.
+/// Checked through the first step's loss, which for one forward pass is quadratic in w:
+/// f(w) = mean((out - L - w (T - L))^2), so f(0) - 2 f(1/2) + f(1) = mean((T - L)^2) / 2, with
+/// T the teacher's offsets on the first batch computed here independently. The teacher is
+/// recorded by name and checksum; a weight outside (0, 1] and a teacher of another input
+/// size are refused.
+#[test]
+fn distillation_mixes_the_teacher_into_the_target_and_is_recorded() {
+    use homnet_train::data::PairGenerator;
+    use homnet_train::predict::cascade::Cascade;
+    let imgs = images();
+    let stop = AtomicBool::new(false);
+    let meta = BTreeMap::new();
+    let teacher_dir = tempfile::tempdir().unwrap();
+    let mut t =
+        Trainer::new(TrainConfig { val_every: 0, ..tiny() }, imgs.clone(), None, teacher_dir.path(), false).unwrap();
+    let teacher = t.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap().weights.unwrap();
+    let first_loss = |w: Option<f32>| {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = match w {
+            Some(w) => {
+                TrainConfig { teacher: vec![teacher.clone()], distill_weight: w, val_every: 0, seed: 4, ..tiny() }
+            }
+            None => TrainConfig { val_every: 0, seed: 4, ..tiny() },
+        };
+        let mut tr = Trainer::new(cfg, imgs.clone(), None, dir.path(), false).unwrap();
+        let loss = tr.step().unwrap() as f64;
+        (loss, std::fs::read_to_string(dir.path().join("config.json")).unwrap())
+    };
+    let ((f0, plain), (f_half, _), (f1, config)) = (first_loss(None), first_loss(Some(0.5)), first_loss(Some(1.0)));
+    // The teacher's offsets on the first batch, against its labels.
+    let cfg = TrainConfig { seed: 4, ..tiny() };
+    let pairs =
+        PairGenerator::new(imgs.clone(), cfg.data, cfg.seed, cfg.augment.clone()).unwrap().batch(0, cfg.batch).unwrap();
+    let c = Cascade::load(std::slice::from_ref(&teacher)).unwrap();
+    let (a, b): (Vec<f32>, Vec<f32>) =
+        (pairs.iter().flat_map(|p| p.a.clone()).collect(), pairs.iter().flat_map(|p| p.b.clone()).collect());
+    let pred = c.predict(&a, &b, pairs.len(), &c.passes(0)).unwrap();
+    let gap: f64 = pred
+        .iter()
+        .zip(&pairs)
+        .flat_map(|(t, p)| (0..8).map(move |k| ((t[k] - p.offsets[k]) as f64 / cfg.target_scale as f64).powi(2)))
+        .sum::<f64>()
+        / (8 * pairs.len()) as f64;
+    assert!(gap > 0.1, "the teacher agrees with the labels ({gap}): nothing to tell apart");
+    let second = f0 - 2.0 * f_half + f1;
+    assert!(
+        (second - gap / 2.0).abs() <= 1e-3 * (1.0 + gap),
+        "f(0) {f0}, f(1/2) {f_half}, f(1) {f1}: {second} against {}",
+        gap / 2.0
+    );
+    assert!(
+        config.contains("\"teacher\":\"model.safetensors (crc32:") && config.contains("\"distill_weight\":1.0"),
+        "{config}"
+    );
+    assert!(!config.contains(&*teacher_dir.path().to_string_lossy()), "an absolute path in {config}");
+    assert!(!plain.contains("teacher"), "{plain}");
+    // Refused: a weight outside (0, 1]; a teacher of another input size.
+    for w in [0.0, 1.5, f32::NAN] {
+        let cfg = TrainConfig { teacher: vec![teacher.clone()], distill_weight: w, ..tiny() };
+        assert!(cfg.validate().is_err_and(|e| e.to_string().contains("--distill-weight")), "weight {w}");
+    }
+    let other = TrainConfig {
+        net: NetConfig { input: 64, ..tiny().net },
+        data: Preset { width: 96, height: 80, patch: 64, ..tiny().data },
+        teacher: vec![teacher.clone()],
+        ..tiny()
+    };
+    let e = Trainer::new(other, images_at(96, 80), None, tempfile::tempdir().unwrap().path(), false);
+    assert!(e.is_err_and(|e| e.to_string().contains("takes 32 px inputs, the training pairs are 64 px")));
+}
+
+fn images_at(w: usize, h: usize) -> Arc<Vec<homnet_train::data::GrayImage>> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/cc0");
+    Arc::new(load_dir(&[dir], w, h).unwrap().0)
+}

@@ -215,6 +215,14 @@ pub struct TrainArgs {
     /// the true residuals.
     #[arg(long)]
     pub clip_residuals: bool,
+    /// Distil from a teacher: a cascade's weights files, in order (repeatable; f32 or int8,
+    /// e.g. the bundled compact cascade). Each training pair's target becomes (1 - w) label +
+    /// w teacher's offsets on the same pair, w = --distill-weight; validation keeps the labels.
+    #[arg(long)]
+    pub teacher: Vec<PathBuf>,
+    /// The teacher's share of the target, in (0, 1] (with --teacher; default 0.5).
+    #[arg(long)]
+    pub distill_weight: Option<f32>,
     /// Augmentations of the training pairs.
     #[command(flatten)]
     pub augment: AugmentArgs,

@@ -84,11 +84,17 @@ fn train_on(a: &TrainArgs, job: Option<&super::ranks::Job>) -> Result<()> {
         stage_of: a.stage_of.clone(),
         residual_pairs: a.residual_pairs,
         clip_residuals: a.clip_residuals,
+        teacher: a.teacher.clone(),
+        distill_weight: a.distill_weight.unwrap_or(0.5),
+        teacher_source: None,
         stage_source: None,
         init_source: None,
         ranks: job.map_or(1, |j| j.world.size()),
         local_bn: a.local_bn,
     };
+    if a.distill_weight.is_some() && a.teacher.is_empty() {
+        return Err(Error::Usage("--distill-weight weighs a teacher's offsets: give --teacher too".into()));
+    }
     if a.local_bn && job.is_none() {
         return Err(Error::Usage("--local-bn applies to runs under mpirun with 2 or more ranks".into()));
     }

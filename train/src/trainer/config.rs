@@ -106,6 +106,16 @@ pub struct TrainConfig {
     /// A later stage's training labels clamped to [-rho, rho] (its outputs are, when it runs);
     /// validation keeps the true residuals.
     pub clip_residuals: bool,
+    /// Distillation: a teacher cascade's files, in order (f32 or int8 weights files; empty:
+    /// none). Each training pair's regression target becomes (1 - w) label + w teacher, w =
+    /// [`TrainConfig::distill_weight`] (the same, up to a constant, as w times the L2 loss to
+    /// the teacher's offsets plus (1 - w) times the L2 loss to the label). Validation keeps
+    /// the labels.
+    pub teacher: Vec<PathBuf>,
+    /// The teacher's weight in the target, in (0, 1] (with a teacher).
+    pub distill_weight: f32,
+    /// Set by [`Trainer::new`](super::Trainer::new): the teacher's file names and checksums.
+    pub teacher_source: Option<String>,
     /// Set by [`Trainer::new`](super::Trainer::new): the earlier stages' file names and checksums (recorded in the
     /// config, so a resume with other stage files is refused).
     pub stage_source: Option<String>,
@@ -150,6 +160,9 @@ impl TrainConfig {
             stage_of: Vec::new(),
             residual_pairs: 2048,
             clip_residuals: false,
+            teacher: Vec::new(),
+            distill_weight: 0.5,
+            teacher_source: None,
             stage_source: None,
             init_source: None,
             ranks: 1,
@@ -216,6 +229,19 @@ impl TrainConfig {
         if self.clip_residuals && self.stage_of.is_empty() {
             return bad("--clip-residuals clamps a later stage's labels: it needs --stage-of".into());
         }
+        if !self.teacher.is_empty() {
+            if !(self.distill_weight > 0.0 && self.distill_weight <= 1.0) {
+                return bad(format!(
+                    "--distill-weight is the teacher's share of the target, in (0, 1], got {}",
+                    self.distill_weight
+                ));
+            }
+            if self.head != Head::Regression {
+                return bad(
+                    "--teacher distils a regression head's offsets: the classification head is not supported".into()
+                );
+            }
+        }
         if self.ranks == 0 || !self.batch.is_multiple_of(self.ranks) {
             return bad(format!("the batch {} does not split evenly over {} ranks", self.batch, self.ranks));
         }
@@ -260,6 +286,11 @@ impl TrainConfig {
         }
         if self.clip_residuals {
             v["clip_residuals"] = true.into();
+        }
+        if !self.teacher.is_empty() {
+            let names: Vec<String> = self.teacher.iter().map(|p| crate::provenance::file_name(p)).collect();
+            v["teacher"] = self.teacher_source.clone().unwrap_or_else(|| names.join(" -> ")).into();
+            v["distill_weight"] = self.distill_weight.into();
         }
         if self.ranks > 1 {
             v["ranks"] = self.ranks.into();

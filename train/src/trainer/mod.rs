@@ -65,6 +65,8 @@ pub struct Trainer {
     peers: Option<Arc<dyn Collective>>,
     exchange: Exchange,
     log_dropped: usize,
+    /// The distillation teacher (`TrainConfig::teacher`), loaded once.
+    teacher: Option<crate::predict::cascade::Cascade>,
 }
 
 /// Time and bytes a data-parallel run spent exchanging with the other ranks.
@@ -86,6 +88,22 @@ pub fn input_tensor(pairs: &[Pair], patch: usize) -> Result<Tensor> {
         push_pair_input(&p.a, &p.b, &mut data);
     }
     Ok(Tensor::new(&[pairs.len(), 2, patch, patch], data)?)
+}
+
+/// The distillation target of each pair: (1 - w) label + w teacher, coordinate by coordinate.
+pub fn distilled_targets(labels: &[[f32; 8]], teacher: &[[f32; 8]], w: f32) -> Vec<[f32; 8]> {
+    labels.iter().zip(teacher).map(|(l, t)| std::array::from_fn(|k| (1.0 - w) * l[k] + w * t[k])).collect()
+}
+
+/// The teacher cascade's offsets on the training pairs (all its stages, one batch per stage).
+fn teacher_offsets(teacher: &crate::predict::cascade::Cascade, pairs: &[Pair], patch: usize) -> Result<Vec<[f32; 8]>> {
+    let pp = patch * patch;
+    let (mut a, mut b) = (Vec::with_capacity(pairs.len() * pp), Vec::with_capacity(pairs.len() * pp));
+    for q in pairs {
+        a.extend_from_slice(&q.a);
+        b.extend_from_slice(&q.b);
+    }
+    teacher.predict(&a, &b, pairs.len(), &teacher.passes(0))
 }
 
 impl Trainer {
@@ -160,6 +178,21 @@ impl Trainer {
             gen = gen.with_residuals(r.clone()).with_clipped_residuals(cfg.clip_residuals);
             Some(r)
         };
+        let teacher = if cfg.teacher.is_empty() {
+            None
+        } else {
+            let t = crate::predict::cascade::Cascade::load(&cfg.teacher)?;
+            if t.input() != cfg.data.patch {
+                return Err(Error::Config(format!(
+                    "the teacher {} takes {} px inputs, the training pairs are {} px",
+                    t.name(),
+                    t.input(),
+                    cfg.data.patch
+                )));
+            }
+            cfg.teacher_source = Some(crate::provenance::describe(&cfg.teacher)?);
+            Some(t)
+        };
         let val = match (&val_images, cfg.val_every) {
             (Some(v), n) if n > 0 && cfg.val_pairs > 0 && lead => {
                 let g = PairGenerator::new(v.clone(), cfg.data, VAL_SEED, Augment::default())?;
@@ -171,6 +204,20 @@ impl Trainer {
             }
             _ => Vec::new(),
         };
+        if let (Some(t), true) = (&teacher, lead && !val.is_empty()) {
+            let pred = teacher_offsets(t, &val, cfg.data.patch)?;
+            let mut total = 0.0;
+            for (p, q) in pred.iter().zip(&val) {
+                total += mean_corner_error(&q.offsets.map(|v| v as f64), &p.map(|v| v as f64))?;
+            }
+            eprintln!(
+                "homnet: distilling from {} (weight {}): its MACE on the {} validation pairs {:.2} px",
+                t.name(),
+                cfg.distill_weight,
+                val.len(),
+                total / val.len() as f64
+            );
+        }
         let mut iteration = 0;
         if resume {
             if let Some(last) = checkpoint::list_checkpoints(out_dir)?.last() {
@@ -212,6 +259,7 @@ impl Trainer {
             peers,
             exchange: Exchange::default(),
             log_dropped,
+            teacher,
         })
     }
 
@@ -270,10 +318,15 @@ impl Trainer {
             let out = self.net.forward(&mut tape, xv, true, &dropout)?;
             let loss = match self.cfg.bins() {
                 None => {
-                    let t: Vec<f32> = pairs
-                        .iter()
-                        .flat_map(|q| q.offsets.map(|o| regression_target(o, self.cfg.target_scale)))
-                        .collect();
+                    let labels: Vec<[f32; 8]> = pairs.iter().map(|q| q.offsets).collect();
+                    let goal = match &self.teacher {
+                        Some(teacher) => {
+                            distilled_targets(&labels, &teacher_offsets(teacher, &pairs, p)?, self.cfg.distill_weight)
+                        }
+                        None => labels,
+                    };
+                    let t: Vec<f32> =
+                        goal.iter().flat_map(|o| o.map(|o| regression_target(o, self.cfg.target_scale))).collect();
                     tape.mse(out, Tensor::new(&[share, 8], t)?)?
                 }
                 Some(bins) => {
