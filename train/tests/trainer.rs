@@ -37,8 +37,19 @@ fn tiny() -> TrainConfig {
 }
 
 fn images() -> Arc<Vec<homnet_train::data::GrayImage>> {
+    images_at(64, 56)
+}
+
+/// The bundled CC0 images resized to w x h.
+fn images_at(w: usize, h: usize) -> Arc<Vec<homnet_train::data::GrayImage>> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/cc0");
-    Arc::new(load_dir(&[dir], 64, 56).unwrap().0)
+    Arc::new(load_dir(&[dir], w, h).unwrap().0)
+}
+
+/// The weights file of a `tiny()` run trained to its end in `dir` (no validation).
+fn tiny_weights(imgs: &Arc<Vec<homnet_train::data::GrayImage>>, dir: &Path) -> std::path::PathBuf {
+    let mut t = Trainer::new(TrainConfig { val_every: 0, ..tiny() }, imgs.clone(), None, dir, false).unwrap();
+    t.run(&AtomicBool::new(false), &BTreeMap::new(), &mut |_, _, _, _| {}).unwrap().weights.unwrap()
 }
 
 fn weights_of(t: &Trainer) -> Vec<(String, Vec<u32>)> {
@@ -573,12 +584,8 @@ fn distillation_mixes_the_teacher_into_the_target_and_is_recorded() {
     use homnet_train::data::PairGenerator;
     use homnet_train::predict::cascade::Cascade;
     let imgs = images();
-    let stop = AtomicBool::new(false);
-    let meta = BTreeMap::new();
     let teacher_dir = tempfile::tempdir().unwrap();
-    let mut t =
-        Trainer::new(TrainConfig { val_every: 0, ..tiny() }, imgs.clone(), None, teacher_dir.path(), false).unwrap();
-    let teacher = t.run(&stop, &meta, &mut |_, _, _, _| {}).unwrap().weights.unwrap();
+    let teacher = tiny_weights(&imgs, teacher_dir.path());
     let first_loss = |w: Option<f32>| {
         let dir = tempfile::tempdir().unwrap();
         let cfg = match w {
@@ -632,9 +639,4 @@ fn distillation_mixes_the_teacher_into_the_target_and_is_recorded() {
     };
     let e = Trainer::new(other, images_at(96, 80), None, tempfile::tempdir().unwrap().path(), false);
     assert!(e.is_err_and(|e| e.to_string().contains("takes 32 px inputs, the training pairs are 64 px")));
-}
-
-fn images_at(w: usize, h: usize) -> Arc<Vec<homnet_train::data::GrayImage>> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/cc0");
-    Arc::new(load_dir(&[dir], w, h).unwrap().0)
 }
