@@ -9,7 +9,8 @@
 //!   conv driver, dot kernels, requantisation, integer Winograd, tap-by-tap conv); its module
 //!   page says why it has a conv of its own.
 //! - [`simd`]: CPU feature detection and the shared vector helpers; [`par`]: the work split over
-//!   threads, by problem size, never by thread count.
+//!   threads, by problem size, never by thread count; `measured` (std builds): the per-shape
+//!   choice between two kernels of the same bits, by timing them on their first calls.
 //!
 //! Every kernel here works on plain slices whose sizes the caller has validated (the `ops/`
 //! layer checks shapes and returns errors); kernels assert their preconditions with
@@ -49,6 +50,8 @@ macro_rules! tiles_4x2 {
     }};
 }
 
+#[cfg(feature = "std")]
+pub mod measured;
 pub mod nchw;
 pub mod nhwc;
 pub mod par;

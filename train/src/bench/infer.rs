@@ -359,6 +359,12 @@ fn mobile_infer_bench(preset: &str, bytes: &[u8], reps: usize) -> crate::error::
                     "threads": 1, "reps": reps, "layers": layers}),
         );
     }
+    // The int8 dot kernel each (rows, k_pad) shape kept after its first calls were timed.
+    let shapes: Vec<serde_json::Value> = homnet_core::kernels::nhwc::dots_int8::measured_choices()
+        .into_iter()
+        .map(|(rows, k_pad, k)| json!({"rows": rows, "k_pad": k_pad, "kernel": k}))
+        .collect();
+    emit(json!({"bench": "int8_dots_measured", "preset": preset, "shapes": shapes}));
     Ok(())
 }
 

@@ -70,20 +70,6 @@ impl DotsKernel {
             DotsKernel::Avx512 => cfg!(target_arch = "x86_64") && available(Isa::Avx512),
         }
     }
-
-    #[cfg_attr(not(feature = "std"), allow(dead_code))]
-    fn code(self) -> u8 {
-        match self {
-            DotsKernel::Portable => 1,
-            DotsKernel::Avx2 => 2,
-            DotsKernel::Avx512 => 3,
-        }
-    }
-
-    #[cfg_attr(not(feature = "std"), allow(dead_code))]
-    fn from_code(c: u8) -> Option<DotsKernel> {
-        [DotsKernel::Portable, DotsKernel::Avx2, DotsKernel::Avx512].into_iter().find(|k| k.code() == c)
-    }
 }
 
 /// The same bits as [`dots_reference`], on the fastest kernel this CPU runs for the shape
@@ -157,82 +143,39 @@ pub fn chosen(rows: usize, k_pad: usize) -> DotsKernel {
 
 #[cfg(feature = "std")]
 mod measured {
-    //! The per-shape choice between the AVX2 and AVX-512 kernels, by timing both on the first
-    //! calls of a shape in the process: calls alternate between the two kernels until each has
-    //! run [`TIMED_CALLS`] times (every call computes its own outputs once, on one of them: the
-    //! bits are the same, so the timing costs nothing but the slower kernel's share), each
-    //! kernel's least time per column is kept, and from then on the faster one runs. Kept in a
-    //! fixed table of atomics, so that no call allocates (the planned engines' promise); shapes
-    //! beyond the table's [`SLOTS`] keep the static choice.
+    //! The per-shape choice between the AVX2 (0) and AVX-512 (1) kernels
+    //! ([`crate::kernels::measured`]), keyed by (rows, k_pad).
 
     use super::DotsKernel;
-    use core::sync::atomic::{AtomicU32, AtomicU64, AtomicU8, Ordering};
-    use std::time::Instant;
+    use crate::kernels::measured::{static_choice, Table};
 
-    /// Timed calls per kernel before the choice is made.
-    pub const TIMED_CALLS: u32 = 8;
-    /// Shapes remembered per process.
-    pub const SLOTS: usize = 64;
-
-    static KEYS: [AtomicU64; SLOTS] = [const { AtomicU64::new(0) }; SLOTS];
-    static KINDS: [AtomicU8; SLOTS] = [const { AtomicU8::new(0) }; SLOTS];
-    static CALLS: [AtomicU32; SLOTS] = [const { AtomicU32::new(0) }; SLOTS];
-    /// Per slot, the AVX2 and the AVX-512 kernel's least picoseconds per column so far.
-    static BEST: [[AtomicU64; 2]; SLOTS] = [const { [AtomicU64::new(u64::MAX), AtomicU64::new(u64::MAX)] }; SLOTS];
+    static TABLE: Table = Table::new();
+    const KINDS: [DotsKernel; 2] = [DotsKernel::Avx2, DotsKernel::Avx512];
 
     fn key(rows: usize, k_pad: usize) -> u64 {
         ((rows as u64) << 32) | k_pad as u64
     }
 
-    /// The slot of a shape, claiming a free one if it has none; None when the table is full.
-    fn slot(rows: usize, k_pad: usize) -> Option<usize> {
-        let k = key(rows, k_pad);
-        for (i, s) in KEYS.iter().enumerate() {
-            match s.compare_exchange(0, k, Ordering::AcqRel, Ordering::Acquire) {
-                Ok(_) => return Some(i),
-                Err(held) if held == k => return Some(i),
-                Err(_) => {}
-            }
-        }
-        None
-    }
-
     /// The measured kernel of a shape, once it has been chosen.
     pub fn lookup(rows: usize, k_pad: usize) -> Option<DotsKernel> {
-        let k = key(rows, k_pad);
-        let i = KEYS.iter().position(|s| s.load(Ordering::Acquire) == k)?;
-        DotsKernel::from_code(KINDS[i].load(Ordering::Acquire))
+        TABLE.chosen(key(rows, k_pad)).map(|k| KINDS[k])
     }
 
     /// Every shape chosen so far, with its kernel: (rows, k_pad, kernel).
     pub fn table() -> impl Iterator<Item = (usize, usize, DotsKernel)> {
-        KEYS.iter().zip(&KINDS).filter_map(|(k, c)| {
-            let (k, c) = (k.load(Ordering::Acquire), c.load(Ordering::Acquire));
-            DotsKernel::from_code(c).map(|kind| ((k >> 32) as usize, (k & 0xffff_ffff) as usize, kind))
-        })
+        TABLE.entries().map(|(k, c)| ((k >> 32) as usize, (k & 0xffff_ffff) as usize, KINDS[c]))
     }
 
     #[allow(clippy::too_many_arguments)]
     pub fn dots(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
-        let stat = || crate::kernels::simd::env_is(c"HOMNET_KERNEL_CHOICE", "static");
-        let Some(i) = (if stat() { None } else { slot(rows, k_pad) }) else {
+        let timed = !static_choice()
+            && TABLE
+                .run(key(rows, k_pad), cols, |k| {
+                    super::dots_with(KINDS[k], w, rows, x, cols, k_pad, bias, out);
+                })
+                .is_some();
+        if !timed {
             super::dots_with(DotsKernel::Avx2, w, rows, x, cols, k_pad, bias, out);
-            return;
-        };
-        if let Some(kind) = DotsKernel::from_code(KINDS[i].load(Ordering::Acquire)) {
-            super::dots_with(kind, w, rows, x, cols, k_pad, bias, out);
-            return;
-        }
-        let n = CALLS[i].fetch_add(1, Ordering::AcqRel);
-        let kinds = [DotsKernel::Avx2, DotsKernel::Avx512];
-        let which = (n % 2) as usize;
-        let t = Instant::now();
-        super::dots_with(kinds[which], w, rows, x, cols, k_pad, bias, out);
-        let per_col = (t.elapsed().as_nanos() as u64).saturating_mul(1000) / cols.max(1) as u64;
-        BEST[i][which].fetch_min(per_col, Ordering::AcqRel);
-        if n + 1 == 2 * TIMED_CALLS {
-            let (a, b) = (BEST[i][0].load(Ordering::Acquire), BEST[i][1].load(Ordering::Acquire));
-            KINDS[i].store(if b < a { DotsKernel::Avx512 } else { DotsKernel::Avx2 }.code(), Ordering::Release);
         }
     }
 }
@@ -478,8 +421,8 @@ mod tests {
         let mut a = vec![0.0; rows * cols];
         dots_reference(&w, rows, &x, cols, k_pad, &bias, &mut a);
         // The calls that time the two kernels, and more after the choice: all the same bits.
-        for call in 0..2 * measured::TIMED_CALLS + 3 {
-            if call < 2 * measured::TIMED_CALLS {
+        for call in 0..2 * crate::kernels::measured::TIMED_CALLS + 3 {
+            if call < 2 * crate::kernels::measured::TIMED_CALLS {
                 assert!(measured_choices().all(|(r, k, _)| (r, k) != (rows, k_pad)), "chosen before call {call}");
             }
             let mut b = vec![f32::NAN; rows * cols];

@@ -39,6 +39,10 @@ pub fn kernel_name(nonneg: bool) -> &'static str {
     {
         use crate::kernels::simd::{available, vnni_available, Isa};
         if nonneg && vnni_available() {
+            #[cfg(feature = "std")]
+            if available(Isa::Avx2) && !crate::kernels::measured::static_choice() {
+                return "vnni or avx2 (timed per shape)";
+            }
             return "vnni";
         }
         if available(Isa::Avx2) {
@@ -47,6 +51,36 @@ pub fn kernel_name(nonneg: bool) -> &'static str {
     }
     #[allow(unreachable_code)]
     "portable"
+}
+
+/// For inputs >= 0 on a CPU with both AVX-512 VNNI and AVX2 (std builds): which of the two runs
+/// each (rows, k_pad) shape, chosen by timing them on its first calls
+/// ([`crate::kernels::measured`]; the sums are exact integers, the same bits either way).
+#[cfg(all(target_arch = "x86_64", feature = "std"))]
+mod measured {
+    use crate::kernels::measured::{static_choice, Table};
+
+    static TABLE: Table = Table::new();
+
+    /// Runs `vnni()` or `avx2()` for the shape; false if the caller is to run its static choice.
+    pub fn run(rows: usize, k_pad: usize, cols: usize, vnni: impl Fn(), avx2: impl Fn()) -> bool {
+        let key = ((rows as u64) << 32) | k_pad as u64;
+        !static_choice() && TABLE.run(key, cols, |k| if k == 0 { vnni() } else { avx2() }).is_some()
+    }
+
+    /// Every shape chosen so far: (rows, k_pad, "vnni" or "avx2").
+    pub fn table() -> impl Iterator<Item = (usize, usize, &'static str)> {
+        TABLE.entries().map(|(k, c)| ((k >> 32) as usize, (k & 0xffff_ffff) as usize, ["vnni", "avx2"][c]))
+    }
+}
+
+/// Every (rows, k_pad) shape whose non-negative-input kernel was timed in this process, with
+/// the kernel kept ("vnni" or "avx2"; std builds on x86_64, else empty).
+pub fn measured_choices() -> Vec<(usize, usize, &'static str)> {
+    #[cfg(all(target_arch = "x86_64", feature = "std"))]
+    return measured::table().collect();
+    #[allow(unreachable_code)]
+    Vec::new()
 }
 
 /// The same as [`dots_reference`], with the fastest kernel this CPU has. When every x is
@@ -67,6 +101,18 @@ pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mu
         // A branch-free OR over the bytes (vectorised), not an early-exit scan.
         let nonneg = x[..cols * k_pad].iter().fold(0u8, |a, &v| a | v as u8) < 0x80;
         if nonneg && vnni_available() {
+            // SAFETY (both kernels): their features are available (checked here); sizes
+            // asserted above; x >= 0.
+            #[cfg(feature = "std")]
+            {
+                use core::cell::RefCell;
+                let out = RefCell::new(&mut *out);
+                let vnni = || unsafe { vnni::dots(w, rows, x, cols, k_pad, &mut out.borrow_mut()) };
+                let avx2 = || unsafe { avx2::dots(w, rows, x, cols, k_pad, &mut out.borrow_mut(), true) };
+                if available(Isa::Avx2) && measured::run(rows, k_pad, cols, vnni, avx2) {
+                    return;
+                }
+            }
             // SAFETY: AVX-512 F/BW/VL/VNNI are available (checked); sizes asserted above; x >= 0.
             unsafe { vnni::dots(w, rows, x, cols, k_pad, out) };
             return;
@@ -662,6 +708,31 @@ mod tests {
     use super::*;
     use crate::kernels::nhwc::padded;
     use crate::rng::Rng;
+
+    /// Inputs >= 0 on a CPU with VNNI and AVX2: a shape's first calls time both kernels, then
+    /// one is kept; every call gives the reference's sums.
+    #[cfg(feature = "std")]
+    #[test]
+    fn a_non_negative_shape_is_timed_and_keeps_the_reference_sums() {
+        let (rows, cols, k_pad) = (24, 30, 96);
+        let mut rng = Rng::new(6);
+        let w: Vec<i8> = (0..rows * k_pad).map(|_| (rng.below(255) as i32 - 127) as i8).collect();
+        let x: Vec<i8> = (0..cols * k_pad).map(|_| rng.below(128) as i8).collect();
+        let mut want = vec![0i32; rows * cols];
+        dots_reference(&w, rows, &x, cols, k_pad, &mut want);
+        for call in 0..2 * crate::kernels::measured::TIMED_CALLS + 3 {
+            let mut got = vec![i32::MIN; rows * cols];
+            dots(&w, rows, &x, cols, k_pad, &mut got);
+            assert_eq!(want, got, "call {call}");
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            use crate::kernels::simd::{available, vnni_available, Isa};
+            let both = vnni_available() && available(Isa::Avx2) && !crate::kernels::measured::static_choice();
+            let kept = measured_choices().into_iter().find(|&(r, k, _)| (r, k) == (rows, k_pad));
+            assert_eq!(kept.is_some(), both, "{kept:?}");
+        }
+    }
 
     #[test]
     fn fast_dots_equal_the_reference_exactly() {
