@@ -130,7 +130,7 @@ pub fn infer_bench(presets: &[NetConfig], model: Option<&std::path::Path>, reps:
             .collect();
         emit(json!({"bench": "f32_kernels", "preset": preset, "fast_fma_convs": fm.fast_kernels(),
                     "fast_fma_channels_convs": fm_channels.fast_kernels(), "exact_dots_measured": exact,
-                    "exact_dots_static": homnet_core::kernels::nhwc::dots_f32::chosen(0, 0).name()}));
+                    "exact_dots_static": homnet_core::kernels::nhwc::dots_f32::static_kernel().name()}));
         let t_f32_ref = time_median(1.max(reps / 4), &mut || {
             forward_f32(&fm, &pf, &inputs[0], &mut arena, &mut out, None, Kernels::Reference).expect("f32 forward")
         });

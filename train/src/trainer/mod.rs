@@ -90,6 +90,15 @@ pub fn input_tensor(pairs: &[Pair], patch: usize) -> Result<Tensor> {
     Ok(Tensor::new(&[pairs.len(), 2, patch, patch], data)?)
 }
 
+/// Mean Average Corner Error of predicted offsets against the pairs' labels (pixels).
+fn mean_mace(pred: &[[f32; 8]], pairs: &[Pair]) -> Result<f64> {
+    let mut total = 0.0;
+    for (p, q) in pred.iter().zip(pairs) {
+        total += mean_corner_error(&q.offsets.map(|v| v as f64), &p.map(|v| v as f64))?;
+    }
+    Ok(total / pairs.len() as f64)
+}
+
 /// The distillation target of each pair: (1 - w) label + w teacher, coordinate by coordinate.
 pub fn distilled_targets(labels: &[[f32; 8]], teacher: &[[f32; 8]], w: f32) -> Vec<[f32; 8]> {
     labels.iter().zip(teacher).map(|(l, t)| std::array::from_fn(|k| (1.0 - w) * l[k] + w * t[k])).collect()
@@ -205,17 +214,12 @@ impl Trainer {
             _ => Vec::new(),
         };
         if let (Some(t), true) = (&teacher, lead && !val.is_empty()) {
-            let pred = teacher_offsets(t, &val, cfg.data.patch)?;
-            let mut total = 0.0;
-            for (p, q) in pred.iter().zip(&val) {
-                total += mean_corner_error(&q.offsets.map(|v| v as f64), &p.map(|v| v as f64))?;
-            }
+            let mace = mean_mace(&teacher_offsets(t, &val, cfg.data.patch)?, &val)?;
             eprintln!(
-                "homnet: distilling from {} (weight {}): its MACE on the {} validation pairs {:.2} px",
+                "homnet: distilling from {} (weight {}): its MACE on the {} validation pairs {mace:.2} px",
                 t.name(),
                 cfg.distill_weight,
-                val.len(),
-                total / val.len() as f64
+                val.len()
             );
         }
         let mut iteration = 0;
@@ -378,13 +382,7 @@ impl Trainer {
         }
         let val = std::mem::take(&mut self.val);
         let pred = self.predict(&val);
-        let result = pred.and_then(|pred| {
-            let mut total = 0.0;
-            for (p, q) in pred.iter().zip(&val) {
-                total += mean_corner_error(&q.offsets.map(|v| v as f64), &p.map(|v| v as f64))?;
-            }
-            Ok(total / val.len() as f64)
-        });
+        let result = pred.and_then(|pred| mean_mace(&pred, &val));
         self.val = val;
         result.map(Some)
     }

@@ -85,10 +85,13 @@ pub fn dots(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: 
         return;
     }
     #[cfg(feature = "std")]
-    {
-        measured::dots(w, rows, x, cols, k_pad, bias, out);
+    let timed = MEASURED.run((rows, k_pad), cols, |k| {
+        dots_with(TIMED[k], w, rows, x, cols, k_pad, bias, out);
+    });
+    #[cfg(feature = "std")]
+    if timed.is_some() {
+        return;
     }
-    #[cfg(not(feature = "std"))]
     dots_with(DotsKernel::Avx2, w, rows, x, cols, k_pad, bias, out);
 }
 
@@ -130,61 +133,37 @@ pub fn dots_with(
 /// one once that shape has been timed, else (not yet seen, being timed, or
 /// `HOMNET_KERNEL_CHOICE=static`) the static choice, AVX2 where the CPU has it.
 pub fn chosen(rows: usize, k_pad: usize) -> DotsKernel {
-    if !DotsKernel::Avx2.available() {
-        return DotsKernel::Portable;
-    }
     #[cfg(feature = "std")]
-    if let Some(k) = measured::lookup(rows, k_pad) {
-        return k;
+    if let Some(k) = MEASURED.chosen(rows, k_pad).filter(|_| DotsKernel::Avx2.available()) {
+        return TIMED[k];
     }
     let _ = (rows, k_pad);
-    DotsKernel::Avx2
+    static_kernel()
 }
 
+/// The kernel [`dots`] runs where nothing is measured: AVX2 where the CPU has it.
+pub fn static_kernel() -> DotsKernel {
+    if DotsKernel::Avx2.available() {
+        DotsKernel::Avx2
+    } else {
+        DotsKernel::Portable
+    }
+}
+
+/// The per-shape choice between the AVX2 (0) and AVX-512 (1) kernels
+/// ([`crate::kernels::measured`]).
 #[cfg(feature = "std")]
-mod measured {
-    //! The per-shape choice between the AVX2 (0) and AVX-512 (1) kernels
-    //! ([`crate::kernels::measured`]), keyed by (rows, k_pad).
+static MEASURED: crate::kernels::measured::Table = crate::kernels::measured::Table::new();
 
-    use super::DotsKernel;
-    use crate::kernels::measured::{static_choice, Table};
-
-    static TABLE: Table = Table::new();
-    const KINDS: [DotsKernel; 2] = [DotsKernel::Avx2, DotsKernel::Avx512];
-
-    fn key(rows: usize, k_pad: usize) -> u64 {
-        ((rows as u64) << 32) | k_pad as u64
-    }
-
-    /// The measured kernel of a shape, once it has been chosen.
-    pub fn lookup(rows: usize, k_pad: usize) -> Option<DotsKernel> {
-        TABLE.chosen(key(rows, k_pad)).map(|k| KINDS[k])
-    }
-
-    /// Every shape chosen so far, with its kernel: (rows, k_pad, kernel).
-    pub fn table() -> impl Iterator<Item = (usize, usize, DotsKernel)> {
-        TABLE.entries().map(|(k, c)| ((k >> 32) as usize, (k & 0xffff_ffff) as usize, KINDS[c]))
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    pub fn dots(w: &[f32], rows: usize, x: &[f32], cols: usize, k_pad: usize, bias: &[f32], out: &mut [f32]) {
-        let timed = !static_choice()
-            && TABLE
-                .run(key(rows, k_pad), cols, |k| {
-                    super::dots_with(KINDS[k], w, rows, x, cols, k_pad, bias, out);
-                })
-                .is_some();
-        if !timed {
-            super::dots_with(DotsKernel::Avx2, w, rows, x, cols, k_pad, bias, out);
-        }
-    }
-}
+/// [`dots`]'s two timed kernels, in the table's order.
+#[cfg(feature = "std")]
+const TIMED: [DotsKernel; 2] = [DotsKernel::Avx2, DotsKernel::Avx512];
 
 /// Every (rows, k_pad) shape whose kernel was timed in this process, with the kernel kept
 /// (std builds; empty without std).
 pub fn measured_choices() -> impl Iterator<Item = (usize, usize, DotsKernel)> {
     #[cfg(feature = "std")]
-    return measured::table();
+    return MEASURED.entries().map(|(rows, k_pad, k)| (rows, k_pad, TIMED[k]));
     #[cfg(not(feature = "std"))]
     core::iter::empty()
 }

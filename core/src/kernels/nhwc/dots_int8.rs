@@ -53,32 +53,17 @@ pub fn kernel_name(nonneg: bool) -> &'static str {
     "portable"
 }
 
-/// For inputs >= 0 on a CPU with both AVX-512 VNNI and AVX2 (std builds): which of the two runs
-/// each (rows, k_pad) shape, chosen by timing them on its first calls
+/// For inputs >= 0 on a CPU with both AVX-512 VNNI (0) and AVX2 (1), std builds: which of the
+/// two runs each (rows, k_pad) shape, chosen by timing them on its first calls
 /// ([`crate::kernels::measured`]; the sums are exact integers, the same bits either way).
 #[cfg(all(target_arch = "x86_64", feature = "std"))]
-mod measured {
-    use crate::kernels::measured::{static_choice, Table};
-
-    static TABLE: Table = Table::new();
-
-    /// Runs `vnni()` or `avx2()` for the shape; false if the caller is to run its static choice.
-    pub fn run(rows: usize, k_pad: usize, cols: usize, vnni: impl Fn(), avx2: impl Fn()) -> bool {
-        let key = ((rows as u64) << 32) | k_pad as u64;
-        !static_choice() && TABLE.run(key, cols, |k| if k == 0 { vnni() } else { avx2() }).is_some()
-    }
-
-    /// Every shape chosen so far: (rows, k_pad, "vnni" or "avx2").
-    pub fn table() -> impl Iterator<Item = (usize, usize, &'static str)> {
-        TABLE.entries().map(|(k, c)| ((k >> 32) as usize, (k & 0xffff_ffff) as usize, ["vnni", "avx2"][c]))
-    }
-}
+static MEASURED: crate::kernels::measured::Table = crate::kernels::measured::Table::new();
 
 /// Every (rows, k_pad) shape whose non-negative-input kernel was timed in this process, with
 /// the kernel kept ("vnni" or "avx2"; std builds on x86_64, else empty).
 pub fn measured_choices() -> Vec<(usize, usize, &'static str)> {
     #[cfg(all(target_arch = "x86_64", feature = "std"))]
-    return measured::table().collect();
+    return MEASURED.entries().map(|(rows, k_pad, k)| (rows, k_pad, ["vnni", "avx2"][k])).collect();
     #[allow(unreachable_code)]
     Vec::new()
 }
@@ -104,14 +89,17 @@ pub fn dots(w: &[i8], rows: usize, x: &[i8], cols: usize, k_pad: usize, out: &mu
             // SAFETY (both kernels): their features are available (checked here); sizes
             // asserted above; x >= 0.
             #[cfg(feature = "std")]
+            if available(Isa::Avx2)
+                && MEASURED
+                    .run((rows, k_pad), cols, |k| unsafe {
+                        match k {
+                            0 => vnni::dots(w, rows, x, cols, k_pad, out),
+                            _ => avx2::dots(w, rows, x, cols, k_pad, out, true),
+                        }
+                    })
+                    .is_some()
             {
-                use core::cell::RefCell;
-                let out = RefCell::new(&mut *out);
-                let vnni = || unsafe { vnni::dots(w, rows, x, cols, k_pad, &mut out.borrow_mut()) };
-                let avx2 = || unsafe { avx2::dots(w, rows, x, cols, k_pad, &mut out.borrow_mut(), true) };
-                if available(Isa::Avx2) && measured::run(rows, k_pad, cols, vnni, avx2) {
-                    return;
-                }
+                return;
             }
             // SAFETY: AVX-512 F/BW/VL/VNNI are available (checked); sizes asserted above; x >= 0.
             unsafe { vnni::dots(w, rows, x, cols, k_pad, out) };
