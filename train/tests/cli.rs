@@ -587,8 +587,11 @@ fn bench_infer_states_the_floor_it_measured() {
             assert_eq!(num("conv_ops"), ops, "{f}");
             assert_eq!(f["fc_weight_bytes"].as_u64(), Some(fc_bytes as u64), "{f}");
             assert!(num("peak_gops") > 0.0 && num("read_gb_per_s") > 0.0, "{f}");
-            assert!((num("compute_ms") - ops / num("peak_gops") / 1e6).abs() < 0.02, "{f}");
-            assert!((num("memory_ms") - fc_bytes as f64 / num("read_gb_per_s") / 1e6).abs() < 0.02, "{f}");
+            // The printed rates are rounded to 0.01: a slow (shared) machine's low read rate
+            // carries that rounding into the time, by up to time x 0.005 / rate.
+            let near = |ms: f64, work: f64, rate: f64| (ms - work / rate / 1e6).abs() < 0.02 + ms * 0.006 / rate;
+            assert!(near(num("compute_ms"), ops, num("peak_gops")), "{f}");
+            assert!(near(num("memory_ms"), fc_bytes as f64, num("read_gb_per_s")), "{f}");
             assert!((num("floor_ms") - num("compute_ms") - num("memory_ms")).abs() < 0.02, "{f}");
             let ms = line["ms"].as_f64().unwrap();
             assert!(

@@ -295,6 +295,9 @@ fn random_batch(rng: &mut Rng, batch: usize, side: usize) -> homnet_core::Result
 
 /// `homnet bench engine` for the network `cfg` (the paper's by default).
 pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<()> {
+    if cfg.arch == homnet_core::model::config::Arch::Mobile {
+        return mobile_engine(cfg, batch, reps);
+    }
     let threads = par::threads();
     let mut store = ParamStore::new();
     let mut rng = Rng::new(42);
@@ -426,6 +429,79 @@ pub fn engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<
     let ms = median(infer) * 1e3;
     emit(json!({"bench": "infer", "batch": 1, "threads": threads, "ms": round(ms),
                 "gflops": round(cfg.forward_flops() / ms / 1e6)}));
+    Ok(())
+}
+
+/// `homnet bench engine` for a mobile network: each depthwise layer's training kernels at the
+/// batch (`depthwise_layer`: forward, and backward with the input, weight and bias gradients,
+/// medians of `reps`), the backward's time by op (`backward_ops`, summed over the nodes of
+/// each op, medians), and the whole training step (`train_step`).
+fn mobile_engine(cfg: NetConfig, batch: usize, reps: usize) -> homnet_core::Result<()> {
+    use homnet_core::kernels::nchw::{depthwise, ConvShape, GradOut};
+    let threads = par::threads();
+    let mut rng = Rng::new(42);
+    let peak = crate::peak::fma_peak(threads);
+    emit(json!({"bench": "peak", "isa": crate::peak::Isa::detect().name(), "threads": threads, "gflops": round(peak)}));
+    let mut side = cfg.input;
+    for (i, l) in cfg.mobile_layers().enumerate() {
+        if l.stem {
+            side = l.side_out;
+            continue;
+        }
+        let s = ConvShape::new(batch, l.cin, side, side, l.cin, 3, 3, l.stride, 1)?;
+        side = l.side_out;
+        let x: Vec<f32> = (0..batch * l.cin * s.h * s.w).map(|_| rng.range(-1.0, 1.0)).collect();
+        let w: Vec<f32> = (0..l.cin * 9).map(|_| rng.range(-1.0, 1.0)).collect();
+        let b: Vec<f32> = (0..l.cin).map(|_| rng.range(-1.0, 1.0)).collect();
+        let dy: Vec<f32> = (0..batch * l.cin * s.oh * s.ow).map(|_| rng.range(-1.0, 1.0)).collect();
+        let (mut y, mut dx) = (vec![0.0f32; dy.len()], vec![0.0f32; x.len()]);
+        let (mut dw, mut db) = (vec![0.0f32; w.len()], vec![0.0f32; b.len()]);
+        let fwd = time_median(reps, &mut || depthwise::depthwise_forward(&s, &x, &w, Some(&b), &mut y));
+        let bwd = time_median(reps, &mut || {
+            depthwise::depthwise_backward(&s, &x, &w, &dy, Some(GradOut::Overwrite(&mut dx)), &mut dw, Some(&mut db))
+        });
+        let flops = 2.0 * (batch * l.cin * s.oh * s.ow * 9) as f64;
+        emit(json!({"bench": "depthwise_layer", "layer": format!("dw{}", i + 1), "batch": batch, "threads": threads,
+            "channels": l.cin, "side_in": s.h, "stride": l.stride, "fwd_ms": round(fwd * 1e3), "bwd_ms": round(bwd * 1e3),
+            "fwd_gflops": round(flops / fwd / 1e9), "bwd_gflops": round(2.0 * flops / bwd / 1e9)}));
+    }
+
+    let mut store = ParamStore::new();
+    let mut net = HomographyNet::new(cfg, &mut store, &mut rng)?;
+    let mut sgd = Sgd::new(&store, 0.9, 0.0)?;
+    let (mut steps, mut by_op) = (Vec::new(), std::collections::BTreeMap::<&'static str, Vec<f64>>::new());
+    for rep in 0..reps + 1 {
+        let (x, y) = random_batch(&mut rng, batch, cfg.input)?;
+        let t = Instant::now();
+        let (grads, times) = {
+            let mut tape = Tape::new(&store);
+            let xv = tape.input(x)?;
+            let out = net.forward(&mut tape, xv, true, &rng.split(rep as u64))?;
+            let loss = tape.mse(out, y)?;
+            tape.backward_profiled(loss)?
+        };
+        sgd.step(&mut store, &grads, 0.005)?;
+        if rep > 0 {
+            steps.push(t.elapsed().as_secs_f64());
+            let mut sums = std::collections::BTreeMap::<&'static str, f64>::new();
+            for nt in &times {
+                *sums.entry(nt.op).or_default() += nt.seconds;
+            }
+            for (op, sec) in sums {
+                by_op.entry(op).or_default().push(sec);
+            }
+        }
+    }
+    let ops: serde_json::Map<String, serde_json::Value> =
+        by_op.into_iter().map(|(op, v)| (op.to_string(), json!(round(median(v) * 1e3)))).collect();
+    emit(json!({"bench": "backward_ops", "batch": batch, "threads": threads, "ms": ops}));
+    let step = median(steps);
+    let step_flops = 3.0 * cfg.forward_flops() * batch as f64;
+    emit(
+        json!({"bench": "train_step", "preset": "mobile", "convs": &cfg.convs[..], "batch": batch, "threads": threads,
+                "step_s": round(step * 1e3) / 1e3, "samples_per_s": round(batch as f64 / step),
+                "gflops": round(step_flops / step / 1e9), "pct_peak": round(100.0 * step_flops / step / 1e9 / peak)}),
+    );
     Ok(())
 }
 

@@ -17,11 +17,22 @@ pub fn bench(what: BenchWhat) -> Result<()> {
     };
     crate::bench::machine(thread_pool(threads)?.current_num_threads());
     match what {
-        BenchWhat::Engine { threads, batch, reps, preset } => {
+        BenchWhat::Engine { threads, batch, reps, preset, convs } => {
             if batch == 0 || reps == 0 {
                 return Err(Error::Usage("--batch and --reps must be at least 1".into()));
             }
-            let cfg = homnet_core::model::NetConfig::by_name(&preset)?;
+            let mut cfg = homnet_core::model::NetConfig::by_name(&preset)?;
+            if !convs.is_empty() {
+                if convs.len() != cfg.convs.len() {
+                    return Err(Error::Usage(format!(
+                        "--convs names {} layers; preset '{preset}' has {}",
+                        convs.len(),
+                        cfg.convs.len()
+                    )));
+                }
+                cfg.convs = homnet_core::model::config::Widths::of(&convs);
+                cfg.validate()?;
+            }
             Ok(thread_pool(threads)?.install(|| crate::bench::engine(cfg, batch, reps))?)
         }
         BenchWhat::Infer(EngineBench { model, presets, reps, threads }) => {

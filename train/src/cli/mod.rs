@@ -566,9 +566,14 @@ pub enum BenchWhat {
         /// Timed repetitions (after one warm-up); medians are reported.
         #[arg(long, default_value_t = 3)]
         reps: usize,
-        /// Network preset: paper or compact.
+        /// Network preset: paper, compact, wide or mobile (mobile: its depthwise layers'
+        /// kernels, the backward by op, and the training step).
         #[arg(long, default_value = "paper")]
         preset: String,
+        /// Filters of each conv layer, comma-separated, instead of the preset's (as `homnet
+        /// train --convs`).
+        #[arg(long, value_delimiter = ',')]
+        convs: Vec<usize>,
     },
     /// Batch-1 latency of the planned (no-allocation) engine, f32 and int8, as JSON lines.
     Infer(EngineBench),

@@ -189,18 +189,45 @@ pub(crate) fn gaussian_blur(patch: &mut [f32], side: usize, sigma: f32) {
     let total: f32 = taps.iter().sum();
     taps.iter_mut().for_each(|t| *t /= total);
     let clamp = |i: isize| i.clamp(0, side as isize - 1) as usize;
+    let r = radius as usize;
+    // Each output is the taps' products summed in tap order (the first product, then the
+    // rest added one by one), whichever loop computes it: the clamped edges one pixel at a
+    // time, the rows' interiors and the vertical pass a row at a time (so they vectorise).
     let mut tmp = vec![0.0f32; patch.len()];
     for y in 0..side {
         let row = &patch[y * side..(y + 1) * side];
-        for x in 0..side {
-            tmp[y * side + x] =
-                taps.iter().enumerate().map(|(k, w)| w * row[clamp(x as isize + k as isize - radius)]).sum();
+        let out = &mut tmp[y * side..(y + 1) * side];
+        let interior = r..side.saturating_sub(r).max(r);
+        for x in (0..side).filter(|x| !interior.contains(x)) {
+            let mut acc = taps[0] * row[clamp(x as isize - radius)];
+            for (k, w) in taps.iter().enumerate().skip(1) {
+                acc += w * row[clamp(x as isize + k as isize - radius)];
+            }
+            out[x] = acc;
+        }
+        if !interior.is_empty() {
+            let n = interior.len();
+            let o = &mut out[interior.clone()];
+            for (v, &p) in o.iter_mut().zip(&row[..n]) {
+                *v = taps[0] * p;
+            }
+            for (k, w) in taps.iter().enumerate().skip(1) {
+                for (v, &p) in o.iter_mut().zip(&row[k..k + n]) {
+                    *v += w * p;
+                }
+            }
         }
     }
     for y in 0..side {
-        for x in 0..side {
-            patch[y * side + x] =
-                taps.iter().enumerate().map(|(k, w)| w * tmp[clamp(y as isize + k as isize - radius) * side + x]).sum();
+        let out = &mut patch[y * side..(y + 1) * side];
+        let src = |k: usize| &tmp[clamp(y as isize + k as isize - radius) * side..][..side];
+        for (v, &p) in out.iter_mut().zip(src(0)) {
+            *v = taps[0] * p;
+        }
+        for (k, w) in taps.iter().enumerate().skip(1) {
+            for (v, &p) in out.iter_mut().zip(src(k)) {
+                *v += w * p;
+            }
         }
     }
 }
@@ -232,6 +259,12 @@ pub(crate) fn jpeg_quantise(patch: &mut [f32], side: usize, quality: u32) {
             *b = c * ((2 * n + 1) as f32 * k as f32 * core::f32::consts::PI / 16.0).cos();
         }
     }
+    let mut basis_t = [[0.0f32; 8]; 8]; // basis_t[n][k] = basis[k][n]
+    for (k, row) in basis.iter().enumerate() {
+        for (n, &b) in row.iter().enumerate() {
+            basis_t[n][k] = b;
+        }
+    }
     let at = |v: usize| v.min(side - 1);
     for by in (0..side).step_by(8) {
         for bx in (0..side).step_by(8) {
@@ -241,31 +274,40 @@ pub(crate) fn jpeg_quantise(patch: &mut [f32], side: usize, quality: u32) {
                     *b = (patch[at(by + y) * side + at(bx + x)] * 255.0).round() - 128.0;
                 }
             }
+            // Each coefficient's sum runs over (y, x) in order, eight coefficients (v) or
+            // outputs (x) side by side in lanes: the same products in the same order as one
+            // sum at a time.
             let mut coef = [[0.0f32; 8]; 8];
             for (u, crow) in coef.iter_mut().enumerate() {
-                for (v, c) in crow.iter_mut().enumerate() {
-                    let mut s = 0.0f32;
-                    for y in 0..8 {
-                        for x in 0..8 {
-                            s += basis[u][y] * basis[v][x] * block[y][x];
+                let mut s = [0.0f32; 8];
+                for y in 0..8 {
+                    for x in 0..8 {
+                        let (a, p) = (basis[u][y], block[y][x]);
+                        for v in 0..8 {
+                            s[v] += a * basis_t[x][v] * p;
                         }
                     }
+                }
+                for (v, c) in crow.iter_mut().enumerate() {
                     let step = steps[u * 8 + v];
-                    *c = (s / step).round() * step;
+                    *c = (s[v] / step).round() * step;
                 }
             }
             for y in 0..8 {
-                for x in 0..8 {
-                    if by + y >= side || bx + x >= side {
-                        continue;
-                    }
-                    let mut s = 0.0f32;
-                    for (u, crow) in coef.iter().enumerate() {
-                        for (v, c) in crow.iter().enumerate() {
-                            s += basis[u][y] * basis[v][x] * c;
+                let mut s = [0.0f32; 8];
+                for (u, crow) in coef.iter().enumerate() {
+                    for (v, &c) in crow.iter().enumerate() {
+                        let a = basis[u][y];
+                        for x in 0..8 {
+                            s[x] += a * basis[v][x] * c;
                         }
                     }
-                    patch[(by + y) * side + bx + x] = ((s + 128.0).round().clamp(0.0, 255.0)) / 255.0;
+                }
+                if by + y >= side {
+                    continue;
+                }
+                for (x, &v) in s.iter().enumerate().take(side - bx.min(side)) {
+                    patch[(by + y) * side + bx + x] = ((v + 128.0).round().clamp(0.0, 255.0)) / 255.0;
                 }
             }
         }
@@ -275,6 +317,111 @@ pub(crate) fn jpeg_quantise(patch: &mut [f32], side: usize, quality: u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The plain Gaussian blur [`gaussian_blur`] is held to: each output's taps summed in
+    /// order by an iterator, the edges clamped per tap.
+    fn gaussian_blur_reference(patch: &mut [f32], side: usize, sigma: f32) {
+        let radius = (3.0 * sigma).ceil().max(1.0) as isize;
+        let mut taps: Vec<f32> = (-radius..=radius).map(|t| (-(t * t) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+        let total: f32 = taps.iter().sum();
+        taps.iter_mut().for_each(|t| *t /= total);
+        let clamp = |i: isize| i.clamp(0, side as isize - 1) as usize;
+        let mut tmp = vec![0.0f32; patch.len()];
+        for y in 0..side {
+            let row = &patch[y * side..(y + 1) * side];
+            for x in 0..side {
+                tmp[y * side + x] =
+                    taps.iter().enumerate().map(|(k, w)| w * row[clamp(x as isize + k as isize - radius)]).sum();
+            }
+        }
+        for y in 0..side {
+            for x in 0..side {
+                patch[y * side + x] = taps
+                    .iter()
+                    .enumerate()
+                    .map(|(k, w)| w * tmp[clamp(y as isize + k as isize - radius) * side + x])
+                    .sum();
+            }
+        }
+    }
+
+    /// The plain JPEG step [`jpeg_quantise`] is held to: every coefficient and output one sum
+    /// at a time over the 64 products.
+    fn jpeg_quantise_reference(patch: &mut [f32], side: usize, quality: u32) {
+        let steps = jpeg_steps(quality);
+        let mut basis = [[0.0f32; 8]; 8];
+        for (k, row) in basis.iter_mut().enumerate() {
+            let c = if k == 0 { (1.0f32 / 8.0).sqrt() } else { (2.0f32 / 8.0).sqrt() };
+            for (n, b) in row.iter_mut().enumerate() {
+                *b = c * ((2 * n + 1) as f32 * k as f32 * core::f32::consts::PI / 16.0).cos();
+            }
+        }
+        let at = |v: usize| v.min(side - 1);
+        for by in (0..side).step_by(8) {
+            for bx in (0..side).step_by(8) {
+                let mut block = [[0.0f32; 8]; 8];
+                for (y, row) in block.iter_mut().enumerate() {
+                    for (x, b) in row.iter_mut().enumerate() {
+                        *b = (patch[at(by + y) * side + at(bx + x)] * 255.0).round() - 128.0;
+                    }
+                }
+                let mut coef = [[0.0f32; 8]; 8];
+                for (u, crow) in coef.iter_mut().enumerate() {
+                    for (v, c) in crow.iter_mut().enumerate() {
+                        let mut s = 0.0f32;
+                        for y in 0..8 {
+                            for x in 0..8 {
+                                s += basis[u][y] * basis[v][x] * block[y][x];
+                            }
+                        }
+                        let step = steps[u * 8 + v];
+                        *c = (s / step).round() * step;
+                    }
+                }
+                for y in 0..8 {
+                    for x in 0..8 {
+                        if by + y >= side || bx + x >= side {
+                            continue;
+                        }
+                        let mut s = 0.0f32;
+                        for (u, crow) in coef.iter().enumerate() {
+                            for (v, c) in crow.iter().enumerate() {
+                                s += basis[u][y] * basis[v][x] * c;
+                            }
+                        }
+                        patch[(by + y) * side + bx + x] = ((s + 128.0).round().clamp(0.0, 255.0)) / 255.0;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The row-at-a-time blur and the lane-wise JPEG give their plain versions' bits, on
+    /// sides that are and are not multiples of 8 and blurs wider than the patch.
+    #[test]
+    fn fast_blur_and_jpeg_equal_their_references_bit_for_bit() {
+        let mut rng = Rng::new(11);
+        for &side in &[128usize, 37, 8, 5, 1] {
+            let src: Vec<f32> = (0..side * side).map(|_| rng.uniform()).collect();
+            for &sigma in &[0.3f32, 1.0, 2.0, 5.5] {
+                let (mut a, mut b) = (src.clone(), src.clone());
+                gaussian_blur(&mut a, side, sigma);
+                gaussian_blur_reference(&mut b, side, sigma);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a), bits(&b), "blur side {side} sigma {sigma}");
+            }
+            for &q in &[5u32, 15, 50, 95] {
+                let (mut a, mut b) = (src.clone(), src.clone());
+                jpeg_quantise(&mut a, side, q);
+                jpeg_quantise_reference(&mut b, side, q);
+                assert_eq!(
+                    a.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                    b.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                    "jpeg side {side} q {q}"
+                );
+            }
+        }
+    }
 
     fn ramp(side: usize) -> Vec<f32> {
         (0..side * side).map(|i| ((i % side) as f32 * 7.0 + (i / side) as f32 * 3.0) % 256.0 / 255.0).collect()

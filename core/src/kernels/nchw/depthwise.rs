@@ -1,55 +1,217 @@
-//! Fast depthwise convolution (one filter per channel), parallel over planes. Same contract as
-//! `reference::depthwise_forward` / `depthwise_backward`: w is [C, 1, KH, KW], `s.m == s.c`.
+//! Fast depthwise convolution (one filter per channel), parallel over planes (forward, input
+//! gradient) or channels (weight gradient). Same contract as `reference::depthwise_forward` /
+//! `depthwise_backward`: w is [C, 1, KH, KW], `s.m == s.c`.
 //!
-//! Each output row is the bias plus, tap by tap, a weight times a run of one input row: for
-//! stride 1 the run is contiguous and the loop vectorises; the columns a tap reads from the
-//! zero padding are cut off the run instead of tested per pixel. The sums run in a fixed order
-//! (bias, then the taps row by row), so the bits do not depend on the thread count.
+//! Each input plane is first copied into a zero-padded scratch plane whose rows are split into
+//! `stride` phases (column `c` of a padded row in phase `c % stride`, at `c / stride`), so that
+//! tap (ky, kx) of output columns `ox..ox + n` reads one contiguous run: row `oy * stride + ky`,
+//! phase `kx % stride`, from `ox + kx / stride`. No tap is tested against the border (the
+//! padding's zeros are multiplied in) and a stride of 2 costs no strided access in the loops.
+//!
+//! - forward: 8 outputs of a row at a time, their sums in registers over the taps (bias, then
+//!   the taps row by row);
+//! - input gradient, stride 1 and square taps: the forward loop again, over `dy` padded by
+//!   k - 1 - pad with the taps turned by 180 degrees; otherwise each tap adds its weight times a
+//!   row of `dy` into the padded scratch row it came from, and the scratch's interior is added
+//!   to (or written into) `dx`;
+//! - weight gradient: one pass over a channel's planes for all the taps at once, each tap's
+//!   products in 8 partial sums (output column `ox` in lane `ox % 8`), summed in a fixed order
+//!   at the end.
+//!
+//! Sums run in a fixed order, so the bits depend neither on the thread count nor on the CPU:
+//! where AVX2 or AVX-512F is available the same code runs compiled for it (no fused
+//! multiply-adds), for wider registers only (a test compares the builds' bits).
+//!
+//! Measured training the board network at batch 32 on real-photograph pairs
+//! (docs/bench/train-mobile-depthwise-*): with these loops in place of tap-by-tap row loops
+//! (and the pair generator's blur and JPEG steps vectorised), 1.37x (1 thread) and 1.53x
+//! (2 threads) as many samples per second.
 
 use super::{ConvShape, GradOut};
 use crate::kernels::par;
 use std::prelude::v1::*;
 
-/// Output columns `ox` whose tap `k` (0-based, along one axis) reads an input inside `0..len`:
-/// `ox * stride + k - pad` in range.
-#[inline]
-fn valid_outputs(k: usize, pad: usize, stride: usize, len: usize, out: usize) -> core::ops::Range<usize> {
-    let lo = if k >= pad { 0 } else { (pad - k).div_ceil(stride) };
-    // Largest ox with ox * stride + k - pad <= len - 1.
-    let hi = if len + pad < k + 1 { 0 } else { ((len - 1 + pad - k) / stride + 1).min(out) };
-    lo..hi.max(lo)
-}
-
-/// Lanes of the weight gradient's partial sums: a row's products go to lane `j % LANES`, so the
-/// loop vectorises (one sum in order would not), and the order stays fixed.
+/// Lanes of the weight gradient's partial sums and the forward's outputs per step.
 const LANES: usize = 8;
 
-/// acc[j % LANES] += g[j] * x[j] for the row.
-#[inline]
-fn lanes_dot(acc: &mut [f32; LANES], g: &[f32], x: &[f32]) {
-    let mut gc = g.chunks_exact(LANES);
-    let mut xc = x.chunks_exact(LANES);
-    for (a, b) in (&mut gc).zip(&mut xc) {
-        for i in 0..LANES {
-            acc[i] += a[i] * b[i];
+/// The zero-padded, phase-split copy of one input plane (module docs).
+struct Phased {
+    /// `hp * stride` rows (padded row, then phase) of `pw` values.
+    data: Vec<f32>,
+    /// Values per phase row: ceil((w + 2 pad) / stride).
+    pw: usize,
+    stride: usize,
+}
+
+impl Phased {
+    fn new(s: &ConvShape) -> Phased {
+        let pw = (s.w + 2 * s.pad).div_ceil(s.stride);
+        Phased { data: vec![0.0; (s.h + 2 * s.pad) * s.stride * pw], pw, stride: s.stride }
+    }
+
+    /// Where padded row `r`, phase `q` starts.
+    #[inline(always)]
+    fn row(&self, r: usize, q: usize) -> usize {
+        (r * self.stride + q) * self.pw
+    }
+
+    /// Copies plane `x` [h][w] in, the padding zero.
+    fn fill(&mut self, s: &ConvShape, x: &[f32]) {
+        self.data.fill(0.0);
+        for (iy, xr) in x.chunks_exact(s.w).enumerate() {
+            let r = iy + s.pad;
+            for q in 0..s.stride {
+                // Padded columns q, q + stride, ...: input columns from the first at or after
+                // the padding, `stride` apart.
+                let (first, skip) = self.phase_start(s, q);
+                let o = self.row(r, q) + first;
+                for (d, &v) in self.data[o..].iter_mut().zip(xr.iter().skip(skip).step_by(s.stride)) {
+                    *d = v;
+                }
+            }
         }
     }
-    for (i, (a, b)) in gc.remainder().iter().zip(xc.remainder()).enumerate() {
-        acc[i] += a * b;
+
+    /// Phase `q`'s first entry holding an input column, and that column: padded column
+    /// `first * stride + q` = input column `skip`.
+    #[inline(always)]
+    fn phase_start(&self, s: &ConvShape, q: usize) -> (usize, usize) {
+        let first = s.pad.saturating_sub(q).div_ceil(s.stride);
+        (first, first * s.stride + q - s.pad)
+    }
+
+    /// Adds (or, `overwrite`, writes) the interior back into plane `dx` [h][w].
+    fn drain(&self, s: &ConvShape, dx: &mut [f32], overwrite: bool) {
+        for (iy, dr) in dx.chunks_exact_mut(s.w).enumerate() {
+            let r = iy + s.pad;
+            for q in 0..s.stride {
+                let (first, skip) = self.phase_start(s, q);
+                let src = &self.data[self.row(r, q) + first..];
+                for (d, &v) in dr.iter_mut().skip(skip).step_by(s.stride).zip(src) {
+                    *d = if overwrite { v } else { *d + v };
+                }
+            }
+        }
     }
 }
 
-/// acc[j % LANES] += g[j] * x_j for the row, `x` an iterator over the row's strided inputs.
-#[inline]
-fn lanes_dot_iter<'a>(acc: &mut [f32; LANES], g: &[f32], mut x: impl Iterator<Item = &'a f32>) {
-    let mut gc = g.chunks_exact(LANES);
-    for a in &mut gc {
-        for (i, &ai) in a.iter().enumerate() {
-            acc[i] += ai * x.next().copied().unwrap_or(0.0);
+/// Where each tap reads, relative to output (oy, ox) = (0, 0) of the scratch plane: tap k =
+/// ky * kw + kx at row ky, phase kx % stride, offset kx / stride. Output row oy adds
+/// `oy * row_step(ph)`, column ox adds ox.
+fn tap_offsets(s: &ConvShape, ph: &Phased, off: &mut [usize]) {
+    for (k, o) in off.iter_mut().enumerate() {
+        let (ky, kx) = (k / s.kw, k % s.kw);
+        *o = ph.row(ky, kx % s.stride) + kx / s.stride;
+    }
+}
+
+/// The scratch distance between two output rows (`stride` padded rows).
+#[inline(always)]
+fn row_step(ph: &Phased) -> usize {
+    ph.stride * ph.stride * ph.pw
+}
+
+/// Panics unless every tap of every output of `s` reads inside the scratch plane `ph`, so
+/// that the plane loops below read it without bounds checks.
+#[inline(always)]
+fn check_reach(s: &ConvShape, ph: &Phased, off: &[usize]) {
+    let last = off.iter().copied().max().unwrap_or(0);
+    assert!(s.oh >= 1 && s.ow >= 1 && (s.oh - 1) * row_step(ph) + last + s.ow <= ph.data.len());
+}
+
+/// `LANES` values at `p` (unaligned).
+///
+/// # Safety
+/// `p .. p + LANES` is readable.
+#[inline(always)]
+unsafe fn lanes(p: *const f32) -> [f32; LANES] {
+    // SAFETY: the caller's promise.
+    unsafe { (p as *const [f32; LANES]).read_unaligned() }
+}
+
+/// Output plane `y` [oh][ow] of one channel: `w` its taps, `b` its bias, `off` the taps'
+/// offsets ([`tap_offsets`]; as many as `w`); `add`: added into `y` instead of written.
+#[inline(always)]
+fn forward_plane(s: &ConvShape, ph: &Phased, off: &[usize], w: &[f32], b: f32, y: &mut [f32], add: bool) {
+    check_reach(s, ph, off);
+    let (step, d) = (row_step(ph), ph.data.as_ptr());
+    let w = &w[..off.len()];
+    for (oy, yr) in y.chunks_exact_mut(s.ow).enumerate() {
+        let base = oy * step;
+        let mut ox = 0;
+        while ox + LANES <= s.ow {
+            let mut acc = [b; LANES];
+            for (&o, &wk) in off.iter().zip(w) {
+                // SAFETY: base + o + ox + LANES <= (oh - 1) step + max(off) + ow, inside the
+                // plane (`check_reach`).
+                let src = unsafe { lanes(d.add(base + o + ox)) };
+                for i in 0..LANES {
+                    acc[i] += wk * src[i];
+                }
+            }
+            let out: &mut [f32; LANES] = (&mut yr[ox..ox + LANES]).try_into().unwrap();
+            if add {
+                for i in 0..LANES {
+                    out[i] += acc[i];
+                }
+            } else {
+                *out = acc;
+            }
+            ox += LANES;
+        }
+        for (o, v) in yr.iter_mut().enumerate().skip(ox) {
+            let mut a = b;
+            for (&t, &wk) in off.iter().zip(w) {
+                a += wk * ph.data[base + t + o];
+            }
+            *v = if add { *v + a } else { a };
         }
     }
-    for (i, (a, b)) in gc.remainder().iter().zip(x).enumerate() {
-        acc[i] += a * b;
+}
+
+/// The padded scratch gradient of one plane: each tap's weight times `dy` [oh][ow] added into
+/// the scratch it reads in the forward (`ph` zeroed first).
+#[inline(always)]
+fn input_grad_plane(s: &ConvShape, ph: &mut Phased, off: &[usize], w: &[f32], dy: &[f32]) {
+    ph.data.fill(0.0);
+    check_reach(s, ph, off);
+    let step = row_step(ph);
+    let w = &w[..off.len()];
+    for (oy, gr) in dy.chunks_exact(s.ow).enumerate() {
+        let base = oy * step;
+        for (&o, &wk) in off.iter().zip(w) {
+            for (d, &g) in ph.data[base + o..][..s.ow].iter_mut().zip(gr) {
+                *d += wk * g;
+            }
+        }
+    }
+}
+
+/// acc[k][ox % LANES] += dy[oy][ox] x (tap k's input) over one plane.
+#[inline(always)]
+fn weight_grad_plane(s: &ConvShape, ph: &Phased, off: &[usize], dy: &[f32], acc: &mut [[f32; LANES]]) {
+    check_reach(s, ph, off);
+    let (step, d) = (row_step(ph), ph.data.as_ptr());
+    let acc = &mut acc[..off.len()];
+    for (oy, gr) in dy.chunks_exact(s.ow).enumerate() {
+        let base = oy * step;
+        let mut ox = 0;
+        while ox + LANES <= s.ow {
+            let g: &[f32; LANES] = gr[ox..ox + LANES].try_into().unwrap();
+            for (&o, a) in off.iter().zip(acc.iter_mut()) {
+                // SAFETY: as in `forward_plane`.
+                let src = unsafe { lanes(d.add(base + o + ox)) };
+                for i in 0..LANES {
+                    a[i] += g[i] * src[i];
+                }
+            }
+            ox += LANES;
+        }
+        for (&o, a) in off.iter().zip(acc.iter_mut()) {
+            for (j, &g) in gr.iter().enumerate().skip(ox) {
+                a[j % LANES] += g * ph.data[base + o + j];
+            }
+        }
     }
 }
 
@@ -59,47 +221,165 @@ fn reduce(acc: &[f32; LANES]) -> f32 {
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
 }
 
+/// One channel's weight gradient over the batch: `dwc` += its taps' sums; `off` and `acc` as
+/// many as the taps.
+#[inline(always)]
+fn weight_grad_channel(
+    s: &ConvShape,
+    ph: &mut Phased,
+    off: &mut [usize],
+    acc: &mut [[f32; LANES]],
+    (c, x, dy): (usize, &[f32], &[f32]),
+    dwc: &mut [f32],
+) {
+    let (plane_in, plane_out) = (s.h * s.w, s.oh * s.ow);
+    tap_offsets(s, ph, off);
+    acc.fill([0.0; LANES]);
+    for n in 0..s.n {
+        let p = n * s.c + c;
+        ph.fill(s, &x[p * plane_in..(p + 1) * plane_in]);
+        weight_grad_plane(s, ph, off, &dy[p * plane_out..(p + 1) * plane_out], acc);
+    }
+    for (d, a) in dwc.iter_mut().zip(acc.iter()) {
+        *d += reduce(a);
+    }
+}
+
+/// Runs `$body` with `$off` (and `$acc`) fixed-size arrays of `$taps` entries for the usual
+/// kernels (1x1, 2x2, 3x3, 4x4, 5x5: the loops unroll), vectors otherwise.
+macro_rules! with_taps {
+    ($taps:expr, |$off:ident, $acc:ident| $body:expr) => {
+        match $taps {
+            1 => {
+                let (mut $off, mut $acc) = ([0usize; 1], [[0.0f32; LANES]; 1]);
+                $body
+            }
+            4 => {
+                let (mut $off, mut $acc) = ([0usize; 4], [[0.0f32; LANES]; 4]);
+                $body
+            }
+            9 => {
+                let (mut $off, mut $acc) = ([0usize; 9], [[0.0f32; LANES]; 9]);
+                $body
+            }
+            16 => {
+                let (mut $off, mut $acc) = ([0usize; 16], [[0.0f32; LANES]; 16]);
+                $body
+            }
+            25 => {
+                let (mut $off, mut $acc) = ([0usize; 25], [[0.0f32; LANES]; 25]);
+                $body
+            }
+            t => {
+                let (mut $off, mut $acc) = (vec![0usize; t], vec![[0.0f32; LANES]; t]);
+                $body
+            }
+        }
+    };
+}
+
+/// Which build of the plane loops runs: the same code for wider registers (module docs).
+#[derive(Clone, Copy)]
+enum Build {
+    Plain,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+fn build() -> Build {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::kernels::simd::{available, Isa};
+        if available(Isa::Avx512) {
+            return Build::Avx512;
+        }
+        if available(Isa::Avx2) {
+            return Build::Avx2;
+        }
+    }
+    Build::Plain
+}
+
+/// The per-plane and per-channel loops, one set per build.
+macro_rules! builds {
+    ($($name:ident: $($feature:literal)?;)*) => {
+        $(
+            mod $name {
+                use super::*;
+
+                /// A plane's forward ([`forward_plane`]).
+                $(#[target_feature(enable = $feature)])?
+                pub(super) unsafe fn forward(s: &ConvShape, ph: &Phased, w: &[f32], b: f32, y: &mut [f32], add: bool) {
+                    with_taps!(w.len(), |off, acc| {
+                        let _ = &mut acc;
+                        tap_offsets(s, ph, &mut off);
+                        forward_plane(s, ph, &off, w, b, y, add)
+                    })
+                }
+
+                /// A plane's input gradient into the scratch ([`input_grad_plane`]).
+                $(#[target_feature(enable = $feature)])?
+                pub(super) unsafe fn input_grad(s: &ConvShape, ph: &mut Phased, w: &[f32], dy: &[f32]) {
+                    with_taps!(w.len(), |off, acc| {
+                        let _ = &mut acc;
+                        tap_offsets(s, ph, &mut off);
+                        input_grad_plane(s, ph, &off, w, dy)
+                    })
+                }
+
+                /// A channel's weight gradient ([`weight_grad_channel`]).
+                $(#[target_feature(enable = $feature)])?
+                pub(super) unsafe fn weight_grad(s: &ConvShape, ph: &mut Phased, c: usize, x: &[f32], dy: &[f32], dwc: &mut [f32]) {
+                    with_taps!(dwc.len(), |off, acc| weight_grad_channel(s, ph, &mut off, &mut acc, (c, x, dy), dwc))
+                }
+            }
+        )*
+    };
+}
+builds! {
+    plain: ;
+}
+#[cfg(target_arch = "x86_64")]
+builds! {
+    avx2: "avx2";
+    avx512: "avx512f";
+}
+
+/// Dispatches one loop to the build for this CPU.
+macro_rules! on_build {
+    ($b:expr, $f:ident($($arg:expr),*)) => {
+        // SAFETY: `build()` chose a build whose features this CPU has (or the plain one).
+        unsafe {
+            match $b {
+                Build::Plain => plain::$f($($arg),*),
+                #[cfg(target_arch = "x86_64")]
+                Build::Avx2 => avx2::$f($($arg),*),
+                #[cfg(target_arch = "x86_64")]
+                Build::Avx512 => avx512::$f($($arg),*),
+            }
+        }
+    };
+}
+
 /// y = depthwise(x, w) + b (module docs).
 pub fn depthwise_forward(s: &ConvShape, x: &[f32], w: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
     assert!(s.m == s.c, "depthwise: one output channel per input channel");
     let (plane_in, plane_out, taps) = (s.h * s.w, s.oh * s.ow, s.kh * s.kw);
     assert!(x.len() == s.n * s.c * plane_in && y.len() == s.n * s.c * plane_out && w.len() == s.c * taps);
-    par::for_each_chunk_mut(y, plane_out, |p, yp| {
-        let c = p % s.c;
-        let xp = &x[p * plane_in..(p + 1) * plane_in];
-        let wc = &w[c * taps..(c + 1) * taps];
-        yp.fill(b.map_or(0.0, |b| b[c]));
-        for oy in 0..s.oh {
-            let yr = &mut yp[oy * s.ow..(oy + 1) * s.ow];
-            for ky in 0..s.kh {
-                let iy = (oy * s.stride + ky) as isize - s.pad as isize;
-                if iy < 0 || iy >= s.h as isize {
-                    continue;
-                }
-                let xr = &xp[iy as usize * s.w..(iy as usize + 1) * s.w];
-                for kx in 0..s.kw {
-                    let wk = wc[ky * s.kw + kx];
-                    let cols = valid_outputs(kx, s.pad, s.stride, s.w, s.ow);
-                    if cols.is_empty() {
-                        continue;
-                    }
-                    let first = cols.start * s.stride + kx - s.pad;
-                    if s.stride == 1 {
-                        let n = cols.len();
-                        for (o, &v) in yr[cols].iter_mut().zip(&xr[first..first + n]) {
-                            *o += wk * v;
-                        }
-                    } else {
-                        let n = cols.len();
-                        let xs = xr[first..first + (n - 1) * s.stride + 1].iter().step_by(s.stride);
-                        for (o, &v) in yr[cols].iter_mut().zip(xs) {
-                            *o += wk * v;
-                        }
-                    }
-                }
-            }
-        }
-    });
+    let isa = build();
+    par::for_each_chunk_mut_init(
+        y,
+        plane_out,
+        || Phased::new(s),
+        |ph, p, yp| {
+            let c = p % s.c;
+            ph.fill(s, &x[p * plane_in..(p + 1) * plane_in]);
+            let bias = b.map_or(0.0, |b| b[c]);
+            on_build!(isa, forward(s, ph, &w[c * taps..(c + 1) * taps], bias, yp, false));
+        },
+    );
 }
 
 /// Gradients of `depthwise_forward`: dx (if given) += or = dL/dx, dw += dL/dw, db (if given)
@@ -117,6 +397,7 @@ pub fn depthwise_backward(
     let (plane_in, plane_out, taps) = (s.h * s.w, s.oh * s.ow, s.kh * s.kw);
     assert!(x.len() == s.n * s.c * plane_in && dy.len() == s.n * s.c * plane_out);
     assert!(w.len() == s.c * taps && dw.len() == s.c * taps);
+    let isa = build();
     if let Some(db) = db {
         assert!(db.len() == s.c);
         par::for_each_chunk_mut(db, 1, |c, d| {
@@ -127,79 +408,109 @@ pub fn depthwise_backward(
             d[0] += acc;
         });
     }
-    // dw[c, ky, kx] = sum over n, oy and the valid ox of dy[n, c, oy, ox] x[n, c, iy, ix].
-    par::for_each_chunk_mut(dw, taps, |c, dwc| {
-        for ky in 0..s.kh {
-            for kx in 0..s.kw {
-                let cols = valid_outputs(kx, s.pad, s.stride, s.w, s.ow);
-                if cols.is_empty() {
-                    continue;
-                }
-                let first = cols.start * s.stride + kx - s.pad;
-                let mut acc = [0.0f32; LANES];
-                for n in 0..s.n {
-                    let p = n * s.c + c;
-                    let (xp, gp) = (&x[p * plane_in..(p + 1) * plane_in], &dy[p * plane_out..(p + 1) * plane_out]);
-                    for oy in 0..s.oh {
-                        let iy = (oy * s.stride + ky) as isize - s.pad as isize;
-                        if iy < 0 || iy >= s.h as isize {
-                            continue;
-                        }
-                        let xr = &xp[iy as usize * s.w..(iy as usize + 1) * s.w];
-                        let gr = &gp[oy * s.ow..(oy + 1) * s.ow];
-                        if s.stride == 1 {
-                            lanes_dot(&mut acc, &gr[cols.clone()], &xr[first..first + cols.len()]);
-                        } else {
-                            let n = cols.len();
-                            let xs = xr[first..first + (n - 1) * s.stride + 1].iter().step_by(s.stride);
-                            lanes_dot_iter(&mut acc, &gr[cols.clone()], xs);
-                        }
-                    }
-                }
-                dwc[ky * s.kw + kx] += reduce(&acc);
-            }
-        }
-    });
+    par::for_each_chunk_mut_init(
+        dw,
+        taps,
+        || Phased::new(s),
+        |ph, c, dwc| {
+            on_build!(isa, weight_grad(s, ph, c, x, dy, dwc));
+        },
+    );
     if let Some(dx) = dx {
         let overwrite = dx.is_overwrite();
         let dx = dx.into_inner();
         assert!(dx.len() == x.len());
-        par::for_each_chunk_mut(dx, plane_in, |p, dxp| {
-            if overwrite {
-                dxp.fill(0.0);
+        if let Some(ts) = transposed(s) {
+            // Stride 1, square taps: dx is dy padded by k - 1 - pad, correlated with the taps
+            // turned by 180 degrees (a forward pass, its sums in registers).
+            par::for_each_chunk_mut_init(
+                dx,
+                plane_in,
+                || (Phased::new(&ts), vec![0.0f32; taps]),
+                |(ph, wf), p, dxp| {
+                    let c = p % s.c;
+                    for (f, &v) in wf.iter_mut().zip(w[c * taps..(c + 1) * taps].iter().rev()) {
+                        *f = v;
+                    }
+                    ph.fill(&ts, &dy[p * plane_out..(p + 1) * plane_out]);
+                    on_build!(isa, forward(&ts, ph, wf, 0.0, dxp, !overwrite));
+                },
+            );
+            return;
+        }
+        par::for_each_chunk_mut_init(
+            dx,
+            plane_in,
+            || Phased::new(s),
+            |ph, p, dxp| {
+                let c = p % s.c;
+                on_build!(
+                    isa,
+                    input_grad(s, ph, &w[c * taps..(c + 1) * taps], &dy[p * plane_out..(p + 1) * plane_out])
+                );
+                ph.drain(s, dxp, overwrite);
+            },
+        );
+    }
+}
+
+/// For stride 1 and square taps with pad < k: the one-plane shape whose forward over the
+/// output gradient (padded by k - 1 - pad) with the taps turned by 180 degrees is the input
+/// gradient (`h` x `w` outputs).
+fn transposed(s: &ConvShape) -> Option<ConvShape> {
+    if s.stride != 1 || s.kh != s.kw || s.pad >= s.kh {
+        return None;
+    }
+    let t = ConvShape::new(1, 1, s.oh, s.ow, 1, s.kh, s.kw, 1, s.kh - 1 - s.pad).ok()?;
+    (t.oh == s.h && t.ow == s.w).then_some(t)
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod build_tests {
+    use super::*;
+    use crate::kernels::simd::{available, Isa};
+    use crate::rng::Rng;
+
+    /// Every build this CPU runs gives the plain build's bits, on the shapes the mobile preset
+    /// uses and on odd ones (tails of the 8-lane steps, stride 2 on odd sides, 5x5 and 2x2 taps).
+    #[test]
+    fn wider_builds_give_the_plain_bits() {
+        let mut rng = Rng::new(5);
+        for &(h, w, k, stride, pad) in
+            &[(64, 64, 3, 1, 1), (33, 19, 3, 2, 1), (9, 13, 5, 1, 2), (7, 8, 2, 2, 0), (5, 21, 4, 1, 1)]
+        {
+            let s = ConvShape::new(1, 1, h, w, 1, k, k, stride, pad).unwrap();
+            let x: Vec<f32> = (0..h * w).map(|_| rng.range(-1.0, 1.0)).collect();
+            let wt: Vec<f32> = (0..k * k).map(|_| rng.range(-1.0, 1.0)).collect();
+            let dy: Vec<f32> = (0..s.oh * s.ow).map(|_| rng.range(-1.0, 1.0)).collect();
+            let run = |b: Build| {
+                let mut ph = Phased::new(&s);
+                ph.fill(&s, &x);
+                let mut y = vec![0.0f32; s.oh * s.ow];
+                on_build!(b, forward(&s, &ph, &wt, 0.25, &mut y, false));
+                let mut dw = vec![0.0f32; k * k];
+                on_build!(b, weight_grad(&s, &mut ph, 0, &x, &dy, &mut dw));
+                on_build!(b, input_grad(&s, &mut ph, &wt, &dy));
+                let mut dx = vec![0.0f32; h * w];
+                ph.drain(&s, &mut dx, true);
+                (y, dw, dx)
+            };
+            let want = run(Build::Plain);
+            let mut builds = Vec::new();
+            if available(Isa::Avx2) {
+                builds.push(Build::Avx2);
             }
-            let c = p % s.c;
-            let (wc, gp) = (&w[c * taps..(c + 1) * taps], &dy[p * plane_out..(p + 1) * plane_out]);
-            for oy in 0..s.oh {
-                let gr = &gp[oy * s.ow..(oy + 1) * s.ow];
-                for ky in 0..s.kh {
-                    let iy = (oy * s.stride + ky) as isize - s.pad as isize;
-                    if iy < 0 || iy >= s.h as isize {
-                        continue;
-                    }
-                    let dr = &mut dxp[iy as usize * s.w..(iy as usize + 1) * s.w];
-                    for kx in 0..s.kw {
-                        let wk = wc[ky * s.kw + kx];
-                        let cols = valid_outputs(kx, s.pad, s.stride, s.w, s.ow);
-                        if cols.is_empty() {
-                            continue;
-                        }
-                        let first = cols.start * s.stride + kx - s.pad;
-                        if s.stride == 1 {
-                            let n = cols.len();
-                            for (d, &g) in dr[first..first + n].iter_mut().zip(&gr[cols]) {
-                                *d += wk * g;
-                            }
-                        } else {
-                            let n = cols.len();
-                            let ds = dr[first..first + (n - 1) * s.stride + 1].iter_mut().step_by(s.stride);
-                            for (d, &g) in ds.zip(&gr[cols]) {
-                                *d += wk * g;
-                            }
-                        }
-                    }
+            if available(Isa::Avx512) {
+                builds.push(Build::Avx512);
+            }
+            for b in builds {
+                let got = run(b);
+                for (name, g, r) in [("y", &got.0, &want.0), ("dw", &got.1, &want.1), ("dx", &got.2, &want.2)] {
+                    let (gb, wb): (Vec<u32>, Vec<u32>) =
+                        (g.iter().map(|v| v.to_bits()).collect(), r.iter().map(|v| v.to_bits()).collect());
+                    assert_eq!(gb, wb, "{name} at {h}x{w} k {k} stride {stride} pad {pad}");
                 }
             }
-        });
+        }
     }
 }
