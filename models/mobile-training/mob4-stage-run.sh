@@ -6,7 +6,9 @@
 # shared data beside it (../shared/data) and `target/release/homnet` built (or HOMNET=path).
 # STAGE=1, 2 or 3 (required), THREADS (default 1), ITERATIONS (the cosine's length too; default
 # 8000, 20000 for STAGE=1), CLIP=1 for --clip-residuals (run name mob4-s<STAGE>c; NAME
-# overrides it), S2 the stage-2 run stage 3 follows (default mob4-s2).
+# overrides it), S1 the stage-1 run stages 2 and 3 follow (default mob4-r32; its model file
+# models/mobile-training/<S1>-model.safetensors), S2 the stage-2 run stage 3 follows (default
+# mob4-s2).
 # RESUME=1 continues runs/<name>, first restoring it
 # from the committed checkpoint (models/mobile-training/<name>-checkpoint-*.safetensors, its
 # config and log up to that iteration) when runs/<name> has none.
@@ -14,11 +16,12 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 M=models/mobile-training
 S=${STAGE:?STAGE=1, 2 or 3}
+S1=${S1:-mob4-r32}
 case "$S" in
     1) SEED=89; STAGES=""; INIT=$M/mob4-r32-model.safetensors ;;
-    2) SEED=86; STAGES="--stage-of $M/mob4-r32-model.safetensors"; INIT=$M/mob4-r32-model.safetensors ;;
+    2) SEED=86; STAGES="--stage-of $M/$S1-model.safetensors"; INIT=$M/$S1-model.safetensors ;;
     3) SEED=87; S2=${S2:-mob4-s2}
-       STAGES="--stage-of $M/mob4-r32-model.safetensors --stage-of $M/$S2-model.safetensors"
+       STAGES="--stage-of $M/$S1-model.safetensors --stage-of $M/$S2-model.safetensors"
        INIT=$M/$S2-model.safetensors ;;
     *) echo "STAGE must be 1, 2 or 3, not $S" >&2; exit 2 ;;
 esac
