@@ -60,6 +60,22 @@ impl Phased {
         self.data.fill(0.0);
         for (iy, xr) in x.chunks_exact(s.w).enumerate() {
             let r = iy + s.pad;
+            if s.stride == 2 {
+                // Input columns 2j and 2j + 1 land in the two phases at j + pad / 2 and
+                // j + (pad + 1) / 2: one loop over the pairs, two contiguous runs.
+                let (pw, at) = (self.pw, self.row(r, 0));
+                let (p0, p1) = self.data[at..at + 2 * pw].split_at_mut(pw);
+                let (even, odd) = if s.pad.is_multiple_of(2) { (p0, p1) } else { (p1, p0) };
+                let (even, odd) = (&mut even[s.pad / 2..], &mut odd[s.pad.div_ceil(2)..]);
+                let pairs = xr.chunks_exact(2);
+                if let [last] = pairs.remainder() {
+                    even[s.w / 2] = *last;
+                }
+                for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(pairs) {
+                    (*e, *o) = (pair[0], pair[1]);
+                }
+                continue;
+            }
             for q in 0..s.stride {
                 // Padded columns q, q + stride, ...: input columns from the first at or after
                 // the padding, `stride` apart.
@@ -84,6 +100,26 @@ impl Phased {
     fn drain(&self, s: &ConvShape, dx: &mut [f32], overwrite: bool) {
         for (iy, dr) in dx.chunks_exact_mut(s.w).enumerate() {
             let r = iy + s.pad;
+            if s.stride == 2 {
+                // As in `fill`: columns 2j and 2j + 1 from the two phases' contiguous runs.
+                let at = self.row(r, 0);
+                let (p0, p1) = self.data[at..at + 2 * self.pw].split_at(self.pw);
+                let (even, odd) = if s.pad.is_multiple_of(2) { (p0, p1) } else { (p1, p0) };
+                let (even, odd) = (&even[s.pad / 2..], &odd[s.pad.div_ceil(2)..]);
+                let mut pairs = dr.chunks_exact_mut(2);
+                for ((pair, &e), &o) in (&mut pairs).zip(even).zip(odd) {
+                    if overwrite {
+                        (pair[0], pair[1]) = (e, o);
+                    } else {
+                        (pair[0], pair[1]) = (pair[0] + e, pair[1] + o);
+                    }
+                }
+                if let [last] = pairs.into_remainder() {
+                    let v = even[s.w / 2];
+                    *last = if overwrite { v } else { *last + v };
+                }
+                continue;
+            }
             for q in 0..s.stride {
                 let (first, skip) = self.phase_start(s, q);
                 let src = &self.data[self.row(r, q) + first..];
