@@ -246,34 +246,47 @@ fn jpeg_steps(quality: u32) -> [f32; 64] {
     JPEG_LUMA.map(|t| ((t as u32 * scale + 50) / 100).clamp(1, 255) as f32)
 }
 
-/// JPEG's lossy step on a grey patch: 8-bit levels, level shift by 128, each 8x8 block (the
-/// last partial blocks padded by repeating the edge) through the orthonormal 2-D DCT-II, each
-/// coefficient rounded to its quantiser step, back through the inverse DCT, rounded to 8-bit
-/// levels and clamped.
-pub(crate) fn jpeg_quantise(patch: &mut [f32], side: usize, quality: u32) {
-    let steps = jpeg_steps(quality);
-    let mut basis = [[0.0f32; 8]; 8]; // basis[k][n] = c(k) cos((2n + 1) k pi / 16)
+/// The orthonormal 8-point DCT-II basis: `basis[k][n]` = c(k) cos((2n + 1) k pi / 16).
+fn dct_basis() -> [[f32; 8]; 8] {
+    let mut basis = [[0.0f32; 8]; 8];
     for (k, row) in basis.iter_mut().enumerate() {
         let c = if k == 0 { (1.0f32 / 8.0).sqrt() } else { (2.0f32 / 8.0).sqrt() };
         for (n, b) in row.iter_mut().enumerate() {
             *b = c * ((2 * n + 1) as f32 * k as f32 * core::f32::consts::PI / 16.0).cos();
         }
     }
+    basis
+}
+
+/// The 8x8 block at (`by`, `bx`) as 8-bit levels shifted by 128, the patch's last row and
+/// column repeated past its edge.
+fn jpeg_block(patch: &[f32], side: usize, by: usize, bx: usize) -> [[f32; 8]; 8] {
+    let at = |v: usize| v.min(side - 1);
+    let mut block = [[0.0f32; 8]; 8];
+    for (y, row) in block.iter_mut().enumerate() {
+        for (x, b) in row.iter_mut().enumerate() {
+            *b = (patch[at(by + y) * side + at(bx + x)] * 255.0).round() - 128.0;
+        }
+    }
+    block
+}
+
+/// JPEG's lossy step on a grey patch: 8-bit levels, level shift by 128, each 8x8 block (the
+/// last partial blocks padded by repeating the edge) through the orthonormal 2-D DCT-II, each
+/// coefficient rounded to its quantiser step, back through the inverse DCT, rounded to 8-bit
+/// levels and clamped.
+pub(crate) fn jpeg_quantise(patch: &mut [f32], side: usize, quality: u32) {
+    let steps = jpeg_steps(quality);
+    let basis = dct_basis();
     let mut basis_t = [[0.0f32; 8]; 8]; // basis_t[n][k] = basis[k][n]
     for (k, row) in basis.iter().enumerate() {
         for (n, &b) in row.iter().enumerate() {
             basis_t[n][k] = b;
         }
     }
-    let at = |v: usize| v.min(side - 1);
     for by in (0..side).step_by(8) {
         for bx in (0..side).step_by(8) {
-            let mut block = [[0.0f32; 8]; 8];
-            for (y, row) in block.iter_mut().enumerate() {
-                for (x, b) in row.iter_mut().enumerate() {
-                    *b = (patch[at(by + y) * side + at(bx + x)] * 255.0).round() - 128.0;
-                }
-            }
+            let block = jpeg_block(patch, side, by, bx);
             // Each coefficient's sum runs over (y, x) in order, eight coefficients (v) or
             // outputs (x) side by side in lanes: the same products in the same order as one
             // sum at a time.
@@ -349,22 +362,10 @@ mod tests {
     /// at a time over the 64 products.
     fn jpeg_quantise_reference(patch: &mut [f32], side: usize, quality: u32) {
         let steps = jpeg_steps(quality);
-        let mut basis = [[0.0f32; 8]; 8];
-        for (k, row) in basis.iter_mut().enumerate() {
-            let c = if k == 0 { (1.0f32 / 8.0).sqrt() } else { (2.0f32 / 8.0).sqrt() };
-            for (n, b) in row.iter_mut().enumerate() {
-                *b = c * ((2 * n + 1) as f32 * k as f32 * core::f32::consts::PI / 16.0).cos();
-            }
-        }
-        let at = |v: usize| v.min(side - 1);
+        let basis = dct_basis();
         for by in (0..side).step_by(8) {
             for bx in (0..side).step_by(8) {
-                let mut block = [[0.0f32; 8]; 8];
-                for (y, row) in block.iter_mut().enumerate() {
-                    for (x, b) in row.iter_mut().enumerate() {
-                        *b = (patch[at(by + y) * side + at(bx + x)] * 255.0).round() - 128.0;
-                    }
-                }
+                let block = jpeg_block(patch, side, by, bx);
                 let mut coef = [[0.0f32; 8]; 8];
                 for (u, crow) in coef.iter_mut().enumerate() {
                     for (v, c) in crow.iter_mut().enumerate() {
