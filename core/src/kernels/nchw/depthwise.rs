@@ -38,6 +38,9 @@ const LANES: usize = 8;
 struct Phased {
     /// `hp * stride` rows (padded row, then phase) of `pw` values.
     data: Vec<f32>,
+    /// Whether anything but [`Phased::fill`] wrote `data` (the input gradient's scatter), so
+    /// that the padding may not be zero.
+    dirty: bool,
     /// Values per phase row: ceil((w + 2 pad) / stride).
     pw: usize,
     stride: usize,
@@ -46,7 +49,7 @@ struct Phased {
 impl Phased {
     fn new(s: &ConvShape) -> Phased {
         let pw = (s.w + 2 * s.pad).div_ceil(s.stride);
-        Phased { data: vec![0.0; (s.h + 2 * s.pad) * s.stride * pw], pw, stride: s.stride }
+        Phased { data: vec![0.0; (s.h + 2 * s.pad) * s.stride * pw], pw, stride: s.stride, dirty: false }
     }
 
     /// Where padded row `r`, phase `q` starts.
@@ -55,9 +58,13 @@ impl Phased {
         (r * self.stride + q) * self.pw
     }
 
-    /// Copies plane `x` [h][w] in, the padding zero.
+    /// Copies plane `x` [h][w] in, the padding zero (zeroed again only if something else wrote
+    /// the scratch: every fill writes the same interior places).
     fn fill(&mut self, s: &ConvShape, x: &[f32]) {
-        self.data.fill(0.0);
+        if self.dirty {
+            self.data.fill(0.0);
+            self.dirty = false;
+        }
         for (iy, xr) in x.chunks_exact(s.w).enumerate() {
             let r = iy + s.pad;
             if s.stride == 2 {
@@ -210,6 +217,7 @@ fn forward_plane(s: &ConvShape, ph: &Phased, off: &[usize], w: &[f32], b: f32, y
 #[inline(always)]
 fn input_grad_plane(s: &ConvShape, ph: &mut Phased, off: &[usize], w: &[f32], dy: &[f32]) {
     ph.data.fill(0.0);
+    ph.dirty = true;
     check_reach(s, ph, off);
     let step = row_step(ph);
     let w = &w[..off.len()];
@@ -258,7 +266,7 @@ fn reduce(acc: &[f32; LANES]) -> f32 {
 }
 
 /// One channel's weight gradient over the batch: `dwc` += its taps' sums; `off` and `acc` as
-/// many as the taps.
+/// many as the taps, `acc` zero.
 #[inline(always)]
 fn weight_grad_channel(
     s: &ConvShape,
@@ -270,7 +278,6 @@ fn weight_grad_channel(
 ) {
     let (plane_in, plane_out) = (s.h * s.w, s.oh * s.ow);
     tap_offsets(s, ph, off);
-    acc.fill([0.0; LANES]);
     for n in 0..s.n {
         let p = n * s.c + c;
         ph.fill(s, &x[p * plane_in..(p + 1) * plane_in]);
@@ -284,6 +291,34 @@ fn weight_grad_channel(
 /// Runs `$body` with `$off` (and `$acc`) fixed-size arrays of `$taps` entries for the usual
 /// kernels (1x1, 2x2, 3x3, 4x4, 5x5: the loops unroll), vectors otherwise.
 macro_rules! with_taps {
+    ($taps:expr, |$off:ident| $body:expr) => {
+        match $taps {
+            1 => {
+                let mut $off = [0usize; 1];
+                $body
+            }
+            4 => {
+                let mut $off = [0usize; 4];
+                $body
+            }
+            9 => {
+                let mut $off = [0usize; 9];
+                $body
+            }
+            16 => {
+                let mut $off = [0usize; 16];
+                $body
+            }
+            25 => {
+                let mut $off = [0usize; 25];
+                $body
+            }
+            t => {
+                let mut $off = vec![0usize; t];
+                $body
+            }
+        }
+    };
     ($taps:expr, |$off:ident, $acc:ident| $body:expr) => {
         match $taps {
             1 => {
@@ -348,8 +383,7 @@ macro_rules! builds {
                 /// A plane's forward ([`forward_plane`]).
                 $(#[target_feature(enable = $feature)])?
                 pub(super) unsafe fn forward(s: &ConvShape, ph: &Phased, w: &[f32], b: f32, y: &mut [f32], add: bool) {
-                    with_taps!(w.len(), |off, acc| {
-                        let _ = &mut acc;
+                    with_taps!(w.len(), |off| {
                         tap_offsets(s, ph, &mut off);
                         forward_plane(s, ph, &off, w, b, y, add)
                     })
@@ -358,8 +392,7 @@ macro_rules! builds {
                 /// A plane's input gradient into the scratch ([`input_grad_plane`]).
                 $(#[target_feature(enable = $feature)])?
                 pub(super) unsafe fn input_grad(s: &ConvShape, ph: &mut Phased, w: &[f32], dy: &[f32]) {
-                    with_taps!(w.len(), |off, acc| {
-                        let _ = &mut acc;
+                    with_taps!(w.len(), |off| {
                         tap_offsets(s, ph, &mut off);
                         input_grad_plane(s, ph, &off, w, dy)
                     })
@@ -529,6 +562,11 @@ mod build_tests {
                 on_build!(b, input_grad(&s, &mut ph, &wt, &dy));
                 let mut dx = vec![0.0f32; h * w];
                 ph.drain(&s, &mut dx, true);
+                // The scratch reused after the scatter wrote its padding: the same forward.
+                ph.fill(&s, &x);
+                let mut again = vec![0.0f32; s.oh * s.ow];
+                on_build!(b, forward(&s, &ph, &wt, 0.25, &mut again, false));
+                assert_eq!(again, y, "forward after the input gradient at {h}x{w} k {k}");
                 (y, dw, dx)
             };
             let want = run(Build::Plain);
