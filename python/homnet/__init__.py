@@ -252,10 +252,17 @@ def preset_config(name):
     return json.loads(_homnet.preset_config(str(name)))
 
 
-def quantize(model, out, images, pairs=256, seed=0, stage_of=()):
+def quantize(model, out, images, pairs=256, seed=0, stage_of=(), equalise=True):
     """``homnet quantize``: writes ``out``, an int8 file of the f32 ``model``, calibrated on
     ``pairs`` pairs cut from ``images``; ``stage_of`` lists the earlier stages' f32 files for a
-    later cascade stage. Returns the int8 file's size in bytes."""
+    later cascade stage; ``equalise=False`` quantises a mobile network without first scaling its
+    outlier channels down (``--no-equalise``). Returns the int8 file's size in bytes."""
     return _homnet.quantize(
-        os.fspath(model), os.fspath(out), _paths(images, "images"), int(pairs), int(seed), _paths(stage_of, "stage_of")
+        os.fspath(model),
+        os.fspath(out),
+        _paths(images, "images"),
+        int(pairs),
+        int(seed),
+        _paths(stage_of, "stage_of"),
+        bool(equalise),
     )

@@ -476,9 +476,10 @@ fn write_weights(
 }
 
 /// `homnet quantize`: an int8 file from an f32 one, calibrated on pairs cut from `images`
-/// (`stage_of`: the earlier stages' f32 files for a later cascade stage). Returns the file's size.
+/// (`stage_of`: the earlier stages' f32 files for a later cascade stage; `equalise`: a mobile
+/// network's outlier channels scaled down first). Returns the file's size.
 #[pyfunction]
-#[pyo3(signature = (model, out, images, pairs, seed, stage_of))]
+#[pyo3(signature = (model, out, images, pairs, seed, stage_of, equalise))]
 fn quantize(
     py: Python<'_>,
     model: PathBuf,
@@ -487,12 +488,15 @@ fn quantize(
     pairs: usize,
     seed: u64,
     stage_of: Vec<PathBuf>,
+    equalise: bool,
 ) -> PyResult<usize> {
     if images.is_empty() {
         return Err(PyValueError::new_err("no calibration images given"));
     }
-    detached(py, || homnet_train::quantize::quantize_file(&model, &images, pairs, seed, &stage_of, &out).map_err(err))
-        .map(|r| r.bytes)
+    detached(py, || {
+        homnet_train::quantize::quantize_file(&model, &images, pairs, seed, &stage_of, equalise, &out).map_err(err)
+    })
+    .map(|r| r.bytes)
 }
 
 #[pymodule]

@@ -1,6 +1,8 @@
 //! `homnet quantize`: a trained f32 model (the plain or the mobile network) to a `homnet-int8/2`
 //! file, activation scales calibrated on pairs cut from real images with the training geometry
-//! (`paper-train`, at the model's own patch size and rho).
+//! (`paper-train`, at the model's own patch size and rho). A mobile network's outlier channels
+//! are first equalised (`homnet_core::quant::equalise`: the same f32 outputs, one activation
+//! scale that fits every channel).
 
 use crate::data::{load_dir, PairGenerator, Preset};
 use crate::error::{Error, Result};
@@ -13,6 +15,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// What a quantisation run did.
+#[derive(Debug)]
 pub struct QuantizeReport {
     /// Calibration pairs run.
     pub calibration_pairs: usize,
@@ -21,17 +24,21 @@ pub struct QuantizeReport {
     pub maxima: Vec<f32>,
     /// Size of the int8 file written.
     pub bytes: usize,
+    /// The channels equalisation scaled down (mobile networks; empty when none or when off).
+    pub equalised: Vec<homnet_core::quant::equalise::Scaled>,
 }
 
 /// Quantises `model` (a `homnet-weights/2` file) into `out`. A later cascade stage is
 /// calibrated on the pairs it sees (`stage_of`: the earlier stages' files, whose errors are
-/// measured on 2,048 pairs as in training; empty for a first stage).
+/// measured on 2,048 pairs as in training; empty for a first stage). `equalise`: a mobile
+/// network's outlier channels are scaled down first (the plain network has none to rewrite).
 pub fn quantize_file(
     model: &Path,
     calib_images: &[PathBuf],
     pairs: usize,
     seed: u64,
     stage_of: &[PathBuf],
+    equalise: bool,
     out: &Path,
 ) -> Result<QuantizeReport> {
     let bytes = crate::limits::read_limited(model, crate::limits::MAX_WEIGHTS_BYTES)?;
@@ -90,22 +97,40 @@ pub fn quantize_file(
         format!("{pairs} pairs, seed {seed}, paper-train geometry, rho {}{kind}", preset.rho),
     ));
     meta.push(("program".into(), format!("homnet {}", env!("CARGO_PKG_VERSION"))));
-    let (q, maxima) = match &net {
+    let (q, maxima, equalised) = match &net {
         Net::Plain(fm) => {
             let maxima = calibrate(fm, &inputs)?;
-            (quantize(fm, &maxima, &meta)?, maxima)
+            (quantize(fm, &maxima, &meta)?, maxima, Vec::new())
         }
         Net::Mobile(mm) => {
+            use homnet_core::quant::equalise;
+            let (eq, scaled) = if equalise {
+                equalise::equalise(mm, &equalise::channel_maxima(mm, &inputs)?)?
+            } else {
+                ((**mm).clone(), Vec::new())
+            };
+            let rule = if !equalise {
+                "off".to_string()
+            } else if scaled.is_empty() {
+                "on, no outlier channel".to_string()
+            } else {
+                let list: Vec<String> = scaled
+                    .iter()
+                    .map(|s| format!("layers {}-{} channel {} / {}", s.first, s.last, s.channel, s.factor))
+                    .collect();
+                format!("on: {}", list.join(", "))
+            };
+            meta.push(("channel_equalisation".into(), rule));
             // Reported as for the plain network: per layer its output, then FC1 (the depthwise
             // outputs' maxima are in the file, as each dw<n>.output_scale * 127).
-            let mx = homnet_core::quant::mobile::calibrate(mm, &inputs)?;
-            let q = homnet_core::quant::mobile::quantize(mm, &mx, &meta)?;
-            (q, mx.output.iter().copied().chain([mx.fc1]).collect())
+            let mx = homnet_core::quant::mobile::calibrate(&eq, &inputs)?;
+            let q = homnet_core::quant::mobile::quantize(&eq, &mx, &meta)?;
+            (q, mx.output.iter().copied().chain([mx.fc1]).collect(), scaled)
         }
     };
     crate::atomic::write_atomically(out, |w, path| {
         use std::io::Write;
         w.write_all(&q).map_err(|e| Error::io(path, e))
     })?;
-    Ok(QuantizeReport { calibration_pairs: pairs, maxima, bytes: q.len() })
+    Ok(QuantizeReport { calibration_pairs: pairs, maxima, bytes: q.len(), equalised })
 }

@@ -115,8 +115,29 @@ fn a_mobile_network_trains_resumes_runs_on_its_engines_and_quantizes() {
     let q = tempfile::tempdir().unwrap();
     let int8 = q.path().join("q.int8.safetensors");
     let cc0 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/cc0");
-    let report = homnet_train::quantize::quantize_file(&weights, &[cc0], 16, 0, &[], &int8).unwrap();
+    let report = homnet_train::quantize::quantize_file(&weights, &[cc0], 16, 0, &[], true, &int8).unwrap();
     assert_eq!(report.maxima.len(), 3 + 1, "one maximum per layer output and FC1");
+    // The file says whether equalisation ran and which channels it scaled.
+    let file = std::fs::read(&int8).unwrap();
+    let rule = homnet_core::format::safetensors::SafeTensors::parse(&file)
+        .unwrap()
+        .meta("channel_equalisation")
+        .unwrap()
+        .to_string();
+    assert!(
+        rule.starts_with("on") && report.equalised.iter().all(|s| rule.contains(&format!("channel {} /", s.channel))),
+        "{rule}"
+    );
+    let plain = q.path().join("plain.int8.safetensors");
+    homnet_train::quantize::quantize_file(&weights, &[q.path().join("missing")], 16, 0, &[], false, &plain)
+        .unwrap_err();
+    let cc0 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/cc0");
+    homnet_train::quantize::quantize_file(&weights, &[cc0.clone()], 16, 0, &[], false, &plain).unwrap();
+    let file = std::fs::read(&plain).unwrap();
+    assert_eq!(
+        homnet_core::format::safetensors::SafeTensors::parse(&file).unwrap().meta("channel_equalisation"),
+        Some("off")
+    );
     let qm = homnet_train::predict::load_model(&int8).unwrap();
     assert!(matches!(qm.engine, homnet_train::predict::Engine::MobileInt8(_)) && qm.is_int8());
     let x = homnet_core::Tensor::new(

@@ -12,6 +12,11 @@
 //!   once ([`crate::kernels::nhwc::requant::Requant`]); rounding half away from zero; bias, ReLU and the clamp fused
 //!   after the integer GEMM.
 //! - Output layer: the int32 accumulator is dequantised, y = acc s_x s_w\[c\].
+//! - Mobile networks: before calibration, outlier channels of the layer outputs are scaled down by
+//!   powers of two and their readers up ([`equalise`]: the f32 outputs keep their bits), so one
+//!   per-tensor scale fits every channel; then each tensor's scale comes from a high quantile
+//!   rather than the maximum ([`mobile`]).
 
+pub mod equalise;
 pub mod mobile;
 pub mod quantize;

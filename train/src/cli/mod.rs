@@ -427,7 +427,8 @@ pub enum Command {
         threads: Option<usize>,
     },
     /// Post-training int8 quantisation: BatchNorm folded, per-channel int8 weights, activation
-    /// scales from the largest activations over calibration pairs; writes a homnet-int8/2 file.
+    /// scales from the largest activations over calibration pairs (a mobile network's outlier
+    /// channels equalised first); writes a homnet-int8/2 file.
     Quantize {
         /// The f32 weights file (model.safetensors from `homnet train`).
         #[arg(long)]
@@ -445,6 +446,10 @@ pub enum Command {
         /// uses the residual pairs the stage sees.
         #[arg(long)]
         stage_of: Vec<PathBuf>,
+        /// Quantise a mobile network as it is, without first scaling its outlier channels down
+        /// (equalisation keeps the f32 outputs and lets one activation scale fit every channel).
+        #[arg(long)]
+        no_equalise: bool,
         /// Where to write the int8 file.
         #[arg(long)]
         out: PathBuf,
@@ -769,8 +774,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Demo { images, model, stage, out, pairs, seed, threads } => {
             models::demo(images, model, stage, out, pairs, seed, threads)
         }
-        Command::Quantize { model, calib_images, calib_pairs, seed, stage_of, out } => {
-            models::quantize(&model, &calib_images, calib_pairs, seed, &stage_of, &out)
+        Command::Quantize { model, calib_images, calib_pairs, seed, stage_of, no_equalise, out } => {
+            models::quantize(&model, &calib_images, calib_pairs, seed, &stage_of, !no_equalise, &out)
         }
         Command::RandomModel { preset, seed, out } => models::random_model(&preset, seed, &out),
         Command::ExportPairs { images, pairs, seed, out } => data::export_pairs(&images, pairs, seed, &out),

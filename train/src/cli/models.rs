@@ -53,9 +53,20 @@ pub fn quantize(
     calib_pairs: usize,
     seed: u64,
     stage_of: &[PathBuf],
+    equalise: bool,
     out: &Path,
 ) -> Result<()> {
-    let r = crate::quantize::quantize_file(model, calib_images, calib_pairs, seed, stage_of, out)?;
+    let r = crate::quantize::quantize_file(model, calib_images, calib_pairs, seed, stage_of, equalise, out)?;
+    for s in &r.equalised {
+        let layers =
+            if s.first == s.last { format!("layer {}", s.first) } else { format!("layers {}-{}", s.first, s.last) };
+        eprintln!(
+            "homnet: equalised {layers} channel {}: its maximum {:.1}x its tensor's 0.9-quantile channel's, divided by {}",
+            s.channel,
+            s.ratio * homnet_core::quant::equalise::OUTLIER_FACTOR,
+            s.factor
+        );
+    }
     eprintln!(
         "homnet: calibrated on {} pairs; activation maxima per layer {:?}",
         r.calibration_pairs,
