@@ -132,7 +132,7 @@ fn a_mobile_network_trains_resumes_runs_on_its_engines_and_quantizes() {
     homnet_train::quantize::quantize_file(&weights, &[q.path().join("missing")], 16, 0, &[], false, &plain)
         .unwrap_err();
     let cc0 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/cc0");
-    homnet_train::quantize::quantize_file(&weights, &[cc0.clone()], 16, 0, &[], false, &plain).unwrap();
+    homnet_train::quantize::quantize_file(&weights, std::slice::from_ref(&cc0), 16, 0, &[], false, &plain).unwrap();
     let file = std::fs::read(&plain).unwrap();
     assert_eq!(
         homnet_core::format::safetensors::SafeTensors::parse(&file).unwrap().meta("channel_equalisation"),
