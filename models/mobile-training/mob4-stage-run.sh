@@ -8,7 +8,9 @@
 # 8000, 20000 for STAGE=1), CLIP=1 for --clip-residuals (run name mob4-s<STAGE>c; NAME
 # overrides it), S1 the stage-1 run stages 2 and 3 follow (default mob4-r32; its model file
 # models/mobile-training/<S1>-model.safetensors), S2 the stage-2 run stage 3 follows (default
-# mob4-s2).
+# mob4-s2). For STAGE=1, FROM names the run it continues (default mob4-r32) and SEED its pair
+# seed (default 89): `STAGE=1 FROM=mob4-r32-long SEED=90 NAME=mob4-r32-long2` continues the
+# continuation.
 # RESUME=1 continues runs/<name>, first restoring it
 # from the committed checkpoint (models/mobile-training/<name>-checkpoint-*.safetensors, its
 # config and log up to that iteration) when runs/<name> has none.
@@ -18,7 +20,7 @@ M=models/mobile-training
 S=${STAGE:?STAGE=1, 2 or 3}
 S1=${S1:-mob4-r32}
 case "$S" in
-    1) SEED=89; STAGES=""; INIT=$M/mob4-r32-model.safetensors ;;
+    1) SEED=${SEED:-89}; STAGES=""; INIT=$M/${FROM:-mob4-r32}-model.safetensors ;;
     2) SEED=86; STAGES="--stage-of $M/$S1-model.safetensors"; INIT=$M/$S1-model.safetensors ;;
     3) SEED=87; S2=${S2:-mob4-s2}
        STAGES="--stage-of $M/$S1-model.safetensors --stage-of $M/$S2-model.safetensors"
