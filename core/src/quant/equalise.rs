@@ -11,16 +11,20 @@
 //! The rewrite. ReLU commutes with a positive scale, so dividing a layer's pointwise (or stem)
 //! row `c` and its bias by `s` divides that output channel by `s`. What reads channel `c`: the
 //! next layer's depthwise taps for `c` (multiplied by `s`: their output is unchanged), FC1's
-//! columns of `c` after the last layer (multiplied by `s`), and a residual add. Because a
+//! columns of `c` after the last layer, and a residual add. Because a
 //! residual layer adds its input to its output, the layers a residual chain joins (a layer and
 //! the residual layers after it) share one factor per channel: each of their rows `c` is
-//! divided, and the depthwise taps of `c` of every layer reading a chain tensor multiplied. With
+//! divided, and the depthwise taps of `c` of every layer reading a chain tensor multiplied. The
+//! chain FC1 reads is left as it is: FC1's weights are quantised per output row across all its
+//! columns, so some columns scaled up would coarsen the rest (and on the trained board stages the
+//! last layer's "outliers" are the few live channels of a mostly silent tensor). With
 //! powers of two every product and sum is scaled exactly, so the equalised network's f32 pass
 //! gives the same output bits as the original's (tested), barring underflow to subnormals.
 //!
 //! The rule: per output tensor, its limit is [`OUTLIER_FACTOR`] times the 0.9 quantile of its
 //! channels' maxima over the calibration inputs; a channel's factor is the smallest power of two
-//! bringing it under the limit of every tensor of its chain (1 for the channels already under).
+//! bringing it under the limit of every tensor of its chain (1 for the channels already under),
+//! for every chain but FC1's.
 
 use crate::error::{Error, Result};
 use crate::infer::mobile::{forward_traced, MobileF32Model, MobilePlan};
@@ -109,6 +113,12 @@ pub fn equalise(model: &MobileF32Model, maxima: &[Vec<f32>]) -> Result<(MobileF3
     let mut scaled = Vec::new();
     let n = m.layers.len();
     for (first, last) in chains(model) {
+        if last + 1 == n {
+            // FC1 reads the last chain: its weights are quantised per output row across all
+            // columns, so columns scaled up would coarsen the others; and there, outliers are
+            // often the few live channels of a mostly silent tensor.
+            continue;
+        }
         let channels = model.layers[first].shape.cout;
         for c in 0..channels {
             let ratio =
@@ -127,19 +137,12 @@ pub fn equalise(model: &MobileF32Model, maxima: &[Vec<f32>]) -> Result<(MobileF3
                 l.conv.bias[c] /= factor;
             }
             // Readers of the chain's tensors: the depthwise taps of the chain's residual layers
-            // and of the layer after it, or FC1 after the last layer.
-            for l in &mut m.layers[first + 1..(last + 2).min(n)] {
+            // and of the layer after it.
+            for l in &mut m.layers[first + 1..last + 2] {
                 let (w, _) =
                     l.depthwise.as_mut().ok_or_else(|| bad("a layer after the stem has no depthwise conv".into()))?;
                 let cin = l.shape.cin;
                 (0..9).for_each(|tap| w[tap * cin + c] *= factor);
-            }
-            if last + 1 == n {
-                let kp = m.fc1.k_pad;
-                for row in 0..m.fc1.rows {
-                    let cols = &mut m.fc1.weights[row * kp..row * kp + m.fc1.k];
-                    cols.iter_mut().skip(c).step_by(channels).for_each(|w| *w *= factor);
-                }
             }
             scaled.push(Scaled { first: first + 1, last: last + 1, channel: c, ratio, factor });
         }
