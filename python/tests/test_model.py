@@ -86,3 +86,23 @@ def test_presets_are_homnets(models):
     assert homnet.preset_config("mobile")["arch"] == "mobile"
     with pytest.raises(homnet.HomnetError, match="unknown preset"):
         homnet.preset_config("huge")
+
+
+def test_quantize_equalises_the_board_networks_outlier_channel(models, photos, pairs, tmp_path):
+    # The bundled board stage 1 has one outlier channel (layer 8's channel 217); equalised by
+    # default, as `homnet quantize` does, and named in the int8 file's metadata.
+    f32 = models / "board-regression.safetensors"
+    on, off = tmp_path / "on.int8.safetensors", tmp_path / "off.int8.safetensors"
+    homnet.quantize(f32, on, photos, pairs=32)
+    homnet.quantize(f32, off, photos, pairs=32, equalise=False)
+    _, meta_on = homnet.read_safetensors(on, metadata=True)
+    _, meta_off = homnet.read_safetensors(off, metadata=True)
+    assert meta_on["channel_equalisation"].startswith("on: ") and "channel 217 /" in meta_on["channel_equalisation"]
+    assert meta_off["channel_equalisation"] == "off"
+    x, _ = pairs
+    want = homnet.Model(f32).forward(x)
+    err_on = np.abs(homnet.Model(on).forward(x) - want).mean()
+    err_off = np.abs(homnet.Model(off).forward(x) - want).mean()
+    # Calibrated on 32 pairs of the bundled photographs: both near f32, the equalised one nearer
+    # (0.95 against 1.00 px of mean error here, outputs of 14 px on average).
+    assert err_on < err_off < 0.1 * np.abs(want).mean(), (err_on, err_off)
