@@ -152,7 +152,7 @@ fn the_board_cascade_improves_stage_by_stage_and_int8_tracks_f32() {
 }
 
 /// How far the board cascade's int8 MACE may be from its f32 one on the small set: the board's
-/// bound, 2% (the cascade bundled on 2026-12-22: 1.3% apart here, 10.98 against 10.84 px, and
+/// bound, 2% (the cascade bundled on 2026-12-22: 0.6% apart here, 10.37 against 10.43 px, and
 /// 0.9% on the 5,000-pair paper-test set; under 0.1% here for the first board cascade).
 const BOARD_INT8_GAP: f64 = 0.02;
 
