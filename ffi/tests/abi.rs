@@ -10,6 +10,7 @@ use homnet_core::infer::{Kernels, Plan, Precision};
 use homnet_core::model::heads::u8_to_unit;
 use homnet_ffi::*;
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -17,9 +18,16 @@ struct Counting;
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 static WATCH: Mutex<()> = Mutex::new(());
 
+thread_local! {
+    /// Whether this thread's allocations are counted ([`counted`] sets it around its call).
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        }
         // SAFETY: forwarded unchanged.
         unsafe { System.alloc(layout) }
     }
@@ -32,10 +40,15 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// Allocations made by `f` (tests that count hold WATCH, so no other test runs meanwhile).
+/// Allocations made by `f` on the calling thread, where the C ABI runs (tests that count hold
+/// WATCH, so no other test counts meanwhile). Only this thread's: the test harness allocates on
+/// its own thread when a test ends, which once showed up here as 5 allocations of a load
+/// (tests/tests/infer_no_alloc.rs, a file of one test, watches every thread of the engine).
 fn counted<R>(f: impl FnOnce() -> R) -> (R, usize) {
     let before = ALLOCATIONS.load(Ordering::SeqCst);
+    COUNTING.with(|c| c.set(true));
     let r = f();
+    COUNTING.with(|c| c.set(false));
     (r, ALLOCATIONS.load(Ordering::SeqCst) - before)
 }
 
