@@ -105,9 +105,10 @@ pub fn quantize_file(
         Net::Mobile(mm) => {
             use homnet_core::quant::equalise;
             let (eq, scaled) = if equalise {
-                equalise::equalise(mm, &equalise::channel_maxima(mm, &inputs)?)?
+                let (m, scaled) = equalise::equalise(mm, &equalise::channel_maxima(mm, &inputs)?)?;
+                (std::borrow::Cow::Owned(m), scaled)
             } else {
-                ((**mm).clone(), Vec::new())
+                (std::borrow::Cow::Borrowed(&**mm), Vec::new())
             };
             let rule = if !equalise {
                 "off".to_string()

@@ -4,9 +4,9 @@
 //! fits every channel.
 //!
 //! Why: the int8 engine has one scale per activation tensor (module docs of `quant`). One channel
-//! ten times larger than the rest sets that scale and leaves the others a few codes (measured on
-//! the board network's longer stage 1: channel 217 of layer 8's output reaches 239 where the
-//! tensor's 90th-percentile channel reaches 14).
+//! ten times larger than the rest sets that scale and leaves the others a few codes (the board
+//! network's longer stage 1: channel 217 of layer 8's output, 16 times its tensor's 0.9-quantile
+//! channel maximum; docs/checks/board-equalise-dev-2026-12-22.txt).
 //!
 //! The rewrite. ReLU commutes with a positive scale, so dividing a layer's pointwise (or stem)
 //! row `c` and its bias by `s` divides that output channel by `s`. What reads channel `c`: the
